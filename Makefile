@@ -1,0 +1,43 @@
+# The two commands of the README, plus the long reproductions.
+# Every target creates .venv on first use from the pinned requirements.lock.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+# One BLAS thread everywhere (two processes on two cores with default threading ran 30x slower).
+export OMP_NUM_THREADS=1
+export OPENBLAS_NUM_THREADS=1
+export MKL_NUM_THREADS=1
+
+.PHONY: run test lint reproduce reproduce-beyond bench clean-venv
+
+$(STAMP): pyproject.toml requirements.lock
+	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if (3, 11) <= v < (3, 14) else "Python 3.11-3.13 is needed, found %d.%d: set PYTHON=python3.12 (for example)" % v)'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements.lock
+	$(PY) -m pip install -q --no-deps -e .
+	@touch $@
+
+run: $(STAMP)
+	$(PY) -m pipeline
+
+test: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m pytest -q -m "not slow"
+
+lint: $(STAMP)
+	$(PY) -m ruff check .
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_fit.py
+
+reproduce: $(STAMP)
+	$(PY) -m pipeline.reproduce
+
+reproduce-beyond: $(STAMP)
+	$(PY) -m pipeline.reproduce --beyond
+
+clean-venv:
+	rm -rf $(VENV)
