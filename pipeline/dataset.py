@@ -1,0 +1,547 @@
+"""The dataset format: one Parquet file of transitions, one row per sample.
+
+A dataset is what a learner reads. Each row is one transition
+(y_n, u_n, j_n, y_n+1) of Sec. III of the paper, with its episode, step, time and the
+two end-of-episode flags. The true state of a simulator is kept next to it as a
+diagnostic: it is marked so in the schema, and no learner reads it.
+
+    import polars as pl
+    df = pl.read_parquet("datasets/pendulum.parquet")
+    print(df.head())
+
+Columns (N rows, R = n_obs, Q = n_act, P = n_state):
+
+    episode           int64                      episode index, episodes in order
+    step              int64                      sample index within the episode, from 0
+    time              float64                    seconds at the start of the sample
+    observation       fixed_size_list<f64>[R]    y_n
+    action            fixed_size_list<f64>[Q]    u_n (exact: the command that was sent)
+    cost              float64                    j_n, the instantaneous cost
+    next_observation  fixed_size_list<f64>[R]    y_n+1
+    terminated        bool                       the transition ends in a terminal state
+    truncated         bool                       the episode was cut after this row (not terminal)
+    state             fixed_size_list<f64>[P]    diagnostics only (optional)
+    next_state        fixed_size_list<f64>[P]    diagnostics only (optional)
+
+The key-value metadata is one JSON document under the schema-metadata key
+``lwlspi.dataset`` (see ``docs/datasets.md`` for every key).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, is_dataclass
+from importlib import metadata as _importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from sims.transitions import Transitions
+
+FORMAT_NAME = "lwlspi-transitions"
+FORMAT_VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+METADATA_KEY = b"lwlspi.dataset"
+
+# Fixed writer settings, so the same transitions give the same bytes.
+_COMPRESSION = "zstd"
+_COMPRESSION_LEVEL = 3
+_ROW_GROUP_SIZE = 1 << 16
+
+# (column, kind, role, description); kind is "int", "float", "bool" or a vector width key.
+_COLUMNS: tuple[tuple[str, str, str, str], ...] = (
+    ("episode", "int", "index", "episode index, episodes in order"),
+    ("step", "int", "index", "sample index within the episode, from 0"),
+    ("time", "float", "index", "seconds at the start of the sample"),
+    ("observation", "n_obs", "learner", "observation y_n"),
+    ("action", "n_act", "learner", "command u_n, exact"),
+    ("cost", "float", "learner", "instantaneous cost j_n"),
+    ("next_observation", "n_obs", "learner", "observation y_n+1"),
+    ("terminated", "bool", "learner", "the transition ends in a terminal state"),
+    ("truncated", "bool", "index", "the episode was cut after this row; not terminal"),
+    ("state", "n_state", "diagnostic", "true state x_n; diagnostics only, no learner reads it"),
+    ("next_state", "n_state", "diagnostic", "true state x_n+1; diagnostics only, no learner reads it"),
+)
+REQUIRED_COLUMNS = tuple(name for name, _, role, _ in _COLUMNS if role != "diagnostic")
+DIAGNOSTIC_COLUMNS = ("state", "next_state")
+
+
+class DatasetError(ValueError):
+    """A dataset file or its content is not valid; the message names the file, column and fix."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+# ---------------------------------------------------------------------------------------------
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages that wrote a dataset (numpy, polars, pyarrow, lwlspi)."""
+    versions = {"numpy": np.__version__, "polars": pl.__version__, "pyarrow": pa.__version__}
+    try:
+        versions["lwlspi"] = _importlib_metadata.version("lwlspi")
+    except _importlib_metadata.PackageNotFoundError:
+        versions["lwlspi"] = "unknown"
+    return versions
+
+
+def _jsonable(value: Any) -> Any:
+    """Plain JSON values from numpy arrays, numpy scalars, dataclasses and paths."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _jsonable(getattr(value, f.name)) for f in fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        value = float(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise TypeError(f"metadata value {value!r} of type {type(value).__name__} is not JSON-serialisable")
+
+
+def _default_units(prefix: str, width: int) -> list[dict[str, str]]:
+    return [{"name": f"{prefix}{i}", "unit": ""} for i in range(width)]
+
+
+def _check_transitions(transitions: Transitions, where: str) -> tuple[int, int, int]:
+    """Shapes of a Transitions; raises DatasetError naming the field and what was found."""
+    if not isinstance(transitions, Transitions):
+        raise DatasetError(f"{where}: expected a sims.Transitions, got {type(transitions).__name__}")
+    n = len(transitions)
+    for name in ("episode", "step", "time", "cost", "terminated", "truncated"):
+        a = np.asarray(getattr(transitions, name))
+        if a.shape != (n,):
+            raise DatasetError(f"{where}: field {name!r} must have shape ({n},), found {a.shape}")
+    widths = {}
+    for name, key in (("observation", "n_obs"), ("next_observation", "n_obs"), ("action", "n_act"),
+                      ("state", "n_state"), ("next_state", "n_state")):
+        a = np.asarray(getattr(transitions, name))
+        if a.ndim != 2 or a.shape[0] != n:
+            raise DatasetError(f"{where}: field {name!r} must have shape ({n}, width), found {a.shape}")
+        if widths.setdefault(key, a.shape[1]) != a.shape[1]:
+            raise DatasetError(f"{where}: field {name!r} has width {a.shape[1]}, expected {widths[key]}")
+    for name in ("time", "observation", "action", "cost", "next_observation", "state", "next_state"):
+        a = np.asarray(getattr(transitions, name), dtype=np.float64)
+        if not np.all(np.isfinite(a)):
+            row = int(np.argwhere(~np.isfinite(a.reshape(n, -1)))[0, 0])
+            raise DatasetError(f"{where}: field {name!r} holds NaN or inf (first at row {row}); "
+                               "fix: drop or repair those rows before writing")
+    return widths["n_obs"], widths["n_act"], widths["n_state"]
+
+
+def _vector_array(a: np.ndarray) -> pa.FixedSizeListArray:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    return pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1), type=pa.float64()), a.shape[1])
+
+
+def _arrow_table(transitions: Transitions, meta: dict[str, Any]) -> pa.Table:
+    widths = {"n_obs": meta["n_obs"], "n_act": meta["n_act"], "n_state": meta["n_state"]}
+    arrays, schema_fields = [], []
+    for name, kind, role, description in _COLUMNS:
+        if role == "diagnostic" and widths["n_state"] == 0:
+            continue  # no hidden state recorded (e.g. a robot log): the diagnostics are left out
+        value = np.asarray(getattr(transitions, name))
+        if kind == "int":
+            arr = pa.array(value.astype(np.int64), type=pa.int64())
+        elif kind == "float":
+            arr = pa.array(value.astype(np.float64), type=pa.float64())
+        elif kind == "bool":
+            arr = pa.array(value.astype(bool), type=pa.bool_())
+        else:
+            arr = _vector_array(value)
+        field_meta = {b"lwlspi.role": role.encode(), b"description": description.encode()}
+        schema_fields.append(pa.field(name, arr.type, nullable=False, metadata=field_meta))
+        arrays.append(arr)
+    text = json.dumps(meta, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    schema = pa.schema(schema_fields, metadata={METADATA_KEY: text.encode()})
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def build_metadata(transitions: Transitions, metadata: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The full metadata document written with `transitions`.
+
+    The caller's keys are kept (``system``, ``sample_period``, ``control_period``,
+    ``action_bounds``, ``units``, ``seed`` and any extra such as ``noise``); the format,
+    shapes, counts and package versions are filled in here and override the caller's.
+    """
+    n_obs, n_act, n_state = _check_transitions(transitions, "write_dataset")
+    meta = _jsonable(dict(metadata or {}))
+    system = meta.get("system", {"name": "unknown", "params": {}})
+    if isinstance(system, str):
+        system = {"name": system, "params": {}}
+    meta["system"] = system
+    if "sample_period" not in meta:
+        raise DatasetError("write_dataset: metadata needs 'sample_period' (seconds per sample); "
+                           "fix: pass metadata={'sample_period': system.dt, ...}")
+    meta.setdefault("control_period", meta["sample_period"])
+    bounds = meta.get("action_bounds")
+    if bounds is None:
+        raise DatasetError("write_dataset: metadata needs 'action_bounds' = {'low': [...], 'high': [...]} "
+                           f"with {n_act} entries each; fix: pass the system's u_min and u_max")
+    for key in ("low", "high"):
+        if key not in bounds or len(np.atleast_1d(bounds[key])) != n_act:
+            raise DatasetError(f"write_dataset: metadata 'action_bounds.{key}' must have {n_act} "
+                               f"entries (one per action dimension), found {bounds.get(key)!r}")
+        bounds[key] = [float(v) for v in np.atleast_1d(bounds[key])]
+    units = meta.setdefault("units", {})
+    units.setdefault("observation", _default_units("y", n_obs))
+    units.setdefault("action", _default_units("u", n_act))
+    units.setdefault("cost", {"name": "j", "unit": ""})
+    if n_state:
+        units.setdefault("state", _default_units("x", n_state))
+    for key, width in (("observation", n_obs), ("action", n_act)):
+        if len(units[key]) != width:
+            raise DatasetError(f"write_dataset: metadata 'units.{key}' has {len(units[key])} "
+                               f"entries, expected {width} (one per column entry)")
+    meta.setdefault("seed", None)
+    n = len(transitions)
+    meta.update(
+        format=FORMAT_NAME,
+        version=FORMAT_VERSION,
+        n_obs=n_obs,
+        n_act=n_act,
+        n_state=n_state,
+        n_rows=n,
+        n_episodes=int(np.unique(np.asarray(transitions.episode)).size),
+        diagnostic_columns=list(DIAGNOSTIC_COLUMNS) if n_state else [],
+        versions=package_versions(),
+    )
+    return meta
+
+
+def write_dataset(path: str | os.PathLike, transitions: Transitions,
+                  metadata: Mapping[str, Any] | None = None) -> Path:
+    """Write `transitions` to one Parquet file at `path`, atomically; return the path.
+
+    The file is written to a temporary file in the same folder and renamed over `path`,
+    so a reader never sees half a file. The compression, row-group size and metadata are
+    fixed and hold no timestamps: the same transitions and metadata give identical bytes.
+
+    metadata : mapping with at least ``sample_period`` (s) and ``action_bounds``
+        (``{"low": [...], "high": [...]}``); usually also ``system`` (``{"name", "params"}``),
+        ``control_period``, ``units`` and ``seed``. See `build_metadata`.
+    """
+    path = Path(path)
+    meta = build_metadata(transitions, metadata)
+    table = _arrow_table(transitions, meta)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as sink:
+            pq.write_table(table, sink, compression=_COMPRESSION,
+                           compression_level=_COMPRESSION_LEVEL, row_group_size=_ROW_GROUP_SIZE,
+                           use_dictionary=False, write_statistics=True)
+            sink.flush()
+            os.fsync(sink.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def dataset_from_arrays(y, u, y_next, j, *, terminal=None, truncated=None, episode=None,
+                        step=None, time=None, dt: float = 1.0, state=None,
+                        next_state=None) -> Transitions:
+    """Transitions from a user's own arrays, ready for `write_dataset`.
+
+    y, y_next : array_like of shape (N, R)
+    u : array_like of shape (N, Q)
+    j : array_like of shape (N,)
+    terminal : array_like of shape (N,), bool; default all False
+    episode : array_like of shape (N,), int; default one episode (all 0)
+    step : default the sample index within each episode
+    truncated : default True at the last row of each episode that is not terminal
+    time : default ``step * dt``
+    state, next_state : array_like of shape (N, P); default none recorded (P = 0)
+    """
+    y = np.atleast_2d(np.asarray(y, dtype=np.float64))
+    n = y.shape[0]
+
+    def _vec(name, a, width=None):
+        a = np.asarray(a, dtype=np.float64)
+        if a.ndim == 1 and n > 1 and a.shape[0] == n:
+            a = a[:, None]
+        if a.ndim != 2 or a.shape[0] != n or (width is not None and a.shape[1] != width):
+            want = f"({n}, {width if width is not None else 'width'})"
+            raise DatasetError(f"dataset_from_arrays: {name} must have shape {want}, found {a.shape}")
+        return a
+
+    u = _vec("u", u)
+    y_next = _vec("y_next", y_next, y.shape[1])
+    j = np.asarray(j, dtype=np.float64).reshape(-1)
+    if j.shape != (n,):
+        raise DatasetError(f"dataset_from_arrays: j must have shape ({n},), found {j.shape}")
+    episode = np.zeros(n, np.int64) if episode is None else np.asarray(episode, dtype=np.int64)
+    if episode.shape != (n,):
+        raise DatasetError(f"dataset_from_arrays: episode must have shape ({n},), found {episode.shape}")
+    starts = np.r_[True, episode[1:] != episode[:-1]] if n else np.zeros(0, bool)
+    if step is None:
+        first = np.maximum.accumulate(np.where(starts, np.arange(n), 0)) if n else starts
+        step = np.arange(n) - first
+    step = np.asarray(step, dtype=np.int64)
+    terminal = np.zeros(n, bool) if terminal is None else np.asarray(terminal, dtype=bool)
+    if truncated is None:
+        last = np.r_[episode[1:] != episode[:-1], True] if n else np.zeros(0, bool)
+        truncated = last & ~terminal
+    truncated = np.asarray(truncated, dtype=bool)
+    time = step * float(dt) if time is None else np.asarray(time, dtype=np.float64)
+    if state is None:
+        state = np.empty((n, 0))
+        next_state = np.empty((n, 0))
+    else:
+        state = _vec("state", state)
+        next_state = _vec("next_state", next_state, state.shape[1])
+    transitions = Transitions(
+        episode=episode, step=step, time=np.asarray(time, np.float64), state=state,
+        observation=y, action=u, cost=j, next_state=next_state, next_observation=y_next,
+        terminated=terminal, truncated=truncated,
+    )
+    _check_transitions(transitions, "dataset_from_arrays")
+    return transitions
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A dataset read from a file: the polars frame, its metadata and the learner's arrays."""
+
+    path: Path
+    frame: pl.DataFrame
+    metadata: dict[str, Any]
+    _table: pa.Table = field(repr=False)
+
+    @property
+    def n_obs(self) -> int:
+        return int(self.metadata["n_obs"])
+
+    @property
+    def n_act(self) -> int:
+        return int(self.metadata["n_act"])
+
+    @property
+    def n_state(self) -> int:
+        return int(self.metadata["n_state"])
+
+    @property
+    def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(u_min, u_max), each an ndarray of shape (Q,)."""
+        b = self.metadata["action_bounds"]
+        return np.asarray(b["low"], dtype=np.float64), np.asarray(b["high"], dtype=np.float64)
+
+    def __len__(self) -> int:
+        return self._table.num_rows
+
+    def _column(self, name: str) -> np.ndarray:
+        return _column_numpy(self._table, name)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(y, u, y_next, j, terminal), exactly the arguments of ``LWLSPI.fit``.
+
+        y, y_next : (N, R); u : (N, Q); j : (N,); terminal : (N,) bool = ``terminated``.
+        Truncated rows are not terminal: the episode was only cut by a time limit.
+        """
+        return (self._column("observation"), self._column("action"),
+                self._column("next_observation"), self._column("cost"),
+                self._column("terminated"))
+
+    def transitions(self) -> Transitions:
+        """The rows as a `sims.Transitions` (state of width 0 when none was recorded)."""
+        n = len(self)
+        has_state = "state" in self._table.column_names
+        state = self._column("state") if has_state else np.empty((n, 0))
+        next_state = self._column("next_state") if has_state else np.empty((n, 0))
+        return Transitions(
+            episode=self._column("episode"), step=self._column("step"), time=self._column("time"),
+            state=state, observation=self._column("observation"), action=self._column("action"),
+            cost=self._column("cost"), next_state=next_state,
+            next_observation=self._column("next_observation"),
+            terminated=self._column("terminated"), truncated=self._column("truncated"),
+        )
+
+
+def _column_numpy(table: pa.Table, name: str) -> np.ndarray:
+    col = table.column(name).combine_chunks()
+    if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+        width = table.schema.field(name).type.list_size if pa.types.is_fixed_size_list(col.type) else None
+        values = col.flatten().to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+        width = width if width is not None else (values.size // max(len(col), 1))
+        return values.reshape(len(col), width)
+    if pa.types.is_boolean(col.type):
+        return col.to_numpy(zero_copy_only=False).astype(bool)
+    if pa.types.is_integer(col.type):
+        return col.to_numpy(zero_copy_only=False).astype(np.int64, copy=False)
+    return col.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+
+
+def _fail(path: Path, column: str | None, problem: str, fix: str) -> DatasetError:
+    where = f"{path}" + (f", column {column!r}" if column else "")
+    return DatasetError(f"{where}: {problem}; fix: {fix}")
+
+
+_REGENERATE = "regenerate the file with pipeline.dataset.write_dataset"
+
+
+def _read_metadata(path: Path, schema: pa.Schema) -> dict[str, Any]:
+    raw = (schema.metadata or {}).get(METADATA_KEY)
+    if raw is None:
+        raise _fail(path, None, f"no '{METADATA_KEY.decode()}' key in the Parquet metadata, so this is "
+                    "not an LWLSPI dataset", "write it with pipeline.dataset.write_dataset "
+                    "(for your own arrays: dataset_from_arrays, then write_dataset)")
+    try:
+        meta = json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise _fail(path, None, f"the '{METADATA_KEY.decode()}' metadata is not valid JSON ({exc})",
+                    _REGENERATE) from None
+    if meta.get("format") != FORMAT_NAME:
+        raise _fail(path, None, f"metadata format is {meta.get('format')!r}, expected {FORMAT_NAME!r}",
+                    _REGENERATE)
+    if meta.get("version") not in SUPPORTED_VERSIONS:
+        raise _fail(path, None, f"unknown format version {meta.get('version')!r} (this reader knows "
+                    f"{list(SUPPORTED_VERSIONS)})", "upgrade lwlspi, or regenerate the file with "
+                    "this version's write_dataset")
+    for key in ("n_obs", "n_act", "action_bounds", "sample_period"):
+        if key not in meta:
+            raise _fail(path, None, f"metadata key {key!r} is missing", _REGENERATE)
+    meta.setdefault("n_state", 0)
+    return meta
+
+
+def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
+    widths = {"n_obs": int(meta["n_obs"]), "n_act": int(meta["n_act"]),
+              "n_state": int(meta.get("n_state", 0))}
+    present = set(table.column_names)
+    for name, kind, role, _ in _COLUMNS:
+        if name not in present:
+            if role == "diagnostic":
+                continue
+            raise _fail(path, name, "required column is missing",
+                        f"add the column {name!r} (see docs/datasets.md), or {_REGENERATE}")
+        col = table.column(name)
+        typ = col.type
+        if col.null_count:
+            raise _fail(path, name, f"{col.null_count} null values", "drop or fill those rows")
+        if kind in widths:
+            width = widths[kind]
+            if not (pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ) or pa.types.is_large_list(typ)):
+                raise _fail(path, name, f"expected a list column of {width} floats per row, found {typ}",
+                            f"store one fixed-size list of {width} float64 per row")
+            if not (pa.types.is_floating(typ.value_type) or pa.types.is_integer(typ.value_type)):
+                raise _fail(path, name, f"list values must be numbers, found {typ.value_type}",
+                            "store float64 values")
+            if pa.types.is_fixed_size_list(typ):
+                if typ.list_size != width:
+                    raise _fail(path, name, f"rows have {typ.list_size} entries, expected {width} "
+                                f"(metadata {kind} = {width})", f"store {width} entries per row, or "
+                                f"fix the metadata {kind}")
+            else:
+                lengths = pc.list_value_length(col.combine_chunks()).to_numpy(zero_copy_only=False)
+                bad = np.flatnonzero(lengths != width)
+                if bad.size:
+                    raise _fail(path, name, f"ragged or wrong-sized lists: row {int(bad[0])} has "
+                                f"{int(lengths[bad[0]])} entries, expected {width} ({kind} in metadata)",
+                                f"store exactly {width} entries in every row")
+            values = col.combine_chunks().flatten()
+            if values.null_count:
+                raise _fail(path, name, "list entries hold nulls", "drop or fill those rows")
+        elif kind == "int":
+            if not pa.types.is_integer(typ):
+                raise _fail(path, name, f"expected int64, found {typ}", "store integers")
+            continue
+        elif kind == "bool":
+            if not pa.types.is_boolean(typ):
+                raise _fail(path, name, f"expected bool, found {typ}", "store booleans")
+            continue
+        else:
+            if not (pa.types.is_floating(typ) or pa.types.is_integer(typ)):
+                raise _fail(path, name, f"expected float64, found {typ}", "store float64 values")
+            values = col.combine_chunks()
+        v = values.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            per_row = widths[kind] if kind in widths else 1
+            raise _fail(path, name, f"holds NaN or inf ({bad.size} values, first at row "
+                        f"{int(bad[0]) // max(per_row, 1)})", "drop or repair those rows")
+    if len(meta["action_bounds"].get("low", [])) != widths["n_act"]:
+        raise _fail(path, None, f"metadata action_bounds.low must have {widths['n_act']} entries",
+                    _REGENERATE)
+
+
+def read_dataset(path: str | os.PathLike) -> Dataset:
+    """Read and validate a dataset file; raise `DatasetError` naming the file, column and fix."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such dataset file; fix: check the path, or generate the "
+                           "dataset first (python -m pipeline)")
+    try:
+        pfile = pq.ParquetFile(path)
+        schema = pfile.schema_arrow
+    except (pa.ArrowException, OSError) as exc:
+        raise _fail(path, None, f"not a readable Parquet file, it is truncated or corrupt ({exc})",
+                    f"{_REGENERATE}, or copy it again") from None
+    meta = _read_metadata(path, schema)
+    try:
+        table = pfile.read()
+    except (pa.ArrowException, OSError) as exc:
+        raise _fail(path, None, f"the data pages cannot be read, the file is truncated or corrupt "
+                    f"({exc})", f"{_REGENERATE}, or copy it again") from None
+    _check_table(path, table, meta)
+    if "n_rows" in meta and int(meta["n_rows"]) != table.num_rows:
+        raise _fail(path, None, f"holds {table.num_rows} rows but its metadata says {meta['n_rows']}",
+                    _REGENERATE)
+    return Dataset(path=path, frame=pl.from_arrow(table), metadata=meta, _table=table)
+
+
+def load(path: str | os.PathLike) -> pl.DataFrame:
+    """The validated polars DataFrame of a dataset (``pl.read_parquet`` works too)."""
+    return read_dataset(path).frame
+
+
+def transitions_to_frame(transitions: Transitions) -> pl.DataFrame:
+    """A polars frame with the dataset columns (no metadata), e.g. for interactive work."""
+    n_obs, n_act, n_state = _check_transitions(transitions, "transitions_to_frame")
+    meta = {"n_obs": n_obs, "n_act": n_act, "n_state": n_state}
+    return pl.from_arrow(_arrow_table(transitions, meta))
+
+
+def frame_to_transitions(frame: pl.DataFrame) -> Transitions:
+    """The inverse of `transitions_to_frame`."""
+    table = frame.to_arrow()
+    n = table.num_rows
+
+    def get(name: str) -> np.ndarray:
+        return _column_numpy(table, name)
+
+    has_state = "state" in table.column_names
+    return Transitions(
+        episode=get("episode"), step=get("step"), time=get("time"),
+        state=get("state") if has_state else np.empty((n, 0)),
+        observation=get("observation"), action=get("action"), cost=get("cost"),
+        next_state=get("next_state") if has_state else np.empty((n, 0)),
+        next_observation=get("next_observation"), terminated=get("terminated"),
+        truncated=get("truncated"),
+    )

@@ -1,0 +1,322 @@
+"""The Parquet dataset format: lossless, deterministic, and strict about bad files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline.dataset import (
+    METADATA_KEY,
+    DatasetError,
+    dataset_from_arrays,
+    frame_to_transitions,
+    load,
+    read_dataset,
+    transitions_to_frame,
+    write_dataset,
+)
+from sims.transitions import Transitions
+
+DT = 0.025
+
+
+def _oscillator_transitions(seed: int = 0, n_episodes: int = 3, n_steps: int = 40) -> Transitions:
+    """Babbling on a tiny damped oscillator, x = (q, qdot), y = (cos q, sin q, qdot)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for e in range(n_episodes):
+        x = np.array([rng.uniform(-np.pi, np.pi), 0.0])
+        for t in range(n_steps):
+            u = rng.uniform(-2.0, 2.0, size=1)
+            x_next = x + DT * np.array([x[1], -np.sin(x[0]) - 0.1 * x[1] + u[0]])
+            rows.append((e, t, t * DT, x, u, float(x[0] ** 2 + 1e-3 * u[0] ** 2), x_next,
+                         False, t == n_steps - 1))
+            x = x_next
+    obs = lambda x: np.array([np.cos(x[0]), np.sin(x[0]), x[1]])  # noqa: E731
+    return Transitions(
+        episode=np.array([r[0] for r in rows], np.int64),
+        step=np.array([r[1] for r in rows], np.int64),
+        time=np.array([r[2] for r in rows]),
+        state=np.array([r[3] for r in rows]),
+        observation=np.array([obs(r[3]) for r in rows]),
+        action=np.array([r[4] for r in rows]),
+        cost=np.array([r[5] for r in rows]),
+        next_state=np.array([r[6] for r in rows]),
+        next_observation=np.array([obs(r[6]) for r in rows]),
+        terminated=np.array([r[7] for r in rows]),
+        truncated=np.array([r[8] for r in rows]),
+    )
+
+
+META = {
+    "system": {"name": "oscillator", "params": {"damping": 0.1}},
+    "sample_period": DT,
+    "control_period": DT,
+    "action_bounds": {"low": [-2.0], "high": [2.0]},
+    "units": {
+        "observation": [{"name": "cos q", "unit": "1"}, {"name": "sin q", "unit": "1"},
+                        {"name": "qdot", "unit": "rad/s"}],
+        "action": [{"name": "tau", "unit": "N m"}],
+        "cost": {"name": "j", "unit": "1"},
+    },
+    "seed": 7,
+}
+
+
+@pytest.fixture
+def transitions() -> Transitions:
+    return _oscillator_transitions()
+
+
+@pytest.fixture
+def good_file(tmp_path, transitions):
+    return write_dataset(tmp_path / "good.parquet", transitions, META)
+
+
+def test_round_trip_is_bit_identical(good_file, transitions):
+    back = read_dataset(good_file).transitions()
+    for name in Transitions.__dataclass_fields__:
+        a, b = getattr(transitions, name), getattr(back, name)
+        assert a.dtype.kind == b.dtype.kind, name
+        assert a.shape == b.shape, name
+        assert a.tobytes() == np.asarray(b, dtype=a.dtype).tobytes(), name
+
+
+def test_metadata_round_trip_and_versions(good_file, transitions):
+    ds = read_dataset(good_file)
+    m = ds.metadata
+    assert (m["format"], m["version"]) == ("lwlspi-transitions", 1)
+    assert m["system"] == META["system"] and m["seed"] == 7
+    assert {k: m["units"][k] for k in META["units"]} == META["units"]
+    assert m["units"]["state"] == [{"name": "x0", "unit": ""}, {"name": "x1", "unit": ""}]  # default
+    assert m["sample_period"] == DT and m["control_period"] == DT
+    assert set(m["versions"]) == {"numpy", "polars", "pyarrow", "lwlspi"}
+    assert (ds.n_obs, ds.n_act, ds.n_state, len(ds)) == (3, 1, 2, len(transitions))
+    low, high = ds.action_bounds
+    np.testing.assert_array_equal(low, [-2.0])
+    np.testing.assert_array_equal(high, [2.0])
+
+
+def test_diagnostic_columns_are_marked(good_file):
+    schema = pq.read_schema(good_file)
+    for name in ("state", "next_state"):
+        assert schema.field(name).metadata[b"lwlspi.role"] == b"diagnostic"
+    assert schema.field("observation").metadata[b"lwlspi.role"] == b"learner"
+    assert json.loads(schema.metadata[METADATA_KEY])["diagnostic_columns"] == ["state", "next_state"]
+
+
+def test_arrays_are_what_fit_takes(tmp_path, transitions):
+    terminated = transitions.terminated.copy()
+    terminated[10] = True
+    path = write_dataset(tmp_path / "t.parquet", transitions.replace(terminated=terminated), META)
+    y, u, y_next, j, terminal = read_dataset(path).arrays()
+    assert y.shape == y_next.shape == (len(transitions), 3) and u.shape == (len(transitions), 1)
+    assert j.shape == terminal.shape == (len(transitions),) and terminal.dtype == bool
+    np.testing.assert_array_equal(terminal, terminated)  # truncated rows are not terminal
+    assert transitions.truncated.any() and not terminal[transitions.truncated].any()
+    np.testing.assert_array_equal(y, transitions.observation)
+
+
+def test_polars_reads_it_in_three_lines(good_file):
+    df = pl.read_parquet(good_file)
+    assert df.columns[:9] == ["episode", "step", "time", "observation", "action", "cost",
+                              "next_observation", "terminated", "truncated"]
+    assert df.schema["observation"] == pl.Array(pl.Float64, 3)
+    assert load(good_file).equals(df)
+
+
+def test_same_input_gives_identical_bytes(tmp_path):
+    a = write_dataset(tmp_path / "a.parquet", _oscillator_transitions(seed=3), META)
+    b = write_dataset(tmp_path / "sub" / "b.parquet", _oscillator_transitions(seed=3), META)
+    c = write_dataset(tmp_path / "c.parquet", _oscillator_transitions(seed=4), META)
+    assert a.read_bytes() == b.read_bytes()
+    assert a.read_bytes() != c.read_bytes()
+
+
+def test_write_is_atomic_and_rewrites_whole(tmp_path, transitions):
+    path = tmp_path / "d.parquet"
+    write_dataset(path, transitions, META)
+    small = _oscillator_transitions(n_episodes=1, n_steps=5)
+    write_dataset(path, small, META)
+    assert len(read_dataset(path)) == 5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.parquet"]  # no temp file left
+
+
+def test_failed_write_leaves_no_temp_file(tmp_path, transitions):
+    with pytest.raises(TypeError):
+        write_dataset(tmp_path / "e.parquet", transitions, {**META, "bad": object()})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_validates_metadata(tmp_path, transitions):
+    with pytest.raises(DatasetError, match="action_bounds"):
+        write_dataset(tmp_path / "x.parquet", transitions, {"sample_period": DT})
+    with pytest.raises(DatasetError, match="sample_period"):
+        write_dataset(tmp_path / "x.parquet", transitions, {"action_bounds": META["action_bounds"]})
+    with pytest.raises(DatasetError, match="action_bounds.low"):
+        write_dataset(tmp_path / "x.parquet", transitions,
+                      {**META, "action_bounds": {"low": [0, 0], "high": [1, 1]}})
+    bad = transitions.observation.copy()
+    bad[4, 1] = np.nan
+    with pytest.raises(DatasetError, match="observation.*row 4"):
+        write_dataset(tmp_path / "x.parquet", transitions.replace(observation=bad), META)
+
+
+def test_dataset_from_arrays_defaults(tmp_path):
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=(11, 2))
+    episode = np.array([0] * 6 + [1] * 5)
+    t = dataset_from_arrays(y, rng.normal(size=(11, 1)), y, rng.normal(size=11),
+                            episode=episode, dt=0.5)
+    np.testing.assert_array_equal(t.step, [0, 1, 2, 3, 4, 5, 0, 1, 2, 3, 4])
+    np.testing.assert_array_equal(t.time, t.step * 0.5)
+    np.testing.assert_array_equal(np.flatnonzero(t.truncated), [5, 10])
+    assert not t.terminated.any() and t.state.shape == (11, 0)
+    path = write_dataset(tmp_path / "u.parquet", t, {"sample_period": 0.5,
+                                                     "action_bounds": {"low": [-1], "high": [1]}})
+    ds = read_dataset(path)
+    assert "state" not in ds.frame.columns and ds.transitions().state.shape == (11, 0)
+    with pytest.raises(DatasetError, match="y_next"):
+        dataset_from_arrays(y, y[:, :1], y[:, :1], y[:, 0])
+
+
+def test_frame_conversion_is_lossless(transitions):
+    back = frame_to_transitions(transitions_to_frame(transitions))
+    for name in Transitions.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(back, name), getattr(transitions, name))
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad files: each error names the file, the column and the fix
+# ---------------------------------------------------------------------------------------------
+
+
+def _rewrite(src, dst, edit_table=None, edit_meta=None):
+    table = pq.read_table(src)
+    meta = json.loads(table.schema.metadata[METADATA_KEY])
+    if edit_table is not None:
+        table = edit_table(table)
+    if edit_meta is not None:
+        edit_meta(meta)
+    table = table.replace_schema_metadata({METADATA_KEY: json.dumps(meta).encode()})
+    pq.write_table(table, dst)
+    return dst
+
+
+def _replace_column(table, name, array):
+    i = table.column_names.index(name)
+    return table.set_column(i, pa.field(name, array.type), array)
+
+
+def _expect(path, *needles):
+    with pytest.raises(DatasetError) as info:
+        read_dataset(path)
+    message = str(info.value)
+    assert str(path) in message
+    assert "fix:" in message
+    for needle in needles:
+        assert needle in message, message
+    return message
+
+
+def test_missing_column(tmp_path, good_file):
+    bad = _rewrite(good_file, tmp_path / "missing.parquet",
+                   edit_table=lambda t: t.drop_columns(["cost"]))
+    _expect(bad, "'cost'", "missing")
+
+
+def test_missing_diagnostics_are_allowed(tmp_path, good_file):
+    ok = _rewrite(good_file, tmp_path / "nodiag.parquet",
+                  edit_table=lambda t: t.drop_columns(["state", "next_state"]))
+    assert read_dataset(ok).transitions().state.shape[1] == 0
+
+
+def test_wrong_list_dimension(tmp_path, good_file):
+    def shrink(t):
+        y = np.asarray(read_dataset(good_file).arrays()[0])[:, :2]
+        arr = pa.FixedSizeListArray.from_arrays(pa.array(y.reshape(-1)), 2)
+        return _replace_column(t, "observation", arr)
+
+    bad = _rewrite(good_file, tmp_path / "dims.parquet", edit_table=shrink)
+    _expect(bad, "'observation'", "expected 3")
+
+
+def test_ragged_lists(tmp_path, good_file):
+    def ragged(t):
+        rows = [list(r) for r in read_dataset(good_file).arrays()[2]]
+        rows[7] = rows[7][:2]
+        return _replace_column(t, "next_observation", pa.array(rows, type=pa.list_(pa.float64())))
+
+    bad = _rewrite(good_file, tmp_path / "ragged.parquet", edit_table=ragged)
+    _expect(bad, "'next_observation'", "row 7")
+
+
+def test_plain_lists_of_the_right_size_are_accepted(tmp_path, good_file):
+    def as_lists(t):
+        rows = [list(r) for r in read_dataset(good_file).arrays()[0]]
+        return _replace_column(t, "observation", pa.array(rows, type=pa.list_(pa.float64())))
+
+    ok = _rewrite(good_file, tmp_path / "lists.parquet", edit_table=as_lists)
+    np.testing.assert_array_equal(read_dataset(ok).arrays()[0], read_dataset(good_file).arrays()[0])
+
+
+@pytest.mark.parametrize("column", ["cost", "observation", "action"])
+def test_nan_or_inf(tmp_path, good_file, column):
+    def poison(t):
+        values = _column(good_file, column).copy()
+        values.reshape(len(values), -1)[5, 0] = np.inf if column == "action" else np.nan
+        if values.ndim == 1:
+            return _replace_column(t, column, pa.array(values))
+        arr = pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), values.shape[1])
+        return _replace_column(t, column, arr)
+
+    bad = _rewrite(good_file, tmp_path / f"nan_{column}.parquet", edit_table=poison)
+    _expect(bad, f"'{column}'", "NaN or inf", "row 5")
+
+
+def _column(path, name):
+    ds = read_dataset(path)
+    y, u, y_next, j, _ = ds.arrays()
+    return {"cost": j, "observation": y, "action": u}[name]
+
+
+def test_unknown_version(tmp_path, good_file):
+    bad = _rewrite(good_file, tmp_path / "v99.parquet", edit_meta=lambda m: m.update(version=99))
+    _expect(bad, "version 99")
+
+
+def test_wrong_type(tmp_path, good_file):
+    def as_float(t):
+        return _replace_column(t, "terminated", pa.array(np.zeros(t.num_rows)))
+
+    bad = _rewrite(good_file, tmp_path / "type.parquet", edit_table=as_float)
+    _expect(bad, "'terminated'", "bool")
+
+
+def test_truncated_file(tmp_path, good_file):
+    data = good_file.read_bytes()
+    bad = tmp_path / "truncated.parquet"
+    bad.write_bytes(data[: len(data) // 2])
+    _expect(bad, "truncated or corrupt")
+
+
+def test_not_a_parquet_file(tmp_path):
+    bad = tmp_path / "notes.parquet"
+    bad.write_text("episode,step\n0,0\n")
+    _expect(bad, "not a readable Parquet file")
+
+
+def test_foreign_parquet_file(tmp_path):
+    bad = tmp_path / "foreign.parquet"
+    pl.DataFrame({"a": [1, 2]}).write_parquet(bad)
+    _expect(bad, "lwlspi.dataset")
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(DatasetError, match="no such dataset file"):
+        read_dataset(tmp_path / "nope.parquet")
