@@ -1,0 +1,361 @@
+"""The "limit" baseline: finite-horizon dynamic programming with the known model.
+
+A controller that knows the dynamics ``system.step`` and the cost ``system.cost``
+and optimises the evaluation metric itself: the undiscounted sum of ``j * dt``
+over the test horizon (10 s for the pendulum, 3 s for a door). It is computed by
+backward value iteration on a grid over the true state,
+
+    V_T(x) = 0
+    V_t(x) = min_{u in U} [ c(x, u) + gamma^h V_{t+h}(f^h(x, u)) ],   t = T-h, ..., 0
+
+where ``f^h`` is ``h`` sample periods with the command held (``hold = h``, 1 by
+default), ``c`` the cost accumulated over them, ``U`` a finite action set and
+``V_{t+h}`` is read between grid nodes by multilinear interpolation (periodic on
+an angle axis, clamped at the edges of a bounded axis, nearest value on a
+discrete axis such as the obstacle door's jam flag). The controller re-solves
+the one-step look-ahead at the actual state at run time,
+
+    u_t = argmin_{u in U} [ c(x_t, u) + gamma^h V_{t+h}(f^h(x_t, u)) ],
+
+so it is a time-varying feedback policy of the true state (the doors' learner
+only sees the handle, the limit sees ``(q, qdot)``).
+
+Everything is vectorised: the grid transitions are simulated once, the
+interpolation is stored as a sparse matrix ``P`` of shape (N*A, N), and each
+backup is one sparse product, one add and one minimum over the actions.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = [
+    "Axis",
+    "FiniteHorizonDP",
+    "NotSolvedError",
+    "box_actions",
+    "limit_metrics",
+    "DPController",
+]
+
+
+class NotSolvedError(RuntimeError):
+    """The value function is used before ``solve()``."""
+
+
+# ----------------------------------------------------------------------------
+# Grid axes
+# ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One axis of the state grid, one per state dimension.
+
+    A continuous axis has ``n`` nodes from ``lo`` to ``hi`` (both included) and
+    is interpolated linearly, clamped at the ends; a periodic one has ``n``
+    nodes ``lo + i (hi - lo) / n`` and wraps with period ``hi - lo``. A discrete
+    axis (``values`` given) takes the nearest of a few values and is never
+    interpolated (a mode flag).
+    """
+
+    lo: float = 0.0
+    hi: float = 1.0
+    n: int = 2
+    periodic: bool = False
+    values: tuple[float, ...] | None = None
+
+    @classmethod
+    def linear(cls, lo: float, hi: float, n: int) -> Axis:
+        return cls(float(lo), float(hi), int(n), False, None)
+
+    @classmethod
+    def angle(cls, n: int, lo: float = -np.pi, hi: float = np.pi) -> Axis:
+        return cls(float(lo), float(hi), int(n), True, None)
+
+    @classmethod
+    def discrete(cls, values) -> Axis:
+        values = tuple(float(v) for v in values)
+        return cls(min(values), max(values), len(values), False, values)
+
+    @property
+    def size(self) -> int:
+        return len(self.values) if self.values is not None else self.n
+
+    @property
+    def nodes(self) -> np.ndarray:
+        if self.values is not None:
+            return np.asarray(self.values, dtype=float)
+        if self.periodic:
+            return self.lo + (self.hi - self.lo) * np.arange(self.n) / self.n
+        return np.linspace(self.lo, self.hi, self.n)
+
+    def _check(self, i: int) -> None:
+        if self.values is not None:
+            if len(set(self.values)) != len(self.values):
+                raise ValueError(f"axis {i}: discrete values must be distinct, got {self.values}")
+            return
+        if not self.hi > self.lo:
+            raise ValueError(f"axis {i}: need hi > lo, got lo={self.lo}, hi={self.hi}")
+        if self.n < (3 if self.periodic else 2):
+            raise ValueError(f"axis {i}: too few nodes, got n={self.n} (need >= 3 periodic, >= 2 linear)")
+
+    def _locate(self, x: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Node indices and interpolation weights of points x (M,) on this axis."""
+        if self.values is not None:
+            v = np.asarray(self.values)
+            idx = np.abs(x[:, None] - v[None, :]).argmin(axis=1)
+            return [idx], [np.ones_like(x)]
+        if self.periodic:
+            h = (self.hi - self.lo) / self.n
+            s = np.mod(x - self.lo, self.hi - self.lo) / h
+            i0 = np.floor(s).astype(np.int64)
+            f = s - i0
+            i0 = np.mod(i0, self.n)  # s == n after rounding
+            return [i0, np.mod(i0 + 1, self.n)], [1.0 - f, f]
+        h = (self.hi - self.lo) / (self.n - 1)
+        s = (np.clip(x, self.lo, self.hi) - self.lo) / h
+        i0 = np.minimum(np.floor(s).astype(np.int64), self.n - 2)
+        f = s - i0
+        return [i0, i0 + 1], [1.0 - f, f]
+
+
+def _interpolation_matrix(axes: tuple[Axis, ...], X: np.ndarray) -> sp.csr_matrix:
+    """P of shape (M, N): (P @ V)[m] is the multilinear interpolant of V at X[m].
+
+    X : ndarray of shape (M, P); V is flat over the grid in C order of ``axes``.
+    Each row has prod_i (2 if axis i is continuous else 1) entries summing to 1.
+    """
+    M = X.shape[0]
+    sizes = [a.size for a in axes]
+    strides = np.cumprod([1, *sizes[::-1]])[:-1][::-1]
+    located = [a._locate(X[:, i]) for i, a in enumerate(axes)]
+    cols, weights = [], []
+    for corner in itertools.product(*[range(len(idx)) for idx, _ in located]):
+        col = np.zeros(M, dtype=np.int64)
+        w = np.ones(M)
+        for i, c in enumerate(corner):
+            col += strides[i] * located[i][0][c]
+            w = w * located[i][1][c]
+        cols.append(col)
+        weights.append(w)
+    k = len(cols)
+    indices = np.stack(cols, axis=1).reshape(-1)
+    data = np.stack(weights, axis=1).reshape(-1)
+    indptr = np.arange(0, M * k + 1, k, dtype=np.int64)
+    N = int(np.prod(sizes))
+    index_dtype = np.int32 if max(M * k, N) < 2**31 - 1 else np.int64
+    return sp.csr_matrix(
+        (data, indices.astype(index_dtype), indptr.astype(index_dtype)), shape=(M, N)
+    )
+
+
+def box_actions(u_min, u_max, n: int) -> np.ndarray:
+    """A full grid of n values per action dimension over the box, corners included.
+
+    Returns ndarray of shape (n ** Q, Q).
+    """
+    u_min = np.atleast_1d(np.asarray(u_min, dtype=float))
+    u_max = np.atleast_1d(np.asarray(u_max, dtype=float))
+    if n < 2:
+        raise ValueError(f"need n >= 2 actions per dimension (to include the bounds), got {n}")
+    grids = [np.linspace(lo, hi, n) for lo, hi in zip(u_min, u_max, strict=True)]
+    mesh = np.meshgrid(*grids, indexing="ij")
+    return np.stack([m.reshape(-1) for m in mesh], axis=1)
+
+
+# ----------------------------------------------------------------------------
+# The dynamic programme
+# ----------------------------------------------------------------------------
+
+
+class FiniteHorizonDP:
+    """Finite-horizon backward value iteration on a state grid, with a known model.
+
+    Parameters
+    ----------
+    system : object with ``step(x, u)``, ``cost(x, u)``, ``dt``, ``n_state`` and
+        optionally ``observe(x)`` (the ``sims`` contract).
+    horizon : int, the number of sample periods T (pendulum 400, door 600).
+    axes : sequence of ``Axis``, one per state dimension, in state order.
+    actions : ndarray of shape (A, Q), the finite action set.
+    discount : float in (0, 1], gamma per sample period (1 = the metric itself).
+    hold : int, sample periods per decision (the command is held); must divide T.
+
+    Attributes after ``solve()``
+    ----------------------------
+    V_ : ndarray of shape (T/hold + 1, N), the value at the grid nodes per decision
+        time, ``V_[-1] = 0``.
+    policy_index_ : ndarray of shape (T/hold, N), argmin action index per node.
+    nodes_ : ndarray of shape (N, P), the grid nodes.
+    solve_time_ : float, wall seconds for ``solve()``.
+    """
+
+    def __init__(self, system, horizon, axes, actions, discount=1.0, hold=1):
+        self.system = system
+        self.horizon = horizon
+        self.axes = axes
+        self.actions = actions
+        self.discount = discount
+        self.hold = hold
+
+    # -- validation --------------------------------------------------------
+    def _validate(self):
+        T, h = int(self.horizon), int(self.hold)
+        if T != self.horizon or T < 1:
+            raise ValueError(f"horizon must be a positive integer of sample periods, got {self.horizon}")
+        if h != self.hold or h < 1 or T % h:
+            raise ValueError(f"hold must be a positive integer dividing horizon={T}, got {self.hold}")
+        if not 0.0 < float(self.discount) <= 1.0:
+            raise ValueError(f"discount must be in (0, 1], got {self.discount}")
+        axes = tuple(self.axes)
+        P = int(self.system.n_state)
+        if len(axes) != P:
+            raise ValueError(f"need one Axis per state dimension: expected {P}, found {len(axes)}")
+        for i, a in enumerate(axes):
+            a._check(i)
+        U = np.asarray(self.actions, dtype=float)
+        if U.ndim == 1:
+            U = U[:, None]
+        Q = len(np.atleast_1d(self.system.u_min))
+        if U.ndim != 2 or U.shape[1] != Q or U.shape[0] < 1:
+            raise ValueError(f"actions must have shape (A, {Q}), found {np.shape(self.actions)}")
+        return T, h, float(self.discount), axes, U
+
+    # -- model over h held samples ------------------------------------------
+    def _held_step(self, X, Urep):
+        """(f^h(x, u), c(x, u)) with c = sum_{i<h} gamma^i j(x_i, u) dt."""
+        dt = float(self.system.dt)
+        c = np.zeros(X.shape[0])
+        for i in range(self._h):
+            c += self._gamma**i * self.system.cost(X, Urep) * dt
+            X = self.system.step(X, Urep)
+        return X, c
+
+    def _expand(self, X):
+        """All (state, action) pairs: X (n, P) -> (n*A, P), (n*A, Q), state-major."""
+        n, A = X.shape[0], self._U.shape[0]
+        return np.repeat(X, A, axis=0), np.tile(self._U, (n, 1))
+
+    def solve(self) -> FiniteHorizonDP:
+        t0 = time.perf_counter()
+        T, h, gamma, axes, U = self._validate()
+        self._h, self._gamma, self._U, self._axes = h, gamma, U, axes
+        mesh = np.meshgrid(*[a.nodes for a in axes], indexing="ij")
+        X = np.stack([m.reshape(-1) for m in mesh], axis=1)
+        N, A = X.shape[0], U.shape[0]
+        Xn, c = self._held_step(*self._expand(X))
+        Pm = _interpolation_matrix(axes, Xn)
+        c = c.reshape(N, A)
+        K = T // h
+        V = np.zeros((K + 1, N))
+        pol = np.empty((K, N), dtype=np.int32)
+        g = gamma**h
+        for k in range(K - 1, -1, -1):
+            # V_t(x) = min_u [ c(x, u) + gamma^h V_{t+h}(f^h(x, u)) ]
+            Qk = c + g * (Pm @ V[k + 1]).reshape(N, A)
+            pol[k] = Qk.argmin(axis=1)
+            V[k] = Qk[np.arange(N), pol[k]]
+        self.nodes_, self.V_, self.policy_index_ = X, V, pol
+        self.n_nodes_, self.n_actions_ = N, A
+        self.solve_time_ = time.perf_counter() - t0
+        return self
+
+    # -- run time -------------------------------------------------------------
+    def _check_solved(self):
+        if not hasattr(self, "V_"):
+            raise NotSolvedError("call solve() before using the value function or the controller")
+
+    def value(self, x, t=0) -> np.ndarray:
+        """V_t interpolated at states x (n, P); t a multiple of hold, 0 <= t <= T."""
+        self._check_solved()
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        if t % self._h or not 0 <= t <= self.horizon:
+            raise ValueError(f"t must be a multiple of hold={self._h} in [0, {self.horizon}], got {t}")
+        return _interpolation_matrix(self._axes, x) @ self.V_[t // self._h]
+
+    def act(self, x, t) -> np.ndarray:
+        """The look-ahead command at states x (n, P) and sample t: (n, Q)."""
+        self._check_solved()
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        k = t // self._h
+        n, A = x.shape[0], self._U.shape[0]
+        Xn, c = self._held_step(*self._expand(x))
+        v = _interpolation_matrix(self._axes, Xn) @ self.V_[k + 1]
+        q = (c + self._gamma**self._h * v).reshape(n, A)
+        return self._U[q.argmin(axis=1)]
+
+    def controller(self) -> DPController:
+        """A stateful callable x -> u that counts samples (call ``reset()`` per run)."""
+        self._check_solved()
+        return DPController(self)
+
+    def rollout(self, x0, n_steps=None):
+        """Run the look-ahead controller from x0 (n, P) on the true model.
+
+        Returns a ``sims.Rollout`` (state, observation, action, cost, dt); the
+        cost is j at the start of each sample, as in ``sims.rollout``.
+        """
+        self._check_solved()
+        from sims.transitions import Rollout
+
+        T = self.horizon if n_steps is None else int(n_steps)
+        if T > self.horizon:
+            raise ValueError(f"n_steps must be <= horizon={self.horizon}, got {T}")
+        x = np.atleast_2d(np.asarray(x0, dtype=float))
+        n, P = x.shape
+        states = np.empty((n, T + 1, P))
+        actions = np.empty((n, T, self._U.shape[1]))
+        costs = np.empty((n, T))
+        states[:, 0] = x
+        u = None
+        for t in range(T):
+            if t % self._h == 0:
+                u = self.act(x, t)
+            actions[:, t] = u
+            costs[:, t] = self.system.cost(x, u)
+            x = self.system.step(x, u)
+            states[:, t + 1] = x
+        observe = getattr(self.system, "observe", None)
+        if observe is not None:
+            obs = observe(states.reshape(n * (T + 1), P)).reshape(n, T + 1, -1)
+        else:
+            obs = states.copy()
+        return Rollout(state=states, observation=obs, action=actions, cost=costs,
+                       dt=float(self.system.dt))
+
+
+class DPController:
+    """x -> u with an internal sample counter, for loops that only pass the state."""
+
+    def __init__(self, dp: FiniteHorizonDP):
+        self.dp = dp
+        self.t = 0
+        self._u = None
+
+    def reset(self) -> None:
+        self.t = 0
+        self._u = None
+
+    def __call__(self, x) -> np.ndarray:
+        if self.t >= self.dp.horizon:
+            raise RuntimeError(f"the controller's horizon of {self.dp.horizon} samples is over; reset()")
+        if self.t % self.dp._h == 0:
+            self._u = self.dp.act(x, self.t)
+        self.t += 1
+        return self._u
+
+
+# ----------------------------------------------------------------------------
+# The limit per task, with grid refinement
+# ----------------------------------------------------------------------------
+
+
+def limit_metrics(system_name, refine=True, discount=1.0, tol=0.01, verbose=False) -> dict:
+    """Placeholder until the task specifications below are wired to sims."""
+    raise NotImplementedError
