@@ -1,0 +1,54 @@
+"""Per-run performance measures of Sec. IV, computed from a Rollout.
+
+Pendulum (Sec. IV-A)
+    cost = sum_t j_t dt over the run (the time integral of (20));
+    t_up = dt * #{t < T : |wrap(q_t)| < pi/4}, time spent upright.
+Door (Sec. IV-B)
+    cost = sum_t j_t dt over the run (the time integral of (21));
+    success = |q_T| >= pi/2 and |q'_T| < 0.05 rad/s at the end of the run;
+    open_time = t of the first sample with |q_t| >= pi/2 (NaN if never).
+
+The sums run over the T samples t = 0..T-1, each lasting dt and charged the cost at its
+start (the convention of `Rollout.cost`); open_time looks at all T+1 recorded states.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sims.pendulum import UPRIGHT_ANGLE, Pendulum, wrap_angle
+from sims.transitions import Rollout
+
+OPEN_ANGLE = np.pi / 2  # a door is "fully open" at |q| >= pi/2 (Sec. IV-B)
+REST_SPEED = 0.05  # and "at rest" at |q'| < 0.05 rad/s
+
+
+def pendulum_metrics(rollout: Rollout) -> dict[str, np.ndarray]:
+    """cost (n,) and t_up (n,) in seconds."""
+    q = rollout.state[:, :-1, 0]
+    return {
+        "cost": rollout.cost.sum(axis=1) * rollout.dt,
+        "t_up": np.count_nonzero(np.abs(wrap_angle(q)) < UPRIGHT_ANGLE, axis=1) * rollout.dt,
+    }
+
+
+def door_metrics(rollout: Rollout) -> dict[str, np.ndarray]:
+    """cost (n,), success (n,) bool and open_time (n,) in seconds (NaN if never opened)."""
+    q, v = rollout.state[..., 0], rollout.state[..., 1]
+    is_open = np.abs(q) >= OPEN_ANGLE
+    first = np.argmax(is_open, axis=1)
+    open_time = np.where(is_open.any(axis=1), first * rollout.dt, np.nan)
+    return {
+        "cost": rollout.cost.sum(axis=1) * rollout.dt,
+        "success": is_open[:, -1] & (np.abs(v[:, -1]) < REST_SPEED),
+        "open_time": open_time,
+    }
+
+
+def metrics(system, rollout: Rollout) -> dict[str, np.ndarray]:
+    """Per-run metrics of `rollout` on `system` (a Pendulum or a Door); see module docstring."""
+    if isinstance(system, Pendulum):
+        return pendulum_metrics(rollout)
+    if getattr(system, 'name', '').startswith('door'):
+        return door_metrics(rollout)
+    raise TypeError(f"metrics are defined for Pendulum and Door systems, got {type(system).__name__}")
