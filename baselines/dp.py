@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,8 @@ __all__ = [
     "box_actions",
     "limit_metrics",
     "DPController",
+    "LimitTask",
+    "TASKS",
 ]
 
 
@@ -356,6 +359,143 @@ class DPController:
 # ----------------------------------------------------------------------------
 
 
-def limit_metrics(system_name, refine=True, discount=1.0, tol=0.01, verbose=False) -> dict:
-    """Placeholder until the task specifications below are wired to sims."""
-    raise NotImplementedError
+@dataclass(frozen=True)
+class LimitTask:
+    """How to compute the limit of one task: its system, horizon and grid levels.
+
+    levels : callable level -> (axes, actions, hold); level 0 is the coarsest and
+        each level roughly doubles the resolution of the state grid and the action set.
+    """
+
+    name: str
+    make_system: Callable[[], object]
+    horizon: int
+    levels: Callable[[int], tuple[list[Axis], np.ndarray, int]]
+    n_levels: int
+
+
+def _pendulum_levels(level: int):
+    n_x = 50 * 2**level + 1  # 51, 101, 201, 401 nodes per state axis
+    n_u = 10 * 2**level + 1  # 11, 21, 41, 81 torques in [-5, 5]
+    axes = [Axis.angle(n_x), Axis.linear(-8.0, 8.0, n_x)]
+    return axes, box_actions(-5.0, 5.0, n_u), 1
+
+
+def _make_pendulum():
+    import sims
+
+    return sims.Pendulum()
+
+
+TASKS: dict[str, LimitTask] = {
+    "pendulum": LimitTask("pendulum", _make_pendulum, 400, _pendulum_levels, 4),
+}
+
+
+def _summarise(values: np.ndarray) -> tuple[float, float]:
+    values = np.asarray(values, dtype=float)
+    return float(np.mean(values)), float(np.std(values))
+
+
+def _evaluate(system, dp: FiniteHorizonDP, x0: np.ndarray) -> dict:
+    """Run the look-ahead controller from the test starts and score it with sims.metrics."""
+    import sims
+
+    t0 = time.perf_counter()
+    roll = dp.rollout(x0)
+    m = sims.metrics(system, roll)
+    out = {"per_run": {k: np.asarray(v).tolist() for k, v in m.items()}}
+    out["cost_mean"], out["cost_sd"] = _summarise(m["cost"])
+    if "t_up" in m:
+        out["t_up_mean"], out["t_up_sd"] = _summarise(m["t_up"])
+    if "success" in m:
+        out["success_rate"] = float(np.mean(m["success"]))
+        opened = np.asarray(m["open_time"], dtype=float)
+        opened = opened[np.isfinite(opened)]
+        if opened.size:
+            out["open_time_mean"], out["open_time_sd"] = _summarise(opened)
+        else:
+            out["open_time_mean"] = out["open_time_sd"] = None
+    out["predicted_cost_mean"] = float(np.mean(dp.value(x0, 0)))
+    out["max_abs_state"] = np.abs(roll.state).max(axis=(0, 1)).tolist()
+    out["rollout_time_s"] = time.perf_counter() - t0
+    return out
+
+
+def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, tol: float = 0.01,
+                  level: int = 0, min_levels: int = 2, verbose: bool = False) -> dict:
+    """The DP limit of one task on its paper test starts, with grid refinement.
+
+    Starting at ``level``, the grid and action set are refined one level at a time
+    until the mean cost over the test starts changes by less than ``tol`` (relative)
+    between two consecutive levels (at least ``min_levels`` levels), or the last
+    level is reached (then ``converged`` is False). With ``refine=False`` only
+    ``level`` is computed.
+
+    Returns a dict with the metrics of the final level (``cost_mean``, ``cost_sd``
+    over the test starts; pendulum ``t_up_mean``/``t_up_sd``; door
+    ``success_rate``, ``open_time_mean``/``open_time_sd``), the ``grid`` used, the
+    refinement ``history`` (one entry per level), ``converged`` and ``wall_time_s``.
+    """
+    if system_name not in TASKS:
+        raise ValueError(f"unknown task {system_name!r}; expected one of {sorted(TASKS)}")
+    if not 0 < tol < 1:
+        raise ValueError(f"tol must be in (0, 1), got {tol}")
+    task = TASKS[system_name]
+    if not 0 <= level < task.n_levels:
+        raise ValueError(f"level must be in [0, {task.n_levels - 1}] for {system_name}, got {level}")
+    t_start = time.perf_counter()
+    system = task.make_system()
+    x0 = system.test_starts()
+    history = []
+    converged = False
+    last = level + 1 if not refine else task.n_levels
+    for lv in range(level, last):
+        axes, actions, hold = task.levels(lv)
+        dp = FiniteHorizonDP(system, task.horizon, axes, actions, discount=discount, hold=hold).solve()
+        entry = {
+            "level": lv,
+            "grid": [a.size for a in axes],
+            "axes": [_describe(a) for a in axes],
+            "n_nodes": dp.n_nodes_,
+            "n_actions": dp.n_actions_,
+            "hold": hold,
+            "solve_time_s": dp.solve_time_,
+        }
+        entry.update(_evaluate(system, dp, x0))
+        if history:
+            prev = history[-1]["cost_mean"]
+            entry["rel_change"] = abs(entry["cost_mean"] - prev) / max(abs(prev), 1e-12)
+        history.append(entry)
+        if verbose:
+            print(f"{system_name} level {lv}: grid {entry['grid']} x {entry['n_actions']} actions, "
+                  f"cost {entry['cost_mean']:.4f}, change {entry.get('rel_change', float('nan')):.4%}, "
+                  f"solve {entry['solve_time_s']:.1f} s", flush=True)
+        del dp
+        if refine and len(history) >= min_levels and entry["rel_change"] < tol:
+            converged = True
+            break
+    final = dict(history[-1])
+    result = {
+        "task": system_name,
+        "horizon_steps": task.horizon,
+        "horizon_s": task.horizon * float(system.dt),
+        "discount": float(discount),
+        "n_test_starts": int(x0.shape[0]),
+        "refined": bool(refine),
+        "tol": tol,
+        "converged": converged,
+    }
+    for key in ("cost_mean", "cost_sd", "t_up_mean", "t_up_sd", "success_rate",
+                "open_time_mean", "open_time_sd", "per_run", "grid", "axes", "n_actions", "hold"):
+        if key in final:
+            result[key] = final[key]
+    result["history"] = [{k: v for k, v in h.items() if k not in ("per_run", "axes")} for h in history]
+    result["wall_time_s"] = time.perf_counter() - t_start
+    return result
+
+
+def _describe(a: Axis) -> dict:
+    if a.values is not None:
+        return {"kind": "discrete", "values": list(a.values)}
+    return {"kind": "periodic" if a.periodic else "linear", "lo": a.lo, "hi": a.hi, "n": a.n}
