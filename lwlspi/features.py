@@ -1,0 +1,83 @@
+"""The quadratic basis (15) and the derivatives (17) of the appendix.
+
+Ordering of the basis: with ``z = (y, u, 1)`` of length ``d + 1`` (``d = R + Q``),
+``phi = UT[z z^T]`` lists the upper triangle row by row (``numpy.triu_indices``
+order), so ``phi[0] = y_1^2``, ``phi[1] = y_1 y_2``, ..., ``phi[M-1] = 1``. This is
+the ordering of the matrix Theta in eq. (22).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["n_features", "quadratic_features", "local_derivatives", "theta_matrices"]
+
+
+def n_features(n_obs: int, n_act: int) -> int:
+    """M = (d + 1)(d + 2) / 2 with d = R + Q, the length of the basis (15)."""
+    d = n_obs + n_act
+    return (d + 1) * (d + 2) // 2
+
+
+def _pairs(d: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(d + 1)
+
+
+def quadratic_features(y, u) -> np.ndarray:
+    """(15) phi(y, u) = UT[(y, u, 1)(y, u, 1)^T].
+
+    y : ndarray of shape (n, R); u : ndarray of shape (n, Q).
+    Returns an ndarray of shape (n, M), M = (R+Q+1)(R+Q+2)/2.
+    """
+    y = np.asarray(y, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if y.ndim != 2 or u.ndim != 2 or y.shape[0] != u.shape[0]:
+        from ._errors import DimensionError
+
+        raise DimensionError(
+            f"quadratic_features expects y of shape (n, R) and u of shape (n, Q) with the same n, "
+            f"got y {y.shape} and u {u.shape}"
+        )
+    n = y.shape[0]
+    z = np.concatenate([y, u, np.ones((n, 1))], axis=1)
+    i, j = _pairs(z.shape[1] - 1)
+    return z[:, i] * z[:, j]
+
+
+def u_columns(n_obs: int, n_act: int) -> np.ndarray:
+    """Indices of the basis functions that involve u (the rest depend on y only)."""
+    i, j = _pairs(n_obs + n_act)
+    in_u = lambda a: (a >= n_obs) & (a < n_obs + n_act)  # noqa: E731
+    return np.flatnonzero(in_u(i) | in_u(j))
+
+
+def theta_matrices(theta) -> np.ndarray:
+    """(22) the symmetric matrices Theta_k, so that theta_k . phi = z^T Theta_k z.
+
+    theta : ndarray of shape (K, M). Returns an ndarray of shape (K, d+1, d+1).
+    """
+    theta = np.asarray(theta, dtype=float)
+    K, M = theta.shape
+    d = int(round((np.sqrt(8 * M + 1) - 3) / 2))
+    i, j = _pairs(d)
+    Theta = np.zeros((K, d + 1, d + 1))
+    half = np.where(i == j, 1.0, 0.5)
+    Theta[:, i, j] = theta * half
+    Theta[:, j, i] = theta * half
+    return Theta
+
+
+def local_derivatives(theta, n_obs: int, n_act: int):
+    """(31) L^u_k, L^y_k, l^1_k with grad_u theta_k . phi(y, u) = L^y_k y + L^u_k u + l^1_k  (17).
+
+    theta : ndarray of shape (K, M).
+    Returns L_u of shape (K, Q, Q) (symmetric: the u-Hessian of the local model),
+    L_y of shape (K, Q, R) and l_1 of shape (K, Q).
+    """
+    Theta = theta_matrices(theta)
+    R, Q = n_obs, n_act
+    u = slice(R, R + Q)
+    L_y = 2.0 * Theta[:, u, :R]  # Theta_12 e_i + Theta_21^T e_i = 2 Theta_21 (Theta symmetric)
+    L_u = 2.0 * Theta[:, u, u]  # 2 Theta_22^T e_i
+    l_1 = 2.0 * Theta[:, u, R + Q]  # Theta_23 + Theta_32^T
+    return L_u, L_y, l_1

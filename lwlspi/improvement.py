@@ -1,0 +1,154 @@
+"""Policy improvement (18): minimise the blended local quadratics over u.
+
+With hat w_k(y) the normalised weights, the blended model is, up to a constant,
+
+    q(u) = 1/2 u^T H u + g^T u,   H = sum_k hat w_k L^u_k,   g = sum_k hat w_k (L^y_k y + l^1_k)
+
+and (18) is its stationary point u* = -H^-1 g. Two ways to turn this into a command in
+the box [u_min, u_max]:
+
+* ``box_minimise`` (policy_improvement="box"): the exact minimiser of q over the box, for
+  any H (definite, indefinite or singular). For Q <= 3 every face of the box is enumerated:
+  the interior, each face with some coordinates held at a bound, the vertices. On each face
+  the restricted stationary point is a candidate if it is feasible (faces whose restricted
+  Hessian is singular are skipped: a minimiser there is also attained on a lower face).
+  The best candidate is the global minimiser. For Q > 3, cyclic coordinate descent with
+  exact one-dimensional box minimisation (a documented approximation: it finds a point
+  where no single coordinate can improve, which is the global minimiser when H is
+  positive definite).
+* ``clip_minimise`` (policy_improvement="clip"): the literal (18), then clipped. Where H is
+  singular the minimum-norm solution -pinv(H) g is used (so u* = 0 where H = 0 and g = 0).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+__all__ = ["blended_quadratic_value", "box_minimise", "clip_minimise"]
+
+_DET_RTOL = 1e-13
+
+
+def blended_quadratic_value(H, g, u) -> np.ndarray:
+    """q(u) = 1/2 u^T H u + g^T u for stacks: H (n, Q, Q), g (n, Q), u (n, Q) -> (n,)."""
+    return 0.5 * np.einsum("ni,nij,nj->n", u, H, u) + np.einsum("ni,ni->n", g, u)
+
+
+def _solve_small(A, b):
+    """Solve A x = b for stacks of 1x1, 2x2 or 3x3 systems by Cramer's rule.
+
+    A : (n, f, f), b : (n, f). Returns (x, ok) with ok False where A is (numerically)
+    singular, judged by |det A| <= 1e-13 * prod of the row norms.
+    """
+    n, f, _ = A.shape
+    if f == 0:
+        return np.zeros((n, 0)), np.ones(n, dtype=bool)
+    if f == 1:
+        det = A[:, 0, 0]
+        adj = np.ones((n, 1, 1))
+    elif f == 2:
+        a, b_, c, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1]
+        det = a * d - b_ * c
+        adj = np.stack([np.stack([d, -b_], -1), np.stack([-c, a], -1)], -2)
+    elif f == 3:
+        cof = np.empty_like(A)
+        for r in range(3):
+            for s in range(3):
+                rr = [x for x in range(3) if x != r]
+                ss = [x for x in range(3) if x != s]
+                minor = A[:, rr[0], ss[0]] * A[:, rr[1], ss[1]] - A[:, rr[0], ss[1]] * A[:, rr[1], ss[0]]
+                cof[:, r, s] = (-1) ** (r + s) * minor
+        det = np.einsum("nj,nj->n", A[:, 0, :], cof[:, 0, :])
+        adj = np.swapaxes(cof, 1, 2)
+    else:  # pragma: no cover - only called with f <= 3
+        raise ValueError("_solve_small handles systems of size <= 3")
+    scale = np.prod(np.linalg.norm(A, axis=2), axis=1)
+    ok = np.abs(det) > _DET_RTOL * scale
+    safe = np.where(ok, det, 1.0)
+    x = np.einsum("nij,nj->ni", adj, b) / safe[:, None]
+    return x, ok
+
+
+def box_minimise(H, g, u_min, u_max) -> np.ndarray:
+    """argmin over u_min <= u <= u_max of 1/2 u^T H u + g^T u, for every row.
+
+    H : ndarray of shape (n, Q, Q) (symmetrised inside); g : (n, Q); u_min, u_max : (Q,).
+    Returns an ndarray of shape (n, Q), inside the box. Exact for Q <= 3 (face enumeration),
+    coordinate descent for Q > 3. Ties go to the first candidate in enumeration order
+    (interior first, then faces in itertools.product order).
+    """
+    H = np.asarray(H, dtype=float)
+    g = np.asarray(g, dtype=float)
+    H = 0.5 * (H + np.swapaxes(H, 1, 2))
+    lo = np.asarray(u_min, dtype=float)
+    hi = np.asarray(u_max, dtype=float)
+    n, Q = g.shape
+    if Q > 3:
+        return _coordinate_descent(H, g, lo, hi)
+    slack = 1e-12 * (hi - lo)
+    best_u = np.clip(np.zeros((n, Q)), lo, hi)
+    best_f = np.full(n, np.inf)
+    # pattern entry: 0 free, 1 at u_min, 2 at u_max; the all-free pattern comes first
+    for pattern in itertools.product((0, 1, 2), repeat=Q):
+        pattern = np.asarray(pattern)
+        free = np.flatnonzero(pattern == 0)
+        fixed = np.flatnonzero(pattern != 0)
+        u = np.empty((n, Q))
+        u[:, fixed] = np.where(pattern[fixed] == 1, lo[fixed], hi[fixed])
+        ok = np.ones(n, dtype=bool)
+        if free.size:
+            # restricted stationary point: H_FF u_F = -(g_F + H_FB u_B)
+            rhs = -(g[:, free] + np.einsum("nij,nj->ni", H[:, free][:, :, fixed], u[:, fixed]))
+            x, ok = _solve_small(H[:, free][:, :, free], rhs)
+            ok &= np.all((x >= lo[free] - slack[free]) & (x <= hi[free] + slack[free]), axis=1)
+            u[:, free] = np.clip(x, lo[free], hi[free])
+        f = np.where(ok, blended_quadratic_value(H, g, u), np.inf)
+        better = f < best_f
+        best_f = np.where(better, f, best_f)
+        best_u[better] = u[better]
+    return best_u
+
+
+def _coordinate_descent(H, g, lo, hi, n_sweeps: int = 100, tol: float = 1e-12) -> np.ndarray:
+    """Cyclic coordinate descent for Q > 3, started from the clipped (18) point.
+
+    Each step minimises q exactly along one coordinate over [lo_i, hi_i] (the better
+    bound when the curvature H_ii <= 0). Stops after n_sweeps or when a sweep moves no
+    coordinate by more than tol * (hi - lo).
+    """
+    u = clip_minimise(H, g, lo, hi)
+    Q = g.shape[1]
+    for _ in range(n_sweeps):
+        moved = 0.0
+        for i in range(Q):
+            c = g[:, i] + np.einsum("nj,nj->n", H[:, i, :], u) - H[:, i, i] * u[:, i]
+            a = H[:, i, i]
+            f_lo = 0.5 * a * lo[i] ** 2 + c * lo[i]
+            f_hi = 0.5 * a * hi[i] ** 2 + c * hi[i]
+            edge = np.where(f_lo <= f_hi, lo[i], hi[i])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inner = np.clip(-c / a, lo[i], hi[i])
+            new = np.where(a > 0, inner, edge)
+            moved = max(moved, float(np.max(np.abs(new - u[:, i]) / (hi[i] - lo[i]), initial=0.0)))
+            u[:, i] = new
+        if moved <= tol:
+            break
+    return u
+
+
+def clip_minimise(H, g, u_min, u_max, rcond: float = 1e-12) -> np.ndarray:
+    """(18) u* = -H^-1 g, clipped to the box; -pinv(H) g (relative cutoff rcond) where H is singular.
+
+    H : (n, Q, Q); g : (n, Q). Returns an ndarray of shape (n, Q).
+    """
+    H = np.asarray(H, dtype=float)
+    g = np.asarray(g, dtype=float)
+    if g.shape[1] == 1:
+        h = H[:, 0, 0]
+        ok = np.abs(h) > 0.0
+        u = np.where(ok, -g[:, 0] / np.where(ok, h, 1.0), 0.0)[:, None]
+    else:
+        u = -np.einsum("nij,nj->ni", np.linalg.pinv(H, rcond=rcond), g)
+    return np.clip(u, u_min, u_max)

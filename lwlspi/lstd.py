@@ -1,0 +1,124 @@
+"""Locally weighted LSTD (13)-(14) for all K local models at once.
+
+    A_k = sum_n w_kn phi_n (phi_n - gamma phibar_n)^T,   b_k = sum_n w_kn phi_n j_n   (Alg. 1, line 6)
+    theta_k = A_k^-1 b_k                                                             (14)
+
+A_k splits into a part that never changes, A^phi_k = sum_n w_kn phi_n phi_n^T, and a part
+that depends on the current policy through phibar_n = phi(ybar_n, pi(ybar_n)). Both are
+one dense matrix product of the (K, N) weight matrix with an (N, M*M) matrix of per-sample
+outer products. Of phibar only the columns involving u change between iterations; the
+others are accumulated once as well. Terminal transitions have phibar_n = 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["LSTDAccumulator", "accumulate_einsum", "solve_models"]
+
+_CHUNK = 32768  # rows per outer-product block (bounds the memory of the (N, M*M) product)
+
+
+def _weighted_outer(W, P, Pcols) -> np.ndarray:
+    """sum_n W[k, n] P[n, :, None] Pcols[n, None, :] for all k: (K,N), (N,M), (N,C) -> (K, M, C)."""
+    K, N = W.shape
+    M, C = P.shape[1], Pcols.shape[1]
+    out = np.zeros((K, M * C))
+    for s in range(0, N, _CHUNK):
+        e = min(s + _CHUNK, N)
+        outer = (P[s:e, :, None] * Pcols[s:e, None, :]).reshape(e - s, M * C)
+        out += W[:, s:e] @ outer
+    return out.reshape(K, M, C)
+
+
+class LSTDAccumulator:
+    """The statistics of (14) with the policy-independent parts computed once.
+
+    W : (K, N) data weights (hat w or w, times the sample weights); Phi : (N, M);
+    Phi_next_fixed : (N, M) successor features with the u-columns arbitrary (only the
+    y-only columns are used); u_cols : indices of the basis functions involving u;
+    live : (N,) 1.0 for a transition with a successor, 0.0 for a terminal one; j : (N,).
+    """
+
+    def __init__(self, W, Phi, Phi_next_fixed, u_cols, live, j):
+        self.W = np.ascontiguousarray(W)
+        self.Phi = np.ascontiguousarray(Phi)
+        self.live = live
+        M = Phi.shape[1]
+        self.u_cols = np.asarray(u_cols)
+        self.y_cols = np.setdiff1d(np.arange(M), self.u_cols)
+        # A^phi_k = Phi^T W_k Phi (symmetric, policy independent)
+        self.A_phi = _weighted_outer(self.W, self.Phi, self.Phi)
+        # b_k = Phi^T W_k j  (Alg. 1, line 6)
+        self.b = self.W @ (self.Phi * j[:, None])
+        # the y-only columns of sum_n w_kn phi_n phibar_n^T never change
+        self.A_next = np.zeros_like(self.A_phi)
+        fixed = Phi_next_fixed[:, self.y_cols] * live[:, None]
+        self.A_next[:, :, self.y_cols] = _weighted_outer(self.W, self.Phi, fixed)
+
+    def statistics(self, Phi_next_u, gamma):
+        """A_k (K, M, M) and b_k (K, M) for successor features whose u-columns are Phi_next_u (N, C)."""
+        self.A_next[:, :, self.u_cols] = _weighted_outer(self.W, self.Phi, Phi_next_u * self.live[:, None])
+        return self.A_phi - gamma * self.A_next, self.b
+
+
+def accumulate_einsum(W, Phi, Phi_next, live, j, gamma):
+    """The straightforward formation (reference and benchmark baseline), same result as LSTDAccumulator.
+
+    A_k = einsum over n of w_kn phi_n (phi_n - gamma live_n phibar_n)^T; b_k = Phi^T W_k j.
+    """
+    D = Phi - gamma * live[:, None] * Phi_next
+    A = np.einsum("kn,ni,nj->kij", W, Phi, D, optimize=False)
+    b = np.einsum("kn,ni,n->ki", W, Phi, j, optimize=False)
+    return A, b
+
+
+def solve_models(A, b, diag_phi, ridge, rcond, singular="lstsq"):
+    """(14) theta_k = A_k^-1 b_k for all k, on Jacobi-scaled systems, with ridge and min-norm fallback.
+
+    A : (K, M, M); b : (K, M); diag_phi : (K, M), the diagonal of the symmetric part
+    A^phi_k = Phi^T W_k Phi, which sets the scale S_k = sqrt(diag A^phi_k) (1 where a
+    feature carries no weight).
+    The system solved is (S^-1 A_k S^-1 + ridge I) (S theta_k) = S^-1 b_k, i.e. the ridge
+    adds ridge * diag(A^phi_k) to A_k (a ridge relative to each feature's weighted energy).
+
+    singular="lstsq": always a rank-revealing minimum-norm solve (SVD; singular values
+    below rcond * the largest are dropped), so exactly dependent features give the
+    minimum-(scaled)-norm theta, stable under rounding.
+    singular="solve": LU solve (numpy.linalg.solve); models whose LU solve fails or gives
+    non-finite values fall back to the SVD solve.
+
+    Returns theta (K, M) and the number of models whose system was rank deficient.
+    """
+    K, M, _ = A.shape
+    d = np.sqrt(diag_phi)
+    pos = d > 0
+    d = np.where(pos, d, 1.0)
+    inv = 1.0 / d
+    As = A * inv[:, :, None] * inv[:, None, :]
+    if ridge:
+        As = As + ridge * np.eye(M)
+    bs = b * inv
+    n_deficient = 0
+    if singular == "solve":
+        try:
+            x = np.linalg.solve(As, bs[:, :, None])[:, :, 0]
+            bad = ~np.all(np.isfinite(x), axis=1)
+        except np.linalg.LinAlgError:
+            x = np.zeros((K, M))
+            bad = np.ones(K, dtype=bool)
+        if bad.any():
+            x[bad], n_deficient = _svd_solve(As[bad], bs[bad], rcond)
+    else:
+        x, n_deficient = _svd_solve(As, bs, rcond)
+    return x * inv, n_deficient
+
+
+def _svd_solve(A, b, rcond):
+    """Minimum-norm solution of A x = b for stacks (K, M, M), (K, M) via the SVD."""
+    U, s, Vt = np.linalg.svd(A)
+    cut = rcond * s[:, :1]
+    keep = s > cut
+    s_inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
+    x = np.einsum("kji,kj->ki", Vt, s_inv * np.einsum("kji,kj->ki", U, b))
+    return x, int(np.sum(~keep.all(axis=1)))

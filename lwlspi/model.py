@@ -1,0 +1,590 @@
+"""The LWLSPI estimator (Algorithm 1 of Howard & Nakamura, IROS 2013)."""
+
+from __future__ import annotations
+
+import json
+import numbers
+import warnings
+from collections.abc import Callable
+
+import numpy as np
+
+from . import __version__
+from ._errors import DimensionError, NotFittedError
+from .features import local_derivatives, n_features, quadratic_features, u_columns
+from .improvement import box_minimise, clip_minimise
+from .lstd import LSTDAccumulator, accumulate_einsum, solve_models
+from .weights import allocate_centres, normalised_weights, raw_activation
+
+__all__ = ["LWLSPI", "DataWeightWarning"]
+
+_FORMAT = "lwlspi-model"
+
+
+class DataWeightWarning(UserWarning):
+    """A local model sees too little weight of data for its theta to be well determined."""
+
+
+# ---------------------------------------------------------------------------------------
+# validation helpers
+# ---------------------------------------------------------------------------------------
+
+
+def _as_float_array(name, value, ndim, fix=""):
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be numeric, got {value!r}{fix}") from exc
+    if arr.ndim != ndim:
+        shape = "(n_samples,)" if ndim == 1 else "(n_samples, n_dims)"
+        hint = " (use x.reshape(-1, 1) for a single dimension)" if ndim == 2 and arr.ndim == 1 else ""
+        raise DimensionError(
+            f"{name} must be a {ndim}-d array of shape {shape}, got shape {arr.shape}{hint}"
+        )
+    if arr.size == 0:
+        raise ValueError(f"{name} is empty (shape {arr.shape}): fit needs at least one transition")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(
+            f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)}, value "
+            f"{arr[tuple(bad)]}): remove or impute those samples"
+        )
+    return arr
+
+
+def _vector_param(name, value, length, positive=False):
+    """A scalar or a 1-d array of the given length, broadcast to shape (length,)."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}") from exc
+    if arr.ndim == 0:
+        arr = np.full(length, float(arr))
+    elif arr.shape != (length,):
+        raise DimensionError(
+            f"{name} must be a scalar or have shape ({length},), got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if positive and np.any(arr <= 0):
+        raise ValueError(
+            f"{name} must be > 0 (a Gaussian variance), got {value!r}: pass a positive width "
+            f"such as 0.125"
+        )
+    return arr
+
+
+def _check_fitted(model):
+    if not hasattr(model, "theta_"):
+        raise NotFittedError(
+            "This LWLSPI instance is not fitted yet: call fit(y, u, y_next, j) before using it, "
+            "or LWLSPI.load(path)"
+        )
+
+
+# ---------------------------------------------------------------------------------------
+# the estimator
+# ---------------------------------------------------------------------------------------
+
+
+class LWLSPI:
+    """Locally Weighted Least Squares Policy Iteration.
+
+    Parameters
+    ----------
+    sigma2 : float or array of shape (R,)
+        Width of the Gaussian weighting functions w_k(y) = exp(-sum_r (y_r - c_kr)^2 / (2 sigma2_r)).
+    w_min : float in (0, 1)
+        Allocation threshold: a new centre is placed at a datum where no existing model's
+        raw activation w_k exceeds w_min.
+    gamma : float in [0, 1)
+        Discount factor.
+    u_min, u_max : float or array of shape (Q,)
+        Command bounds; the policy is always inside [u_min, u_max].
+    max_iter : int >= 1
+        Maximum number of policy-evaluation steps.
+    tol : float >= 0
+        Stop when max_k ||theta_k - theta_k_old|| / ||theta_k_old|| < tol.
+    ridge : float >= 0
+        Relative ridge: ridge * diag(Phi^T W_k Phi) is added to A_k (see ``lstd.solve_models``).
+    policy_improvement : {"box", "clip"}
+        "box": exact minimiser of the blended quadratic over the box; "clip": literal (18), clipped.
+    initial_policy : None or callable
+        pi_0; None is the paper's pi_0(y) = 0 (clipped into the box). A callable maps an
+        (n, R) array to an (n, Q) array; its output is clipped into the box.
+
+    Documented switches (defaults follow the paper's literal reading)
+    -----------------------------------------------------------------
+    normalise_weights : bool, default True
+        Weight the TD errors of model k by the normalised hat w_k in (13) (True) or by the
+        raw activation w_k (False). Predictions (12) and (18) always use hat w.
+    min_weight : float or None, default None
+        Warn (DataWeightWarning) when a model's total data weight sum_n w_kn s_n is below
+        this; None means M, the number of parameters of a local model.
+    singular : {"lstsq", "solve"}, default "lstsq"
+        "lstsq": rank-revealing minimum-norm SVD solve of every A_k (stable with exactly
+        dependent features); "solve": LU solve, SVD fallback only where LU fails.
+    rcond : float, default 1e-10
+        Relative singular-value cutoff of the SVD solve (on the Jacobi-scaled A_k).
+    centres : None or array of shape (K, R)
+        Use these centres instead of the allocation.
+    accumulation : {"matmul", "einsum"}, default "matmul"
+        How A_k is formed: dense matrix products with the policy-independent part computed
+        once, or a straightforward einsum over all of (Phi - gamma Phibar) every iteration.
+        Algebraically identical; "einsum" is the slow reference.
+    stop_on_cycle : bool, default False
+        Stop the iteration when a cycle of theta is detected (it is recorded either way).
+    """
+
+    def __init__(
+        self,
+        sigma2=0.125,
+        w_min=0.03,
+        gamma=0.85,
+        u_min=-1.0,
+        u_max=1.0,
+        max_iter=20,
+        tol=1e-6,
+        ridge=1e-8,
+        policy_improvement="box",
+        initial_policy=None,
+        *,
+        normalise_weights=True,
+        min_weight=None,
+        singular="lstsq",
+        rcond=1e-10,
+        centres=None,
+        accumulation="matmul",
+        stop_on_cycle=False,
+    ):
+        self.sigma2 = sigma2
+        self.w_min = w_min
+        self.gamma = gamma
+        self.u_min = u_min
+        self.u_max = u_max
+        self.max_iter = max_iter
+        self.tol = tol
+        self.ridge = ridge
+        self.policy_improvement = policy_improvement
+        self.initial_policy = initial_policy
+        self.normalise_weights = normalise_weights
+        self.min_weight = min_weight
+        self.singular = singular
+        self.rcond = rcond
+        self.centres = centres
+        self.accumulation = accumulation
+        self.stop_on_cycle = stop_on_cycle
+
+    _PARAMS = (
+        "sigma2", "w_min", "gamma", "u_min", "u_max", "max_iter", "tol", "ridge",
+        "policy_improvement", "initial_policy", "normalise_weights", "min_weight", "singular",
+        "rcond", "centres", "accumulation", "stop_on_cycle",
+    )  # fmt: skip
+
+    def get_params(self) -> dict:
+        """The constructor arguments, as given."""
+        return {name: getattr(self, name) for name in self._PARAMS}
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items() if k != "centres")
+        return f"LWLSPI({args})"
+
+    # -- validation --------------------------------------------------------------------
+
+    def _validate_params(self, R, Q):
+        def scalar(name, lo, hi, lo_open, hi_open, fix):
+            v = getattr(self, name)
+            ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and np.isfinite(v)
+            if ok:
+                ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+            if not ok:
+                lb = "(" if lo_open else "["
+                rb = ")" if hi_open else "]"
+                raise ValueError(f"{name} must be in {lb}{lo}, {hi}{rb}, got {v!r}: {fix}")
+            return float(v)
+
+        scalar("gamma", 0, 1, False, True, "use a discount factor such as 0.85 or 0.99")
+        scalar("w_min", 0, 1, True, True, "use an activation threshold such as 0.03")
+        scalar("tol", 0, np.inf, False, True, "use a small non-negative tolerance such as 1e-6")
+        scalar("ridge", 0, np.inf, False, True, "use a small non-negative ridge such as 1e-8")
+        scalar("rcond", 0, 1, True, True, "use a small relative cutoff such as 1e-10")
+        if not (isinstance(self.max_iter, numbers.Integral) and not isinstance(self.max_iter, bool)
+                and self.max_iter >= 1):
+            raise ValueError(f"max_iter must be an integer >= 1, got {self.max_iter!r}: use e.g. 20")
+        if self.policy_improvement not in ("box", "clip"):
+            raise ValueError(
+                f"policy_improvement must be 'box' or 'clip', got {self.policy_improvement!r}"
+            )
+        if self.singular not in ("lstsq", "solve"):
+            raise ValueError(f"singular must be 'lstsq' or 'solve', got {self.singular!r}")
+        if self.accumulation not in ("matmul", "einsum"):
+            raise ValueError(f"accumulation must be 'matmul' or 'einsum', got {self.accumulation!r}")
+        if not isinstance(self.normalise_weights, bool | np.bool_):
+            raise ValueError(f"normalise_weights must be True or False, got {self.normalise_weights!r}")
+        if self.min_weight is not None:
+            scalar("min_weight", 0, np.inf, False, True, "use None (= M) or a non-negative weight")
+        if self.initial_policy is not None and not callable(self.initial_policy):
+            raise ValueError(
+                f"initial_policy must be None (pi_0 = 0) or a callable y -> u, got "
+                f"{self.initial_policy!r}"
+            )
+        sigma2 = _vector_param("sigma2", self.sigma2, R, positive=True)
+        u_min = _vector_param("u_min", self.u_min, Q)
+        u_max = _vector_param("u_max", self.u_max, Q)
+        if np.any(u_min >= u_max):
+            i = int(np.flatnonzero(u_min >= u_max)[0])
+            raise ValueError(
+                f"u_min must be < u_max in every dimension, got u_min[{i}]={u_min[i]} >= "
+                f"u_max[{i}]={u_max[i]}: swap or widen the bounds"
+            )
+        return sigma2, u_min, u_max
+
+    def _validate_data(self, y, u, y_next, j, terminal, sample_weight):
+        y = _as_float_array("y", y, 2)
+        u = _as_float_array("u", u, 2)
+        y_next = _as_float_array("y_next", y_next, 2)
+        j = _as_float_array("j", j, 1)
+        N, R = y.shape
+        for name, arr, shape in (("u", u, (N, u.shape[1])), ("y_next", y_next, (N, R)), ("j", j, (N,))):
+            if arr.shape != shape:
+                raise DimensionError(
+                    f"{name} must have shape {shape} to match y of shape {y.shape}, got {arr.shape}"
+                )
+        if terminal is None:
+            terminal = np.zeros(N, dtype=bool)
+        else:
+            terminal = np.asarray(terminal)
+            if terminal.shape != (N,):
+                raise DimensionError(f"terminal must have shape ({N},), got {terminal.shape}")
+            if terminal.dtype != bool:
+                if not np.all(np.isin(terminal, (0, 1))):
+                    raise ValueError("terminal must be boolean (or 0/1), got other values")
+                terminal = terminal.astype(bool)
+        if sample_weight is None:
+            sample_weight = np.ones(N)
+        else:
+            sample_weight = _as_float_array("sample_weight", sample_weight, 1)
+            if sample_weight.shape != (N,):
+                raise DimensionError(
+                    f"sample_weight must have shape ({N},), got {sample_weight.shape}"
+                )
+            if np.any(sample_weight < 0) or not np.any(sample_weight > 0):
+                raise ValueError(
+                    "sample_weight must be >= 0 with at least one positive entry, got min "
+                    f"{sample_weight.min()} and max {sample_weight.max()}"
+                )
+        return y, u, y_next, j, terminal, sample_weight
+
+    def _check_obs(self, name, y):
+        y = _as_float_array(name, y, 2)
+        if y.shape[1] != self.n_obs_:
+            raise DimensionError(
+                f"{name} must have {self.n_obs_} columns (the observation size seen in fit), got "
+                f"shape {y.shape}"
+            )
+        return y
+
+    # -- fit ---------------------------------------------------------------------------
+
+    def fit(self, y, u, y_next, j, terminal=None, sample_weight=None):
+        """Run Algorithm 1 on transition data.
+
+        y : ndarray of shape (N, R); u : (N, Q); y_next : (N, R); j : (N,);
+        terminal : None or bool array of shape (N,) (a terminal transition has no successor
+        term); sample_weight : None or non-negative array of shape (N,) multiplying the weights.
+        Returns self.
+        """
+        y, u, y_next, j, terminal, s = self._validate_data(y, u, y_next, j, terminal, sample_weight)
+        N, R = y.shape
+        Q = u.shape[1]
+        sigma2, u_min, u_max = self._validate_params(R, Q)
+        inv_sigma2 = 1.0 / sigma2
+        M = n_features(R, Q)
+
+        # ---- centres (Sec. IV-A): one pass over the data with positive weight, in order
+        if self.centres is not None:
+            centres = _as_float_array("centres", self.centres, 2).copy()
+            if centres.shape[1] != R:
+                raise DimensionError(f"centres must have shape (K, {R}), got {centres.shape}")
+        else:
+            centres = allocate_centres(y[s > 0], inv_sigma2, self.w_min)
+        K = centres.shape[0]
+
+        # ---- fitted state needed by the policy
+        self.n_obs_, self.n_act_ = R, Q
+        self.centres_ = centres
+        self.sigma2_ = sigma2
+        self.u_min_, self.u_max_ = u_min, u_max
+        self._initial_policy_lost = False
+
+        # ---- weights: data W (K, N) for (13), successor hat w (N, K) for the policy
+        if self.normalise_weights:
+            W = normalised_weights(y, centres, inv_sigma2).T
+        else:
+            W = raw_activation(y, centres, inv_sigma2).T
+        W = np.ascontiguousarray(W * s[None, :])
+        min_weight = float(M if self.min_weight is None else self.min_weight)
+        total = W.sum(axis=1)
+        low = np.flatnonzero(total < min_weight)
+        if low.size:
+            warnings.warn(
+                f"{low.size} of {K} local models have a total data weight below min_weight="
+                f"{min_weight:g} (smallest {total.min():.3g}, models {low[:10].tolist()}"
+                f"{'...' if low.size > 10 else ''}): their theta is poorly determined; use more "
+                f"data, a larger sigma2 or a larger w_min",
+                DataWeightWarning,
+                stacklevel=2,
+            )
+        W_next = normalised_weights(y_next, centres, inv_sigma2)
+        W_data_pred = normalised_weights(y, centres, inv_sigma2)  # hat w at y, for the TD error
+        live = (~terminal).astype(float)
+
+        # ---- Alg. 1 line 1: phi_n; statistics that do not depend on the policy
+        Phi = quadratic_features(y, u)
+        u_cols = u_columns(R, Q)
+        if self.accumulation == "matmul":
+            acc = LSTDAccumulator(W, Phi, quadratic_features(y_next, np.zeros((N, Q))), u_cols, live, j)
+            diag_phi = np.einsum("kii->ki", acc.A_phi)
+        else:
+            acc = None
+            diag_phi = np.einsum("kn,ni,ni->ki", W, Phi, Phi)
+
+        # ---- Alg. 1 lines 2-10
+        u_next = self._initial_actions(y_next)
+        history = []
+        theta_old = None
+        converged = False
+        cycle = None
+        for it in range(1, self.max_iter + 1):
+            Phi_next = quadratic_features(y_next, u_next)  # line 4
+            if acc is not None:  # line 6
+                A, b = acc.statistics(Phi_next[:, u_cols], self.gamma)
+            else:
+                A, b = accumulate_einsum(W, Phi, Phi_next, live, j, self.gamma)
+            theta, n_def = solve_models(A, b, diag_phi, self.ridge, self.rcond, self.singular)  # line 7
+            rel = _relative_change(theta, theta_old)
+            td = _td_rms(theta, Phi, Phi_next, W_data_pred, W_next, j, live, self.gamma, s)
+            record = {
+                "iteration": it,
+                "relative_change": rel,
+                "td_rms": td,
+                "theta": theta,
+                "n_rank_deficient": n_def,
+                "cycle": None,
+            }
+            if not rel < self.tol:
+                for past in history[:-1]:
+                    if _relative_change(theta, past["theta"]) < self.tol or np.array_equal(theta, past["theta"]):
+                        record["cycle"] = {"repeats_iteration": past["iteration"],
+                                           "period": it - past["iteration"]}
+                        cycle = cycle or dict(record["cycle"], detected_at=it)
+                        break
+            history.append(record)
+            theta_old = theta
+            if rel < self.tol:
+                converged = True
+                break
+            if record["cycle"] is not None and self.stop_on_cycle:
+                break
+            if it < self.max_iter:
+                u_next = self._greedy(theta, W_next, y_next)  # line 9, at the successor states
+
+        self.theta_ = theta
+        self.n_iter_ = len(history)
+        self.converged_ = converged
+        self.cycle_ = cycle
+        self.history_ = history
+        return self
+
+    # -- policy ------------------------------------------------------------------------
+
+    def _initial_actions(self, y):
+        n, Q = y.shape[0], self.n_act_
+        if getattr(self, "_initial_policy_lost", False):
+            raise ValueError(
+                "policy_at(0) is not available: the model was saved with a callable "
+                "initial_policy, which cannot be stored in the .npz file; call the original "
+                "callable yourself, or refit"
+            )
+        if self.initial_policy is None:
+            u0 = np.zeros((n, Q))  # pi_0(y) = 0
+        else:
+            u0 = np.asarray(self.initial_policy(y), dtype=float)
+            if u0.shape == (n,) and Q == 1:
+                u0 = u0[:, None]
+            if u0.shape != (n, Q):
+                raise DimensionError(
+                    f"initial_policy must map y of shape {y.shape} to u of shape ({n}, {Q}), "
+                    f"got {u0.shape}"
+                )
+            if not np.all(np.isfinite(u0)):
+                raise ValueError("initial_policy returned NaN or inf")
+        return np.clip(u0, self.u_min_, self.u_max_)
+
+    def _blend(self, theta, Wt, y):
+        """H = sum_k hat w_k L^u_k (n, Q, Q) and g = sum_k hat w_k (L^y_k y + l^1_k) (n, Q)  (16)-(17)."""
+        K = theta.shape[0]
+        R, Q = self.n_obs_, self.n_act_
+        L_u, L_y, l_1 = local_derivatives(theta, R, Q)
+        n = y.shape[0]
+        H = (Wt @ L_u.reshape(K, Q * Q)).reshape(n, Q, Q)
+        G = (Wt @ L_y.reshape(K, Q * R)).reshape(n, Q, R)
+        g = np.einsum("nqr,nr->nq", G, y) + Wt @ l_1
+        return H, g
+
+    def _greedy(self, theta, Wt, y):
+        """(18) the improved policy at y (n, R) given hat w (n, K): box minimiser or clipped (18)."""
+        H, g = self._blend(theta, Wt, y)
+        if self.policy_improvement == "box":
+            return box_minimise(H, g, self.u_min_, self.u_max_)
+        return clip_minimise(H, g, self.u_min_, self.u_max_)
+
+    def weights(self, y) -> np.ndarray:
+        """hat w_k(y), the normalised weights of (12): (n, R) -> (n, K)."""
+        _check_fitted(self)
+        y = self._check_obs("y", y)
+        return normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
+
+    def policy(self, y) -> np.ndarray:
+        """The learnt policy: y of shape (n, R) -> u of shape (n, Q), inside [u_min, u_max]."""
+        _check_fitted(self)
+        y = self._check_obs("y", y)
+        return self._greedy(self.theta_, normalised_weights(y, self.centres_, 1.0 / self.sigma2_), y)
+
+    def q_value(self, y, u) -> np.ndarray:
+        """(12) tilde Q(y, u) = sum_k hat w_k(y) theta_k . phi(y, u): (n, R), (n, Q) -> (n,)."""
+        _check_fitted(self)
+        y = self._check_obs("y", y)
+        u = _as_float_array("u", u, 2)
+        if u.shape != (y.shape[0], self.n_act_):
+            raise DimensionError(f"u must have shape ({y.shape[0]}, {self.n_act_}), got {u.shape}")
+        Wt = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
+        return np.einsum("nk,nk->n", Wt, quadratic_features(y, u) @ self.theta_.T)
+
+    def local_derivatives(self):
+        """(31) L^u (K, Q, Q), L^y (K, Q, R), l^1 (K, Q) of the fitted local models."""
+        _check_fitted(self)
+        return local_derivatives(self.theta_, self.n_obs_, self.n_act_)
+
+    def policy_at(self, i: int) -> Callable[[np.ndarray], np.ndarray]:
+        """The policy after iteration i (0 = the initial policy): a callable y (n, R) -> u (n, Q)."""
+        _check_fitted(self)
+        if not (isinstance(i, numbers.Integral) and 0 <= i <= self.n_iter_):
+            raise ValueError(f"i must be an integer in [0, {self.n_iter_}] (n_iter_), got {i!r}")
+        if i == 0:
+            if self._initial_policy_lost:
+                self._initial_actions(np.zeros((0, self.n_obs_)))  # raises the explanation
+
+            def pi0(y):
+                return self._initial_actions(self._check_obs("y", y))
+
+            return pi0
+        theta = self.history_[i - 1]["theta"]
+
+        def pi(y):
+            y = self._check_obs("y", y)
+            return self._greedy(theta, normalised_weights(y, self.centres_, 1.0 / self.sigma2_), y)
+
+        return pi
+
+    # -- persistence -------------------------------------------------------------------
+
+    def save(self, path) -> None:
+        """Write the fitted model to one .npz file (plain arrays and a JSON header; no pickle)."""
+        _check_fitted(self)
+        params = {k: _jsonable(v) for k, v in self.get_params().items() if k != "initial_policy"}
+        if self.initial_policy is not None or self._initial_policy_lost:
+            initial = "callable"
+        else:
+            initial = "zeros"
+        header = {
+            "format": _FORMAT,
+            "version": __version__,
+            "params": params,
+            "initial_policy": initial,
+            "n_obs": self.n_obs_,
+            "n_act": self.n_act_,
+            "n_iter": self.n_iter_,
+            "converged": bool(self.converged_),
+            "cycle": self.cycle_,
+            "history_cycle": [h["cycle"] for h in self.history_],
+            "history_n_rank_deficient": [h["n_rank_deficient"] for h in self.history_],
+        }
+        arrays = {
+            "header": np.str_(json.dumps(header)),
+            "centres": self.centres_,
+            "theta": self.theta_,
+            "sigma2": self.sigma2_,
+            "u_min": self.u_min_,
+            "u_max": self.u_max_,
+            "history_theta": np.stack([h["theta"] for h in self.history_]),
+            "history_relative_change": np.array([h["relative_change"] for h in self.history_]),
+            "history_td_rms": np.array([h["td_rms"] for h in self.history_]),
+        }
+        with open(path, "wb") as f:
+            np.savez(f, **arrays)
+
+    @classmethod
+    def load(cls, path) -> LWLSPI:
+        """Read a model written by ``save``. The loaded model predicts bit for bit the same."""
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(str(data["header"]))
+            if header.get("format") != _FORMAT:
+                raise ValueError(f"{path} is not an LWLSPI model file (format {header.get('format')!r})")
+            arrays = {k: data[k] for k in data.files if k != "header"}
+        model = cls(**header["params"], initial_policy=None)
+        model.n_obs_, model.n_act_ = header["n_obs"], header["n_act"]
+        model.centres_ = arrays["centres"]
+        model.theta_ = arrays["theta"]
+        model.sigma2_ = arrays["sigma2"]
+        model.u_min_, model.u_max_ = arrays["u_min"], arrays["u_max"]
+        model.n_iter_ = header["n_iter"]
+        model.converged_ = header["converged"]
+        model.cycle_ = header["cycle"]
+        model._initial_policy_lost = header["initial_policy"] == "callable"
+        model.history_ = [
+            {
+                "iteration": i + 1,
+                "relative_change": float(arrays["history_relative_change"][i]),
+                "td_rms": float(arrays["history_td_rms"][i]),
+                "theta": arrays["history_theta"][i],
+                "n_rank_deficient": header["history_n_rank_deficient"][i],
+                "cycle": header["history_cycle"][i],
+            }
+            for i in range(model.n_iter_)
+        ]
+        return model
+
+
+# ---------------------------------------------------------------------------------------
+# small numpy helpers
+# ---------------------------------------------------------------------------------------
+
+
+def _jsonable(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+def _relative_change(theta, theta_old) -> float:
+    """max_k ||theta_k - theta_k_old|| / ||theta_k_old|| (inf at the first iteration)."""
+    if theta_old is None:
+        return float("inf")
+    num = np.linalg.norm(theta - theta_old, axis=1)
+    den = np.linalg.norm(theta_old, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.where(num > 0, np.inf, 0.0))
+    return float(r.max())
+
+
+def _td_rms(theta, Phi, Phi_next, Wt, Wt_next, j, live, gamma, s) -> float:
+    """RMS (sample-weighted) of the TD error (6) of the global model (12) under the evaluated policy."""
+    q = np.einsum("nm,nm->n", Phi, Wt @ theta)
+    q_next = np.einsum("nm,nm->n", Phi_next, Wt_next @ theta)
+    delta = q - (j + gamma * live * q_next)
+    return float(np.sqrt(np.sum(s * delta * delta) / np.sum(s)))

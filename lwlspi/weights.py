@@ -1,0 +1,105 @@
+"""Gaussian weighting functions and the one-pass centre allocation of Sec. IV-A.
+
+w_k(y) = exp(-sum_r (y_r - c_kr)^2 / (2 sigma2_r))  (raw activation, Sec. IV-A)
+hat w_k(y) = w_k(y) / sum_j w_j(y)                  (normalised weight, (12)-(13))
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "EXP_FLOOR",
+    "scaled_sq_dist",
+    "raw_activation",
+    "normalised_weights",
+    "allocate_centres",
+    "allocate_centres_sequential",
+]
+
+# exp() arguments are clipped here: exp(-600) ~ 1e-261 is still a normal double, so
+# no product with a feature value ever becomes denormal (a 4x slowdown otherwise).
+EXP_FLOOR = -600.0
+
+
+def scaled_sq_dist(y: np.ndarray, c: np.ndarray, inv_sigma2: np.ndarray) -> np.ndarray:
+    """sum_r (y_r - c_r)^2 / sigma2_r for every pair: y (n, R), c (K, R) -> (n, K).
+
+    The sum runs over r in a fixed order with elementwise operations, so the value of a
+    pair does not depend on how many other pairs are computed with it (the allocation
+    relies on this to be bit-identical blockwise and sequentially).
+    """
+    out = np.zeros((y.shape[0], c.shape[0]))
+    for r in range(y.shape[1]):
+        diff = y[:, r, None] - c[None, :, r]
+        out += diff * diff * inv_sigma2[r]
+    return out
+
+
+def raw_activation(y, c, inv_sigma2) -> np.ndarray:
+    """w_k(y) = exp(-d^2 / 2), arguments clipped at EXP_FLOOR: (n, R), (K, R) -> (n, K)."""
+    return np.exp(np.maximum(-0.5 * scaled_sq_dist(y, c, inv_sigma2), EXP_FLOOR))
+
+
+def normalised_weights(y, c, inv_sigma2) -> np.ndarray:
+    """hat w_k(y) = w_k(y) / sum_j w_j(y), computed with the largest exponent shifted to 0.
+
+    The shift makes hat w well defined far from every centre (the nearest centre then takes
+    all the weight) instead of 0/0. Returns an ndarray of shape (n, K); rows sum to 1.
+    """
+    a = -0.5 * scaled_sq_dist(y, c, inv_sigma2)
+    a -= a.max(axis=1, keepdims=True)
+    w = np.exp(np.maximum(a, EXP_FLOOR))
+    w /= w.sum(axis=1, keepdims=True)
+    return w
+
+
+def _activated(y, c, inv_sigma2, w_min) -> np.ndarray:
+    """Whether each datum activates each centre above w_min: (n, R), (K, R) -> (n, K) bool."""
+    return raw_activation(y, c, inv_sigma2) > w_min
+
+
+def allocate_centres_sequential(y, inv_sigma2, w_min) -> np.ndarray:
+    """The literal one-pass allocation (reference implementation, slow: one datum at a time).
+
+    Iterate through the data in order and place a new centre at a datum where no existing
+    model's raw activation exceeds w_min. Returns an ndarray of shape (K, R).
+    """
+    y = np.asarray(y, dtype=float)
+    centres: list[np.ndarray] = []
+    for n in range(y.shape[0]):
+        if not centres or not _activated(y[n : n + 1], np.asarray(centres), inv_sigma2, w_min).any():
+            centres.append(y[n].copy())
+    return np.asarray(centres).reshape(len(centres), y.shape[1])
+
+
+def allocate_centres(y, inv_sigma2, w_min, block: int = 512) -> np.ndarray:
+    """The same one-pass allocation as ``allocate_centres_sequential``, vectorised.
+
+    The data are taken in blocks. A block is first tested against all centres that exist
+    when it starts; only data no existing centre covers are candidates. The first candidate
+    necessarily becomes a centre; the remaining data of the block are then tested against
+    that new centre alone, and so on. Every datum is therefore tested against exactly the
+    centres placed before it, with the same arithmetic, so the result is identical to the
+    sequential pass. Returns an ndarray of shape (K, R).
+    """
+    y = np.asarray(y, dtype=float)
+    N, R = y.shape
+    centres = np.empty((0, R))
+    for start in range(0, N, block):
+        yb = y[start : start + block]
+        if centres.shape[0]:
+            uncovered = ~_activated(yb, centres, inv_sigma2, w_min).any(axis=1)
+        else:
+            uncovered = np.ones(yb.shape[0], dtype=bool)
+        new = []
+        idx = np.flatnonzero(uncovered)
+        while idx.size:
+            first = idx[0]
+            new.append(first)
+            rest = idx[1:]
+            hit = _activated(yb[rest], yb[first : first + 1], inv_sigma2, w_min)[:, 0]
+            idx = rest[~hit]
+        if new:
+            centres = np.concatenate([centres, yb[np.asarray(new)]], axis=0)
+    return centres
