@@ -16,11 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from sims.door import OPEN_ANGLE, REST_SPEED, Door
 from sims.pendulum import UPRIGHT_ANGLE, Pendulum, wrap_angle
 from sims.transitions import Rollout
-
-OPEN_ANGLE = np.pi / 2  # a door is "fully open" at |q| >= pi/2 (Sec. IV-B)
-REST_SPEED = 0.05  # and "at rest" at |q'| < 0.05 rad/s
 
 
 def pendulum_metrics(rollout: Rollout) -> dict[str, np.ndarray]:
@@ -49,6 +47,6 @@ def metrics(system, rollout: Rollout) -> dict[str, np.ndarray]:
     """Per-run metrics of `rollout` on `system` (a Pendulum or a Door); see module docstring."""
     if isinstance(system, Pendulum):
         return pendulum_metrics(rollout)
-    if getattr(system, 'name', '').startswith('door'):
+    if isinstance(system, Door):
         return door_metrics(rollout)
     raise TypeError(f"metrics are defined for Pendulum and Door systems, got {type(system).__name__}")
