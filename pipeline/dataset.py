@@ -244,15 +244,31 @@ def write_dataset(path: str | os.PathLike, transitions: Transitions,
     path = Path(path)
     meta = build_metadata(transitions, metadata)
     table = _arrow_table(transitions, meta)
+
+    def write(sink) -> None:
+        pq.write_table(table, sink, compression=_COMPRESSION, compression_level=_COMPRESSION_LEVEL,
+                       row_group_size=_ROW_GROUP_SIZE, use_dictionary=False, write_statistics=True)
+
+    return atomic_write(path, write)
+
+
+def atomic_write(path: Path, write) -> Path:
+    """Call ``write(binary_stream)`` on a temporary file next to `path`, then rename it.
+
+    A reader never sees a partial file, and a failed write leaves nothing behind. The file
+    gets the ordinary permissions (0666 minus the umask), not mkstemp's 0600.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as sink:
-            pq.write_table(table, sink, compression=_COMPRESSION,
-                           compression_level=_COMPRESSION_LEVEL, row_group_size=_ROW_GROUP_SIZE,
-                           use_dictionary=False, write_statistics=True)
+            write(sink)
             sink.flush()
             os.fsync(sink.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import polars as pl
@@ -145,6 +146,9 @@ def test_write_is_atomic_and_rewrites_whole(tmp_path, transitions):
     write_dataset(path, small, META)
     assert len(read_dataset(path)) == 5
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.parquet"]  # no temp file left
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's private 0600
 
 
 def test_failed_write_leaves_no_temp_file(tmp_path, transitions):

@@ -1,0 +1,193 @@
+"""MCAP export and import: lossless round trips, valid schemas, and logs turned into transitions."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from pipeline.dataset import read_dataset, write_dataset
+from pipeline.mcap_io import (
+    export_dataset,
+    export_rollout,
+    import_mcap,
+    read_mcap_metadata,
+    read_messages,
+    read_schemas,
+    rollout_to_transitions,
+    write_mcap,
+)
+from pipeline.noise import add_noise
+from sims.transitions import Rollout, Transitions
+
+SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "samples" / "pendulum_rollout.mcap"
+LEARNER = ("episode", "step", "time", "observation", "action", "cost", "next_observation",
+           "terminated", "truncated")
+DT = 0.025
+
+
+def _pendulum_like_rollout(n=3, T=60, seed=0) -> Rollout:
+    """A damped pendulum (q = 0 up) under random torques, Euler steps: a Rollout by hand."""
+    rng = np.random.default_rng(seed)
+    x = np.zeros((n, T + 1, 2))
+    x[:, 0, 0] = np.linspace(-np.pi, np.pi, n)
+    u = rng.uniform(-5, 5, size=(n, T, 1))
+    for t in range(T):
+        q, qd = x[:, t, 0], x[:, t, 1]
+        x[:, t + 1, 0] = q + DT * qd
+        x[:, t + 1, 1] = qd + DT * (9.81 * np.sin(q) - 0.01 * qd + u[:, t, 0])
+    cost = -np.cos(x[:, :-1, 0]) + 7.5e-4 * u[..., 0] ** 2
+    return Rollout(state=x, observation=x.copy(), action=u, cost=cost, dt=DT)
+
+
+def _validate_every_message(path):
+    schemas = read_schemas(path)
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        for schema in summary.schemas.values():
+            assert schema.encoding == "jsonschema"
+        for channel in summary.channels.values():
+            assert channel.message_encoding == "json"
+    for topic, messages in read_messages(path).items():
+        validator_cls = jsonschema.validators.validator_for(schemas[topic])
+        validator_cls.check_schema(schemas[topic])
+        validator = validator_cls(schemas[topic])
+        for _, message in messages:
+            validator.validate(message)
+    return schemas
+
+
+def _assert_same(a: Transitions, b: Transitions, names=LEARNER):
+    for name in names:
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        assert x.shape == y.shape, name
+        assert x.tobytes() == y.astype(x.dtype).tobytes(), name
+
+
+def test_rollout_round_trip_is_lossless(tmp_path):
+    run = _pendulum_like_rollout()
+    path = export_rollout(tmp_path / "run.mcap", run, system_name="pendulum")
+    _assert_same(rollout_to_transitions(run), import_mcap(path))
+    joints = read_messages(path, topics=["/joint_state"])["/joint_state"]
+    position = np.array([m["joints"][0]["position"] for _, m in joints]).reshape(3, -1)
+    velocity = np.array([m["joints"][0]["velocity"] for _, m in joints]).reshape(3, -1)
+    np.testing.assert_array_equal(position, run.state[..., 0])
+    np.testing.assert_array_equal(velocity, run.state[..., 1])
+    meta = read_mcap_metadata(path)
+    assert meta["system"] == "pendulum" and meta["dt"] == DT
+
+
+def test_every_message_matches_its_schema(tmp_path):
+    path = export_rollout(tmp_path / "run.mcap", _pendulum_like_rollout(), system_name="pendulum")
+    schemas = _validate_every_message(path)
+    assert schemas["/joint_state"]["title"] == "foxglove.JointStates"
+    assert schemas["/tf"]["title"] == "foxglove.FrameTransform"
+    assert {schemas[t]["title"] for t in ("/observation", "/command", "/cost")} == {
+        "lwlspi.Observation", "lwlspi.Command", "lwlspi.Cost"}
+
+
+def test_frame_transform_is_a_unit_quaternion_about_the_hinge(tmp_path):
+    run = _pendulum_like_rollout(n=1)
+    path = export_rollout(tmp_path / "run.mcap", run, system_name="pendulum")
+    tf = [m for _, m in read_messages(path)["/tf"] if m["child_frame_id"] == "pendulum_link"]
+    rot = np.array([[m["rotation"][k] for k in "xyzw"] for m in tf])
+    np.testing.assert_allclose(np.linalg.norm(rot, axis=1), 1.0)
+    angle = 2 * np.arctan2(rot[:, 1], rot[:, 3])  # rotation about y by q
+    q = run.state[0, :, 0]
+    np.testing.assert_allclose(np.cos(angle), np.cos(q), atol=1e-12)
+    np.testing.assert_allclose(np.sin(angle), np.sin(q), atol=1e-12)
+
+
+def test_noisy_dataset_round_trip(tmp_path):
+    clean = rollout_to_transitions(_pendulum_like_rollout(n=2))
+    noisy = add_noise(clean, 0.1, np.random.default_rng(0))
+    src = write_dataset(tmp_path / "d.parquet", noisy,
+                        {"system": {"name": "pendulum", "params": {"l": 1.0}}, "sample_period": DT,
+                         "action_bounds": {"low": [-5], "high": [5]}})
+    path = export_dataset(src, tmp_path / "d.mcap")
+    _assert_same(read_dataset(src).transitions(), import_mcap(path))
+    _validate_every_message(path)
+    assert read_mcap_metadata(path)["metadata"]["format"] == "lwlspi-transitions"
+
+
+def test_same_input_gives_identical_bytes(tmp_path):
+    run = _pendulum_like_rollout()
+    a = export_rollout(tmp_path / "a.mcap", run, system_name="pendulum")
+    b = export_rollout(tmp_path / "b.mcap", run, system_name="pendulum")
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_export_rejects_a_broken_reading_sequence(tmp_path):
+    t = rollout_to_transitions(_pendulum_like_rollout(n=1))
+    y_next = t.next_observation.copy()
+    y_next[5] += 1.0
+    with pytest.raises(ValueError, match=r"next_observation\[5\]"):
+        write_mcap(tmp_path / "x.mcap", t.replace(next_observation=y_next), system_name="toy", dt=DT)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def _robot_log(path, readings, commands, costs):
+    """A log as a robot would record it: own topics and field names, no episode field."""
+    with open(path, "wb") as stream:
+        w = Writer(stream)
+        w.start()
+        sid = w.register_schema("robot", "jsonschema", b'{"type": "object"}')
+        chans = {t: w.register_channel(t, "json", sid) for t in ("/arm/joints", "/arm/effort", "/task/cost")}
+        rows = ([("/arm/joints", t, {"data": {"pos": list(v)}}) for t, v in readings]
+                + [("/arm/effort", t, {"effort": v}) for t, v in commands]
+                + [("/task/cost", t, {"c": v}) for t, v in costs])
+        for seq, (topic, t, msg) in enumerate(sorted(rows, key=lambda r: r[1])):
+            w.add_message(chans[topic], log_time=t, data=json.dumps(msg).encode(), publish_time=t,
+                          sequence=seq)
+        w.finish()
+    return path
+
+
+def test_import_a_robot_log(tmp_path):
+    ms = 1_000_000
+    # episode 0: readings every 10 ms from t = 0; episode 1 starts 2 s later
+    t_read = [k * 10 * ms for k in range(6)] + [2000 * ms + k * 10 * ms for k in range(4)]
+    y = [(float(k), float(-k)) for k in range(len(t_read))]
+    # the controller answers each reading 2 ms later; the cost is logged with the reading
+    commands = [(t + 2 * ms, 100.0 + k) for k, t in enumerate(t_read)]
+    del commands[3]  # a dropped command: the previous one is held
+    costs = [(t, 0.5 * k) for k, t in enumerate(t_read)]
+    path = _robot_log(tmp_path / "robot.mcap", list(zip(t_read, y, strict=True)), commands, costs)
+    tr = import_mcap(path, observation_topic="/arm/joints", action_topic="/arm/effort",
+                     cost_topic="/task/cost", observation_field="data.pos", action_field="effort",
+                     cost_field="c")
+    np.testing.assert_array_equal(tr.episode, [0] * 5 + [1] * 3)
+    np.testing.assert_array_equal(tr.step, [0, 1, 2, 3, 4, 0, 1, 2])
+    np.testing.assert_allclose(tr.time, [0, 0.01, 0.02, 0.03, 0.04, 0, 0.01, 0.02])
+    np.testing.assert_array_equal(tr.observation[:, 0], [0, 1, 2, 3, 4, 6, 7, 8])
+    np.testing.assert_array_equal(tr.next_observation[:, 0], [1, 2, 3, 4, 5, 7, 8, 9])
+    np.testing.assert_array_equal(tr.action[:, 0], [100, 101, 102, 102, 104, 106, 107, 108])
+    np.testing.assert_array_equal(tr.cost, 0.5 * np.array([0, 1, 2, 3, 4, 6, 7, 8]))
+    np.testing.assert_array_equal(np.flatnonzero(tr.truncated), [4, 7])
+    assert not tr.terminated.any() and tr.state.shape == (8, 0)
+    # the imported log is a dataset
+    ds = read_dataset(write_dataset(tmp_path / "robot.parquet", tr,
+                                    {"sample_period": 0.01, "action_bounds": {"low": [0], "high": [200]}}))
+    assert ds.arrays()[0].shape == (8, 2)
+
+
+def test_import_names_a_missing_topic_or_field(tmp_path):
+    path = export_rollout(tmp_path / "run.mcap", _pendulum_like_rollout(n=1), system_name="pendulum")
+    with pytest.raises(ValueError, match="'/reward'"):
+        import_mcap(path, cost_topic="/reward")
+    with pytest.raises(ValueError, match="no field 'reward'"):
+        import_mcap(path, cost_field="reward")
+
+
+def test_committed_sample_opens_and_validates():
+    assert SAMPLE.is_file(), "regenerate: python -m pipeline.mcap_io --sample " + str(SAMPLE)
+    assert SAMPLE.stat().st_size < 400_000
+    _validate_every_message(SAMPLE)
+    tr = import_mcap(SAMPLE)
+    assert len(tr) == 3 * 400 and read_mcap_metadata(SAMPLE)["system"] == "pendulum"
