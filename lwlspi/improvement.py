@@ -33,7 +33,8 @@ _DET_RTOL = 1e-13
 
 def blended_quadratic_value(H, g, u) -> np.ndarray:
     """q(u) = 1/2 u^T H u + g^T u for stacks: H (n, Q, Q), g (n, Q), u (n, Q) -> (n,)."""
-    return 0.5 * np.einsum("ni,nij,nj->n", u, H, u) + np.einsum("ni,ni->n", g, u)
+    Hu = np.einsum("nij,nj->ni", H, u)
+    return np.einsum("ni,ni->n", u, 0.5 * Hu + g)
 
 
 def _solve_small(A, b):

@@ -350,8 +350,9 @@ class LWLSPI:
             diag_phi = np.einsum("kn,ni,ni->ki", W, Phi, Phi)
 
         # ---- Alg. 1 lines 2-10
-        u_next = self._initial_actions(y_next)
+        u_next = self._initial_actions(y_next)  # line 2
         history = []
+        thetas = np.empty((self.max_iter, K, M))
         theta_old = None
         converged = False
         cycle = None
@@ -362,8 +363,11 @@ class LWLSPI:
             else:
                 A, b = accumulate_einsum(W, Phi, Phi_next, live, j, self.gamma)
             theta, n_def = solve_models(A, b, diag_phi, self.ridge, self.rcond, self.singular)  # line 7
+            thetas[it - 1] = theta
+            # one pass over the successor weights serves the TD error and the next improvement
+            blended_next = W_next @ np.concatenate([theta, self._derivative_table(theta)], axis=1)
             rel = _relative_change(theta, theta_old)
-            td = _td_rms(theta, Phi, Phi_next, W_data_pred, W_next, j, live, self.gamma, s)
+            td = _td_rms(theta, Phi, Phi_next, W_data_pred, blended_next[:, :M], j, live, self.gamma, s)
             record = {
                 "iteration": it,
                 "relative_change": rel,
@@ -372,13 +376,12 @@ class LWLSPI:
                 "n_rank_deficient": n_def,
                 "cycle": None,
             }
-            if not rel < self.tol:
-                for past in history[:-1]:
-                    if _relative_change(theta, past["theta"]) < self.tol or np.array_equal(theta, past["theta"]):
-                        record["cycle"] = {"repeats_iteration": past["iteration"],
-                                           "period": it - past["iteration"]}
-                        cycle = cycle or dict(record["cycle"], detected_at=it)
-                        break
+            if not rel < self.tol and it > 2:  # cycle: theta equals (within tol) an earlier iterate
+                match = np.flatnonzero(_relative_changes(theta, thetas[: it - 2]) < self.tol)
+                if match.size:
+                    first = int(match[0]) + 1
+                    record["cycle"] = {"repeats_iteration": first, "period": it - first}
+                    cycle = cycle or dict(record["cycle"], detected_at=it)
             history.append(record)
             theta_old = theta
             if rel < self.tol:
@@ -387,7 +390,7 @@ class LWLSPI:
             if record["cycle"] is not None and self.stop_on_cycle:
                 break
             if it < self.max_iter:
-                u_next = self._greedy(theta, W_next, y_next)  # line 9, at the successor states
+                u_next = self._greedy_from_blend(blended_next[:, M:], y_next)  # line 9, at ybar_n
 
         self.theta_ = theta
         self.n_iter_ = len(history)
@@ -421,23 +424,26 @@ class LWLSPI:
                 raise ValueError("initial_policy returned NaN or inf")
         return np.clip(u0, self.u_min_, self.u_max_)
 
-    def _blend(self, theta, Wt, y):
-        """H = sum_k hat w_k L^u_k (n, Q, Q) and g = sum_k hat w_k (L^y_k y + l^1_k) (n, Q)  (16)-(17)."""
+    def _derivative_table(self, theta):
+        """The per-model quantities blended by (16)-(18), side by side: (K, Q*Q + Q*R + Q)."""
         K = theta.shape[0]
-        R, Q = self.n_obs_, self.n_act_
-        L_u, L_y, l_1 = local_derivatives(theta, R, Q)
-        n = y.shape[0]
-        H = (Wt @ L_u.reshape(K, Q * Q)).reshape(n, Q, Q)
-        G = (Wt @ L_y.reshape(K, Q * R)).reshape(n, Q, R)
-        g = np.einsum("nqr,nr->nq", G, y) + Wt @ l_1
-        return H, g
+        L_u, L_y, l_1 = local_derivatives(theta, self.n_obs_, self.n_act_)
+        return np.concatenate([L_u.reshape(K, -1), L_y.reshape(K, -1), l_1], axis=1)
 
-    def _greedy(self, theta, Wt, y):
-        """(18) the improved policy at y (n, R) given hat w (n, K): box minimiser or clipped (18)."""
-        H, g = self._blend(theta, Wt, y)
+    def _greedy_from_blend(self, blended, y):
+        """(18) the improved policy at y (n, R) from sum_k hat w_k [L^u_k, L^y_k, l^1_k] (n, .)."""
+        n = y.shape[0]
+        R, Q = self.n_obs_, self.n_act_
+        H = blended[:, : Q * Q].reshape(n, Q, Q)  # sum_k hat w_k L^u_k
+        G = blended[:, Q * Q : Q * Q + Q * R].reshape(n, Q, R)
+        g = np.einsum("nqr,nr->nq", G, y) + blended[:, Q * Q + Q * R :]  # sum_k hat w_k (L^y_k y + l^1_k)
         if self.policy_improvement == "box":
             return box_minimise(H, g, self.u_min_, self.u_max_)
         return clip_minimise(H, g, self.u_min_, self.u_max_)
+
+    def _greedy(self, theta, Wt, y):
+        """(18) the improved policy at y (n, R) given hat w (n, K): box minimiser or clipped (18)."""
+        return self._greedy_from_blend(Wt @ self._derivative_table(theta), y)
 
     def weights(self, y) -> np.ndarray:
         """hat w_k(y), the normalised weights of (12): (n, R) -> (n, K)."""
@@ -571,20 +577,28 @@ def _jsonable(v):
     return v
 
 
+def _relative_changes(theta, thetas) -> np.ndarray:
+    """max_k ||theta_k - past_k|| / ||past_k|| against each past iterate: (K, M), (T, K, M) -> (T,)."""
+    num = np.linalg.norm(theta[None] - thetas, axis=2)
+    den = np.linalg.norm(thetas, axis=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.where(num > 0, np.inf, 0.0))
+    return r.max(axis=1, initial=0.0)
+
+
 def _relative_change(theta, theta_old) -> float:
     """max_k ||theta_k - theta_k_old|| / ||theta_k_old|| (inf at the first iteration)."""
     if theta_old is None:
         return float("inf")
-    num = np.linalg.norm(theta - theta_old, axis=1)
-    den = np.linalg.norm(theta_old, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.where(num > 0, np.inf, 0.0))
-    return float(r.max())
+    return float(_relative_changes(theta, theta_old[None])[0])
 
 
-def _td_rms(theta, Phi, Phi_next, Wt, Wt_next, j, live, gamma, s) -> float:
-    """RMS (sample-weighted) of the TD error (6) of the global model (12) under the evaluated policy."""
+def _td_rms(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma, s) -> float:
+    """RMS (sample-weighted) of the TD error (6) of the global model (12) under the evaluated policy.
+
+    theta_next : (N, M), sum_k hat w_k(ybar_n) theta_k, the blended parameters at the successors.
+    """
     q = np.einsum("nm,nm->n", Phi, Wt @ theta)
-    q_next = np.einsum("nm,nm->n", Phi_next, Wt_next @ theta)
+    q_next = np.einsum("nm,nm->n", Phi_next, theta_next)
     delta = q - (j + gamma * live * q_next)
     return float(np.sqrt(np.sum(s * delta * delta) / np.sum(s)))
