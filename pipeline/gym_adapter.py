@@ -1,0 +1,185 @@
+"""Gymnasium adapter: babble from any environment with a Box action space, run a policy.
+
+Gymnasium is an optional extra (``pip install 'lwlspi[gym]'``); it is imported only when
+a function here is called.
+
+    import gymnasium as gym, numpy as np
+    from pipeline.gym_adapter import babble_env, env_metadata, run_policy
+    from pipeline.dataset import write_dataset
+    env = gym.make("Pendulum-v1")
+    data = babble_env(env, np.random.default_rng(0), n_episodes=40, hold=1)
+    write_dataset("datasets/gym_pendulum.parquet", data, env_metadata(env, seed=0))
+
+Conventions: cost = -reward; Gymnasium's ``terminated`` and ``truncated`` are kept as they
+are (a time-limit cut is truncated, not terminal); the observation is flattened with
+``gymnasium.spaces.flatten`` to float64. No hidden state is exposed, so ``state`` has
+width 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from sims.transitions import Transitions
+
+
+def _gymnasium():
+    try:
+        import gymnasium
+    except ImportError as exc:
+        raise ImportError("the Gymnasium adapter needs gymnasium, an optional extra; fix: "
+                          "pip install 'lwlspi[gym]' (or pip install 'gymnasium>=1.0')") from exc
+    return gymnasium
+
+
+def _make(env):
+    gym = _gymnasium()
+    return gym.make(env) if isinstance(env, str) else env
+
+
+def _box_bounds(env) -> tuple[np.ndarray, np.ndarray]:
+    gym = _gymnasium()
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box):
+        raise TypeError(f"the Gymnasium adapter needs a Box action space (continuous commands), "
+                        f"got {type(space).__name__}: {space}")
+    low = np.asarray(space.low, dtype=np.float64).reshape(-1)
+    high = np.asarray(space.high, dtype=np.float64).reshape(-1)
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+        raise ValueError(f"uniform babbling needs finite action bounds, got low={low}, high={high}; "
+                         "fix: wrap the environment with gymnasium.wrappers.ClipAction or RescaleAction")
+    return low, high
+
+
+def _flatten(env, obs) -> np.ndarray:
+    gym = _gymnasium()
+    return np.asarray(gym.spaces.flatten(env.observation_space, obs), dtype=np.float64).reshape(-1)
+
+
+def sample_period(env) -> float:
+    """Seconds per environment step: ``env.unwrapped.dt`` if defined, else 1 / render_fps, else 1."""
+    dt = getattr(env.unwrapped, "dt", None)
+    if dt is not None:
+        return float(dt)
+    fps = (getattr(env, "metadata", None) or {}).get("render_fps")
+    return 1.0 / float(fps) if fps else 1.0
+
+
+def env_metadata(env, seed: int | None = None, **extra: Any) -> dict[str, Any]:
+    """Dataset metadata (`pipeline.dataset.write_dataset`) for babbling data from `env`."""
+    env = _make(env)
+    low, high = _box_bounds(env)
+    spec = getattr(env, "spec", None)
+    name = spec.id if spec is not None else type(env.unwrapped).__name__
+    kwargs = dict(spec.kwargs) if spec is not None else {}
+    dt = sample_period(env)
+    return {
+        "system": {"name": f"gymnasium:{name}", "params": {k: v for k, v in kwargs.items()
+                                                          if isinstance(v, (bool, int, float, str))}},
+        "sample_period": dt,
+        "control_period": dt,
+        "action_bounds": {"low": low.tolist(), "high": high.tolist()},
+        "units": {"cost": {"name": "-reward", "unit": ""}},
+        "seed": seed,
+        "source": {"gymnasium": _gymnasium().__version__},
+        **extra,
+    }
+
+
+def babble_env(env, rng: np.random.Generator, n_episodes: int, n_steps: int | None = None,
+               hold: int = 1) -> Transitions:
+    """Motor babbling in a Gymnasium environment: uniform random commands, held `hold` steps.
+
+    env : a gymnasium.Env with a bounded Box action space, or its id ("Pendulum-v1")
+    rng : numpy.random.Generator; it draws the commands and the seed of each reset
+    n_episodes : number of episodes
+    n_steps : at most this many steps per episode (an episode cut here is truncated);
+        None runs each episode until the environment terminates or truncates it
+    hold : each command u ~ U[low, high] is held for this many steps
+
+    Returns sims.Transitions with cost = -reward and the flags as Gymnasium reports them.
+    """
+    env = _make(env)
+    low, high = _box_bounds(env)
+    for name, value, allow_none in (("n_episodes", n_episodes, False), ("n_steps", n_steps, True),
+                                    ("hold", hold, False)):
+        if value is None and allow_none:
+            continue
+        if value is None or int(value) != value or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    dt = sample_period(env)
+    shape = env.action_space.shape
+    cols: dict[str, list] = {k: [] for k in ("episode", "step", "observation", "action", "cost",
+                                             "next_observation", "terminated", "truncated")}
+    for e in range(int(n_episodes)):
+        obs, _ = env.reset(seed=int(rng.integers(2**31)))
+        y = _flatten(env, obs)
+        t = 0
+        while True:
+            if t % hold == 0:
+                u = rng.uniform(low, high)
+            sent = u.reshape(shape).astype(env.action_space.dtype)  # what the env applies
+            obs, reward, terminated, truncated, _ = env.step(sent)
+            y_next = _flatten(env, obs)
+            cut = n_steps is not None and t + 1 >= n_steps
+            for key, value in (("episode", e), ("step", t), ("observation", y), ("action", sent.astype(np.float64).reshape(-1)),
+                               ("cost", -float(reward)), ("next_observation", y_next),
+                               ("terminated", bool(terminated)),
+                               ("truncated", bool(truncated or (cut and not terminated)))):
+                cols[key].append(value)
+            y, t = y_next, t + 1
+            if terminated or truncated or cut:
+                break
+    n = len(cols["episode"])
+    step = np.asarray(cols["step"], dtype=np.int64)
+    return Transitions(
+        episode=np.asarray(cols["episode"], dtype=np.int64), step=step, time=step * dt,
+        state=np.empty((n, 0)), observation=np.asarray(cols["observation"], dtype=np.float64),
+        action=np.asarray(cols["action"], dtype=np.float64).reshape(n, -1),
+        cost=np.asarray(cols["cost"], dtype=np.float64), next_state=np.empty((n, 0)),
+        next_observation=np.asarray(cols["next_observation"], dtype=np.float64),
+        terminated=np.asarray(cols["terminated"], dtype=bool),
+        truncated=np.asarray(cols["truncated"], dtype=bool),
+    )
+
+
+def run_policy(env, policy: Callable[[np.ndarray], np.ndarray], n_episodes: int, seed: int,
+               max_steps: int | None = None) -> dict[str, np.ndarray]:
+    """Run `policy` for `n_episodes` episodes; episode i is reset with seed ``seed + i``.
+
+    policy : any callable y -> u; it gets one flattened observation batched as (1, R)
+        and returns (1, Q) (or anything of Q entries); the command is clipped to the bounds
+    max_steps : stop an episode after this many steps (None: until the env ends it)
+
+    Returns {"returns": sum of rewards, "costs": sum of costs (= -returns),
+    "lengths": steps, "terminated": bool}, each an ndarray of shape (n_episodes,).
+    """
+    env = _make(env)
+    low, high = _box_bounds(env)
+    shape = env.action_space.shape
+    returns, lengths, ended = [], [], []
+    for i in range(int(n_episodes)):
+        obs, _ = env.reset(seed=int(seed) + i)
+        total, t, terminated = 0.0, 0, False
+        while True:
+            u = np.asarray(policy(_flatten(env, obs)[None, :]), dtype=np.float64).reshape(-1)
+            if u.size != low.size or not np.all(np.isfinite(u)):
+                raise ValueError(f"policy must return {low.size} finite command entries for an "
+                                 f"observation of shape (1, R), got {u!r} at step {t} of episode {i}")
+            u = np.clip(u, low, high)
+            obs, reward, terminated, truncated, _ = env.step(u.reshape(shape).astype(env.action_space.dtype))
+            total += float(reward)
+            t += 1
+            if terminated or truncated or (max_steps is not None and t >= max_steps):
+                break
+        returns.append(total)
+        lengths.append(t)
+        ended.append(bool(terminated))
+    returns = np.asarray(returns)
+    return {"returns": returns, "costs": -returns, "lengths": np.asarray(lengths, dtype=np.int64),
+            "terminated": np.asarray(ended, dtype=bool)}

@@ -1,0 +1,120 @@
+"""Gymnasium adapter on Pendulum-v1: babbling shapes, cost = -reward, flags, policy runs."""
+
+from __future__ import annotations
+
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from pipeline.dataset import read_dataset, write_dataset
+from pipeline.gym_adapter import babble_env, env_metadata, run_policy
+
+
+@pytest.fixture
+def env():
+    e = gym.make("Pendulum-v1")
+    yield e
+    e.close()
+
+
+def test_babble_shapes_bounds_and_flags(env):
+    data = babble_env(env, np.random.default_rng(0), n_episodes=2)
+    n = len(data)
+    assert n == 400  # Pendulum-v1 is cut by its 200-step time limit
+    assert data.observation.shape == data.next_observation.shape == (n, 3)
+    assert data.action.shape == (n, 1) and data.state.shape == (n, 0)
+    assert data.observation.dtype == data.action.dtype == np.float64
+    assert np.all(np.abs(data.action) <= 2.0)
+    assert data.action.min() < -1.5 and data.action.max() > 1.5  # uniform over [-2, 2]
+    np.testing.assert_array_equal(np.flatnonzero(data.truncated), [199, 399])
+    assert not data.terminated.any()
+    np.testing.assert_allclose(data.time[:3], [0.0, 0.05, 0.1])
+    same = data.episode[1:] == data.episode[:-1]
+    np.testing.assert_array_equal(data.next_observation[:-1][same], data.observation[1:][same])
+
+
+def test_cost_is_minus_reward(env):
+    data = babble_env(env, np.random.default_rng(1), n_episodes=1, n_steps=50)
+    # replay the same commands from the same reset seed in a fresh environment
+    seed = int(np.random.default_rng(1).integers(2**31))
+    replay = gym.make("Pendulum-v1")
+    obs, _ = replay.reset(seed=seed)
+    np.testing.assert_array_equal(obs, data.observation[0])
+    rewards = [replay.step(u.astype(np.float32))[1] for u in data.action]
+    np.testing.assert_array_equal(data.cost, -np.asarray(rewards, dtype=np.float64))
+    assert np.all(data.cost >= 0)  # Pendulum-v1 rewards are <= 0
+
+
+def test_hold_and_step_limit(env):
+    data = babble_env(env, np.random.default_rng(2), n_episodes=3, n_steps=30, hold=5)
+    assert len(data) == 90 and data.truncated.sum() == 3
+    for e in range(3):
+        u = data.action[data.episode == e, 0].reshape(6, 5)
+        assert np.all(u == u[:, :1])  # one command per block of 5 steps
+        assert np.unique(u[:, 0]).size == 6
+
+
+def test_reproducible_from_the_rng(env):
+    a = babble_env(env, np.random.default_rng(3), n_episodes=1, n_steps=40)
+    b = babble_env(env, np.random.default_rng(3), n_episodes=1, n_steps=40)
+    for name in ("observation", "action", "cost", "next_observation"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_babble_writes_a_dataset(tmp_path, env):
+    data = babble_env(env, np.random.default_rng(4), n_episodes=1, n_steps=20)
+    path = write_dataset(tmp_path / "gym.parquet", data, env_metadata(env, seed=4))
+    ds = read_dataset(path)
+    assert ds.metadata["system"]["name"] == "gymnasium:Pendulum-v1"
+    assert ds.metadata["sample_period"] == 0.05
+    np.testing.assert_array_equal(ds.action_bounds[1], [2.0])
+    y, u, y_next, j, terminal = ds.arrays()
+    np.testing.assert_array_equal(j, data.cost)
+
+
+def test_run_policy_returns_per_episode_costs(env):
+    seen = []
+
+    def zero(y):
+        seen.append(y.shape)
+        return np.zeros((1, 1))
+
+    out = run_policy(env, zero, n_episodes=3, seed=10)
+    assert set(seen) == {(1, 3)}
+    assert out["returns"].shape == out["costs"].shape == (3,)
+    np.testing.assert_array_equal(out["costs"], -out["returns"])
+    np.testing.assert_array_equal(out["lengths"], [200, 200, 200])
+    again = run_policy("Pendulum-v1", zero, n_episodes=3, seed=10)
+    np.testing.assert_array_equal(out["returns"], again["returns"])
+
+
+def test_run_policy_distinguishes_policies(env):
+    # an energy-pumping / PD policy on (cos q, sin q, qdot) beats doing nothing
+    def swing(y):
+        c, s, qd = y[0]
+        q = np.arctan2(s, c)
+        energy = 0.5 * qd**2 + 10.0 * (c - 1.0)  # 0 at the top (g = 10, m = l = 1)
+        u = -10.0 * q - 2.0 * qd if c > 0.9 else -0.5 * energy * np.sign(qd + 1e-9)
+        return np.array([[np.clip(u, -2, 2)]])
+
+    zero = run_policy(env, lambda y: np.zeros((1, 1)), n_episodes=4, seed=0)
+    good = run_policy(env, swing, n_episodes=4, seed=0)
+    assert good["costs"].mean() < zero["costs"].mean()
+
+
+def test_run_policy_rejects_bad_commands(env):
+    with pytest.raises(ValueError, match="policy must return 1 finite"):
+        run_policy(env, lambda y: np.array([[np.nan]]), n_episodes=1, seed=0)
+
+
+def test_discrete_action_space_is_rejected():
+    with pytest.raises(TypeError, match="Box action space"):
+        babble_env(gym.make("CartPole-v1"), np.random.default_rng(0), n_episodes=1)
+
+
+def test_missing_gymnasium_gives_a_clear_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, "gymnasium", None)
+    with pytest.raises(ImportError, match=r"pip install 'lwlspi\[gym\]'"):
+        babble_env("Pendulum-v1", np.random.default_rng(0), n_episodes=1)
