@@ -345,7 +345,8 @@ def export_dataset(dataset, path: str | os.PathLike) -> Path:
         dt=float(meta["sample_period"]), metadata=meta,
         observation_names=[u["name"] for u in units.get("observation", [])] or None,
         action_names=[u["name"] for u in units.get("action", [])] or None,
-        link_length=float(params.get("l", params.get("width", 1.0))),
+        # pendulum length l; door handle radius (None means the free edge, the width)
+        link_length=float(params.get("l") or params.get("handle_radius") or params.get("width") or 1.0),
     )
 
 
