@@ -1,0 +1,215 @@
+"""Config helpers: the project-root resolver, validation, multi-task expansion, compose.
+
+Validation runs on the whole config before any stage starts; a bad value raises
+`ConfigError` with one line that names the key and the allowed range, which the entry
+point prints (no traceback) before exiting with status 2.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import (
+    InterpolationResolutionError,
+    MissingMandatoryValue,
+    OmegaConfBaseException,
+)
+
+from pipeline.paths import CONF_DIR, PROJECT_ROOT
+
+if not OmegaConf.has_resolver("lwlspi_root"):
+    OmegaConf.register_new_resolver("lwlspi_root", lambda: str(PROJECT_ROOT))
+
+CONFIG_NAME = "config"
+
+
+class ConfigError(ValueError):
+    """An invalid config value; the message is one line naming the key and what is allowed."""
+
+
+def task_names() -> list[str]:
+    """The tasks of the config group conf/task/."""
+    return sorted(p.stem for p in (CONF_DIR / "task").glob("*.yaml"))
+
+
+def experiment_names() -> list[str]:
+    return sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation
+# ---------------------------------------------------------------------------------------------
+
+
+def _get(cfg: DictConfig, key: str) -> Any:
+    try:
+        return OmegaConf.select(cfg, key, throw_on_missing=True)
+    except MissingMandatoryValue:
+        example = {"model.sigma2": "0.125", "model.w_min": "0.03", "model.gamma": "0.85",
+                   "data.path": "FILE.parquet"}.get(key, "VALUE")
+        raise ConfigError(f"{key} is required for task={OmegaConf.select(cfg, 'task.name')}: "
+                          f"set it on the command line, e.g. {key}={example}") from None
+    except (InterpolationResolutionError, OmegaConfBaseException) as e:
+        raise ConfigError(f"{key} could not be resolved: {str(e).splitlines()[0]}") from None
+
+
+def _number(cfg, key, *, low=None, high=None, low_open=False, high_open=False, integer=False,
+            allow_none=False, allowed: str):
+    value = _get(cfg, key)
+    if value is None and allow_none:
+        return None
+    bad = value is None or isinstance(value, bool) or not isinstance(value, (int, float))
+    if not bad and integer and not (isinstance(value, int) or float(value).is_integer()):
+        bad = True
+    if not bad:
+        v = float(value)
+        bad = (not math.isfinite(v)
+               or (low is not None and (v <= low if low_open else v < low))
+               or (high is not None and (v >= high if high_open else v > high)))
+    if bad:
+        raise ConfigError(f"{key} must be {allowed}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check one (single-task) config; raises ConfigError on the first bad value."""
+    names = task_names()
+    task = _get(cfg, "task.name")
+    if task not in names:
+        raise ConfigError(f"task must be one of {', '.join(names)}, got {task!r}")
+    source = _get(cfg, "task.source")
+    if source not in ("simulator", "dataset"):
+        raise ConfigError(f"task.source must be 'simulator' or 'dataset', got {source!r}")
+    _number(cfg, "trials", low=1, integer=True, allowed="an integer >= 1")
+    _number(cfg, "seed", low=0, integer=True, allowed="an integer >= 0")
+    if source == "simulator":
+        _number(cfg, "data.n_episodes", low=1, integer=True, allowed="an integer >= 1")
+        _number(cfg, "data.n_steps", low=1, integer=True, allowed="an integer >= 1")
+        _number(cfg, "data.n_samples", low=1, integer=True, allow_none=True,
+                allowed="null or an integer >= 1")
+        _number(cfg, "data.hold", low=1, integer=True, allowed="an integer >= 1 (samples)")
+        _number(cfg, "eval.duration", low=0, low_open=True, allowed="> 0 (seconds)")
+        _number(cfg, "eval.control_every", low=1, integer=True, allowed="an integer >= 1")
+    else:
+        path = _get(cfg, "data.path")
+        if path is None:
+            raise ConfigError("data.path is required for task=from_dataset: "
+                              "set it on the command line, e.g. data.path=FILE.parquet")
+        if not Path(str(path)).expanduser().is_file():
+            raise ConfigError(f"data.path must be an existing .parquet or .mcap file, got {path!r}")
+        if Path(str(path)).suffix.lower() not in (".parquet", ".mcap"):
+            raise ConfigError(f"data.path must end in .parquet or .mcap, got {path!r}")
+        _number(cfg, "eval.holdout_fraction", low=0, high=1, high_open=True,
+                allowed="in [0, 1) (share of episodes held out)")
+    _number(cfg, "noise.level", low=0, allowed=">= 0 (noise variance / data variance)")
+    _number(cfg, "model.sigma2", low=0, low_open=True, allowed="> 0 (squared width of the weights)")
+    _number(cfg, "model.w_min", low=0, high=1, low_open=True, allowed="in (0, 1]")
+    _number(cfg, "model.gamma", low=0, high=1, high_open=True, allowed="in [0, 1)")
+    _number(cfg, "model.gamma_period", low=0, low_open=True, allow_none=True,
+            allowed="null (per sample) or > 0 (seconds)")
+    _number(cfg, "model.max_iter", low=0, integer=True, allowed="an integer >= 0")
+    _number(cfg, "model.tol", low=0, allowed=">= 0")
+    _number(cfg, "model.ridge", low=0, allowed=">= 0")
+    for key in ("model.u_min", "model.u_max"):
+        value = _get(cfg, key)
+        if value is not None and not isinstance(value, (int, float, ListConfig, list)):
+            raise ConfigError(f"{key} must be null, a number or a list of numbers, got {value!r}")
+    _get(cfg, "paths.out")
+
+
+# ---------------------------------------------------------------------------------------------
+# Multi-task runs
+# ---------------------------------------------------------------------------------------------
+
+
+def _plain(cfg: DictConfig) -> DictConfig:
+    """An unresolved, writable copy (interpolations kept, so ${task.*} re-resolve per task)."""
+    return OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+
+
+def load_task(name: str) -> DictConfig:
+    """The task node of conf/task/<name>.yaml."""
+    names = task_names()
+    if name not in names:
+        raise ConfigError(f"tasks[].task must be one of {', '.join(names)}, got {name!r}")
+    return OmegaConf.load(CONF_DIR / "task" / f"{name}.yaml")
+
+
+def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
+    """The (label, single-task config) pairs of a run, in order.
+
+    With ``tasks: null`` that is the config itself, labelled by ``name`` or the task name. With
+    a ``tasks`` list (e.g. +experiment=table1) each entry ``{task, label, overrides}`` gives a
+    copy whose ``task`` node is loaded from conf/task/<task>.yaml and whose dotted
+    ``overrides`` (``["data.n_episodes=35"]``) are merged on top. Values the user set on the
+    command line (e.g. model.gamma=0.5) apply to every entry; the ``${task.*}`` defaults of
+    the data/model/eval groups re-resolve per task.
+    """
+    base = _plain(cfg)
+    entries = base.get("tasks")
+    if entries is None:
+        label = base.get("name") or _get(cfg, "task.name")
+        return [(str(label), base)]
+    if not isinstance(entries, (ListConfig, list)) or len(entries) == 0:
+        raise ConfigError("tasks must be null or a non-empty list of {task: NAME, label: TEXT, overrides: [...]}")
+    out = []
+    for i, entry in enumerate(entries):
+        if isinstance(entry, str):
+            entry = OmegaConf.create({"task": entry})
+        if not isinstance(entry, DictConfig) or "task" not in entry:
+            raise ConfigError(f"tasks[{i}] must be a mapping with a 'task' key, got {entry!r}")
+        one = _plain(base)
+        one.tasks = None
+        one.task = load_task(str(entry.task))
+        overrides = entry.get("overrides") or []
+        if not isinstance(overrides, (ListConfig, list)):
+            raise ConfigError(f"tasks[{i}].overrides must be a list of 'key=value' strings")
+        for text in overrides:
+            if "=" not in str(text):
+                raise ConfigError(f"tasks[{i}].overrides: expected 'key=value', got {text!r}")
+        one = OmegaConf.merge(one, OmegaConf.from_dotlist([str(t) for t in overrides]))
+        label = str(entry.get("label") or entry.task)
+        one.name = label
+        out.append((label, one))
+    labels = [label for label, _ in out]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"tasks: labels must be unique, got {labels}")
+    return out
+
+
+def check(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
+    """Expand and validate every task of a run; the pairs of `expand_tasks`."""
+    pairs = expand_tasks(cfg)
+    for _, one in pairs:
+        validate(one)
+    return pairs
+
+
+# ---------------------------------------------------------------------------------------------
+# Composition without the command line (tests, notebooks, pipeline.reproduce)
+# ---------------------------------------------------------------------------------------------
+
+
+def compose(overrides: Sequence[str] = ()) -> DictConfig:
+    """The config of ``python -m pipeline <overrides>``, composed with Hydra's compose API.
+
+    Hydra's own keys are left out (no run folder is chosen); pass the result to
+    `pipeline.run_experiment(cfg, run_dir=...)`.
+    """
+    from hydra import compose as _compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+
+
+def to_yaml(cfg: DictConfig) -> str:
+    """The resolved config as YAML (what a run folder keeps)."""
+    return OmegaConf.to_yaml(OmegaConf.to_container(cfg, resolve=True), sort_keys=False)

@@ -1,0 +1,71 @@
+"""Where every file of the pipeline lives. Stages never build paths by hand.
+
+Everything is under ``paths.out`` (default: the project root)::
+
+    <out>/.cache/<stage>/<key>/...        content-addressed stage outputs (pipeline.cache)
+    <out>/.cache/<stage>/.locks/<key>.lock
+    <out>/datasets/<task>/<key16>.parquet generated data sets (hard links into the cache)
+    <out>/reports/<name>/summary.json     the latest summary per task or experiment
+    <out>/runs/runs.parquet               the run table (pipeline.runs)
+    <out>/outputs/<date>/<time>-<task>/   one folder per run (Hydra's run dir)
+    <out>/multirun/<date>/<time>/<job>/   one folder per sweep job, aggregate.parquet at the top
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+CONF_DIR = PROJECT_ROOT / "conf"
+
+# Files of a run folder.
+RUN_CONFIG = "config.yaml"             # the resolved config of the run
+RUN_METRICS = "metrics.parquet"        # one row per (task, trial)
+RUN_PER_ITERATION = "per_iteration.parquet"  # one row per (task, trial, iteration), if asked
+RUN_PROVENANCE = "provenance.json"     # git revision, package versions, cache keys
+RUN_SUMMARY = "summary.json"           # one entry per task run
+RUN_POLICY_DIR = "policies"            # task=from_dataset: the saved policy
+AGGREGATE = "aggregate.parquet"        # a sweep's per-trial rows, at the top of its folder
+AGGREGATE_SUMMARY = "aggregate_summary.parquet"  # a sweep's per-job summary rows
+
+
+@dataclass(frozen=True)
+class Paths:
+    """The output folders of one config (``cfg.paths``)."""
+
+    out: Path
+    cache: Path
+    datasets: Path
+    reports: Path
+    runs: Path
+
+    @classmethod
+    def from_config(cls, paths_cfg) -> Paths:
+        """From the ``paths`` config node (anything with attributes out, cache, ...)."""
+        return cls(**{name: Path(str(getattr(paths_cfg, name))).expanduser().resolve()
+                      for name in ("out", "cache", "datasets", "reports", "runs")})
+
+    @classmethod
+    def under(cls, out: str | Path) -> Paths:
+        """The default layout under one root folder."""
+        out = Path(out).expanduser().resolve()
+        return cls(out=out, cache=out / ".cache", datasets=out / "datasets",
+                   reports=out / "reports", runs=out / "runs")
+
+    def stage_dir(self, stage: str) -> Path:
+        return self.cache / stage
+
+    def dataset_export(self, task: str, key: str) -> Path:
+        return self.datasets / task / f"{key[:16]}.parquet"
+
+    def report_dir(self, name: str) -> Path:
+        return self.reports / name
+
+    @property
+    def run_table(self) -> Path:
+        return self.runs / "runs.parquet"
+
+    @property
+    def run_table_lock(self) -> Path:
+        return self.runs / ".runs.lock"
