@@ -502,6 +502,12 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
             per_row = widths[kind] if kind in widths else 1
             raise _fail(path, name, f"holds NaN or inf ({bad.size} values, first at row "
                         f"{int(bad[0]) // max(per_row, 1)})", "drop or repair those rows")
+    episode = _column_numpy(table, "episode")
+    starts = episode[np.r_[True, episode[1:] != episode[:-1]]] if episode.size else episode
+    if np.unique(starts).size != starts.size:
+        raise _fail(path, "episode", "an episode is split over several blocks of rows; the rows "
+                    "of each episode must be contiguous and in step order",
+                    "sort the rows by (episode, step)")
     if len(meta["action_bounds"].get("low", [])) != widths["n_act"]:
         raise _fail(path, None, f"metadata action_bounds.low must have {widths['n_act']} entries",
                     _REGENERATE)

@@ -302,6 +302,14 @@ def test_wrong_type(tmp_path, good_file):
     _expect(bad, "'terminated'", "bool")
 
 
+def test_interleaved_episodes(tmp_path, good_file):
+    def shuffle(t):
+        return t.take(np.r_[0:5, 60:65, 5:60, 65:t.num_rows])
+
+    bad = _rewrite(good_file, tmp_path / "interleaved.parquet", edit_table=shuffle)
+    _expect(bad, "'episode'", "contiguous")
+
+
 def test_truncated_file(tmp_path, good_file):
     data = good_file.read_bytes()
     bad = tmp_path / "truncated.parquet"
