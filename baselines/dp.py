@@ -44,6 +44,7 @@ __all__ = [
     "DPController",
     "LimitTask",
     "TASKS",
+    "door_success_terminal_cost",
 ]
 
 
@@ -189,23 +190,26 @@ class FiniteHorizonDP:
     actions : ndarray of shape (A, Q), the finite action set.
     discount : float in (0, 1], gamma per sample period (1 = the metric itself).
     hold : int, sample periods per decision (the command is held); must divide T.
+    terminal_cost : optional callable x (n, P) -> (n,), V_T (default 0). Not part of
+        the metric; used to ask for a terminal condition (e.g. a door at rest, open).
 
     Attributes after ``solve()``
     ----------------------------
     V_ : ndarray of shape (T/hold + 1, N), the value at the grid nodes per decision
-        time, ``V_[-1] = 0``.
+        time, ``V_[-1] = 0`` (or the terminal cost).
     policy_index_ : ndarray of shape (T/hold, N), argmin action index per node.
     nodes_ : ndarray of shape (N, P), the grid nodes.
     solve_time_ : float, wall seconds for ``solve()``.
     """
 
-    def __init__(self, system, horizon, axes, actions, discount=1.0, hold=1):
+    def __init__(self, system, horizon, axes, actions, discount=1.0, hold=1, terminal_cost=None):
         self.system = system
         self.horizon = horizon
         self.axes = axes
         self.actions = actions
         self.discount = discount
         self.hold = hold
+        self.terminal_cost = terminal_cost
 
     # -- validation --------------------------------------------------------
     def _validate(self):
@@ -257,6 +261,8 @@ class FiniteHorizonDP:
         c = c.reshape(N, A)
         K = T // h
         V = np.zeros((K + 1, N))
+        if self.terminal_cost is not None:
+            V[K] = np.asarray(self.terminal_cost(X), dtype=float).reshape(N)
         pol = np.empty((K, N), dtype=np.int32)
         g = gamma**h
         for k in range(K - 1, -1, -1):
@@ -363,33 +369,71 @@ class DPController:
 class LimitTask:
     """How to compute the limit of one task: its system, horizon and grid levels.
 
-    levels : callable level -> (axes, actions, hold); level 0 is the coarsest and
-        each level roughly doubles the resolution of the state grid and the action set.
+    levels : callable (system, level) -> (axes, actions, hold); level 0 is the
+        coarsest and each level refines the state grid, the action set and the
+        decision period.
+    min_levels : refine at least this many levels before testing the tolerance.
     """
 
     name: str
-    make_system: Callable[[], object]
     horizon: int
-    levels: Callable[[int], tuple[list[Axis], np.ndarray, int]]
+    levels: Callable[[object, int], tuple[list[Axis], np.ndarray, int]]
     n_levels: int
+    min_levels: int = 2
 
 
-def _pendulum_levels(level: int):
+def _pendulum_levels(system, level: int):
     n_x = 50 * 2**level + 1  # 51, 101, 201, 401 nodes per state axis
-    n_u = 10 * 2**level + 1  # 11, 21, 41, 81 torques in [-5, 5]
-    axes = [Axis.angle(n_x), Axis.linear(-8.0, 8.0, n_x)]
-    return axes, box_actions(-5.0, 5.0, n_u), 1
+    n_u = 10 * 2**level + 1  # 11, 21, 41, 81 torques in [-tau_max, tau_max]
+    axes = [Axis.angle(n_x), Axis.linear(-PENDULUM_SPEED, PENDULUM_SPEED, n_x)]
+    return axes, box_actions(system.u_min, system.u_max, n_u), 1
 
 
-def _make_pendulum():
-    import sims
+def _door_levels(system, level: int):
+    b = system.bounds
+    n_q = 50 * 2**level + 1  # 51, 101, 201 nodes per unit of hinge range 2pi/3
+    n_q = int(round((n_q - 1) * (b.q_max - b.q_min) / (2 * np.pi / 3))) + 1
+    n_v = 50 * 2**level + 1  # 51, 101, 201 speeds in [-5, 5] rad/s
+    n_u = (11, 21, 21)[level]  # per force axis: 121, 441, 441 forces, corners included
+    hold = (4, 2, 1)[level]  # samples per decision: 20, 10, 5 ms
+    axes = [Axis.linear(b.q_min, b.q_max, n_q), Axis.linear(-DOOR_SPEED, DOOR_SPEED, n_v)]
+    if system.n_state == 3:
+        axes.append(Axis.discrete([0.0, 1.0]))  # the obstacle door's jam flag
+    return axes, box_actions(system.u_min, system.u_max, n_u), hold
 
-    return sims.Pendulum()
 
+PENDULUM_SPEED = 8.0  # rad/s; the optimal runs stay below about 7
+DOOR_SPEED = 5.0  # rad/s; the optimal runs stay below about 3.5
 
 TASKS: dict[str, LimitTask] = {
-    "pendulum": LimitTask("pendulum", _make_pendulum, 400, _pendulum_levels, 4),
+    "pendulum": LimitTask("pendulum", 400, _pendulum_levels, 4, min_levels=3),
+    **{
+        f"door_{kind}": LimitTask(f"door_{kind}", 600, _door_levels, 3)
+        for kind in ("pull", "push", "swing", "pull_closer", "push_obstacle")
+    },
 }
+
+
+def door_success_terminal_cost(system, weight: float = 1e3, margin_q: float = 0.05,
+                               margin_v: float = 0.5):
+    """A smooth V_T that asks a door to end open and at rest, with margins.
+
+    V_T(x) = weight * [ max(0, q_open + margin_q - |q|)^2
+                        + max(0, |q'| - margin_v * rest_speed)^2 ]
+
+    Zero on the success set shrunk by the margins (so that grid interpolation does
+    not push the run over the thresholds of ``sims.metrics``). Not part of the metric.
+    """
+    import sims
+
+    q_open, v_rest = sims.OPEN_ANGLE + margin_q, sims.REST_SPEED * margin_v
+
+    def terminal_cost(x):
+        q, v = x[:, 0], x[:, 1]
+        return weight * (np.maximum(0.0, q_open - np.abs(q)) ** 2
+                         + np.maximum(0.0, np.abs(v) - v_rest) ** 2)
+
+    return terminal_cost
 
 
 def _summarise(values: np.ndarray) -> tuple[float, float]:
@@ -416,6 +460,7 @@ def _evaluate(system, dp: FiniteHorizonDP, x0: np.ndarray) -> dict:
             out["open_time_mean"], out["open_time_sd"] = _summarise(opened)
         else:
             out["open_time_mean"] = out["open_time_sd"] = None
+        out["final_state"] = roll.state[:, -1].tolist()
     out["predicted_cost_mean"] = float(np.mean(dp.value(x0, 0)))
     out["max_abs_state"] = np.abs(roll.state).max(axis=(0, 1)).tolist()
     out["rollout_time_s"] = time.perf_counter() - t0
@@ -423,20 +468,26 @@ def _evaluate(system, dp: FiniteHorizonDP, x0: np.ndarray) -> dict:
 
 
 def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, tol: float = 0.01,
-                  level: int = 0, min_levels: int = 2, verbose: bool = False) -> dict:
+                  level: int = 0, min_levels: int | None = None, require_success: bool = False,
+                  verbose: bool = False) -> dict:
     """The DP limit of one task on its paper test starts, with grid refinement.
 
-    Starting at ``level``, the grid and action set are refined one level at a time
-    until the mean cost over the test starts changes by less than ``tol`` (relative)
-    between two consecutive levels (at least ``min_levels`` levels), or the last
-    level is reached (then ``converged`` is False). With ``refine=False`` only
-    ``level`` is computed.
+    Starting at ``level``, the grid, the action set and the decision period are
+    refined one level at a time until the mean cost over the test starts changes by
+    less than ``tol`` (relative) between two consecutive levels (after at least
+    ``min_levels`` levels, default per task), or the last level is reached (then
+    ``converged`` is False). With ``refine=False`` only ``level`` is computed.
+    ``discount`` < 1 solves the discounted problem (gamma per sample) but still
+    scores the undiscounted metric. ``require_success`` (doors) adds
+    ``door_success_terminal_cost`` as V_T.
 
     Returns a dict with the metrics of the final level (``cost_mean``, ``cost_sd``
     over the test starts; pendulum ``t_up_mean``/``t_up_sd``; door
     ``success_rate``, ``open_time_mean``/``open_time_sd``), the ``grid`` used, the
     refinement ``history`` (one entry per level), ``converged`` and ``wall_time_s``.
     """
+    import sims
+
     if system_name not in TASKS:
         raise ValueError(f"unknown task {system_name!r}; expected one of {sorted(TASKS)}")
     if not 0 < tol < 1:
@@ -444,15 +495,20 @@ def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, 
     task = TASKS[system_name]
     if not 0 <= level < task.n_levels:
         raise ValueError(f"level must be in [0, {task.n_levels - 1}] for {system_name}, got {level}")
+    if require_success and not system_name.startswith("door"):
+        raise ValueError(f"require_success applies to the doors only, got {system_name!r}")
+    min_levels = task.min_levels if min_levels is None else int(min_levels)
     t_start = time.perf_counter()
-    system = task.make_system()
+    system = sims.make_system(system_name)
     x0 = system.test_starts()
+    terminal = door_success_terminal_cost(system) if require_success else None
     history = []
     converged = False
     last = level + 1 if not refine else task.n_levels
     for lv in range(level, last):
-        axes, actions, hold = task.levels(lv)
-        dp = FiniteHorizonDP(system, task.horizon, axes, actions, discount=discount, hold=hold).solve()
+        axes, actions, hold = task.levels(system, lv)
+        dp = FiniteHorizonDP(system, task.horizon, axes, actions, discount=discount, hold=hold,
+                             terminal_cost=terminal).solve()
         entry = {
             "level": lv,
             "grid": [a.size for a in axes],
@@ -468,11 +524,15 @@ def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, 
             entry["rel_change"] = abs(entry["cost_mean"] - prev) / max(abs(prev), 1e-12)
         history.append(entry)
         if verbose:
-            print(f"{system_name} level {lv}: grid {entry['grid']} x {entry['n_actions']} actions, "
-                  f"cost {entry['cost_mean']:.4f}, change {entry.get('rel_change', float('nan')):.4%}, "
+            extra = (f"t_up {entry['t_up_mean']:.3f} s" if "t_up_mean" in entry
+                     else f"success {entry['success_rate']:.0%}")
+            print(f"{system_name} (gamma={discount}, success={require_success}) level {lv}: "
+                  f"grid {entry['grid']} x {entry['n_actions']} actions, hold {hold}: "
+                  f"cost {entry['cost_mean']:.4f}, {extra}, "
+                  f"change {entry.get('rel_change', float('nan')):.3%}, "
                   f"solve {entry['solve_time_s']:.1f} s", flush=True)
         del dp
-        if refine and len(history) >= min_levels and entry["rel_change"] < tol:
+        if refine and len(history) >= max(min_levels, 2) and entry["rel_change"] < tol:
             converged = True
             break
     final = dict(history[-1])
@@ -481,16 +541,19 @@ def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, 
         "horizon_steps": task.horizon,
         "horizon_s": task.horizon * float(system.dt),
         "discount": float(discount),
+        "require_success": bool(require_success),
         "n_test_starts": int(x0.shape[0]),
         "refined": bool(refine),
         "tol": tol,
         "converged": converged,
     }
     for key in ("cost_mean", "cost_sd", "t_up_mean", "t_up_sd", "success_rate",
-                "open_time_mean", "open_time_sd", "per_run", "grid", "axes", "n_actions", "hold"):
+                "open_time_mean", "open_time_sd", "per_run", "final_state", "grid", "axes",
+                "n_actions", "hold", "max_abs_state"):
         if key in final:
             result[key] = final[key]
-    result["history"] = [{k: v for k, v in h.items() if k not in ("per_run", "axes")} for h in history]
+    result["history"] = [{k: v for k, v in h.items() if k not in ("per_run", "axes", "final_state")}
+                         for h in history]
     result["wall_time_s"] = time.perf_counter() - t_start
     return result
 
