@@ -1,0 +1,131 @@
+"""Every bad input gets an error that names the argument, the value and the fix."""
+
+import numpy as np
+import pytest
+
+from lwlspi import LWLSPI, DimensionError, NotFittedError
+
+
+def data(n=50, R=2, Q=1):
+    rng = np.random.default_rng(0)
+    return rng.normal(size=(n, R)), rng.uniform(-1, 1, (n, Q)), rng.normal(size=(n, R)), rng.normal(size=n)
+
+
+def model(**kw):
+    params = dict(sigma2=5.0, w_min=0.1, gamma=0.85, u_min=[-1.0], u_max=[1.0], max_iter=2)
+    params.update(kw)
+    return LWLSPI(**params)
+
+
+@pytest.mark.parametrize(
+    "kw, pattern",
+    [
+        (dict(gamma=1.2), r"gamma must be in \[0, 1\), got 1\.2: use a discount"),
+        (dict(gamma=-0.1), r"gamma must be in \[0, 1\), got -0\.1"),
+        (dict(gamma=1.0), r"gamma must be in \[0, 1\), got 1\.0"),
+        (dict(w_min=0.0), r"w_min must be in \(0, 1\), got 0\.0: use an activation threshold"),
+        (dict(w_min=1.0), r"w_min must be in \(0, 1\), got 1\.0"),
+        (dict(sigma2=0.0), r"sigma2 must be > 0 .*got 0\.0: pass a positive width"),
+        (dict(sigma2=-1.0), r"sigma2 must be > 0"),
+        (dict(sigma2=[0.1, -0.2]), r"sigma2 must be > 0 .*\[0\.1, -0\.2\]"),
+        (dict(sigma2=[0.1, 0.2, 0.3]), r"sigma2 must be a scalar or have shape \(2,\), got shape \(3,\)"),
+        (dict(u_min=[1.0], u_max=[1.0]), r"u_min must be < u_max .*u_min\[0\]=1\.0 >= u_max\[0\]=1\.0: swap"),
+        (dict(u_min=[2.0], u_max=[1.0]), r"u_min must be < u_max"),
+        (dict(u_min=[-1.0, -1.0]), r"u_min must be a scalar or have shape \(1,\), got shape \(2,\)"),
+        (dict(policy_improvement="newton"), r"policy_improvement must be 'box' or 'clip', got 'newton'"),
+        (dict(max_iter=0), r"max_iter must be an integer >= 1, got 0"),
+        (dict(max_iter=2.5), r"max_iter must be an integer >= 1, got 2\.5"),
+        (dict(tol=-1.0), r"tol must be in \[0, inf\), got -1\.0"),
+        (dict(ridge=float("nan")), r"ridge must be in \[0, inf\), got nan"),
+        (dict(singular="inv"), r"singular must be 'lstsq' or 'solve', got 'inv'"),
+        (dict(accumulation="loop"), r"accumulation must be 'matmul' or 'einsum', got 'loop'"),
+        (dict(initial_policy=3), r"initial_policy must be None .* or a callable y -> u, got 3"),
+        (dict(normalise_weights="yes"), r"normalise_weights must be True or False, got 'yes'"),
+        (dict(rcond=0.0), r"rcond must be in \(0, 1\), got 0\.0"),
+    ],
+)
+def test_bad_hyper_parameters_are_named_at_fit(kw, pattern):
+    m = model(**kw)  # the constructor only stores
+    with pytest.raises(ValueError, match=pattern):
+        m.fit(*data())
+
+
+def test_dimension_errors_are_value_errors():
+    assert issubclass(DimensionError, ValueError)
+    assert issubclass(NotFittedError, ValueError) and issubclass(NotFittedError, AttributeError)
+
+
+@pytest.mark.parametrize(
+    "which, value, exc, pattern",
+    [
+        (0, np.zeros(50), DimensionError, r"y must be a 2-d array .*got shape \(50,\).*reshape\(-1, 1\)"),
+        (1, np.zeros((49, 1)), DimensionError, r"u must have shape \(50, 1\) to match y .*got \(49, 1\)"),
+        (2, np.zeros((50, 3)), DimensionError, r"y_next must have shape \(50, 2\) to match y"),
+        (3, np.zeros(49), DimensionError, r"j must have shape \(50,\)"),
+        (3, np.zeros((50, 1)), DimensionError, r"j must be a 1-d array"),
+        (1, np.zeros((50, 2)), DimensionError, r"u_min must be a scalar or have shape \(2,\)"),
+    ],
+)
+def test_shape_errors_say_what_was_expected_and_found(which, value, exc, pattern):
+    args = list(data())
+    args[which] = value
+    with pytest.raises(exc, match=pattern):
+        model().fit(*args)
+
+
+@pytest.mark.parametrize("which, name", [(0, "y"), (1, "u"), (2, "y_next"), (3, "j")])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_nan_and_inf_are_rejected_with_their_position(which, name, bad):
+    args = [a.copy() for a in data()]
+    args[which].flat[7] = bad
+    with pytest.raises(ValueError, match=rf"{name} contains NaN or inf \(first at index .*remove or impute"):
+        model().fit(*args)
+
+
+def test_empty_data_is_rejected():
+    with pytest.raises(ValueError, match=r"y is empty .*at least one transition"):
+        model().fit(np.zeros((0, 2)), np.zeros((0, 1)), np.zeros((0, 2)), np.zeros(0))
+
+
+def test_bad_terminal_and_sample_weight():
+    y, u, yn, j = data()
+    with pytest.raises(DimensionError, match=r"terminal must have shape \(50,\), got \(3,\)"):
+        model().fit(y, u, yn, j, terminal=np.zeros(3, bool))
+    with pytest.raises(ValueError, match=r"terminal must be boolean"):
+        model().fit(y, u, yn, j, terminal=np.full(50, 2))
+    with pytest.raises(ValueError, match=r"sample_weight must be >= 0 .*got min -1\.0"):
+        model().fit(y, u, yn, j, sample_weight=-np.ones(50))
+    with pytest.raises(ValueError, match=r"sample_weight contains NaN or inf"):
+        model().fit(y, u, yn, j, sample_weight=np.full(50, np.nan))
+
+
+def test_use_before_fit_raises_not_fitted():
+    m = model()
+    for call in (lambda: m.policy(np.zeros((1, 2))), lambda: m.q_value(np.zeros((1, 2)), np.zeros((1, 1))),
+                 lambda: m.policy_at(0), lambda: m.save("x.npz")):
+        with pytest.raises(NotFittedError, match=r"not fitted yet: call fit"):
+            call()
+
+
+def test_prediction_inputs_are_checked():
+    m = model().fit(*data())
+    with pytest.raises(DimensionError, match=r"y must have 2 columns .*got shape \(4, 3\)"):
+        m.policy(np.zeros((4, 3)))
+    with pytest.raises(ValueError, match=r"y contains NaN"):
+        m.policy(np.array([[np.nan, 0.0]]))
+    with pytest.raises(DimensionError, match=r"u must have shape \(4, 1\), got \(4, 2\)"):
+        m.q_value(np.zeros((4, 2)), np.zeros((4, 2)))
+    with pytest.raises(ValueError, match=r"i must be an integer in \[0, 2\]"):
+        m.policy_at(3)
+
+
+def test_bad_initial_policy_output():
+    with pytest.raises(DimensionError, match=r"initial_policy must map y of shape \(50, 2\) to u of shape \(50, 1\), got \(50, 2\)"):
+        model(initial_policy=lambda y: y).fit(*data())
+
+
+def test_load_rejects_foreign_files(tmp_path):
+    path = tmp_path / "other.npz"
+    np.savez(path, header=np.str_('{"format": "something-else"}'))
+    with pytest.raises(ValueError, match="not an LWLSPI model file"):
+        LWLSPI.load(path)

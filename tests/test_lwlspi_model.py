@@ -1,0 +1,186 @@
+"""Identities of the fitted estimator: derivatives, weights, determinism, persistence, terminals."""
+
+import warnings
+
+import numpy as np
+import pytest
+from test_lwlspi_helpers import pendulum_data
+
+from lwlspi import LWLSPI, DataWeightWarning, local_derivatives, quadratic_features
+
+
+def make_model(**kw):
+    params = dict(sigma2=0.5, w_min=0.1, gamma=0.85, u_min=[-5.0], u_max=[5.0], max_iter=4, tol=1e-6)
+    params.update(kw)
+    return LWLSPI(**params)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return pendulum_data(np.random.default_rng(3))
+
+
+@pytest.fixture(scope="module")
+def fitted(data):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        return make_model().fit(*data)
+
+
+def test_quadratic_features_is_upper_triangle_of_outer_product():
+    rng = np.random.default_rng(0)
+    y, u = rng.normal(size=(4, 2)), rng.normal(size=(4, 1))
+    phi = quadratic_features(y, u)
+    assert phi.shape == (4, 10)
+    z = np.column_stack([y, u, np.ones(4)])
+    i, k = np.triu_indices(4)
+    np.testing.assert_array_equal(phi, np.einsum("ni,nk->nik", z, z)[:, i, k])
+    assert np.all(phi[:, -1] == 1.0)
+
+
+def test_local_derivatives_match_finite_differences_of_each_local_model():
+    rng = np.random.default_rng(1)
+    R, Q = 2, 2
+    theta = rng.normal(size=(3, 15))
+    L_u, L_y, l_1 = local_derivatives(theta, R, Q)
+    y, u = rng.normal(size=(5, R)), rng.normal(size=(5, Q))
+    h = 1e-4
+    for i in range(Q):
+        e = np.zeros(Q)
+        e[i] = h
+        fd = (quadratic_features(y, u + e) - quadratic_features(y, u - e)) @ theta.T / (2 * h)
+        analytic = np.einsum("kr,nr->nk", L_y[:, i], y) + np.einsum("kq,nq->nk", L_u[:, i], u) + l_1[:, i]
+        np.testing.assert_allclose(fd, analytic, rtol=1e-7, atol=1e-7)
+
+
+def test_blended_gradient_matches_finite_differences_of_q_value(fitted, data):
+    y = data[0][::37]
+    u = np.random.default_rng(2).uniform(-5, 5, (y.shape[0], 1))
+    h = 1e-4
+    fd = (fitted.q_value(y, u + h) - fitted.q_value(y, u - h)) / (2 * h)
+    L_u, L_y, l_1 = fitted.local_derivatives()
+    w = fitted.weights(y)
+    analytic = np.einsum("nk,kr,nr->n", w, L_y[:, 0], y) + np.einsum("nk,k->n", w, L_u[:, 0, 0]) * u[:, 0]
+    analytic += w @ l_1[:, 0]
+    np.testing.assert_allclose(fd, analytic, rtol=1e-6, atol=1e-6 * np.abs(analytic).max())
+
+
+def test_policy_minimises_q_value_over_the_box(fitted, data):
+    y = data[0][::23]
+    u = fitted.policy(y)
+    assert np.all((u >= -5.0) & (u <= 5.0))
+    grid = np.linspace(-5, 5, 2001)
+    q_grid = np.stack([fitted.q_value(y, np.full((y.shape[0], 1), g)) for g in grid], axis=1)
+    q_pol = fitted.q_value(y, u)
+    assert np.all(q_pol <= q_grid.min(axis=1) + 1e-9 * (1 + np.abs(q_grid).max()))
+
+
+def test_integer_sample_weights_equal_duplicated_rows(data):
+    y, u, yn, j = data
+    rng = np.random.default_rng(4)
+    counts = rng.integers(0, 4, size=y.shape[0])
+    counts[0] = 1  # allocation starts at the first datum with positive weight either way
+    rep = np.repeat(np.arange(y.shape[0]), counts)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        a = make_model(max_iter=3).fit(y, u, yn, j, sample_weight=counts.astype(float))
+        b = make_model(max_iter=3).fit(y[rep], u[rep], yn[rep], j[rep])
+    np.testing.assert_array_equal(a.centres_, b.centres_)
+    scale = np.abs(b.theta_).max()
+    np.testing.assert_allclose(a.theta_, b.theta_, rtol=1e-7, atol=1e-9 * scale)
+
+
+def test_fitting_twice_gives_identical_theta(data, fitted):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        again = make_model().fit(*data)
+    np.testing.assert_array_equal(again.theta_, fitted.theta_)
+    np.testing.assert_array_equal(again.centres_, fitted.centres_)
+    for a, b in zip(again.history_, fitted.history_, strict=True):
+        np.testing.assert_array_equal(a["theta"], b["theta"])
+
+
+def test_save_load_round_trips_exactly(tmp_path, fitted, data):
+    path = tmp_path / "model.npz"
+    fitted.save(path)
+    loaded = LWLSPI.load(path)
+    y = data[0]
+    np.testing.assert_array_equal(loaded.policy(y), fitted.policy(y))
+    np.testing.assert_array_equal(loaded.q_value(y, data[1]), fitted.q_value(y, data[1]))
+    np.testing.assert_array_equal(loaded.theta_, fitted.theta_)
+    assert loaded.n_iter_ == fitted.n_iter_ and loaded.converged_ == fitted.converged_
+    assert loaded.get_params() == {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                                   for k, v in fitted.get_params().items()}
+    for i in range(fitted.n_iter_ + 1):
+        np.testing.assert_array_equal(loaded.policy_at(i)(y), fitted.policy_at(i)(y))
+    for a, b in zip(loaded.history_, fitted.history_, strict=True):
+        assert a["relative_change"] == b["relative_change"] and a["td_rms"] == b["td_rms"]
+
+
+def test_callable_initial_policy_is_reported_lost_after_load(tmp_path, data):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        model = make_model(max_iter=2, initial_policy=lambda y: -y[:, :1]).fit(*data)
+    path = tmp_path / "m.npz"
+    model.save(path)
+    loaded = LWLSPI.load(path)
+    np.testing.assert_array_equal(loaded.policy_at(2)(data[0]), model.policy_at(2)(data[0]))
+    with pytest.raises(ValueError, match="callable initial_policy"):
+        loaded.policy_at(0)
+    np.testing.assert_array_equal(model.policy_at(0)(data[0]), np.clip(-data[0][:, :1], -5, 5))
+
+
+def test_policy_at_rebuilds_each_iterate(fitted, data):
+    y = data[0]
+    np.testing.assert_array_equal(fitted.policy_at(0)(y), np.zeros((y.shape[0], 1)))
+    np.testing.assert_array_equal(fitted.policy_at(fitted.n_iter_)(y), fitted.policy(y))
+    assert len(fitted.history_) == fitted.n_iter_
+    assert all({"relative_change", "td_rms", "theta", "cycle"} <= set(h) for h in fitted.history_)
+
+
+def test_terminal_transition_drops_successor_term(data):
+    y, u, yn, j = data
+    term = np.zeros(y.shape[0], dtype=bool)
+    term[::5] = True
+    other = yn.copy()
+    other[term] = np.random.default_rng(5).normal(scale=3.0, size=(term.sum(), 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        a = make_model(max_iter=3).fit(y, u, yn, j, terminal=term)
+        b = make_model(max_iter=3).fit(y, u, other, j, terminal=term)
+        c = make_model(max_iter=3).fit(y, u, other, j)
+        # all terminal: LSTD is weighted least squares of j on phi, model by model
+        d = make_model(max_iter=1, ridge=0.0).fit(y, u, yn, j, terminal=np.ones(y.shape[0], dtype=bool))
+    np.testing.assert_allclose(a.theta_, b.theta_, rtol=1e-9, atol=1e-12)
+    assert not np.allclose(a.theta_, c.theta_)
+    Phi = quadratic_features(y, u)
+    w = d.weights(y)
+    for k in range(d.centres_.shape[0]):
+        sw = np.sqrt(w[:, k])
+        ref = np.linalg.lstsq(Phi * sw[:, None], j * sw, rcond=None)[0]
+        np.testing.assert_allclose(Phi @ d.theta_[k], Phi @ ref, rtol=1e-6, atol=1e-6)
+
+
+def test_low_weight_models_are_warned_about(data):
+    y, u, yn, j = data
+    with pytest.warns(DataWeightWarning, match="min_weight"):
+        make_model(max_iter=1, min_weight=1e9).fit(y, u, yn, j)
+
+
+@pytest.mark.parametrize("tol", [0.3, 1.0])
+def test_history_records_a_cycle_exactly_when_theta_repeats(data, tol):
+    from lwlspi.model import _relative_changes
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        model = make_model(max_iter=12, tol=tol, policy_improvement="clip").fit(*data)
+    thetas = np.stack([h["theta"] for h in model.history_])
+    for i, h in enumerate(model.history_):
+        if h["relative_change"] < tol:  # converged at this iterate: no cycle check
+            assert model.converged_ and i == model.n_iter_ - 1
+            continue
+        close = np.flatnonzero(_relative_changes(thetas[i], thetas[: max(i - 1, 0)]) < tol)
+        if close.size:
+            assert h["cycle"] == {"repeats_iteration": int(close[0]) + 1, "period": i - int(close[0])}
+        else:
+            assert h["cycle"] is None

@@ -1,0 +1,128 @@
+"""The building blocks: box minimiser, centre allocation, dependent features."""
+
+import warnings
+
+import numpy as np
+import pytest
+from test_lwlspi_helpers import pendulum_data
+
+from lwlspi import LWLSPI, DataWeightWarning, box_minimise
+from lwlspi.improvement import blended_quadratic_value, clip_minimise
+from lwlspi.weights import allocate_centres, allocate_centres_sequential
+
+
+def random_quadratics(rng, n, Q, kind):
+    B = rng.normal(size=(n, Q, Q))
+    if kind == "definite":
+        H = B @ np.swapaxes(B, 1, 2) + 0.1 * np.eye(Q)
+    elif kind == "indefinite":
+        H = B + np.swapaxes(B, 1, 2)
+    else:  # singular (rank one or zero)
+        v = rng.normal(size=(n, Q, 1)) * rng.integers(0, 2, (n, 1, 1))
+        H = v @ np.swapaxes(v, 1, 2) * rng.choice([-1, 1], (n, 1, 1))
+    g = rng.normal(scale=3.0, size=(n, Q))
+    return H, g
+
+
+@pytest.mark.parametrize("Q", [1, 2])
+@pytest.mark.parametrize("kind", ["definite", "indefinite", "singular"])
+def test_box_minimiser_is_never_worse_than_a_fine_grid(Q, kind):
+    rng = np.random.default_rng(10 + Q)
+    n = 40
+    H, g = random_quadratics(rng, n, Q, kind)
+    lo, hi = np.array([-1.0, -0.5])[:Q], np.array([2.0, 1.5])[:Q]
+    u = box_minimise(H, g, lo, hi)
+    assert np.all((u >= lo) & (u <= hi))
+    f_box = blended_quadratic_value(H, g, u)
+    axes = [np.linspace(lo[i], hi[i], 2001 if Q == 1 else 301) for i in range(Q)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, Q)
+    for m in range(n):
+        f_grid = 0.5 * np.einsum("gi,ij,gj->g", grid, H[m], grid) + grid @ g[m]
+        assert f_box[m] <= f_grid.min() + 1e-10 * (1 + np.abs(f_grid).max())
+
+
+def test_box_minimiser_for_three_inputs_beats_random_points():
+    rng = np.random.default_rng(3)
+    H, g = random_quadratics(rng, 30, 3, "indefinite")
+    lo, hi = -np.ones(3), np.ones(3)
+    f_box = blended_quadratic_value(H, g, box_minimise(H, g, lo, hi))
+    pts = rng.uniform(-1, 1, (20000, 3))
+    pts = np.concatenate([pts, np.stack(np.meshgrid(*[[-1.0, 1.0]] * 3), -1).reshape(-1, 3)])
+    for m in range(30):
+        f = 0.5 * np.einsum("gi,ij,gj->g", pts, H[m], pts) + pts @ g[m]
+        assert f_box[m] <= f.min() + 1e-10
+
+
+def test_box_equals_clipped_stationary_point_when_it_is_inside():
+    rng = np.random.default_rng(4)
+    H, g = random_quadratics(rng, 50, 2, "definite")
+    g *= 0.01
+    lo, hi = -10 * np.ones(2), 10 * np.ones(2)
+    np.testing.assert_allclose(box_minimise(H, g, lo, hi), clip_minimise(H, g, lo, hi), atol=1e-10)
+
+
+def test_clip_is_the_literal_stationary_point_then_clipped():
+    H = np.array([[[-2.0]], [[0.0]], [[4.0]]])
+    g = np.array([[1.0], [1.0], [-40.0]])
+    np.testing.assert_array_equal(clip_minimise(H, g, [-5.0], [5.0]), [[0.5], [0.0], [5.0]])
+
+
+@pytest.mark.parametrize("sigma2", [0.125, [0.05, 2.0]])
+def test_blockwise_allocation_equals_the_sequential_pass(sigma2):
+    y = pendulum_data(np.random.default_rng(6), n_episodes=4, n_steps=300)[0]
+    inv = 1.0 / np.broadcast_to(np.asarray(sigma2, float), (2,))
+    seq = allocate_centres_sequential(y, inv, 0.03)
+    assert seq.shape[0] > 10
+    for block in (1, 7, 64, 512, 5000):
+        np.testing.assert_array_equal(allocate_centres(y, inv, 0.03, block=block), seq)
+
+
+def test_allocation_covers_every_datum_and_centres_do_not_cover_each_other():
+    y = pendulum_data(np.random.default_rng(7))[0]
+    inv = np.full(2, 1 / 0.125)
+    c = allocate_centres(y, inv, 0.03)
+    d2 = ((y[:, None, :] - c[None]) ** 2 * inv).sum(-1)
+    assert np.all(np.exp(-0.5 * d2).max(axis=1) > 0.03 - 1e-12)
+    dc = ((c[:, None, :] - c[None]) ** 2 * inv).sum(-1)
+    np.fill_diagonal(dc, np.inf)
+    assert np.all(np.exp(-0.5 * dc) <= 0.03 + 1e-12)
+
+
+def circle_data(rng, n=600):
+    """A handle on a circle: y = (r_x, r_y, rdot_x, rdot_y) has r.r = const and r.rdot = 0."""
+    q = rng.uniform(0, 1.5, n)
+    qd = rng.uniform(-1, 1, n)
+    u = rng.uniform(-2, 2, (n, 1))
+    qn, qdn = q + 0.05 * qd, qd + 0.05 * (u[:, 0] - 0.5 * qd)
+
+    def obs(q, qd):
+        return 0.8 * np.column_stack([np.cos(q), np.sin(q), -np.sin(q) * qd, np.cos(q) * qd])
+
+    j = (q - 1.2) ** 2 + 0.1 * qd**2 + 0.01 * u[:, 0] ** 2
+    return obs(q, qd), u, obs(qn, qdn), j
+
+
+@pytest.mark.parametrize("ridge", [1e-8, 0.0])
+@pytest.mark.parametrize("case", ["cos_sin", "circle"])
+def test_dependent_features_give_the_same_policy_from_two_formations_of_A(case, ridge):
+    rng = np.random.default_rng(8)
+    if case == "cos_sin":  # c^2 + s^2 = 1
+        y, u, yn, j = pendulum_data(rng, obs="cos_sin")
+        kw = dict(sigma2=1.0, w_min=0.1, u_min=[-5.0], u_max=[5.0])
+    else:  # r.r = const and r.rdot = 0
+        y, u, yn, j = circle_data(rng)
+        kw = dict(sigma2=0.3, w_min=0.2, u_min=[-2.0], u_max=[2.0])
+    fits = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        for acc in ("matmul", "einsum"):
+            fits[acc] = LWLSPI(gamma=0.9, max_iter=3, accumulation=acc, ridge=ridge, **kw).fit(y, u, yn, j)
+        again = LWLSPI(gamma=0.9, max_iter=3, ridge=ridge, **kw).fit(y, u, yn, j)
+    a, b = fits["matmul"], fits["einsum"]
+    if ridge == 0.0:  # without a ridge every A_k is exactly singular and the SVD says so
+        assert all(h["n_rank_deficient"] == a.centres_.shape[0] for h in a.history_)
+    span = kw["u_max"][0] - kw["u_min"][0]
+    np.testing.assert_allclose(a.policy(y), b.policy(y), atol=1e-8 * span)
+    np.testing.assert_allclose(a.theta_, b.theta_, rtol=0, atol=1e-6 * np.abs(b.theta_).max())
+    # and reproducible: the same formation twice gives the same bytes
+    np.testing.assert_array_equal(again.theta_, a.theta_)
