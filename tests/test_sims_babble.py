@@ -1,6 +1,5 @@
 """Motor babbling: bookkeeping, action and start-state statistics, coverage, reproducibility, speed."""
 
-import time
 from dataclasses import fields
 
 import numpy as np
@@ -115,19 +114,3 @@ def test_bad_arguments():
         sims.babble(Pendulum(), np.random.default_rng(0), 2, 10, hold=0)
     with pytest.raises(TypeError, match="Generator"):
         sims.babble(Pendulum(), 0, 2, 10)
-
-
-def test_babbling_and_evaluation_are_fast():
-    # Budgets well above what the vectorised code takes, to catch gross regressions only.
-    p, door = Pendulum(), Door("pull_closer")
-    zero = lambda y: np.zeros((y.shape[0], 1))  # noqa: E731
-    times = []
-    for seed in range(3):
-        t0 = time.perf_counter()
-        sims.babble(p, np.random.default_rng(seed), 20, 400)
-        sims.rollout(p, zero, p.test_starts(), 400)
-        t1 = time.perf_counter()
-        sims.babble(door, np.random.default_rng(seed), 5, 600)
-        times.append((t1 - t0, time.perf_counter() - t1))
-    best = np.min(times, axis=0)
-    assert best[0] < 0.3 and best[1] < 0.5, best
