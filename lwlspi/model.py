@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import numbers
+import time
 import warnings
 from collections.abc import Callable
 
@@ -357,6 +358,7 @@ class LWLSPI:
         converged = False
         cycle = None
         for it in range(1, self.max_iter + 1):
+            t_start = time.perf_counter()
             Phi_next = quadratic_features(y_next, u_next)  # line 4
             if acc is not None:  # line 6
                 A, b = acc.statistics(Phi_next[:, u_cols], self.gamma)
@@ -375,6 +377,7 @@ class LWLSPI:
                 "theta": theta,
                 "n_rank_deficient": n_def,
                 "cycle": None,
+                "seconds": 0.0,
             }
             if not rel < self.tol and it > 2:  # cycle: theta equals (within tol) an earlier iterate
                 match = np.flatnonzero(_relative_changes(theta, thetas[: it - 2]) < self.tol)
@@ -384,13 +387,13 @@ class LWLSPI:
                     cycle = cycle or dict(record["cycle"], detected_at=it)
             history.append(record)
             theta_old = theta
-            if rel < self.tol:
-                converged = True
-                break
-            if record["cycle"] is not None and self.stop_on_cycle:
-                break
-            if it < self.max_iter:
+            stop = rel < self.tol or (record["cycle"] is not None and self.stop_on_cycle)
+            converged = rel < self.tol
+            if not stop and it < self.max_iter:
                 u_next = self._greedy_from_blend(blended_next[:, M:], y_next)  # line 9, at ybar_n
+            record["seconds"] = time.perf_counter() - t_start  # wall time of this iteration
+            if stop:
+                break
 
         self.theta_ = theta
         self.n_iter_ = len(history)
@@ -526,6 +529,7 @@ class LWLSPI:
             "history_theta": np.stack([h["theta"] for h in self.history_]),
             "history_relative_change": np.array([h["relative_change"] for h in self.history_]),
             "history_td_rms": np.array([h["td_rms"] for h in self.history_]),
+            "history_seconds": np.array([h["seconds"] for h in self.history_]),
         }
         with open(path, "wb") as f:
             np.savez(f, **arrays)
@@ -556,6 +560,7 @@ class LWLSPI:
                 "theta": arrays["history_theta"][i],
                 "n_rank_deficient": header["history_n_rank_deficient"][i],
                 "cycle": header["history_cycle"][i],
+                "seconds": float(arrays["history_seconds"][i]),
             }
             for i in range(model.n_iter_)
         ]
