@@ -82,9 +82,10 @@ def solve_models(A, b, diag_phi, ridge, rcond, singular="lstsq"):
     The system solved is (S^-1 A_k S^-1 + ridge I) (S theta_k) = S^-1 b_k, i.e. the ridge
     adds ridge * diag(A^phi_k) to A_k (a ridge relative to each feature's weighted energy).
 
-    singular="lstsq": always a rank-revealing minimum-norm solve (SVD; singular values
-    below rcond * the largest are dropped), so exactly dependent features give the
-    minimum-(scaled)-norm theta, stable under rounding.
+    singular="lstsq": rank-revealing: the singular values of every scaled A_k are computed;
+    where the smallest is above rcond * the largest the system is solved by LU, otherwise by
+    the minimum-norm SVD solve (singular values below rcond * the largest dropped), so
+    exactly dependent features give the minimum-(scaled)-norm theta, stable under rounding.
     singular="solve": LU solve (numpy.linalg.solve); models whose LU solve fails or gives
     non-finite values fall back to the SVD solve.
 
@@ -99,7 +100,6 @@ def solve_models(A, b, diag_phi, ridge, rcond, singular="lstsq"):
     if ridge:
         As = As + ridge * np.eye(M)
     bs = b * inv
-    n_deficient = 0
     if singular == "solve":
         try:
             x = np.linalg.solve(As, bs[:, :, None])[:, :, 0]
@@ -107,10 +107,17 @@ def solve_models(A, b, diag_phi, ridge, rcond, singular="lstsq"):
         except np.linalg.LinAlgError:
             x = np.zeros((K, M))
             bad = np.ones(K, dtype=bool)
-        if bad.any():
-            x[bad], n_deficient = _svd_solve(As[bad], bs[bad], rcond)
     else:
-        x, n_deficient = _svd_solve(As, bs, rcond)
+        # rank-revealing: the singular values decide; LU where the rank is full (same
+        # solution, cheaper), the minimum-norm SVD solve where it is not
+        s = np.linalg.svd(As, compute_uv=False)
+        bad = ~np.all(s > rcond * s[:, :1], axis=1)
+        x = np.zeros((K, M))
+        if not bad.all():
+            x[~bad] = np.linalg.solve(As[~bad], bs[~bad][:, :, None])[:, :, 0]
+    n_deficient = 0
+    if bad.any():
+        x[bad], n_deficient = _svd_solve(As[bad], bs[bad], rcond)
     return x * inv, n_deficient
 
 
