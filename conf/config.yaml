@@ -27,7 +27,7 @@ tasks: null
 
 hydra:
   run:
-    dir: ${paths.out}/outputs/${now:%Y-%m-%d}/${now:%H-%M-%S_%f}-${task.name}
+    dir: ${paths.out}/outputs/${now:%Y-%m-%d}/${now:%H-%M-%S_%f}-${lwlspi_or:${name},${experiment},${task.name}}
   sweep:
     dir: ${paths.out}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S_%f}
     subdir: ${hydra.job.num}

@@ -26,14 +26,37 @@ def _fail(message: str) -> None:
 
 
 def _precheck(argv: list[str]) -> None:
-    """Names of groups Hydra would reject with a long message: one line instead."""
+    """Validate every job of the command line before Hydra creates any folder or starts a job.
+
+    Unknown task/experiment names (which Hydra would reject with a long message) and invalid
+    values (`pipeline.config.validate`) stop here with one line and exit status 2. Command
+    lines with Hydra's own flags (--cfg, --help, -cn, ...) are left to Hydra.
+    """
+    if any(a.startswith("-") and a not in ("-m", "--multirun") for a in argv):
+        return
+    overrides = [a for a in argv if not a.startswith("-")]
     groups = {"task": _config.task_names(), "experiment": _config.experiment_names()}
-    for arg in argv:
+    for arg in overrides:
         key, eq, value = arg.lstrip("+~").partition("=")
         if eq and key in groups:
             for v in value.split(","):
                 if v not in groups[key]:
                     _fail(f"{key} must be one of {', '.join(groups[key])}, got {v!r}")
+    try:
+        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        parsed = OverridesParser.create().parse_overrides(
+            [a for a in overrides if not a.lstrip("+~").startswith("hydra")])
+        jobs = [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+        cfgs = [_config.compose(job) for job in jobs]
+    except Exception:  # noqa: BLE001 - Hydra itself reports a malformed command line
+        return
+    for cfg in cfgs:
+        try:
+            _config.check(cfg)
+        except _config.ConfigError as e:
+            _fail(str(e))
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=_config.CONFIG_NAME)

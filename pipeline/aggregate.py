@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import polars as pl
+import yaml
 from hydra.experimental.callback import Callback
 
 from pipeline import paths as P
@@ -28,12 +29,17 @@ from pipeline import paths as P
 log = logging.getLogger("pipeline")
 
 
-def _override_columns(overrides: list[str]) -> dict[str, str]:
+def _override_columns(overrides: list[str]) -> dict:
+    """{key: value} of a job's overrides, values parsed as YAML scalars (0.1 -> float)."""
     out = {}
     for text in overrides:
         key, _, value = text.lstrip("+~").partition("=")
         if key and not key.startswith("hydra"):
-            out[key] = value
+            try:
+                parsed = yaml.safe_load(value)
+            except yaml.YAMLError:
+                parsed = value
+            out[key] = parsed if isinstance(parsed, (int, float, str, bool)) else value
     return out
 
 
@@ -78,7 +84,8 @@ class AggregateCallback(Callback):
         cols = [c for c in per_job.columns if c not in ("paper",)]
         show = [c for c in ("job", "label", "trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
                             "success_rate") if c in cols]
-        override_cols = [c for c in cols if "." in c or c in ("trials", "seed")]
+        override_cols = [c for c in cols if ("." in c and not c.startswith("paths."))
+                         or c in ("trials", "seed")]
         with pl.Config(tbl_rows=100, tbl_cols=20, float_precision=3, tbl_hide_dataframe_shape=True):
             print(per_job.select(list(dict.fromkeys(show[:2] + override_cols + show[2:]))))
         print(f"sweep aggregate: {folder / P.AGGREGATE}")

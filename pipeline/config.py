@@ -15,14 +15,18 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import (
     InterpolationResolutionError,
+    InterpolationToMissingValueError,
     MissingMandatoryValue,
     OmegaConfBaseException,
 )
 
 from pipeline.paths import CONF_DIR, PROJECT_ROOT
 
+# ${lwlspi_root:} is the project root (the default paths.out); ${lwlspi_or:a,b} the first non-null.
 if not OmegaConf.has_resolver("lwlspi_root"):
     OmegaConf.register_new_resolver("lwlspi_root", lambda: str(PROJECT_ROOT))
+if not OmegaConf.has_resolver("lwlspi_or"):
+    OmegaConf.register_new_resolver("lwlspi_or", lambda *args: next((a for a in args if a is not None), None))
 
 CONFIG_NAME = "config"
 
@@ -48,7 +52,7 @@ def experiment_names() -> list[str]:
 def _get(cfg: DictConfig, key: str) -> Any:
     try:
         return OmegaConf.select(cfg, key, throw_on_missing=True)
-    except MissingMandatoryValue:
+    except (MissingMandatoryValue, InterpolationToMissingValueError):
         example = {"model.sigma2": "0.125", "model.w_min": "0.03", "model.gamma": "0.85",
                    "data.path": "FILE.parquet"}.get(key, "VALUE")
         raise ConfigError(f"{key} is required for task={OmegaConf.select(cfg, 'task.name')}: "
@@ -88,6 +92,7 @@ def validate(cfg: DictConfig) -> None:
     _number(cfg, "seed", low=0, integer=True, allowed="an integer >= 0")
     if source == "simulator":
         _number(cfg, "data.n_episodes", low=1, integer=True, allowed="an integer >= 1")
+        _number(cfg, "data.episodes_factor", low=1, integer=True, allowed="an integer >= 1")
         _number(cfg, "data.n_steps", low=1, integer=True, allowed="an integer >= 1")
         _number(cfg, "data.n_samples", low=1, integer=True, allow_none=True,
                 allowed="null or an integer >= 1")

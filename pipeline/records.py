@@ -128,7 +128,7 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
         "blas_threads": {v: os.environ.get(v) for v in
                          ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
         "tasks": {res.label: {"cache_keys": res.keys, "computed": res.computed,
-                              "cached": res.cached, **res.files} for res in results.tasks},
+                              "cached": res.cached, "stages": res.by_stage, **res.files} for res in results.tasks},
     }
     _write_json(run_dir / P.RUN_PROVENANCE, provenance)
     summary = {"run_id": run_id, "run_dir": str(run_dir), "experiment": experiment,

@@ -95,7 +95,8 @@ def system_params(cfg: DictConfig) -> dict:
 
 def data_params(cfg: DictConfig) -> dict:
     d = cfg.data
-    return {"n_episodes": int(d.n_episodes), "n_steps": int(d.n_steps), "hold": int(d.hold),
+    # the effective number of trajectories, so 5 x factor 7 and 35 x factor 1 share a cache entry
+    return {"n_episodes": int(d.n_episodes) * int(d.episodes_factor), "n_steps": int(d.n_steps), "hold": int(d.hold),
             "n_samples": None if d.n_samples is None else int(d.n_samples)}
 
 
@@ -237,6 +238,9 @@ def fit(dataset: Path, params: dict, out_dir: Path, episodes: list[int] | None =
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model.fit(y, u, y_next, j, terminal=terminal)
+    for h in model.history_:  # wall times are not a result: zero them, so the file is reproducible
+        if "seconds" in h:
+            h["seconds"] = 0.0
     model.save(out_dir / POLICY)
     support = model.weights(y).sum(axis=0)
     info = {
@@ -365,6 +369,7 @@ class TaskResult:
     files: dict = field(default_factory=dict)       # notable files (datasets, policy)
     computed: int = 0
     cached: int = 0
+    by_stage: dict = field(default_factory=dict)  # stage -> {"computed": n, "cached": n}
 
 
 @dataclass
@@ -397,6 +402,7 @@ class _Runner:
         self.cache = cache
         self.computed = 0
         self.cached = 0
+        self.by_stage: dict[str, dict[str, int]] = {}  # stage -> {"computed": n, "cached": n}
 
     def key(self, stage: str, doc: dict) -> str:
         return digest({"stage": stage, "code": code_version(CODE_VERSION[stage], SOURCES[stage]), **doc})
@@ -408,6 +414,8 @@ class _Runner:
             self.computed += 1
         else:
             self.cached += 1
+        counts = self.by_stage.setdefault(stage, {"computed": 0, "cached": 0})
+        counts["computed" if entry.computed else "cached"] += 1
         return key, entry.path
 
 
@@ -633,11 +641,13 @@ def run_experiment(cfg: DictConfig, run_dir: str | os.PathLike | None = None,
     results = []
     for label, one in pairs:
         before = (run.computed, run.cached)
+        run.by_stage = {}
         if one.task.source == "dataset":
             res = _dataset_task(label, one, run, paths)
         else:
             res = _simulated_task(label, one, run, paths)
         res.computed, res.cached = run.computed - before[0], run.cached - before[1]
+        res.by_stage = run.by_stage
         log.info(f"{label}: {res.computed} stage(s) computed, {res.cached} from the cache")
         results.append(res)
     out = Results(results)

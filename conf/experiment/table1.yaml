@@ -10,4 +10,4 @@ tasks:
   - {task: door_pull_closer}
   - {task: door_push_obstacle}
   - {task: door_swing}
-  - {task: door_swing, label: door_swing_extra, overrides: [data.n_episodes=35]}
+  - {task: door_swing, label: door_swing_extra, overrides: [data.episodes_factor=7]}

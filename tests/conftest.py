@@ -1,0 +1,40 @@
+"""Shared fixtures. The pipeline ones run `python -m pipeline` on a tiny budget into tmp folders."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+# A tiny pendulum run: 2 trials of 2 x 200 babbling samples, 2 s test runs.
+PIPELINE_TINY = ["trials=2", "data.n_episodes=2", "data.n_steps=200", "eval.duration=2.0"]
+
+
+def pipeline_env(**extra) -> dict:
+    env = dict(os.environ)
+    env.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               HYDRA_FULL_ERROR="0")
+    env.update(extra)
+    return env
+
+
+def run_pipeline(out: Path, *overrides: str, multirun: bool = False, check: bool = True,
+                 env: dict | None = None, timeout: float = 240) -> subprocess.CompletedProcess:
+    """`python -m pipeline [-m] paths.out=OUT overrides...` in a subprocess."""
+    cmd = [sys.executable, "-m", "pipeline", *(["-m"] if multirun else []), f"paths.out={out}", *overrides]
+    proc = subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=timeout,
+                          env=env or pipeline_env())
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+@pytest.fixture
+def pipeline_out(tmp_path) -> Path:
+    """An empty paths.out for one test."""
+    out = tmp_path / "out"
+    out.mkdir()
+    return out

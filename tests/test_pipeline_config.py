@@ -1,0 +1,108 @@
+"""Every config group option and experiment composes; invalid values stop the run before any work."""
+
+import pytest
+from conftest import run_pipeline
+from omegaconf import OmegaConf
+
+from pipeline import config
+from pipeline.paths import CONF_DIR, PROJECT_ROOT
+from pipeline.stages import data_params, model_params
+
+
+def _options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+
+
+GROUP_OPTIONS = [(g, o) for g in ("task", "data", "noise", "model", "eval", "paths", "launcher")
+                 for o in _options(g)]
+
+
+@pytest.mark.parametrize(("group", "option"), GROUP_OPTIONS)
+def test_every_group_option_composes(group, option):
+    overrides = [f"{group}={option}"]
+    if option == "from_dataset":
+        overrides += ["model.sigma2=1", "model.w_min=0.1", "model.gamma=0.5"]
+    cfg = config.compose(overrides)
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    assert resolved["paths"]["out"] == str(PROJECT_ROOT)
+    assert resolved["trials"] == 20
+
+
+@pytest.mark.parametrize("experiment", _options("experiment"))
+def test_every_experiment_composes_and_expands(experiment):
+    cfg = config.compose([f"+experiment={experiment}"])
+    assert cfg.experiment == experiment
+    for _, one in config.expand_tasks(cfg):
+        config.validate(one)
+        OmegaConf.to_container(one, resolve=True)
+
+
+def test_default_is_the_paper_pendulum():
+    cfg = config.compose([])
+    (label, one), = config.check(cfg)
+    assert label == "pendulum" and cfg.trials == 20
+    assert data_params(one) == {"n_episodes": 20, "n_steps": 400, "hold": 1, "n_samples": None}
+    m = model_params(one, dt=1 / 40)
+    assert (m["sigma2"], m["w_min"], m["gamma"], m["gamma_sample"], m["max_iter"]) == (0.125, 0.03, 0.85, 0.85, 20)
+    assert cfg.noise.level == 0.0
+
+
+def test_table1_has_six_door_rows_with_the_documented_reading():
+    pairs = config.check(config.compose(["+experiment=table1", "model.sigma2=2.0"]))
+    labels = [label for label, _ in pairs]
+    assert labels == ["door_pull", "door_push", "door_pull_closer", "door_push_obstacle",
+                      "door_swing", "door_swing_extra"]
+    for _, one in pairs:
+        assert one.model.sigma2 == 2.0  # a command-line value applies to every row
+        assert one.data.hold == 10 and one.model.gamma_period == 0.05
+        assert model_params(one, dt=0.005)["gamma_sample"] == pytest.approx(0.9 ** 0.1)
+    assert data_params(pairs[-1][1])["n_episodes"] == 7 * data_params(pairs[-2][1])["n_episodes"] == 35
+    literal = config.check(config.compose(["+experiment=table1", "data.hold=1", "model.gamma_period=null"]))
+    assert all(one.data.hold == 1 and model_params(one, 0.005)["gamma_sample"] == 0.9 for _, one in literal)
+
+
+def test_sweep_experiments_declare_their_sweep():
+    for name, key in (("fig4_data", "data.n_episodes"), ("fig4_noise", "noise.level")):
+        text = (CONF_DIR / "experiment" / f"{name}.yaml").read_text()
+        assert key in OmegaConf.create(text).hydra.sweeper.params
+
+
+INVALID = [
+    ("model.gamma=1.0", "model.gamma must be in [0, 1)"),
+    ("model.gamma=-0.1", "model.gamma must be in [0, 1)"),
+    ("model.sigma2=-1", "model.sigma2 must be > 0"),
+    ("model.w_min=-0.5", "model.w_min must be in (0, 1]"),
+    ("data.n_episodes=-3", "data.n_episodes must be an integer >= 1"),
+    ("data.n_steps=0", "data.n_steps must be an integer >= 1"),
+    ("noise.level=-0.1", "noise.level must be >= 0"),
+    ("trials=0", "trials must be an integer >= 1"),
+    ("task=nope", "task must be one of"),
+    ("model.gamma_period=-1", "model.gamma_period must be null"),
+]
+
+
+@pytest.mark.parametrize(("override", "message"), INVALID)
+def test_invalid_value_is_rejected_in_validate(override, message):
+    if override.startswith("task="):
+        pytest.skip("an unknown task is rejected before composition (CLI test)")
+    with pytest.raises(config.ConfigError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
+        config.check(config.compose([override]))
+
+
+@pytest.mark.parametrize(("override", "message"), [INVALID[0], INVALID[2], INVALID[4], INVALID[6],
+                                                    INVALID[7], INVALID[8]])
+def test_invalid_value_stops_the_cli_with_one_line(pipeline_out, override, message):
+    proc = run_pipeline(pipeline_out, override, check=False)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in proc.stderr
+    assert not any(pipeline_out.iterdir())  # no work, no output
+
+
+def test_from_dataset_needs_a_path_and_the_widths(tmp_path):
+    with pytest.raises(config.ConfigError, match="data.path is required"):
+        config.check(config.compose(["task=from_dataset"]))
+    f = tmp_path / "x.parquet"
+    f.write_bytes(b"")
+    with pytest.raises(config.ConfigError, match="model.sigma2 is required"):
+        config.check(config.compose(["task=from_dataset", f"data.path={f}"]))

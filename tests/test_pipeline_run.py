@@ -1,0 +1,117 @@
+"""End-to-end runs on a tiny budget: outputs, cache hits and invalidation, byte-identical re-runs,
+task=from_dataset, the run table."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+from conftest import PIPELINE_TINY, run_pipeline
+
+from pipeline import config, run_experiment
+from pipeline.paths import Paths
+from pipeline.runs import main as runs_main
+from pipeline.runs import read_runs, select
+from pipeline.stages import seed_for
+
+
+def _cfg(out, *extra):
+    return config.compose([f"paths.out={out}", *PIPELINE_TINY, *extra])
+
+
+def _cache_files(out: Path) -> dict[str, str]:
+    """sha256 of every cached stage file, by path relative to the cache (manifests included)."""
+    root = Paths.under(out).cache
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and "/.locks/" not in p.as_posix()
+            and "/.tmp/" not in p.as_posix()}
+
+
+def test_tiny_end_to_end_cli(pipeline_out):
+    proc = run_pipeline(pipeline_out, *PIPELINE_TINY)
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith("summary: ")
+    summary_path = Path(last.removeprefix("summary: "))
+    assert summary_path.is_file() and summary_path.parent.parent.parent.parent == pipeline_out
+    summary = json.loads(summary_path.read_text())
+    (entry,) = summary["tasks"]
+    for key in ("trials", "cost_mean", "cost_sd", "converged", "t_up_mean", "t_up_sd"):
+        assert key in entry
+    assert entry["trials"] == 2 and entry["paper"]["cost"] == [-1.79, 1.43]
+    assert "paper -1.79 ± 1.43" in proc.stdout and "paper 3.06 ± 1.11 s" in proc.stdout
+    run_dir = summary_path.parent
+    metrics = pl.read_parquet(run_dir / "metrics.parquet")
+    assert metrics["trial"].to_list() == [0, 1]
+    prov = json.loads((run_dir / "provenance.json").read_text())
+    assert prov["git"]["revision"] and prov["versions"]["numpy"] == np.__version__
+    assert len(prov["tasks"]["pendulum"]["cache_keys"]) == 2
+    assert (run_dir / "config.yaml").is_file()
+    # paths.out holds every output
+    assert len(list((pipeline_out / "datasets" / "pendulum").glob("*.parquet"))) == 2
+    assert (pipeline_out / "reports" / "pendulum" / "summary.json").is_file()
+    runs = read_runs(pipeline_out)
+    assert runs["run_id"].to_list() == [prov["run_id"]]
+
+
+def test_cache_hit_miss_and_noise_invalidation(pipeline_out):
+    first = run_experiment(_cfg(pipeline_out)).tasks[0]
+    assert first.by_stage == {s: {"computed": 2, "cached": 0} for s in ("generate", "noise", "fit", "evaluate")}
+    again = run_experiment(_cfg(pipeline_out)).tasks[0]
+    assert again.computed == 0 and again.cached == 8
+    assert again.trials.drop("evaluation", "policy").equals(first.trials.drop("evaluation", "policy"))
+    noisy = run_experiment(_cfg(pipeline_out, "noise.level=0.05")).tasks[0]
+    assert noisy.by_stage["generate"] == {"computed": 0, "cached": 2}
+    for stage in ("noise", "fit", "evaluate"):
+        assert noisy.by_stage[stage] == {"computed": 2, "cached": 0}
+    model = run_experiment(_cfg(pipeline_out, "model.gamma=0.8")).tasks[0]
+    assert model.by_stage["generate"]["cached"] == model.by_stage["noise"]["cached"] == 2
+    assert model.by_stage["fit"]["computed"] == model.by_stage["evaluate"]["computed"] == 2
+    # one more trial only computes the new trial: trial i's seed does not depend on `trials`
+    more = run_experiment(_cfg(pipeline_out, "trials=3")).tasks[0]
+    assert more.computed == 4 and more.cached == 8
+
+
+def test_byte_identical_reruns_and_trial_seeds(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    ra = run_experiment(_cfg(a, "eval.per_iteration=true"))
+    rb = run_experiment(_cfg(b, "eval.per_iteration=true"))
+    fa, fb = _cache_files(a), _cache_files(b)
+    assert fa == fb and any(k.endswith("policy.npz") for k in fa)
+    assert any(k.endswith("dataset.parquet") for k in fa) and any(k.endswith("starts.parquet") for k in fa)
+    per_it = ra.per_iteration
+    assert per_it is not None and per_it["iteration"].min() == 0 and per_it.equals(rb.per_iteration)
+    ss = seed_for(0, 1, "generate")
+    assert ss.spawn_key == (1, 0) and ss.entropy == 0
+
+
+def test_multi_task_run_and_run_table(pipeline_out):
+    tiny_doors = ["trials=1", "data.n_episodes=1", "data.n_steps=200", "eval.duration=1.0",
+                  "model.max_iter=3", "+experiment=table1"]
+    proc = run_pipeline(pipeline_out, *tiny_doors)
+    summary = json.loads(Path(proc.stdout.strip().splitlines()[-1].removeprefix("summary: ")).read_text())
+    labels = [e["label"] for e in summary["tasks"]]
+    assert labels[-1] == "door_swing_extra" and len(labels) == 6
+    for e in summary["tasks"]:
+        assert {"success_rate", "open_time_mean", "open_time_sd", "cost_mean"} <= set(e)
+    assert summary["tasks"][-1]["n_samples"] == 7 * summary["tasks"][-2]["n_samples"]
+    runs = read_runs(pipeline_out)
+    assert len(runs) == 6 and runs["run_id"].n_unique() == 1
+    assert select(runs, task="door_swing_extra")["label"].to_list() == ["door_swing_extra"]
+    assert len(select(runs, where="trials = 1 AND label LIKE 'door_push%'")) == 2
+    assert runs_main(["--out", str(pipeline_out), "--task", "door_push"]) == 0
+
+
+def test_from_dataset_on_a_generated_file(pipeline_out, capsys):
+    run_experiment(_cfg(pipeline_out, "trials=1", "data.n_episodes=5"))
+    (data_file,) = (pipeline_out / "datasets" / "pendulum").glob("*.parquet")
+    proc = run_pipeline(pipeline_out, "task=from_dataset", f"data.path={data_file}",
+                        "model.sigma2=0.125", "model.w_min=0.03", "model.gamma=0.85",
+                        "model.max_iter=5")
+    summary = json.loads(Path(proc.stdout.strip().splitlines()[-1].removeprefix("summary: ")).read_text())
+    (e,) = summary["tasks"]
+    assert e["task"] == "from_dataset" and e["n_samples"] == 1000 and e["n_episodes"] == 5
+    assert e["td_rmse_heldout"] > 0 and len(e["heldout_episodes"]) == 1
+    assert e["n_models"] > 0 and 0 < e["support_min"] <= e["support_median"]
+    assert 0 <= e["on_bounds_fraction"] <= 1 and e["converged"] in (0, 1)
+    assert Path(e["policy_path"]).is_file() and "held-out TD error" in proc.stdout
