@@ -422,7 +422,7 @@ class _Runner:
 def _export(paths: Paths, task: str, key: str, source: Path) -> Path | None:
     """Hard-link a generated dataset into paths.datasets (a copy across file systems)."""
     target = paths.dataset_export(task, key)
-    if target.exists():
+    if target.exists() and (os.path.samefile(target, source) or file_sha256(target) == file_sha256(source)):
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")

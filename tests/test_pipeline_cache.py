@@ -1,0 +1,158 @@
+"""The stage cache: atomic entries, a killed stage, concurrent jobs, corrupt entries."""
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import PIPELINE_TINY, PROJECT_ROOT, pipeline_env, run_pipeline
+
+from pipeline.cache import MANIFEST, Cache, digest, verify
+
+
+def _write(names_and_bytes):
+    def compute(d: Path):
+        for name, data in names_and_bytes.items():
+            (d / name).write_bytes(data)
+        return list(names_and_bytes)
+    return compute
+
+
+def test_keys_are_canonical():
+    assert digest({"a": 1, "b": [0.1, None]}) == digest({"b": [0.1, None], "a": 1})
+    assert digest({"level": 0.0}) != digest({"level": 0.05})
+    assert digest({"x": 0.1}) != digest({"x": 0.1 + 1e-16 * 0 + 2e-17 * 10})
+
+
+def test_hit_miss_and_flipped_byte(tmp_path):
+    cache = Cache(tmp_path)
+    calls = []
+
+    def compute(d):
+        calls.append(1)
+        (d / "a.bin").write_bytes(b"hello" * 100)
+        return ["a.bin"]
+
+    e1 = cache.get_or_compute("s", "k1", compute)
+    e2 = cache.get_or_compute("s", "k1", compute)
+    assert e1.computed and not e2.computed and len(calls) == 1
+    manifest = json.loads((e1.path / MANIFEST).read_text())
+    assert manifest["files"]["a.bin"]["sha256"] == hashlib.sha256(b"hello" * 100).hexdigest()
+    # a flipped byte is detected by its recorded hash and recomputed
+    data = bytearray((e1.path / "a.bin").read_bytes())
+    data[7] ^= 0x01
+    (e1.path / "a.bin").write_bytes(bytes(data))
+    assert not verify(e1.path, "k1")
+    e3 = cache.get_or_compute("s", "k1", compute)
+    assert e3.computed and len(calls) == 2 and (e3.path / "a.bin").read_bytes() == b"hello" * 100
+    # a truncated file and a missing manifest are not trusted either
+    (e3.path / "a.bin").write_bytes(b"hel")
+    assert cache.lookup("s", "k1") is None
+    cache.get_or_compute("s", "k1", compute)
+    (e3.path / MANIFEST).unlink()
+    assert cache.lookup("s", "k1") is None
+
+
+def test_a_failing_stage_leaves_nothing(tmp_path):
+    cache = Cache(tmp_path)
+
+    def broken(d):
+        (d / "half.bin").write_bytes(b"x")
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError):
+        cache.get_or_compute("s", "k", broken)
+    assert cache.lookup("s", "k") is None and not (tmp_path / "s" / "k").exists()
+    assert not list((tmp_path / "s" / ".tmp").iterdir())
+
+
+def test_concurrent_threads_compute_once(tmp_path):
+    cache = Cache(tmp_path)
+    calls, results = [], []
+
+    def slow(d):
+        calls.append(1)
+        time.sleep(0.3)
+        (d / "a").write_bytes(b"same")
+        return ["a"]
+
+    threads = [threading.Thread(target=lambda: results.append(cache.get_or_compute("s", "k", slow)))
+               for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(calls) == 1 and sum(e.computed for e in results) == 1
+    assert {(e.path / "a").read_bytes() for e in results} == {b"same"}
+
+
+def _entries(out: Path) -> dict[str, bytes]:
+    root = out / ".cache"
+    files = {p.relative_to(root): p for p in sorted(root.rglob("*")) if p.is_file()}
+    return {rel.as_posix(): p.read_bytes() for rel, p in files.items()
+            if not any(part.startswith(".") for part in rel.parts)}  # not locks, tmp, markers
+
+
+def test_stage_killed_midway_then_rerun_to_the_same_bytes(tmp_path):
+    killed, clean = tmp_path / "killed", tmp_path / "clean"
+    cmd = [sys.executable, "-m", "pipeline", f"paths.out={killed}", *PIPELINE_TINY]
+    proc = subprocess.Popen(cmd, cwd=PROJECT_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=pipeline_env(LWLSPI_CACHE_PAUSE_STAGE="fit"))
+    marker = killed / ".cache" / ".paused-fit"
+    try:
+        deadline = time.time() + 120
+        while not marker.exists():
+            assert proc.poll() is None and time.time() < deadline, "the run never reached the fit stage"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)  # the fit stage has written its files, not its manifest
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    fit_dir = killed / ".cache" / "fit"
+    assert list((fit_dir / ".tmp").iterdir())  # the half-written entry is there ...
+    assert not [p for p in fit_dir.iterdir() if not p.name.startswith(".")]  # ... and not trusted
+    run_pipeline(killed, *PIPELINE_TINY)
+    assert not list((fit_dir / ".tmp").iterdir())  # the next writer removed it
+    run_pipeline(clean, *PIPELINE_TINY)
+    assert _entries(killed) == _entries(clean)
+
+
+def test_two_concurrent_runs_on_one_cache(tmp_path):
+    out = tmp_path / "shared"
+    cmd = [sys.executable, "-m", "pipeline", f"paths.out={out}", *PIPELINE_TINY]
+    procs = [subprocess.Popen(cmd, cwd=PROJECT_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env=pipeline_env()) for _ in range(2)]
+    outs = [p.communicate(timeout=240) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    summaries = [json.loads(Path(o.strip().splitlines()[-1].removeprefix("summary: ")).read_text())
+                 for o, _ in outs]
+    assert summaries[0]["run_id"] != summaries[1]["run_id"]
+    assert summaries[0]["tasks"] == summaries[1]["tasks"]
+    entries = [p for p in (out / ".cache" / "fit").iterdir() if not p.name.startswith(".")]
+    assert len(entries) == 2 and all(verify(p) for p in entries)
+    assert len(list((out / "runs").glob("runs.parquet"))) == 1
+
+
+def test_flipped_byte_in_a_real_cached_dataset(tmp_path):
+    from pipeline import config, run_experiment
+
+    cfg = config.compose([f"paths.out={tmp_path}", *PIPELINE_TINY, "trials=1"])
+    run_experiment(cfg)
+    (entry,) = [p for p in (tmp_path / ".cache" / "generate").iterdir() if not p.name.startswith(".")]
+    good = (entry / "dataset.parquet").read_bytes()
+    bad = bytearray(good)
+    bad[len(bad) // 2] ^= 0x10
+    os.chmod(entry / "dataset.parquet", 0o644)
+    (entry / "dataset.parquet").unlink()  # the export in datasets/ is a hard link: keep it intact
+    (entry / "dataset.parquet").write_bytes(bytes(bad))
+    again = run_experiment(cfg).tasks[0]
+    assert again.by_stage["generate"] == {"computed": 1, "cached": 0}
+    assert again.by_stage["fit"] == {"computed": 0, "cached": 1}  # same key downstream: still trusted
+    assert (entry / "dataset.parquet").read_bytes() == good

@@ -1,0 +1,53 @@
+"""Sweeps with the joblib and submitit_local launchers, aggregated from the jobs' files; the
+run table after a sweep."""
+
+from pathlib import Path
+
+import polars as pl
+import pytest
+from conftest import PIPELINE_TINY, run_pipeline
+from test_pipeline_cache import _entries
+
+from pipeline.aggregate import aggregate
+from pipeline.runs import compare, read_runs
+from pipeline.runs import main as runs_main
+
+SWEEP = [*PIPELINE_TINY, "trials=1", "noise.level=0,0.1"]
+
+
+def _sweep_dir(stdout: str) -> Path:
+    line = [ln for ln in stdout.splitlines() if ln.startswith("sweep aggregate: ")][-1]
+    return Path(line.removeprefix("sweep aggregate: ")).parent
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+def test_multirun_of_two_jobs_is_aggregated(pipeline_out, launcher):
+    proc = run_pipeline(pipeline_out, *SWEEP, f"launcher={launcher}", multirun=True)
+    folder = _sweep_dir(proc.stdout)
+    per_trial = pl.read_parquet(folder / "aggregate.parquet")
+    per_job = pl.read_parquet(folder / "aggregate_summary.parquet")
+    assert sorted(per_job["noise.level"].to_list()) == [0.0, 0.1]
+    assert len(per_trial) == 2 and set(per_trial["job"]) == {"0", "1"}
+    again, _ = aggregate(folder)  # the command-line path gives the same table
+    assert again.equals(per_trial)
+    runs = read_runs(pipeline_out)
+    assert len(runs) == 2 and runs["run_id"].n_unique() == 2
+    assert all("launcher=" + launcher in o for o in runs["overrides"].to_list())
+
+
+def test_launchers_give_the_same_bytes_and_the_run_table_compares(pipeline_out, tmp_path, capsys):
+    run_pipeline(pipeline_out, *SWEEP, multirun=True)  # basic launcher
+    other = tmp_path / "other"
+    run_pipeline(other, *SWEEP, "launcher=joblib", multirun=True)
+    def results(out):
+        frame = pl.read_parquet(sorted(out.glob("multirun/*/*/aggregate.parquet"))[-1])
+        return frame.drop("job", "evaluation", "policy", "paths.out", "launcher", strict=False).sort("noise.level")
+    assert results(pipeline_out).equals(results(other))
+    assert _entries(pipeline_out) == _entries(other)  # datasets, policies, metrics: same bytes
+    runs = read_runs(pipeline_out)
+    assert len(runs) == 2
+    metrics, diff = compare(runs, runs["run_id"].to_list())
+    assert "noise.level" in diff["key"].to_list() and "cost_mean" in metrics["field"].to_list()
+    assert runs_main(["compare", *runs["run_id"].to_list(), "--out", str(pipeline_out)]) == 0
+    assert runs_main(["--out", str(pipeline_out), "--where", "cost_mean > -1000"]) == 0
+    assert "noise.level" in capsys.readouterr().out
