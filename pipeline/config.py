@@ -119,6 +119,9 @@ def validate(cfg: DictConfig) -> None:
     _number(cfg, "model.max_iter", low=0, integer=True, allowed="an integer >= 0")
     _number(cfg, "model.tol", low=0, allowed=">= 0")
     _number(cfg, "model.ridge", low=0, allowed=">= 0")
+    if _get(cfg, "model.initial_policy") is not None:
+        raise ConfigError("model.initial_policy must be null (pi_0(y) = 0); "
+                          "another initial policy needs the Python API (lwlspi.LWLSPI)")
     for key in ("model.u_min", "model.u_max"):
         value = _get(cfg, key)
         if value is not None and not isinstance(value, (int, float, ListConfig, list)):

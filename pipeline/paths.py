@@ -5,7 +5,7 @@ Everything is under ``paths.out`` (default: the project root)::
     <out>/.cache/<stage>/<key>/...        content-addressed stage outputs (pipeline.cache)
     <out>/.cache/<stage>/.locks/<key>.lock
     <out>/datasets/<task>/<key16>.parquet generated data sets (hard links into the cache)
-    <out>/reports/<name>/summary.json     the latest summary per task or experiment
+    <out>/reports/latest/<name>/          the latest summary.json + metrics.parquet per task or experiment
     <out>/runs/runs.parquet               the run table (pipeline.runs)
     <out>/outputs/<date>/<time>-<task>/   one folder per run (Hydra's run dir)
     <out>/multirun/<date>/<time>/<job>/   one folder per sweep job, aggregate.parquet at the top
@@ -60,7 +60,7 @@ class Paths:
         return self.datasets / task / f"{key[:16]}.parquet"
 
     def report_dir(self, name: str) -> Path:
-        return self.reports / name
+        return self.reports / "latest" / name
 
     @property
     def run_table(self) -> Path:

@@ -49,7 +49,7 @@ def test_tiny_end_to_end_cli(pipeline_out):
     assert (run_dir / "config.yaml").is_file()
     # paths.out holds every output
     assert len(list((pipeline_out / "datasets" / "pendulum").glob("*.parquet"))) == 2
-    assert (pipeline_out / "reports" / "pendulum" / "summary.json").is_file()
+    assert (pipeline_out / "reports" / "latest" / "pendulum" / "summary.json").is_file()
     runs = read_runs(pipeline_out)
     assert runs["run_id"].to_list() == [prov["run_id"]]
 
@@ -115,3 +115,18 @@ def test_from_dataset_on_a_generated_file(pipeline_out, capsys):
     assert e["n_models"] > 0 and 0 < e["support_min"] <= e["support_median"]
     assert 0 <= e["on_bounds_fraction"] <= 1 and e["converged"] in (0, 1)
     assert Path(e["policy_path"]).is_file() and "held-out TD error" in proc.stdout
+
+
+def test_from_dataset_reads_an_mcap_log(pipeline_out):
+    from pipeline.paths import PROJECT_ROOT
+
+    sample = PROJECT_ROOT / "datasets" / "samples" / "pendulum_rollout.mcap"
+    if not sample.exists():
+        import pytest
+
+        pytest.skip("no sample MCAP log in datasets/samples")
+    cfg = config.compose([f"paths.out={pipeline_out}", "task=from_dataset", f"data.path={sample}",
+                          "model.sigma2=0.125", "model.w_min=0.03", "model.gamma=0.85", "model.max_iter=3"])
+    (res,) = run_experiment(cfg).tasks
+    assert res.summary["n_samples"] > 0 and res.summary["n_models"] > 0
+    assert Path(res.summary["policy_path"]).is_file()

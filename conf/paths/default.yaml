@@ -2,5 +2,5 @@
 out: ${lwlspi_root:}
 cache: ${paths.out}/.cache        # content-addressed stage outputs
 datasets: ${paths.out}/datasets   # generated data sets (hard links into the cache)
-reports: ${paths.out}/reports     # the latest summary per task / experiment
+reports: ${paths.out}/reports     # reports/latest/<name>/: the latest summary per task or experiment
 runs: ${paths.out}/runs           # the run table runs.parquet
