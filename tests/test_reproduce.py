@@ -1,0 +1,98 @@
+"""A tiny-budget reproduction (pipeline.reproduce.TINY: 2 trials, small data) into a tmp folder.
+
+Checks the contents, not stored numbers: six rows in table1.csv equal to the aggregate of the
+per-trial Parquet files, every figure written as PNG and PDF, README.md with the paper's
+numbers, and a second (cached) run that rewrites the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+import polars as pl
+import pytest
+
+from pipeline import reproduce as R
+from pipeline.stages import PAPER
+
+FIGURES = ("fig3b", "fig3c", "fig4a", "fig4b", "fig5")
+
+
+@pytest.fixture(scope="module")
+def reports(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    return R.reproduce(out, R.TINY, n_jobs=2)
+
+
+def _digests(folder):
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "timing.json"
+            and p.name != "README.md"}
+
+
+def _close(a, b):
+    if a is None or (isinstance(a, float) and math.isnan(a)):
+        return b is None or (isinstance(b, float) and math.isnan(b))
+    return b is not None and math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-12)
+
+
+def test_table1_has_six_rows_equal_to_the_aggregated_per_trial_metrics(reports):
+    t1 = pl.read_csv(reports / "table1.csv")
+    assert t1["label"].to_list() == list(R.TABLE1_ROWS)
+    trials = pl.read_parquet(reports / "data" / "table1.parquet")
+    for row in t1.iter_rows(named=True):
+        sub = trials.filter(pl.col("label") == row["label"])
+        assert len(sub) == row["trials"] == R.TINY.trials
+        ok = sub["success"].to_numpy() >= 0.5
+        assert _close(row["success_pct"], 100.0 * ok.mean())
+        cost = sub["cost"].to_numpy()
+        assert _close(row["cost_mean"], float(cost.mean()))
+        assert _close(row["cost_sd"], float(cost.std(ddof=1)))
+        opened = sub["open_time"].to_numpy()[ok]
+        assert _close(row["open_time_mean"], float(opened.mean()) if ok.any() else None)
+        if ok.sum() >= 2:
+            assert _close(row["open_time_sd"], float(opened.std(ddof=1)))
+        paper = PAPER[row["label"]]
+        assert row["paper_success_pct"] == paper["success"]
+        assert (row["paper_cost_mean"], row["paper_cost_sd"]) == paper["cost"]
+
+
+def test_every_figure_is_written_as_png_and_pdf(reports):
+    for name in FIGURES:
+        png, pdf = reports / f"{name}.png", reports / f"{name}.pdf"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert pdf.read_bytes()[:5] == b"%PDF-", name
+        assert b"CreationDate" not in pdf.read_bytes()
+
+
+def test_readme_and_table_show_the_papers_numbers(reports):
+    text = (reports / "README.md").read_text()
+    for number in ("-1.79 ± 1.43", "3.06 ± 1.11", "-2.13 ± 0.08", "1.39 ± 0.29", "-0.79 ± 0.92"):
+        assert number in text
+    for name in FIGURES:
+        assert f"({name}.png)" in text
+    md = (reports / "table1.md").read_text()
+    assert md.count("\n| ") == 7  # header + six doors
+    assert "Swing door (extra data)" in md
+
+
+def test_fig3c_and_fig4_data_come_from_the_runs(reports):
+    per_it = pl.read_parquet(reports / "data" / "fig3_per_iteration.parquet")
+    assert sorted(per_it["trial"].unique().to_list()) == list(range(R.TINY.trials))
+    fig3 = pl.read_parquet(reports / "data" / "fig3.parquet")
+    # the final iteration's evaluation is the evaluation of the fitted policy
+    last = per_it.filter(pl.col("iteration") == per_it["iteration"].max()).sort("trial")
+    assert np.allclose(last["cost"].to_numpy(), fig3.sort("trial")["cost"].to_numpy())
+    sens = pl.read_csv(reports / "sensitivity.csv")
+    assert set(sens["run"].to_list()) == set(R.SENSITIVITY)
+
+
+def test_a_second_run_rewrites_the_same_bytes(reports):
+    before = _digests(reports)
+    again = R.reproduce(reports.parent, R.TINY, n_jobs=1)
+    assert again == reports
+    assert _digests(reports) == before
+    timing = (reports / "timing.json").read_text()
+    assert '"stages_computed": 0' in timing
