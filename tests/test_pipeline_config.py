@@ -106,3 +106,19 @@ def test_from_dataset_needs_a_path_and_the_widths(tmp_path):
     f.write_bytes(b"")
     with pytest.raises(config.ConfigError, match="model.sigma2 is required"):
         config.check(config.compose(["task=from_dataset", f"data.path={f}"]))
+
+
+def test_one_blas_thread_is_set_before_numpy_is_imported():
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    code = ("import sys, os, pipeline; assert 'numpy' not in sys.modules; "
+            "print(os.environ['OMP_NUM_THREADS'], os.environ['OPENBLAS_NUM_THREADS'], os.environ['MKL_NUM_THREADS'])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["1", "1", "1"]
+    env["OMP_NUM_THREADS"] = "3"  # a user's own setting is kept
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split()[0] == "3"
