@@ -81,13 +81,13 @@ class AggregateCallback(Callback):
         except FileNotFoundError as e:
             log.warning(f"aggregate: {e}")
             return
-        cols = [c for c in per_job.columns if c not in ("paper",)]
         show = [c for c in ("job", "label", "trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
-                            "success_rate") if c in cols]
-        override_cols = [c for c in cols if ("." in c and not c.startswith("paths."))
-                         or c in ("trials", "seed")]
-        with pl.Config(tbl_rows=100, tbl_cols=20, float_precision=3, tbl_hide_dataframe_shape=True):
-            print(per_job.select(list(dict.fromkeys(show[:2] + override_cols + show[2:]))))
+                            "success_rate") if c in per_job.columns]
+        varying = [c for c in per_job.columns if "." in c and not c.startswith("paths.")
+                   and per_job[c].n_unique() > 1]  # the swept keys
+        with pl.Config(tbl_rows=100, tbl_cols=20, float_precision=3, tbl_hide_dataframe_shape=True,
+                       tbl_width_chars=160, tbl_hide_column_data_types=True):
+            print(per_job.select(list(dict.fromkeys(show[:2] + varying + show[2:]))))
         print(f"sweep aggregate: {folder / P.AGGREGATE}")
 
 

@@ -92,7 +92,7 @@ def _nan_to_none(value):
 
 
 def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[str],
-              record: bool = True) -> Path:
+              record: bool = True, started: str | None = None) -> Path:
     """Write the run folder of `results` and (record=True) its rows in the run table and
     the latest report in paths.reports. Returns the path of summary.json."""
     from pipeline.config import to_yaml
@@ -104,7 +104,7 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
         run_id = run_dir.relative_to(paths.out).as_posix()
     except ValueError:
         run_id = run_dir.as_posix()
-    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    started = started or time.strftime("%Y-%m-%dT%H:%M:%S%z")
     experiment = OmegaConf.select(cfg, "experiment")
     _atomic_write(run_dir / P.RUN_CONFIG, lambda p: p.write_text(to_yaml(cfg)))
     trials = results.trials

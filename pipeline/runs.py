@@ -85,7 +85,8 @@ def compare(frame: pl.DataFrame, run_ids: list[str]) -> tuple[pl.DataFrame, pl.D
     configs = {}
     for r in rows.iter_rows(named=True):
         name = f"{r['run_id']} [{r['label']}]"
-        metrics[name] = [None if r[c] is None else str(r[c]) for c in metric_cols]
+        metrics[name] = [None if r[c] is None else f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c])
+                         for c in metric_cols]
         cfg_path = Path(r["run_dir"]) / P.RUN_CONFIG
         configs[name] = _flatten(yaml.safe_load(cfg_path.read_text())) if cfg_path.exists() else {}
     keys = sorted(set().union(*[set(c) for c in configs.values()])) if configs else []
@@ -99,7 +100,7 @@ def compare(frame: pl.DataFrame, run_ids: list[str]) -> tuple[pl.DataFrame, pl.D
 
 def _print(frame: pl.DataFrame) -> None:
     with pl.Config(tbl_rows=200, tbl_cols=30, fmt_str_lengths=60, tbl_width_chars=250,
-                   float_precision=3, tbl_hide_dataframe_shape=True):
+                   float_precision=3, tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
         print(frame)
 
 
@@ -133,7 +134,7 @@ def main(argv=None) -> int:
         print(f"--where: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
     if not args.all_columns:
-        frame = frame.select([c for c in _SHOW if c in frame.columns])
+        frame = frame.select([c for c in _SHOW if c in frame.columns and frame[c].null_count() < len(frame)])
     _print(frame)
     return 0
 

@@ -22,6 +22,7 @@ import logging
 import math
 import os
 import shutil
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -635,6 +636,7 @@ def run_experiment(cfg: DictConfig, run_dir: str | os.PathLike | None = None,
 
     Returns `Results` (per-task summaries, per-trial frames, per-iteration frames).
     """
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     pairs = _config.check(cfg)  # every task valid before any work
     paths = Paths.from_config(pairs[0][1].paths)
     run = _Runner(Cache(paths.cache))
@@ -655,5 +657,6 @@ def run_experiment(cfg: DictConfig, run_dir: str | os.PathLike | None = None,
         from pipeline import records
 
         out.run_dir = Path(run_dir)
-        out.summary_path = records.write_run(cfg, pairs, out, paths, overrides or [], record=record)
+        out.summary_path = records.write_run(cfg, pairs, out, paths, overrides or [], record=record,
+                                             started=started)
     return out

@@ -83,8 +83,8 @@ INVALID = [
 
 @pytest.mark.parametrize(("override", "message"), INVALID)
 def test_invalid_value_is_rejected_in_validate(override, message):
-    if override.startswith("task="):
-        pytest.skip("an unknown task is rejected before composition (CLI test)")
+    if override.startswith("task="):  # Hydra cannot compose an unknown group option; the CLI
+        override = "task.name=nope"    # rejects it before composing (test below)
     with pytest.raises(config.ConfigError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
         config.check(config.compose([override]))
 
