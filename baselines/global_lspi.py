@@ -1,0 +1,286 @@
+"""Global LSPI baseline: one linear model over fixed features, quadratic in the command.
+
+The local-versus-global comparison the paper argues (Sec. III-A.3) but never measures.
+One global Q model (5) over the features
+
+    psi(y, u) = g(y) (x) q(u),      q(u) = (1, u_1 .. u_Q, u_i u_j for i <= j)
+
+where g(y) is a fixed basis in the observation (normalised Gaussian RBFs on a regular grid
+over the data range, optionally followed by the monomials of y up to degree 2) and (x) is
+the Kronecker product. The model stays quadratic in u, so the greedy policy (10) is the
+minimiser of a quadratic over the box, exactly as LWLSPI's (18): lwlspi's box minimiser
+is reused. Policy evaluation is plain LSTD-Q (9) with the successor features
+psi(ybar_n, pi(ybar_n)); a terminal transition has no successor term.
+
+    model = GlobalLSPI(gamma=0.85, u_min=-5, u_max=5, n_centres=15)
+    model.fit(y, u, y_next, j, terminal)   # -> self: theta_, n_iter_, converged_, history_
+    model.policy(y)                        # (n, R) -> (n, Q), inside [u_min, u_max]
+
+Grid: ``n_centres`` per observation dimension (an int or one per dimension), placed by
+``numpy.linspace`` between the smallest and largest value of that dimension over y and
+y_next; widths sigma_r = ``width`` x the grid spacing of dimension r. Grid points whose
+total normalised weight over the data is below ``min_support`` are dropped (a regular
+grid over a 3-d range has many empty cells). Nothing is fitted to the data beyond this
+layout (no k-means, no adaptation).
+"""
+
+from __future__ import annotations
+
+import numbers
+import time
+
+import numpy as np
+
+from lwlspi import DimensionError, NotFittedError
+from lwlspi.improvement import box_minimise, clip_minimise
+from lwlspi.weights import normalised_weights
+
+__all__ = ["GlobalLSPI", "u_quadratic", "y_monomials"]
+
+
+# ---------------------------------------------------------------------------------------
+# features
+# ---------------------------------------------------------------------------------------
+
+
+def u_quadratic(u) -> np.ndarray:
+    """q(u) = (1, u, u_i u_j for i <= j): (n, Q) -> (n, 1 + Q + Q(Q+1)/2)."""
+    n, Q = u.shape
+    i, j = np.triu_indices(Q)
+    return np.concatenate([np.ones((n, 1)), u, u[:, i] * u[:, j]], axis=1)
+
+
+def y_monomials(y, degree: int) -> np.ndarray:
+    """The monomials of y of degree 1 .. degree (degree 0, 1 or 2): (n, R) -> (n, F)."""
+    cols = []
+    if degree >= 1:
+        cols.append(y)
+    if degree >= 2:
+        i, j = np.triu_indices(y.shape[1])
+        cols.append(y[:, i] * y[:, j])
+    return np.concatenate(cols, axis=1) if cols else np.zeros((y.shape[0], 0))
+
+
+def _kron_rows(G, U) -> np.ndarray:
+    """Row-wise Kronecker product: (n, A), (n, B) -> (n, A*B), column a*B + b = G[:, a] U[:, b]."""
+    return (G[:, :, None] * U[:, None, :]).reshape(G.shape[0], -1)
+
+
+# ---------------------------------------------------------------------------------------
+# the estimator
+# ---------------------------------------------------------------------------------------
+
+
+class GlobalLSPI:
+    """LSPI with one global model psi(y, u) = g(y) (x) q(u), quadratic in u.
+
+    Parameters
+    ----------
+    gamma : float in [0, 1)
+        Discount factor per sample.
+    u_min, u_max : float or array of shape (Q,)
+        Command bounds.
+    n_centres : int >= 0 or sequence of R ints
+        RBF grid points per observation dimension (0: no RBF block).
+    width : float > 0
+        RBF standard deviation in units of the grid spacing.
+    poly_degree : {0, 1, 2}
+        Monomials of y appended to the RBF block (with no RBF block, a constant is used).
+    min_support : float >= 0
+        Grid points with a total normalised weight over the data below this are dropped.
+    max_iter, tol : policy-iteration limit and relative-change tolerance (as LWLSPI).
+    ridge : float >= 0
+        Relative ridge: ridge * diag(Psi^T Psi) is added to A.
+    policy_improvement : {"box", "clip"}
+        As LWLSPI: exact box minimiser, or the stationary point clipped.
+    """
+
+    def __init__(self, gamma=0.85, u_min=-1.0, u_max=1.0, n_centres=15, width=1.0,
+                 poly_degree=0, min_support=0.5, max_iter=20, tol=1e-6, ridge=1e-8,
+                 policy_improvement="box"):
+        self.gamma = gamma
+        self.u_min = u_min
+        self.u_max = u_max
+        self.n_centres = n_centres
+        self.width = width
+        self.poly_degree = poly_degree
+        self.min_support = min_support
+        self.max_iter = max_iter
+        self.tol = tol
+        self.ridge = ridge
+        self.policy_improvement = policy_improvement
+
+    # -- validation --------------------------------------------------------------------
+
+    def _validate(self, R, Q):
+        def real(name, lo, hi, lo_open=False, hi_open=False):
+            v = getattr(self, name)
+            ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and np.isfinite(v)
+            ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+            if not ok:
+                raise ValueError(f"{name} must be in {'(' if lo_open else '['}{lo}, {hi}"
+                                 f"{')' if hi_open else ']'}, got {v!r}")
+
+        real("gamma", 0, 1, hi_open=True)
+        real("width", 0, np.inf, lo_open=True, hi_open=True)
+        real("min_support", 0, np.inf, hi_open=True)
+        real("tol", 0, np.inf, hi_open=True)
+        real("ridge", 0, np.inf, hi_open=True)
+        if not (isinstance(self.max_iter, numbers.Integral) and self.max_iter >= 1):
+            raise ValueError(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
+        if self.poly_degree not in (0, 1, 2):
+            raise ValueError(f"poly_degree must be 0, 1 or 2, got {self.poly_degree!r}")
+        if self.policy_improvement not in ("box", "clip"):
+            raise ValueError(f"policy_improvement must be 'box' or 'clip', got {self.policy_improvement!r}")
+        n_c = np.broadcast_to(np.asarray(self.n_centres), (R,))
+        if not np.all((n_c == np.round(n_c)) & (n_c >= 0)) or (np.any(n_c == 0) and np.any(n_c > 0)):
+            raise ValueError(f"n_centres must be one integer >= 0 or {R} integers >= 1, got {self.n_centres!r}")
+        if np.all(n_c == 0) and self.poly_degree == 0:
+            raise ValueError("n_centres=0 needs poly_degree 1 or 2 (otherwise there is no feature of y)")
+        u_min = np.broadcast_to(np.asarray(self.u_min, dtype=float), (Q,)).copy()
+        u_max = np.broadcast_to(np.asarray(self.u_max, dtype=float), (Q,)).copy()
+        if np.any(u_min >= u_max):
+            raise ValueError(f"u_min must be < u_max, got {u_min} and {u_max}")
+        return n_c.astype(int), u_min, u_max
+
+    # -- features ----------------------------------------------------------------------
+
+    def _layout(self, y_all, n_c):
+        """Grid centres (C, R) and inverse variances (R,) over the range of the data."""
+        lo, hi = y_all.min(axis=0), y_all.max(axis=0)
+        axes = [np.linspace(a, b, n) for a, b, n in zip(lo, hi, n_c, strict=True)]
+        spacing = np.where(n_c > 1, (hi - lo) / np.maximum(n_c - 1, 1), np.maximum(hi - lo, 1.0))
+        spacing = np.where(spacing > 0, spacing, 1.0)
+        centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, y_all.shape[1])
+        return centres, 1.0 / (self.width * spacing) ** 2
+
+    def features_y(self, y) -> np.ndarray:
+        """g(y): (n, R) -> (n, F_y), the fitted y basis."""
+        blocks = []
+        if self.centres_.shape[0]:
+            blocks.append(normalised_weights(y, self.centres_, self.inv_sigma2_))
+        else:
+            blocks.append(np.ones((y.shape[0], 1)))
+        blocks.append(y_monomials(y, self.poly_degree))
+        return np.concatenate(blocks, axis=1)
+
+    # -- fit ---------------------------------------------------------------------------
+
+    def fit(self, y, u, y_next, j, terminal=None):
+        """LSPI on transitions. y (N, R), u (N, Q), y_next (N, R), j (N,), terminal (N,) bool.
+
+        Returns self; theta_ (F_y, F_u), n_iter_, converged_, history_ (per iteration:
+        theta, relative_change, td_rms, seconds).
+        """
+        y, u, y_next = (np.asarray(a, dtype=float) for a in (y, u, y_next))
+        j = np.asarray(j, dtype=float)
+        if y.ndim != 2 or u.ndim != 2 or y_next.shape != y.shape or u.shape[0] != y.shape[0] \
+                or j.shape != (y.shape[0],):
+            raise DimensionError(f"expected y (N, R), u (N, Q), y_next (N, R), j (N,), got {y.shape}, "
+                                 f"{u.shape}, {y_next.shape}, {j.shape}")
+        N, R = y.shape
+        Q = u.shape[1]
+        live = np.ones(N) if terminal is None else (~np.asarray(terminal, dtype=bool)).astype(float)
+        n_c, self.u_min_, self.u_max_ = self._validate(R, Q)
+        self.n_obs_, self.n_act_ = R, Q
+
+        # ---- fixed layout: grid over the data range, empty grid points dropped
+        if n_c[0] > 0:
+            centres, inv_sigma2 = self._layout(np.concatenate([y, y_next]), n_c)
+            support = normalised_weights(y, centres, inv_sigma2).sum(axis=0)
+            centres = centres[support >= self.min_support]
+        else:
+            centres, inv_sigma2 = np.zeros((0, R)), np.ones(R)
+        self.centres_, self.inv_sigma2_ = centres, inv_sigma2
+
+        # ---- policy-independent statistics
+        G, G_next = self.features_y(y), self.features_y(y_next)
+        Psi = _kron_rows(G, u_quadratic(u))  # (N, F)
+        F = Psi.shape[1]
+        A_phi = Psi.T @ Psi
+        b = Psi.T @ j  # (9) b = Psi^T j
+        scale = np.sqrt(np.diag(A_phi))
+        scale = np.where(scale > 0, scale, 1.0)
+
+        u_next = np.clip(np.zeros((N, Q)), self.u_min_, self.u_max_)  # pi_0 = 0
+        history, theta_old, converged = [], None, False
+        for it in range(1, self.max_iter + 1):
+            t0 = time.perf_counter()
+            Psi_next = _kron_rows(G_next, u_quadratic(u_next)) * live[:, None]
+            A = A_phi - self.gamma * (Psi.T @ Psi_next)  # (9) A = Psi^T (Psi - gamma Psibar)
+            theta = _solve_scaled(A, b, scale, self.ridge)
+            rel = np.inf if theta_old is None else float(
+                np.linalg.norm(theta - theta_old) / max(np.linalg.norm(theta_old), 1e-300))
+            delta = Psi @ theta - (j + self.gamma * Psi_next @ theta)  # (6) on the data
+            converged = rel < self.tol
+            theta_mat = theta.reshape(G.shape[1], -1)
+            if not converged and it < self.max_iter:
+                u_next = self._greedy(theta_mat, G_next)  # (10)
+            history.append({"iteration": it, "theta": theta_mat, "relative_change": rel,
+                            "td_rms": float(np.sqrt(np.mean(delta**2))),
+                            "seconds": time.perf_counter() - t0})
+            theta_old = theta
+            if converged:
+                break
+        self.theta_ = history[-1]["theta"]
+        self.n_iter_ = len(history)
+        self.converged_ = converged
+        self.history_ = history
+        self.n_features_ = F
+        return self
+
+    # -- policy ------------------------------------------------------------------------
+
+    def _greedy(self, theta_mat, G):
+        """(10) argmin_u over the box of q(u)-coefficients G theta: H u + g = 0 on the faces."""
+        Q = self.n_act_
+        c = G @ theta_mat  # (n, 1 + Q + Q(Q+1)/2): constant, linear, quadratic coefficients
+        g = c[:, 1 : 1 + Q]
+        i, k = np.triu_indices(Q)
+        H = np.zeros((G.shape[0], Q, Q))
+        quad = c[:, 1 + Q :]
+        H[:, i, k] += quad
+        H[:, k, i] += quad  # the diagonal gets 2 c_ii, off-diagonals c_ik: the Hessian of q
+        if self.policy_improvement == "box":
+            return box_minimise(H, g, self.u_min_, self.u_max_)
+        return clip_minimise(H, g, self.u_min_, self.u_max_)
+
+    def _check(self, y):
+        if not hasattr(self, "theta_"):
+            raise NotFittedError("This GlobalLSPI instance is not fitted yet: call fit(y, u, y_next, j)")
+        y = np.asarray(y, dtype=float)
+        if y.ndim != 2 or y.shape[1] != self.n_obs_:
+            raise DimensionError(f"y must have shape (n, {self.n_obs_}), got {y.shape}")
+        return y
+
+    def policy(self, y) -> np.ndarray:
+        """The learnt policy: (n, R) -> (n, Q), inside [u_min, u_max]."""
+        y = self._check(y)
+        return self._greedy(self.theta_, self.features_y(y))
+
+    def policy_at(self, i: int):
+        """The greedy policy of iteration i (1 .. n_iter_) as a callable y -> u."""
+        if not 1 <= i <= self.n_iter_:
+            raise ValueError(f"i must be in [1, {self.n_iter_}], got {i!r}")
+        theta = self.history_[i - 1]["theta"]
+        return lambda y: self._greedy(theta, self.features_y(self._check(y)))
+
+    def q_value(self, y, u) -> np.ndarray:
+        """(5) Q(y, u) = theta . psi(y, u): (n, R), (n, Q) -> (n,)."""
+        y = self._check(y)
+        return _kron_rows(self.features_y(y), u_quadratic(np.asarray(u, dtype=float))) @ self.theta_.ravel()
+
+
+def _solve_scaled(A, b, scale, ridge) -> np.ndarray:
+    """(9) theta = A^-1 b on the Jacobi-scaled system, with a relative ridge; lstsq if singular."""
+    As = A / scale[:, None] / scale[None, :]
+    if ridge:
+        As = As + ridge * np.eye(A.shape[0])
+    bs = b / scale
+    try:
+        x = np.linalg.solve(As, bs)
+        if not np.all(np.isfinite(x)):
+            raise np.linalg.LinAlgError
+    except np.linalg.LinAlgError:
+        x = np.linalg.lstsq(As, bs, rcond=1e-10)[0]
+    return x / scale
