@@ -32,6 +32,7 @@ hydra:
     dir: ${paths.out}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S_%f}
     subdir: ${hydra.job.num}
   job:
+    name: pipeline
     chdir: false
   callbacks:
     aggregate:
