@@ -112,11 +112,11 @@ def validate(cfg: DictConfig) -> None:
                 allowed="in [0, 1) (share of episodes held out)")
     _number(cfg, "noise.level", low=0, allowed=">= 0 (noise variance / data variance)")
     _number(cfg, "model.sigma2", low=0, low_open=True, allowed="> 0 (squared width of the weights)")
-    _number(cfg, "model.w_min", low=0, high=1, low_open=True, allowed="in (0, 1]")
+    _number(cfg, "model.w_min", low=0, high=1, low_open=True, high_open=True, allowed="in (0, 1)")
     _number(cfg, "model.gamma", low=0, high=1, high_open=True, allowed="in [0, 1)")
     _number(cfg, "model.gamma_period", low=0, low_open=True, allow_none=True,
             allowed="null (per sample) or > 0 (seconds)")
-    _number(cfg, "model.max_iter", low=0, integer=True, allowed="an integer >= 0")
+    _number(cfg, "model.max_iter", low=1, integer=True, allowed="an integer >= 1")
     _number(cfg, "model.tol", low=0, allowed=">= 0")
     _number(cfg, "model.ridge", low=0, allowed=">= 0")
     if _get(cfg, "model.initial_policy") is not None:

@@ -71,13 +71,14 @@ INVALID = [
     ("model.gamma=1.0", "model.gamma must be in [0, 1)"),
     ("model.gamma=-0.1", "model.gamma must be in [0, 1)"),
     ("model.sigma2=-1", "model.sigma2 must be > 0"),
-    ("model.w_min=-0.5", "model.w_min must be in (0, 1]"),
+    ("model.w_min=-0.5", "model.w_min must be in (0, 1)"),
     ("data.n_episodes=-3", "data.n_episodes must be an integer >= 1"),
     ("data.n_steps=0", "data.n_steps must be an integer >= 1"),
     ("noise.level=-0.1", "noise.level must be >= 0"),
     ("trials=0", "trials must be an integer >= 1"),
     ("task=nope", "task must be one of"),
     ("model.gamma_period=-1", "model.gamma_period must be null"),
+    ("model.w_min=1", "model.w_min must be in (0, 1)"),
 ]
 
 
