@@ -135,6 +135,40 @@ class LWLSPI:
         Algebraically identical; "einsum" is the slow reference.
     stop_on_cycle : bool, default False
         Stop the iteration when a cycle of theta is detected (it is recorded either way).
+
+    Switches beyond the paper (docs/beyond.md; the defaults are the paper's algorithm)
+    ---------------------------------------------------------------------------------
+    damping : float in [0, 1), default 0.0
+        Averaged policy updates. Iteration i evaluates the greedy policy of bar theta_{i-1}
+        and sets bar theta_i = (1 - damping) theta_i + damping bar theta_{i-1}, where theta_i is
+        the LSTD solution (14); the policy (18) is always the greedy policy of bar theta.
+        0 is Algorithm 1 exactly. Convergence keeps its meaning: the undamped update,
+        max_k ||theta_i,k - bar theta_i-1,k|| / ||bar theta_i-1,k||, is below tol.
+    select_iterate : {"last", "heldout", "train"}, default "last"
+        Which iterate the fitted model keeps (theta_, policy). "last": the final one (the
+        paper). "heldout": the one with the smallest RMS Bellman optimality residual
+        Q(y, u) - j - gamma min_u' Q(ybar, u') on held-out transitions, which are then
+        not used to fit (see holdout_fraction). "train": the same residual on all the
+        fitting data (no data held out). ``selected_iteration_`` records the choice.
+    holdout_fraction : float in (0, 0.5], default 0.2
+        With select_iterate="heldout": the share of transitions held out, taken as
+        every round(1/holdout_fraction)-th block of 40 consecutive transitions (blocks
+        spread the held-out data over all episodes; no random numbers).
+    evaluation : {"local", "blended"}, default "local"
+        "local": each local model's LSTD (14) uses its own quadratic at the successor, as in
+        Algorithm 1. "blended": the TD target of every local model uses the blended model
+        (12) at the successor, j_n + gamma sum_l hat w_l(ybar_n) theta_l . phibar_n, with the
+        previous iterate's theta (one fitted-Q sweep per iteration: theta_k =
+        (Phi^T W_k Phi)^-1 Phi^T W_k target). Values then propagate between local models, so
+        a long horizon (gamma near 1) can be learnt; it needs more iterations (max_iter in
+        the hundreds). A fixed point of this update is a fixed point of policy iteration
+        with the blended TD target.
+    obs_scale : {None, "std"}, default None
+        None: y is used as given (the paper). "std": every observation dimension is
+        standardised, (y - mean) / s.d. over the fitting data, before anything else, so
+        sigma2 (and centres, if given) are in units of the data spread: a scalar sigma2
+        then means the per-dimension width sigma2 * Var(y_r). The policy applies the same
+        map (``obs_shift_``, ``obs_scale_``).
     """
 
     def __init__(
@@ -157,6 +191,11 @@ class LWLSPI:
         centres=None,
         accumulation="matmul",
         stop_on_cycle=False,
+        damping=0.0,
+        select_iterate="last",
+        holdout_fraction=0.2,
+        obs_scale=None,
+        evaluation="local",
     ):
         self.sigma2 = sigma2
         self.w_min = w_min
@@ -175,11 +214,17 @@ class LWLSPI:
         self.centres = centres
         self.accumulation = accumulation
         self.stop_on_cycle = stop_on_cycle
+        self.damping = damping
+        self.select_iterate = select_iterate
+        self.holdout_fraction = holdout_fraction
+        self.obs_scale = obs_scale
+        self.evaluation = evaluation
 
     _PARAMS = (
         "sigma2", "w_min", "gamma", "u_min", "u_max", "max_iter", "tol", "ridge",
         "policy_improvement", "initial_policy", "normalise_weights", "min_weight", "singular",
-        "rcond", "centres", "accumulation", "stop_on_cycle",
+        "rcond", "centres", "accumulation", "stop_on_cycle", "damping", "select_iterate",
+        "holdout_fraction", "obs_scale", "evaluation",
     )  # fmt: skip
 
     def get_params(self) -> dict:
@@ -220,6 +265,16 @@ class LWLSPI:
             raise ValueError(f"singular must be 'lstsq' or 'solve', got {self.singular!r}")
         if self.accumulation not in ("matmul", "einsum"):
             raise ValueError(f"accumulation must be 'matmul' or 'einsum', got {self.accumulation!r}")
+        scalar("damping", 0, 1, False, True, "use 0 (the paper) or an averaging weight such as 0.5")
+        if self.select_iterate not in ("last", "heldout", "train"):
+            raise ValueError(
+                f"select_iterate must be 'last', 'heldout' or 'train', got {self.select_iterate!r}"
+            )
+        scalar("holdout_fraction", 0, 0.5, True, False, "use a share of the data such as 0.2")
+        if self.evaluation not in ("local", "blended"):
+            raise ValueError(f"evaluation must be 'local' or 'blended', got {self.evaluation!r}")
+        if self.obs_scale not in (None, "std"):
+            raise ValueError(f"obs_scale must be None or 'std', got {self.obs_scale!r}")
         if not isinstance(self.normalise_weights, bool | np.bool_):
             raise ValueError(f"normalise_weights must be True or False, got {self.normalise_weights!r}")
         if self.min_weight is not None:
@@ -302,6 +357,22 @@ class LWLSPI:
         inv_sigma2 = 1.0 / sigma2
         M = n_features(R, Q)
 
+        # ---- beyond the paper: observation scaling and held-out transitions (off by default)
+        self.obs_shift_, self.obs_scale_ = np.zeros(R), np.ones(R)
+        if self.obs_scale == "std":
+            self.obs_shift_, self.obs_scale_ = _standardisation(y, s)
+            y = (y - self.obs_shift_) / self.obs_scale_
+            y_next = (y_next - self.obs_shift_) / self.obs_scale_
+        heldout = None
+        if self.select_iterate == "heldout":
+            heldout = _holdout_mask(N, self.holdout_fraction) & (s > 0)
+            if heldout.all() or not heldout.any():
+                raise ValueError(
+                    f"holdout_fraction={self.holdout_fraction} leaves no data to fit or none to "
+                    f"hold out with N={N} transitions: use select_iterate='train' or more data"
+                )
+            s = np.where(heldout, 0.0, s)
+
         # ---- centres (Sec. IV-A): one pass over the data with positive weight, in order
         if self.centres is not None:
             centres = _as_float_array("centres", self.centres, 2).copy()
@@ -360,21 +431,28 @@ class LWLSPI:
         for it in range(1, self.max_iter + 1):
             t_start = time.perf_counter()
             Phi_next = quadratic_features(y_next, u_next)  # line 4
-            if acc is not None:  # line 6
+            if self.evaluation == "blended":  # fitted-Q sweep on the blended successor value
+                q_next = 0.0 if theta_old is None else np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
+                A = acc.A_phi if acc is not None else np.einsum("kn,ni,nj->kij", W, Phi, Phi)
+                b = W @ (Phi * (j + self.gamma * live * q_next)[:, None])
+            elif acc is not None:  # line 6
                 A, b = acc.statistics(Phi_next[:, u_cols], self.gamma)
             else:
                 A, b = accumulate_einsum(W, Phi, Phi_next, live, j, self.gamma)
             theta, n_def = solve_models(A, b, diag_phi, self.ridge, self.rcond, self.singular)  # line 7
             thetas[it - 1] = theta
+            # averaged update (damping = 0: Algorithm 1, theta_pol is theta itself)
+            theta_pol = theta if theta_old is None or not self.damping else (
+                (1.0 - self.damping) * theta + self.damping * theta_old)
             # one pass over the successor weights serves the TD error and the next improvement
-            blended_next = W_next @ np.concatenate([theta, self._derivative_table(theta)], axis=1)
-            rel = _relative_change(theta, theta_old)
+            blended_next = W_next @ np.concatenate([theta, self._derivative_table(theta_pol)], axis=1)
+            rel = _relative_change(theta, theta_old)  # the undamped update against the policy's theta
             td = _td_rms(theta, Phi, Phi_next, W_data_pred, blended_next[:, :M], j, live, self.gamma, s)
             record = {
                 "iteration": it,
                 "relative_change": rel,
                 "td_rms": td,
-                "theta": theta,
+                "theta": theta_pol,
                 "n_rank_deficient": n_def,
                 "cycle": None,
                 "seconds": 0.0,
@@ -386,7 +464,7 @@ class LWLSPI:
                     record["cycle"] = {"repeats_iteration": first, "period": it - first}
                     cycle = cycle or dict(record["cycle"], detected_at=it)
             history.append(record)
-            theta_old = theta
+            theta_old = theta_pol
             stop = rel < self.tol or (record["cycle"] is not None and self.stop_on_cycle)
             converged = rel < self.tol
             if not stop and it < self.max_iter:
@@ -395,8 +473,17 @@ class LWLSPI:
             if stop:
                 break
 
-        self.theta_ = theta
         self.n_iter_ = len(history)
+        self.history_ = history
+        self.selected_iteration_ = len(history)
+        if self.select_iterate != "last":
+            rows = heldout if heldout is not None else s > 0
+            res = [self._bellman_residual(h["theta"], y[rows], u[rows], y_next[rows], j[rows],
+                                          live[rows]) for h in history]
+            for h, r in zip(history, res, strict=True):
+                h["bellman_residual"] = r
+            self.selected_iteration_ = int(np.argmin(res)) + 1
+        self.theta_ = history[self.selected_iteration_ - 1]["theta"]
         self.converged_ = converged
         self.cycle_ = cycle
         self.history_ = history
@@ -448,22 +535,38 @@ class LWLSPI:
         """(18) the improved policy at y (n, R) given hat w (n, K): box minimiser or clipped (18)."""
         return self._greedy_from_blend(Wt @ self._derivative_table(theta), y)
 
+    def _bellman_residual(self, theta, y, u, y_next, j, live) -> float:
+        """RMS of Q(y, u) - j - gamma min_u' Q(ybar, u') (scaled observations): the selection score."""
+        Wt = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
+        Wn = normalised_weights(y_next, self.centres_, 1.0 / self.sigma2_)
+        q = np.einsum("nm,nm->n", quadratic_features(y, u), Wt @ theta)
+        u_star = self._greedy(theta, Wn, y_next)
+        q_next = np.einsum("nm,nm->n", quadratic_features(y_next, u_star), Wn @ theta)
+        delta = q - (j + self.gamma * live * q_next)
+        return float(np.sqrt(np.mean(delta * delta)))
+
+    def _scaled(self, y):
+        """The observation in the model's units: (y - obs_shift_) / obs_scale_ (identity by default)."""
+        if getattr(self, "obs_scale", None) is None:
+            return y
+        return (y - self.obs_shift_) / self.obs_scale_
+
     def weights(self, y) -> np.ndarray:
         """hat w_k(y), the normalised weights of (12): (n, R) -> (n, K)."""
         _check_fitted(self)
-        y = self._check_obs("y", y)
+        y = self._scaled(self._check_obs("y", y))
         return normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
 
     def policy(self, y) -> np.ndarray:
         """The learnt policy: y of shape (n, R) -> u of shape (n, Q), inside [u_min, u_max]."""
         _check_fitted(self)
-        y = self._check_obs("y", y)
+        y = self._scaled(self._check_obs("y", y))
         return self._greedy(self.theta_, normalised_weights(y, self.centres_, 1.0 / self.sigma2_), y)
 
     def q_value(self, y, u) -> np.ndarray:
         """(12) tilde Q(y, u) = sum_k hat w_k(y) theta_k . phi(y, u): (n, R), (n, Q) -> (n,)."""
         _check_fitted(self)
-        y = self._check_obs("y", y)
+        y = self._scaled(self._check_obs("y", y))
         u = _as_float_array("u", u, 2)
         if u.shape != (y.shape[0], self.n_act_):
             raise DimensionError(f"u must have shape ({y.shape[0]}, {self.n_act_}), got {u.shape}")
@@ -491,7 +594,7 @@ class LWLSPI:
         theta = self.history_[i - 1]["theta"]
 
         def pi(y):
-            y = self._check_obs("y", y)
+            y = self._scaled(self._check_obs("y", y))
             return self._greedy(theta, normalised_weights(y, self.centres_, 1.0 / self.sigma2_), y)
 
         return pi
@@ -518,6 +621,7 @@ class LWLSPI:
             "cycle": self.cycle_,
             "history_cycle": [h["cycle"] for h in self.history_],
             "history_n_rank_deficient": [h["n_rank_deficient"] for h in self.history_],
+            "selected_iteration": self.selected_iteration_,
         }
         arrays = {
             "header": np.str_(json.dumps(header)),
@@ -530,6 +634,8 @@ class LWLSPI:
             "history_relative_change": np.array([h["relative_change"] for h in self.history_]),
             "history_td_rms": np.array([h["td_rms"] for h in self.history_]),
             "history_seconds": np.array([h["seconds"] for h in self.history_]),
+            "obs_shift": self.obs_shift_,
+            "obs_scale": self.obs_scale_,
         }
         with open(path, "wb") as f:
             np.savez(f, **arrays)
@@ -549,6 +655,10 @@ class LWLSPI:
         model.sigma2_ = arrays["sigma2"]
         model.u_min_, model.u_max_ = arrays["u_min"], arrays["u_max"]
         model.n_iter_ = header["n_iter"]
+        model.selected_iteration_ = header.get("selected_iteration", header["n_iter"])
+        R = header["n_obs"]
+        model.obs_shift_ = arrays.get("obs_shift", np.zeros(R))
+        model.obs_scale_ = arrays.get("obs_scale", np.ones(R))
         model.converged_ = header["converged"]
         model.cycle_ = header["cycle"]
         model._initial_policy_lost = header["initial_policy"] == "callable"
@@ -580,6 +690,20 @@ def _jsonable(v):
     if isinstance(v, list | tuple):
         return [_jsonable(x) for x in v]
     return v
+
+
+def _standardisation(y, s) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and s.d. of every column of y over the samples with positive weight (s.d. 0 -> 1)."""
+    yy = y[s > 0]
+    shift = yy.mean(axis=0)
+    scale = yy.std(axis=0)
+    return shift, np.where(scale > 0, scale, 1.0)
+
+
+def _holdout_mask(N, fraction, block=40) -> np.ndarray:
+    """Held-out rows: every round(1/fraction)-th block of `block` consecutive rows (the last of each period)."""
+    period = max(2, int(round(1.0 / fraction)))
+    return (np.arange(N) // block) % period == period - 1
 
 
 def _relative_changes(theta, thetas) -> np.ndarray:

@@ -1,0 +1,19 @@
+# @package _global_
+# The pendulum with the improvements that helped (docs/beyond.md), on the paper's data budget
+# (8000 babbling samples) and test starts:   python -m pipeline +experiment=best_pendulum
+#   - the angle read as (cos q, sin q, qdot) (sims Pendulum sensor "cos_sin"), no wrap-around jump;
+#   - every observation dimension standardised by its data s.d. (sigma2 in units of the data spread);
+#   - the TD target of each local model uses the blended model (12) at the successor
+#     (evaluation: blended), so values propagate between local models;
+#   - a longer horizon: gamma 0.9 per 25 ms sample (the paper: 0.85), with room to converge.
+experiment: best_pendulum
+task:
+  params:
+    sensor: cos_sin
+model:
+  sigma2: 0.05
+  gamma: 0.9
+  max_iter: 1000
+  extra:
+    obs_scale: std
+    evaluation: blended
