@@ -149,9 +149,12 @@ def readme(ctx: dict) -> str:
     w("")
     w("| | pendulum (Sec. IV-A) | doors (Sec. IV-B) |")
     w("|---|---|---|")
-    w(f"| data | {pend['n_samples']} samples: 20 babbling runs of 10 s at 40 Hz, τ ~ U[-5, 5] N m fresh every sample, "
-      "q0 ~ U[-2π, 2π] | 5 runs of 3 s at 200 Hz = 3000 samples (swing, extra data: 35 runs), "
-      "f ~ U[-25, 25] N per axis, **held 10 samples (50 ms)** |")
+    n_door = t1.filter(pl.col("label") == "door_pull")["n_samples"][0]
+    n_extra = t1.filter(pl.col("label") == "door_swing_extra")["n_samples"][0]
+    w(f"| data | {pend['n_samples']} samples: babbling runs of 10 s at 40 Hz from rest at q0 ~ U[-2π, 2π], "
+      f"τ ~ U[-5, 5] N m fresh every sample | {n_door} samples: babbling runs of 3 s at 200 Hz from the "
+      f"closed door at rest (swing with extra data: {n_extra}), f ~ U[-25, 25] N per axis, "
+      "**each force held 10 samples (50 ms)** |")
     w(f"| observation | (q, q̇), **raw (unwrapped) q** ({ctx['fig3b']['sensor']}) | handle (r, ṙ) ∈ R^4, handle at the free edge (1 m) |")
     w("| model | σ² = 0.125, w_min = 0.03, γ = 0.85 per 25 ms sample | σ² = 1.5, w_min = 0.3, **γ = 0.9 per 50 ms** (0.9^0.1 per sample) |")
     w(f"| policy iteration | π0 = 0, 20 iterations (converged in {fits['fig3']['converged']}/{fits['fig3']['fits']} fits) | "
@@ -261,41 +264,166 @@ TITLE = {"door_pull": "pull", "door_push": "push", "door_pull_closer": "pull wit
          "door_swing_extra": "swing (extra data)"}
 
 
+def _row(t1: pl.DataFrame, label: str) -> dict:
+    return t1.filter(pl.col("label") == label).row(0, named=True)
+
+
 def differences(ctx: dict) -> list[str]:
-    """One paragraph per difference from the paper, each citing its sensitivity run."""
+    """One paragraph per difference from the paper, each citing the run behind it.
+
+    The mechanisms were written after reading the numbers; every number is filled in from
+    the runs, so a change in the code shows up in the text.
+    """
     paras = []
-    pend = ctx["pendulum"]
+    pend, t1, fits = ctx["pendulum"], ctx["table1"], ctx["fits"]
+    f3c: pl.DataFrame = ctx["fig3c"]
+    fig4: pl.DataFrame = ctx["fig4"]
+    fb = ctx["fig3b"]
+
     wrapped = _sens(ctx, "sens_pendulum_wrapped")
     if wrapped:
         paras.append(
-            "**Pendulum: the sensor reading.** The paper says y = x; we take it literally, the raw "
-            "unwrapped angle (docs/sims.md, choice 7). Ours with it: cost "
-            f"{pm(pend['cost_mean'], pend['cost_sd'])}, t_up {pm(pend['t_up_mean'], pend['t_up_sd'])} s, "
-            f"K = {_f(pend['n_models_mean'], 0)} local models (paper: -1.79 ± 1.43, 3.06 ± 1.11 s, K = 88). "
-            f"`sens_pendulum_wrapped` (`{wrapped['overrides']}`) observes wrap(q) in [-π, π) instead: cost "
-            f"{pm(wrapped['cost_mean'], wrapped['cost_sd'])}, t_up {pm(wrapped['t_up_mean'], wrapped['t_up_sd'])} s, "
-            f"K = {_f(wrapped['n_models_mean'], 0)}. " + PARAGRAPH_NOTES.get("pendulum_sensor", ""))
-    for run, label, key, title in (
-            ("sens_doors_hold1", "door_pull", "hold", "Doors: the babbling hold time"),
-            ("sens_doors_gamma_sample", "door_push", "gamma", "Doors: gamma's time base"),
-            ("sens_doors_chord", "door_pull", "gap", "Doors: the gap function"),
-    ):
-        row = _sens(ctx, run, label)
-        if row:
-            paras.append(f"**{title}.** `{run}` on the {TITLE[label]} door (`{row['overrides']}`): "
-                         f"{_door_pair(row)}. " + PARAGRAPH_NOTES.get(key, ""))
+            "**Pendulum: the sensor reading (raw vs wrapped angle).** The paper says y = x; we take it "
+            "literally, the raw unwrapped angle (docs/sims.md, choice 7). With it: cost "
+            f"{pm(pend['cost_mean'], pend['cost_sd'])}, t_up {pm(pend['t_up_mean'], pend['t_up_sd'])} s "
+            f"(paper -1.79 ± 1.43, 3.06 ± 1.11 s): the mean cost is {abs(pend['cost_mean'] + 1.79) / 1.43:.2f} "
+            f"paper s.d. from the paper's, the mean t_up {abs(pend['t_up_mean'] - 3.06) / 1.11:.2f} s.d. "
+            "`sens_pendulum_wrapped` "
+            f"(`{wrapped['overrides']}`) observes wrap(q) in [-π, π) instead: cost "
+            f"{pm(wrapped['cost_mean'], wrapped['cost_sd'])}, t_up {pm(wrapped['t_up_mean'], wrapped['t_up_sd'])} s. "
+            f"The raw reading is {'the closer' if abs(pend['cost_mean'] + 1.79) < abs(wrapped['cost_mean'] + 1.79) else 'not the closer'} "
+            "match to the paper's cost. With the wrapped angle a swing through "
+            "the downward position jumps from π to -π between two samples, so the transitions there join "
+            "far-apart local models and the TD targets of the models at the seam are inconsistent; with "
+            "the raw angle the dynamics are smooth and each upright position (q = 0, ±2π) gets models of "
+            "its own, at the price of more models.")
+    paras.append(
+        "**Pendulum: the number of local models.** The paper reports K = 88 on average; ours "
+        f"K = {pm(pend['n_models_mean'], pend['n_models_sd'], 0)} (raw angle) and "
+        + (f"{_f(wrapped['n_models_mean'], 0)} (wrapped angle, `sens_pendulum_wrapped`)" if wrapped else "n/a")
+        + ". Neither reading gives 88. K grows with the data (Fig. 4(a) table: "
+        + ", ".join(f"{int(r['x'])} samples K = {_f(r['n_models_mean'], 0)}"
+                    for r in fig4.filter(pl.col("axis") == "n_samples").iter_rows(named=True))
+        + "); the allocation rule (a new centre wherever no model is activated above w_min = 0.03) "
+        "is the paper's, so the difference must come from the data's extent, i.e. how far the babbling "
+        "spreads in q̇ and in the unwrapped q, which the paper does not state.")
+    if f3c.height > 2:
+        it1 = f3c.filter(pl.col("iteration") == 1).row(0, named=True)
+        best = f3c.filter(pl.col("iteration") > 0).sort("cost_mean").row(0, named=True)
+        worst = f3c.filter(pl.col("iteration") > 0).sort("cost_mean").row(-1, named=True)
+        last = f3c.sort("iteration").row(-1, named=True)
+        paras.append(
+            "**Pendulum: cost over the iterations (Fig. 3(c)).** As in the paper, one iteration does "
+            f"almost all the work: iteration 1 {pm(it1['cost_mean'], it1['cost_sd'])}, from +4.79 for π0 = 0. "
+            "Unlike the paper's \"minor improvements from there on\", our cost then wanders: the best mean "
+            f"is at iteration {best['iteration']} ({pm(best['cost_mean'], best['cost_sd'])}), the worst at "
+            f"iteration {worst['iteration']} ({pm(worst['cost_mean'], worst['cost_sd'])}), iteration "
+            f"{last['iteration']} {pm(last['cost_mean'], last['cost_sd'])}. Policy iteration converged in "
+            f"{fits['fig3']['converged']} of {fits['fig3']['fits']} fits (tol 1e-6): theta keeps changing "
+            "from one iteration to the next, as FINDINGS.md observed with an independent implementation. "
+            "The run behind this is `fig3` itself (every iteration's policy evaluated on the 10 test "
+            "starts, data/fig3_per_iteration.parquet).")
+    noise = fig4.filter(pl.col("axis") == "noise_level").sort("x")
+    if noise.height > 1:
+        q_sd = fb["y_sd"][0]
+        sigma = math.sqrt(float(fb["sigma2"]) if not isinstance(fb["sigma2"], list) else fb["sigma2"][0])
+        parts = ", ".join(f"level {r['x']:g}: cost {pm(r['cost_mean'], r['cost_sd'])}, t_up "
+                          f"{pm(r['t_up_mean'], r['t_up_sd'])} s, K = {_f(r['n_models_mean'], 0)} "
+                          f"(noise s.d. on q {math.sqrt(r['x']) * q_sd:.2f} rad)"
+                          for r in noise.iter_rows(named=True))
+        paras.append(
+            "**Pendulum: noise (Fig. 4(b)).** The paper shows a gradual degradation; ours "
+            f"(the zero policy costs +4.79): {parts}. The paper defines the noise only as \"variance proportional to the scale "
+            "of the data\"; we read the scale as the data's variance per dimension (docs/datasets.md). With "
+            f"the raw angle the babbling data have s.d. {q_sd:.2f} rad in q (q0 ~ U[-2π, 2π]), so a level "
+            "that sounds small puts an error on q comparable to the width of a local model "
+            f"(σ = {sigma:.3f} rad); the noisy observations also create many more models. A reading of "
+            "\"scale\" as, for example, the range of a sensor rather than the spread of the data would give "
+            "a gentler curve; the paper's axis values are not given, so the curves can only be compared "
+            "in shape.")
+    pull, push = _row(t1, "door_pull"), _row(t1, "door_push")
+    closer, obst = _row(t1, "door_pull_closer"), _row(t1, "door_push_obstacle")
+    swing, extra = _row(t1, "door_swing"), _row(t1, "door_swing_extra")
     iter1 = ctx["sensitivity"].filter(pl.col("run") == "sens_doors_iter1")
     if not iter1.is_empty():
-        parts = "; ".join(f"{TITLE[r['label']]} {_pct(r['base_success_pct'])} % → {_pct(r['success_pct'])} %"
+        parts = "; ".join(f"{TITLE[r['label']]} {_pct(r['base_success_pct'])} % → {_pct(r['success_pct'])} %, "
+                          f"cost {pm(r['base_cost_mean'], r['base_cost_sd'])} → {pm(r['cost_mean'], r['cost_sd'])}"
                           for r in iter1.iter_rows(named=True))
-        paras.append("**Doors: success after 20 iterations vs after one.** `sens_doors_iter1` "
-                      "(`model.max_iter=1` on every door): " + parts + ". "
-                      + PARAGRAPH_NOTES.get("iterations", ""))
-    paras.append(PARAGRAPH_NOTES.get("closer_obstacle", ""))
-    paras.append(PARAGRAPH_NOTES.get("unexamined", ""))
+        paras.append(
+            "**Doors: success rates below the paper's (pull, push).** Ours after 20 iterations: pull "
+            f"{_pct(pull['success_pct'])} %, push {_pct(push['success_pct'])} % (paper 100 % each). The "
+            f"door fits converged in {fits['table1']['converged']} of {fits['table1']['fits']} trials; the policy "
+            "oscillates from one iteration to the next, and a trial's outcome depends on where the 20th "
+            "iteration lands. `sens_doors_iter1` (`model.max_iter=1`, the policy after one sweep): "
+            f"{parts}. After one iteration the success rates lie between "
+            f"{_pct(iter1['success_pct'].min())} % and {_pct(iter1['success_pct'].max())} %, after 20 between "
+            f"{_pct(iter1['base_success_pct'].min())} % and {_pct(iter1['base_success_pct'].max())} %. We report the 20-iteration policy in Table I because that is the algorithm as "
+            "specified (iterations \"continue, until convergence is met\", Sec. III; we cap them at 20); the paper does not say after how many "
+            "iterations it evaluated the doors. " + SAMPLING_SHORT)
+    hold = _sens(ctx, "sens_doors_hold1", "door_pull")
+    if hold:
+        paras.append(
+            "**Doors: the babbling hold time.** The paper draws a fresh force every 5 ms sample; with that, "
+            "the door barely moves during babbling (max |q| 0.6-1.0 rad in 5 x 3 s, docs/sims.md), so "
+            "there are no data near the open door. We hold each force for 10 samples (50 ms). "
+            f"`sens_doors_hold1` on the pull door (`{hold['overrides']}`): {_door_pair(hold)}. The "
+            "paper's literal babbling gives fewer successes, and those open slowly, by extrapolation "
+            "from data near the closed door; it cannot give the paper's 100 %. " + SAMPLING_SHORT)
+    gam = _sens(ctx, "sens_doors_gamma_sample", "door_push")
+    if gam:
+        paras.append(
+            "**Doors: gamma's time base.** γ = 0.9 per 5 ms sample weighs the future over about "
+            "1/(1-γ) = 10 samples = 0.05 s, while opening takes about a second; and the capped gap has "
+            "zero slope at the closed door, so within 0.05 s no force pays off. We apply γ = 0.9 per 50 ms "
+            "(0.9^0.1 per sample, a horizon of about 0.5 s). `sens_doors_gamma_sample` on the push door "
+            f"(`{gam['overrides']}`): {_door_pair(gam)}: with the paper's literal reading the learnt force "
+            "is about zero and the door stays closed.")
+    chord = _sens(ctx, "sens_doors_chord", "door_pull")
+    if chord:
+        paras.append(
+            "**Doors: the gap function.** Fig. 1 shows the gap without a formula. We use "
+            "g = w min(1, 1 - cos q): zero with zero slope at the closed door, the door width when fully "
+            "open. `sens_doors_chord` on the pull door (`" + chord["overrides"] + "`, the uncapped chord "
+            f"2 w sin(|q|/2) between the door edge and the frame): {_door_pair(chord)}. The chord rewards "
+            "swinging past π/2 to the hinge limit (it keeps growing to 1.73 m at 2π/3), so it makes costs "
+            "more negative and more spread, but success (which needs |q| >= π/2 and rest) does not rise. "
+            "Our successful pull trials cost "
+            f"{pm(pull['cost_success_mean'], pull['cost_success_sd'])} with the capped gap (paper "
+            f"{pm(pull['paper_cost_mean'], pull['paper_cost_sd'])}, all successful): the capped gap gives the "
+            "paper's cost scale for an opened door, and our mean cost is less negative than the paper's "
+            "mainly because fewer of our trials open the door.")
+    paras.append(
+        "**Doors: the closer and the obstacle.** The paper finds these the hardest (45 % and 75 % vs 100 %), "
+        "attributing it to babbling data biased towards the closed door. Ours after 20 iterations: closer "
+        f"{_pct(closer['success_pct'])} %, obstacle {_pct(obst['success_pct'])} % vs pull "
+        f"{_pct(pull['success_pct'])} %, push {_pct(push['success_pct'])} %"
+        + ("; after one iteration (`sens_doors_iter1`) "
+           + ", ".join(f"{TITLE[r['label']]} {_pct(r['success_pct'])} %" for r in iter1.iter_rows(named=True))
+           if not iter1.is_empty() else "")
+        + ". With about ±10 points of sampling noise per rate (20 trials), differences below about 20 "
+        "points between two rows are not significant. Holding the babbling force "
+        "10 samples is the likely reason: it drives even the closer door open in half the data sets "
+        "(docs/sims.md, babbling table), which removes most of the data bias the paper describes.")
+    paras.append(
+        "**Doors: the swing door with 7x data.** The paper's success rises from 75 % to 100 %; ours "
+        f"{_pct(swing['success_pct'])} % → {_pct(extra['success_pct'])} %, cost "
+        f"{pm(swing['cost_mean'], swing['cost_sd'])} → {pm(extra['cost_mean'], extra['cost_sd'])}. With "
+        "σ² = 1.5 and w_min = 0.3 in the 4-D handle space the doors get very few local models (K = "
+        f"{_f(swing['n_models_mean'], 1)} with 3000 samples, {_f(extra['n_models_mean'], 1)} with 21000): more "
+        "data do not add capacity, and the non-converging policy iteration (previous paragraphs) limits "
+        "both rows alike. The run behind this is the `table1` row itself; no variant was run.")
+    paras.append(
+        "**Doors: opening times, handle geometry and stops (not varied).** Our successful openings "
+        f"against the paper's: pull {pm(pull['open_time_mean'], pull['open_time_sd'])} s vs "
+        f"{pm(pull['paper_open_time_mean'], pull['paper_open_time_sd'])} s, push "
+        f"{pm(push['open_time_mean'], push['open_time_sd'])} s vs "
+        f"{pm(push['paper_open_time_mean'], push['paper_open_time_sd'])} s. The handle sits at the free "
+        "edge (a = 1 m) and the door is a uniform slab (I = 5 kg m²); a handle nearer the hinge gives "
+        "less torque per newton and would slow the opening. The stops bounce with c_r = 0.1 at the frame "
+        "and the hinge limits (docs/sims.md, choice 4). We did not run sensitivity variants of the handle "
+        "radius or the stops, to keep the reproduction under 10 minutes; `python -m pipeline "
+        "task=door_pull ++task.params.handle_radius=0.8` (or `++task.params.restitution=0`) runs one.")
     return [p for p in paras if p]
 
 
-# The explanations, written after reading the numbers above (they state mechanisms, and
-# each quotes its numbers through the f-strings of `differences`).
-PARAGRAPH_NOTES: dict[str, str] = {}
+SAMPLING_SHORT = "(20 trials: about ±10 points of sampling noise per rate.)"

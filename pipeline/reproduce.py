@@ -53,7 +53,7 @@ class Budget:
     doors: tuple[str, ...] = ()          # extra overrides of every door run
 
 
-FULL = Budget("full", trials=20, fig4_episodes=(2, 5, 10, 20, 30), fig4_noise=(0.0, 0.05, 0.1, 0.2))
+FULL = Budget("full", trials=20, fig4_episodes=(2, 5, 10, 20, 30), fig4_noise=(0.0, 0.001, 0.01, 0.05, 0.2))
 TINY = Budget("tiny", trials=2, fig4_episodes=(1, 2), fig4_noise=(0.0, 0.1), paper_episodes=2,
               pendulum=("data.n_episodes=2", "model.max_iter=2", "eval.duration=2.0"),
               doors=("data.n_steps=120", "model.max_iter=2", "eval.duration=1.0"))
@@ -89,9 +89,13 @@ def _overrides(*groups) -> tuple[str, ...]:
     return tuple(f"{k}={v}" for k, v in merged.items())
 
 
-def plan(budget: Budget, out: Path) -> list[Run]:
-    """Every run of the reproduction, in the order they are read back and reported."""
-    common = (f"trials={budget.trials}", f"paths.out={out}")
+def plan(budget: Budget, out: Path, cache: Path | None = None) -> list[Run]:
+    """Every run of the reproduction, in the order they are read back and reported.
+
+    cache : another paths.cache (e.g. an empty folder, to time a cold run); the numbers do
+        not depend on it (a key holds no path).
+    """
+    common = (f"trials={budget.trials}", f"paths.out={out}") + ((f"paths.cache={cache}",) if cache else ())
     pend = _overrides(common, budget.pendulum)
     doors = _overrides(common, budget.doors)
     runs = [Run("fig3", _overrides(["+experiment=fig3"], pend), "fig3")]
@@ -137,6 +141,30 @@ def _run_job(overrides: tuple[str, ...], index: int) -> tuple[int, int]:
     return sum(t.computed for t in res.tasks), sum(t.cached for t in res.tasks)
 
 
+def pin_sources() -> dict[str, str]:
+    """The source digests of every stage's code, taken once, at the start of the reproduction.
+
+    A stage's cache key holds the digest of the sources it runs (pipeline.cache.source_digest,
+    memoised per process). Taking them once here, and handing the same digests to every
+    worker, keeps all runs of one reproduction on one code version even when a source file
+    is edited while it runs (the checkout is shared): the edit is picked up by the next
+    reproduction, not half-way through this one.
+    """
+    from pipeline import cache
+    from pipeline.stages import SOURCES
+
+    for modules in SOURCES.values():
+        for name in modules:
+            cache.source_digest([name])
+    return dict(cache._SOURCE_DIGESTS)
+
+
+def _init_worker(digests: dict[str, str]) -> None:
+    from pipeline import cache
+
+    cache._SOURCE_DIGESTS.update(digests)
+
+
 def compute(runs: list[Run], n_jobs: int) -> tuple[int, int]:
     """Fill the cache for every run, the jobs costliest first, over n_jobs processes.
 
@@ -144,10 +172,12 @@ def compute(runs: list[Run], n_jobs: int) -> tuple[int, int]:
     same data set in two runs) is computed once: the second job waits on its cache lock.
     """
     jobs = _jobs(runs)
+    digests = pin_sources()
     if n_jobs <= 1:
         counts = [_run_job(ov, i) for _, ov, i in jobs]
     else:
-        with ProcessPoolExecutor(n_jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(n_jobs, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_init_worker, initargs=(digests,)) as pool:
             counts = [f.result() for f in [pool.submit(_run_job, ov, i) for _, ov, i in jobs]]
     return sum(c for c, _ in counts), sum(c for _, c in counts)
 
@@ -172,6 +202,10 @@ def collect(runs: list[Run]) -> dict[str, Collected]:
         cfg = _config.compose(run.overrides)
         res = run_experiment(cfg, run_dir=None)
         out[run.name] = Collected(run, res, cfg, Paths.from_config(cfg.paths))
+        late = sum(t.computed for t in res.tasks)
+        if late:  # compute() filled the cache for this very config: a stage changed its key
+            print(f"warning: run {run.name}: {late} stage(s) computed while collecting "
+                  "(their key changed after compute)", file=sys.stderr)
     return out
 
 
@@ -205,8 +239,11 @@ def door_row(frame: pl.DataFrame) -> dict:
     success = frame["success"].to_numpy() >= 0.5
     t_mean, t_sd = _mean_sd(frame.filter(pl.Series(success))["open_time"].to_list())
     c_mean, c_sd = _mean_sd(frame["cost"].to_list())
+    s_mean, s_sd = _mean_sd(frame.filter(pl.Series(success))["cost"].to_list())
     return {"trials": len(frame), "success_pct": 100.0 * float(success.mean()),
-            "open_time_mean": t_mean, "open_time_sd": t_sd, "cost_mean": c_mean, "cost_sd": c_sd}
+            "open_time_mean": t_mean, "open_time_sd": t_sd, "cost_mean": c_mean, "cost_sd": c_sd,
+            "cost_success_mean": s_mean, "cost_success_sd": s_sd,
+            "n_models_mean": float(frame["n_models"].mean()), "converged": int(frame["converged"].sum())}
 
 
 def pendulum_row(frame: pl.DataFrame) -> dict:
@@ -313,7 +350,9 @@ def draw_fig3b(c: Collected, reports: Path) -> dict:
     sensor = str(c.cfg.task.params.get("sensor", "raw"))
     figures.fig3b(reports / "fig3b", ds.arrays()[0], model.centres_, model.sigma2, obs[i0],
                   note=f"trial 0, {sensor} angle")
+    y = ds.arrays()[0]
     return {"n_models": int(model.centres_.shape[0]), "sigma2": model.sigma2,
+            "y_sd": [float(v) for v in y.std(axis=0)],
             "radius": float(np.atleast_1d(figures.isoline_radius(model.sigma2))[0]), "sensor": sensor}
 
 
@@ -427,13 +466,14 @@ def _timing(reports: Path, seconds: float, computed: int, cached: int, n_jobs: i
     return timing
 
 
-def reproduce(out: Path = PROJECT_ROOT, budget: Budget = FULL, n_jobs: int = 2) -> Path:
+def reproduce(out: Path = PROJECT_ROOT, budget: Budget = FULL, n_jobs: int = 2,
+              cache: Path | None = None) -> Path:
     """Run, collect, draw and write everything; returns the reports folder."""
     from pipeline import report_text
 
     t0 = time.perf_counter()
     out = Path(out).expanduser().resolve()
-    runs = plan(budget, out)
+    runs = plan(budget, out, None if cache is None else Path(cache).expanduser().resolve())
     computed, cached = compute(runs, n_jobs)
     collected = collect(runs)
     reports = collected["fig3"].paths.reports
@@ -491,6 +531,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipeline.reproduce", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT,
                         help="paths.out: the root of .cache/ and reports/ (default: the project root)")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="paths.cache (default <out>/.cache); an empty folder times a cold run")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes for the runs (default 2)")
     parser.add_argument("--tiny", action="store_true", help="a tiny budget (2 trials, small data), for tests")
     parser.add_argument("--beyond", action="store_true",
@@ -510,7 +552,7 @@ def main(argv: list[str] | None = None) -> int:
         beyond.main(Path(args.out).expanduser().resolve() / "reports")
         return 0
     t0 = time.perf_counter()
-    reports = reproduce(args.out, TINY if args.tiny else FULL, args.jobs)
+    reports = reproduce(args.out, TINY if args.tiny else FULL, args.jobs, args.cache)
     print(f"reports written to {reports} in {time.perf_counter() - t0:.0f} s "
           f"(see {reports / 'README.md'})")
     return 0
