@@ -1,0 +1,357 @@
+"""Beyond the paper: each improvement, the global LSPI baseline and the DP limit, side by side.
+
+    python -m pipeline.reproduce --beyond        # make reproduce-beyond: writes reports/beyond.*
+    python -m pipeline.beyond [--trials N] [--jobs J] [--out DIR]
+
+Every LWLSPI variant is a list of ``python -m pipeline`` overrides, run through
+`pipeline.stages.run_experiment` and its content-hash cache: the same seeded trials as the
+default run (trial i babbles with SeedSequence(seed, spawn_key=(i, 0))), so every variant
+is paired with the paper's configuration by seed. The global LSPI baseline
+(`baselines.global_lspi`) and the Gymnasium check are not pipeline stages; their per-trial
+results are cached as JSON under ``<paths.out>/.cache/beyond/`` (written atomically, keyed
+by the content hash of the settings and of the sources they run).
+
+Outputs: ``reports/beyond.md`` (tables with 95 % t-intervals of the paired differences)
+and ``reports/beyond.png`` / ``.pdf``. The limit column comes from ``reports/limits.json``
+(benchmarks/limits.py).
+"""
+
+# (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.paths import PROJECT_ROOT
+
+# =============================================================================================
+# Configuration: the variants (each a list of pipeline overrides) and the baselines
+# =============================================================================================
+
+BEST_PENDULUM = ("+experiment=best_pendulum",)
+BEST_DOORS = ("+experiment=best_doors",)
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    overrides: tuple[str, ...]
+    what: str
+
+
+PENDULUM = [
+    Variant("literal", (), "the paper's configuration: raw angle, gamma 0.85 per sample, sigma2 0.125, local LSTD, last iterate"),
+    # --- each switch alone, on the paper's configuration
+    Variant("select_train", ("++model.extra.select_iterate=train",), "keep the iterate with the smallest Bellman residual on the data"),
+    Variant("select_heldout", ("++model.extra.select_iterate=heldout",), "the same on 20 % held-out transitions (not fitted)"),
+    Variant("damping_0.5", ("++model.extra.damping=0.5", "model.max_iter=50"), "averaged policy updates, bar theta = (theta + bar theta_old) / 2"),
+    Variant("gamma_0.9", ("model.gamma=0.9",), "longer horizon alone: gamma 0.9 per sample"),
+    Variant("wrapped", ("task.params.sensor=wrapped",), "angle wrapped to [-pi, pi)"),
+    Variant("cos_sin", ("task.params.sensor=cos_sin",), "angle as (cos q, sin q)"),
+    # --- the ladder to the best configuration
+    Variant("cos_sin+std", ("task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05"),
+            "+ observations standardised, sigma2 = 0.05 data variances"),
+    Variant("cos_sin+std+blended", ("task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05",
+                                    "++model.extra.evaluation=blended", "model.max_iter=1000"),
+            "+ blended successor value in the TD target"),
+    Variant("best", BEST_PENDULUM, "+ gamma 0.9 per sample: conf/experiment/best_pendulum.yaml"),
+    # --- variations of the best configuration
+    Variant("best-local", BEST_PENDULUM + ("++model.extra.evaluation=local",), "best, but the paper's local LSTD"),
+    Variant("best+gamma_0.95", BEST_PENDULUM + ("model.gamma=0.95",), "best with gamma 0.95"),
+    Variant("best+damping_0.5", BEST_PENDULUM + ("++model.extra.damping=0.5",), "best with averaged updates"),
+    Variant("best+select_heldout", BEST_PENDULUM + ("++model.extra.select_iterate=heldout",), "best, iterate chosen on held-out data"),
+]
+
+DOORS = [
+    Variant("table1", ("+experiment=table1",), "the documented reading (hold 10, gamma per 50 ms), local LSTD"),
+    Variant("best_doors", BEST_DOORS, "conf/experiment/best_doors.yaml"),
+]
+
+# The global LSPI baseline: the observation reading where it did best in exploration.
+GLOBAL = {"sensor": "wrapped", "gamma": 0.85, "n_centres": 15, "width": 1.0, "max_iter": 20}
+GYM = {"env": "Pendulum-v1", "n_episodes": 40, "trials": 5, "test_episodes": 10}
+
+CODE = ("sims", "lwlspi", "baselines", "pipeline.beyond", "pipeline.gym_adapter")
+
+
+# =============================================================================================
+# Running: LWLSPI variants through the pipeline; the baselines through a small JSON cache
+# =============================================================================================
+
+
+def _run_variant(overrides: tuple[str, ...], out: str, trials: int) -> list[dict]:
+    """All tasks of one variant (through the pipeline cache): one row per (task, trial)."""
+    from lwlspi import LWLSPI
+    from pipeline import config
+    from pipeline.stages import run_experiment
+
+    cfg = config.compose([*overrides, f"paths.out={out}", f"trials={trials}"])
+    res = run_experiment(cfg, run_dir=None)
+    rows = []
+    for row in res.trials.iter_rows(named=True):
+        h = LWLSPI.load(row["policy"]).history_
+        row["seconds_per_iter"] = float(np.median([x["seconds"] for x in h]))
+        rows.append({k: v for k, v in row.items() if k not in ("policy", "evaluation")})
+    return rows
+
+
+def _cached(cache: Path, doc: dict, compute) -> dict:
+    from pipeline.cache import code_version, digest
+
+    key = digest({"doc": doc, "code": code_version(1, CODE)})
+    path = cache / f"{key}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    value = compute()
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(value, sort_keys=True))
+    os.replace(tmp, path)
+    return value
+
+
+def _global_trial(i: int, settings: dict) -> dict:
+    import sims
+    from baselines.global_lspi import GlobalLSPI
+    from pipeline.stages import seed_for
+
+    env = sims.make_system("pendulum", sensor=settings["sensor"])
+    tr = sims.babble(env, np.random.default_rng(seed_for(0, i, "generate")), 20, 400)
+    t0 = time.perf_counter()
+    m = GlobalLSPI(gamma=settings["gamma"], u_min=env.u_min, u_max=env.u_max, n_centres=settings["n_centres"],
+                   width=settings["width"], max_iter=settings["max_iter"])
+    m.fit(tr.observation, tr.action, tr.next_observation, tr.cost, tr.terminated)
+    fit_s = time.perf_counter() - t0
+    met = sims.metrics(env, sims.rollout(env, m.policy, env.test_starts(), 400))
+    return {"trial": i, "cost": float(met["cost"].mean()), "t_up": float(met["t_up"].mean()),
+            "converged": bool(m.converged_), "n_iter": m.n_iter_, "n_models": m.n_features_,
+            "fit_seconds": fit_s, "seconds_per_iter": float(np.median([h["seconds"] for h in m.history_]))}
+
+
+def _gym_trial(i: int, settings: dict, variant: str) -> dict:
+    import gymnasium as gym
+
+    from lwlspi import LWLSPI
+    from pipeline.gym_adapter import babble_env, run_policy
+    from pipeline.stages import seed_for
+
+    env = gym.make(settings["env"])
+    tr = babble_env(env, np.random.default_rng(seed_for(0, i, "generate")), settings["n_episodes"])
+    lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
+    if variant == "literal":  # the paper's settings, as a user would take them over
+        kw = {"sigma2": 0.125, "w_min": 0.03, "gamma": 0.85}
+    else:  # the best_pendulum switches, unchanged (Pendulum-v1 observes cos q, sin q, qdot already)
+        kw = {"sigma2": 0.05, "w_min": 0.03, "gamma": 0.9, "max_iter": 1000, "obs_scale": "std",
+              "evaluation": "blended"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = LWLSPI(u_min=lo, u_max=hi, **kw).fit(tr.observation, tr.action, tr.next_observation, tr.cost,
+                                                 terminal=tr.terminated)
+    r = run_policy(env, m.policy, settings["test_episodes"], seed=10_000 + 100 * i)
+    return {"trial": i, "return": float(np.mean(r["returns"])), "converged": bool(m.converged_),
+            "n_iter": m.n_iter_, "n_models": int(m.centres_.shape[0])}
+
+
+def _baseline_job(kind: str, i: int, cache: str, variant: str = "") -> dict:
+    if kind == "global":
+        return _cached(Path(cache), {"kind": "global", "trial": i, **GLOBAL}, lambda: _global_trial(i, GLOBAL))
+    return _cached(Path(cache), {"kind": "gym", "trial": i, "variant": variant, **GYM},
+                   lambda: _gym_trial(i, GYM, variant))
+
+
+# =============================================================================================
+# Statistics
+# =============================================================================================
+
+
+def paired_ci(a, b, level: float = 0.95) -> tuple[float, float, float]:
+    """Mean of the paired differences a - b and its t-interval: (mean, low, high)."""
+    from scipy import stats
+
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    n = d.size
+    m = float(d.mean())
+    if n < 2:
+        return m, float("nan"), float("nan")
+    half = float(stats.t.ppf(0.5 + level / 2, n - 1) * d.std(ddof=1) / np.sqrt(n))
+    return m, m - half, m + half
+
+
+def _ms(v) -> str:
+    v = np.asarray(v, dtype=float)
+    return f"{v.mean():.2f} ± {v.std(ddof=1) if v.size > 1 else 0.0:.2f}"
+
+
+def _ci(a, b) -> str:
+    m, lo, hi = paired_ci(a, b)
+    return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+
+
+# =============================================================================================
+# Report
+# =============================================================================================
+
+
+def _by_trial(rows, task):
+    rows = sorted((r for r in rows if r["label"] == task), key=lambda r: r["trial"])
+    return {k: np.array([r[k] for r in rows], dtype=float) for k in ("cost", "t_up", "success", "converged",
+                                                                      "n_iter", "n_models", "seconds_per_iter")
+            if rows and k in rows[0]}
+
+
+def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: dict, limits: dict | None,
+                 trials: int, wall: float) -> None:
+    from pipeline.stages import PAPER
+
+    lim = (limits or {}).get("tasks", {})
+    lit = _by_trial(pend["literal"], "pendulum")
+    L = ["# Beyond the paper: improvements, a global baseline and the limit", "",
+         f"Written by `python -m pipeline.reproduce --beyond` (pipeline/beyond.py) in {wall:.0f} s. "
+         f"{trials} seeded trials per row (the default run's trials, so rows are paired by seed); "
+         "mean ± s.d. over trials; Δ = variant − literal, mean of the paired differences with its "
+         "95 % t-interval. Docs: docs/beyond.md.", "",
+         "## Pendulum (8000 babbling samples, 10 test starts, 10 s)", "",
+         "| variant | cost | t_up (s) | converged | iterations | K | ms / iteration | Δ cost [95 % CI] | Δ t_up [95 % CI] | what |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
+    p = PAPER["pendulum"]
+    L.append(f"| paper (Sec. IV-A) | {p['cost'][0]:.2f} ± {p['cost'][1]:.2f} | {p['t_up'][0]:.2f} ± {p['t_up'][1]:.2f} "
+             "| – | – | 88 | – | – | – | the published numbers |")
+    names = [v.name for v in PENDULUM]
+    for v in PENDULUM:
+        t = _by_trial(pend[v.name], "pendulum")
+        delta = "– | –" if v.name == "literal" else f"{_ci(t['cost'], lit['cost'])} | {_ci(t['t_up'], lit['t_up'])}"
+        L.append(f"| {v.name} | {_ms(t['cost'])} | {_ms(t['t_up'])} | {int(t['converged'].sum())}/{len(t['cost'])} "
+                 f"| {t['n_iter'].mean():.0f} | {t['n_models'].mean():.0f} | {1e3 * np.median(t['seconds_per_iter']):.1f} "
+                 f"| {delta} | {v.what} |")
+    g = {k: np.array([r[k] for r in glob], dtype=float) for k in glob[0]}
+    L.append(f"| global LSPI | {_ms(g['cost'])} | {_ms(g['t_up'])} | {int(g['converged'].sum())}/{len(g['cost'])} "
+             f"| {g['n_iter'].mean():.0f} | {g['n_models'].mean():.0f} features | {1e3 * np.median(g['seconds_per_iter']):.1f} "
+             f"| {_ci(g['cost'], lit['cost'])} | {_ci(g['t_up'], lit['t_up'])} | baselines.global_lspi: "
+             f"{GLOBAL['n_centres']}x{GLOBAL['n_centres']} RBF grid x quadratic in u, {GLOBAL['sensor']} angle, "
+             f"gamma {GLOBAL['gamma']} (fit {g['fit_seconds'].mean():.1f} s) |")
+    if "pendulum" in lim:
+        lp = lim["pendulum"]
+        L.append(f"| limit (DP, known model) | {lp['cost_mean']:.2f} ± {lp['cost_sd']:.2f} | {lp['t_up_mean']:.2f} ± "
+                 f"{lp['t_up_sd']:.2f} | – | – | – | – | – | – | reports/limits.json (sd over the 10 starts) |")
+    best = _by_trial(pend["best"], "pendulum")
+    L += ["", "Targets (best): t_up ≥ 8.0 s, cost ≤ −7.5, s.d. of t_up ≤ 0.5 s, ≥ 19/20 converged: "
+          f"measured t_up {best['t_up'].mean():.2f} s, cost {best['cost'].mean():.2f}, s.d. {best['t_up'].std(ddof=1):.2f} s, "
+          f"{int(best['converged'].sum())}/{len(best['cost'])} converged; median trial t_up "
+          f"{np.median(best['t_up']):.2f} s, cost {np.median(best['cost']):.2f}.", ""]
+    # doors
+    L += ["## Doors (3000 samples; swing_extra 21000)", "",
+          "| door | " + " | ".join(f"{v.name} success | {v.name} cost" for v in DOORS) + " | paper | limit |",
+          "|---|" + "---|---|" * len(DOORS) + "---|---|"]
+    labels = sorted({r["label"] for r in doors[DOORS[0].name]}, key=lambda s: list(PAPER).index(s) if s in PAPER else 99)
+    for lab in labels:
+        cells = []
+        for v in DOORS:
+            t = _by_trial(doors[v.name], lab)
+            cells.append(f"{100 * t['success'].mean():.0f} % | {_ms(t['cost'])}" if t else "– | –")
+        pp = PAPER.get(lab, {})
+        lt = lim.get(lab, lim.get(lab.replace("_extra", ""), {}))
+        limit = f"{lt['cost_mean']:.2f}" if "cost_mean" in lt else "–"
+        L.append(f"| {lab} | " + " | ".join(cells) + f" | {pp.get('success', '–')} %, {pp.get('cost', ['–'])[0]} | {limit} |")
+    L += ["", f"## Generality: Gymnasium {GYM['env']} ({GYM['n_episodes']} babbling episodes of 200 steps, "
+          f"{GYM['trials']} trials, {GYM['test_episodes']} test episodes each; return, higher is better)", "",
+          "| variant | return | converged | K | Δ return [95 % CI] |", "|---|---|---|---|---|"]
+    gl = np.array([r["return"] for r in gym["literal"]])
+    for name, rows in gym.items():
+        r = np.array([x["return"] for x in rows])
+        conv = sum(x["converged"] for x in rows)
+        k = np.mean([x["n_models"] for x in rows])
+        L.append(f"| {name} | {_ms(r)} | {conv}/{len(rows)} | {k:.0f} | {'–' if name == 'literal' else _ci(r, gl)} |")
+    L += ["", "Rows are reproducible one by one: every pendulum/door row is `python -m pipeline` with the overrides "
+          "listed in pipeline/beyond.py (PENDULUM, DOORS)."]
+    (out_dir / "beyond.md").write_text("\n".join(L) + "\n")
+    _plot(out_dir, pend, names, g, lim.get("pendulum"))
+
+
+def _plot(out_dir: Path, pend: dict, names: list[str], g: dict, limit: dict | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.stages import PAPER
+
+    labels = ["paper", *names, "global LSPI"] + (["limit"] if limit else [])
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), sharey=True)
+    for ax, key in zip(axes, ("t_up", "cost"), strict=True):
+        means, sds = [PAPER["pendulum"][key][0]], [PAPER["pendulum"][key][1]]
+        for n in names:
+            v = _by_trial(pend[n], "pendulum")[key]
+            means.append(v.mean())
+            sds.append(v.std(ddof=1))
+        means.append(g[key].mean())
+        sds.append(g[key].std(ddof=1))
+        if limit:
+            means.append(limit[f"{key}_mean"])
+            sds.append(0.0)
+        colors = ["0.6"] + ["C0" if n == "literal" else "C2" if n == "best" else "C1" for n in names] + ["C4"] \
+            + (["k"] if limit else [])
+        ax.barh(range(len(labels)), means, xerr=sds, color=colors, capsize=2)
+        ax.set_xlabel({"t_up": "t_up (s), higher is better", "cost": "cost (sum of j dt), lower is better"}[key])
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(range(len(labels)), labels)
+    axes[0].invert_yaxis()
+    fig.suptitle("Pendulum: paper, literal, each variant, global LSPI, DP limit (mean ± s.d. over trials)")
+    fig.tight_layout()
+    for ext in ("png", "pdf"):
+        tmp = out_dir / f".beyond.{os.getpid()}.{ext}"
+        fig.savefig(tmp, dpi=110, format=ext, metadata={"CreationDate": None} if ext == "pdf" else None)
+        os.replace(tmp, out_dir / f"beyond.{ext}")
+    plt.close(fig)
+
+
+# =============================================================================================
+# Entry points
+# =============================================================================================
+
+
+def main(out_dir, trials: int = 20, jobs: int = 2) -> Path:
+    """Run (or read from the cache) every row and write out_dir/beyond.md, .png, .pdf."""
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = str(out_dir.parent)
+    cache = str(Path(out) / ".cache" / "beyond")
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        fut_p = {v.name: pool.submit(_run_variant, v.overrides, out, trials) for v in PENDULUM}
+        fut_d = {v.name: pool.submit(_run_variant, v.overrides, out, trials) for v in DOORS}
+        fut_g = [pool.submit(_baseline_job, "global", i, cache) for i in range(trials)]
+        fut_y = {name: [pool.submit(_baseline_job, "gym", i, cache, name) for i in range(GYM["trials"])]
+                 for name in ("literal", "best")}
+        pend = {k: f.result() for k, f in fut_p.items()}
+        doors = {k: f.result() for k, f in fut_d.items()}
+        glob = [f.result() for f in fut_g]
+        gym = {k: [f.result() for f in fs] for k, fs in fut_y.items()}
+    limits_path = out_dir / "limits.json"
+    limits = json.loads(limits_path.read_text()) if limits_path.is_file() else None
+    write_report(out_dir, pend, doors, glob, gym, limits, trials, time.perf_counter() - t0)
+    print(f"wrote {out_dir / 'beyond.md'} and beyond.png/.pdf in {time.perf_counter() - t0:.0f} s")
+    return out_dir / "beyond.md"
+
+
+def _cli(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipeline.beyond", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT, help="paths.out (reports go to OUT/reports)")
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--jobs", type=int, default=2)
+    a = ap.parse_args(argv)
+    main(a.out.expanduser().resolve() / "reports", trials=a.trials, jobs=a.jobs)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_cli())
