@@ -85,7 +85,7 @@ def fig3b(stem: Path, train_y: np.ndarray, centres: np.ndarray, sigma2, test_y: 
         rx, ry = np.broadcast_to(isoline_radius(sigma2), (2,))
         for k, c in enumerate(centres):
             ax.add_patch(Ellipse(tuple(c), 2 * rx, 2 * ry, fill=False, lw=0.5, color="0.45", zorder=2,
-                                 label=f"$w_k = {W_ISOLINE}$ isolines" if k == 0 else None))
+                                 label=f"$w_k = {W_ISOLINE}$ isolines (axes not to scale)" if k == 0 else None))
         ax.plot(centres[:, 0], centres[:, 1], "+", color="k", ms=5, mew=0.8, zorder=3,
                 label=f"local model centres (K = {len(centres)})")
         ax.plot(test_y[:, 0], test_y[:, 1], "-", color=OURS_COLOUR, lw=1.2, zorder=4,

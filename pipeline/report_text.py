@@ -102,14 +102,18 @@ def _timing_text(timing: dict) -> str:
     this, cold = timing["this_run"], timing.get("cold")
     text = (f"This run of `make reproduce` took **{this['seconds']:.0f} s** wall time "
             f"({this['stages_computed']} stages computed, {this['stages_cached']} found in the cache; "
-            f"{this['jobs']} worker processes on {this['cpus']} CPUs, 1-minute load average "
-            f"{this['load_average_1min_at_end']} at the end).")
-    if cold is not None and cold is not this and cold != this:
+            f"{this['jobs']} worker processes on {this['cpus']} CPUs, "
+            + (f"{this['cpu_seconds']:.0f} CPU seconds, " if "cpu_seconds" in this else "")
+            + f"1-minute load average {this['load_average_1min_at_end']} at the end).")
+    if cold is not None and not this.get("cold_start"):
         text += (f" The last run with nothing cached took **{cold['seconds']:.0f} s** "
-                 f"({cold['stages_computed']} stages, {cold['jobs']} workers, load average "
-                 f"{cold['load_average_1min_at_end']} at the end).")
-    elif cold is not None:
-        text += " Nothing was cached: this is the cold time."
+                 f"({cold['stages_computed']} stages, {cold['jobs']} workers, "
+                 + (f"{cold['cpu_seconds']:.0f} CPU seconds, " if "cpu_seconds" in cold else "")
+                 + f"load average {cold['load_average_1min_at_end']} at the end; a load above the "
+                 "number of CPUs means other jobs shared the machine).")
+    elif this.get("cold_start"):
+        text += (" The cache was empty at the start: this is the cold time (stages found in the cache "
+                 "were computed earlier in the same run, for another run sharing them).")
     return text + " The times are in timing.json; they are the only thing a re-run changes."
 
 
@@ -155,7 +159,7 @@ def readme(ctx: dict) -> str:
       f"τ ~ U[-5, 5] N m fresh every sample | {n_door} samples: babbling runs of 3 s at 200 Hz from the "
       f"closed door at rest (swing with extra data: {n_extra}), f ~ U[-25, 25] N per axis, "
       "**each force held 10 samples (50 ms)** |")
-    w(f"| observation | (q, q̇), **raw (unwrapped) q** ({ctx['fig3b']['sensor']}) | handle (r, ṙ) ∈ R^4, handle at the free edge (1 m) |")
+    w(f"| observation | (q, q̇), sensor `{ctx['fig3b']['sensor']}` (raw = **the unwrapped q**) | handle (r, ṙ) ∈ R^4, handle at the free edge (1 m) |")
     w("| model | σ² = 0.125, w_min = 0.03, γ = 0.85 per 25 ms sample | σ² = 1.5, w_min = 0.3, **γ = 0.9 per 50 ms** (0.9^0.1 per sample) |")
     w(f"| policy iteration | π0 = 0, 20 iterations (converged in {fits['fig3']['converged']}/{fits['fig3']['fits']} fits) | "
       f"π0 = 0, 20 iterations (converged in {fits['table1']['converged']}/{fits['table1']['fits']} fits) |")
@@ -305,8 +309,10 @@ def differences(ctx: dict) -> list[str]:
         + ", ".join(f"{int(r['x'])} samples K = {_f(r['n_models_mean'], 0)}"
                     for r in fig4.filter(pl.col("axis") == "n_samples").iter_rows(named=True))
         + "); the allocation rule (a new centre wherever no model is activated above w_min = 0.03) "
-        "is the paper's, so the difference must come from the data's extent, i.e. how far the babbling "
-        "spreads in q̇ and in the unwrapped q, which the paper does not state.")
+        "is the paper's, so the difference must come from the data's extent. With the raw angle a "
+        "babbling run that swings over keeps unwinding q: trial 0's data span q from "
+        f"{fb['q_range'][0]:.1f} to {fb['q_range'][1]:.1f} rad (Fig. 3(b)), and every revolution needs its "
+        "own chain of models. The paper does not say how its angle was recorded.")
     if f3c.height > 2:
         it1 = f3c.filter(pl.col("iteration") == 1).row(0, named=True)
         best = f3c.filter(pl.col("iteration") > 0).sort("cost_mean").row(0, named=True)

@@ -353,6 +353,7 @@ def draw_fig3b(c: Collected, reports: Path) -> dict:
     y = ds.arrays()[0]
     return {"n_models": int(model.centres_.shape[0]), "sigma2": model.sigma2,
             "y_sd": [float(v) for v in y.std(axis=0)],
+            "q_range": [float(y[:, 0].min()), float(y[:, 0].max())],
             "radius": float(np.atleast_1d(figures.isoline_radius(model.sigma2))[0]), "sensor": sensor}
 
 
@@ -447,8 +448,21 @@ def _write_csv(frame: pl.DataFrame, path: Path) -> None:
     tmp.replace(path)
 
 
-def _timing(reports: Path, seconds: float, computed: int, cached: int, n_jobs: int, budget: str) -> dict:
-    """timing.json: this run, and the last run that computed every stage (a cold run)."""
+def cache_is_empty(cache: Path) -> bool:
+    """True when the cache holds no entry at all (a cold start): no ``<stage>/<key>/`` folder."""
+    if not cache.is_dir():
+        return True
+    return not any(p.is_dir() and not p.name.startswith(".")
+                   for stage in cache.iterdir() if stage.is_dir() for p in stage.iterdir())
+
+
+def _timing(reports: Path, seconds: float, computed: int, cached: int, n_jobs: int, budget: str,
+            cold: bool) -> dict:
+    """timing.json: this run, and the last run that started from an empty cache (a cold run).
+
+    Within one cold run some stages are still found in the cache: runs that share a data set
+    (e.g. Fig. 4's noise levels share Fig. 3's babbling data) compute it once.
+    """
     path = reports / "timing.json"
     old = {}
     if path.is_file():
@@ -458,10 +472,14 @@ def _timing(reports: Path, seconds: float, computed: int, cached: int, n_jobs: i
             old = {}
     import os
 
-    this = {"seconds": round(seconds, 1), "stages_computed": computed, "stages_cached": cached,
+    t = os.times()
+    cpu = t.user + t.system + t.children_user + t.children_system  # this process and its workers
+    this = {"seconds": round(seconds, 1), "cpu_seconds": round(cpu, 1),
+            "stages_computed": computed, "stages_cached": cached,
             "jobs": n_jobs, "budget": budget, "cpus": os.cpu_count(),
             "load_average_1min_at_end": round(os.getloadavg()[0], 2)}
-    timing = {"this_run": this, "cold": this if cached == 0 else old.get("cold")}
+    this["cold_start"] = cold
+    timing = {"this_run": this, "cold": this if cold else old.get("cold")}
     _write_text(json.dumps(timing, indent=1, sort_keys=True) + "\n", path)
     return timing
 
@@ -474,6 +492,8 @@ def reproduce(out: Path = PROJECT_ROOT, budget: Budget = FULL, n_jobs: int = 2,
     t0 = time.perf_counter()
     out = Path(out).expanduser().resolve()
     runs = plan(budget, out, None if cache is None else Path(cache).expanduser().resolve())
+    cache_root = Paths.from_config(_config.compose(runs[0].overrides).paths).cache
+    cold = cache_is_empty(cache_root)
     computed, cached = compute(runs, n_jobs)
     collected = collect(runs)
     reports = collected["fig3"].paths.reports
@@ -495,7 +515,7 @@ def reproduce(out: Path = PROJECT_ROOT, budget: Budget = FULL, n_jobs: int = 2,
     sens = sensitivity(collected)
     _write_csv(sens, reports / "sensitivity.csv")
 
-    timing = _timing(reports, time.perf_counter() - t0, computed, cached, n_jobs, budget.name)
+    timing = _timing(reports, time.perf_counter() - t0, computed, cached, n_jobs, budget.name, cold)
     context = {
         "budget": budget, "runs": runs, "pendulum": pendulum_row(trial_frame(collected["fig3"])),
         "fig3b": fig3b, "fig3c": fig3c, "fig4": fig4, "fig5": fig5, "table1": t1,

@@ -8,6 +8,7 @@ numbers, and a second (cached) run that rewrites the same bytes.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 
 import numpy as np
@@ -94,5 +95,6 @@ def test_a_second_run_rewrites_the_same_bytes(reports):
     again = R.reproduce(reports.parent, R.TINY, n_jobs=1)
     assert again == reports
     assert _digests(reports) == before
-    timing = (reports / "timing.json").read_text()
-    assert '"stages_computed": 0' in timing
+    timing = json.loads((reports / "timing.json").read_text())
+    assert timing["this_run"]["stages_computed"] == 0
+    assert timing["cold"]["cold_start"] and not timing["this_run"]["cold_start"]
