@@ -56,12 +56,12 @@ PENDULUM = [
     Variant("select_heldout", ("++model.extra.select_iterate=heldout",), "the same on 20 % held-out transitions (not fitted)"),
     Variant("damping_0.5", ("++model.extra.damping=0.5", "model.max_iter=50"), "averaged policy updates, bar theta = (theta + bar theta_old) / 2"),
     Variant("gamma_0.9", ("model.gamma=0.9",), "longer horizon alone: gamma 0.9 per sample"),
-    Variant("wrapped", ("task.params.sensor=wrapped",), "angle wrapped to [-pi, pi)"),
-    Variant("cos_sin", ("task.params.sensor=cos_sin",), "angle as (cos q, sin q)"),
+    Variant("wrapped", ("++task.params.sensor=wrapped",), "angle wrapped to [-pi, pi)"),
+    Variant("cos_sin", ("++task.params.sensor=cos_sin",), "angle as (cos q, sin q)"),
     # --- the ladder to the best configuration
-    Variant("cos_sin+std", ("task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05"),
+    Variant("cos_sin+std", ("++task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05"),
             "+ observations standardised, sigma2 = 0.05 data variances"),
-    Variant("cos_sin+std+blended", ("task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05",
+    Variant("cos_sin+std+blended", ("++task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05",
                                     "++model.extra.evaluation=blended", "model.max_iter=1000"),
             "+ blended successor value in the TD target"),
     Variant("best", BEST_PENDULUM, "+ gamma 0.9 per sample: conf/experiment/best_pendulum.yaml"),
@@ -91,18 +91,13 @@ CODE = ("sims", "lwlspi", "baselines", "pipeline.beyond", "pipeline.gym_adapter"
 
 def _run_variant(overrides: tuple[str, ...], out: str, trials: int) -> list[dict]:
     """All tasks of one variant (through the pipeline cache): one row per (task, trial)."""
-    from lwlspi import LWLSPI
     from pipeline import config
     from pipeline.stages import run_experiment
 
     cfg = config.compose([*overrides, f"paths.out={out}", f"trials={trials}"])
     res = run_experiment(cfg, run_dir=None)
-    rows = []
-    for row in res.trials.iter_rows(named=True):
-        h = LWLSPI.load(row["policy"]).history_
-        row["seconds_per_iter"] = float(np.median([x["seconds"] for x in h]))
-        rows.append({k: v for k, v in row.items() if k not in ("policy", "evaluation")})
-    return rows
+    return [{k: v for k, v in row.items() if k not in ("policy", "evaluation")}
+            for row in res.trials.iter_rows(named=True)]
 
 
 def _cached(cache: Path, doc: dict, compute) -> dict:
@@ -162,6 +157,39 @@ def _gym_trial(i: int, settings: dict, variant: str) -> dict:
             "n_iter": m.n_iter_, "n_models": int(m.centres_.shape[0])}
 
 
+def time_fits(trial: int = 0) -> list[dict]:
+    """Wall time of one fit of literal, best and global LSPI on the same trial's data (not cached:
+    the pipeline stores no timings, so its bytes stay reproducible)."""
+    import sims
+    from baselines.global_lspi import GlobalLSPI
+    from lwlspi import LWLSPI
+    from pipeline import config
+    from pipeline.stages import _model, model_params, seed_for
+
+    out = []
+    for name, overrides in (("literal", ()), ("best", BEST_PENDULUM)):
+        cfg = config.check(config.compose(list(overrides)))[0][1]
+        env = sims.make_system("pendulum", **dict(cfg.task.params))
+        tr = sims.babble(env, np.random.default_rng(seed_for(0, trial, "generate")), 20, 400)
+        m: LWLSPI = _model(model_params(cfg, env.dt), (env.u_min, env.u_max))
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            m.fit(tr.observation, tr.action, tr.next_observation, tr.cost, tr.terminated)
+        wall = time.perf_counter() - t0
+        out.append({"name": name, "fit_s": wall, "n_iter": m.n_iter_,
+                    "ms_iter": 1e3 * float(np.median([h["seconds"] for h in m.history_]))})
+    env = sims.make_system("pendulum", sensor=GLOBAL["sensor"])
+    tr = sims.babble(env, np.random.default_rng(seed_for(0, trial, "generate")), 20, 400)
+    g = GlobalLSPI(gamma=GLOBAL["gamma"], u_min=env.u_min, u_max=env.u_max, n_centres=GLOBAL["n_centres"],
+                   width=GLOBAL["width"], max_iter=GLOBAL["max_iter"])
+    t0 = time.perf_counter()
+    g.fit(tr.observation, tr.action, tr.next_observation, tr.cost, tr.terminated)
+    out.append({"name": "global LSPI", "fit_s": time.perf_counter() - t0, "n_iter": g.n_iter_,
+                "ms_iter": 1e3 * float(np.median([h["seconds"] for h in g.history_]))})
+    return out
+
+
 def _baseline_job(kind: str, i: int, cache: str, variant: str = "") -> dict:
     if kind == "global":
         return _cached(Path(cache), {"kind": "global", "trial": i, **GLOBAL}, lambda: _global_trial(i, GLOBAL))
@@ -210,7 +238,7 @@ def _by_trial(rows, task):
 
 
 def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: dict, limits: dict | None,
-                 trials: int, wall: float) -> None:
+                 trials: int, wall: float, timing: list[dict]) -> None:
     from pipeline.stages import PAPER
 
     lim = (limits or {}).get("tasks", {})
@@ -221,33 +249,37 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
          "mean ± s.d. over trials; Δ = variant − literal, mean of the paired differences with its "
          "95 % t-interval. Docs: docs/beyond.md.", "",
          "## Pendulum (8000 babbling samples, 10 test starts, 10 s)", "",
-         "| variant | cost | t_up (s) | converged | iterations | K | ms / iteration | Δ cost [95 % CI] | Δ t_up [95 % CI] | what |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
+         "| variant | cost | t_up (s) | converged | iterations | K | Δ cost [95 % CI] | Δ t_up [95 % CI] | what |",
+         "|---|---|---|---|---|---|---|---|---|"]
     p = PAPER["pendulum"]
     L.append(f"| paper (Sec. IV-A) | {p['cost'][0]:.2f} ± {p['cost'][1]:.2f} | {p['t_up'][0]:.2f} ± {p['t_up'][1]:.2f} "
-             "| – | – | 88 | – | – | – | the published numbers |")
+             "| – | – | 88 | – | – | the published numbers |")
     names = [v.name for v in PENDULUM]
     for v in PENDULUM:
         t = _by_trial(pend[v.name], "pendulum")
         delta = "– | –" if v.name == "literal" else f"{_ci(t['cost'], lit['cost'])} | {_ci(t['t_up'], lit['t_up'])}"
         L.append(f"| {v.name} | {_ms(t['cost'])} | {_ms(t['t_up'])} | {int(t['converged'].sum())}/{len(t['cost'])} "
-                 f"| {t['n_iter'].mean():.0f} | {t['n_models'].mean():.0f} | {1e3 * np.median(t['seconds_per_iter']):.1f} "
-                 f"| {delta} | {v.what} |")
+                 f"| {t['n_iter'].mean():.0f} | {t['n_models'].mean():.0f} | {delta} | {v.what} |")
     g = {k: np.array([r[k] for r in glob], dtype=float) for k in glob[0]}
     L.append(f"| global LSPI | {_ms(g['cost'])} | {_ms(g['t_up'])} | {int(g['converged'].sum())}/{len(g['cost'])} "
-             f"| {g['n_iter'].mean():.0f} | {g['n_models'].mean():.0f} features | {1e3 * np.median(g['seconds_per_iter']):.1f} "
+             f"| {g['n_iter'].mean():.0f} | {g['n_models'].mean():.0f} features "
              f"| {_ci(g['cost'], lit['cost'])} | {_ci(g['t_up'], lit['t_up'])} | baselines.global_lspi: "
              f"{GLOBAL['n_centres']}x{GLOBAL['n_centres']} RBF grid x quadratic in u, {GLOBAL['sensor']} angle, "
              f"gamma {GLOBAL['gamma']} (fit {g['fit_seconds'].mean():.1f} s) |")
     if "pendulum" in lim:
         lp = lim["pendulum"]
         L.append(f"| limit (DP, known model) | {lp['cost_mean']:.2f} ± {lp['cost_sd']:.2f} | {lp['t_up_mean']:.2f} ± "
-                 f"{lp['t_up_sd']:.2f} | – | – | – | – | – | – | reports/limits.json (sd over the 10 starts) |")
+                 f"{lp['t_up_sd']:.2f} | – | – | – | – | – | reports/limits.json (sd over the 10 starts) |")
     best = _by_trial(pend["best"], "pendulum")
     L += ["", "Targets (best): t_up ≥ 8.0 s, cost ≤ −7.5, s.d. of t_up ≤ 0.5 s, ≥ 19/20 converged: "
           f"measured t_up {best['t_up'].mean():.2f} s, cost {best['cost'].mean():.2f}, s.d. {best['t_up'].std(ddof=1):.2f} s, "
           f"{int(best['converged'].sum())}/{len(best['cost'])} converged; median trial t_up "
-          f"{np.median(best['t_up']):.2f} s, cost {np.median(best['cost']):.2f}.", ""]
+          f"{np.median(best['t_up']):.2f} s, cost {np.median(best['cost']):.2f}.", "",
+          "Fit time on trial 0's data (this machine, one BLAS thread, other jobs running; "
+          "benchmarks/bench_variants.py times every switch):", "",
+          "| model | fit (s) | iterations | ms / iteration (median) |", "|---|---|---|---|"]
+    L += [f"| {t['name']} | {t['fit_s']:.2f} | {t['n_iter']} | {t['ms_iter']:.1f} |" for t in timing]
+    L += [""]
     # doors
     L += ["## Doors (3000 samples; swing_extra 21000)", "",
           "| door | " + " | ".join(f"{v.name} success | {v.name} cost" for v in DOORS) + " | paper | limit |",
@@ -338,7 +370,8 @@ def main(out_dir, trials: int = 20, jobs: int = 2) -> Path:
         gym = {k: [f.result() for f in fs] for k, fs in fut_y.items()}
     limits_path = out_dir / "limits.json"
     limits = json.loads(limits_path.read_text()) if limits_path.is_file() else None
-    write_report(out_dir, pend, doors, glob, gym, limits, trials, time.perf_counter() - t0)
+    timing = time_fits()
+    write_report(out_dir, pend, doors, glob, gym, limits, trials, time.perf_counter() - t0, timing)
     print(f"wrote {out_dir / 'beyond.md'} and beyond.png/.pdf in {time.perf_counter() - t0:.0f} s")
     return out_dir / "beyond.md"
 
