@@ -296,11 +296,11 @@ def differences(ctx: dict) -> list[str]:
             f"(`{wrapped['overrides']}`) observes wrap(q) in [-π, π) instead: cost "
             f"{pm(wrapped['cost_mean'], wrapped['cost_sd'])}, t_up {pm(wrapped['t_up_mean'], wrapped['t_up_sd'])} s. "
             f"The raw reading is {'the closer' if abs(pend['cost_mean'] + 1.79) < abs(wrapped['cost_mean'] + 1.79) else 'not the closer'} "
-            "match to the paper's cost. With the wrapped angle a swing through "
+            "match to the paper's cost. A likely cause (not isolated by a run of its own): with the wrapped angle a swing through "
             "the downward position jumps from π to -π between two samples, so the transitions there join "
             "far-apart local models and the TD targets of the models at the seam are inconsistent; with "
             "the raw angle the dynamics are smooth and each upright position (q = 0, ±2π) gets models of "
-            "its own, at the price of more models.")
+            "its own, at the price of more models (next paragraph).")
     paras.append(
         "**Pendulum: the number of local models.** The paper reports K = 88 on average; ours "
         f"K = {pm(pend['n_models_mean'], pend['n_models_sd'], 0)} (raw angle) and "
@@ -341,7 +341,7 @@ def differences(ctx: dict) -> list[str]:
             "**Pendulum: noise (Fig. 4(b)).** The paper shows a gradual degradation; ours "
             f"(the zero policy costs +4.79): {parts}. The paper defines the noise only as \"variance proportional to the scale "
             "of the data\"; we read the scale as the data's variance per dimension (docs/datasets.md). With "
-            f"the raw angle the babbling data have s.d. {q_sd:.2f} rad in q (q0 ~ U[-2π, 2π]), so a level "
+            f"the raw angle the babbling data have s.d. {q_sd:.2f} rad in q (q0 ~ U[-2π, 2π], then unwinding), so a level "
             "that sounds small puts an error on q comparable to the width of a local model "
             f"(σ = {sigma:.3f} rad); the noisy observations also create many more models. A reading of "
             "\"scale\" as, for example, the range of a sensor rather than the spread of the data would give "
@@ -407,8 +407,9 @@ def differences(ctx: dict) -> list[str]:
            + ", ".join(f"{TITLE[r['label']]} {_pct(r['success_pct'])} %" for r in iter1.iter_rows(named=True))
            if not iter1.is_empty() else "")
         + ". With about ±10 points of sampling noise per rate (20 trials), differences below about 20 "
-        "points between two rows are not significant. Holding the babbling force "
-        "10 samples is the likely reason: it drives even the closer door open in half the data sets "
+        "points between two rows are not significant. A likely reason why the paper's gap between these "
+        "doors and the others is smaller here (`sens_doors_hold1` was run on the pull door only): holding the babbling force "
+        "10 samples drives even the closer door open in half the data sets "
         "(docs/sims.md, babbling table), which removes most of the data bias the paper describes.")
     paras.append(
         "**Doors: the swing door with 7x data.** The paper's success rises from 75 % to 100 %; ours "
