@@ -89,6 +89,14 @@ def box_minimise(H, g, u_min, u_max) -> np.ndarray:
     if Q > 3:
         return _coordinate_descent(H, g, lo, hi)
     slack = 1e-12 * (hi - lo)
+    if Q == 1:
+        return _box_minimise_1d(H[:, 0, 0], g[:, 0], lo[0], hi[0], slack[0])[:, None]
+    return _box_minimise_faces(H, g, lo, hi, slack)
+
+
+def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:
+    """The face enumeration of ``box_minimise`` for 1 <= Q <= 3 (H symmetric)."""
+    n, Q = g.shape
     best_u = np.clip(np.zeros((n, Q)), lo, hi)
     best_f = np.full(n, np.inf)
     # pattern entry: 0 free, 1 at u_min, 2 at u_max; the all-free pattern comes first
@@ -110,6 +118,25 @@ def box_minimise(H, g, u_min, u_max) -> np.ndarray:
         best_f = np.where(better, f, best_f)
         best_u[better] = u[better]
     return best_u
+
+
+def _box_minimise_1d(h, c, lo, hi, slack) -> np.ndarray:
+    """The Q = 1 case of the face enumeration in closed form (the same candidates, values and ties).
+
+    Candidates in enumeration order: the stationary point -c/h (where h != 0 and it lies in
+    the box), u_min, u_max; the first with the smallest q(u) = u (h u / 2 + c) wins.
+    """
+    def q(u):
+        return u * (0.5 * (h * u) + c)
+
+    ok = h != 0.0
+    x = -c / np.where(ok, h, 1.0)
+    ok &= (x >= lo - slack) & (x <= hi + slack)
+    inner = np.clip(x, lo, hi)
+    f_inner = np.where(ok, q(inner), np.inf)
+    f_lo, f_hi = q(np.full_like(c, lo)), q(np.full_like(c, hi))
+    u = np.where(f_lo < f_inner, lo, inner)
+    return np.where(f_hi < np.minimum(f_inner, f_lo), hi, u)
 
 
 def _coordinate_descent(H, g, lo, hi, n_sweeps: int = 100, tol: float = 1e-12) -> np.ndarray:

@@ -531,9 +531,14 @@ class LWLSPI:
             return box_minimise(H, g, self.u_min_, self.u_max_)
         return clip_minimise(H, g, self.u_min_, self.u_max_)
 
-    def _greedy(self, theta, Wt, y):
-        """(18) the improved policy at y (n, R) given hat w (n, K): box minimiser or clipped (18)."""
-        return self._greedy_from_blend(Wt @ self._derivative_table(theta), y)
+    def _greedy(self, theta, Wt, y, table=None):
+        """(18) the improved policy at y (n, R) given hat w (n, K): box minimiser or clipped (18).
+
+        table : the ``_derivative_table(theta)``, when the caller keeps it between queries.
+        """
+        if table is None:
+            table = self._derivative_table(theta)
+        return self._greedy_from_blend(Wt @ table, y)
 
     def _bellman_residual(self, theta, y, u, y_next, j, live) -> float:
         """RMS of Q(y, u) - j - gamma min_u' Q(ybar, u') (scaled observations): the selection score."""
@@ -561,7 +566,11 @@ class LWLSPI:
         """The learnt policy: y of shape (n, R) -> u of shape (n, Q), inside [u_min, u_max]."""
         _check_fitted(self)
         y = self._scaled(self._check_obs("y", y))
-        return self._greedy(self.theta_, normalised_weights(y, self.centres_, 1.0 / self.sigma2_), y)
+        cached = getattr(self, "_policy_table", None)
+        if cached is None or cached[0] is not self.theta_:
+            cached = self._policy_table = (self.theta_, self._derivative_table(self.theta_))
+        W = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
+        return self._greedy(self.theta_, W, y, cached[1])
 
     def q_value(self, y, u) -> np.ndarray:
         """(12) tilde Q(y, u) = sum_k hat w_k(y) theta_k . phi(y, u): (n, R), (n, Q) -> (n,)."""
@@ -592,10 +601,11 @@ class LWLSPI:
 
             return pi0
         theta = self.history_[i - 1]["theta"]
+        table = self._derivative_table(theta)
 
         def pi(y):
             y = self._scaled(self._check_obs("y", y))
-            return self._greedy(theta, normalised_weights(y, self.centres_, 1.0 / self.sigma2_), y)
+            return self._greedy(theta, normalised_weights(y, self.centres_, 1.0 / self.sigma2_), y, table)
 
         return pi
 
