@@ -612,7 +612,11 @@ class LWLSPI:
     # -- persistence -------------------------------------------------------------------
 
     def save(self, path) -> None:
-        """Write the fitted model to one .npz file (plain arrays and a JSON header; no pickle)."""
+        """Write the fitted model to one .npz file (plain arrays and a JSON header; no pickle).
+
+        The same fit gives the same bytes: the per-iteration wall times in ``history_`` are
+        not saved (they are NaN after ``load``); everything that predicts is, bit for bit.
+        """
         _check_fitted(self)
         params = {k: _jsonable(v) for k, v in self.get_params().items() if k != "initial_policy"}
         if self.initial_policy is not None or self._initial_policy_lost:
@@ -643,7 +647,6 @@ class LWLSPI:
             "history_theta": np.stack([h["theta"] for h in self.history_]),
             "history_relative_change": np.array([h["relative_change"] for h in self.history_]),
             "history_td_rms": np.array([h["td_rms"] for h in self.history_]),
-            "history_seconds": np.array([h["seconds"] for h in self.history_]),
             "obs_shift": self.obs_shift_,
             "obs_scale": self.obs_scale_,
         }
@@ -680,7 +683,7 @@ class LWLSPI:
                 "theta": arrays["history_theta"][i],
                 "n_rank_deficient": header["history_n_rank_deficient"][i],
                 "cycle": header["history_cycle"][i],
-                "seconds": float(arrays["history_seconds"][i]),
+                "seconds": float("nan"),  # wall times are not saved: the file is deterministic
             }
             for i in range(model.n_iter_)
         ]

@@ -239,9 +239,6 @@ def fit(dataset: Path, params: dict, out_dir: Path, episodes: list[int] | None =
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model.fit(y, u, y_next, j, terminal=terminal)
-    for h in model.history_:  # wall times are not a result: zero them, so the file is reproducible
-        if "seconds" in h:
-            h["seconds"] = 0.0
     model.save(out_dir / POLICY)
     support = model.weights(y).sum(axis=0)
     info = {

@@ -1,4 +1,4 @@
-"""The closed-form Q = 1 box minimiser equals the general face enumeration bit for bit."""
+"""Bit-level determinism: the closed-form Q = 1 box minimiser, and reproducible model files."""
 
 import numpy as np
 
@@ -18,3 +18,19 @@ def test_one_dimensional_fast_path_equals_face_enumeration():
     slow = _box_minimise_faces(H, g, lo, hi, 1e-12 * (hi - lo))
     np.testing.assert_array_equal(fast, slow)
     assert np.all((fast >= lo) & (fast <= hi))
+
+
+def test_save_writes_the_same_bytes_for_the_same_fit(tmp_path):
+    from lwlspi import LWLSPI
+
+    rng = np.random.default_rng(0)
+    y = rng.uniform(-1, 1, (400, 2))
+    u = rng.uniform(-1, 1, (400, 1))
+    y_next = y + 0.05 * np.column_stack([y[:, 1], u[:, 0]])
+    j = (y**2).sum(axis=1) + 0.1 * u[:, 0] ** 2
+    paths = []
+    for name in ("a.npz", "b.npz"):
+        model = LWLSPI(sigma2=0.5, w_min=0.1, gamma=0.9, max_iter=3).fit(y, u, y_next, j)
+        model.save(tmp_path / name)
+        paths.append(tmp_path / name)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
