@@ -102,7 +102,8 @@ def _timing_text(timing: dict) -> str:
     this, cold = timing["this_run"], timing.get("cold")
     text = (f"This run of `make reproduce` took **{this['seconds']:.0f} s** wall time "
             f"({this['stages_computed']} stages computed, {this['stages_cached']} found in the cache; "
-            f"{this['jobs']} worker processes on {this['cpus']} CPUs, "
+            f"{this['jobs']} worker processes on {this['cpus']} CPUs"
+            + (f" ({this['cpu_model']})" if this.get("cpu_model") else "") + ", "
             + (f"{this['cpu_seconds']:.0f} CPU seconds, " if "cpu_seconds" in this else "")
             + f"1-minute load average {this['load_average_1min_at_end']} at the end).")
     if cold is not None and not this.get("cold_start"):
@@ -419,17 +420,21 @@ def differences(ctx: dict) -> list[str]:
         f"{_f(swing['n_models_mean'], 1)} with 3000 samples, {_f(extra['n_models_mean'], 1)} with 21000): more "
         "data do not add capacity, and the non-converging policy iteration (previous paragraphs) limits "
         "both rows alike. The run behind this is the `table1` row itself; no variant was run.")
+    handle, stops = _sens(ctx, "sens_doors_handle", "door_pull"), _sens(ctx, "sens_doors_stops", "door_pull")
     paras.append(
-        "**Doors: opening times, handle geometry and stops (not varied).** Our successful openings "
+        "**Doors: opening times, handle geometry and stops.** Our successful openings "
         f"against the paper's: pull {pm(pull['open_time_mean'], pull['open_time_sd'])} s vs "
         f"{pm(pull['paper_open_time_mean'], pull['paper_open_time_sd'])} s, push "
         f"{pm(push['open_time_mean'], push['open_time_sd'])} s vs "
-        f"{pm(push['paper_open_time_mean'], push['paper_open_time_sd'])} s. The handle sits at the free "
-        "edge (a = 1 m) and the door is a uniform slab (I = 5 kg m²); a handle nearer the hinge gives "
-        "less torque per newton and would slow the opening. The stops bounce with c_r = 0.1 at the frame "
-        "and the hinge limits (docs/sims.md, choice 4). We did not run sensitivity variants of the handle "
-        "radius or the stops, to keep the reproduction under 10 minutes; `python -m pipeline "
-        "task=door_pull ++task.params.handle_radius=0.8` (or `++task.params.restitution=0`) runs one.")
+        f"{pm(push['paper_open_time_mean'], push['paper_open_time_sd'])} s. The paper gives neither the "
+        "handle position nor the stop behaviour. We put the handle at the free edge (a = 1 m) of a uniform "
+        "slab (I = 5 kg m²) and let the stops bounce with c_r = 0.1 at the frame and the hinge limits "
+        "(docs/sims.md, choice 4)."
+        + (f" `sens_doors_handle` on the pull door (`{handle['overrides']}`, the handle nearer the hinge: "
+           f"less torque per newton, a smaller handle circle): {_door_pair(handle)}." if handle else "")
+        + (f" `sens_doors_stops` on the pull door (`{stops['overrides']}`, stops that absorb every "
+           f"impact): {_door_pair(stops)}." if stops else "")
+        + " " + SAMPLING_SHORT)
     return [p for p in paras if p]
 
 

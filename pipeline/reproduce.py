@@ -66,6 +66,8 @@ SENSITIVITY = {
     "sens_doors_gamma_sample": "door gamma = 0.9 per 5 ms sample, as in the paper (model.gamma_period=null)",
     "sens_doors_chord": "door gap as the uncapped chord 2 w sin(|q|/2) (task.params.gap=chord)",
     "sens_doors_iter1": "door policy after one iteration (model.max_iter=1)",
+    "sens_doors_handle": "door handle at 0.7 m from the hinge instead of the free edge (task.params.handle_radius=0.7)",
+    "sens_doors_stops": "door stops perfectly inelastic, restitution 0 instead of 0.1 (task.params.restitution=0.0)",
 }
 
 
@@ -477,11 +479,25 @@ def _timing(reports: Path, seconds: float, computed: int, cached: int, n_jobs: i
     this = {"seconds": round(seconds, 1), "cpu_seconds": round(cpu, 1),
             "stages_computed": computed, "stages_cached": cached,
             "jobs": n_jobs, "budget": budget, "cpus": os.cpu_count(),
-            "load_average_1min_at_end": round(os.getloadavg()[0], 2)}
+            "load_average_1min_at_end": round(os.getloadavg()[0], 2), "cpu_model": _cpu_model()}
     this["cold_start"] = cold
     timing = {"this_run": this, "cold": this if cold else old.get("cold")}
     _write_text(json.dumps(timing, indent=1, sort_keys=True) + "\n", path)
     return timing
+
+
+def _cpu_model() -> str:
+    """The CPU's name (non-converging runs differ between CPU types: docs/reports.md)."""
+    import platform
+
+    try:
+        info = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine()
+    name = next((x.split(":", 1)[1].strip() for x in info if x.startswith("model name")), platform.machine())
+    flags = set(next((x.split(":", 1)[1].split() for x in info if x.startswith("flags")), []))
+    isa = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else ""
+    return f"{name}, {isa}" if isa else name
 
 
 def reproduce(out: Path = PROJECT_ROOT, budget: Budget = FULL, n_jobs: int = 2,

@@ -1,0 +1,7 @@
+# @package _global_
+# Sensitivity (reports/README.md): perfectly inelastic stops (restitution 0 instead of 0.1)
+# at the frame and the hinge limits.
+#   python -m pipeline +experiment=sens_doors_stops
+experiment: sens_doors_stops
+tasks:
+  - {task: door_pull, overrides: [task.params.restitution=0.0]}
