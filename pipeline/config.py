@@ -79,6 +79,19 @@ def _number(cfg, key, *, low=None, high=None, low_open=False, high_open=False, i
     return int(value) if integer else float(value)
 
 
+def _sigma2(cfg) -> None:
+    """model.sigma2: a number > 0, or a list of them (one per observation dimension)."""
+    allowed = "> 0 (squared width of the weights), or a list of such, one per observation dimension"
+    value = _get(cfg, "model.sigma2")
+    if not OmegaConf.is_list(value):
+        _number(cfg, "model.sigma2", low=0, low_open=True, allowed=allowed)
+        return
+    items = list(value)
+    if not items or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+                            for v in items):
+        raise ConfigError(f"model.sigma2 must be {allowed}, got {OmegaConf.to_container(value)!r}")
+
+
 def validate(cfg: DictConfig) -> None:
     """Check one (single-task) config; raises ConfigError on the first bad value."""
     names = task_names()
@@ -111,7 +124,7 @@ def validate(cfg: DictConfig) -> None:
         _number(cfg, "eval.holdout_fraction", low=0, high=1, high_open=True,
                 allowed="in [0, 1) (share of episodes held out)")
     _number(cfg, "noise.level", low=0, allowed=">= 0 (noise variance / data variance)")
-    _number(cfg, "model.sigma2", low=0, low_open=True, allowed="> 0 (squared width of the weights)")
+    _sigma2(cfg)
     _number(cfg, "model.w_min", low=0, high=1, low_open=True, high_open=True, allowed="in (0, 1)")
     _number(cfg, "model.gamma", low=0, high=1, high_open=True, allowed="in [0, 1)")
     _number(cfg, "model.gamma_period", low=0, low_open=True, allow_none=True,

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 import polars as pl
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from pipeline import config as _config
 from pipeline.cache import Cache, code_version, digest, file_sha256
@@ -82,7 +82,7 @@ def _seed_doc(ss: np.random.SeedSequence) -> dict:
 
 
 def _plain(node) -> Any:
-    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
+    return OmegaConf.to_container(node, resolve=True) if isinstance(node, (DictConfig, ListConfig)) else node
 
 
 # =============================================================================================

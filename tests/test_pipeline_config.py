@@ -79,7 +79,16 @@ INVALID = [
     ("task=nope", "task must be one of"),
     ("model.gamma_period=-1", "model.gamma_period must be null"),
     ("model.w_min=1", "model.w_min must be in (0, 1)"),
+    ("model.sigma2=[0.1,-0.2]", "model.sigma2 must be > 0"),
+    ("model.sigma2=[]", "model.sigma2 must be > 0"),
 ]
+
+
+def test_sigma2_may_be_one_value_per_observation_dimension():
+    from pipeline.stages import model_params
+
+    [(_, one)] = config.check(config.compose(["model.sigma2=[0.1,0.2]"]))
+    assert model_params(one, 0.025)["sigma2"] == [0.1, 0.2]
 
 
 @pytest.mark.parametrize(("override", "message"), INVALID)
