@@ -37,7 +37,7 @@ VARIANTS = {
     "literal (Algorithm 1)": {},
     "damping=0.5": {"damping": 0.5},
     "evaluation=blended": {"evaluation": "blended"},
-    "obs_scale=std, sigma2=0.05 (best's K)": {"obs_scale": "std", "sigma2": 0.05},
+    "obs_scale=std, sigma2=0.05": {"obs_scale": "std", "sigma2": 0.05},
     "obs_scale=std, sigma2=0.05, blended": {"obs_scale": "std", "sigma2": 0.05, "evaluation": "blended"},
 }
 
@@ -79,7 +79,8 @@ def main():
                obs_scale="std", evaluation="blended")
     t0 = time.perf_counter()
     m.fit(*data)
-    print(f"best_pendulum switches (gamma 0.9, blended): {m.n_iter_} iterations, converged "
+    print(f"gamma 0.9, blended, obs_scale=std, sigma2 0.05 (bench_fit's raw-angle data, so not "
+          f"best_pendulum's cos_sin reading): {m.n_iter_} iterations, converged "
           f"{m.converged_}, whole fit {time.perf_counter() - t0:.2f} s")
 
     # ---- global LSPI: one dense LSTD over all features --------------------------------

@@ -47,6 +47,7 @@ class Variant:
     name: str
     overrides: tuple[str, ...]
     what: str
+    base: str = "literal"  # the row its paired differences are taken against (same seeds)
 
 
 PENDULUM = [
@@ -64,17 +65,27 @@ PENDULUM = [
     Variant("cos_sin+std+blended", ("++task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05",
                                     "++model.extra.evaluation=blended", "model.max_iter=1000"),
             "+ blended successor value in the TD target"),
-    Variant("best", BEST_PENDULUM, "+ gamma 0.9 per sample: conf/experiment/best_pendulum.yaml"),
+    Variant("cos_sin+std+blended+gamma_0.9", ("++task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05",
+                                              "++model.extra.evaluation=blended", "model.max_iter=1000", "model.gamma=0.9"),
+            "+ gamma 0.9 per sample"),
+    Variant("best", BEST_PENDULUM, "+ sigma2 0.08 data variances for cos q, sin q and 0.03 for qdot: "
+            "conf/experiment/best_pendulum.yaml"),
     # --- variations of the best configuration
     Variant("best-local", BEST_PENDULUM + ("++model.extra.evaluation=local",), "best, but the paper's local LSTD"),
     Variant("best+gamma_0.95", BEST_PENDULUM + ("model.gamma=0.95",), "best with gamma 0.95"),
     Variant("best+damping_0.5", BEST_PENDULUM + ("++model.extra.damping=0.5",), "best with averaged updates"),
     Variant("best+select_heldout", BEST_PENDULUM + ("++model.extra.select_iterate=heldout",), "best, iterate chosen on held-out data"),
+    # --- the choices above were made on seed 0's 20 data sets; seed 1 gives 20 fresh ones
+    Variant("literal, seed 1", ("seed=1",), "the paper's configuration on 20 fresh data sets (validation)", base=""),
+    Variant("best, seed 1", BEST_PENDULUM + ("seed=1",), "best on the same 20 fresh data sets (validation)",
+            base="literal, seed 1"),
 ]
 
 DOORS = [
     Variant("table1", ("+experiment=table1",), "the documented reading (hold 10, gamma per 50 ms), local LSTD"),
-    Variant("best_doors", BEST_DOORS, "conf/experiment/best_doors.yaml"),
+    Variant("best_doors", BEST_DOORS, "conf/experiment/best_doors.yaml: hold 20, one iteration"),
+    Variant("hold20+select", ("+experiment=table1", "data.hold=20", "++model.extra.select_iterate=train"),
+            "hold 20, 20 iterations, the iterate with the smallest Bellman residual on the data"),
 ]
 
 # The global LSPI baseline: the observation reading where it did best in exploration.
@@ -146,8 +157,7 @@ def _gym_trial(i: int, settings: dict, variant: str) -> dict:
     if variant == "literal":  # the paper's settings, as a user would take them over
         kw = {"sigma2": 0.125, "w_min": 0.03, "gamma": 0.85}
     else:  # the best_pendulum switches, unchanged (Pendulum-v1 observes cos q, sin q, qdot already)
-        kw = {"sigma2": 0.05, "w_min": 0.03, "gamma": 0.9, "max_iter": 1000, "obs_scale": "std",
-              "evaluation": "blended"}
+        kw = best_pendulum_switches()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         m = LWLSPI(u_min=lo, u_max=hi, **kw).fit(tr.observation, tr.action, tr.next_observation, tr.cost,
@@ -155,6 +165,18 @@ def _gym_trial(i: int, settings: dict, variant: str) -> dict:
     r = run_policy(env, m.policy, settings["test_episodes"], seed=10_000 + 100 * i)
     return {"trial": i, "return": float(np.mean(r["returns"])), "converged": bool(m.converged_),
             "n_iter": m.n_iter_, "n_models": int(m.centres_.shape[0])}
+
+
+def best_pendulum_switches() -> dict:
+    """The LWLSPI keyword arguments of conf/experiment/best_pendulum.yaml (for the Gymnasium check)."""
+    from omegaconf import OmegaConf
+
+    from pipeline import config
+
+    m = config.check(config.compose(list(BEST_PENDULUM)))[0][1].model
+    return {"sigma2": OmegaConf.to_container(m.sigma2) if OmegaConf.is_list(m.sigma2) else float(m.sigma2),
+            "w_min": float(m.w_min), "gamma": float(m.gamma), "max_iter": int(m.max_iter),
+            **OmegaConf.to_container(m.extra)}
 
 
 def time_fits(trial: int = 0) -> list[dict]:
@@ -193,7 +215,8 @@ def time_fits(trial: int = 0) -> list[dict]:
 def _baseline_job(kind: str, i: int, cache: str, variant: str = "") -> dict:
     if kind == "global":
         return _cached(Path(cache), {"kind": "global", "trial": i, **GLOBAL}, lambda: _global_trial(i, GLOBAL))
-    return _cached(Path(cache), {"kind": "gym", "trial": i, "variant": variant, **GYM},
+    switches = best_pendulum_switches() if variant == "best" else {}  # the yaml is part of the key
+    return _cached(Path(cache), {"kind": "gym", "trial": i, "variant": variant, "switches": switches, **GYM},
                    lambda: _gym_trial(i, GYM, variant))
 
 
@@ -247,7 +270,7 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
          f"Written by `python -m pipeline.reproduce --beyond` (pipeline/beyond.py) in {wall:.0f} s. "
          f"{trials} seeded trials per row (the default run's trials, so rows are paired by seed); "
          "mean ± s.d. over trials; Δ = variant − literal, mean of the paired differences with its "
-         "95 % t-interval. Docs: docs/beyond.md.", "",
+         "95 % t-interval (the seed-1 rows: against literal on seed 1). Docs: docs/beyond.md.", "",
          "## Pendulum (8000 babbling samples, 10 test starts, 10 s)", "",
          "| variant | cost | t_up (s) | converged | iterations | K | Δ cost [95 % CI] | Δ t_up [95 % CI] | what |",
          "|---|---|---|---|---|---|---|---|---|"]
@@ -257,7 +280,8 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
     names = [v.name for v in PENDULUM]
     for v in PENDULUM:
         t = _by_trial(pend[v.name], "pendulum")
-        delta = "– | –" if v.name == "literal" else f"{_ci(t['cost'], lit['cost'])} | {_ci(t['t_up'], lit['t_up'])}"
+        b = _by_trial(pend[v.base], "pendulum") if v.base and v.name != "literal" else None
+        delta = "– | –" if b is None else f"{_ci(t['cost'], b['cost'])} | {_ci(t['t_up'], b['t_up'])}"
         L.append(f"| {v.name} | {_ms(t['cost'])} | {_ms(t['t_up'])} | {int(t['converged'].sum())}/{len(t['cost'])} "
                  f"| {t['n_iter'].mean():.0f} | {t['n_models'].mean():.0f} | {delta} | {v.what} |")
     g = {k: np.array([r[k] for r in glob], dtype=float) for k in glob[0]}
@@ -270,11 +294,15 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
         lp = lim["pendulum"]
         L.append(f"| limit (DP, known model) | {lp['cost_mean']:.2f} ± {lp['cost_sd']:.2f} | {lp['t_up_mean']:.2f} ± "
                  f"{lp['t_up_sd']:.2f} | – | – | – | – | – | reports/limits.json (sd over the 10 starts) |")
-    best = _by_trial(pend["best"], "pendulum")
-    L += ["", "Targets (best): t_up ≥ 8.0 s, cost ≤ −7.5, s.d. of t_up ≤ 0.5 s, ≥ 19/20 converged: "
-          f"measured t_up {best['t_up'].mean():.2f} s, cost {best['cost'].mean():.2f}, s.d. {best['t_up'].std(ddof=1):.2f} s, "
-          f"{int(best['converged'].sum())}/{len(best['cost'])} converged; median trial t_up "
-          f"{np.median(best['t_up']):.2f} s, cost {np.median(best['cost']):.2f}.", "",
+    L += ["", "Targets for best: t_up ≥ 8.0 s, cost ≤ −7.5, s.d. of t_up ≤ 0.5 s, ≥ 19/20 converged.", "",
+          "| trials | t_up (s) | cost | s.d. of t_up (s) | converged | median t_up (s) | median cost | trials with t_up < 7 s |",
+          "|---|---|---|---|---|---|---|---|"]
+    for name, what in (("best", "seed 0 (the choices were made here)"), ("best, seed 1", "seed 1 (fresh data sets)")):
+        bt = _by_trial(pend[name], "pendulum")
+        L.append(f"| {what} | {bt['t_up'].mean():.2f} | {bt['cost'].mean():.2f} | {bt['t_up'].std(ddof=1):.2f} "
+                 f"| {int(bt['converged'].sum())}/{len(bt['cost'])} | {np.median(bt['t_up']):.2f} "
+                 f"| {np.median(bt['cost']):.2f} | {int((bt['t_up'] < 7).sum())} |")
+    L += ["",
           "Fit time on trial 0's data (this machine, one BLAS thread, other jobs running; "
           "benchmarks/bench_variants.py times every switch):", "",
           "| model | fit (s) | iterations | ms / iteration (median) |", "|---|---|---|---|"]
@@ -282,8 +310,9 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
     L += [""]
     # doors
     L += ["## Doors (3000 samples; swing_extra 21000)", "",
-          "| door | " + " | ".join(f"{v.name} success | {v.name} cost" for v in DOORS) + " | paper | limit |",
-          "|---|" + "---|---|" * len(DOORS) + "---|---|"]
+          "| door | " + " | ".join(f"{v.name} success | {v.name} cost" for v in DOORS)
+          + f" | Δ success (points) {DOORS[1].name} − {DOORS[0].name} [95 % CI] | Δ cost [95 % CI] | paper | limit |",
+          "|---|" + "---|---|" * len(DOORS) + "---|---|---|---|"]
     labels = sorted({r["label"] for r in doors[DOORS[0].name]}, key=lambda s: list(PAPER).index(s) if s in PAPER else 99)
     for lab in labels:
         cells = []
@@ -293,6 +322,9 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
         pp = PAPER.get(lab, {})
         lt = lim.get(lab, lim.get(lab.replace("_extra", ""), {}))
         limit = f"{lt['cost_mean']:.2f}" if "cost_mean" in lt else "–"
+        a, b = _by_trial(doors[DOORS[1].name], lab), _by_trial(doors[DOORS[0].name], lab)
+        ds = paired_ci(100 * a["success"], 100 * b["success"])
+        cells.append(f"{ds[0]:+.0f} [{ds[1]:+.0f}, {ds[2]:+.0f}] | {_ci(a['cost'], b['cost'])}")
         L.append(f"| {lab} | " + " | ".join(cells) + f" | {pp.get('success', '–')} %, {pp.get('cost', ['–'])[0]} | {limit} |")
     L += ["", f"## Generality: Gymnasium {GYM['env']} ({GYM['n_episodes']} babbling episodes of 200 steps, "
           f"{GYM['trials']} trials, {GYM['test_episodes']} test episodes each; return, higher is better)", "",
@@ -330,7 +362,8 @@ def _plot(out_dir: Path, pend: dict, names: list[str], g: dict, limit: dict | No
         if limit:
             means.append(limit[f"{key}_mean"])
             sds.append(0.0)
-        colors = ["0.6"] + ["C0" if n == "literal" else "C2" if n == "best" else "C1" for n in names] + ["C4"] \
+        colors = ["0.6"] + ["C0" if n.startswith("literal") else "C2" if n in ("best", "best, seed 1") else "C1"
+                            for n in names] + ["C4"] \
             + (["k"] if limit else [])
         ax.barh(range(len(labels)), means, xerr=sds, color=colors, capsize=2)
         ax.set_xlabel({"t_up": "t_up (s), higher is better", "cost": "cost (sum of j dt), lower is better"}[key])

@@ -218,7 +218,7 @@ def test_best_experiments_compose(name):
     else:
         assert [p[0] for p in pairs] == ["door_pull", "door_push", "door_pull_closer", "door_push_obstacle",
                                          "door_swing", "door_swing_extra"]
-        assert all(cfg.data.hold == 20 for _, cfg in pairs)
+        assert all(cfg.data.hold == 20 and cfg.model.max_iter == 1 for _, cfg in pairs)
 
 
 def test_paired_ci_is_the_t_interval():
@@ -231,3 +231,33 @@ def test_paired_ci_is_the_t_interval():
     d = a - b
     half = stats.t.ppf(0.975, 3) * d.std(ddof=1) / 2.0
     assert m == pytest.approx(d.mean()) and lo == pytest.approx(m - half) and hi == pytest.approx(m + half)
+
+
+@pytest.mark.parametrize(("name", "tiny"), [
+    ("best_pendulum", ["data.n_episodes=3", "model.max_iter=5", "eval.duration=1.0"]),
+    ("best_doors", ["data.n_steps=200", "data.n_episodes=2", "model.max_iter=3", "eval.duration=0.5"]),
+])
+def test_best_experiments_run_end_to_end(name, tiny, tmp_path):
+    """A tiny budget of each best_* experiment through the pipeline: every task fits and is evaluated."""
+    from pipeline import config
+    from pipeline.stages import run_experiment
+
+    cfg = config.compose([f"+experiment={name}", "trials=1", f"paths.out={tmp_path}", *tiny])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_experiment(cfg, run_dir=None)
+    labels = res.trials["label"].to_list()
+    assert len(labels) == (1 if name == "best_pendulum" else 6)
+    assert res.trials["cost"].is_finite().all()
+    if name == "best_pendulum":  # the per-dimension sigma2 reaches the model: 3 observation dims
+        assert res.trials["n_models"][0] >= 1
+
+
+def test_gym_check_uses_the_best_pendulum_switches():
+    from pipeline import config
+    from pipeline.beyond import BEST_PENDULUM, best_pendulum_switches
+
+    kw = best_pendulum_switches()
+    m = config.check(config.compose(list(BEST_PENDULUM)))[0][1].model
+    assert kw["evaluation"] == m.extra.evaluation and kw["gamma"] == m.gamma
+    LWLSPI(u_min=[-2.0], u_max=[2.0], **kw)  # every key is an LWLSPI argument

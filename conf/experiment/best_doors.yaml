@@ -3,15 +3,16 @@
 # in docs/beyond.md, on the paper's data budget:   python -m pipeline +experiment=best_doors
 #   - directed exploration: each babbling force held for 20 samples (100 ms) instead of 10,
 #     so more data sets reach the open position;
-#   - the iterate with the smallest Bellman residual on the data is kept (select_iterate: train),
-#     a safeguard against the collapse of later iterations.
+#   - early stopping: the policy after one step of policy iteration (one improvement of
+#     pi_0 = 0). Later iterates oscillate and lose the open door (sens_doors_iter1 in
+#     reports/README.md; the 20-iterate row with Bellman-residual selection in reports/beyond.md).
+#     The fits therefore never report converged.
 # The 100 % success target is NOT met (docs/beyond.md, reports/beyond.md).
 experiment: best_doors
 data:
   hold: 20
 model:
-  extra:
-    select_iterate: train
+  max_iter: 1
 tasks:
   - {task: door_pull}
   - {task: door_push}

@@ -2,7 +2,8 @@
 # The pendulum with the improvements that helped (docs/beyond.md), on the paper's data budget
 # (8000 babbling samples) and test starts:   python -m pipeline +experiment=best_pendulum
 #   - the angle read as (cos q, sin q, qdot) (sims Pendulum sensor "cos_sin"), no wrap-around jump;
-#   - every observation dimension standardised by its data s.d. (sigma2 in units of the data spread);
+#   - every observation dimension standardised by its data s.d., so sigma2 is in units of the
+#     data's variance: 0.08 for cos q and sin q, 0.03 for qdot (narrower fields along the velocity);
 #   - the TD target of each local model uses the blended model (12) at the successor
 #     (evaluation: blended), so values propagate between local models;
 #   - a longer horizon: gamma 0.9 per 25 ms sample (the paper: 0.85), with room to converge.
@@ -11,7 +12,7 @@ task:
   params:
     sensor: cos_sin
 model:
-  sigma2: 0.05
+  sigma2: [0.08, 0.08, 0.03]
   gamma: 0.9
   max_iter: 1000
   extra:
