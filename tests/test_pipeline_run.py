@@ -121,10 +121,7 @@ def test_from_dataset_reads_an_mcap_log(pipeline_out):
     from pipeline.paths import PROJECT_ROOT
 
     sample = PROJECT_ROOT / "datasets" / "samples" / "pendulum_rollout.mcap"
-    if not sample.exists():
-        import pytest
-
-        pytest.skip("no sample MCAP log in datasets/samples")
+    assert sample.is_file(), "the committed sample log datasets/samples/pendulum_rollout.mcap is missing"
     cfg = config.compose([f"paths.out={pipeline_out}", "task=from_dataset", f"data.path={sample}",
                           "model.sigma2=0.125", "model.w_min=0.03", "model.gamma=0.85", "model.max_iter=3"])
     (res,) = run_experiment(cfg).tasks
