@@ -10,7 +10,7 @@ import warnings
 import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_are
-from test_lwlspi_helpers import pendulum_data
+from test_lwlspi_helpers import make_model, pendulum_data
 
 from baselines.global_lspi import GlobalLSPI, u_quadratic
 from lwlspi import LWLSPI, NotFittedError
@@ -18,9 +18,7 @@ from lwlspi.model import _holdout_mask
 
 
 def make(**kw):
-    p = dict(sigma2=0.5, w_min=0.1, gamma=0.85, u_min=[-5.0], u_max=[5.0], max_iter=6, tol=1e-6)
-    p.update(kw)
-    return LWLSPI(**p)
+    return make_model(**{"max_iter": 6, **kw})
 
 
 @pytest.fixture(scope="module")

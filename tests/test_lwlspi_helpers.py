@@ -2,6 +2,15 @@
 
 import numpy as np
 
+from lwlspi import LWLSPI
+
+SMALL = dict(sigma2=0.5, w_min=0.1, gamma=0.85, u_min=[-5.0], u_max=[5.0], max_iter=4, tol=1e-6)
+
+
+def make_model(**kw):
+    """An LWLSPI sized for pendulum_data (SMALL settings; keyword arguments override them)."""
+    return LWLSPI(**{**SMALL, **kw})
+
 
 def pendulum_data(rng, n_episodes=4, n_steps=150, dt=0.025, u_max=5.0, obs="angle"):
     """Babbling on q'' = (u - 0.01 q' + 9.81 sin q): returns y, u, y_next, j."""

@@ -4,15 +4,9 @@ import warnings
 
 import numpy as np
 import pytest
-from test_lwlspi_helpers import pendulum_data
+from test_lwlspi_helpers import make_model, pendulum_data
 
 from lwlspi import LWLSPI, DataWeightWarning, local_derivatives, quadratic_features
-
-
-def make_model(**kw):
-    params = dict(sigma2=0.5, w_min=0.1, gamma=0.85, u_min=[-5.0], u_max=[5.0], max_iter=4, tol=1e-6)
-    params.update(kw)
-    return LWLSPI(**params)
 
 
 @pytest.fixture(scope="module")
