@@ -11,8 +11,9 @@ is paired with the paper's configuration by seed. The global LSPI baseline
 results are cached as JSON under ``<paths.out>/.cache/beyond/`` (written atomically, keyed
 by the content hash of the settings and of the sources they run).
 
-Outputs: ``reports/beyond.md`` (tables with 95 % t-intervals of the paired differences)
-and ``reports/beyond.png`` / ``.pdf``. The limit column comes from ``reports/limits.json``
+Outputs: ``reports/beyond.md`` (tables with 95 % t-intervals of the paired differences),
+``reports/beyond.png`` / ``.pdf`` and ``reports/best_pendulum_summary.json`` /
+``best_doors_summary.json`` (what ``python -m pipeline +experiment=best_*`` prints). The limit column comes from ``reports/limits.json``
 (benchmarks/limits.py).
 """
 
@@ -100,15 +101,37 @@ CODE = ("sims", "lwlspi", "baselines", "pipeline.beyond", "pipeline.gym_adapter"
 # =============================================================================================
 
 
-def _run_variant(overrides: tuple[str, ...], out: str, trials: int) -> list[dict]:
-    """All tasks of one variant (through the pipeline cache): one row per (task, trial)."""
+def _run_variant(overrides: tuple[str, ...], out: str, trials: int, summary: bool = False):
+    """All tasks of one variant (through the pipeline cache): one row per (task, trial); with
+    summary=True also the run's summary.json entries (one per task)."""
     from pipeline import config
     from pipeline.stages import run_experiment
 
     cfg = config.compose([*overrides, f"paths.out={out}", f"trials={trials}"])
     res = run_experiment(cfg, run_dir=None)
-    return [{k: v for k, v in row.items() if k not in ("policy", "evaluation")}
+    rows = [{k: v for k, v in row.items() if k not in ("policy", "evaluation")}
             for row in res.trials.iter_rows(named=True)]
+    return (rows, res.summary) if summary else rows
+
+
+def write_summaries(out_dir: Path, out: str, trials: int, limits: dict | None) -> None:
+    """reports/best_pendulum_summary.json and best_doors_summary.json: the summary.json entries
+    of `python -m pipeline +experiment=best_*` (no run folder, paths or times: same bytes), each
+    with the paper's numbers (already in the entry) and the DP limit beside it."""
+    from pipeline.records import _nan_to_none
+
+    lim = (limits or {}).get("tasks", {})
+    for overrides in (BEST_PENDULUM, BEST_DOORS):
+        name = overrides[0].split("=", 1)[1]
+        _, entries = _run_variant(overrides, out, trials, summary=True)
+        for e in entries:
+            e["limit"] = lim.get(e["label"], lim.get(e["task"]))
+        doc = {"experiment": name, "command": f"python -m pipeline {' '.join(overrides)}",
+               "tasks": _nan_to_none(entries)}
+        path = out_dir / f"{name}_summary.json"
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
+        os.replace(tmp, path)
 
 
 def _cached(cache: Path, doc: dict, compute) -> dict:
@@ -403,6 +426,7 @@ def main(out_dir, trials: int = 20, jobs: int = 2) -> Path:
         gym = {k: [f.result() for f in fs] for k, fs in fut_y.items()}
     limits_path = out_dir / "limits.json"
     limits = json.loads(limits_path.read_text()) if limits_path.is_file() else None
+    write_summaries(out_dir, out, trials, limits)  # read back from the cache filled above
     timing = time_fits()
     write_report(out_dir, pend, doors, glob, gym, limits, trials, time.perf_counter() - t0, timing)
     print(f"wrote {out_dir / 'beyond.md'} and beyond.png/.pdf in {time.perf_counter() - t0:.0f} s")

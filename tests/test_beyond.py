@@ -259,3 +259,25 @@ def test_gym_check_uses_the_best_pendulum_switches():
     m = config.check(config.compose(list(BEST_PENDULUM)))[0][1].model
     assert kw["evaluation"] == m.extra.evaluation and kw["gamma"] == m.gamma
     LWLSPI(u_min=[-2.0], u_max=[2.0], **kw)  # every key is an LWLSPI argument
+
+
+def test_write_summaries_puts_each_best_experiment_beside_the_paper_and_the_limit(tmp_path, monkeypatch):
+    import json
+
+    from pipeline import beyond
+
+    monkeypatch.setattr(beyond, "BEST_PENDULUM", beyond.BEST_PENDULUM + (
+        "data.n_episodes=2", "model.max_iter=3", "eval.duration=0.5"))
+    monkeypatch.setattr(beyond, "BEST_DOORS", beyond.BEST_DOORS + (
+        "data.n_steps=100", "data.n_episodes=2", "eval.duration=0.2"))
+    limits = {"tasks": {"pendulum": {"cost_mean": -8.5}, "door_swing": {"cost_mean": -2.3}}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        beyond.write_summaries(tmp_path, str(tmp_path), 1, limits)
+    pend = json.loads((tmp_path / "best_pendulum_summary.json").read_text())
+    doors = json.loads((tmp_path / "best_doors_summary.json").read_text())
+    assert pend["experiment"] == "best_pendulum" and len(pend["tasks"]) == 1
+    assert pend["tasks"][0]["limit"] == {"cost_mean": -8.5} and "paper" in pend["tasks"][0]
+    by_label = {t["label"]: t for t in doors["tasks"]}
+    assert len(by_label) == 6 and by_label["door_swing_extra"]["limit"] == {"cost_mean": -2.3}
+    assert by_label["door_pull"]["limit"] is None  # not in these limits: said, not invented
