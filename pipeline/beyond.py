@@ -361,10 +361,11 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
     L += ["", "Rows are reproducible one by one: every pendulum/door row is `python -m pipeline` with the overrides "
           "listed in pipeline/beyond.py (PENDULUM, DOORS)."]
     (out_dir / "beyond.md").write_text("\n".join(L) + "\n")
-    _plot(out_dir, pend, names, g, lim.get("pendulum"))
+    _plot(out_dir, pend, names, g, lim.get("pendulum"), doors, labels)
 
 
-def _plot(out_dir: Path, pend: dict, names: list[str], g: dict, limit: dict | None) -> None:
+def _plot(out_dir: Path, pend: dict, names: list[str], g: dict, limit: dict | None, doors: dict,
+          door_labels: list[str]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -373,7 +374,11 @@ def _plot(out_dir: Path, pend: dict, names: list[str], g: dict, limit: dict | No
     from pipeline.stages import PAPER
 
     labels = ["paper", *names, "global LSPI"] + (["limit"] if limit else [])
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), sharey=True)
+    fig = plt.figure(figsize=(17, 5.8))
+    grid = fig.add_gridspec(1, 3, width_ratios=(1, 1, 1.1))
+    axes = [fig.add_subplot(grid[0, 0])]
+    axes.append(fig.add_subplot(grid[0, 1], sharey=axes[0]))
+    door_ax = fig.add_subplot(grid[0, 2])
     for ax, key in zip(axes, ("t_up", "cost"), strict=True):
         means, sds = [PAPER["pendulum"][key][0]], [PAPER["pendulum"][key][1]]
         for n in names:
@@ -393,7 +398,26 @@ def _plot(out_dir: Path, pend: dict, names: list[str], g: dict, limit: dict | No
         ax.grid(axis="x", alpha=0.3)
     axes[0].set_yticks(range(len(labels)), labels)
     axes[0].invert_yaxis()
-    fig.suptitle("Pendulum: paper, literal, each variant, global LSPI, DP limit (mean ± s.d. over trials)")
+    plt.setp(axes[1].get_yticklabels(), visible=False)
+    axes[0].set_title("pendulum (20 trials per row)")
+    # doors: success rate per door, paper and each door variant (the limit opens every door)
+    rows = [("paper", {lab: PAPER.get(lab, {}).get("success", float("nan")) for lab in door_labels}, "0.6")]
+    rows += [(v.name, {lab: 100 * _by_trial(doors[v.name], lab)["success"].mean() for lab in door_labels},
+              "C2" if v.name == "best_doors" else "C0" if v.name == "table1" else "C1") for v in DOORS]
+    width = 0.8 / len(rows)
+    for r, (name, rates, color) in enumerate(rows):
+        door_ax.bar(np.arange(len(door_labels)) + (r - (len(rows) - 1) / 2) * width,
+                    [rates[lab] for lab in door_labels], width, label=name, color=color)
+    door_ax.axhline(100, color="k", lw=1, ls="--", label="limit (DP): 100 %")
+    door_ax.set_xticks(range(len(door_labels)),
+                       [lab.replace("door_", "").replace("_", " ") for lab in door_labels], rotation=20)
+    door_ax.set_ylabel("success (%), 20 trials per bar")
+    door_ax.set_ylim(0, 135)
+    door_ax.set_yticks(range(0, 101, 20))
+    door_ax.set_title("doors")
+    door_ax.legend(fontsize=8, loc="upper center", ncol=3)
+    door_ax.grid(axis="y", alpha=0.3)
+    fig.suptitle("Paper, literal reproduction, each variant, global LSPI and the DP limit (mean ± s.d. over trials)")
     fig.tight_layout()
     for ext in ("png", "pdf"):
         tmp = out_dir / f".beyond.{os.getpid()}.{ext}"
