@@ -76,6 +76,8 @@ PENDULUM = [
     Variant("best+gamma_0.95", BEST_PENDULUM + ("model.gamma=0.95",), "best with gamma 0.95"),
     Variant("best+damping_0.5", BEST_PENDULUM + ("++model.extra.damping=0.5",), "best with averaged updates"),
     Variant("best+select_heldout", BEST_PENDULUM + ("++model.extra.select_iterate=heldout",), "best, iterate chosen on held-out data"),
+    Variant("best+raw_weights", BEST_PENDULUM + ("++model.extra.normalise_weights=false",),
+            "best with raw activations as the weights of (13) (the policy still blends normalised weights)"),
     # --- the choices above were made on seed 0's 20 data sets; seed 1 gives 20 fresh ones
     Variant("literal, seed 1", ("seed=1",), "the paper's configuration on 20 fresh data sets (validation)", base=""),
     Variant("best, seed 1", BEST_PENDULUM + ("seed=1",), "best on the same 20 fresh data sets (validation)",
