@@ -237,6 +237,15 @@ def time_fits(trial: int = 0) -> list[dict]:
     return out
 
 
+def discounted_limit(gamma: float = 0.9) -> dict:
+    """The DP controller that optimises the gamma-discounted cost (best_pendulum's horizon) on
+    the known model, scored on the undiscounted test metric; grid refined as for the limit."""
+    from baselines.dp import limit_metrics
+
+    r = limit_metrics("pendulum", refine=True, discount=gamma)
+    return {"gamma": gamma, **{k: float(r[k]) for k in ("cost_mean", "cost_sd", "t_up_mean", "t_up_sd")}}
+
+
 def _baseline_job(kind: str, i: int, cache: str, variant: str = "") -> dict:
     if kind == "global":
         return _cached(Path(cache), {"kind": "global", "trial": i, **GLOBAL}, lambda: _global_trial(i, GLOBAL))
@@ -286,7 +295,7 @@ def _by_trial(rows, task):
 
 
 def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: dict, limits: dict | None,
-                 trials: int, wall: float, timing: list[dict]) -> None:
+                 trials: int, wall: float, timing: list[dict], discounted: dict | None = None) -> None:
     from pipeline.stages import PAPER
 
     lim = (limits or {}).get("tasks", {})
@@ -319,6 +328,12 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
         lp = lim["pendulum"]
         L.append(f"| limit (DP, known model) | {lp['cost_mean']:.2f} ± {lp['cost_sd']:.2f} | {lp['t_up_mean']:.2f} ± "
                  f"{lp['t_up_sd']:.2f} | – | – | – | – | – | reports/limits.json (sd over the 10 starts) |")
+    if discounted:
+        d = discounted
+        L.append(f"| limit at gamma {d['gamma']} (DP, known model) | {d['cost_mean']:.2f} ± {d['cost_sd']:.2f} "
+                 f"| {d['t_up_mean']:.2f} ± {d['t_up_sd']:.2f} | – | – | – | – | – | the best any controller can do "
+                 f"when it optimises best's discounted cost (gamma {d['gamma']} per sample), scored undiscounted "
+                 "(sd over the 10 starts) |")
     L += ["", "Targets for best: t_up ≥ 8.0 s, cost ≤ −7.5, s.d. of t_up ≤ 0.5 s, ≥ 19/20 converged.", "",
           "| trials | t_up (s) | cost | s.d. of t_up (s) | converged | median t_up (s) | median cost | trials with t_up < 7 s |",
           "|---|---|---|---|---|---|---|---|"]
@@ -450,11 +465,12 @@ def main(out_dir, trials: int = 20, jobs: int = 2) -> Path:
         doors = {k: f.result() for k, f in fut_d.items()}
         glob = [f.result() for f in fut_g]
         gym = {k: [f.result() for f in fs] for k, fs in fut_y.items()}
+    discounted = _cached(Path(cache), {"kind": "dp", "system": "pendulum", "gamma": 0.9}, discounted_limit)
     limits_path = out_dir / "limits.json"
     limits = json.loads(limits_path.read_text()) if limits_path.is_file() else None
     write_summaries(out_dir, out, trials, limits)  # read back from the cache filled above
     timing = time_fits()
-    write_report(out_dir, pend, doors, glob, gym, limits, trials, time.perf_counter() - t0, timing)
+    write_report(out_dir, pend, doors, glob, gym, limits, trials, time.perf_counter() - t0, timing, discounted)
     print(f"wrote {out_dir / 'beyond.md'} and beyond.png/.pdf in {time.perf_counter() - t0:.0f} s")
     return out_dir / "beyond.md"
 
