@@ -48,11 +48,11 @@ class Variant:
     name: str
     overrides: tuple[str, ...]
     what: str
-    base: str = "literal"  # the row its paired differences are taken against (same seeds)
+    base: str = "literal"  # the row its paired differences are taken against (same seeds); "" = none
 
 
 PENDULUM = [
-    Variant("literal", (), "the paper's configuration: raw angle, gamma 0.85 per sample, sigma2 0.125, local LSTD, last iterate"),
+    Variant("literal", (), base="", what="the paper's configuration: raw angle, gamma 0.85 per sample, sigma2 0.125, local LSTD, last iterate"),
     # --- each switch alone, on the paper's configuration
     Variant("select_train", ("++model.extra.select_iterate=train",), "keep the iterate with the smallest Bellman residual on the data"),
     Variant("select_heldout", ("++model.extra.select_iterate=heldout",), "the same on 20 % held-out transitions (not fitted)"),
@@ -93,7 +93,7 @@ DOORS = [
 
 # The global LSPI baseline: the observation reading where it did best in exploration.
 GLOBAL = {"sensor": "wrapped", "gamma": 0.85, "n_centres": 15, "width": 1.0, "max_iter": 20}
-GYM = {"env": "Pendulum-v1", "n_episodes": 40, "trials": 5, "test_episodes": 10}
+GYM = {"env": "Pendulum-v1", "dt": 0.05, "n_episodes": 40, "trials": 5, "test_episodes": 10}  # dt: Pendulum-v1's
 
 CODE = ("sims", "lwlspi", "baselines", "pipeline.beyond", "pipeline.gym_adapter")
 
@@ -103,9 +103,9 @@ CODE = ("sims", "lwlspi", "baselines", "pipeline.beyond", "pipeline.gym_adapter"
 # =============================================================================================
 
 
-def _run_variant(overrides: tuple[str, ...], out: str, trials: int, summary: bool = False):
-    """All tasks of one variant (through the pipeline cache): one row per (task, trial); with
-    summary=True also the run's summary.json entries (one per task)."""
+def _run_variant(overrides: tuple[str, ...], out: str, trials: int) -> tuple[list[dict], list[dict]]:
+    """All tasks of one variant (through the pipeline cache): one row per (task, trial), and the
+    run's summary.json entries (one per task)."""
     from pipeline import config
     from pipeline.stages import run_experiment
 
@@ -113,41 +113,35 @@ def _run_variant(overrides: tuple[str, ...], out: str, trials: int, summary: boo
     res = run_experiment(cfg, run_dir=None)
     rows = [{k: v for k, v in row.items() if k not in ("policy", "evaluation")}
             for row in res.trials.iter_rows(named=True)]
-    return (rows, res.summary) if summary else rows
+    return rows, res.summary
 
 
-def write_summaries(out_dir: Path, out: str, trials: int, limits: dict | None) -> None:
-    """reports/best_pendulum_summary.json and best_doors_summary.json: the summary.json entries
-    of `python -m pipeline +experiment=best_*` (no run folder, paths or times: same bytes), each
-    with the paper's numbers (already in the entry) and the DP limit beside it."""
-    from pipeline.records import _nan_to_none
+def write_summaries(out_dir: Path, runs: dict[tuple[str, ...], list[dict]], limits: dict | None) -> None:
+    """<name>_summary.json for each `python -m pipeline +experiment=<name>` run in `runs`
+    (overrides -> its summary.json entries): no run folder, paths or times (same bytes), each
+    entry with the paper's numbers (already in it) and the DP limit beside them."""
+    from pipeline.records import _atomic_write, _nan_to_none
 
     lim = (limits or {}).get("tasks", {})
-    for overrides in (BEST_PENDULUM, BEST_DOORS):
+    for overrides, entries in runs.items():
         name = overrides[0].split("=", 1)[1]
-        _, entries = _run_variant(overrides, out, trials, summary=True)
-        for e in entries:
-            e["limit"] = lim.get(e["label"], lim.get(e["task"]))
+        tasks = [{**e, "limit": lim.get(e["label"], lim.get(e["task"]))} for e in entries]
         doc = {"experiment": name, "command": f"python -m pipeline {' '.join(overrides)}",
-               "tasks": _nan_to_none(entries)}
-        path = out_dir / f"{name}_summary.json"
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
-        os.replace(tmp, path)
+               "tasks": _nan_to_none(tasks)}
+        text = json.dumps(doc, indent=1, sort_keys=True) + "\n"
+        _atomic_write(out_dir / f"{name}_summary.json", lambda p, text=text: p.write_text(text))
 
 
 def _cached(cache: Path, doc: dict, compute) -> dict:
     from pipeline.cache import code_version, digest
+    from pipeline.records import _atomic_write
 
     key = digest({"doc": doc, "code": code_version(1, CODE)})
     path = cache / f"{key}.json"
     if path.is_file():
         return json.loads(path.read_text())
     value = compute()
-    cache.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(value, sort_keys=True))
-    os.replace(tmp, path)
+    _atomic_write(path, lambda p: p.write_text(json.dumps(value, sort_keys=True)))
     return value
 
 
@@ -174,34 +168,30 @@ def _gym_trial(i: int, settings: dict, variant: str) -> dict:
 
     from lwlspi import LWLSPI
     from pipeline.gym_adapter import babble_env, run_policy
-    from pipeline.stages import seed_for
+    from pipeline.stages import _model, seed_for
 
     env = gym.make(settings["env"])
     tr = babble_env(env, np.random.default_rng(seed_for(0, i, "generate")), settings["n_episodes"])
     lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
     if variant == "literal":  # the paper's settings, as a user would take them over
-        kw = {"sigma2": 0.125, "w_min": 0.03, "gamma": 0.85}
-    else:  # the best_pendulum switches, unchanged (Pendulum-v1 observes cos q, sin q, qdot already)
-        kw = best_pendulum_switches()
+        m = LWLSPI(sigma2=0.125, w_min=0.03, gamma=0.85, u_min=lo, u_max=hi)
+    else:  # the best_pendulum model, unchanged (Pendulum-v1 observes cos q, sin q, qdot already)
+        m = _model(best_pendulum_params(settings["dt"]), (lo, hi))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        m = LWLSPI(u_min=lo, u_max=hi, **kw).fit(tr.observation, tr.action, tr.next_observation, tr.cost,
-                                                 terminal=tr.terminated)
+        m.fit(tr.observation, tr.action, tr.next_observation, tr.cost, terminal=tr.terminated)
     r = run_policy(env, m.policy, settings["test_episodes"], seed=10_000 + 100 * i)
     return {"trial": i, "return": float(np.mean(r["returns"])), "converged": bool(m.converged_),
             "n_iter": m.n_iter_, "n_models": int(m.centres_.shape[0])}
 
 
-def best_pendulum_switches() -> dict:
-    """The LWLSPI keyword arguments of conf/experiment/best_pendulum.yaml (for the Gymnasium check)."""
-    from omegaconf import OmegaConf
-
+def best_pendulum_params(dt: float) -> dict:
+    """`pipeline.stages.model_params` of conf/experiment/best_pendulum.yaml for a system sampled
+    every dt seconds (the Gymnasium check builds its model from these with `stages._model`)."""
     from pipeline import config
+    from pipeline.stages import model_params
 
-    m = config.check(config.compose(list(BEST_PENDULUM)))[0][1].model
-    return {"sigma2": OmegaConf.to_container(m.sigma2) if OmegaConf.is_list(m.sigma2) else float(m.sigma2),
-            "w_min": float(m.w_min), "gamma": float(m.gamma), "max_iter": int(m.max_iter),
-            **OmegaConf.to_container(m.extra)}
+    return model_params(config.check(config.compose(list(BEST_PENDULUM)))[0][1], dt)
 
 
 def time_fits(trial: int = 0) -> list[dict]:
@@ -249,7 +239,7 @@ def discounted_limit(gamma: float = 0.9) -> dict:
 def _baseline_job(kind: str, i: int, cache: str, variant: str = "") -> dict:
     if kind == "global":
         return _cached(Path(cache), {"kind": "global", "trial": i, **GLOBAL}, lambda: _global_trial(i, GLOBAL))
-    switches = best_pendulum_switches() if variant == "best" else {}  # the yaml is part of the key
+    switches = best_pendulum_params(GYM["dt"]) if variant == "best" else {}  # the yaml is part of the key
     return _cached(Path(cache), {"kind": "gym", "trial": i, "variant": variant, "switches": switches, **GYM},
                    lambda: _gym_trial(i, GYM, variant))
 
@@ -314,7 +304,7 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
     names = [v.name for v in PENDULUM]
     for v in PENDULUM:
         t = _by_trial(pend[v.name], "pendulum")
-        b = _by_trial(pend[v.base], "pendulum") if v.base and v.name != "literal" else None
+        b = _by_trial(pend[v.base], "pendulum") if v.base else None
         delta = "– | –" if b is None else f"{_ci(t['cost'], b['cost'])} | {_ci(t['t_up'], b['t_up'])}"
         L.append(f"| {v.name} | {_ms(t['cost'])} | {_ms(t['t_up'])} | {int(t['converged'].sum())}/{len(t['cost'])} "
                  f"| {t['n_iter'].mean():.0f} | {t['n_models'].mean():.0f} | {delta} | {v.what} |")
@@ -461,14 +451,16 @@ def main(out_dir, trials: int = 20, jobs: int = 2) -> Path:
         fut_g = [pool.submit(_baseline_job, "global", i, cache) for i in range(trials)]
         fut_y = {name: [pool.submit(_baseline_job, "gym", i, cache, name) for i in range(GYM["trials"])]
                  for name in ("literal", "best")}
-        pend = {k: f.result() for k, f in fut_p.items()}
-        doors = {k: f.result() for k, f in fut_d.items()}
+        pend_runs = {k: f.result() for k, f in fut_p.items()}
+        door_runs = {k: f.result() for k, f in fut_d.items()}
         glob = [f.result() for f in fut_g]
         gym = {k: [f.result() for f in fs] for k, fs in fut_y.items()}
     discounted = _cached(Path(cache), {"kind": "dp", "system": "pendulum", "gamma": 0.9}, discounted_limit)
     limits_path = out_dir / "limits.json"
     limits = json.loads(limits_path.read_text()) if limits_path.is_file() else None
-    write_summaries(out_dir, out, trials, limits)  # read back from the cache filled above
+    pend = {k: rows for k, (rows, _) in pend_runs.items()}
+    doors = {k: rows for k, (rows, _) in door_runs.items()}
+    write_summaries(out_dir, {BEST_PENDULUM: pend_runs["best"][1], BEST_DOORS: door_runs["best_doors"][1]}, limits)
     timing = time_fits()
     write_report(out_dir, pend, doors, glob, gym, limits, trials, time.perf_counter() - t0, timing, discounted)
     print(f"wrote {out_dir / 'beyond.md'} and beyond.png/.pdf in {time.perf_counter() - t0:.0f} s")

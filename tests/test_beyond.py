@@ -253,27 +253,27 @@ def test_best_experiments_run_end_to_end(name, tiny, tmp_path):
 
 def test_gym_check_uses_the_best_pendulum_switches():
     from pipeline import config
-    from pipeline.beyond import BEST_PENDULUM, best_pendulum_switches
+    from pipeline.beyond import BEST_PENDULUM, GYM, best_pendulum_params
+    from pipeline.stages import _model
 
-    kw = best_pendulum_switches()
     m = config.check(config.compose(list(BEST_PENDULUM)))[0][1].model
-    assert kw["evaluation"] == m.extra.evaluation and kw["gamma"] == m.gamma
-    LWLSPI(u_min=[-2.0], u_max=[2.0], **kw)  # every key is an LWLSPI argument
+    model = _model(best_pendulum_params(GYM["dt"]), (np.array([-2.0]), np.array([2.0])))
+    assert model.evaluation == m.extra.evaluation and model.gamma == m.gamma  # gamma per sample (no period)
+    assert model.obs_scale == m.extra.obs_scale and list(np.atleast_1d(model.sigma2)) == list(m.sigma2)
 
 
-def test_write_summaries_puts_each_best_experiment_beside_the_paper_and_the_limit(tmp_path, monkeypatch):
+def test_write_summaries_puts_each_best_experiment_beside_the_paper_and_the_limit(tmp_path):
     import json
 
     from pipeline import beyond
 
-    monkeypatch.setattr(beyond, "BEST_PENDULUM", beyond.BEST_PENDULUM + (
-        "data.n_episodes=2", "model.max_iter=3", "eval.duration=0.5"))
-    monkeypatch.setattr(beyond, "BEST_DOORS", beyond.BEST_DOORS + (
-        "data.n_steps=100", "data.n_episodes=2", "eval.duration=0.2"))
+    tiny = (beyond.BEST_PENDULUM + ("data.n_episodes=2", "model.max_iter=3", "eval.duration=0.5"),
+            beyond.BEST_DOORS + ("data.n_steps=100", "data.n_episodes=2", "eval.duration=0.2"))
     limits = {"tasks": {"pendulum": {"cost_mean": -8.5}, "door_swing": {"cost_mean": -2.3}}}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        beyond.write_summaries(tmp_path, str(tmp_path), 1, limits)
+        runs = {o: beyond._run_variant(o, str(tmp_path), 1)[1] for o in tiny}
+    beyond.write_summaries(tmp_path, runs, limits)
     pend = json.loads((tmp_path / "best_pendulum_summary.json").read_text())
     doors = json.loads((tmp_path / "best_doors_summary.json").read_text())
     assert pend["experiment"] == "best_pendulum" and len(pend["tasks"]) == 1
