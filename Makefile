@@ -34,10 +34,10 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_fit.py
 
 reproduce: $(STAMP)
-	$(PY) -m pipeline.reproduce
+	$(PY) -m pipeline.report.reproduce
 
 reproduce-beyond: $(STAMP)
-	$(PY) -m pipeline.reproduce --beyond
+	$(PY) -m pipeline.report.reproduce --beyond
 
 clean-venv:
 	rm -rf $(VENV)

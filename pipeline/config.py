@@ -211,7 +211,7 @@ def check(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
 
 
 # ---------------------------------------------------------------------------------------------
-# Composition without the command line (tests, notebooks, pipeline.reproduce)
+# Composition without the command line (tests, notebooks, pipeline.report.reproduce)
 # ---------------------------------------------------------------------------------------------
 
 

@@ -42,12 +42,12 @@ log = logging.getLogger("pipeline")
 # a key also holds the package version and the digest of the sources the stage runs (SOURCES).
 CODE_VERSION = {"generate": 1, "load": 1, "noise": 1, "fit": 1, "evaluate": 1, "diagnose": 1}
 SOURCES = {
-    "generate": ("sims", "pipeline.dataset"),
-    "load": ("pipeline.dataset", "pipeline.mcap_io"),
-    "noise": ("pipeline.noise", "pipeline.dataset"),
-    "fit": ("lwlspi", "pipeline.dataset"),
+    "generate": ("sims", "pipeline.data.dataset"),
+    "load": ("pipeline.data.dataset", "pipeline.data.mcap_io"),
+    "noise": ("pipeline.data.noise", "pipeline.data.dataset"),
+    "fit": ("lwlspi", "pipeline.data.dataset"),
     "evaluate": ("sims", "lwlspi"),
-    "diagnose": ("lwlspi", "pipeline.dataset"),
+    "diagnose": ("lwlspi", "pipeline.data.dataset"),
 }
 # The stage index in a trial's spawn key (trial, stage).
 SEED_STAGE = {"generate": 0, "noise": 1, "split": 2}
@@ -145,9 +145,9 @@ def _make_system(system: dict):
 
 
 def generate(system: dict, data: dict, seed: np.random.SeedSequence, out_dir: Path) -> list[str]:
-    """Motor babbling on the simulator: writes dataset.parquet (pipeline.dataset format)."""
+    """Motor babbling on the simulator: writes dataset.parquet (pipeline.data.dataset format)."""
     import sims
-    from pipeline.dataset import write_dataset
+    from pipeline.data.dataset import write_dataset
 
     env = _make_system(system)
     rng = np.random.default_rng(seed)
@@ -175,13 +175,13 @@ def generate(system: dict, data: dict, seed: np.random.SeedSequence, out_dir: Pa
 
 def load(path: Path, mcap_args: dict, bounds: tuple | None, out_dir: Path) -> list[str]:
     """A user's file as a dataset: a .parquet is validated and copied; an .mcap is imported."""
-    from pipeline.dataset import read_dataset, write_dataset
+    from pipeline.data.dataset import read_dataset, write_dataset
 
     if path.suffix.lower() == ".parquet":
         read_dataset(path)  # validates (raises DatasetError naming the problem)
         shutil.copyfile(path, out_dir / DATASET)
         return [DATASET]
-    from pipeline.mcap_io import import_mcap, read_mcap_metadata
+    from pipeline.data.mcap_io import import_mcap, read_mcap_metadata
 
     tr = import_mcap(path, **mcap_args)
     meta = read_mcap_metadata(path) or {}
@@ -199,9 +199,9 @@ def load(path: Path, mcap_args: dict, bounds: tuple | None, out_dir: Path) -> li
 
 
 def noise(dataset: Path, params: dict, seed: np.random.SeedSequence, out_dir: Path) -> list[str]:
-    """Sensor noise on y and j (pipeline.noise): writes dataset.parquet."""
-    from pipeline.dataset import read_dataset, write_dataset
-    from pipeline.noise import add_noise
+    """Sensor noise on y and j (pipeline.data.noise): writes dataset.parquet."""
+    from pipeline.data.dataset import read_dataset, write_dataset
+    from pipeline.data.noise import add_noise
 
     ds = read_dataset(dataset)
     tr = add_noise(ds.transitions(), params["level"], np.random.default_rng(seed))
@@ -228,7 +228,7 @@ def fit(dataset: Path, params: dict, out_dir: Path, episodes: list[int] | None =
     the data of each model's normalised weight: min and median), warnings, the history
     (relative change, TD error, rank-deficient models per iteration).
     """
-    from pipeline.dataset import read_dataset
+    from pipeline.data.dataset import read_dataset
 
     ds = read_dataset(dataset)
     y, u, y_next, j, terminal = ds.arrays()
@@ -320,7 +320,7 @@ def diagnose(policy: Path, policy_train: Path | None, dataset: Path, heldout: li
     the share of the final policy's commands (at every recorded y) on the action bounds.
     """
     from lwlspi import LWLSPI
-    from pipeline.dataset import read_dataset
+    from pipeline.data.dataset import read_dataset
 
     ds = read_dataset(dataset)
     y, u, y_next, j, terminal = ds.arrays()
@@ -479,7 +479,7 @@ def _simulated_task(label: str, cfg: DictConfig, run: _Runner, paths: Paths) -> 
 
 
 def _dataset_task(label: str, cfg: DictConfig, run: _Runner, paths: Paths) -> TaskResult:
-    from pipeline.dataset import read_dataset
+    from pipeline.data.dataset import read_dataset
 
     path = Path(str(cfg.data.path)).expanduser().resolve()
     mcap_args = _plain(cfg.data.mcap) or {}

@@ -222,7 +222,7 @@ def test_best_experiments_compose(name):
 def test_paired_ci_is_the_t_interval():
     from scipy import stats
 
-    from pipeline.beyond import paired_ci
+    from pipeline.report.beyond import paired_ci
 
     a, b = np.array([1.0, 2.0, 4.0, 3.0]), np.array([0.5, 1.0, 2.0, 3.5])
     m, lo, hi = paired_ci(a, b)
@@ -253,7 +253,7 @@ def test_best_experiments_run_end_to_end(name, tiny, tmp_path):
 
 def test_gym_check_uses_the_best_pendulum_switches():
     from pipeline import config
-    from pipeline.beyond import BEST_PENDULUM, GYM, best_pendulum_params
+    from pipeline.report.beyond import BEST_PENDULUM, GYM, best_pendulum_params
     from pipeline.stages import _model
 
     m = config.check(config.compose(list(BEST_PENDULUM)))[0][1].model
@@ -265,7 +265,7 @@ def test_gym_check_uses_the_best_pendulum_switches():
 def test_write_summaries_puts_each_best_experiment_beside_the_paper_and_the_limit(tmp_path):
     import json
 
-    from pipeline import beyond
+    from pipeline.report import beyond
 
     tiny = (beyond.BEST_PENDULUM + ("data.n_episodes=2", "model.max_iter=3", "eval.duration=0.5"),
             beyond.BEST_DOORS + ("data.n_steps=100", "data.n_episodes=2", "eval.duration=0.2"))

@@ -11,7 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.dataset import (
+from pipeline.data.dataset import (
     METADATA_KEY,
     DatasetError,
     dataset_from_arrays,

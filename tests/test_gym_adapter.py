@@ -8,8 +8,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from pipeline.dataset import read_dataset, write_dataset
-from pipeline.gym_adapter import babble_env, env_metadata, run_policy
+from pipeline.data.dataset import read_dataset, write_dataset
+from pipeline.data.gym_adapter import babble_env, env_metadata, run_policy
 
 
 @pytest.fixture

@@ -11,8 +11,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from pipeline.dataset import read_dataset, write_dataset
-from pipeline.mcap_io import (
+from pipeline.data.dataset import read_dataset, write_dataset
+from pipeline.data.mcap_io import (
     export_dataset,
     export_rollout,
     import_mcap,
@@ -22,7 +22,7 @@ from pipeline.mcap_io import (
     rollout_to_transitions,
     write_mcap,
 )
-from pipeline.noise import add_noise
+from pipeline.data.noise import add_noise
 from sims.transitions import Rollout, Transitions
 
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "samples" / "pendulum_rollout.mcap"
@@ -186,7 +186,7 @@ def test_import_names_a_missing_topic_or_field(tmp_path):
 
 
 def test_committed_sample_opens_and_validates():
-    assert SAMPLE.is_file(), "regenerate: python -m pipeline.mcap_io --sample " + str(SAMPLE)
+    assert SAMPLE.is_file(), "regenerate: python -m pipeline.data.mcap_io --sample " + str(SAMPLE)
     assert SAMPLE.stat().st_size < 400_000
     _validate_every_message(SAMPLE)
     tr = import_mcap(SAMPLE)

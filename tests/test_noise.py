@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.dataset import transitions_to_frame
-from pipeline.noise import add_noise, noise_std
+from pipeline.data.dataset import transitions_to_frame
+from pipeline.data.noise import add_noise, noise_std
 from sims.transitions import Transitions
 
 

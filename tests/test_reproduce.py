@@ -1,4 +1,4 @@
-"""A tiny-budget reproduction (pipeline.reproduce.TINY: 2 trials, small data) into a tmp folder.
+"""A tiny-budget reproduction (pipeline.report.reproduce.TINY: 2 trials, small data) into a tmp folder.
 
 Checks the contents, not stored numbers: six rows in table1.csv equal to the aggregate of the
 per-trial Parquet files, every figure written as PNG and PDF, README.md with the paper's
@@ -15,7 +15,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline import reproduce as R
+from pipeline.report import reproduce as R
 from pipeline.stages import PAPER
 
 FIGURES = ("fig3b", "fig3c", "fig4a", "fig4b", "fig5")

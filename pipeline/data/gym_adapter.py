@@ -4,8 +4,8 @@ Gymnasium is an optional extra (``pip install 'lwlspi[gym]'``); it is imported o
 a function here is called.
 
     import gymnasium as gym, numpy as np
-    from pipeline.gym_adapter import babble_env, env_metadata, run_policy
-    from pipeline.dataset import write_dataset
+    from pipeline.data.gym_adapter import babble_env, env_metadata, run_policy
+    from pipeline.data.dataset import write_dataset
     env = gym.make("Pendulum-v1")
     data = babble_env(env, np.random.default_rng(0), n_episodes=40, hold=1)
     write_dataset("datasets/gym_pendulum.parquet", data, env_metadata(env, seed=0))
@@ -69,7 +69,7 @@ def sample_period(env) -> float:
 
 
 def env_metadata(env, seed: int | None = None, **extra: Any) -> dict[str, Any]:
-    """Dataset metadata (`pipeline.dataset.write_dataset`) for babbling data from `env`."""
+    """Dataset metadata (`pipeline.data.dataset.write_dataset`) for babbling data from `env`."""
     env = _make(env)
     low, high = _box_bounds(env)
     spec = getattr(env, "spec", None)

@@ -1,7 +1,7 @@
-"""The text of reports/: table1.md and README.md, from the numbers `pipeline.reproduce` collected.
+"""The text of reports/: table1.md and README.md, from the numbers `pipeline.report.reproduce` collected.
 
 Nothing here runs anything or holds a number of ours: every value is read from the context
-that `pipeline.reproduce.reproduce` builds from the cached runs. The paper's values come
+that `pipeline.report.reproduce.reproduce` builds from the cached runs. The paper's values come
 from `pipeline.stages.PAPER`.
 """
 
@@ -136,7 +136,7 @@ def readme(ctx: dict) -> str:
 
     w("# Reproduction of Howard & Nakamura (IROS 2013), Figs. 3-5 and Table I")
     w("")
-    w("Everything in this folder is written by `make reproduce` (`python -m pipeline.reproduce`) "
+    w("Everything in this folder is written by `make reproduce` (`python -m pipeline.report.reproduce`) "
       "from the seeded, cached pipeline: the runs, their overrides and their per-trial metrics "
       "are in `data/*.parquet`; re-running rewrites the same bytes. "
       + (f"Budget: **{b.name}** ({b.trials} trials per point)." if b.name != "full" else

@@ -39,7 +39,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from pipeline.dataset import atomic_write
+from pipeline.data.dataset import atomic_write
 from sims.transitions import Rollout, Transitions
 
 TOPIC_OBSERVATION = "/observation"
@@ -262,7 +262,7 @@ def write_mcap(path: str | os.PathLike, transitions: Transitions, *, system_name
 
     def write(stream) -> None:
         writer = Writer(stream, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="lwlspi.pipeline.mcap_io")
+        writer.start(profile="", library="lwlspi.pipeline.data.mcap_io")
         writer.add_metadata(METADATA_NAME, {k: json.dumps(v, sort_keys=True) for k, v in header.items()})
         channels = {}
         topics = [TOPIC_OBSERVATION, TOPIC_COMMAND, TOPIC_COST]
@@ -332,8 +332,8 @@ def export_rollout(path: str | os.PathLike, rollout: Rollout, *, system_name: st
 
 
 def export_dataset(dataset, path: str | os.PathLike) -> Path:
-    """Write a dataset (a `pipeline.dataset.Dataset` or the path of its Parquet file) to MCAP."""
-    from pipeline.dataset import Dataset, read_dataset
+    """Write a dataset (a `pipeline.data.dataset.Dataset` or the path of its Parquet file) to MCAP."""
+    from pipeline.data.dataset import Dataset, read_dataset
 
     ds = dataset if isinstance(dataset, Dataset) else read_dataset(dataset)
     meta = ds.metadata
@@ -517,12 +517,12 @@ def write_sample(path: str | os.PathLike) -> Path:
     return export_rollout(path, run, system_name="pendulum", observation_names=["q", "qdot"],
                           action_names=["tau"], joint_names=["pendulum_hinge"],
                           link_length=float(system.params.l),
-                          metadata={"policy": "pipeline.mcap_io.swing_up_policy (hand-written)",
+                          metadata={"policy": "pipeline.data.mcap_io.swing_up_policy (hand-written)",
                                     "sensor": system.sensor})
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m pipeline.mcap_io", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m pipeline.data.mcap_io", description=__doc__.split("\n")[0])
     parser.add_argument("--sample", metavar="PATH", help="write the pendulum sample MCAP file")
     parser.add_argument("--dataset", metavar="PARQUET", help="export a dataset's episodes ...")
     parser.add_argument("--out", metavar="MCAP", help="... to this MCAP file")

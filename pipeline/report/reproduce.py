@@ -1,14 +1,14 @@
-"""``python -m pipeline.reproduce``: the paper's Figures 3-5 and Table I, regenerated into reports/.
+"""``python -m pipeline.report.reproduce``: the paper's Figures 3-5 and Table I, regenerated into reports/.
 
-    python -m pipeline.reproduce                 # everything, 20 trials per point (make reproduce)
-    python -m pipeline.reproduce --jobs 1        # one process (same bytes, slower)
-    python -m pipeline.reproduce --tiny --out D  # a tiny budget into D/reports (tests)
-    python -m pipeline.reproduce --beyond        # pipeline.beyond.main(reports dir) instead
+    python -m pipeline.report.reproduce                 # everything, 20 trials per point (make reproduce)
+    python -m pipeline.report.reproduce --jobs 1        # one process (same bytes, slower)
+    python -m pipeline.report.reproduce --tiny --out D  # a tiny budget into D/reports (tests)
+    python -m pipeline.report.reproduce --beyond        # pipeline.report.beyond.main(reports dir) instead
 
 Every number comes from `pipeline.stages.run_experiment` and its content-hash cache: the
 runs are listed below (`plan`), computed once (in `--jobs` worker processes, each task of a
 run a job of its own), then read back from the cache in this process, in a fixed order,
-and drawn (`pipeline.figures`) and written up (`pipeline.report_text`). A second run finds
+and drawn (`pipeline.report.figures`) and written up (`pipeline.report.text`). A second run finds
 every stage in the cache and rewrites the same bytes; only the measured wall time changes.
 
 Outputs under ``<paths.out>/reports/``: fig3b, fig3c, fig4a, fig4b, fig5 (.png and .pdf),
@@ -339,8 +339,8 @@ def _cache_file(c: Collected, task_index: int, trial: int, stage: str, name: str
 
 def draw_fig3b(c: Collected, reports: Path) -> dict:
     from lwlspi import LWLSPI
-    from pipeline import figures
-    from pipeline.dataset import read_dataset
+    from pipeline.data.dataset import read_dataset
+    from pipeline.report import figures
     from pipeline.stages import DATASET
 
     task = c.results.tasks[0]
@@ -360,7 +360,7 @@ def draw_fig3b(c: Collected, reports: Path) -> dict:
 
 
 def draw_fig3c(c: Collected, reports: Path) -> pl.DataFrame:
-    from pipeline import figures
+    from pipeline.report import figures
     from pipeline.stages import PAPER
 
     per_it = c.results.per_iteration
@@ -377,7 +377,7 @@ def draw_fig3c(c: Collected, reports: Path) -> pl.DataFrame:
 
 
 def draw_fig4(collected: dict[str, Collected], budget: Budget, reports: Path) -> pl.DataFrame:
-    from pipeline import figures
+    from pipeline.report import figures
     from pipeline.stages import PAPER
 
     rows = []
@@ -404,8 +404,8 @@ def draw_fig4(collected: dict[str, Collected], budget: Budget, reports: Path) ->
 
 def draw_fig5(c: Collected, reports: Path) -> list[dict]:
     import sims
-    from pipeline import figures
-    from pipeline.dataset import read_dataset
+    from pipeline.data.dataset import read_dataset
+    from pipeline.report import figures
     from pipeline.stages import DATASET
 
     panels, info = [], []
@@ -503,7 +503,7 @@ def _cpu_model() -> str:
 def reproduce(out: Path = PROJECT_ROOT, budget: Budget = FULL, n_jobs: int = 2,
               cache: Path | None = None) -> Path:
     """Run, collect, draw and write everything; returns the reports folder."""
-    from pipeline import report_text
+    from pipeline.report import text as report_text
 
     t0 = time.perf_counter()
     out = Path(out).expanduser().resolve()
@@ -564,7 +564,7 @@ def _limits(reports: Path) -> dict | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline.reproduce", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m pipeline.report.reproduce", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT,
                         help="paths.out: the root of .cache/ and reports/ (default: the project root)")
     parser.add_argument("--cache", type=Path, default=None,
@@ -572,15 +572,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2, help="worker processes for the runs (default 2)")
     parser.add_argument("--tiny", action="store_true", help="a tiny budget (2 trials, small data), for tests")
     parser.add_argument("--beyond", action="store_true",
-                        help="run pipeline.beyond.main(<out>/reports) instead of the paper's results")
+                        help="run pipeline.report.beyond.main(<out>/reports) instead of the paper's results")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.beyond:
         try:
-            from pipeline import beyond
+            from pipeline.report import beyond
         except ModuleNotFoundError as e:
-            if e.name != "pipeline.beyond":
+            if e.name != "pipeline.report.beyond":
                 raise
             print("error: --beyond needs pipeline/beyond.py, which does not exist yet "
                   "(another module's work); run `make reproduce` for the paper's results", file=sys.stderr)

@@ -1,7 +1,7 @@
 """Beyond the paper: each improvement, the global LSPI baseline and the DP limit, side by side.
 
-    python -m pipeline.reproduce --beyond        # make reproduce-beyond: writes reports/beyond.*
-    python -m pipeline.beyond [--trials N] [--jobs J] [--out DIR]
+    python -m pipeline.report.reproduce --beyond        # make reproduce-beyond: writes reports/beyond.*
+    python -m pipeline.report.beyond [--trials N] [--jobs J] [--out DIR]
 
 Every LWLSPI variant is a list of ``python -m pipeline`` overrides, run through
 `pipeline.stages.run_experiment` and its content-hash cache: the same seeded trials as the
@@ -95,7 +95,7 @@ DOORS = [
 GLOBAL = {"sensor": "wrapped", "gamma": 0.85, "n_centres": 15, "width": 1.0, "max_iter": 20}
 GYM = {"env": "Pendulum-v1", "dt": 0.05, "n_episodes": 40, "trials": 5, "test_episodes": 10}  # dt: Pendulum-v1's
 
-CODE = ("sims", "lwlspi", "baselines", "pipeline.beyond", "pipeline.gym_adapter")
+CODE = ("sims", "lwlspi", "baselines", "pipeline.report.beyond", "pipeline.data.gym_adapter")
 
 
 # =============================================================================================
@@ -167,7 +167,7 @@ def _gym_trial(i: int, settings: dict, variant: str) -> dict:
     import gymnasium as gym
 
     from lwlspi import LWLSPI
-    from pipeline.gym_adapter import babble_env, run_policy
+    from pipeline.data.gym_adapter import babble_env, run_policy
     from pipeline.stages import _model, seed_for
 
     env = gym.make(settings["env"])
@@ -291,7 +291,7 @@ def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: 
     lim = (limits or {}).get("tasks", {})
     lit = _by_trial(pend["literal"], "pendulum")
     L = ["# Beyond the paper: improvements, a global baseline and the limit", "",
-         f"Written by `python -m pipeline.reproduce --beyond` (pipeline/beyond.py) in {wall:.0f} s. "
+         f"Written by `python -m pipeline.report.reproduce --beyond` (pipeline/beyond.py) in {wall:.0f} s. "
          f"{trials} seeded trials per row (the default run's trials, so rows are paired by seed); "
          "mean ± s.d. over trials; Δ = variant − literal, mean of the paired differences with its "
          "95 % t-interval (the seed-1 rows: against literal on seed 1). Docs: docs/beyond.md.", "",
@@ -468,7 +468,7 @@ def main(out_dir, trials: int = 20, jobs: int = 2) -> Path:
 
 
 def _cli(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipeline.beyond", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m pipeline.report.beyond", description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT, help="paths.out (reports go to OUT/reports)")
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)

@@ -419,14 +419,14 @@ def _fail(path: Path, column: str | None, problem: str, fix: str) -> DatasetErro
     return DatasetError(f"{where}: {problem}; fix: {fix}")
 
 
-_REGENERATE = "regenerate the file with pipeline.dataset.write_dataset"
+_REGENERATE = "regenerate the file with pipeline.data.dataset.write_dataset"
 
 
 def _read_metadata(path: Path, schema: pa.Schema) -> dict[str, Any]:
     raw = (schema.metadata or {}).get(METADATA_KEY)
     if raw is None:
         raise _fail(path, None, f"no '{METADATA_KEY.decode()}' key in the Parquet metadata, so this is "
-                    "not an LWLSPI dataset", "write it with pipeline.dataset.write_dataset "
+                    "not an LWLSPI dataset", "write it with pipeline.data.dataset.write_dataset "
                     "(for your own arrays: dataset_from_arrays, then write_dataset)")
     try:
         meta = json.loads(raw)

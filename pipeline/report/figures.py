@@ -1,4 +1,4 @@
-"""The figures of `pipeline.reproduce`: plain functions from arrays and frames to PNG + PDF.
+"""The figures of `pipeline.report.reproduce`: plain functions from arrays and frames to PNG + PDF.
 
 Each function takes the numbers to draw (nothing here runs a stage or reads the cache) and
 the path stem to write; it writes ``<stem>.png`` and ``<stem>.pdf`` and returns both paths.

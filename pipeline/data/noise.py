@@ -85,7 +85,7 @@ def add_noise(transitions, level: float, rng: np.random.Generator):
     ``next_observation[t]`` equals the noisy ``observation[t + 1]``.
     """
     if isinstance(transitions, pl.DataFrame):
-        from pipeline.dataset import frame_to_transitions, transitions_to_frame
+        from pipeline.data.dataset import frame_to_transitions, transitions_to_frame
 
         return transitions_to_frame(add_noise(frame_to_transitions(transitions), level, rng))
     if not isinstance(transitions, Transitions):
