@@ -32,7 +32,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, is_dataclass
 from importlib import metadata as _importlib_metadata
@@ -45,6 +44,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from pipeline.io import atomic_write
 from sims.transitions import Transitions
 
 FORMAT_NAME = "lwlspi-transitions"
@@ -250,30 +250,6 @@ def write_dataset(path: str | os.PathLike, transitions: Transitions,
                        row_group_size=_ROW_GROUP_SIZE, use_dictionary=False, write_statistics=True)
 
     return atomic_write(path, write)
-
-
-def atomic_write(path: Path, write) -> Path:
-    """Call ``write(binary_stream)`` on a temporary file next to `path`, then rename it.
-
-    A reader never sees a partial file, and a failed write leaves nothing behind. The file
-    gets the ordinary permissions (0666 minus the umask), not mkstemp's 0600.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as sink:
-            write(sink)
-            sink.flush()
-            os.fsync(sink.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def dataset_from_arrays(y, u, y_next, j, *, terminal=None, truncated=None, episode=None,

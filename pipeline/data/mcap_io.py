@@ -39,7 +39,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from pipeline.data.dataset import atomic_write
+from pipeline.io import atomic_write
 from sims.transitions import Rollout, Transitions
 
 TOPIC_OBSERVATION = "/observation"

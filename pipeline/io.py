@@ -1,0 +1,99 @@
+"""Writing files whole or not at all: the one atomic writer of the project.
+
+Every file the pipeline writes outside a cache entry (run folders, the run table, reports,
+exported datasets) goes through `atomic_write`: a temporary file beside the target, flushed
+and fsynced, given the ordinary permissions (0666 minus the umask, not mkstemp's 0600),
+renamed over the target, and the folder fsynced, so a reader never sees a partial file, a
+crash leaves the old file or the new one, and a failed write leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+
+def umask() -> int:
+    """The process's umask (read without changing it for longer than one call)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    """fsync a folder, so a rename inside it survives a crash (best effort: not every file
+    system allows it)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> Path:
+    """Call ``write(binary_stream)`` on a temporary file next to `path`, then rename it over `path`.
+
+    The folder is created if needed. Returns `path`.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as sink:
+            write(sink)
+            sink.flush()
+            os.fsync(sink.fileno())
+        os.chmod(tmp, 0o666 & ~umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+    return path
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    return atomic_write(path, lambda f: f.write(data))
+
+
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    return write_bytes(path, text.encode())
+
+
+def json_safe(value: Any) -> Any:
+    """NaN -> None, recursively (JSON has no NaN; a missing value reads back as null)."""
+    if isinstance(value, float) and value != value:
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def write_json(path: str | os.PathLike, doc: Any, *, sort_keys: bool = True, indent: int = 1) -> Path:
+    """`doc` as JSON (NaN written as null; numpy values as lists), newline-terminated."""
+    text = json.dumps(json_safe(doc), indent=indent, sort_keys=sort_keys, allow_nan=False,
+                      default=_json_default)
+    return write_text(path, text + "\n")
+
+
+def _json_default(value):
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return str(value)
+
+
+def write_parquet(path: str | os.PathLike, frame, **kwargs) -> Path:
+    """A polars DataFrame as Parquet (``frame.write_parquet(stream, **kwargs)``)."""
+    return atomic_write(path, lambda f: frame.write_parquet(f, **kwargs))
+
+
+def write_csv(path: str | os.PathLike, frame) -> Path:
+    return atomic_write(path, lambda f: frame.write_csv(f))
