@@ -231,6 +231,16 @@ class LWLSPI:
         """The constructor arguments, as given."""
         return {name: getattr(self, name) for name in self._PARAMS}
 
+    def check_params(self, n_obs: int, n_act: int) -> LWLSPI:
+        """Validate the hyper-parameters for data with n_obs observation and n_act action
+        dimensions, as `fit` does first; raises ValueError naming the bad value and the fix.
+
+        For callers that want to refuse a bad setting before they collect or load any data.
+        Returns self.
+        """
+        self._validate_params(int(n_obs), int(n_act))
+        return self
+
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items() if k != "centres")
         return f"LWLSPI({args})"
