@@ -1,0 +1,218 @@
+"""FQI with Extra-Trees (baselines.fqi): identities, not stored numbers.
+
+The chain and grid problems are deterministic and their data hold every (state, action)
+pair once. Fully grown trees (n_min = 2) then reproduce their training targets exactly,
+and every successor (ybar_n, a) the backup asks about is a training input. So FQI's Q_k
+on the data must equal exact value iteration's Q_k, and its limit the closed-form Q*.
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+from sklearn.ensemble import ExtraTreesRegressor
+
+from baselines.fqi import FQI, action_grid
+from lwlspi import DimensionError, NotFittedError
+
+# ---------------------------------------------------------------------------------------
+# problems with a known Q
+# ---------------------------------------------------------------------------------------
+
+
+def grid_world(size, dims):
+    """States {0..size-1}^dims, commands {-1, 0, 1}^dims, s' = clip(s + u), cost 1 a step.
+
+    Reaching the origin is terminal. The data hold every non-origin state with every command.
+    Returns y, u, y_next, j, terminal.
+    """
+    states = [s for s in itertools.product(range(size), repeat=dims) if any(s)]
+    cmds = list(itertools.product((-1, 0, 1), repeat=dims))
+    y = np.array([s for s in states for _ in cmds], dtype=float)
+    u = np.array([c for _ in states for c in cmds], dtype=float)
+    y_next = np.clip(y + u, 0, size - 1)
+    terminal = ~y_next.any(axis=1)
+    return y, u, y_next, np.ones(len(y)), terminal
+
+
+def value_iteration(y, u, y_next, j, terminal, gamma, n_iter):
+    """Exact Q_k on the data rows, k = 1..n_iter, with Q_0 = 0: list of (N,) arrays."""
+    index = {tuple(r): i for i, r in enumerate(np.concatenate([y, u], axis=1))}
+    cmds = np.unique(u, axis=0)
+    q, out = np.zeros(len(y)), []
+    for _ in range(n_iter):
+        v_next = np.array([0.0 if t else min(q[index[(*s, *c)]] for c in cmds)
+                           for s, t in zip(map(tuple, y_next), terminal, strict=True)])
+        q = j + gamma * v_next
+        out.append(q)
+    return out
+
+
+def chebyshev_q_star(y_next, terminal, gamma):
+    """Q*(s, u) = 1 + gamma V*(s') with V*(s) = (1 - gamma^|s|_inf) / (1 - gamma), V*(origin) = 0."""
+    d = np.abs(y_next).max(axis=1)
+    return 1.0 + np.where(terminal, 0.0, gamma * (1 - gamma**d) / (1 - gamma))
+
+
+# ---------------------------------------------------------------------------------------
+# Q on the data = value iteration; the limit = Q*; the greedy action is optimal
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n_iter", [1, 2, 4])
+def test_chain_q_k_equals_value_iteration(n_iter):
+    data = grid_world(6, 1)
+    model = FQI(gamma=0.8, u_min=-1, u_max=1, n_actions=3, n_iter=n_iter, random_state=0).fit(*data)
+    expected = value_iteration(*data, gamma=0.8, n_iter=n_iter)[-1]
+    np.testing.assert_allclose(model.q_value(data[0], data[1]), expected, rtol=1e-12)
+    assert model.n_iter_ == n_iter and not model.converged_
+
+
+@pytest.mark.parametrize("dims", [1, 2])
+def test_converges_to_closed_form_q_star_and_greedy_is_optimal(dims):
+    gamma = 0.7
+    y, u, y_next, j, terminal = grid_world(5, dims)
+    model = FQI(gamma=gamma, u_min=-1, u_max=1, n_actions=3, n_iter=80, random_state=1)
+    model.fit(y, u, y_next, j, terminal)
+    q_star = chebyshev_q_star(y_next, terminal, gamma)
+    np.testing.assert_allclose(model.q_value(y, u), q_star, atol=gamma**80 / (1 - gamma) + 1e-12)
+    # the greedy command reduces the distance to the origin by one, as every optimal command does
+    s = np.unique(y, axis=0)
+    a = model.policy(s)
+    assert np.array_equal(np.abs(np.clip(s + a, 0, 4)).max(axis=1), np.abs(s).max(axis=1) - 1)
+    # and its value is the minimum over the grid, V*(s)
+    np.testing.assert_allclose(model.q_value(s, a), (1 - gamma ** np.abs(s).max(axis=1)) / (1 - gamma),
+                               atol=1e-9)
+
+
+def test_q_change_history_is_value_iteration_change():
+    data = grid_world(6, 1)
+    model = FQI(gamma=0.5, u_min=-1, u_max=1, n_actions=3, n_iter=6, random_state=2).fit(*data)
+    qs = [np.zeros(len(data[0]))] + value_iteration(*data, gamma=0.5, n_iter=6)
+    expected = [np.max(np.abs(b - a)) for a, b in itertools.pairwise(qs)]
+    np.testing.assert_allclose([h["q_change_max"] for h in model.history_], expected, rtol=1e-9)
+
+
+def test_tol_stops_early_and_sets_converged():
+    data = grid_world(6, 1)
+    model = FQI(gamma=0.5, u_min=-1, u_max=1, n_actions=3, n_iter=200, tol=1e-6, random_state=0)
+    model.fit(*data)
+    assert model.converged_ and model.n_iter_ < 200
+    assert model.history_[-1]["q_change_max"] < 1e-6 <= model.history_[-2]["q_change_max"]
+
+
+# ---------------------------------------------------------------------------------------
+# gamma = 0 and terminal transitions: Q is the regression of the immediate cost
+# ---------------------------------------------------------------------------------------
+
+
+def random_batch(seed, n=300, R=2, Q=1):
+    rng = np.random.default_rng(seed)
+    y = rng.uniform(-1, 1, (n, R))
+    u = rng.uniform(-2, 2, (n, Q))
+    y_next = y + 0.1 * np.concatenate([u, u], axis=1)[:, :R]
+    j = (y**2).sum(axis=1) + 0.1 * (u**2).sum(axis=1)
+    return y, u, y_next, j
+
+
+def test_gamma_zero_is_the_extra_trees_regression_of_the_cost():
+    y, u, y_next, j = random_batch(0)
+    model = FQI(gamma=0.0, u_min=-2, u_max=2, n_iter=3, random_state=5).fit(y, u, y_next, j)
+    seed = np.random.SeedSequence(5).generate_state(3)[-1]
+    X = np.concatenate([y, u], axis=1).astype(np.float32)
+    reference = ExtraTreesRegressor(n_estimators=50, random_state=int(seed)).fit(X, j)
+    y_test, u_test, _, _ = random_batch(1)
+    X_test = np.concatenate([y_test, u_test], axis=1)
+    np.testing.assert_allclose(model.q_value(y_test, u_test), reference.predict(X_test), rtol=1e-12)
+    # fully grown trees reproduce their training targets
+    np.testing.assert_allclose(model.q_value(y, u), j, rtol=1e-12)
+
+
+def test_terminal_transitions_get_no_bootstrap():
+    y, u, y_next, j = random_batch(2)
+    kw = dict(u_min=-2, u_max=2, n_iter=4, random_state=3)
+    all_terminal = FQI(gamma=0.9, **kw).fit(y, u, y_next, j, terminal=np.ones(len(j), bool))
+    gamma_zero = FQI(gamma=0.0, **kw).fit(y, u, y_next, j)
+    bootstrapped = FQI(gamma=0.9, **kw).fit(y, u, y_next, j)
+    y_test, u_test, _, _ = random_batch(4)
+    assert np.array_equal(all_terminal.q_value(y_test, u_test), gamma_zero.q_value(y_test, u_test))
+    assert not np.allclose(bootstrapped.q_value(y_test, u_test), gamma_zero.q_value(y_test, u_test))
+
+
+# ---------------------------------------------------------------------------------------
+# the action grid and the policy
+# ---------------------------------------------------------------------------------------
+
+
+def test_action_grid_is_the_product_and_holds_both_bounds():
+    A = action_grid([-1.0, 0.0], [1.0, 3.0], [3, 4])
+    assert A.shape == (12, 2)
+    assert {tuple(r) for r in A} == set(itertools.product([-1.0, 0.0, 1.0], [0.0, 1.0, 2.0, 3.0]))
+    assert np.array_equal(action_grid(-5, 5, 11).ravel(), np.linspace(-5, 5, 11))
+
+
+def test_policy_returns_grid_rows_inside_the_bounds():
+    y, u, y_next, j = random_batch(6, Q=2)
+    u_min, u_max = np.array([-2.0, -1.0]), np.array([2.0, 0.5])
+    u = np.clip(u, u_min, u_max)
+    model = FQI(gamma=0.9, u_min=u_min, u_max=u_max, n_actions=(5, 3), n_iter=3, random_state=0)
+    model.fit(y, u, y_next, j)
+    a = model.policy(np.random.default_rng(7).uniform(-3, 3, (200, 2)))  # also off the data
+    assert a.shape == (200, 2)
+    assert np.all((a >= u_min) & (a <= u_max))
+    assert {tuple(r) for r in a} <= {tuple(r) for r in model.action_grid_}
+    for d in range(2):
+        assert {u_min[d], u_max[d]} <= set(model.action_grid_[:, d])
+
+
+# ---------------------------------------------------------------------------------------
+# determinism
+# ---------------------------------------------------------------------------------------
+
+
+def test_same_random_state_same_bytes_for_any_n_jobs():
+    y, u, y_next, j = random_batch(8)
+    y_test = random_batch(9)[0]
+    fits = [FQI(gamma=0.9, u_min=-2, u_max=2, n_iter=3, n_jobs=n, random_state=11).fit(y, u, y_next, j)
+            for n in (1, 1, 2)]
+    grids = [m.q_grid(y_test).tobytes() for m in fits]
+    changes = [[h["q_change_max"] for h in m.history_] for m in fits]
+    assert grids[0] == grids[1] == grids[2]
+    assert changes[0] == changes[1] == changes[2]
+    other = FQI(gamma=0.9, u_min=-2, u_max=2, n_iter=3, random_state=12).fit(y, u, y_next, j)
+    assert other.q_grid(y_test).tobytes() != grids[0]
+
+
+# ---------------------------------------------------------------------------------------
+# errors
+# ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    ({"gamma": 1.0}, "gamma must be in"),
+    ({"n_actions": 1}, "n_actions must be"),
+    ({"n_actions": (3, 3)}, "n_actions must be"),
+    ({"u_min": 1.0, "u_max": 1.0}, "u_min must be < u_max"),
+    ({"n_iter": 0}, "n_iter must be an integer"),
+    ({"min_samples_split": 1}, "min_samples_split must be"),
+    ({"tol": 0.0}, "tol must be"),
+])
+def test_bad_hyper_parameters_are_named(kw, message):
+    y, u, y_next, j = random_batch(0, n=20)
+    with pytest.raises(ValueError, match=message):
+        FQI(**kw).fit(y, u, y_next, j)
+
+
+def test_unfitted_and_shape_errors():
+    with pytest.raises(NotFittedError, match="not fitted"):
+        FQI().policy(np.zeros((1, 2)))
+    y, u, y_next, j = random_batch(0, n=20)
+    with pytest.raises(DimensionError, match="expected y"):
+        FQI().fit(y, u, y_next, j[:-1])
+    with pytest.raises(DimensionError, match="terminal must have shape"):
+        FQI().fit(y, u, y_next, j, terminal=np.zeros(3, bool))
+    model = FQI(u_min=-2, u_max=2, n_iter=1).fit(y, u, y_next, j)
+    with pytest.raises(DimensionError, match=r"y must have shape \(n, 2\)"):
+        model.policy(np.zeros((1, 3)))
+    with pytest.raises(DimensionError, match="u must have shape"):
+        model.q_value(y, u[:, :0])
