@@ -25,6 +25,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from pipeline import kernels
 from pipeline import paths as P
 from pipeline.cache import digest
 
@@ -125,6 +126,7 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
         "run_id": run_id, "time": started, "run_dir": str(run_dir), "argv": sys.argv,
         "overrides": list(overrides), "experiment": experiment, "git": git,
         "versions": package_versions(), "config_hash": hashes,
+        "kernels": kernels.info(),
         "blas_threads": {v: os.environ.get(v) for v in
                          ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
         "tasks": {res.label: {"cache_keys": res.keys, "computed": res.computed,
