@@ -7,6 +7,7 @@ import numbers
 import time
 import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -287,6 +288,8 @@ class LWLSPI:
             raise ValueError(f"obs_scale must be None or 'std', got {self.obs_scale!r}")
         if not isinstance(self.normalise_weights, bool | np.bool_):
             raise ValueError(f"normalise_weights must be True or False, got {self.normalise_weights!r}")
+        if not isinstance(self.stop_on_cycle, bool | np.bool_):
+            raise ValueError(f"stop_on_cycle must be True or False, got {self.stop_on_cycle!r}")
         if self.min_weight is not None:
             scalar("min_weight", 0, np.inf, False, True, "use None (= M) or a non-negative weight")
         if self.initial_policy is not None and not callable(self.initial_policy):
@@ -350,7 +353,7 @@ class LWLSPI:
             )
         return y
 
-    # -- fit ---------------------------------------------------------------------------
+    # -- fit: Algorithm 1 ----------------------------------------------------------------
 
     def fit(self, y, u, y_next, j, terminal=None, sample_weight=None):
         """Run Algorithm 1 on transition data.
@@ -360,19 +363,27 @@ class LWLSPI:
         term); sample_weight : None or non-negative array of shape (N,) multiplying the weights.
         Returns self.
         """
+        data = self._prepare(y, u, y_next, j, terminal, sample_weight)
+        centres = self._allocate(data)                       # Sec. IV-A: the local models
+        self._set_model(data, centres)
+        lstd = _InMemoryLSTD(self, data, centres)             # weights (13), Alg. 1 line 1
+        self._warn_low_weight(lstd.total_weight, data.M)
+        history = self._iterate(lstd)                         # Alg. 1 lines 2-10
+        self._select(history, lstd)
+        return self
+
+    def _prepare(self, y, u, y_next, j, terminal, sample_weight) -> _Data:
+        """Validated data in the model's units (obs_scale) with the held-out rows' weight set to 0."""
         y, u, y_next, j, terminal, s = self._validate_data(y, u, y_next, j, terminal, sample_weight)
         N, R = y.shape
         Q = u.shape[1]
         sigma2, u_min, u_max = self._validate_params(R, Q)
-        inv_sigma2 = 1.0 / sigma2
-        M = n_features(R, Q)
-
         # ---- beyond the paper: observation scaling and held-out transitions (off by default)
-        self.obs_shift_, self.obs_scale_ = np.zeros(R), np.ones(R)
+        shift, scale = np.zeros(R), np.ones(R)
         if self.obs_scale == "std":
-            self.obs_shift_, self.obs_scale_ = _standardisation(y, s)
-            y = (y - self.obs_shift_) / self.obs_scale_
-            y_next = (y_next - self.obs_shift_) / self.obs_scale_
+            shift, scale = _standardisation(y, s)
+            y = (y - shift) / scale
+            y_next = (y_next - shift) / scale
         heldout = None
         if self.select_iterate == "heldout":
             heldout = _holdout_mask(N, self.holdout_fraction) & (s > 0)
@@ -382,122 +393,93 @@ class LWLSPI:
                     f"hold out with N={N} transitions: use select_iterate='train' or more data"
                 )
             s = np.where(heldout, 0.0, s)
+        return _Data(y=y, u=u, y_next=y_next, j=j, live=(~terminal).astype(float), s=s,
+                     heldout=heldout, sigma2=sigma2, u_min=u_min, u_max=u_max,
+                     obs_shift=shift, obs_scale=scale)
 
-        # ---- centres (Sec. IV-A): one pass over the data with positive weight, in order
+    def _allocate(self, data) -> np.ndarray:
+        """Sec. IV-A: the centres, one pass over the data with positive weight, in order (K, R)."""
+        R = data.y.shape[1]
         if self.centres is not None:
             centres = _as_float_array("centres", self.centres, 2).copy()
             if centres.shape[1] != R:
                 raise DimensionError(f"centres must have shape (K, {R}), got {centres.shape}")
-        else:
-            centres = allocate_centres(y[s > 0], inv_sigma2, self.w_min)
-        K = centres.shape[0]
+            return centres
+        return allocate_centres(data.y[data.s > 0], 1.0 / data.sigma2, self.w_min)
 
-        # ---- fitted state needed by the policy
-        self.n_obs_, self.n_act_ = R, Q
+    def _set_model(self, data, centres) -> None:
+        """The fitted state that the policy needs (the weights, the bounds, the units)."""
+        self.n_obs_, self.n_act_ = data.y.shape[1], data.u.shape[1]
+        self.obs_shift_, self.obs_scale_ = data.obs_shift, data.obs_scale
         self.centres_ = centres
-        self.sigma2_ = sigma2
-        self.u_min_, self.u_max_ = u_min, u_max
+        self.sigma2_ = data.sigma2
+        self.u_min_, self.u_max_ = data.u_min, data.u_max
         self._initial_policy_lost = False
 
-        # ---- weights: data W (K, N) for (13), successor hat w (N, K) for the policy
-        if self.normalise_weights:
-            W = normalised_weights(y, centres, inv_sigma2).T
-        else:
-            W = raw_activation(y, centres, inv_sigma2).T
-        W = np.ascontiguousarray(W * s[None, :])
+    def _warn_low_weight(self, total, M) -> None:
+        """DataWeightWarning for the models whose data weight sum_n w_kn s_n is below min_weight."""
         min_weight = float(M if self.min_weight is None else self.min_weight)
-        total = W.sum(axis=1)
         low = np.flatnonzero(total < min_weight)
         if low.size:
             warnings.warn(
-                f"{low.size} of {K} local models have a total data weight below min_weight="
+                f"{low.size} of {total.size} local models have a total data weight below min_weight="
                 f"{min_weight:g} (smallest {total.min():.3g}, models {low[:10].tolist()}"
                 f"{'...' if low.size > 10 else ''}): their theta is poorly determined; use more "
                 f"data, a larger sigma2 or a larger w_min",
                 DataWeightWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
-        W_next = normalised_weights(y_next, centres, inv_sigma2)
-        W_data_pred = normalised_weights(y, centres, inv_sigma2)  # hat w at y, for the TD error
-        live = (~terminal).astype(float)
 
-        # ---- Alg. 1 line 1: phi_n; statistics that do not depend on the policy
-        Phi = quadratic_features(y, u)
-        u_cols = u_columns(R, Q)
-        if self.accumulation == "matmul":
-            acc = LSTDAccumulator(W, Phi, quadratic_features(y_next, np.zeros((N, Q))), u_cols, live, j)
-            diag_phi = np.einsum("kii->ki", acc.A_phi)
-        else:
-            acc = None
-            diag_phi = np.einsum("kn,ni,ni->ki", W, Phi, Phi)
-
-        # ---- Alg. 1 lines 2-10
-        u_next = self._initial_actions(y_next)  # line 2
-        history = []
-        thetas = np.empty((self.max_iter, K, M))
+    def _iterate(self, lstd) -> list[dict]:
+        """Alg. 1 lines 2-10: evaluate (13)-(14), improve (18), until the stopping rule holds."""
+        lstd.start()                                                   # line 2: pi_0
+        history: list[dict] = []
+        thetas = np.empty((self.max_iter,) + lstd.theta_shape)
         theta_old = None
-        converged = False
-        cycle = None
+        self.converged_, self.cycle_ = False, None
         for it in range(1, self.max_iter + 1):
             t_start = time.perf_counter()
-            Phi_next = quadratic_features(y_next, u_next)  # line 4
-            if self.evaluation == "blended":  # fitted-Q sweep on the blended successor value
-                q_next = 0.0 if theta_old is None else np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
-                A = acc.A_phi if acc is not None else np.einsum("kn,ni,nj->kij", W, Phi, Phi)
-                b = W @ (Phi * (j + self.gamma * live * q_next)[:, None])
-            elif acc is not None:  # line 6
-                A, b = acc.statistics(Phi_next[:, u_cols], self.gamma)
-            else:
-                A, b = accumulate_einsum(W, Phi, Phi_next, live, j, self.gamma)
-            theta, n_def = solve_models(A, b, diag_phi, self.ridge, self.rcond, self.singular)  # line 7
+            A, b = lstd.statistics(theta_old)                          # lines 4-6
+            theta, n_def = solve_models(A, b, lstd.diag_phi, self.ridge, self.rcond,
+                                        self.singular)                 # line 7, (14)
             thetas[it - 1] = theta
-            # averaged update (damping = 0: Algorithm 1, theta_pol is theta itself)
-            theta_pol = theta if theta_old is None or not self.damping else (
-                (1.0 - self.damping) * theta + self.damping * theta_old)
-            # one pass over the successor weights serves the TD error and the next improvement
-            blended_next = W_next @ np.concatenate([theta, self._derivative_table(theta_pol)], axis=1)
+            theta_pol = self._averaged(theta, theta_old)
             rel = _relative_change(theta, theta_old)  # the undamped update against the policy's theta
-            td = _td_rms(theta, Phi, Phi_next, W_data_pred, blended_next[:, :M], j, live, self.gamma, s)
-            record = {
-                "iteration": it,
-                "relative_change": rel,
-                "td_rms": td,
-                "theta": theta_pol,
-                "n_rank_deficient": n_def,
-                "cycle": None,
-                "seconds": 0.0,
-            }
-            if not rel < self.tol and it > 2:  # cycle: theta equals (within tol) an earlier iterate
-                match = np.flatnonzero(_relative_changes(theta, thetas[: it - 2]) < self.tol)
-                if match.size:
-                    first = int(match[0]) + 1
-                    record["cycle"] = {"repeats_iteration": first, "period": it - first}
-                    cycle = cycle or dict(record["cycle"], detected_at=it)
+            stop = rel < self.tol
+            record = {"iteration": it, "relative_change": rel, "td_rms": 0.0, "theta": theta_pol,
+                      "n_rank_deficient": n_def, "cycle": None, "seconds": 0.0}
+            if not stop and it > 2:
+                record["cycle"] = _cycle(theta, thetas[: it - 2], self.tol, it)
+                if record["cycle"] is not None:
+                    self.cycle_ = self.cycle_ or dict(record["cycle"], detected_at=it)
+                    stop = self.stop_on_cycle
+            improve = not stop and it < self.max_iter
+            record["td_rms"] = lstd.improve(theta, theta_pol, improve)  # TD error (6); line 9
             history.append(record)
             theta_old = theta_pol
-            stop = rel < self.tol or (record["cycle"] is not None and self.stop_on_cycle)
-            converged = rel < self.tol
-            if not stop and it < self.max_iter:
-                u_next = self._greedy_from_blend(blended_next[:, M:], y_next)  # line 9, at ybar_n
+            self.converged_ = rel < self.tol
             record["seconds"] = time.perf_counter() - t_start  # wall time of this iteration
             if stop:
                 break
+        return history
 
+    def _averaged(self, theta, theta_old):
+        """The policy's theta: bar theta = (1 - damping) theta + damping bar theta_old (damping 0: theta)."""
+        if theta_old is None or not self.damping:
+            return theta
+        return (1.0 - self.damping) * theta + self.damping * theta_old
+
+    def _select(self, history, lstd) -> None:
+        """The iterate the model keeps (select_iterate): the last, or the smallest Bellman residual."""
         self.n_iter_ = len(history)
         self.history_ = history
         self.selected_iteration_ = len(history)
         if self.select_iterate != "last":
-            rows = heldout if heldout is not None else s > 0
-            res = [self._bellman_residual(h["theta"], y[rows], u[rows], y_next[rows], j[rows],
-                                          live[rows]) for h in history]
+            res = lstd.bellman_residuals([h["theta"] for h in history])
             for h, r in zip(history, res, strict=True):
                 h["bellman_residual"] = r
             self.selected_iteration_ = int(np.argmin(res)) + 1
         self.theta_ = history[self.selected_iteration_ - 1]["theta"]
-        self.converged_ = converged
-        self.cycle_ = cycle
-        self.history_ = history
-        return self
 
     # -- policy ------------------------------------------------------------------------
 
@@ -701,6 +683,116 @@ class LWLSPI:
 
 
 # ---------------------------------------------------------------------------------------
+# the data side of Algorithm 1: everything that is a sum or a map over the transitions
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Data:
+    """The transitions as fit uses them: y, y_next in the model's units (obs_scale applied).
+
+    y, y_next : (N, R); u : (N, Q); j : (N,); live : (N,), 1.0 where the transition has a
+    successor, 0.0 where it is terminal; s : (N,) sample weights, 0 on held-out rows;
+    heldout : None or (N,) bool.
+    """
+
+    y: np.ndarray
+    u: np.ndarray
+    y_next: np.ndarray
+    j: np.ndarray
+    live: np.ndarray
+    s: np.ndarray
+    heldout: np.ndarray | None
+    sigma2: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    obs_shift: np.ndarray
+    obs_scale: np.ndarray
+
+    @property
+    def M(self) -> int:
+        return n_features(self.y.shape[1], self.u.shape[1])
+
+
+class _InMemoryLSTD:
+    """The statistics of (13)-(14) in one pass over all N transitions, weights kept in memory.
+
+    Holds the data weights W (K, N) (hat w or w, times s), the successor weights hat w
+    (N, K), hat w at the data (N, K) and the policy-independent part of every A_k.
+    ``statistics`` gives A_k, b_k for the current policy (Alg. 1 lines 4-6); ``improve``
+    gives the TD error (6) of the new theta and the improved policy (18) at the successors.
+    """
+
+    def __init__(self, model, data: _Data, centres: np.ndarray):
+        self.model, self.data = model, data
+        y, u, y_next, j, live, s = data.y, data.u, data.y_next, data.j, data.live, data.s
+        inv_sigma2 = 1.0 / data.sigma2
+        N, R = y.shape
+        Q = u.shape[1]
+        self.theta_shape = (centres.shape[0], data.M)
+        # ---- weights: data W (K, N) for (13), successor hat w (N, K) for the policy
+        if model.normalise_weights:
+            W = normalised_weights(y, centres, inv_sigma2).T
+        else:
+            W = raw_activation(y, centres, inv_sigma2).T
+        self.W = W = np.ascontiguousarray(W * s[None, :])
+        self.total_weight = W.sum(axis=1)  # sum_n w_kn s_n, for the DataWeightWarning
+        self.W_next = normalised_weights(y_next, centres, inv_sigma2)
+        self.W_pred = normalised_weights(y, centres, inv_sigma2)  # hat w at y, for the TD error
+        # ---- Alg. 1 line 1: phi_n; statistics that do not depend on the policy
+        self.Phi = Phi = quadratic_features(y, u)
+        self.u_cols = u_cols = u_columns(R, Q)
+        if model.accumulation == "matmul":
+            self.acc = LSTDAccumulator(W, Phi, quadratic_features(y_next, np.zeros((N, Q))), u_cols, live, j)
+            self.diag_phi = np.einsum("kii->ki", self.acc.A_phi)
+        else:
+            self.acc = None
+            self.diag_phi = np.einsum("kn,ni,ni->ki", W, Phi, Phi)
+
+    def start(self) -> None:
+        """Alg. 1 line 2: the initial policy pi_0 at the successors."""
+        self.u_next = self.model._initial_actions(self.data.y_next)
+
+    def statistics(self, theta_old):
+        """Alg. 1 lines 4-6: A_k (K, M, M) and b_k (K, M) for the policy at the successors.
+
+        theta_old : the policy's previous theta (K, M) or None; used by evaluation="blended".
+        """
+        model, d = self.model, self.data
+        self.Phi_next = Phi_next = quadratic_features(d.y_next, self.u_next)  # line 4
+        if model.evaluation == "blended":  # fitted-Q sweep on the blended successor value
+            q_next = 0.0 if theta_old is None else np.einsum("nm,nm->n", Phi_next, self.W_next @ theta_old)
+            A = self.acc.A_phi if self.acc is not None else np.einsum("kn,ni,nj->kij", self.W, self.Phi, self.Phi)
+            b = self.W @ (self.Phi * (d.j + model.gamma * d.live * q_next)[:, None])
+        elif self.acc is not None:  # line 6
+            A, b = self.acc.statistics(Phi_next[:, self.u_cols], model.gamma)
+        else:
+            A, b = accumulate_einsum(self.W, self.Phi, Phi_next, d.live, d.j, model.gamma)
+        return A, b
+
+    def improve(self, theta, theta_pol, improve: bool) -> float:
+        """The TD error (6) of theta under the evaluated policy; if improve, line 9: (18) of theta_pol.
+
+        One pass over the successor weights serves both. Returns the RMS TD error.
+        """
+        model, d = self.model, self.data
+        M = theta.shape[1]
+        blended_next = self.W_next @ np.concatenate([theta, model._derivative_table(theta_pol)], axis=1)
+        td = _td_rms(theta, self.Phi, self.Phi_next, self.W_pred, blended_next[:, :M], d.j, d.live,
+                     model.gamma, d.s)
+        if improve:
+            self.u_next = model._greedy_from_blend(blended_next[:, M:], d.y_next)  # line 9, at ybar_n
+        return td
+
+    def bellman_residuals(self, thetas) -> list[float]:
+        """The selection score of every theta on the held-out rows (or on all rows with weight)."""
+        d = self.data
+        rows = d.heldout if d.heldout is not None else d.s > 0
+        return [self.model._bellman_residual(theta, d.y[rows], d.u[rows], d.y_next[rows], d.j[rows],
+                                             d.live[rows]) for theta in thetas]
+
+
+# ---------------------------------------------------------------------------------------
 # small numpy helpers
 # ---------------------------------------------------------------------------------------
 
@@ -736,6 +828,15 @@ def _relative_changes(theta, thetas) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.where(num > 0, np.inf, 0.0))
     return r.max(axis=1, initial=0.0)
+
+
+def _cycle(theta, past, tol, it) -> dict | None:
+    """A cycle: theta equals (relative change < tol) an earlier iterate past[i] (iteration i + 1)."""
+    match = np.flatnonzero(_relative_changes(theta, past) < tol)
+    if not match.size:
+        return None
+    first = int(match[0]) + 1
+    return {"repeats_iteration": first, "period": it - first}
 
 
 def _relative_change(theta, theta_old) -> float:
