@@ -134,7 +134,7 @@ def info() -> dict:
     """The kernels this process runs: numpy's dispatch targets and threadpoolctl's BLAS.
 
     {"requested", "set", "kept", "skipped", "late": what `pin` did;
-     "env": the pinning variables as they are now; "machine";
+     "env": the pinning variables as they are now; "machine"; "pid": this process;
      "numpy": {"version", "baseline", "dispatch", "enabled", "disabled"} (dispatch targets);
      "blas": [{"internal_api", "architecture", "num_threads", "version", "library"}, ...]
              for every BLAS library loaded so far;
@@ -160,7 +160,7 @@ def info() -> dict:
     return {
         **{k: _STATE.get(k) for k in ("requested", "set", "kept", "skipped", "late")},
         "env": {v: os.environ.get(v) for v in (SWITCH, NPY_DISABLE, NPY_ENABLE, CORETYPE)},
-        "machine": platform.machine(),
+        "machine": platform.machine(), "pid": os.getpid(),
         "numpy": {"version": np.__version__, "baseline": list(mu.__cpu_baseline__),
                   "dispatch": dispatch, "enabled": enabled,
                   "disabled": [t for t in dispatch if t not in enabled]},
