@@ -10,6 +10,23 @@ export OMP_NUM_THREADS=1
 export OPENBLAS_NUM_THREADS=1
 export MKL_NUM_THREADS=1
 
+# Pinned kernels, as pipeline/kernels.py sets them (also for pytest and the benchmarks, which
+# import numpy before pipeline): numpy's AVX2 loops and OpenBLAS's Haswell kernels on every
+# x86-64 CPU with AVX2 and FMA, so the literal runs give the same bytes on AVX-512 and
+# AVX2-only machines. `make LWLSPI_PIN_KERNELS=0 ...` turns it off; values already set are kept.
+LWLSPI_PIN_KERNELS ?= 1
+ifneq ($(LWLSPI_PIN_KERNELS),0)
+ifeq ($(shell uname -m),x86_64)
+ifndef NPY_ENABLE_CPU_FEATURES
+export NPY_DISABLE_CPU_FEATURES ?= X86_V4 AVX512_ICL AVX512_SPR
+endif
+ifneq ($(shell grep -qw avx2 /proc/cpuinfo && grep -qw fma /proc/cpuinfo && echo yes),)
+export OPENBLAS_CORETYPE ?= Haswell
+endif
+endif
+endif
+export LWLSPI_PIN_KERNELS
+
 .PHONY: run test lint reproduce reproduce-beyond bench clean-venv
 
 $(STAMP): pyproject.toml requirements.lock
