@@ -25,6 +25,7 @@ RUN_METRICS = "metrics.parquet"        # one row per (task, trial)
 RUN_PER_ITERATION = "per_iteration.parquet"  # one row per (task, trial, iteration), if asked
 RUN_PROVENANCE = "provenance.json"     # git revision, package versions, cache keys
 RUN_SUMMARY = "summary.json"           # one entry per task run
+RUN_ERROR = "error.json"               # a failed run: error type, message, time (records.record_failure)
 RUN_POLICY_DIR = "policies"            # task=from_dataset: the saved policy
 AGGREGATE = "aggregate.parquet"        # a sweep's per-trial rows, at the top of its folder
 AGGREGATE_SUMMARY = "aggregate_summary.parquet"  # a sweep's per-job summary rows
