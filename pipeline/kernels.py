@@ -44,7 +44,6 @@ CORETYPE = "OPENBLAS_CORETYPE"
 NUMPY_ABOVE_AVX2 = ("X86_V4", "AVX512_ICL", "AVX512_SPR")
 PINNED = {NPY_DISABLE: " ".join(NUMPY_ABOVE_AVX2), CORETYPE: "Haswell"}
 
-_OFF, _ON = ("0", "false", "no", "off"), ("", "1", "true", "yes", "on")
 _STATE: dict = {}
 
 
@@ -54,11 +53,9 @@ class KernelWarning(RuntimeWarning):
 
 def requested(environ=None) -> bool:
     """Whether the switch asks for pinning: unset or 1 = yes, 0 = no."""
-    value = (os.environ if environ is None else environ).get(SWITCH, "1").strip().lower()
-    if value in _OFF:
-        return False
-    if value in _ON:
-        return True
+    value = (os.environ if environ is None else environ).get(SWITCH, "1").strip()
+    if value in ("0", "1", ""):  # 0/1 only: the Makefile and the Slurm setup lines test for "0"
+        return value != "0"
     raise ValueError(f"{SWITCH}={value!r}: use 1 (pin the kernels, the default) or 0 (leave them "
                      "to the CPU)")
 

@@ -146,8 +146,9 @@ def test_plan_on_other_cpus():
 
 
 def test_pin_on_a_mapping_and_the_switch_values():
-    env = {"LWLSPI_PIN_KERNELS": "off"}
-    assert kernels.pin(env)["set"] == {} and env == {"LWLSPI_PIN_KERNELS": "off"}
-    with pytest.raises(ValueError, match="LWLSPI_PIN_KERNELS='maybe'.*use 1"):
-        kernels.requested({"LWLSPI_PIN_KERNELS": "maybe"})
+    env = {"LWLSPI_PIN_KERNELS": "0"}
+    assert kernels.pin(env)["set"] == {} and env == {"LWLSPI_PIN_KERNELS": "0"}
+    for value in ("off", "false", "maybe"):
+        with pytest.raises(ValueError, match=f"LWLSPI_PIN_KERNELS='{value}'.*use 1"):
+            kernels.requested({"LWLSPI_PIN_KERNELS": value})
     assert kernels.requested({}) and kernels.requested({"LWLSPI_PIN_KERNELS": "1"})

@@ -1,5 +1,7 @@
 # @package _global_
 # Jobs of a sweep as local submitit processes (the same code path as a cluster, without one).
+# No `setup:` lines here (the plugin's LocalQueueConf has no such key): a local job's python
+# inherits this process's os.environ, with the pinned kernels pipeline/__init__.py set.
 defaults:
   - override /hydra/launcher: submitit_local
 hydra:
