@@ -3,16 +3,22 @@ across processes, so the jobs' run folders are the only record).
 
     python -m pipeline.aggregate multirun/2025-01-01/12-00-00_000000
 
-reads every ``<job>/metrics.parquet`` and ``<job>/summary.json`` under the folder, adds the
-job's overrides as columns (``noise.level``, ...), and writes
+A sweep folder is one Hydra made for a multirun: ``multirun.yaml`` at its top and one
+folder per job with Hydra's ``.hydra/`` (``0/``, ``1/``, ...). Any other folder is refused
+(exit status 2). Reads each job's ``metrics.parquet`` and ``summary.json`` (nothing else below
+the folder), adds the job's overrides as columns (``noise.level``, ..., typed as in the run
+table: `pipeline.runs.param_frame`), and writes
 
     <folder>/aggregate.parquet          one row per (job, task label, trial)
     <folder>/aggregate_summary.parquet  one row per (job, task label): the summary entry
 
-It runs by itself at the end of every multirun (`AggregateCallback`, conf/config.yaml).
+Jobs that failed or did not finish are left out and counted. It runs by itself at the end
+of every multirun (`AggregateCallback`, conf/config.yaml).
 """
 
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
+
+from __future__ import annotations
 
 import argparse
 import json
@@ -21,53 +27,72 @@ import sys
 from pathlib import Path
 
 import polars as pl
-import yaml
 from hydra.experimental.callback import Callback
 
+from pipeline import io
 from pipeline import paths as P
+from pipeline.runs import param_frame, parse_overrides
 
 log = logging.getLogger("pipeline")
 
+SWEEP_MARKER = "multirun.yaml"  # Hydra writes it at the top of a sweep folder before the jobs start
 
-def _override_columns(overrides: list[str]) -> dict:
-    """{key: value} of a job's overrides, values parsed as YAML scalars (0.1 -> float)."""
-    out = {}
-    for text in overrides:
-        key, _, value = text.lstrip("+~").partition("=")
-        if key and not key.startswith("hydra"):
-            try:
-                parsed = yaml.safe_load(value)
-            except yaml.YAMLError:
-                parsed = value
-            out[key] = parsed if isinstance(parsed, (int, float, str, bool)) else value
-    return out
+
+class AggregateError(ValueError):
+    """The folder is not a sweep, or none of its jobs finished."""
+
+
+def _job_order(job: str):
+    return [(0, int(p), "") if p.isdigit() else (1, 0, p) for p in job.split("/")]
+
+
+def sweep_jobs(folder: str | Path) -> list[Path]:
+    """The job folders of a sweep folder (those with Hydra's ``.hydra/``), in job order."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise AggregateError(f"{folder} is not a folder: give a sweep folder (hydra.sweep.dir), "
+                             "e.g. multirun/<date>/<time>")
+    if not (folder / SWEEP_MARKER).is_file():
+        raise AggregateError(f"{folder} is not a sweep folder (no {SWEEP_MARKER} at its top): give the "
+                             "folder of one multirun (hydra.sweep.dir), e.g. multirun/<date>/<time>")
+    jobs = {hydra.parent for hydra in folder.rglob(".hydra") if hydra.is_dir() and hydra.parent != folder}
+    return sorted(jobs, key=lambda j: _job_order(j.relative_to(folder).as_posix()))
 
 
 def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
-    """(per-trial rows, per-job summary rows) of the jobs under `folder`, also written there."""
+    """(per-trial rows, per-job summary rows) of a sweep's finished jobs, also written there."""
     folder = Path(folder)
-    trials, summaries = [], []
-    for summary_path in sorted(folder.rglob(P.RUN_SUMMARY)):
-        job = summary_path.parent
-        if job == folder or not (job / P.RUN_METRICS).exists():
-            continue
-        summary = json.loads(summary_path.read_text())
+    jobs = sweep_jobs(folder)
+    trials, summaries, params, unfinished = [], [], [], []
+    for job in jobs:
         job_id = job.relative_to(folder).as_posix()
-        cols = _override_columns(summary.get("overrides", []))
-        extra = [pl.lit(job_id).alias("job")] + [pl.lit(v).alias(k) for k, v in cols.items()]
-        trials.append(pl.read_parquet(job / P.RUN_METRICS).with_columns(extra))
+        if not ((job / P.RUN_SUMMARY).is_file() and (job / P.RUN_METRICS).is_file()):
+            unfinished.append(job_id)
+            continue
+        summary = json.loads((job / P.RUN_SUMMARY).read_text())
+        params.append({"job": job_id, **parse_overrides(summary.get("overrides", []))})
+        trials.append(pl.read_parquet(job / P.RUN_METRICS).with_columns(pl.lit(job_id).alias("job")))
         for entry in summary["tasks"]:
-            row = {"job": job_id, **cols}
+            row = {"job": job_id}
             row.update({k: v for k, v in entry.items() if not isinstance(v, (dict, list))})
             summaries.append(row)
     if not trials:
-        raise FileNotFoundError(f"no job folders with {P.RUN_SUMMARY} and {P.RUN_METRICS} under {folder}")
+        raise AggregateError(f"no finished job in the sweep folder {folder} ({len(jobs)} job folder(s), "
+                             f"none with {P.RUN_SUMMARY} and {P.RUN_METRICS})")
+    if unfinished:
+        log.warning(f"aggregate: {len(unfinished)} job(s) of {folder} failed or did not finish, left out: "
+                    f"{', '.join(unfinished)}")
+    by_job = param_frame(params)
     per_trial = pl.concat(trials, how="diagonal_relaxed")
     per_job = pl.DataFrame(summaries, infer_schema_length=None)
-    for frame, name in ((per_trial, P.AGGREGATE), (per_job, P.AGGREGATE_SUMMARY)):
-        tmp = folder / f".{name}.tmp"
-        frame.write_parquet(tmp)
-        tmp.replace(folder / name)
+    # an override that is also a column of the results (task=..., trials=...): the results' value stays
+    per_trial = per_trial.join(by_job.drop([c for c in per_trial.columns if c != "job"], strict=False),
+                               on="job", how="left", maintain_order="left")
+    keys = by_job.drop([c for c in per_job.columns if c != "job"], strict=False)
+    per_job = keys.join(per_job, on="job", how="right", maintain_order="right")
+    per_job = per_job.select("job", *[c for c in per_job.columns if c != "job"])
+    io.write_parquet(folder / P.AGGREGATE, per_trial)
+    io.write_parquet(folder / P.AGGREGATE_SUMMARY, per_job)
     return per_trial, per_job
 
 
@@ -78,17 +103,22 @@ class AggregateCallback(Callback):
         folder = Path(config.hydra.sweep.dir)
         try:
             _, per_job = aggregate(folder)
-        except FileNotFoundError as e:
+        except AggregateError as e:
             log.warning(f"aggregate: {e}")
             return
-        show = [c for c in ("job", "label", "trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
-                            "success_rate") if c in per_job.columns]
-        varying = [c for c in per_job.columns if "." in c and not c.startswith("paths.")
-                   and per_job[c].n_unique() > 1]  # the swept keys
-        with pl.Config(tbl_rows=100, tbl_cols=20, float_precision=3, tbl_hide_dataframe_shape=True,
-                       tbl_width_chars=160, tbl_hide_column_data_types=True):
-            print(per_job.select(list(dict.fromkeys(show[:2] + varying + show[2:]))))
+        _print(per_job)
         print(f"sweep aggregate: {folder / P.AGGREGATE}")
+
+
+def _print(per_job: pl.DataFrame) -> None:
+    """The headline columns of a sweep: job, label, the swept keys, the metrics."""
+    show = [c for c in ("job", "label", "trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
+                        "success_rate") if c in per_job.columns]
+    varying = [c for c in per_job.columns if "." in c and not c.startswith("paths.")
+               and per_job[c].n_unique() > 1]  # the swept keys
+    with pl.Config(tbl_rows=100, tbl_cols=20, float_precision=3, tbl_hide_dataframe_shape=True,
+                   tbl_width_chars=160, tbl_hide_column_data_types=True):
+        print(per_job.select(list(dict.fromkeys(show[:2] + varying + show[2:]))))
 
 
 def main(argv=None) -> int:
@@ -97,11 +127,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         per_trial, per_job = aggregate(args.folder)
-    except FileNotFoundError as e:
-        print(e, file=sys.stderr)
-        return 1
-    with pl.Config(tbl_rows=100, tbl_cols=20, float_precision=3, tbl_hide_dataframe_shape=True):
-        print(per_job)
+    except AggregateError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    _print(per_job)
     print(Path(args.folder) / P.AGGREGATE)
     return 0
 

@@ -1,53 +1,516 @@
 """The run table: every run indexed in ``<paths.out>/runs/runs.parquet``, and its command line.
 
-One row per task of a run: run_id (the run folder relative to paths.out), time, label, task,
-experiment, overrides, config_hash, git revision, headline metrics, run_dir. Rows are
-appended under an fcntl lock and the file is replaced atomically, so concurrent jobs of a
-sweep never lose a row.
+One row per task of a run (see `SCHEMA`): run_id (the run folder relative to paths.out),
+time, duration_s, status (ok, failed, interrupted) and error, sweep_id, label, task,
+overrides, one ``param.<key>`` column per overridden key, git revision, headline metrics,
+run_dir. Rows are appended under an fcntl lock and the file is replaced atomically (write,
+fsync, rename, fsync the folder), so concurrent jobs of a sweep never lose a row and a crash
+leaves the old table or the new one. A damaged table is moved aside and rebuilt from the run
+folders, which are the record; the table is an index of them.
 
-    python -m pipeline.runs                           # the last runs
+    python -m pipeline.runs                                # the last runs
     python -m pipeline.runs --task pendulum --where "cost_mean < -1" --last 5
-    python -m pipeline.runs compare RUN_ID RUN_ID     # metrics and config side by side
-    python -m pipeline.runs --out /tmp/x              # the table under another paths.out
+    python -m pipeline.runs --sort cost_mean --columns run_id,param.noise.level,cost_mean
+    python -m pipeline.runs --best cost_mean               # per sweep (and task label): the lowest
+    python -m pipeline.runs --best t_up_mean --max         # ... or the highest
+    python -m pipeline.runs --format md                    # table, csv, md or json
+    python -m pipeline.runs compare RUN_ID RUN_ID          # metrics and config side by side
+    python -m pipeline.runs plot SWEEP --x noise.level --y cost_mean   # PNG + PDF, s.d. bars
+    python -m pipeline.runs show RUN_ID                    # summary, policy files, how to load them
+    python -m pipeline.runs rebuild                        # the table again from the run folders
+    python -m pipeline.runs export-mlflow [--sweep SWEEP]  # into <paths.out>/mlruns (optional extra)
+    python -m pipeline.runs --out /tmp/x                   # the table under another paths.out
 """
 
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
 
+from __future__ import annotations
+
 import argparse
+import datetime as _dt
+import errno as _errno
+import fnmatch
+import io as _stdio
 import json
+import math
+import os
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import polars as pl
 import yaml
 
+from pipeline import io
 from pipeline import paths as P
 from pipeline.cache import file_lock
 
-_SHOW = ["run_id", "time", "label", "trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
-         "success_rate", "open_time_mean", "converged", "overrides"]
+# =============================================================================================
+# The schema: one type per column, whatever wrote the row
+# =============================================================================================
+
+SCHEMA: dict[str, pl.DataType] = {
+    "run_id": pl.Utf8,          # the run folder relative to paths.out
+    "time": pl.Utf8,            # start, ISO 8601 with the UTC offset
+    "duration_s": pl.Float64,   # start to the end of the run's records
+    "status": pl.Utf8,          # ok, failed, interrupted
+    "error": pl.Utf8,           # failed: "<type>: <first line of the message>"
+    "sweep_id": pl.Utf8,        # the multirun folder relative to paths.out; null for single runs
+    "label": pl.Utf8,
+    "task": pl.Utf8,
+    "experiment": pl.Utf8,
+    "overrides": pl.Utf8,       # the command line's overrides, space-separated
+    "config_hash": pl.Utf8,     # hash of the resolved config without paths: equal hash, equal results
+    "git_revision": pl.Utf8,
+    "git_dirty": pl.Boolean,
+    "trials": pl.Int64,
+    "cost_mean": pl.Float64,
+    "cost_sd": pl.Float64,
+    "t_up_mean": pl.Float64,
+    "t_up_sd": pl.Float64,
+    "success_rate": pl.Float64,
+    "open_time_mean": pl.Float64,
+    "open_time_sd": pl.Float64,
+    "converged": pl.Int64,      # how many trials' fits converged
+    "n_models_mean": pl.Float64,
+    "td_rmse_heldout": pl.Float64,
+    "computed": pl.Int64,       # stages computed (not taken from the cache)
+    "run_dir": pl.Utf8,
+}
+METRICS = ("trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd", "success_rate", "open_time_mean",
+           "open_time_sd", "converged", "n_models_mean", "td_rmse_heldout")
+STATUSES = ("ok", "failed", "interrupted")
+PARAM = "param."  # prefix of the per-parameter columns: param.noise.level, param.task, ...
+# Overridden keys whose values are counts: Int64. Every other numeric key is Float64, booleans
+# are Boolean, anything else (names, lists, interpolations) Utf8.
+INT_PARAMS = frozenset({"trials", "seed", "data.n_episodes", "data.n_steps", "data.n_samples", "data.hold",
+                        "data.episodes_factor", "model.max_iter", "eval.control_every"})
+_NOT_PARAMS = ("hydra", "paths")  # overrides that say where, not what
+
+_SHOW = ["run_id", "time", "status", "label", "trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
+         "success_rate", "open_time_mean", "converged"]
+
+
+class RunTableError(OSError):
+    """The run table could not be written (errno kept: ENOSPC, EROFS, ...)."""
+
+
+class UsageError(ValueError):
+    """A bad argument of the command line (an unknown column, run or sweep): one line, exit 2."""
+
+
+# =============================================================================================
+# Rows from a run folder's records
+# =============================================================================================
+
+
+def parse_overrides(overrides) -> dict[str, Any]:
+    """{key: value} of Hydra overrides, values typed by Hydra's own grammar (``0.1`` a float,
+    ``1e-6`` a float, ``true`` a bool, ``[1,2]`` a list, anything else a string). Deletions
+    (``~key``) and ``hydra.*`` keys are left out; ``+key`` / ``++key`` count as ``key``."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    out: dict[str, Any] = {}
+    for text in overrides or []:
+        text = str(text)
+        try:
+            o = parser.parse_override(text)
+            if o.is_delete():
+                continue
+            key, value = o.key_or_group, o.value()
+            if o.is_sweep_override():  # a sweep value where one run was expected: keep the text
+                value = text.partition("=")[2]
+        except Exception:  # noqa: BLE001 - not Hydra's grammar: keep the text
+            key, _, value = text.lstrip("+~").partition("=")
+        if key and key.split(".")[0] != "hydra":
+            out[key] = value
+    return out
+
+
+def param_columns(overrides) -> dict[str, Any]:
+    """The ``param.<key>`` values of a run's overrides (paths.* and hydra.* left out)."""
+    return {f"{PARAM}{k}": v for k, v in parse_overrides(overrides).items() if k.split(".")[0] not in _NOT_PARAMS}
+
+
+def sweep_id(run_dir: str | Path, out: str | Path) -> str | None:
+    """The sweep folder of a job (the nearest folder above it with Hydra's ``multirun.yaml``),
+    relative to `out` (absolute if outside); None for a single run."""
+    run_dir, out = Path(run_dir).resolve(), Path(out).resolve()
+    for folder in run_dir.parents:
+        if (folder / "multirun.yaml").is_file():
+            try:
+                return folder.relative_to(out).as_posix()
+            except ValueError:
+                return folder.as_posix()
+        if folder == out or folder == folder.parent:
+            return None
+    return None
+
+
+def _run_id(run_dir: Path, out: Path) -> str:
+    try:
+        return run_dir.resolve().relative_to(out.resolve()).as_posix()
+    except ValueError:
+        return run_dir.resolve().as_posix()
+
+
+def _parse_time(text) -> float | None:
+    try:
+        return _dt.datetime.fromisoformat(str(text)).timestamp()
+    except (TypeError, ValueError):
+        return None
+
+
+def _iso(seconds: float) -> str:
+    return _dt.datetime.fromtimestamp(seconds).astimezone().strftime("%Y-%m-%dT%H:%M:%S%z")
+
+
+def _plain(value):
+    """numpy scalars as Python values; NaN as None."""
+    if hasattr(value, "item") and not isinstance(value, (list, dict)):
+        value = value.item()
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
+def _hydra_started(run_dir: Path) -> float | None:
+    """When Hydra set up the job (its .hydra/ files are written before the task starts)."""
+    f = run_dir / ".hydra" / "hydra.yaml"
+    return f.stat().st_mtime if f.is_file() else None
+
+
+def table_rows(summary: dict | None, provenance: dict | None, run_dir: str | Path, out: str | Path, *,
+               error: dict | None = None, finished: float | None = None) -> list[dict]:
+    """The run-table rows of one run folder, from its records as written (dicts of
+    ``summary.json``, ``provenance.json`` and ``error.json``; any may be None).
+
+    A summary gives status ok and one row per task; else an error gives its status (failed)
+    and one row; else the run is interrupted (one row). `finished`: the end time (seconds
+    since the epoch; default now) for duration_s, if the records do not hold it.
+    """
+    run_dir, out = Path(run_dir).resolve(), Path(out).resolve()
+    prov = provenance or {}
+    doc = summary or error or {}
+    overrides = doc.get("overrides", prov.get("overrides"))
+    if overrides is None:
+        hydra_overrides = run_dir / ".hydra" / "overrides.yaml"
+        overrides = yaml.safe_load(hydra_overrides.read_text()) if hydra_overrides.is_file() else []
+    overrides = [str(o) for o in overrides or []]
+    started_text = prov.get("time") or (error or {}).get("started")
+    started = _hydra_started(run_dir) or _parse_time(started_text)  # Hydra's: to the microsecond
+    duration = doc.get("duration_s", prov.get("duration_s"))
+    if duration is None and started is not None:
+        duration = max(0.0, (finished if finished is not None else time.time()) - started)
+    git = prov.get("git") or {}
+    base = {
+        "run_id": doc.get("run_id") or prov.get("run_id") or _run_id(run_dir, out),
+        "time": started_text or (_iso(started) if started is not None else None),
+        "duration_s": duration,
+        "sweep_id": sweep_id(run_dir, out),
+        "experiment": doc.get("experiment", prov.get("experiment")),
+        "overrides": " ".join(overrides),
+        "git_revision": git.get("revision"), "git_dirty": git.get("dirty"),
+        "run_dir": str(run_dir),
+        **param_columns(overrides),
+    }
+    hashes = prov.get("config_hash") or {}
+    tasks = prov.get("tasks") or {}
+    if summary is not None:
+        rows = []
+        for entry in summary.get("tasks") or []:
+            label = entry.get("label")
+            rows.append({**base, "status": "ok", "error": None, "label": label, "task": entry.get("task"),
+                         "config_hash": hashes.get(label), "computed": (tasks.get(label) or {}).get("computed"),
+                         **{k: _plain(entry.get(k)) for k in METRICS}})
+        return rows
+    if error is not None:
+        return [{**base, "status": error.get("status", "failed"), "error": error_line(error),
+                 "label": error.get("label"), "task": error.get("task"),
+                 "config_hash": error.get("config_hash") or (next(iter(hashes.values())) if len(hashes) == 1 else None)}]
+    label = next(iter(tasks), None) or _hydra_label(run_dir)
+    return [{**base, "status": "interrupted", "error": None, "label": label, "task": None,
+             "config_hash": hashes.get(label)}]
+
+
+def error_line(error: dict) -> str:
+    """"<type>: <message>" of an error.json document."""
+    kind, message = error.get("type"), error.get("message") or ""
+    return f"{kind}: {message}" if kind and message else kind or message
+
+
+def _hydra_label(run_dir: Path) -> str | None:
+    f = run_dir / ".hydra" / "config.yaml"
+    try:
+        doc = yaml.safe_load(f.read_text()) if f.is_file() else None
+    except yaml.YAMLError:
+        return None
+    if not isinstance(doc, dict):
+        return None
+    task = doc.get("task")
+    name = doc.get("name")
+    return name if isinstance(name, str) else task.get("name") if isinstance(task, dict) else None
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text()) if path.is_file() else None
+    except (OSError, ValueError):
+        return None
+
+
+def rows_from_run_folder(run_dir: str | Path, out: str | Path) -> list[dict]:
+    """The rows of a run folder from its files; [] if it holds no run records."""
+    run_dir = Path(run_dir)
+    summary, provenance, error = (_read_json(run_dir / name) for name in
+                                  (P.RUN_SUMMARY, P.RUN_PROVENANCE, P.RUN_ERROR))
+    if summary is None and provenance is None and error is None and not (run_dir / ".hydra").is_dir():
+        return []
+    end = run_dir / (P.RUN_SUMMARY if summary is not None else P.RUN_ERROR)
+    finished = end.stat().st_mtime if end.is_file() else None
+    if finished is None:  # interrupted: the last file it wrote
+        stamps = [p.stat().st_mtime for p in run_dir.iterdir() if p.is_file()]
+        finished = max(stamps) if stamps else None
+    return table_rows(summary, provenance, run_dir, out, error=error, finished=finished)
+
+
+def run_folders(out: str | Path) -> list[Path]:
+    """Every run folder under ``<out>/outputs`` and ``<out>/multirun``: a folder with a
+    summary.json, provenance.json, error.json or Hydra's .hydra/ (a job that started)."""
+    out = Path(out)
+    found = set()
+    for top in ("outputs", "multirun"):
+        root = out / top
+        if not root.is_dir():
+            continue
+        for marker in (P.RUN_SUMMARY, P.RUN_PROVENANCE, P.RUN_ERROR, ".hydra"):
+            for hit in root.rglob(marker):
+                found.add(hit.parent)
+    return sorted(found, key=lambda p: p.as_posix())
+
+
+# =============================================================================================
+# Typed frames
+# =============================================================================================
+
+_NUMERIC = (pl.Int64, pl.Float64)
+
+
+def _param_dtype(key: str, values: list) -> pl.DataType:
+    present = [v for v in values if v is not None]
+    if present and all(isinstance(v, bool) for v in present):
+        return pl.Boolean
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
+        integral = all(isinstance(v, int) or float(v).is_integer() for v in present)
+        return pl.Int64 if key.removeprefix(PARAM) in INT_PARAMS and integral else pl.Float64
+    return pl.Utf8
+
+
+def _text(value) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, dict)):
+        return json.dumps(value)
+    return str(value)
+
+
+def _series(name: str, values: list, dtype: pl.DataType) -> pl.Series:
+    if dtype == pl.Utf8:
+        values = [_text(v) for v in values]
+    elif dtype == pl.Boolean:
+        values = [None if v is None else bool(v) for v in values]
+    elif dtype == pl.Int64:
+        values = [None if v is None else int(v) for v in values]
+    elif dtype == pl.Float64:
+        values = [None if v is None else float(v) for v in values]
+    return pl.Series(name, values, dtype=dtype)
+
+
+def to_frame(rows: list[dict]) -> pl.DataFrame:
+    """Rows as a frame of the declared schema: `SCHEMA`'s columns in order, then the
+    ``param.*`` columns sorted, each typed as `param_frame` does."""
+    rows = [{"status": "ok", **{k: _plain(v) for k, v in r.items()}} for r in rows]  # no status: a finished run
+    params = sorted({k for r in rows for k in r if k.startswith(PARAM)})
+    columns = []
+    for name in [*SCHEMA, *params]:
+        values = [r.get(name) for r in rows]
+        columns.append(_series(name, values, SCHEMA.get(name) or _param_dtype(name, values)))
+    return pl.DataFrame(columns)
+
+
+def param_frame(rows: list[dict]) -> pl.DataFrame:
+    """Rows of parameter values (e.g. `parse_overrides` of each job, plus a job column) as a
+    frame typed by the run table's rule: Int64 for the counts in `INT_PARAMS`, Float64 for any
+    other number, Boolean if all are booleans, Utf8 otherwise (lists as JSON)."""
+    rows = [{k: _plain(v) for k, v in r.items()} for r in rows]
+    names = list(dict.fromkeys(k for r in rows for k in r))
+    return pl.DataFrame([_series(n, [r.get(n) for r in rows], _param_dtype(n, [r.get(n) for r in rows]))
+                         for n in names])
+
+
+def conform(frame: pl.DataFrame) -> pl.DataFrame:
+    """A table read from disk (perhaps written by an older version) cast to the schema:
+    missing columns added as null (status: ok, the only status older tables had)."""
+    cols = []
+    for name, dtype in SCHEMA.items():
+        if name not in frame.columns:
+            cols.append(pl.lit("ok" if name == "status" else None, dtype=dtype).alias(name))
+        elif frame[name].dtype != dtype:
+            cols.append(pl.col(name).cast(dtype, strict=False))
+    frame = frame.with_columns(cols) if cols else frame
+    extra = [c for c in frame.columns if c not in SCHEMA]
+    return frame.select([*SCHEMA, *sorted(c for c in extra if c.startswith(PARAM)),
+                         *[c for c in extra if not c.startswith(PARAM)]])
+
+
+def _unify(a: pl.DataType, b: pl.DataType) -> pl.DataType:
+    if a == b or b == pl.Null:
+        return a
+    if a == pl.Null:
+        return b
+    if a in _NUMERIC and b in _NUMERIC:
+        return pl.Float64
+    return pl.Utf8
+
+
+def _cast(frame: pl.DataFrame, name: str, dtype: pl.DataType) -> pl.DataFrame:
+    if frame[name].dtype == dtype:
+        return frame
+    if dtype == pl.Utf8 and frame[name].dtype == pl.Boolean:
+        return frame.with_columns(pl.col(name).replace_strict({True: "true", False: "false"},
+                                                              return_dtype=pl.Utf8))
+    return frame.with_columns(pl.col(name).cast(dtype))
+
+
+def merge(old: pl.DataFrame, new: pl.DataFrame) -> pl.DataFrame:
+    """`old` without the runs of `new` (a run folder has one outcome: its latest rows win),
+    then `new`. A param column typed differently in the two becomes Float64 (both numeric)
+    or Utf8."""
+    if old.is_empty() and not old.columns:
+        return conform(new)
+    old, new = conform(old), conform(new)
+    for name in set(old.columns) & set(new.columns):
+        if name not in SCHEMA and old[name].dtype != new[name].dtype:
+            dtype = _unify(old[name].dtype, new[name].dtype)
+            old, new = _cast(old, name, dtype), _cast(new, name, dtype)
+    old = old.filter(~pl.col("run_id").is_in(new["run_id"].unique().implode()))
+    return conform(pl.concat([old, new], how="diagonal"))
+
+
+# =============================================================================================
+# Reading, writing, healing
+# =============================================================================================
+
+
+def _load(table: Path) -> pl.DataFrame | None:
+    """The table, or None if it is damaged (empty, truncated, not Parquet, not a run table)."""
+    try:
+        frame = pl.read_parquet(table)
+    except (pl.exceptions.PolarsError, pl.exceptions.PanicException, ValueError):
+        return None
+    return conform(frame) if "run_id" in frame.columns else None
+
+
+def _stamp() -> str:
+    return _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+
+
+def _move_aside(table: Path, kind: str) -> Path:
+    target = table.with_name(f"{table.name}.{kind}-{_stamp()}")
+    os.replace(table, target)
+    io.fsync_dir(table.parent)
+    return target
+
+
+def _write(paths: P.Paths, frame: pl.DataFrame) -> None:
+    try:
+        io.write_parquet(paths.run_table, frame)
+    except OSError as e:
+        code = _errno.errorcode.get(e.errno, "") if e.errno else ""
+        raise RunTableError(e.errno, f"could not write the run table {paths.run_table}: "
+                            f"{e.strerror or e} ({code or type(e).__name__}); the old table is unchanged. "
+                            "Free space or make the folder writable, then run `python -m pipeline.runs "
+                            f"rebuild --out {paths.out}` to add the missing rows from the run folders") from e
+
+
+def scan(out: str | Path) -> pl.DataFrame:
+    """The table as the run folders under `out` give it (no file read or written)."""
+    rows = [r for folder in run_folders(out) for r in rows_from_run_folder(folder, out)]
+    return to_frame(rows).sort("time", "run_id", nulls_last=True, maintain_order=True)
+
+
+def _rebuild_locked(paths: P.Paths, kind: str | None) -> tuple[pl.DataFrame, Path | None]:
+    moved = _move_aside(paths.run_table, kind) if kind and paths.run_table.exists() else None
+    frame = scan(paths.out)
+    _write(paths, frame)
+    return frame, moved
+
+
+def _open_locked(paths: P.Paths) -> pl.DataFrame:
+    """The table (the caller holds the lock); a damaged one is moved aside and rebuilt."""
+    table = paths.run_table
+    if not table.exists():
+        return pl.DataFrame()
+    frame = _load(table)
+    if frame is None:
+        frame, moved = _rebuild_locked(paths, "corrupt")
+        print(f"warning: the run table {table} was damaged: moved aside as {moved.name} and rebuilt "
+              f"from {frame['run_id'].n_unique()} run folder(s)", file=sys.stderr)
+    return frame
 
 
 def append_runs(paths: P.Paths, rows: list[dict]) -> None:
-    """Append rows to the run table, atomically and under a lock."""
+    """Add (or replace: same run_id) the rows of a run to the run table, atomically and under a lock."""
     if not rows:
         return
-    table = paths.run_table
-    table.parent.mkdir(parents=True, exist_ok=True)
-    new = pl.DataFrame(rows, infer_schema_length=None)
+    paths.runs.mkdir(parents=True, exist_ok=True)
+    new = to_frame(rows)
     with file_lock(paths.run_table_lock):
-        frame = pl.concat([pl.read_parquet(table), new], how="diagonal_relaxed") if table.exists() else new
-        tmp = table.with_name(f".{table.name}.tmp")
-        frame.write_parquet(tmp)
-        tmp.replace(table)
+        old = _open_locked(paths)
+        _write(paths, merge(old, new))
+
+
+def rebuild(out: str | Path | None = None) -> tuple[pl.DataFrame, Path | None]:
+    """Rebuild the table from the run folders; the old table (if any) is kept beside it as
+    ``runs.parquet.bak-<UTC time>`` (``.corrupt-<UTC time>`` if damaged). Returns (table, old)."""
+    paths = P.Paths.under(out or P.PROJECT_ROOT)
+    paths.runs.mkdir(parents=True, exist_ok=True)
+    with file_lock(paths.run_table_lock):
+        kind = None
+        if paths.run_table.exists():
+            kind = "bak" if _load(paths.run_table) is not None else "corrupt"
+        return _rebuild_locked(paths, kind)
 
 
 def read_runs(out: str | Path | None = None) -> pl.DataFrame:
-    """The run table under paths.out (default: the project root); empty if none yet."""
+    """The run table under paths.out (default: the project root); empty if none yet. A
+    damaged table is moved aside and rebuilt (with a warning)."""
     paths = P.Paths.under(out or P.PROJECT_ROOT)
     if not paths.run_table.exists():
         return pl.DataFrame()
-    return pl.read_parquet(paths.run_table)
+    frame = _load(paths.run_table)
+    if frame is not None:
+        return frame
+    with file_lock(paths.run_table_lock):
+        return _open_locked(paths)
+
+
+# =============================================================================================
+# Queries
+# =============================================================================================
+
+
+def column(frame: pl.DataFrame, name: str) -> str:
+    """A column by name, or ``param.<name>``; a one-line error listing the columns if neither."""
+    if name in frame.columns:
+        return name
+    if PARAM + name in frame.columns:
+        return PARAM + name
+    raise UsageError(f"no column {name!r} in the run table; columns: {', '.join(frame.columns)}")
 
 
 def select(frame: pl.DataFrame, task: str | None = None, where: str | None = None,
@@ -62,6 +525,42 @@ def select(frame: pl.DataFrame, task: str | None = None, where: str | None = Non
     if last:
         frame = frame.tail(last)
     return frame
+
+
+def best(frame: pl.DataFrame, metric: str, maximise: bool = False) -> pl.DataFrame:
+    """Per sweep and task label, the finished run with the lowest `metric` (highest if
+    `maximise`). Single runs (sweep_id null) count as one group per label."""
+    metric = column(frame, metric)
+    ok = frame.filter((pl.col("status") == "ok") & pl.col(metric).is_not_null() & ~pl.col(metric).is_nan()
+                      if frame[metric].dtype == pl.Float64 else
+                      (pl.col("status") == "ok") & pl.col(metric).is_not_null())
+    ranked = ok.with_row_index("_order").sort(metric, descending=maximise, maintain_order=True)
+    return (ranked.group_by("sweep_id", "label", maintain_order=True).first()
+            .sort("_order").drop("_order").select(frame.columns))
+
+
+def sort(frame: pl.DataFrame, by: str, descending: bool = False) -> pl.DataFrame:
+    return frame.sort(column(frame, by), descending=descending, nulls_last=True, maintain_order=True)
+
+
+def pick_columns(frame: pl.DataFrame, spec: str) -> pl.DataFrame:
+    """Columns by comma-separated names or globs (``run_id,param.*,cost_mean``)."""
+    names = []
+    for part in [p.strip() for p in spec.split(",") if p.strip()]:
+        if any(ch in part for ch in "*?["):
+            hits = fnmatch.filter(frame.columns, part)
+            if not hits:
+                raise UsageError(f"--columns {part!r} matches no column; columns: {', '.join(frame.columns)}")
+            names += hits
+        else:
+            names.append(column(frame, part))
+    return frame.select(list(dict.fromkeys(names)))
+
+
+def _default_columns(frame: pl.DataFrame) -> list[str]:
+    params = [c for c in frame.columns if c.startswith(PARAM)]
+    show = [*_SHOW, *params, "error"]
+    return [c for c in show if c in frame.columns and frame[c].null_count() < len(frame)]
 
 
 def _flatten(doc, prefix="") -> dict:
@@ -79,8 +578,8 @@ def compare(frame: pl.DataFrame, run_ids: list[str]) -> tuple[pl.DataFrame, pl.D
     rows = frame.filter(pl.col("run_id").is_in(run_ids))
     missing = set(run_ids) - set(rows["run_id"].to_list()) if not rows.is_empty() else set(run_ids)
     if missing:
-        raise SystemExit(f"unknown run id(s): {', '.join(sorted(missing))} (see python -m pipeline.runs)")
-    metric_cols = [c for c in _SHOW if c not in ("run_id", "label") and c in rows.columns]
+        raise UsageError(f"unknown run id(s): {', '.join(sorted(missing))} (see python -m pipeline.runs)")
+    metric_cols = [c for c in ("time", "status", *METRICS, "error") if c in rows.columns]
     metrics = {"field": metric_cols}
     configs = {}
     for r in rows.iter_rows(named=True):
@@ -98,44 +597,349 @@ def compare(frame: pl.DataFrame, run_ids: list[str]) -> tuple[pl.DataFrame, pl.D
     return pl.DataFrame(metrics), pl.DataFrame(diff)
 
 
-def _print(frame: pl.DataFrame) -> None:
-    with pl.Config(tbl_rows=200, tbl_cols=30, fmt_str_lengths=60, tbl_width_chars=250,
-                   float_precision=3, tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
-        print(frame)
+# =============================================================================================
+# Output formats
+# =============================================================================================
+
+
+def _cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def render(frame: pl.DataFrame, fmt: str = "table") -> str:
+    """The frame as text: table (aligned, for a terminal), csv, md (GitHub Markdown) or json
+    (a list of row objects; NaN as null)."""
+    if fmt == "csv":
+        return frame.write_csv()
+    if fmt == "json":
+        return json.dumps(io.json_safe(frame.to_dicts()), indent=1, default=str) + "\n"
+    if fmt == "md":
+        lines = ["| " + " | ".join(frame.columns) + " |", "|" + "---|" * len(frame.columns)]
+        for row in frame.iter_rows():
+            lines.append("| " + " | ".join(_cell(v).replace("|", "\\|") for v in row) + " |")
+        return "\n".join(lines) + "\n"
+    with pl.Config(tbl_rows=500, tbl_cols=40, fmt_str_lengths=60, tbl_width_chars=250, float_precision=3,
+                   tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
+        return str(frame) + "\n"
+
+
+# =============================================================================================
+# plot: a sweep's metric against its swept parameter
+# =============================================================================================
+
+
+def _sweep_rows(frame: pl.DataFrame, sweep: str, out: Path) -> tuple[str, pl.DataFrame]:
+    """The rows of a sweep given by its sweep_id or its folder (absolute or from the cwd)."""
+    ids = [s for s in frame["sweep_id"].unique().to_list() if s is not None] if "sweep_id" in frame.columns else []
+    wanted = sweep.rstrip("/")
+    if wanted not in ids:
+        as_path = Path(wanted).expanduser().resolve()
+        rel = _run_id(as_path, out)
+        wanted = rel if rel in ids else wanted
+    if wanted not in ids:
+        raise UsageError(f"no sweep {sweep!r} in the run table; sweeps: {', '.join(sorted(ids)) or 'none'}")
+    return wanted, frame.filter(pl.col("sweep_id") == wanted)
+
+
+def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,
+               target: str | Path | None = None) -> list[Path]:
+    """Draw `y` against the swept parameter `x` for one sweep, with the matching ``_sd`` column
+    as s.d. error bars (one line per task label and per value of any other swept parameter).
+    Writes PNG and PDF (default: ``<sweep folder>/<y>_vs_<x>.png|.pdf``); returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out).resolve()
+    sweep_key, rows = _sweep_rows(frame, sweep, out)
+    rows = rows.filter(pl.col("status") == "ok")
+    xc, yc = column(rows, x), column(rows, y)
+    sd = yc[:-len("_mean")] + "_sd" if yc.endswith("_mean") else f"{yc}_sd"
+    sd = sd if sd in rows.columns and rows[sd].null_count() < len(rows) else None
+    if rows[xc].dtype not in _NUMERIC:
+        raise UsageError(f"{xc} is not numeric ({rows[xc].dtype}); plot needs a numeric swept parameter")
+    others = [c for c in rows.columns if c.startswith(PARAM) and c != xc and rows[c].n_unique() > 1]
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    groups = rows.group_by(["label", *others], maintain_order=True)
+    for key, group in sorted(groups, key=lambda kg: [str(v) for v in kg[0]]):
+        group = group.filter(pl.col(yc).is_not_null()).sort(xc)
+        name = ", ".join([str(key[0]), *[f"{c.removeprefix(PARAM)}={v}" for c, v in zip(others, key[1:], strict=True)]])
+        ax.errorbar(group[xc].to_numpy(), group[yc].to_numpy(),
+                    yerr=None if sd is None else group[sd].fill_null(0.0).to_numpy(),
+                    marker="o", capsize=3, label=name)
+    ax.set_xlabel(xc.removeprefix(PARAM))
+    ax.set_ylabel(yc + (f" (bars: ± {sd})" if sd else ""))
+    ax.set_title(sweep_key, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    if target:
+        stem = Path(target).expanduser()
+        stem = stem.with_suffix("") if stem.suffix.lower() in (".png", ".pdf") else stem
+    else:
+        stem = out / sweep_key / f"{yc}_vs_{xc.removeprefix(PARAM)}".replace(".", "_")
+    written = []
+    for suffix in (".png", ".pdf"):
+        buf = _stdio.BytesIO()
+        fig.savefig(buf, format=suffix[1:], dpi=150, metadata={"CreationDate": None} if suffix == ".pdf" else None)
+        written.append(io.write_bytes(Path(f"{stem}{suffix}"), buf.getvalue()))
+    plt.close(fig)
+    return written
+
+
+# =============================================================================================
+# show: a run's summary and its policies
+# =============================================================================================
+
+
+def _run_folder(frame: pl.DataFrame, run: str, out: Path) -> Path:
+    for candidate in (Path(run).expanduser(), out / run):
+        if (candidate / P.RUN_SUMMARY).is_file() or (candidate / P.RUN_ERROR).is_file():
+            return candidate.resolve()
+    if not frame.is_empty():
+        hit = frame.filter(pl.col("run_id") == run.rstrip("/"))
+        if len(hit):
+            return Path(hit["run_dir"][0])
+    raise UsageError(f"no run {run!r}: give a run_id of `python -m pipeline.runs` or a run folder")
+
+
+def policy_files(run_dir: Path) -> dict[str, list[Path]]:
+    """{task label: its policy .npz files} of a run: metrics.parquet's `policy` column, the
+    summary's `policy_path` and ``policies/*.npz``, those that exist."""
+    found: dict[str, list[Path]] = {}
+
+    def add(label, path):
+        if path and Path(path).is_file() and Path(path) not in found.setdefault(label, []):
+            found[label].append(Path(path))
+
+    metrics = run_dir / P.RUN_METRICS
+    if metrics.is_file():
+        frame = pl.read_parquet(metrics)
+        if "policy" in frame.columns:
+            labels = frame["label"] if "label" in frame.columns else pl.Series([None] * len(frame))
+            for label, path in zip(labels.to_list(), frame["policy"].to_list(), strict=True):
+                add(label, path)
+    summary = _read_json(run_dir / P.RUN_SUMMARY) or {}
+    for entry in summary.get("tasks") or []:
+        add(entry.get("label"), entry.get("policy_path"))
+    for path in sorted((run_dir / P.RUN_POLICY_DIR).glob("*.npz")):
+        add(path.stem, path)
+    return found
+
+
+def show(run_dir: Path) -> str:
+    """A run's summary, its policy files, and how to load and use one."""
+    lines = [f"run {run_dir}"]
+    summary = _read_json(run_dir / P.RUN_SUMMARY)
+    error = _read_json(run_dir / P.RUN_ERROR)
+    if summary is None:
+        lines.append(f"  status: {(error or {}).get('status', 'interrupted')}"
+                     + (f" - {error_line(error)}" if error else " (no summary.json)"))
+        return "\n".join(lines)
+    for entry in summary.get("tasks") or []:
+        parts = [f"{k} {_cell(_plain(entry[k]))}" for k in METRICS if entry.get(k) is not None]
+        lines.append(f"  {entry.get('label')}: " + ", ".join(parts))
+    files = policy_files(run_dir)
+    if not any(files.values()):
+        lines.append("  no policy file found (the cache entries it referenced may have been deleted)")
+        return "\n".join(lines)
+    lines.append("policy files:")
+    for label, paths in files.items():
+        for path in paths:
+            lines.append(f"  {label}: {path}")
+    from lwlspi import LWLSPI
+
+    first = next(p for ps in files.values() for p in ps)
+    try:
+        model = LWLSPI.load(first)
+    except (OSError, ValueError, KeyError) as e:
+        lines.append(f"could not load {first}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+        return "\n".join(lines)
+    lines += [f"loaded {first.name}: {model.n_obs_} observation(s), {model.n_act_} action(s), "
+              f"{model.centres_.shape[0]} local models", "use it:",
+              "  from lwlspi import LWLSPI",
+              f"  m = LWLSPI.load({str(first)!r})",
+              f"  u = m.policy(y)   # y: ndarray of shape (n, {model.n_obs_}) -> u: (n, {model.n_act_})"]
+    return "\n".join(lines)
+
+
+# =============================================================================================
+# export-mlflow: the table into a local MLflow store under paths.out
+# =============================================================================================
+
+MLFLOW_DIR = "mlruns"  # <paths.out>/mlruns/mlflow.db (SQLite) and mlruns/artifacts/
+
+
+def mlflow_uri(out: str | Path) -> str:
+    """The tracking URI of the local store under `out` (SQLite)."""
+    return f"sqlite:///{(Path(out).resolve() / MLFLOW_DIR / 'mlflow.db').as_posix()}"
+
+
+def export_mlflow(frame: pl.DataFrame, out: str | Path, sweep: str | None = None, log=print) -> dict:
+    """Log every row (a task of a run) as an MLflow run: params (the param.* columns, label,
+    task, config_hash, ...), metrics (the numeric columns), the run's status, and as
+    artifacts its summary.json, metrics.parquet and policy .npz files. One MLflow experiment
+    per sweep (named by sweep_id), "runs" for single runs. A row already exported (tag
+    ``lwlspi.row``) is skipped. Returns {"exported": n, "skipped": n, "uri": ...}."""
+    try:
+        from mlflow.entities import Metric, Param, RunTag
+        from mlflow.tracking import MlflowClient
+    except ImportError as e:
+        raise UsageError("export-mlflow needs the mlflow extra (mlflow-skinny, SQLAlchemy, alembic): "
+                         f"pip install -e '.[mlflow]' ({e})") from None
+    import logging
+
+    for name in ("mlflow", "alembic"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    out = Path(out).resolve()
+    root = out / MLFLOW_DIR
+    (root / "artifacts").mkdir(parents=True, exist_ok=True)
+    client = MlflowClient(tracking_uri=mlflow_uri(out), registry_uri=mlflow_uri(out))
+    if sweep is not None:
+        _, frame = _sweep_rows(frame, sweep, out)
+    counts = {"exported": 0, "skipped": 0, "uri": mlflow_uri(out)}
+    experiments: dict[str, str] = {}
+    started = time.monotonic()
+    for i, row in enumerate(frame.iter_rows(named=True)):
+        name = row["sweep_id"] or "runs"
+        if name not in experiments:
+            found = client.get_experiment_by_name(name)
+            experiments[name] = found.experiment_id if found else client.create_experiment(
+                name, artifact_location=(root / "artifacts" / name.replace("/", "_")).as_uri())
+        key = f"{row['run_id']}#{row['label']}"
+        escaped = key.replace("'", "\\'")
+        if client.search_runs([experiments[name]], filter_string=f"tags.`lwlspi.row` = '{escaped}'",
+                              max_results=1):
+            counts["skipped"] += 1
+            continue
+        start = _parse_time(row["time"])
+        run = client.create_run(experiments[name], start_time=int(start * 1000) if start else None,
+                                run_name=f"{row['run_id']} [{row['label']}]",
+                                tags={"lwlspi.row": key, "run_id": row["run_id"], "status": row["status"],
+                                      **({"error": row["error"][:5000]} if row["error"] else {})})
+        rid = run.info.run_id
+        params = {c.removeprefix(PARAM): row[c] for c in frame.columns if c.startswith(PARAM) and row[c] is not None}
+        params.update({c: row[c] for c in ("label", "task", "experiment", "sweep_id", "config_hash",
+                                           "git_revision", "git_dirty") if row[c] is not None})
+        stamp = int(time.time() * 1000)
+        metrics = [Metric(c, float(row[c]), stamp, 0) for c in ("duration_s", *METRICS, "computed")
+                   if row.get(c) is not None and not (isinstance(row[c], float) and math.isnan(row[c]))]
+        client.log_batch(rid, metrics=metrics, params=[Param(k, _text(v)[:6000]) for k, v in params.items()],
+                         tags=[RunTag("overrides", row["overrides"] or "")])
+        run_dir = Path(row["run_dir"])
+        for f in (P.RUN_SUMMARY, P.RUN_METRICS, P.RUN_ERROR):
+            if (run_dir / f).is_file():
+                client.log_artifact(rid, str(run_dir / f))
+        for path in policy_files(run_dir).get(row["label"], []) if run_dir.is_dir() else []:
+            client.log_artifact(rid, str(path), artifact_path="policies")
+        end = start + row["duration_s"] if start and row["duration_s"] is not None else None
+        client.set_terminated(rid, status={"ok": "FINISHED", "failed": "FAILED"}.get(row["status"], "KILLED"),
+                              end_time=int(end * 1000) if end else None)
+        counts["exported"] += 1
+        log(f"mlflow: {i + 1}/{len(frame)} {key} ({time.monotonic() - started:.1f} s)")
+    return counts
+
+
+# =============================================================================================
+# The command line
+# =============================================================================================
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipeline.runs", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", nargs="?", default="list", choices=["list", "compare"])
-    parser.add_argument("run_ids", nargs="*", help="compare: the run ids to put side by side")
+                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n")[2])
+    parser.add_argument("command", nargs="?", default="list",
+                        choices=["list", "compare", "plot", "show", "rebuild", "export-mlflow"])
+    parser.add_argument("args", nargs="*", help="compare: run ids; plot: a sweep; show: a run")
     parser.add_argument("--out", default=None, help="paths.out of the runs (default: the project root)")
     parser.add_argument("--task", default=None, help="only this task (or task label)")
     parser.add_argument("--where", default=None, help='a SQL condition, e.g. "cost_mean < -1 AND trials = 20"')
-    parser.add_argument("--last", type=int, default=20, help="show the last N rows (0 = all)")
+    parser.add_argument("--last", type=int, default=None,
+                        help="only the N most recent rows (0 = all; default 20, or all with --sort/--best)")
+    parser.add_argument("--sort", default=None, metavar="COLUMN", help="sort by this column (ascending)")
+    parser.add_argument("--desc", action="store_true", help="with --sort: descending")
+    parser.add_argument("--best", default=None, metavar="METRIC",
+                        help="per sweep and task label, the finished run with the lowest METRIC")
+    parser.add_argument("--max", action="store_true", help="with --best: the highest METRIC instead")
+    parser.add_argument("--columns", default=None, help="comma-separated columns or globs, e.g. run_id,param.*,cost_mean")
     parser.add_argument("--all-columns", action="store_true", help="show every column")
+    parser.add_argument("--format", default="table", choices=["table", "csv", "md", "json"])
+    parser.add_argument("--x", default=None, help="plot: the swept parameter (e.g. noise.level)")
+    parser.add_argument("--y", default="cost_mean", help="plot: the metric (default cost_mean; bars: its _sd)")
+    parser.add_argument("-o", "--file", default=None,
+                        help="plot: the output file (FILE.png and FILE.pdf; default: in the sweep folder)")
+    parser.add_argument("--sweep", default=None, help="export-mlflow: only this sweep")
     args = parser.parse_args(argv)
-    frame = read_runs(args.out)
+    out = Path(args.out or P.PROJECT_ROOT).expanduser().resolve()
+    try:
+        return _command(parser, args, out)
+    except RunTableError as e:
+        print(f"error: {e.strerror}", file=sys.stderr)
+        return 2
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+def _command(parser, args, out: Path) -> int:
+    if args.command == "rebuild":
+        frame, old = rebuild(out)
+        by = dict(frame.group_by("status").len().iter_rows()) if not frame.is_empty() else {}
+        counts = ", ".join(f"{by[s]} {s}" for s in STATUSES if s in by) or "no runs"
+        print(f"rebuilt {P.Paths.under(out).run_table}: {len(frame)} row(s) from "
+              f"{frame['run_id'].n_unique() if len(frame) else 0} run folder(s) ({counts})"
+              + (f"; the old table is kept as {old.name}" if old else ""))
+        return 0
+    frame = read_runs(out)
+    if args.command == "show":
+        if len(args.args) != 1:
+            parser.error("show needs one run id or run folder")
+        print(show(_run_folder(frame, args.args[0], out)))
+        return 0
     if frame.is_empty():
-        print(f"no runs recorded under {P.Paths.under(args.out or P.PROJECT_ROOT).run_table}")
+        print(f"no runs recorded under {P.Paths.under(out).run_table}")
         return 0
     if args.command == "compare":
-        if len(args.run_ids) < 2:
+        if len(args.args) < 2:
             parser.error("compare needs at least two run ids")
-        metrics, diff = compare(frame, args.run_ids)
-        _print(metrics)
+        metrics, diff = compare(frame, args.args)
+        print(render(metrics), end="")
         print("config keys that differ:" if not diff.is_empty() else "configs are identical (apart from paths)")
         if not diff.is_empty():
-            _print(diff)
+            print(render(diff), end="")
         return 0
+    if args.command == "plot":
+        if len(args.args) != 1 or not args.x:
+            parser.error("plot needs a sweep and --x, e.g. plot multirun/DATE/TIME --x noise.level --y cost_mean")
+        for path in plot_sweep(frame, args.args[0], args.x, args.y, out, args.file):
+            print(path)
+        return 0
+    if args.command == "export-mlflow":
+        counts = export_mlflow(frame, out, args.sweep)
+        print(f"mlflow: {counts['exported']} run(s) exported, {counts['skipped']} already there; "
+              f"store {counts['uri']}")
+        return 0
+    last = args.last if args.last is not None else (0 if args.sort or args.best else 20)
     try:
-        frame = select(frame, args.task, args.where, args.last or None)
+        frame = select(frame, args.task, args.where, last or None)
     except Exception as e:  # noqa: BLE001 - a user's bad --where expression
-        print(f"--where: {str(e).splitlines()[0]}", file=sys.stderr)
+        print(f"error: --where: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
-    if not args.all_columns:
-        frame = frame.select([c for c in _SHOW if c in frame.columns and frame[c].null_count() < len(frame)])
-    _print(frame)
+    if args.best:
+        frame = best(frame, args.best, maximise=args.max)
+    if args.sort:
+        frame = sort(frame, args.sort, args.desc)
+    if args.columns:
+        frame = pick_columns(frame, args.columns)
+    elif not args.all_columns:
+        keep = [column(frame, c) for c in (args.best, args.sort) if c]
+        frame = frame.select(list(dict.fromkeys(_default_columns(frame) + keep)))
+    sys.stdout.write(render(frame, args.format))
     return 0
 
 
