@@ -191,3 +191,90 @@ def test_committed_sample_opens_and_validates():
     _validate_every_message(SAMPLE)
     tr = import_mcap(SAMPLE)
     assert len(tr) == 3 * 400 and read_mcap_metadata(SAMPLE)["system"] == "pendulum"
+
+
+# ---------------------------------------------------------------------------------------------
+# Several fields and topics, field paths, our own /joint_state read back, damaged files
+# ---------------------------------------------------------------------------------------------
+
+
+def test_field_paths():
+    from pipeline.data.mcap_io import _resolve, parse_field
+
+    msg = {"joints": [{"position": 1.0, "velocity": 2.0}, {"position": 3.0, "velocity": 4.0}],
+           "position": [0.0, 1.0, 2.0, 3.0], "velocity": [5.0, 6.0]}
+    assert _resolve(msg, parse_field("joints.0.position")) == 1.0
+    assert _resolve(msg, parse_field("joints[1].velocity")) == 4.0
+    assert _resolve(msg, parse_field("joints.position")) == [1.0, 3.0]
+    assert _resolve(msg, parse_field("position[0:3]")) == [0.0, 1.0, 2.0]
+    assert _resolve(msg, parse_field("position[::2]")) == [0.0, 2.0]
+    assert _resolve(msg, parse_field("position[-1]")) == 3.0
+    assert _resolve(msg, parse_field("velocity[1]")) == 6.0
+    for bad in ("position[", "a..b", "", "[]", ".a"):
+        with pytest.raises(ValueError):
+            parse_field(bad)
+
+
+def test_observation_from_several_fields_of_a_json_log(tmp_path):
+    ms = 1_000_000
+    t_read = [k * 10 * ms for k in range(6)]
+    path = tmp_path / "robot.mcap"
+    with open(path, "wb") as stream:
+        w = Writer(stream)
+        w.start()
+        sid = w.register_schema("robot", "jsonschema", b'{"type": "object"}')
+        chans = {t: w.register_channel(t, "json", sid) for t in ("/arm/joints", "/arm/effort", "/task/cost")}
+        for seq, t in enumerate(t_read):
+            k = seq
+            w.add_message(chans["/arm/joints"], log_time=t, publish_time=t, sequence=seq, data=json.dumps(
+                {"joints": [{"position": k, "velocity": -k}, {"position": 10 + k, "velocity": 0.5}]}).encode())
+            w.add_message(chans["/arm/effort"], log_time=t, publish_time=t, sequence=seq,
+                          data=json.dumps({"effort": [k, 2 * k, 3 * k]}).encode())
+            w.add_message(chans["/task/cost"], log_time=t, publish_time=t, sequence=seq,
+                          data=json.dumps({"c": k, "penalty": 0.25}).encode())
+        w.finish()
+    tr = import_mcap(path, observation=["/arm/joints:joints.0.position", "/arm/joints:joints[1].position",
+                                        "/arm/joints:joints.velocity"],
+                     action="/arm/effort:effort[1:3]", cost=["/task/cost:c", "/task/cost:penalty"])
+    k = np.arange(5.0)
+    np.testing.assert_array_equal(tr.observation, np.c_[k, 10 + k, -k, np.full(5, 0.5)])
+    np.testing.assert_array_equal(tr.action, np.c_[2 * k, 3 * k])
+    np.testing.assert_array_equal(tr.cost, k + 0.25)  # the sum of the cost sources
+
+
+@pytest.mark.parametrize("sample_period", [None, DT])
+def test_own_joint_state_reads_back_as_observations(tmp_path, sample_period):
+    run = _pendulum_like_rollout()
+    path = export_rollout(tmp_path / "run.mcap", run, system_name="pendulum")
+    tr = import_mcap(path, observation={"topic": "/joint_state",
+                                        "fields": ["joints.0.position", "joints.0.velocity"]},
+                     sample_period=sample_period)
+    ref = rollout_to_transitions(run)
+    for name in ("observation", "action", "cost", "next_observation", "episode", "step", "terminated",
+                 "truncated"):
+        np.testing.assert_array_equal(getattr(tr, name), getattr(ref, name
+                                      if name not in ("observation", "next_observation") else
+                                      name.replace("observation", "state")), err_msg=name)
+    np.testing.assert_allclose(tr.time, ref.time, rtol=0, atol=1e-9)
+    if sample_period is not None:  # the grid's time is step * sample_period, as written
+        np.testing.assert_array_equal(tr.time, ref.time)
+
+
+def test_damaged_files_give_a_dataset_error(tmp_path):
+    from pipeline.data.dataset import DatasetError
+
+    path = export_rollout(tmp_path / "run.mcap", _pendulum_like_rollout(), system_name="pendulum")
+    data = path.read_bytes()
+    cases = {"half.mcap": data[: len(data) // 2], "cut.mcap": data[:-40], "empty.mcap": b"",
+             "text.mcap": b"episode,step\n0,0\n" * 20, "magic.mcap": data[:8] + b"\x00" * 64}
+    for name, content in cases.items():
+        bad = tmp_path / name
+        bad.write_bytes(content)
+        for call in (import_mcap, read_mcap_metadata):
+            with pytest.raises(DatasetError) as info:
+                call(bad)
+            text = str(info.value)
+            assert str(bad) in text and "fix:" in text, (name, text)
+            assert "not an MCAP file" in text or "mcap recover" in text, (name, text)
+    with pytest.raises(DatasetError, match="no such MCAP file"):
+        import_mcap(tmp_path / "missing.mcap")

@@ -28,17 +28,25 @@ types and nesting; Foxglove matches on the schema name).
 from __future__ import annotations
 
 import argparse
+import array
 import json
 import math
 import os
+import re
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.reader import make_reader
+from mcap.records import Channel as McapChannel
+from mcap.records import Schema as McapSchema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from pipeline.data.dataset import DatasetError
 from pipeline.io import atomic_write
 from sims.transitions import Rollout, Transitions
 
@@ -355,130 +363,706 @@ def export_dataset(dataset, path: str | os.PathLike) -> Path:
 # ---------------------------------------------------------------------------------------------
 
 
-def read_messages(path: str | os.PathLike, topics=None) -> dict[str, list[tuple[int, dict]]]:
-    """{topic: [(log_time_ns, decoded JSON message), ...]} in log-time order."""
-    out: dict[str, list[tuple[int, dict]]] = {}
-    with open(path, "rb") as stream:
-        reader = make_reader(stream)
-        for _schema, channel, message in reader.iter_messages(topics=topics):
-            if channel.message_encoding != "json":
-                raise ValueError(f"{path}: topic {channel.topic!r} is {channel.message_encoding!r}, "
-                                 "only JSON messages can be imported")
-            out.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data)))
+class McapImportError(DatasetError):
+    """An MCAP file cannot be read or imported; the message names the file, the problem and the fix."""
+
+
+_RECOVER = ("re-record or copy the file again; a log cut short by a crash can often be repaired "
+            "with the mcap command-line tool: `mcap recover IN.mcap -o OUT.mcap`")
+
+
+class _JsonDecoderFactory(McapDecoderFactory):
+    """Decodes channels with message encoding ``json`` (our own files, Foxglove's JSON logs)."""
+
+    def decoder_for(self, message_encoding, schema):
+        return json.loads if message_encoding == "json" else None
+
+
+def _decoder_factories(encodings: set[str], path) -> list[McapDecoderFactory]:
+    factories: list[McapDecoderFactory] = [_JsonDecoderFactory()]
+    if "cdr" in encodings:
+        try:
+            from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+        except ImportError:
+            raise McapImportError(
+                f"{path}: holds ROS 2 (CDR) messages, and the decoder package mcap-ros2-support is "
+                "not installed; fix: pip install 'lwlspi[ros2]' (or mcap-ros2-support)") from None
+        factories.append(Ros2DecoderFactory())
+    return factories
+
+
+class _Reading:
+    """Opens an MCAP file and turns every low-level failure into a McapImportError."""
+
+    def __init__(self, path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise McapImportError(f"{self.path}: no such MCAP file; fix: check the path (data.path)")
+
+    def fail(self, exc: BaseException, what: str) -> McapImportError:
+        if isinstance(exc, McapImportError):
+            return exc
+        if type(exc).__name__ == "InvalidMagic":
+            return McapImportError(f"{self.path}: not an MCAP file (it does not start with the MCAP "
+                                   "magic bytes); fix: pass a .mcap log (e.g. ros2 bag record -s mcap) "
+                                   "or a .parquet dataset")
+        return McapImportError(f"{self.path}: {what} failed, the file is truncated or corrupt "
+                               f"({type(exc).__name__}: {exc}); fix: {_RECOVER}")
+
+    def channels(self) -> dict[str, dict[str, str]]:
+        """{topic: {message_encoding, schema, schema_encoding}} from the summary, else by a scan."""
+        try:
+            with open(self.path, "rb") as stream:
+                summary = make_reader(stream).get_summary()
+            if summary is not None:
+                return {ch.topic: _channel_info(ch, summary.schemas.get(ch.schema_id))
+                        for ch in summary.channels.values()}
+            schemas, out = {}, {}
+            with open(self.path, "rb") as stream:  # no summary section: one pass over the records
+                for record in StreamReader(stream).records:
+                    if isinstance(record, McapSchema):
+                        schemas[record.id] = record
+                    elif isinstance(record, McapChannel):
+                        out[record.topic] = _channel_info(record, schemas.get(record.schema_id))
+            return out
+        except Exception as exc:  # the mcap reader raises many kinds on a damaged file
+            raise self.fail(exc, "reading the list of topics") from None
+
+    def messages(self, topics: list[str], encodings: set[str]):
+        """Yields (topic, message record, decoded message) in log-time order."""
+        factories = _decoder_factories(encodings, self.path)
+        try:
+            with open(self.path, "rb") as stream:
+                reader = make_reader(stream, decoder_factories=factories)
+                for _schema, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
+                    yield channel.topic, message, decoded
+        except McapImportError:
+            raise
+        except Exception as exc:
+            raise self.fail(exc, "reading the messages") from None
+
+
+def _channel_info(channel, schema) -> dict[str, str]:
+    return {"message_encoding": channel.message_encoding,
+            "schema": schema.name if schema is not None else "",
+            "schema_encoding": schema.encoding if schema is not None else ""}
+
+
+def _topics_text(channels: dict[str, dict[str, str]]) -> str:
+    if not channels:
+        return "the file has no topics"
+    return "topics in the file: " + ", ".join(
+        f"{t} ({c['schema'] or '?'}, {c['message_encoding']})" for t, c in sorted(channels.items()))
+
+
+def _check_encodings(path, channels: dict[str, dict[str, str]]) -> None:
+    for topic, info in channels.items():
+        enc = info["message_encoding"]
+        if enc == "cdr" and info["schema_encoding"] not in ("ros2msg", ""):
+            raise McapImportError(f"{path}: topic {topic!r} is CDR with schema encoding "
+                                  f"{info['schema_encoding']!r}; only ros2msg schemas are read (ROS 2 "
+                                  "IDL is not); fix: record with ros2msg schemas, or convert the log")
+        if enc not in ("json", "cdr"):
+            raise McapImportError(f"{path}: topic {topic!r} has message encoding {enc!r}; only JSON and "
+                                  "ROS 2 CDR messages are imported (protobuf and others are out of "
+                                  "scope); fix: convert the log, or map another topic")
+
+
+def read_messages(path: str | os.PathLike, topics=None) -> dict[str, list[tuple[int, Any]]]:
+    """{topic: [(log_time_ns, decoded message), ...]} in log-time order.
+
+    JSON messages decode to dicts; ROS 2 (CDR) messages to the objects of mcap_ros2's
+    decoder (fields as attributes).
+    """
+    reading = _Reading(path)
+    channels = reading.channels()
+    wanted = list(channels) if topics is None else [t for t in topics if t in channels]
+    _check_encodings(path, {t: channels[t] for t in wanted})
+    out: dict[str, list[tuple[int, Any]]] = {}
+    for topic, message, decoded in reading.messages(wanted, {channels[t]["message_encoding"] for t in wanted}):
+        out.setdefault(topic, []).append((message.log_time, decoded))
     return out
 
 
 def read_schemas(path: str | os.PathLike) -> dict[str, dict]:
-    """{topic: the JSON schema of its channel}, as stored in the file."""
-    with open(path, "rb") as stream:
-        summary = make_reader(stream).get_summary()
-    return {ch.topic: json.loads(summary.schemas[ch.schema_id].data) for ch in summary.channels.values()}
+    """{topic: the JSON schema of its channel}, as stored in the file (JSON-schema channels)."""
+    reading = _Reading(path)
+    try:
+        with open(reading.path, "rb") as stream:
+            summary = make_reader(stream).get_summary()
+    except Exception as exc:
+        raise reading.fail(exc, "reading the summary") from None
+    return {ch.topic: json.loads(summary.schemas[ch.schema_id].data) for ch in summary.channels.values()
+            if summary.schemas[ch.schema_id].encoding == "jsonschema"}
 
 
 def read_mcap_metadata(path: str | os.PathLike) -> dict[str, Any]:
-    """The ``lwlspi`` metadata record written by `write_mcap` ({} if absent)."""
-    with open(path, "rb") as stream:
-        for record in make_reader(stream).iter_metadata():
-            if record.name == METADATA_NAME:
-                return {k: json.loads(v) for k, v in record.metadata.items()}
+    """The ``lwlspi`` metadata record written by `write_mcap` ({} if absent).
+
+    Keys: ``system``, ``dt``, ``n_obs``, ``n_act``, ``n_state``, ``metadata`` (the dataset's
+    metadata, for an exported dataset) and, when that metadata has them, ``action_bounds``.
+    """
+    reading = _Reading(path)
+    try:
+        with open(reading.path, "rb") as stream:
+            for record in make_reader(stream).iter_metadata():
+                if record.name == METADATA_NAME:
+                    meta = {k: json.loads(v) for k, v in record.metadata.items()}
+                    inner = meta.get("metadata")
+                    if isinstance(inner, dict) and isinstance(inner.get("action_bounds"), dict):
+                        meta.setdefault("action_bounds", inner["action_bounds"])
+                    return meta
+    except Exception as exc:
+        raise reading.fail(exc, "reading the metadata records") from None
     return {}
 
 
-def _field(message: dict, name: str, topic: str, path) -> Any:
-    value = message
-    for part in name.split("."):
-        if not isinstance(value, dict) or part not in value:
-            raise ValueError(f"{path}: a message on {topic!r} has no field {name!r}; fix: pass the "
-                             f"right field name (its keys are {sorted(message)})")
-        value = value[part]
+# --------------------------------------------------------------------------- field paths
+
+_TOKEN = re.compile(r"\.?([A-Za-z_]\w*)|\.?(\d+)|\[\s*(-?\d*)\s*(:\s*(-?\d*)\s*(:\s*(-?\d*)\s*)?)?\]")
+
+
+def parse_field(text: str) -> list[tuple[str, Any]]:
+    """A field path as tokens: ``joints.0.position`` -> [key joints, index 0, key position].
+
+    Names are separated by dots; ``[i]`` or ``.i`` indexes a sequence (``[-1]`` the last);
+    ``[a:b]`` / ``[a:b:c]`` slices it; a name after a sequence applies to every element
+    (``joints.position`` is the position of each joint).
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"a field path must be a non-empty string, got {text!r}")
+    text = text.strip()
+    tokens, pos = [], 0
+    while pos < len(text):
+        m = _TOKEN.match(text, pos)
+        if m is None or (pos == 0 and text[0] == "."):
+            raise ValueError(f"cannot parse field path {text!r} at {text[pos:]!r}; use names, dots, "
+                             "[i] and [a:b] (e.g. joints.0.position, position[0:3], velocity[1])")
+        name, dotted, a, colon, b, colon2, c = m.groups()
+        if name is not None:
+            tokens.append(("key", name))
+        elif dotted is not None:
+            tokens.append(("index", int(dotted)))
+        elif colon is not None:
+            def num(s):
+                return int(s) if s else None
+            tokens.append(("slice", slice(num(a), num(b), num(c) if colon2 else None)))
+        elif a:
+            tokens.append(("index", int(a)))
+        else:
+            raise ValueError(f"empty index [] in field path {text!r}; write [i] or [a:b]")
+        pos = m.end()
+    return tokens
+
+
+def _is_sequence(value: Any) -> bool:
+    return isinstance(value, (list, tuple, np.ndarray, array.array))
+
+
+def _keys(value: Any) -> list[str]:
+    if isinstance(value, Mapping):
+        return sorted(str(k) for k in value)
+    return list(getattr(type(value), "__slots__", None) or [])
+
+
+class _PathError(Exception):
+    """A field path does not fit a message: (the failing part, what exists there)."""
+
+
+def _resolve(value: Any, tokens: list[tuple[str, Any]]) -> Any:
+    """The value at `tokens` inside one decoded message (a dict or a ROS 2 message object)."""
+    for i, (kind, arg) in enumerate(tokens):
+        if kind == "key":
+            if _is_sequence(value):
+                return [_resolve(v, tokens[i:]) for v in value]
+            keys = _keys(value)
+            if arg not in keys:
+                raise _PathError(f"no field {arg!r} there; the fields there are "
+                                 + (", ".join(keys) if keys else f"none (a {type(value).__name__})"))
+            value = value[arg] if isinstance(value, Mapping) else getattr(value, arg)
+        elif not _is_sequence(value):
+            raise _PathError(f"[{arg}] needs a sequence, but a {type(value).__name__} is there")
+        elif kind == "index":
+            if not -len(value) <= arg < len(value):
+                raise _PathError(f"index [{arg}] is out of range: the sequence there has "
+                                 f"{len(value)} entries")
+            value = value[arg]
+        else:
+            value = list(value)[arg]
     return value
 
 
-def import_mcap(path: str | os.PathLike, *, observation_topic: str = TOPIC_OBSERVATION,
-                action_topic: str = TOPIC_COMMAND, cost_topic: str = TOPIC_COST,
-                observation_field: str = "values", action_field: str = "values",
-                cost_field: str = "value", episode_field: str | None = "episode",
-                time_field: str | None = "time", terminated_field: str | None = "terminated",
-                episode_gap: float | None = None) -> Transitions:
-    """Turn a recorded log into transitions (y_n, u_n, j_n, y_n+1).
+# --------------------------------------------------------------------------- signal sources
 
-    Each observation message is one reading; consecutive readings of one episode make a
-    transition. Its command is the first command logged in [t_n, t_n+1) (a controller
-    answers a reading), or, if none, the last one before t_n (the command is held). Its
-    cost is the first cost message in [t_n, t_n+1); transitions before the first command
-    or without a cost are dropped. Fields may be dotted paths ("data.position"); a field
-    that holds a number is a 1-vector.
+ALIGNMENTS = ("zoh", "linear")
+_SOURCE_KEYS = ("topic", "field", "fields", "scale", "offset", "alignment", "timestamp")
 
-    Episodes: by `episode_field` of the observation messages when present; otherwise a
-    new episode starts where two readings are more than `episode_gap` seconds apart
-    (default: 5 x the median reading period). `time` is `time_field` when present, else
-    the log time since the episode start. `terminated` is `terminated_field` of the cost
-    message when present, else False; the last transition of each episode is truncated
-    unless terminated. No hidden state is recorded (state has width 0).
+
+@dataclass(frozen=True)
+class Source:
+    """One field of one topic that feeds a signal.
+
+    field : a field path (None: only the message times are used)
+    scale : multiplies the values (e.g. -1 to turn a reward into a cost)
+    offset : seconds added to the sample time when this source is read (a command logged
+        some latency after the reading it answers: offset = that latency)
+    alignment, timestamp : None = the import's own setting
     """
-    wanted = [observation_topic, action_topic, cost_topic]
-    messages = read_messages(path, topics=wanted)
-    for topic in wanted:
-        if not messages.get(topic):
-            raise ValueError(f"{path}: no messages on topic {topic!r}; fix: pass the topic that "
-                             f"carries it (topics found: {sorted(messages) or 'none'})")
 
-    def vectors(topic, name):
-        rows = [np.atleast_1d(np.asarray(_field(m, name, topic, path), dtype=np.float64))
-                for _, m in messages[topic]]
-        widths = {r.shape for r in rows}
-        if len(widths) != 1 or len(next(iter(widths))) != 1:
-            raise ValueError(f"{path}: field {name!r} on {topic!r} has varying sizes {sorted(widths)}")
-        return np.array([t for t, _ in messages[topic]], dtype=np.int64), np.stack(rows)
+    topic: str
+    field: str | None
+    scale: float = 1.0
+    offset: float = 0.0
+    alignment: str | None = None
+    timestamp: str | None = None
 
-    t_y, y = vectors(observation_topic, observation_field)
-    t_u, u = vectors(action_topic, action_field)
-    t_j, j = vectors(cost_topic, cost_field)
-    j = j[:, 0]
-    obs_msgs = [m for _, m in messages[observation_topic]]
-    cost_msgs = [m for _, m in messages[cost_topic]]
+    @property
+    def label(self) -> str:
+        return f"{self.topic}:{self.field}"
 
-    if episode_field is not None and all(episode_field in m for m in obs_msgs):
-        episode = np.array([int(m[episode_field]) for m in obs_msgs], dtype=np.int64)
-        new = np.r_[True, episode[1:] != episode[:-1]]
+
+def parse_sources(spec: Any, what: str) -> list[Source]:
+    """Sources from a config value: ``"TOPIC:FIELD"``, a dict, or a list of these.
+
+    A dict has ``topic`` and ``field`` (or ``fields``, a list), and optionally ``scale``,
+    ``offset``, ``alignment`` and ``timestamp``. In the string form the topic ends at the
+    first ``:`` (use the dict form for a topic with a colon in its name).
+    """
+    if spec is None:
+        return []
+    items = list(spec) if isinstance(spec, (list, tuple)) else [spec]
+    if not items:
+        raise ValueError(f"{what} is an empty list; give at least one 'TOPIC:FIELD'")
+    out: list[Source] = []
+    for item in items:
+        if isinstance(item, str):
+            topic, sep, fld = item.partition(":")
+            if not (sep and topic.strip() and fld.strip()):
+                raise ValueError(f"{what}: {item!r} is not 'TOPIC:FIELD' (e.g. '/joint_states:position[0:2]')")
+            out.append(Source(topic.strip(), fld.strip()))
+        elif isinstance(item, Mapping):
+            unknown = sorted(set(item) - set(_SOURCE_KEYS))
+            if unknown:
+                raise ValueError(f"{what}: unknown key(s) {unknown}; a source takes {list(_SOURCE_KEYS)}")
+            if "topic" not in item or ("field" in item) == ("fields" in item):
+                raise ValueError(f"{what}: {dict(item)!r} needs 'topic' and one of 'field' or 'fields'")
+            names = [item["field"]] if "field" in item else list(item["fields"])
+            try:
+                scale, offset = float(item.get("scale", 1.0)), float(item.get("offset", 0.0))
+            except (TypeError, ValueError):
+                raise ValueError(f"{what}: scale and offset must be numbers, got {dict(item)!r}") from None
+            align = item.get("alignment")
+            if align is not None and align not in ALIGNMENTS:
+                raise ValueError(f"{what}: alignment must be one of {list(ALIGNMENTS)}, got {align!r}")
+            stamp = item.get("timestamp")
+            out += [Source(str(item["topic"]), str(n), scale, offset, align, stamp) for n in names]
+        else:
+            raise ValueError(f"{what}: expected 'TOPIC:FIELD', a dict or a list of them, got {item!r}")
+    for s in out:
+        parse_field(s.field)  # syntax errors now, before the file is read
+        if s.timestamp not in (None, "log", "publish"):
+            parse_field(s.timestamp)
+    return out
+
+
+@dataclass
+class _Series:
+    """The messages of one source: times t (ns, sorted), values (n, width), present (n,)."""
+
+    source: Source
+    t: np.ndarray
+    values: np.ndarray
+    present: np.ndarray
+
+
+def _stamp_ns(message, decoded, spec: str) -> int:
+    if spec == "log":
+        return int(message.log_time)
+    if spec == "publish":
+        return int(message.publish_time)
+    value = _resolve(decoded, parse_field(spec))
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
+        return int(round(float(value) * 1e9))
+
+    def part(*names):
+        for n in names:
+            v = value.get(n) if isinstance(value, Mapping) else getattr(value, n, None)
+            if v is not None:
+                return int(v)
+        raise _PathError(f"{spec!r} is not a time stamp (seconds, or {{sec, nanosec | nsec}})")
+
+    return part("sec") * 1_000_000_000 + part("nanosec", "nsec")
+
+
+def _collect(path, reading: _Reading, channels, sources: list[Source], timestamp: str,
+             optional: frozenset = frozenset()) -> dict[Source, _Series]:
+    """Reads the sources' topics once and extracts each source's times and values.
+
+    A source in `optional` may be missing from some messages (present False, value NaN).
+    """
+    topics = sorted({s.topic for s in sources})
+    for t in topics:
+        if t not in channels:
+            raise McapImportError(f"{path}: no topic {t!r}; fix: map a topic that exists "
+                                  f"({_topics_text(channels)})")
+    _check_encodings(path, {t: channels[t] for t in topics})
+    by_topic: dict[str, list[Source]] = {}
+    for s in sources:
+        by_topic.setdefault(s.topic, []).append(s)
+    tokens = {s: parse_field(s.field) for s in sources if s.field is not None}
+    rows: dict[Source, tuple[list, list, list]] = {s: ([], [], []) for s in sources}
+    counts = dict.fromkeys(topics, 0)
+    for topic, message, decoded in reading.messages(topics, {channels[t]["message_encoding"] for t in topics}):
+        counts[topic] += 1
+        for s in by_topic[topic]:
+            stamp = s.timestamp or timestamp
+            times, values, present = rows[s]
+            try:
+                times.append(_stamp_ns(message, decoded, stamp))
+            except _PathError as exc:
+                raise _path_failure(path, channels, s, stamp, exc) from None
+            if s.field is None:
+                values.append(np.zeros(1))
+                present.append(True)
+                continue
+            try:
+                value = _resolve(decoded, tokens[s])
+            except _PathError as exc:
+                if s in optional:
+                    values.append(np.full(1, np.nan))
+                    present.append(False)
+                    continue
+                raise _path_failure(path, channels, s, s.field, exc) from None
+            try:
+                vec = np.asarray(value, dtype=np.float64).reshape(-1) * s.scale
+            except (TypeError, ValueError):
+                raise McapImportError(f"{path}: {s.label} holds {type(value).__name__} values, not "
+                                      "numbers; fix: point the path at a number or a numeric array") from None
+            values.append(vec)
+            present.append(True)
+    for t in topics:
+        if counts[t] == 0:
+            raise McapImportError(f"{path}: topic {t!r} has no messages; fix: map a topic with "
+                                  f"messages ({_topics_text(channels)})")
+    out = {}
+    for s in sources:
+        times, values, present = rows[s]
+        widths = sorted({v.size for v, p in zip(values, present, strict=True) if p})
+        if len(widths) > 1:
+            raise McapImportError(f"{path}: {s.label} has varying sizes {widths} over the log; fix: "
+                                  "select a fixed part with an index or a slice, e.g. position[0:2]")
+        width = widths[0] if widths else 1
+        if width == 0:
+            raise McapImportError(f"{path}: {s.label} is empty in every message; fix: map a field "
+                                  "that holds values")
+        values = [v if p else np.full(width, np.nan) for v, p in zip(values, present, strict=True)]
+        t = np.asarray(times, dtype=np.int64)
+        order = np.argsort(t, kind="stable")
+        out[s] = _Series(s, t[order], np.stack(values)[order], np.asarray(present, bool)[order])
+    return out
+
+
+def _path_failure(path, channels, s: Source, spec: str, exc: _PathError) -> McapImportError:
+    schema = channels[s.topic]["schema"] or "no schema"
+    fix = "pass a path that exists"
+    if spec != s.field:
+        fix = ("give this topic its own time stamp: {topic: ..., field: ..., timestamp: log}, or use "
+               "data.mcap.timestamp=log")
+    return McapImportError(f"{path}: a message on {s.topic!r} ({schema}) does not fit the field path "
+                           f"{spec!r}: {exc.args[0]}; fix: {fix}")
+
+
+def _sample(series: _Series, at: np.ndarray, seg: np.ndarray, seg_of: np.ndarray, alignment: str,
+            tol: int) -> tuple[np.ndarray, np.ndarray]:
+    """Values of a source at the times `at` (ns) of segments `seg`; returns (values, ok).
+
+    zoh: the last message at or before the time (one within `tol` after it counts as at
+    it); linear: the straight line between the messages around the time (a message within
+    `tol` is taken as it is; no extrapolation). Only messages of the same segment are used.
+    """
+    t, n = series.t, series.t.size
+    at = at + int(round(series.source.offset * 1e9))
+    i0 = np.searchsorted(t, at + tol, side="right") - 1
+    i0c = np.clip(i0, 0, n - 1)
+    ok = (i0 >= 0) & (seg_of[i0c] == seg)
+    v0 = series.values[i0c]
+    if alignment == "zoh":
+        return v0, ok
+    exact = ok & (np.abs(t[i0c] - at) <= tol)
+    i1 = np.clip(i0 + 1, 0, n - 1)
+    ok_next = ok & (i0 + 1 < n) & (seg_of[i1] == seg)
+    span = (t[i1] - t[i0c]).astype(np.float64)
+    span = np.where(span > 0, span, 1.0)
+    frac = ((at - t[i0c]).astype(np.float64) / span)[:, None]
+    return np.where(exact[:, None], v0, v0 + frac * (series.values[i1] - v0)), exact | ok_next
+
+
+def _window(series: _Series, t0: np.ndarray, t1: np.ndarray, seg: np.ndarray, seg_of: np.ndarray,
+            hold: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Index of the first message in [t0, t1) (shifted by the offset), else (hold) the last
+    one before t0, of the same segment; returns (values, ok, index)."""
+    t, n = series.t, series.t.size
+    off = int(round(series.source.offset * 1e9))
+    first = np.searchsorted(t, t0 + off, side="left")
+    firstc = np.clip(first, 0, n - 1)
+    inside = (first < n) & (t[firstc] < t1 + off)
+    k = first
+    if hold:
+        k = np.where(inside, first, np.searchsorted(t, t0 + off, side="right") - 1)
+    kc = np.clip(k, 0, n - 1)
+    ok = (inside | hold) & (k >= 0) & (k < n) & (seg_of[kc] == seg)
+    return series.values[kc], ok, kc
+
+
+IMPORT_KEYS = ("observation", "action", "cost", "sample_period", "alignment", "episode",
+               "episode_gap", "terminated", "timestamp", "time_tolerance", "observation_topic",
+               "action_topic", "cost_topic", "observation_field", "action_field", "cost_field",
+               "episode_field", "time_field", "terminated_field")
+
+
+def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=None,
+                sample_period: float | None = None, alignment: str = "zoh", episode: str | None = None,
+                episode_gap: float | None = None, terminated=None, timestamp: str = "log",
+                time_tolerance: float = 1e-6, observation_topic: str | None = None,
+                action_topic: str | None = None, cost_topic: str | None = None,
+                observation_field: str | None = None, action_field: str | None = None,
+                cost_field: str | None = None, episode_field: str | None = "episode",
+                time_field: str | None = "time", terminated_field: str | None = "terminated",
+                **unknown) -> Transitions:
+    """Turn a recorded log (JSON or ROS 2 CDR messages) into transitions (y_n, u_n, j_n, y_n+1).
+
+    observation, action, cost : each a source ``"TOPIC:FIELD"``, a dict ``{topic, field |
+        fields, scale, offset, alignment, timestamp}``, or a list of them. The observation
+        and action are the concatenation of their sources, the cost the sum of its sources'
+        values. Field paths take dots, indices and slices (``joints.0.position``,
+        ``position[0:3]``, ``velocity[1]``). Default: our own topics ``/observation:values``,
+        ``/command:values``, ``/cost:value``, or the ``*_topic`` / ``*_field`` pairs.
+    sample_period : None (event mode) or seconds (grid mode).
+        Event mode: each message of the first observation source's topic (the clock) is
+        one reading; other observation sources are read at the reading times by
+        `alignment`; the command of transition n is the first one in [t_n, t_n+1), else
+        the one held from before; its cost the first cost message in [t_n, t_n+1).
+        Grid mode: every source is read at t_k = t_0 + k * sample_period of each episode by
+        `alignment`; t_0 is the first time every source has a value; the grid ends at the
+        clock's last message of the episode (earlier for a linear source that ends first).
+    alignment : "zoh" (default: the last message at or before t, held) or "linear" (the
+        line between the messages before and after t; no extrapolation).
+    episode : None, ``"TOPIC"`` (each message on it starts an episode) or ``"TOPIC:FIELD"``
+        (an episode starts where the value changes). None: the clock messages'
+        ``episode_field`` when all have it, else a pause of the clock longer than
+        `episode_gap` (default 5 x its median message period).
+    terminated : None or one flag source; transition n is terminal when the flag, read at
+        t_n+1, is true and was false at t_n; rows that start while it is true are dropped.
+        None: the ``terminated_field`` of the transition's cost message, when present.
+    timestamp : "log" (default), "publish", or a field path such as ``header.stamp``
+        ({sec, nanosec}) or one holding seconds.
+    time_tolerance : seconds; a message this close after a sample time counts as at it.
+
+    A new episode also starts after a terminal transition and where a transition had to be
+    dropped (a missing value), so each episode is one unbroken sequence of readings. `time`
+    is ``step * sample_period`` in grid mode; in event mode the clock's ``time_field`` when
+    all messages have it, else the time since the start of the episode's segment. The last
+    transition of each episode is truncated unless terminated; no hidden state is recorded.
+    Errors are `McapImportError` (a `DatasetError`) naming the file, the topic or field and
+    what exists there.
+    """
+    if unknown:
+        raise McapImportError(f"{path}: unknown MCAP import key(s) {sorted(unknown)}; fix: use only "
+                              f"{', '.join(IMPORT_KEYS)} (data.mcap, docs/datasets.md)")
+    try:
+        obs_src = parse_sources(observation, "data.mcap.observation") or [
+            Source(observation_topic or TOPIC_OBSERVATION, observation_field or "values")]
+        act_src = parse_sources(action, "data.mcap.action") or [
+            Source(action_topic or TOPIC_COMMAND, action_field or "values")]
+        cost_src = parse_sources(cost, "data.mcap.cost") or [
+            Source(cost_topic or TOPIC_COST, cost_field or "value")]
+        term_src = parse_sources(terminated, "data.mcap.terminated")
+        if len(term_src) > 1:
+            raise ValueError("data.mcap.terminated takes one 'TOPIC:FIELD' flag")
+        if alignment not in ALIGNMENTS:
+            raise ValueError(f"data.mcap.alignment must be one of {list(ALIGNMENTS)}, got {alignment!r}")
+        if timestamp not in ("log", "publish"):
+            parse_field(timestamp)
+        if sample_period is not None:
+            sample_period = float(sample_period)
+            if not (math.isfinite(sample_period) and sample_period > 0):
+                raise ValueError(f"data.mcap.sample_period must be a positive number of seconds, "
+                                 f"got {sample_period}")
+        ep_src = None
+        if episode is not None:
+            ep_topic, _, ep_field = str(episode).partition(":")
+            ep_src = Source(ep_topic.strip(), ep_field.strip() or None)
+            if ep_src.field is not None:
+                parse_field(ep_src.field)
+        tol = int(round(float(time_tolerance) * 1e9))
+        gap_s = None if episode_gap is None else float(episode_gap)
+    except (TypeError, ValueError) as exc:
+        raise McapImportError(f"{path}: {exc}; fix: see the data.mcap keys in docs/datasets.md") from None
+
+    reading = _Reading(path)
+    channels = reading.channels()
+    clock = obs_src[0]
+    main = list(dict.fromkeys(obs_src + act_src + cost_src + term_src))
+    legacy = {}
+    if ep_src is None and episode_field:
+        legacy["episode"] = Source(clock.topic, episode_field, timestamp=clock.timestamp)
+    if sample_period is None and time_field:
+        legacy["time"] = Source(clock.topic, time_field, timestamp=clock.timestamp)
+    if not term_src and terminated_field:
+        c = cost_src[0]
+        legacy["terminated"] = Source(c.topic, terminated_field, 1.0, c.offset, c.alignment, c.timestamp)
+    extra = [ep_src] if ep_src is not None else []
+    series = _collect(path, reading, channels, list(dict.fromkeys(main + extra + list(legacy.values()))),
+                      timestamp, optional=frozenset(legacy.values()))
+    for name, s in list(legacy.items()):  # a legacy field counts only where every message has it
+        if s in series and not series[s].present.all():
+            legacy.pop(name)
+
+    # ---- segments on the clock: episode topic, episode field, or pauses
+    t_clock = series[clock].t
+    if t_clock.size < 2:
+        raise McapImportError(f"{path}: topic {clock.topic!r} has {t_clock.size} message(s), too few "
+                              "for one transition; fix: map the observation topic of a longer log")
+    if ep_src is not None:
+        e = series[ep_src]
+        i = np.searchsorted(e.t, t_clock + tol, side="right") - 1
+        if ep_src.field is None:
+            label = i[:, None].astype(np.float64)
+        else:
+            label = np.where(i[:, None] >= 0, e.values[np.clip(i, 0, None)], -np.inf)
+        new = np.r_[True, np.any(label[1:] != label[:-1], axis=1)]
+    elif "episode" in legacy:
+        label = series[legacy["episode"]].values
+        new = np.r_[True, np.any(label[1:] != label[:-1], axis=1)]
     else:
-        dt = np.diff(t_y) / 1e9
-        gap = episode_gap if episode_gap is not None else (5.0 * float(np.median(dt)) if dt.size else 1.0)
+        dt = np.diff(t_clock) / 1e9
+        gap = gap_s if gap_s is not None else 5.0 * float(np.median(dt))
         new = np.r_[True, dt > gap]
-        episode = np.cumsum(new) - 1
-    if time_field is not None and all(time_field in m for m in obs_msgs):
-        time = np.array([float(m[time_field]) for m in obs_msgs])
-    else:
-        start = np.maximum.accumulate(np.where(new, t_y, np.iinfo(np.int64).min))
-        time = (t_y - start) / 1e9
+    first = np.flatnonzero(new)
+    seg_start = t_clock[first]
+    seg_end = t_clock[np.r_[first[1:] - 1, t_clock.size - 1]]
+    seg_of = {s: np.searchsorted(seg_start, series[s].t, side="right") - 1 for s in series}
 
-    # transition n: reading n -> reading n+1 of the same episode
-    n_idx = np.flatnonzero(~new[1:])
-    t0, t1 = t_y[n_idx], t_y[n_idx + 1]
-    first_u = np.searchsorted(t_u, t0, side="left")
-    held_u = np.searchsorted(t_u, t0, side="right") - 1
-    use_first = (first_u < t_u.size) & (t_u[np.minimum(first_u, t_u.size - 1)] < t1)
-    k_u = np.where(use_first, first_u, held_u)
-    k_j = np.searchsorted(t_j, t0, side="left")
-    has_j = (k_j < t_j.size) & (t_j[np.minimum(k_j, t_j.size - 1)] < t1)
-    keep = (k_u >= 0) & has_j
-    n_idx, k_u, k_j = n_idx[keep], k_u[keep], k_j[keep]
+    def align(s: Source) -> str:
+        return s.alignment or alignment
 
-    ep = episode[n_idx]
-    if terminated_field is not None:
-        terminated = np.array([bool(cost_msgs[k].get(terminated_field, False)) for k in k_j], bool)
+    if sample_period is None:
+        # ---- event mode: the clock's messages are the readings
+        seg_r = np.cumsum(new) - 1
+        at = t_clock
+        n = np.flatnonzero(seg_r[1:] == seg_r[:-1])  # transition n: reading n -> n + 1
+        ok = np.ones(n.size, bool)
+        obs_parts = []
+        for s in obs_src:
+            if s.topic == clock.topic and s.timestamp == clock.timestamp and s.offset == 0:
+                v, good = series[s].values, np.ones(at.size, bool)
+            else:
+                v, good = _sample(series[s], at, seg_r, seg_of[s], align(s), tol)
+            obs_parts.append(v)
+            ok &= good[n] & good[n + 1]
+        y_all = np.concatenate(obs_parts, axis=1)
+        t0, t1, seg = at[n], at[n + 1], seg_r[n]
+        acts = []
+        for s in act_src:
+            v, good, _ = _window(series[s], t0, t1, seg, seg_of[s], hold=True)
+            acts.append(v)
+            ok &= good
+        j = np.zeros(n.size)
+        k_cost = None
+        for s in cost_src:
+            v, good, k = _window(series[s], t0, t1, seg, seg_of[s], hold=False)
+            j = j + v.sum(axis=1)
+            ok &= good
+            k_cost = k if k_cost is None else k_cost
+        if term_src:
+            f, good = _sample(series[term_src[0]], at, seg_r, seg_of[term_src[0]], "zoh", tol)
+            f = (f[:, 0] != 0) & good
+            terminated, ok = f[n + 1] & ~f[n], ok & ~f[n]
+        elif "terminated" in legacy:
+            terminated = series[legacy["terminated"]].values[k_cost, 0] != 0
+        else:
+            terminated = np.zeros(n.size, bool)
+        if "time" in legacy:
+            time_all = series[legacy["time"]].values[:, 0]
+        else:
+            time_all = (at - seg_start[seg_r]) / 1e9
+        y, y_next, u = y_all[n], y_all[n + 1], np.concatenate(acts, axis=1)
+        return _finish(path, n, seg, ok, y, u, j, y_next, terminated, time=time_all[n], dt=None)
+
+    # ---- grid mode: every source read at t_0 + k * sample_period of each segment
+    dt_ns = sample_period * 1e9
+    grid_t, grid_seg, grid_k = [], [], []
+    for e in range(seg_start.size):
+        t0, t_end = seg_start[e], seg_end[e]
+        for s in main:
+            m = seg_of[s] == e
+            if not m.any():
+                t0 = None
+                break
+            off = int(round(s.offset * 1e9))
+            t0 = max(t0, int(series[s].t[m][0]) - off)
+            if align(s) == "linear":
+                t_end = min(t_end, int(series[s].t[m][-1]) - off)
+        if t0 is None or t_end < t0:
+            continue
+        count = int(math.floor((t_end - t0 + tol) / dt_ns)) + 1
+        k = np.arange(count, dtype=np.int64)
+        grid_t.append(t0 + np.round(k * dt_ns).astype(np.int64))
+        grid_seg.append(np.full(count, e))
+        grid_k.append(k)
+    if not grid_t:
+        raise McapImportError(f"{path}: no time at which every source has a value; fix: check the "
+                              "topics and their times (data.mcap.observation, action, cost)")
+    at, seg_g = np.concatenate(grid_t), np.concatenate(grid_seg)
+
+    def read(sources: list[Source]):
+        vals, good = [], np.ones(at.size, bool)
+        for s in sources:
+            v, g = _sample(series[s], at, seg_g, seg_of[s], align(s), tol)
+            vals.append(v)
+            good &= g
+        return np.concatenate(vals, axis=1), good
+
+    y_all, ok_y = read(obs_src)
+    u_all, ok_u = read(act_src)
+    j_all, ok_j = read(cost_src)
+    n = np.flatnonzero(seg_g[1:] == seg_g[:-1])
+    ok = ok_y[n] & ok_y[n + 1] & ok_u[n] & ok_j[n]
+    if term_src:
+        f, good = _sample(series[term_src[0]], at, seg_g, seg_of[term_src[0]], "zoh", tol)
+        f = (f[:, 0] != 0) & good
+        terminated, ok = f[n + 1] & ~f[n], ok & ~f[n]
+    elif "terminated" in legacy:
+        s = legacy["terminated"]
+        f, good = _sample(series[s], at, seg_g, seg_of[s], "zoh", tol)
+        terminated = (f[n, 0] != 0) & good[n]
     else:
-        terminated = np.zeros(n_idx.size, bool)
-    last = np.r_[ep[1:] != ep[:-1], True] if ep.size else np.zeros(0, bool)
-    starts = np.r_[True, ep[1:] != ep[:-1]] if ep.size else np.zeros(0, bool)
-    first_row = np.maximum.accumulate(np.where(starts, np.arange(ep.size), 0)) if ep.size else starts
-    # renumber episodes 0, 1, ... in order of appearance
-    ep_index = np.cumsum(starts) - 1
+        terminated = np.zeros(n.size, bool)
+    return _finish(path, n, seg_g[n], ok, y_all[n], u_all[n], j_all[n].sum(axis=1), y_all[n + 1],
+                   terminated, time=None, dt=sample_period)
+
+
+def _finish(path, n, seg, ok, y, u, j, y_next, terminated, *, time, dt) -> Transitions:
+    """Keeps the rows `ok`; a new episode starts at a new segment, after a dropped row and
+    after a terminal one. Steps count within the episode; time = step * dt if dt is given."""
+    if not ok.any():
+        raise McapImportError(f"{path}: no transition has an observation, a command and a cost "
+                              "(each needs a message in the same episode); fix: check the topics, "
+                              "offsets and data.mcap.sample_period")
+    keep = np.flatnonzero(ok)
+    n, seg, terminated = n[keep], seg[keep], np.asarray(terminated, bool)[keep]
+    starts = np.r_[True, (seg[1:] != seg[:-1]) | (n[1:] != n[:-1] + 1) | terminated[:-1]]
+    episode = np.cumsum(starts) - 1
+    first = np.maximum.accumulate(np.where(starts, np.arange(n.size), 0))
+    step = np.arange(n.size) - first
+    last = np.r_[starts[1:], True]
+    time = step * float(dt) if dt is not None else np.asarray(time, dtype=np.float64)[keep]
+    width = np.empty((n.size, 0))
     return Transitions(
-        episode=ep_index.astype(np.int64), step=(np.arange(ep.size) - first_row).astype(np.int64),
-        time=time[n_idx], state=np.empty((n_idx.size, 0)), observation=y[n_idx],
-        action=u[k_u], cost=j[k_j], next_state=np.empty((n_idx.size, 0)),
-        next_observation=y[n_idx + 1], terminated=terminated, truncated=last & ~terminated,
+        episode=episode.astype(np.int64), step=step.astype(np.int64), time=time, state=width,
+        observation=y[keep], action=u[keep], cost=np.asarray(j, dtype=np.float64)[keep],
+        next_state=width.copy(), next_observation=y_next[keep], terminated=terminated,
+        truncated=last & ~terminated,
     )
 
 
