@@ -27,7 +27,7 @@ endif
 endif
 export LWLSPI_PIN_KERNELS
 
-.PHONY: run test lint reproduce reproduce-beyond bench clean-venv
+.PHONY: run test lint reproduce reproduce-beyond bench clean-venv peers-venv
 
 $(STAMP): pyproject.toml requirements.lock
 	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if (3, 11) <= v < (3, 14) else "Python 3.11-3.13 is needed, found %d.%d: set PYTHON=python3.12 (for example)" % v)'
@@ -55,6 +55,16 @@ reproduce: $(STAMP)
 
 reproduce-beyond: $(STAMP)
 	$(PY) -m pipeline.report.reproduce --beyond
+
+# Deep offline-RL peers (d3rlpy 2.8.1, CPU torch 2.13.0) in a venv of their own: d3rlpy pins
+# gymnasium 1.0.0, the lock has 1.4. Run on purpose, never in CI (docs/baselines.md).
+PEERS_VENV  := .venv-peers
+PEERS_STAMP := $(PEERS_VENV)/.installed
+
+$(PEERS_STAMP): pyproject.toml requirements.lock scripts/peers-venv.sh
+	PYTHON=$(PYTHON) VENV=$(PEERS_VENV) scripts/peers-venv.sh
+
+peers-venv: $(PEERS_STAMP)
 
 clean-venv:
 	rm -rf $(VENV)
