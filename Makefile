@@ -27,7 +27,7 @@ endif
 endif
 export LWLSPI_PIN_KERNELS
 
-.PHONY: run test lint reproduce reproduce-beyond bench clean-venv peers-venv
+.PHONY: run test test-cluster lint reproduce reproduce-beyond bench clean-venv peers-venv
 
 $(STAMP): pyproject.toml requirements.lock
 	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if (3, 11) <= v < (3, 14) else "Python 3.11-3.13 is needed, found %d.%d: set PYTHON=python3.12 (for example)" % v)'
@@ -42,7 +42,13 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow and not cluster"
+
+# A one-node Slurm cluster on this machine (installed as root on first use), then the sweep and
+# the tiny reproduction through launcher=submitit_slurm (tests/test_cluster.py).
+test-cluster: $(STAMP)
+	scripts/slurm-local.sh start
+	$(PY) -m pytest -q -m cluster
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
