@@ -187,6 +187,11 @@ class Door:
         self.has_closer = kind == "pull_closer"
         self.has_obstacle = kind == "push_obstacle"
         self.n_state = 3 if self.has_obstacle else 2
+        # names and units of y = (r, r'), u and x, one per dimension ("1" = dimensionless)
+        self.obs_names, self.obs_units = ("r_x", "r_y", "rdot_x", "rdot_y"), ("m", "m", "m/s", "m/s")
+        self.act_names, self.act_units = ("u_x", "u_y"), ("N", "N")
+        self.state_names = ("q", "qdot", "jammed")[: self.n_state]
+        self.state_units = ("rad", "rad/s", "1")[: self.n_state]
         self.dt = float(self.params.dt)
         self.u_min = np.full(2, -self.params.f_max)
         self.u_max = np.full(2, self.params.f_max)

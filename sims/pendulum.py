@@ -81,6 +81,14 @@ class Pendulum:
         self.sensor = sensor
         self.dt = float(self.params.dt)
         self.n_obs = 3 if sensor == "cos_sin" else 2
+        # names and units of y, u and x, one per dimension ("1" = dimensionless)
+        self.obs_names, self.obs_units = {
+            "raw": (("q", "qdot"), ("rad", "rad/s")),
+            "wrapped": (("wrap(q)", "qdot"), ("rad", "rad/s")),
+            "cos_sin": (("cos q", "sin q", "qdot"), ("1", "1", "rad/s")),
+        }[sensor]
+        self.act_names, self.act_units = ("tau",), ("N m",)
+        self.state_names, self.state_units = ("q", "qdot"), ("rad", "rad/s")
         self.u_min = np.array([-self.params.tau_max])
         self.u_max = np.array([self.params.tau_max])
 

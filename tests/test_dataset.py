@@ -332,3 +332,147 @@ def test_foreign_parquet_file(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(DatasetError, match="no such dataset file"):
         read_dataset(tmp_path / "nope.parquet")
+
+
+# ---------------------------------------------------------------------------------------------
+# Plain Parquet without our metadata; invalid metadata; names and units of the systems
+# ---------------------------------------------------------------------------------------------
+
+
+def _plain(tmp_path, transitions, name="plain.parquet", drop=()):
+    y, u, y_next = transitions.observation, transitions.action, transitions.next_observation
+    frame = pl.DataFrame({
+        "episode": transitions.episode, "step": transitions.step, "time": transitions.time,
+        "observation": y.tolist(), "action": u.tolist(), "cost": transitions.cost,
+        "next_observation": y_next.tolist(), "terminated": transitions.terminated,
+        "truncated": transitions.truncated,
+    }).drop(list(drop))
+    path = tmp_path / name
+    frame.write_parquet(path)
+    return path
+
+
+def test_plain_parquet_is_read_with_one_warning(tmp_path, transitions):
+    from pipeline.data.dataset import DatasetWarning
+
+    path = _plain(tmp_path, transitions)
+    with pytest.warns(DatasetWarning) as caught:
+        ds = read_dataset(path)
+    assert len(caught) == 1
+    text = str(caught[0].message)
+    assert "\n" not in text and str(path) in text
+    assert f"sample_period = {DT:g} s" in text and "3 episodes" in text and "min" in text
+    u = transitions.action
+    assert ds.metadata["sample_period"] == pytest.approx(DT, rel=1e-12)
+    np.testing.assert_array_equal(ds.action_bounds[0], u.min(axis=0))
+    np.testing.assert_array_equal(ds.action_bounds[1], u.max(axis=0))
+    for a, b in zip(ds.arrays(), (transitions.observation, u, transitions.next_observation,
+                                  transitions.cost, transitions.terminated), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # a dataset written from it carries the assumptions as real metadata
+    again = read_dataset(write_dataset(tmp_path / "again.parquet", ds.transitions(), ds.metadata))
+    assert again.metadata["source"]["plain_parquet"] == "plain.parquet"
+
+
+def test_plain_parquet_with_only_the_learner_columns(tmp_path, transitions):
+    from pipeline.data.dataset import DatasetWarning
+
+    path = _plain(tmp_path, transitions, drop=("episode", "step", "time", "terminated", "truncated"))
+    with pytest.warns(DatasetWarning, match=r"one episode.*sample_period = 1 s \(no 'time' column\)"):
+        ds = read_dataset(path)
+    tr = ds.transitions()
+    assert (tr.episode == 0).all() and tr.step.tolist() == list(range(len(ds)))
+    assert tr.truncated.tolist() == [False] * (len(ds) - 1) + [True] and not tr.terminated.any()
+    np.testing.assert_array_equal(tr.time, np.arange(len(ds), dtype=float))
+
+
+def test_plain_parquet_is_still_validated(tmp_path, transitions):
+    bad = _plain(tmp_path, transitions, drop=("cost",))
+    _expect(bad, "'cost'", "no 'lwlspi.dataset' metadata")
+    rows = transitions.observation.tolist()
+    rows[4] = rows[4][:2]
+    frame = pl.read_parquet(_plain(tmp_path, transitions, name="p2.parquet"))
+    bad = tmp_path / "ragged_plain.parquet"
+    frame.with_columns(pl.Series("observation", rows)).write_parquet(bad)
+    with pytest.warns(UserWarning):
+        _expect(bad, "'observation'", "row 4")
+
+
+@pytest.mark.parametrize("edit, needles", [
+    ("json list", ()),
+    (lambda m: m.update(n_obs="three"), ("'n_obs'", "integer", "'three'")),
+    (lambda m: m.update(sample_period="fast"), ("'sample_period'", "positive", "'fast'")),
+    (lambda m: m.update(sample_period=0), ("'sample_period'", "positive", "found 0")),
+    (lambda m: m.update(sample_period=-0.025), ("'sample_period'", "-0.025")),
+    (lambda m: m.update(action_bounds=[-2, 2]), ("'action_bounds'",)),
+    (lambda m: m.update(action_bounds={"low": ["a"], "high": [2]}), ("action_bounds.low", "finite")),
+    (lambda m: m.update(action_bounds={"low": [3.0], "high": [2.0]}), ("above high[0]",)),
+])
+def test_invalid_metadata(tmp_path, good_file, edit, needles):
+    if edit == "json list":  # the metadata document is a JSON list instead of an object
+        table = pq.read_table(good_file)
+        bad = tmp_path / "list.parquet"
+        pq.write_table(table.replace_schema_metadata({METADATA_KEY: b"[1, 2, 3]"}), bad)
+        _expect(bad, "JSON list", "expected an object")
+        return
+    bad = _rewrite(good_file, tmp_path / "meta.parquet", edit_meta=edit)
+    _expect(bad, *needles)
+
+
+def test_nan_in_metadata_json(tmp_path, good_file):
+    table = pq.read_table(good_file)
+    meta = json.loads(table.schema.metadata[METADATA_KEY])
+    meta["sample_period"] = float("nan")
+    bad = tmp_path / "nan_meta.parquet"
+    pq.write_table(table.replace_schema_metadata({METADATA_KEY: json.dumps(meta).encode()}), bad)
+    _expect(bad, "'sample_period'", "nan")
+
+
+@pytest.mark.parametrize("column", ["cost", "observation", "next_observation", "action", "time"])
+def test_overflowing_values(tmp_path, good_file, column):
+    def huge(t):
+        col = t.column(column).combine_chunks()
+        if pa.types.is_fixed_size_list(col.type):
+            values = col.flatten().to_numpy().copy()
+            values[9 * col.type.list_size + 1 if col.type.list_size > 1 else 9] = 1e300
+            arr = pa.FixedSizeListArray.from_arrays(pa.array(values), col.type.list_size)
+        else:
+            values = col.to_numpy().copy()
+            values[9] = -1e300
+            arr = pa.array(values)
+        return _replace_column(t, column, arr)
+
+    bad = _rewrite(good_file, tmp_path / f"huge_{column}.parquet", edit_table=huge)
+    _expect(bad, f"'{column}'", "row 9", "overflow")
+
+
+def test_write_refuses_overflowing_values(tmp_path, transitions):
+    cost = transitions.cost.copy()
+    cost[3] = 1e300
+    with pytest.raises(DatasetError, match=r"'cost'.*row 3.*overflow"):
+        write_dataset(tmp_path / "x.parquet", transitions.replace(cost=cost), META)
+
+
+@pytest.mark.parametrize("system, obs, act, state", [
+    ({"name": "pendulum", "params": {}}, [("q", "rad"), ("qdot", "rad/s")], [("tau", "N m")],
+     [("q", "rad"), ("qdot", "rad/s")]),
+    ({"name": "pendulum", "params": {"sensor": "cos_sin"}},
+     [("cos q", "1"), ("sin q", "1"), ("qdot", "rad/s")], [("tau", "N m")], [("q", "rad"), ("qdot", "rad/s")]),
+    ({"name": "door_push_obstacle", "params": {}},
+     [("r_x", "m"), ("r_y", "m"), ("rdot_x", "m/s"), ("rdot_y", "m/s")], [("u_x", "N"), ("u_y", "N")],
+     [("q", "rad"), ("qdot", "rad/s"), ("jammed", "1")]),
+])
+def test_generated_files_carry_names_and_units(tmp_path, system, obs, act, state):
+    import sims
+
+    env = sims.make_system(system["name"], **system["params"])
+    tr = sims.babble(env, np.random.default_rng(0), 1, 5)
+    meta = {"system": system, "sample_period": env.dt,
+            "action_bounds": {"low": env.u_min.tolist(), "high": env.u_max.tolist()}}
+    units = read_dataset(write_dataset(tmp_path / "d.parquet", tr, meta)).metadata["units"]
+    pairs = {k: [(d["name"], d["unit"]) for d in units[k]] for k in ("observation", "action", "state")}
+    assert pairs == {"observation": obs, "action": act, "state": state}
+    assert len(obs) == env.n_obs and len(state) == env.n_state
+    # the caller's units win; an unknown system keeps the neutral names
+    mine = read_dataset(write_dataset(tmp_path / "e.parquet", tr, {**meta, "system": "robot"}))
+    assert mine.metadata["units"]["observation"][0] == {"name": "y0", "unit": ""}

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, is_dataclass
 from importlib import metadata as _importlib_metadata
@@ -79,6 +80,15 @@ class DatasetError(ValueError):
     """A dataset file or its content is not valid; the message names the file, column and fix."""
 
 
+class DatasetWarning(UserWarning):
+    """A dataset was read with assumptions (e.g. a plain Parquet file without our metadata)."""
+
+
+# |values| above this are refused: their squares (and the features built from them) overflow
+# float64 (max 1.8e308). No sensor reading, command or cost comes near it.
+VALUE_LIMIT = 1e150
+
+
 # ---------------------------------------------------------------------------------------------
 # Writing
 # ---------------------------------------------------------------------------------------------
@@ -123,6 +133,28 @@ def _default_units(prefix: str, width: int) -> list[dict[str, str]]:
     return [{"name": f"{prefix}{i}", "unit": ""} for i in range(width)]
 
 
+def system_units(system: Any) -> dict[str, Any] | None:
+    """Names and units of a sims system's y, u and x from its ``obs_names`` / ``obs_units``
+    (etc.) attributes, or None if `system` ({"name", "params"}) is not a sims system."""
+    if not isinstance(system, Mapping):
+        return None
+    try:
+        import sims
+
+        env = sims.make_system(str(system.get("name")), **dict(system.get("params") or {}))
+    except (TypeError, ValueError):
+        return None
+
+    def pairs(prefix: str) -> list[dict[str, str]] | None:
+        names, units = getattr(env, f"{prefix}_names", None), getattr(env, f"{prefix}_units", None)
+        if names is None or units is None:
+            return None
+        return [{"name": str(n), "unit": str(u)} for n, u in zip(names, units, strict=True)]
+
+    return {"observation": pairs("obs"), "action": pairs("act"), "state": pairs("state"),
+            "cost": {"name": "j", "unit": ""}}
+
+
 def _check_transitions(transitions: Transitions, where: str) -> tuple[int, int, int]:
     """Shapes of a Transitions; raises DatasetError naming the field and what was found."""
     if not isinstance(transitions, Transitions):
@@ -146,6 +178,11 @@ def _check_transitions(transitions: Transitions, where: str) -> tuple[int, int, 
             row = int(np.argwhere(~np.isfinite(a.reshape(n, -1)))[0, 0])
             raise DatasetError(f"{where}: field {name!r} holds NaN or inf (first at row {row}); "
                                "fix: drop or repair those rows before writing")
+        if a.size and np.max(np.abs(a)) > VALUE_LIMIT:
+            row = int(np.argwhere(np.abs(a.reshape(n, -1)) > VALUE_LIMIT)[0, 0])
+            raise DatasetError(f"{where}: field {name!r} holds values beyond +-{VALUE_LIMIT:g} (first "
+                               f"at row {row}), which overflow float64 once squared; fix: drop those "
+                               "rows or rescale the signal")
     return widths["n_obs"], widths["n_act"], widths["n_state"]
 
 
@@ -204,11 +241,15 @@ def build_metadata(transitions: Transitions, metadata: Mapping[str, Any] | None)
                                f"entries (one per action dimension), found {bounds.get(key)!r}")
         bounds[key] = [float(v) for v in np.atleast_1d(bounds[key])]
     units = meta.setdefault("units", {})
-    units.setdefault("observation", _default_units("y", n_obs))
-    units.setdefault("action", _default_units("u", n_act))
+    known = system_units(system) or {}
+    for key, prefix, width in (("observation", "y", n_obs), ("action", "u", n_act),
+                               ("state", "x", n_state)):
+        if key == "state" and not n_state:
+            continue
+        from_system = known.get(key)
+        units.setdefault(key, from_system if from_system and len(from_system) == width
+                         else _default_units(prefix, width))
     units.setdefault("cost", {"name": "j", "unit": ""})
-    if n_state:
-        units.setdefault("state", _default_units("x", n_state))
     for key, width in (("observation", n_obs), ("action", n_act)):
         if len(units[key]) != width:
             raise DatasetError(f"write_dataset: metadata 'units.{key}' has {len(units[key])} "
@@ -400,15 +441,14 @@ _REGENERATE = "regenerate the file with pipeline.data.dataset.write_dataset"
 
 def _read_metadata(path: Path, schema: pa.Schema) -> dict[str, Any]:
     raw = (schema.metadata or {}).get(METADATA_KEY)
-    if raw is None:
-        raise _fail(path, None, f"no '{METADATA_KEY.decode()}' key in the Parquet metadata, so this is "
-                    "not an LWLSPI dataset", "write it with pipeline.data.dataset.write_dataset "
-                    "(for your own arrays: dataset_from_arrays, then write_dataset)")
     try:
         meta = json.loads(raw)
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise _fail(path, None, f"the '{METADATA_KEY.decode()}' metadata is not valid JSON ({exc})",
                     _REGENERATE) from None
+    if not isinstance(meta, dict):
+        raise _fail(path, None, f"the '{METADATA_KEY.decode()}' metadata is a JSON "
+                    f"{type(meta).__name__}, expected an object ({{\"format\": ..., ...}})", _REGENERATE)
     if meta.get("format") != FORMAT_NAME:
         raise _fail(path, None, f"metadata format is {meta.get('format')!r}, expected {FORMAT_NAME!r}",
                     _REGENERATE)
@@ -420,7 +460,149 @@ def _read_metadata(path: Path, schema: pa.Schema) -> dict[str, Any]:
         if key not in meta:
             raise _fail(path, None, f"metadata key {key!r} is missing", _REGENERATE)
     meta.setdefault("n_state", 0)
+    _check_metadata_values(path, meta)
     return meta
+
+
+def _check_metadata_values(path: Path, meta: dict[str, Any]) -> None:
+    """Types and ranges of the metadata keys the readers rely on."""
+    for key in ("n_obs", "n_act", "n_state", "n_rows", "n_episodes"):
+        if key not in meta:
+            continue
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0 or (key in ("n_obs", "n_act") and v < 1):
+            raise _fail(path, None, f"metadata {key!r} must be a {'positive' if key in ('n_obs', 'n_act') else 'non-negative'} "
+                        f"integer, found {v!r}", f"set {key} to the column width or count, or {_REGENERATE}")
+    for key in ("sample_period", "control_period"):
+        if key not in meta or (key == "control_period" and meta[key] is None):
+            continue
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise _fail(path, None, f"metadata {key!r} must be a positive number of seconds, found "
+                        f"{v!r}", f"set {key} to the seconds per sample (e.g. 0.025 for 40 Hz)")
+    bounds = meta["action_bounds"]
+    if not isinstance(bounds, dict) or "low" not in bounds or "high" not in bounds:
+        raise _fail(path, None, f"metadata 'action_bounds' must be {{\"low\": [...], \"high\": [...]}}, "
+                    f"found {bounds!r}", "give the command limits, one per action dimension")
+    arrays = {}
+    for key in ("low", "high"):
+        v = bounds[key]
+        v = v if isinstance(v, list) else [v]
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+            raise _fail(path, None, f"metadata 'action_bounds.{key}' must hold finite numbers, found "
+                        f"{bounds[key]!r}", "give the command limits, one finite number per action dimension")
+        arrays[key] = np.asarray(v, dtype=np.float64)
+    if arrays["low"].shape == arrays["high"].shape and np.any(arrays["low"] > arrays["high"]):
+        i = int(np.flatnonzero(arrays["low"] > arrays["high"])[0])
+        raise _fail(path, None, f"metadata action_bounds.low[{i}] = {arrays['low'][i]} is above high[{i}] "
+                    f"= {arrays['high'][i]}", "swap or correct the bounds")
+
+
+def _plain_parquet(path: Path, table: pa.Table) -> tuple[pa.Table, dict[str, Any]]:
+    """A Parquet file with the documented columns but no metadata: the defaults it implies.
+
+    Returns the table with the missing index columns filled in and the metadata; warns once
+    (DatasetWarning) with what was assumed.
+    """
+    present = set(table.column_names)
+    needed = [c for c in ("observation", "action", "cost", "next_observation") if c not in present]
+    if needed:
+        raise _fail(path, needed[0], f"no '{METADATA_KEY.decode()}' metadata and no {needed[0]!r} column, "
+                    "so this is neither an LWLSPI dataset nor a plain transitions table",
+                    "write it with pipeline.data.dataset.write_dataset (your own arrays: "
+                    "dataset_from_arrays, then write_dataset), or give the columns observation, action, "
+                    "cost, next_observation (docs/datasets.md)")
+    n = table.num_rows
+
+    def width(name: str) -> int:
+        typ = table.schema.field(name).type
+        if pa.types.is_fixed_size_list(typ):
+            return typ.list_size
+        if (pa.types.is_list(typ) or pa.types.is_large_list(typ)) and n:
+            first = table.column(name).combine_chunks()[0]
+            return len(first) if first.is_valid else 0
+        if pa.types.is_floating(typ) or pa.types.is_integer(typ):
+            return -1  # a scalar column: one dimension, as a list of one
+        raise _fail(path, name, f"expected a list column of floats per row, found {typ}",
+                    "store one list of float64 per row")
+
+    def as_list(name: str) -> None:
+        nonlocal table
+        if width(name) == -1:
+            col = table.column(name).combine_chunks().cast(pa.float64())
+            table = table.set_column(table.column_names.index(name), name,
+                                     pa.FixedSizeListArray.from_arrays(col, 1))
+
+    for name in ("observation", "action", "next_observation"):
+        as_list(name)
+    n_obs, n_act = width("observation"), width("action")
+    assumed = []
+    episode_ok = "episode" in present and pa.types.is_integer(table.schema.field("episode").type) \
+        and table.column("episode").null_count == 0
+    if "episode" not in present:
+        episode = np.zeros(n, np.int64)
+        table = table.append_column("episode", pa.array(episode))
+        assumed.append("one episode (no 'episode' column)")
+    else:
+        episode = _column_numpy(table, "episode") if episode_ok else np.zeros(n, np.int64)
+    starts = np.r_[True, episode[1:] != episode[:-1]] if n else np.zeros(0, bool)
+    if "step" not in present:
+        first = np.maximum.accumulate(np.where(starts, np.arange(n), 0)) if n else starts
+        table = table.append_column("step", pa.array((np.arange(n) - first).astype(np.int64)))
+        assumed.append("steps counted within each episode")
+    step = _column_numpy(table, "step") if pa.types.is_integer(table.schema.field("step").type) \
+        else np.zeros(n, np.int64)
+    sample_period = 1.0
+    if "time" in present and (pa.types.is_floating(table.schema.field("time").type)
+                              or pa.types.is_integer(table.schema.field("time").type)) \
+            and table.column("time").null_count == 0:
+        t = _column_numpy(table, "time")
+        d = np.diff(t)[(~starts[1:]) & np.isfinite(np.diff(t))] if n > 1 else np.zeros(0)
+        d = d[d > 0]
+        if d.size:
+            sample_period = float(np.median(d))
+            assumed.append(f"sample_period = {sample_period:g} s (median step of the 'time' column)")
+        else:
+            assumed.append("sample_period = 1 s (the 'time' column does not advance)")
+    else:
+        assumed.append("sample_period = 1 s (no 'time' column)")
+        if "time" not in present:
+            table = table.append_column("time", pa.array(step * sample_period, type=pa.float64()))
+    if "terminated" not in present:
+        table = table.append_column("terminated", pa.array(np.zeros(n, bool)))
+        assumed.append("no terminal transitions (no 'terminated' column)")
+    if "truncated" not in present:
+        terminated = _column_numpy(table, "terminated") if pa.types.is_boolean(
+            table.schema.field("terminated").type) else np.zeros(n, bool)
+        last = np.r_[starts[1:], True] if n else np.zeros(0, bool)
+        table = table.append_column("truncated", pa.array(last & ~terminated))
+        assumed.append("each episode's last row truncated")
+    low = high = [0.0] * max(n_act, 0)
+    try:
+        u = _column_numpy(table, "action")
+        if n and u.ndim == 2 and u.shape[1] == n_act and np.all(np.isfinite(u)):
+            low, high = u.min(axis=0).tolist(), u.max(axis=0).tolist()
+    except (pa.ArrowException, ValueError, TypeError):
+        pass  # a malformed action column: _check_table names it
+    assumed.append(f"action bounds = the data's min {low} and max {high}")
+    n_episodes = int(np.unique(episode).size) if n else 0
+    if "episode" in present:
+        assumed.append(f"{n_episodes} episodes (from the 'episode' column)")
+    order = [name for name, *_ in _COLUMNS if name in table.column_names]
+    table = table.select(order + [c for c in table.column_names if c not in order])
+    meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "system": {"name": "unknown", "params": {}},
+            "sample_period": sample_period, "control_period": sample_period,
+            "action_bounds": {"low": low, "high": high}, "n_obs": max(n_obs, 0), "n_act": max(n_act, 0),
+            "n_state": max(width("state"), 0) if "state" in present else 0,
+            "units": {"observation": _default_units("y", max(n_obs, 0)),
+                      "action": _default_units("u", max(n_act, 0)), "cost": {"name": "j", "unit": ""}},
+            "seed": None, "n_rows": n, "n_episodes": n_episodes,
+            "diagnostic_columns": [c for c in DIAGNOSTIC_COLUMNS if c in present],
+            "source": {"plain_parquet": path.name, "assumed": assumed}}
+    warnings.warn(f"{path}: a plain Parquet file without '{METADATA_KEY.decode()}' metadata; assumed "
+                  + "; ".join(assumed) + ". Fix: write it with pipeline.data.dataset.write_dataset to "
+                  "record the real values", DatasetWarning, stacklevel=3)
+    return table, meta
 
 
 def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
@@ -473,11 +655,16 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
                 raise _fail(path, name, f"expected float64, found {typ}", "store float64 values")
             values = col.combine_chunks()
         v = values.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+        per_row = max(widths[kind] if kind in widths else 1, 1)
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
-            per_row = widths[kind] if kind in widths else 1
             raise _fail(path, name, f"holds NaN or inf ({bad.size} values, first at row "
-                        f"{int(bad[0]) // max(per_row, 1)})", "drop or repair those rows")
+                        f"{int(bad[0]) // per_row})", "drop or repair those rows")
+        bad = np.flatnonzero(np.abs(v) > VALUE_LIMIT)
+        if bad.size:
+            raise _fail(path, name, f"holds values beyond +-{VALUE_LIMIT:g} ({bad.size} values, first "
+                        f"{v[bad[0]]:g} at row {int(bad[0]) // per_row}), which overflow float64 once "
+                        "squared", "drop those rows, or rescale the signal (e.g. to SI units)")
     episode = _column_numpy(table, "episode")
     starts = episode[np.r_[True, episode[1:] != episode[:-1]]] if episode.size else episode
     if np.unique(starts).size != starts.size:
@@ -501,12 +688,15 @@ def read_dataset(path: str | os.PathLike) -> Dataset:
     except (pa.ArrowException, OSError) as exc:
         raise _fail(path, None, f"not a readable Parquet file, it is truncated or corrupt ({exc})",
                     f"{_REGENERATE}, or copy it again") from None
-    meta = _read_metadata(path, schema)
+    plain = METADATA_KEY not in (schema.metadata or {})
+    meta = None if plain else _read_metadata(path, schema)
     try:
         table = pfile.read()
     except (pa.ArrowException, OSError) as exc:
         raise _fail(path, None, f"the data pages cannot be read, the file is truncated or corrupt "
                     f"({exc})", f"{_REGENERATE}, or copy it again") from None
+    if plain:
+        table, meta = _plain_parquet(path, table)
     _check_table(path, table, meta)
     if "n_rows" in meta and int(meta["n_rows"]) != table.num_rows:
         raise _fail(path, None, f"holds {table.num_rows} rows but its metadata says {meta['n_rows']}",
