@@ -733,3 +733,44 @@ def frame_to_transitions(frame: pl.DataFrame) -> Transitions:
         next_observation=get("next_observation"), terminated=get("terminated"),
         truncated=get("truncated"),
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+# ---------------------------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pipeline.data.dataset {check,to-minari,from-minari} ...``."""
+    import argparse
+    import sys
+
+    # the importable module, not __main__, so errors and classes are the same everywhere
+    from pipeline.data import dataset as this
+    from pipeline.data import minari_io
+
+    parser = argparse.ArgumentParser(prog="python -m pipeline.data.dataset",
+                                     description="Check a dataset file, or convert it to and from Minari.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("check", help="validate a dataset file and print its shape")
+    p.add_argument("file", metavar="FILE")
+
+    def check(a) -> None:
+        ds = this.read_dataset(a.file)
+        print(f"{a.file}: {len(ds)} rows, {ds.metadata['n_episodes']} episodes, n_obs {ds.n_obs}, "
+              f"n_act {ds.n_act}, sample_period {ds.metadata['sample_period']:g} s")
+
+    p.set_defaults(run=check)
+    minari_io.add_commands(sub)
+    args = parser.parse_args(argv)
+    try:
+        args.run(args)
+    except this.DatasetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+

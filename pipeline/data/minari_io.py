@@ -1,0 +1,242 @@
+"""Minari interop: our dataset files to and from local Minari datasets (offline-RL convention).
+
+    python -m pipeline.data.dataset to-minari datasets/pendulum/<key16>.parquet lwlspi/pendulum-v0
+    python -m pipeline.data.dataset from-minari lwlspi/pendulum-v0 pendulum.parquet
+
+Minari (``pip install 'lwlspi[minari]'``) is imported only when a function here is called.
+Local datasets only: nothing is downloaded. The Minari root is ``--root`` (default
+``./datasets/minari``, i.e. under ``paths.out``), passed to Minari as
+``MINARI_DATASETS_PATH``, never ``~/.minari``. Data format: Minari's ``arrow`` (pyarrow is
+already a dependency; hdf5 would add h5py).
+
+The mapping (docs/datasets.md, "Minari"):
+
+    ours                                  Minari, per episode of T steps
+    observation rows + last next_obs      observations  (T + 1, R)
+    action                                actions       (T, Q)
+    cost                                  rewards = -cost (T,)
+    terminated / truncated                terminations / truncations (T,)
+    episode, step, time                   infos["episode" | "step" | "time"]  (T + 1, 1)
+    state + last next_state (if any)      infos["state"]  (T + 1, P)
+    metadata (JSON)                       dataset metadata key "lwlspi_dataset"
+
+An episode of ours whose readings do not chain (next_observation[t] != observation[t+1], e.g.
+after a dropped row of a log) becomes several Minari episodes, one per unbroken run, so
+nothing is lost; the ``episode`` info brings the original index back.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.data.dataset import DatasetError, read_dataset, write_dataset
+from sims.transitions import Transitions
+
+META_KEY = "lwlspi_dataset"
+DEFAULT_ROOT = Path("datasets") / "minari"
+
+
+def _minari():
+    try:
+        import minari
+    except ImportError as exc:
+        raise DatasetError("Minari interop needs the optional extra minari; fix: pip install "
+                           "'lwlspi[minari]' (or pip install 'minari[arrow]')") from exc
+    return minari
+
+
+@contextlib.contextmanager
+def minari_root(root: str | os.PathLike | None):
+    """Point Minari at `root` (MINARI_DATASETS_PATH) for the duration of the block."""
+    root = Path(root if root is not None else DEFAULT_ROOT).resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        yield root
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def _runs(tr: Transitions) -> list[slice]:
+    """Row ranges that are one unbroken sequence of readings within one episode."""
+    n = len(tr)
+    if n == 0:
+        return []
+    same_ep = tr.episode[1:] == tr.episode[:-1]
+    chained = np.all(tr.next_observation[:-1] == tr.observation[1:], axis=1)
+    if tr.state.shape[1]:
+        chained &= np.all(tr.next_state[:-1] == tr.state[1:], axis=1)
+    cut = np.flatnonzero(~(same_ep & chained)) + 1
+    edges = np.r_[0, cut, n]
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def to_minari(dataset_path: str | os.PathLike, dataset_id: str, *, root=None,
+              overwrite: bool = False, description: str | None = None):
+    """Write our dataset file as the local Minari dataset `dataset_id`; returns its folder."""
+    minari = _minari()
+    import gymnasium as gym
+    from minari.data_collector import EpisodeBuffer
+
+    ds = read_dataset(dataset_path)
+    tr = ds.transitions()
+    if len(tr) == 0:
+        raise DatasetError(f"{dataset_path}: the dataset has no rows; fix: pass a non-empty dataset")
+    dt = float(ds.metadata["sample_period"])
+    buffers = []
+    for i, sl in enumerate(_runs(tr)):
+        rows = np.arange(sl.start, sl.stop)
+        infos = {
+            "episode": np.r_[tr.episode[rows], tr.episode[rows[-1]]][:, None].astype(np.int64),
+            "step": np.r_[tr.step[rows], tr.step[rows[-1]] + 1][:, None].astype(np.int64),
+            "time": np.r_[tr.time[rows], tr.time[rows[-1]] + dt][:, None].astype(np.float64),
+        }
+        if tr.state.shape[1]:
+            infos["state"] = np.concatenate([tr.state[rows], tr.next_state[rows[-1:]]])
+        buffers.append(EpisodeBuffer(
+            id=i, observations=np.concatenate([tr.observation[rows], tr.next_observation[rows[-1:]]]),
+            actions=tr.action[rows], rewards=-tr.cost[rows],
+            terminations=tr.terminated[rows].astype(bool), truncations=tr.truncated[rows].astype(bool),
+            infos=infos))
+    low, high = ds.action_bounds
+    obs_space = gym.spaces.Box(-np.inf, np.inf, shape=(ds.n_obs,), dtype=np.float64)
+    act_space = gym.spaces.Box(low, high, shape=(ds.n_act,), dtype=np.float64)
+    system = ds.metadata.get("system", {})
+    with minari_root(root) as where:
+        folder = where / dataset_id
+        if folder.exists():
+            if not overwrite:
+                raise DatasetError(f"{folder}: the Minari dataset {dataset_id!r} exists; fix: pass "
+                                   "--overwrite, or another NAME")
+            minari.delete_dataset(dataset_id)
+        with warnings.catch_warnings():  # Minari's advice on author/code links/env specs
+            warnings.simplefilter("ignore", UserWarning)
+            try:
+                created = minari.create_dataset_from_buffers(
+                    dataset_id, buffers, observation_space=obs_space, action_space=act_space,
+                    algorithm_name=str((ds.metadata.get("exploration") or {}).get("kind", "recorded")),
+                    description=description or (
+                        f"LWLSPI dataset {Path(dataset_path).name}: system "
+                        f"{system.get('name') if isinstance(system, dict) else system}, rewards = -cost"),
+                    data_format="arrow")
+            except ValueError as exc:
+                raise DatasetError(f"{dataset_id!r}: Minari refused the dataset id or data ({exc}); "
+                                   "fix: use a NAME like lwlspi/pendulum-v0") from None
+        created.storage.update_metadata({META_KEY: json.dumps(ds.metadata, sort_keys=True)})
+    return folder
+
+
+def _array(x) -> np.ndarray:
+    a = np.asarray(x)
+    if a.ndim == 1:
+        a = a[:, None]
+    return a
+
+
+def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
+                sample_period: float | None = None) -> Path:
+    """Write the local Minari dataset `dataset_id` as our dataset file; returns the path.
+
+    A dataset written by `to_minari` comes back bit-identical (the same arrays, steps,
+    times and metadata). Any other Minari dataset with Box observation and action spaces
+    gets cost = -reward, steps counted from 0, time = step * `sample_period` (default 1 s),
+    and the action bounds of its action space (the data's min/max where infinite).
+    """
+    minari = _minari()
+    with minari_root(root) as where:
+        try:
+            mds = minari.load_dataset(dataset_id)
+        except (FileNotFoundError, ValueError) as exc:
+            local = sorted(minari.list_local_datasets())
+            raise DatasetError(f"{where / dataset_id}: no local Minari dataset {dataset_id!r} ({exc}); "
+                               f"fix: pass one of {local or 'none (this root is empty)'} or "
+                               "--root FOLDER (nothing is downloaded)") from None
+        meta_text = mds.storage.metadata.get(META_KEY)
+        import gymnasium as gym
+
+        for name, space in (("observation", mds.observation_space), ("action", mds.action_space)):
+            if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+                raise DatasetError(f"{dataset_id!r}: its {name} space is {space}; only flat Box spaces "
+                                   "are imported; fix: flatten the dataset first")
+        cols: dict[str, list[np.ndarray]] = {k: [] for k in (
+            "episode", "step", "time", "state", "observation", "action", "cost", "next_state",
+            "next_observation", "terminated", "truncated")}
+        dt = float(sample_period) if sample_period is not None else 1.0
+        for k, ep in enumerate(mds.iterate_episodes()):
+            obs = _array(ep.observations).astype(np.float64, copy=False)
+            T = obs.shape[0] - 1
+            infos = ep.infos or {}
+            ours = meta_text is not None and {"episode", "step", "time"} <= set(infos)
+            cols["observation"].append(obs[:-1])
+            cols["next_observation"].append(obs[1:])
+            cols["action"].append(_array(ep.actions).astype(np.float64, copy=False))
+            cols["cost"].append(-np.asarray(ep.rewards, dtype=np.float64))
+            cols["terminated"].append(np.asarray(ep.terminations, dtype=bool))
+            cols["truncated"].append(np.asarray(ep.truncations, dtype=bool))
+            if ours:
+                cols["episode"].append(np.asarray(infos["episode"])[:-1, 0].astype(np.int64))
+                cols["step"].append(np.asarray(infos["step"])[:-1, 0].astype(np.int64))
+                cols["time"].append(np.asarray(infos["time"])[:-1, 0].astype(np.float64))
+            else:
+                cols["episode"].append(np.full(T, k, np.int64))
+                cols["step"].append(np.arange(T, dtype=np.int64))
+                cols["time"].append(np.arange(T) * dt)
+            state = np.asarray(infos["state"], dtype=np.float64) if ours and "state" in infos else np.empty((T + 1, 0))
+            cols["state"].append(state[:-1])
+            cols["next_state"].append(state[1:])
+        if not cols["cost"]:
+            raise DatasetError(f"{dataset_id!r}: the Minari dataset has no episodes; fix: pass one with data")
+        tr = Transitions(**{k: np.concatenate(v) for k, v in cols.items()})
+        if meta_text is not None:
+            metadata = json.loads(meta_text)
+        else:
+            space = mds.action_space
+            low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+            low = np.where(np.isfinite(low), low, tr.action.min(axis=0))
+            high = np.where(np.isfinite(high), high, tr.action.max(axis=0))
+            spec = mds.spec
+            metadata = {"system": {"name": f"minari:{dataset_id}", "params": {}},
+                        "sample_period": dt, "action_bounds": {"low": low.tolist(), "high": high.tolist()},
+                        "units": {"cost": {"name": "-reward", "unit": ""}},
+                        "source": {"minari": dataset_id, "env_spec": str(getattr(spec, "env_spec", None))}}
+    return write_dataset(out_path, tr, metadata)
+
+
+def main_to(args) -> None:
+    print(to_minari(args.file, args.name, root=args.root, overwrite=args.overwrite))
+
+
+def main_from(args) -> None:
+    print(from_minari(args.name, args.out, root=args.root, sample_period=args.sample_period))
+
+
+def add_commands(sub) -> None:
+    """The to-minari / from-minari subcommands of ``python -m pipeline.data.dataset``."""
+    root_help = (f"Minari dataset root (MINARI_DATASETS_PATH), default ./{DEFAULT_ROOT} under the "
+                 "current folder; never ~/.minari")
+    p = sub.add_parser("to-minari", help="write a dataset file as a local Minari dataset")
+    p.add_argument("file", metavar="FILE", help="our dataset (.parquet)")
+    p.add_argument("name", metavar="NAME", help="Minari dataset id, e.g. lwlspi/pendulum-v0")
+    p.add_argument("--root", default=None, help=root_help)
+    p.add_argument("--overwrite", action="store_true", help="replace an existing dataset NAME")
+    p.set_defaults(run=main_to)
+    p = sub.add_parser("from-minari", help="write a local Minari dataset as a dataset file")
+    p.add_argument("name", metavar="NAME", help="Minari dataset id")
+    p.add_argument("out", metavar="OUT.parquet", help="the dataset file to write")
+    p.add_argument("--root", default=None, help=root_help)
+    p.add_argument("--sample-period", type=float, default=None,
+                   help="seconds per step for a dataset not written by to-minari (default 1)")
+    p.set_defaults(run=main_from)
+
+
+__all__ = ["DEFAULT_ROOT", "META_KEY", "add_commands", "from_minari", "minari_root", "to_minari"]

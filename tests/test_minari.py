@@ -1,0 +1,135 @@
+"""Minari interop: to-minari then from-minari gives the same file; any local Minari dataset
+imports with cost = -reward; the root is the one given, never ~/.minari."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("minari", reason="minari is a test dependency (pip install 'lwlspi[test]')")
+
+from pipeline.data.dataset import DatasetError, read_dataset, write_dataset  # noqa: E402
+from pipeline.data.minari_io import from_minari, to_minari  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _babble(tmp_path, system="pendulum", params=None, n_episodes=3, n_steps=30):
+    import sims
+
+    env = sims.make_system(system, **(params or {}))
+    tr = sims.babble(env, np.random.default_rng(1), n_episodes, n_steps)
+    meta = {"system": {"name": system, "params": params or {}}, "sample_period": env.dt,
+            "action_bounds": {"low": env.u_min.tolist(), "high": env.u_max.tolist()}, "seed": 1}
+    return write_dataset(tmp_path / "src.parquet", tr, meta)
+
+
+def test_round_trip_gives_identical_bytes(tmp_path):
+    src = _babble(tmp_path)
+    folder = to_minari(src, "lwlspi/pendulum-v0", root=tmp_path / "minari")
+    assert folder == (tmp_path / "minari" / "lwlspi/pendulum-v0").resolve() and folder.is_dir()
+    back = from_minari("lwlspi/pendulum-v0", tmp_path / "back.parquet", root=tmp_path / "minari")
+    assert back.read_bytes() == src.read_bytes()
+
+
+def test_minari_sees_our_names_and_sign(tmp_path):
+    import minari
+
+    src = _babble(tmp_path, "door_push_obstacle", n_episodes=2, n_steps=10)
+    to_minari(src, "lwlspi/door-v0", root=tmp_path / "m")
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "m")
+    try:
+        mds = minari.load_dataset("lwlspi/door-v0")
+        episodes = list(mds.iterate_episodes())
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+    ds = read_dataset(src)
+    tr = ds.transitions()
+    assert mds.total_episodes == 2 and mds.total_steps == len(tr)
+    ep = episodes[1]
+    rows = tr.episode == 1
+    np.testing.assert_array_equal(ep.observations[:-1], tr.observation[rows])
+    np.testing.assert_array_equal(ep.observations[-1], tr.next_observation[rows][-1])
+    np.testing.assert_array_equal(ep.rewards, -tr.cost[rows])
+    np.testing.assert_array_equal(ep.truncations, tr.truncated[rows])
+    np.testing.assert_array_equal(ep.infos["state"][:-1], tr.state[rows])  # P = 3 with the jam flag
+    np.testing.assert_array_equal(mds.action_space.high, ds.action_bounds[1])
+
+
+def test_broken_reading_sequences_become_separate_episodes(tmp_path):
+    from pipeline.data.dataset import dataset_from_arrays
+
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(11, 2))
+    y_next = np.r_[y[1:], rng.normal(size=(1, 2))]
+    y_next[4] += 1.0  # row 4's next reading is not row 5's reading (a dropped log row)
+    tr = dataset_from_arrays(y, rng.normal(size=(11, 1)), y_next, rng.normal(size=11), dt=0.01)
+    src = write_dataset(tmp_path / "log.parquet", tr, {"sample_period": 0.01,
+                                                        "action_bounds": {"low": [-3], "high": [3]}})
+    to_minari(src, "log-v0", root=tmp_path / "m")
+    back = from_minari("log-v0", tmp_path / "back.parquet", root=tmp_path / "m")
+    assert back.read_bytes() == src.read_bytes()
+
+
+def test_a_foreign_minari_dataset_imports(tmp_path):
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    rng = np.random.default_rng(0)
+    buffers = [EpisodeBuffer(id=i, observations=rng.normal(size=(6, 3)), actions=rng.uniform(-1, 1, (5, 2)),
+                             rewards=rng.normal(size=5), terminations=np.r_[False, False, False, False, i == 0],
+                             truncations=np.r_[False, False, False, False, i == 1]) for i in range(2)]
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "m")
+    try:
+        with pytest.warns(UserWarning):
+            minari.create_dataset_from_buffers(
+                "other/task-v1", buffers, data_format="arrow",
+                observation_space=gym.spaces.Box(-np.inf, np.inf, (3,), np.float64),
+                action_space=gym.spaces.Box(-1.0, 1.0, (2,), np.float64))
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+    out = from_minari("other/task-v1", tmp_path / "task.parquet", root=tmp_path / "m", sample_period=0.05)
+    ds = read_dataset(out)
+    tr = ds.transitions()
+    np.testing.assert_array_equal(tr.cost, -np.concatenate([b.rewards for b in buffers]))
+    np.testing.assert_array_equal(tr.observation[:5], buffers[0].observations[:-1])
+    np.testing.assert_array_equal(tr.next_observation[5:], buffers[1].observations[1:])
+    assert tr.terminated.tolist() == [False] * 4 + [True] + [False] * 5
+    assert tr.episode.tolist() == [0] * 5 + [1] * 5 and tr.time[6] == 0.05
+    np.testing.assert_array_equal(ds.action_bounds[0], [-1.0, -1.0])
+    assert ds.metadata["sample_period"] == 0.05 and ds.metadata["units"]["cost"]["name"] == "-reward"
+
+
+def test_missing_or_existing_names(tmp_path):
+    src = _babble(tmp_path, n_episodes=1, n_steps=5)
+    to_minari(src, "lwlspi/a-v0", root=tmp_path / "m")
+    with pytest.raises(DatasetError, match=r"exists.*--overwrite"):
+        to_minari(src, "lwlspi/a-v0", root=tmp_path / "m")
+    to_minari(src, "lwlspi/a-v0", root=tmp_path / "m", overwrite=True)
+    with pytest.raises(DatasetError, match=r"no local Minari dataset 'lwlspi/b-v0'.*lwlspi/a-v0.*nothing is downloaded"):
+        from_minari("lwlspi/b-v0", tmp_path / "b.parquet", root=tmp_path / "m")
+
+
+def test_command_line_uses_the_given_root_and_never_home(tmp_path):
+    src = _babble(tmp_path, n_episodes=2, n_steps=8)
+    env = {**os.environ, "HOME": str(tmp_path / "home"), "PYTHONPATH": str(ROOT)}
+    env.pop("MINARI_DATASETS_PATH", None)
+    work = tmp_path / "work"
+    work.mkdir()
+    run = [sys.executable, "-m", "pipeline.data.dataset"]
+    subprocess.run(run + ["to-minari", str(src), "lwlspi/cli-v0"], cwd=work, env=env, check=True,
+                   capture_output=True)
+    assert (work / "datasets" / "minari" / "lwlspi" / "cli-v0" / "data").is_dir()
+    subprocess.run(run + ["from-minari", "lwlspi/cli-v0", "back.parquet"], cwd=work, env=env,
+                   check=True, capture_output=True)
+    assert (work / "back.parquet").read_bytes() == src.read_bytes()
+    assert not (tmp_path / "home" / ".minari").exists()
+    bad = subprocess.run(run + ["from-minari", "nope-v0", "x.parquet", "--root", str(tmp_path / "r")],
+                         cwd=work, env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no local Minari dataset" in bad.stderr
