@@ -27,7 +27,7 @@ __all__ = ["run_experiment"]
 
 
 def run_experiment(cfg, run_dir=None, **kwargs):
-    """Run every stage for a composed config; see `pipeline.stages.run_experiment`."""
-    from pipeline.stages import run_experiment as _run
+    """Run every stage for a composed config; see `pipeline.experiment.run_experiment`."""
+    from pipeline.experiment import run_experiment as _run
 
     return _run(cfg, run_dir=run_dir, **kwargs)

@@ -4,12 +4,14 @@
     python -m pipeline task=door_push trials=5
     python -m pipeline -m noise.level=0,0.05,0.1 launcher=joblib
     python -m pipeline task=from_dataset data.path=FILE.parquet model.sigma2=0.125 model.w_min=0.03 model.gamma=0.85
+    python -m pipeline +experiment=table1 --dry-run     # the stages that would run, and those cached
 
 See docs/pipeline.md.
 """
 
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
 
+import itertools
 import sys
 
 import hydra
@@ -19,21 +21,42 @@ from omegaconf import DictConfig
 from pipeline import config as _config
 from pipeline.paths import CONF_DIR
 
+DRY_RUN = "--dry-run"
+
 
 def _fail(message: str) -> None:
     print(f"error: {message}", file=sys.stderr)
     sys.exit(2)
 
 
-def _precheck(argv: list[str]) -> None:
+def jobs(overrides: list[str]) -> list[list[str]]:
+    """The jobs of a command line: the cartesian product of its sweep overrides (a=1,2 b=x,y),
+    each as a list of plain overrides, as Hydra's basic sweeper forms them. Hydra's own keys
+    (hydra.*) are left out: they do not change what is computed."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    mine = [a for a in overrides if not a.lstrip("+~").startswith("hydra")]
+    parsed = OverridesParser.create().parse_overrides(mine)
+    choices = []
+    for text, o in zip(mine, parsed, strict=True):
+        if o.is_sweep_override():
+            prefix = text[: len(text) - len(text.lstrip("+~"))]
+            choices.append([f"{prefix}{o.key_or_group}={v}" for v in o.sweep_string_iterator()])
+        else:
+            choices.append([text])
+    return [list(job) for job in itertools.product(*choices)]
+
+
+def precheck(argv: list[str]) -> list:
     """Validate every job of the command line before Hydra creates any folder or starts a job.
 
-    Unknown task/experiment names (which Hydra would reject with a long message) and invalid
-    values (`pipeline.config.validate`) stop here with one line and exit status 2. Command
-    lines with Hydra's own flags (--cfg, --help, -cn, ...) are left to Hydra.
+    Unknown task/experiment names, values that do not compose (a misspelt switch, a wrong
+    type), and invalid values (`pipeline.config.check`) stop here with one line and exit
+    status 2. Returns the composed configs. Command lines with Hydra's own flags (--cfg,
+    --help, -sc, ...) are left to Hydra, and so is a malformed override (Hydra names it).
     """
-    if any(a.startswith("-") and a not in ("-m", "--multirun") for a in argv):
-        return
+    from hydra.errors import OverrideParseException
+
     overrides = [a for a in argv if not a.startswith("-")]
     groups = {"task": _config.task_names(), "experiment": _config.experiment_names()}
     for arg in overrides:
@@ -43,25 +66,47 @@ def _precheck(argv: list[str]) -> None:
                 if v not in groups[key]:
                     _fail(f"{key} must be one of {', '.join(groups[key])}, got {v!r}")
     try:
-        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-        from hydra.core.override_parser.overrides_parser import OverridesParser
-
-        parsed = OverridesParser.create().parse_overrides(
-            [a for a in overrides if not a.lstrip("+~").startswith("hydra")])
-        jobs = [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
-        cfgs = [_config.compose(job) for job in jobs]
-    except Exception:  # noqa: BLE001 - Hydra itself reports a malformed command line
-        return
-    for cfg in cfgs:
+        todo = jobs(overrides)
+    except OverrideParseException:
+        return []
+    cfgs = []
+    for job in todo:
         try:
+            cfg = _config.compose(job)
             _config.check(cfg)
         except _config.ConfigError as e:
             _fail(str(e))
+        cfgs.append(cfg)
+    return cfgs
+
+
+def dry_run(cfgs: list) -> int:
+    """Print, per stage, how many nodes of these jobs are cached and how many would run."""
+    from pipeline import graph
+    from pipeline.cache import Cache
+    from pipeline.experiment import plan
+    from pipeline.paths import Paths
+
+    total = {}
+    for cfg in cfgs:
+        cache = Cache(Paths.from_config(cfg.paths).cache)
+        st = graph.status(cache, [n for p in plan(cfg) for n in p.targets])
+        for stage, row in st.table().items():
+            t = total.setdefault(stage, {"cached": 0, "pending": 0})
+            t["cached"] += row["cached"]
+            t["pending"] += row["pending"]
+    print(f"{'stage':<12}{'cached':>8}{'to run':>8}   ({len(cfgs)} job(s); nothing was run)")
+    for stage, row in total.items():
+        print(f"{stage:<12}{row['cached']:>8}{row['pending']:>8}")
+    print(f"{'total':<12}{sum(r['cached'] for r in total.values()):>8}"
+          f"{sum(r['pending'] for r in total.values()):>8}")
+    return 0
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=_config.CONFIG_NAME)
 def main(cfg: DictConfig) -> None:
-    from pipeline.stages import format_summary, run_experiment
+    from pipeline.experiment import run_experiment
+    from pipeline.summary import format_summary
 
     try:
         _config.check(cfg)
@@ -74,6 +119,15 @@ def main(cfg: DictConfig) -> None:
     print(f"summary: {results.summary_path}", flush=True)
 
 
-if __name__ == "__main__":
-    _precheck(sys.argv[1:])
+def cli() -> None:
+    """The console script `lwlspi-pipeline` (= python -m pipeline)."""
+    argv = sys.argv[1:]
+    own_flags = any(a.startswith("-") and a not in ("-m", "--multirun", DRY_RUN) for a in argv)
+    cfgs = [] if own_flags else precheck([a for a in argv if a != DRY_RUN])
+    if DRY_RUN in argv:
+        sys.exit(dry_run(cfgs))
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -36,6 +36,8 @@ from importlib import metadata as _metadata
 from pathlib import Path
 from typing import Any
 
+from pipeline.io import fsync_dir
+
 MANIFEST = "manifest.json"
 _HASH_CHUNK = 1 << 20
 
@@ -147,7 +149,19 @@ class Entry:
     computed: bool
 
     def file(self, name: str) -> Path:
+        """The path of one of the entry's files; KeyError if the stage did not write it."""
+        if name not in self.files():
+            raise KeyError(f"cache entry {self.stage}/{self.key[:12]} has no file {name!r}; "
+                           f"it has {', '.join(self.files()) or 'none'}")
         return self.path / name
+
+    def has(self, name: str) -> bool:
+        return name in self.files()
+
+    def files(self) -> list[str]:
+        """The names of the files the stage wrote (from the manifest)."""
+        manifest = _read_manifest(self.path)
+        return sorted(manifest["files"]) if manifest else []
 
 
 def _read_manifest(path: Path) -> dict | None:
@@ -187,20 +201,30 @@ def file_lock(path: Path):
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
-def _fsync_dir(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 class Cache:
     """The stage cache rooted at one folder (``paths.cache``)."""
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
+        # entries verified in this process, with the (name, size, mtime) of their files: a
+        # later lookup re-hashes only an entry whose files changed on disk since
+        self._trusted: dict[tuple[str, str], tuple[Entry, tuple]] = {}
+
+    @staticmethod
+    def _stats(path: Path) -> tuple | None:
+        manifest = _read_manifest(path)
+        if manifest is None:
+            return None
+        try:
+            return tuple((name, (path / name).stat().st_size, (path / name).stat().st_mtime_ns)
+                         for name in sorted(manifest["files"]))
+        except OSError:
+            return None
+
+    def _touch(self, path: Path) -> None:
+        """Mark an entry as used now (its folder's mtime), for `prune`."""
+        with contextlib.suppress(OSError):
+            os.utime(path)
 
     def entry_path(self, stage: str, key: str) -> Path:
         return self.root / stage / key
@@ -208,8 +232,15 @@ class Cache:
     def lookup(self, stage: str, key: str) -> Entry | None:
         """The entry if it is present and whole, else None (nothing is written)."""
         path = self.entry_path(stage, key)
+        known = self._trusted.get((stage, key))
+        if known is not None and known[1] == self._stats(path):
+            return known[0]
         if path.is_dir() and verify(path, key):
-            return Entry(stage, key, path, computed=False)
+            self._touch(path)
+            entry = Entry(stage, key, path, computed=False)
+            self._trusted[(stage, key)] = (entry, self._stats(path))
+            return entry
+        self._trusted.pop((stage, key), None)
         return None
 
     def get_or_compute(self, stage: str, key: str, compute: Callable[[Path], Iterable[str] | None],
@@ -258,8 +289,138 @@ class Cache:
                     f.flush()
                     os.fsync(f.fileno())
                 os.rename(tmp, final)
-                _fsync_dir(final.parent)
+                fsync_dir(final.parent)
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise
+        self._trusted[(stage, key)] = (Entry(stage, key, final, computed=False), self._stats(final))
         return Entry(stage, key, final, computed=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Size and pruning (python -m pipeline.cache du | prune)
+# ---------------------------------------------------------------------------------------------
+
+
+def _entries(root: Path):
+    """(stage, entry folder) of every whole-looking entry (a folder with a manifest)."""
+    if not root.is_dir():
+        return
+    for stage_dir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        for entry in sorted(p for p in stage_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            yield stage_dir.name, entry
+
+
+def _size(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def usage(root: str | os.PathLike) -> dict[str, dict[str, int]]:
+    """Per stage: entries, bytes, and the age in days of its least recently used entry."""
+    out: dict[str, dict[str, int]] = {}
+    now = time.time()
+    for stage, entry in _entries(Path(root)):
+        row = out.setdefault(stage, {"entries": 0, "bytes": 0, "oldest_days": 0})
+        row["entries"] += 1
+        row["bytes"] += _size(entry)
+        row["oldest_days"] = max(row["oldest_days"], int((now - entry.stat().st_mtime) // 86400))
+    return out
+
+
+def prune(root: str | os.PathLike, older_than_days: float | None = None,
+          max_bytes: int | None = None, dry_run: bool = False) -> list[Path]:
+    """Remove entries not used for `older_than_days`, then the least recently used ones until the
+    cache holds at most `max_bytes`; also leftovers of killed writers and old plan folders.
+
+    "Used" = looked up or written (each use sets the entry folder's mtime). Removing an entry
+    is always safe: the next run that needs it computes it again, with the same bytes.
+    Returns the removed folders.
+    """
+    root = Path(root)
+    now = time.time()
+    entries = sorted(((e.stat().st_mtime, stage, e) for stage, e in _entries(root)), key=lambda t: t[0])
+    doomed = [e for mtime, _, e in entries
+              if older_than_days is not None and now - mtime > older_than_days * 86400]
+    if max_bytes is not None:
+        sizes = {e: _size(e) for _, _, e in entries}
+        total = sum(sizes[e] for _, _, e in entries if e not in doomed)
+        for _, _, e in entries:
+            if total <= max_bytes:
+                break
+            if e not in doomed:
+                doomed.append(e)
+                total -= sizes[e]
+    if root.is_dir():  # leftovers: temporary folders of killed writers, old plan folders
+        cutoff = (older_than_days if older_than_days is not None else 1.0) * 86400
+        for p in [*root.glob("*/.tmp/*"), *root.glob(".graph/*")]:
+            if now - p.stat().st_mtime > cutoff:
+                doomed.append(p)
+    if not dry_run:
+        for p in doomed:
+            shutil.rmtree(p, ignore_errors=True)
+    return doomed
+
+
+def _human(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} GiB"
+
+
+def _parse_size(text: str) -> int:
+    units = {"": 1, "B": 1, "K": 1024, "KB": 1000, "KIB": 1024, "M": 1024**2, "MB": 1000**2, "MIB": 1024**2,
+             "G": 1024**3, "GB": 1000**3, "GIB": 1024**3}
+    t = text.strip().upper().replace(" ", "")
+    num = t.rstrip("KMGIB")
+    unit = t[len(num):]
+    if not num or unit not in units:
+        raise ValueError(f"--max-size must be a size such as 500MB or 2GiB, got {text!r}")
+    return int(float(num) * units[unit])
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    from pipeline.paths import PROJECT_ROOT
+
+    ap = argparse.ArgumentParser(prog="python -m pipeline.cache",
+                                 description="Report or bound the size of the stage cache.")
+    ap.add_argument("verb", choices=("du", "prune"))
+    ap.add_argument("--cache", type=Path, default=None, help="the cache folder (default <out>/.cache)")
+    ap.add_argument("--out", type=Path, default=PROJECT_ROOT, help="paths.out (default: the project root)")
+    ap.add_argument("--older-than", type=float, default=None, metavar="DAYS",
+                    help="prune: remove entries not used for this many days")
+    ap.add_argument("--max-size", default=None, metavar="SIZE",
+                    help="prune: then remove the least recently used entries down to SIZE (e.g. 2GiB)")
+    ap.add_argument("--dry-run", action="store_true", help="prune: list what would go, remove nothing")
+    a = ap.parse_args(argv)
+    root = (a.cache or a.out / ".cache").expanduser().resolve()
+    if a.verb == "du":
+        rows = usage(root)
+        total = sum(r["bytes"] for r in rows.values())
+        print(f"{'stage':<14}{'entries':>9}{'size':>12}{'oldest use':>13}   ({root})")
+        for stage, r in rows.items():
+            print(f"{stage:<14}{r['entries']:>9}{_human(r['bytes']):>12}{r['oldest_days']:>10} d")
+        print(f"{'total':<14}{sum(r['entries'] for r in rows.values()):>9}{_human(total):>12}")
+        return 0
+    if a.older_than is None and a.max_size is None:
+        ap.error("prune needs --older-than DAYS and/or --max-size SIZE")
+    try:
+        max_bytes = None if a.max_size is None else _parse_size(a.max_size)
+    except ValueError as e:
+        ap.error(str(e))
+    gone = prune(root, a.older_than, max_bytes, dry_run=a.dry_run)
+    size = sum(_size(p) for p in gone) if a.dry_run else None
+    verb = "would remove" if a.dry_run else "removed"
+    print(f"{verb} {len(gone)} folder(s)" + (f" ({_human(size)})" if size is not None else "") + f" from {root}")
+    for p in gone if a.dry_run else []:
+        print(f"  {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf, SCMode
 from omegaconf.errors import (
     InterpolationResolutionError,
     InterpolationToMissingValueError,
@@ -20,6 +20,7 @@ from omegaconf.errors import (
     OmegaConfBaseException,
 )
 
+import pipeline.params  # noqa: F401  (registers the typed model config with Hydra's ConfigStore)
 from pipeline.paths import CONF_DIR, PROJECT_ROOT
 
 # ${lwlspi_root:} is the project root (the default paths.out); ${lwlspi_or:a,b} the first non-null.
@@ -79,17 +80,49 @@ def _number(cfg, key, *, low=None, high=None, low_open=False, high_open=False, i
     return int(value) if integer else float(value)
 
 
-def _sigma2(cfg) -> None:
-    """model.sigma2: a number > 0, or a list of them (one per observation dimension)."""
-    allowed = "> 0 (squared width of the weights), or a list of such, one per observation dimension"
-    value = _get(cfg, "model.sigma2")
-    if not OmegaConf.is_list(value):
-        _number(cfg, "model.sigma2", low=0, low_open=True, allowed=allowed)
-        return
-    items = list(value)
-    if not items or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
-                            for v in items):
-        raise ConfigError(f"model.sigma2 must be {allowed}, got {OmegaConf.to_container(value)!r}")
+def _dims(cfg: DictConfig) -> tuple[int | None, int | None]:
+    """(n_obs, n_act) of a simulated task's system; (None, None) for a user's file."""
+    if _get(cfg, "task.source") != "simulator":
+        return None, None
+    from pipeline.params import system_params
+    from pipeline.stages import make_system
+
+    try:
+        env = make_system(system_params(cfg))
+    except (TypeError, ValueError, KeyError) as e:
+        raise ConfigError(f"task.params could not build the {cfg.task.system} system: {e}") from None
+    return int(env.n_obs), int(env.n_act)
+
+
+def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = None) -> None:
+    """Every switch of cfg.model, checked by lwlspi itself (LWLSPI.check_params) for data of
+    n_obs observation and n_act action dimensions (default: the task's system; for a user's
+    file, the lengths the config itself gives, until the data is read)."""
+    from lwlspi import LWLSPI
+    from pipeline.params import SWITCHES, LWLSPIConfig, make_model, model_params
+
+    known = {f for f in LWLSPIConfig.__dataclass_fields__}
+    unknown = sorted(set(_get(cfg, "model").keys()) - known)
+    if unknown:
+        raise ConfigError(f"model.{unknown[0]} is not a switch of LWLSPI; the switches are "
+                          f"{', '.join(sorted(known))} (conf/model/lwlspi.yaml)")
+    for name in SWITCHES + ("u_min", "u_max"):
+        _get(cfg, f"model.{name}")  # resolves, or names the missing key
+    if n_obs is None:
+        n_obs, n_act = _dims(cfg)
+    params = model_params(cfg, 1.0)
+    lengths = lambda v: len(v) if isinstance(v, list) else 1  # noqa: E731
+    if n_obs is None:
+        n_obs = lengths(params["switches"]["sigma2"])
+    if n_act is None:
+        n_act = max(lengths(params["u_min"]), lengths(params["u_max"]))
+    bounds = ([-1.0] * n_act, [1.0] * n_act)  # only where the config leaves them null
+    try:
+        model = make_model(params, bounds)
+        assert isinstance(model, LWLSPI)
+        model.check_params(n_obs, n_act)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"model.{str(e).splitlines()[0]}") from None
 
 
 def validate(cfg: DictConfig) -> None:
@@ -124,21 +157,14 @@ def validate(cfg: DictConfig) -> None:
         _number(cfg, "eval.holdout_fraction", low=0, high=1, high_open=True,
                 allowed="in [0, 1) (share of episodes held out)")
     _number(cfg, "noise.level", low=0, allowed=">= 0 (noise variance / data variance)")
-    _sigma2(cfg)
-    _number(cfg, "model.w_min", low=0, high=1, low_open=True, high_open=True, allowed="in (0, 1)")
+    _get(cfg, "model.sigma2"), _get(cfg, "model.w_min")  # the required ones first, in this order
     _number(cfg, "model.gamma", low=0, high=1, high_open=True, allowed="in [0, 1)")
     _number(cfg, "model.gamma_period", low=0, low_open=True, allow_none=True,
             allowed="null (per sample) or > 0 (seconds)")
-    _number(cfg, "model.max_iter", low=1, integer=True, allowed="an integer >= 1")
-    _number(cfg, "model.tol", low=0, allowed=">= 0")
-    _number(cfg, "model.ridge", low=0, allowed=">= 0")
     if _get(cfg, "model.initial_policy") is not None:
         raise ConfigError("model.initial_policy must be null (pi_0(y) = 0); "
                           "another initial policy needs the Python API (lwlspi.LWLSPI)")
-    for key in ("model.u_min", "model.u_max"):
-        value = _get(cfg, key)
-        if value is not None and not isinstance(value, (int, float, ListConfig, list)):
-            raise ConfigError(f"{key} must be null, a number or a list of numbers, got {value!r}")
+    check_model(cfg)
     _get(cfg, "paths.out")
 
 
@@ -149,7 +175,7 @@ def validate(cfg: DictConfig) -> None:
 
 def _plain(cfg: DictConfig) -> DictConfig:
     """An unresolved, writable copy (interpolations kept, so ${task.*} re-resolve per task)."""
-    return OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    return OmegaConf.create(OmegaConf.to_container(cfg, resolve=False, structured_config_mode=SCMode.DICT_CONFIG))
 
 
 def load_task(name: str) -> DictConfig:
@@ -224,13 +250,32 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
     from hydra import compose as _compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
 
-    if GlobalHydra.instance().is_initialized():
-        return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+    try:
+        if GlobalHydra.instance().is_initialized():
+            return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+    except (HydraException, OmegaConfBaseException) as e:
+        raise ConfigError(composition_error(e)) from None
+
+
+def composition_error(e: BaseException) -> str:
+    """One line from Hydra's or OmegaConf's error when a config does not compose: the key, what
+    was wrong and the override that caused it."""
+    cause = e.__cause__ if isinstance(e.__cause__, OmegaConfBaseException) else e
+    lines = [x.strip() for x in str(cause).splitlines() if x.strip()]
+    key = next((x.split(":", 1)[1].strip() for x in lines if x.startswith("full_key:")), None)
+    what = lines[0] if lines else type(cause).__name__
+    where = str(e).splitlines()[0] if cause is not e else ""
+    where = where.removeprefix("Error merging override ").strip()
+    text = f"{key}: {what}" if key else what
+    if where and where != what:
+        text += f" (from {where})"
+    return text + " (see conf/ and docs/pipeline.md for the allowed values)"
 
 
 def to_yaml(cfg: DictConfig) -> str:
     """The resolved config as YAML (what a run folder keeps)."""
-    return OmegaConf.to_yaml(OmegaConf.to_container(cfg, resolve=True), sort_keys=False)
+    return OmegaConf.to_yaml(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True), sort_keys=False)

@@ -13,6 +13,7 @@ Everything is under ``paths.out`` (default: the project root)::
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,9 +27,23 @@ RUN_PER_ITERATION = "per_iteration.parquet"  # one row per (task, trial, iterati
 RUN_PROVENANCE = "provenance.json"     # git revision, package versions, cache keys
 RUN_SUMMARY = "summary.json"           # one entry per task run
 RUN_ERROR = "error.json"               # a failed run: error type, message, time (records.record_failure)
-RUN_POLICY_DIR = "policies"            # task=from_dataset: the saved policy
+RUN_POLICY_DIR = "policies"            # hard links of the fitted policies: <label>/trial<i>.npz
+RUN_ROLLOUT_DIR = "rollouts"           # hard links of the evaluation rollouts: <label>/trial<i>/
 AGGREGATE = "aggregate.parquet"        # a sweep's per-trial rows, at the top of its folder
 AGGREGATE_SUMMARY = "aggregate_summary.parquet"  # a sweep's per-job summary rows
+
+
+_SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+=,@-]*$")
+
+
+def safe_name(name: str, what: str = "name") -> str:
+    """`name` if it can be one folder or file name under paths.out (letters, digits and
+    ``. _ + = , @ -``, not starting with a dot); otherwise ValueError naming the fix."""
+    text = str(name)
+    if not _SAFE.match(text) or text in (".", "..") or len(text) > 200:
+        raise ValueError(f"{what} {text!r} cannot be a file name under paths.out: use letters, "
+                         "digits and . _ + = , @ - only (no /, no leading dot), e.g. my_run")
+    return text
 
 
 @dataclass(frozen=True)
@@ -58,10 +73,10 @@ class Paths:
         return self.cache / stage
 
     def dataset_export(self, task: str, key: str) -> Path:
-        return self.datasets / task / f"{key[:16]}.parquet"
+        return self.datasets / safe_name(task, "task name") / f"{key[:16]}.parquet"
 
     def report_dir(self, name: str) -> Path:
-        return self.reports / "latest" / name
+        return self.reports / "latest" / safe_name(name, "run name")
 
     @property
     def run_table(self) -> Path:

@@ -12,22 +12,22 @@ A run folder holds
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from importlib import metadata as _metadata
 from pathlib import Path
 
+import polars as pl
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import kernels
 from pipeline import paths as P
 from pipeline.cache import digest
+from pipeline.io import write_json, write_parquet, write_text
 
 _PACKAGES = ("lwlspi", "numpy", "scipy", "polars", "pyarrow", "hydra-core", "omegaconf",
              "hydra-joblib-launcher", "hydra-submitit-launcher", "tqdm", "mcap")
@@ -60,36 +60,10 @@ def git_revision() -> dict:
 
 def config_hash(cfg: DictConfig) -> str:
     """Hash of the resolved config without paths and labels: equal hashes, equal results."""
-    doc = OmegaConf.to_container(cfg, resolve=True)
+    doc = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     for key in ("paths", "name", "hydra"):
         doc.pop(key, None)
     return digest(doc)
-
-
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _write_json(path: Path, doc) -> None:
-    _atomic_write(path, lambda p: p.write_text(json.dumps(doc, indent=1, allow_nan=False, default=str) + "\n"))
-
-
-def _nan_to_none(value):
-    if isinstance(value, float) and value != value:
-        return None
-    if isinstance(value, dict):
-        return {k: _nan_to_none(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_nan_to_none(v) for v in value]
-    return value
 
 
 def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[str],
@@ -107,19 +81,14 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
         run_id = run_dir.as_posix()
     started = started or time.strftime("%Y-%m-%dT%H:%M:%S%z")
     experiment = OmegaConf.select(cfg, "experiment")
-    _atomic_write(run_dir / P.RUN_CONFIG, lambda p: p.write_text(to_yaml(cfg)))
+    write_text(run_dir / P.RUN_CONFIG, to_yaml(cfg))
+    for res in results.tasks:
+        keep_outputs(run_dir, res)
     trials = results.trials
-    _atomic_write(run_dir / P.RUN_METRICS, lambda p: trials.write_parquet(p))
+    write_parquet(run_dir / P.RUN_METRICS, trials)
     per_it = results.per_iteration
     if per_it is not None:
-        _atomic_write(run_dir / P.RUN_PER_ITERATION, lambda p: per_it.write_parquet(p))
-    for res in results.tasks:
-        if res.task == "from_dataset":
-            target = run_dir / P.RUN_POLICY_DIR / f"{res.label}.npz"
-            target.parent.mkdir(exist_ok=True)
-            shutil.copyfile(res.summary["policy_path"], target)
-            res.summary["cached_policy_path"] = res.summary["policy_path"]
-            res.summary["policy_path"] = str(target)
+        write_parquet(run_dir / P.RUN_PER_ITERATION, per_it)
     hashes = {label: config_hash(one) for label, one in pairs}
     git = git_revision()
     provenance = {
@@ -132,31 +101,60 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
         "tasks": {res.label: {"cache_keys": res.keys, "computed": res.computed,
                               "cached": res.cached, "stages": res.by_stage, **res.files} for res in results.tasks},
     }
-    _write_json(run_dir / P.RUN_PROVENANCE, provenance)
+    write_json(run_dir / P.RUN_PROVENANCE, provenance, sort_keys=False)
     summary = {"run_id": run_id, "run_dir": str(run_dir), "experiment": experiment,
-               "overrides": list(overrides), "tasks": _nan_to_none(results.summary)}
-    _write_json(run_dir / P.RUN_SUMMARY, summary)
+               "overrides": list(overrides), "tasks": results.summary}
+    write_json(run_dir / P.RUN_SUMMARY, summary, sort_keys=False)
     if record:
-        rows = []
-        for res in results.tasks:
-            s = res.summary
-            rows.append({
-                "run_id": run_id, "time": started, "label": res.label, "task": res.task,
-                "experiment": experiment, "overrides": " ".join(overrides),
-                "config_hash": hashes[res.label], "git_revision": git["revision"],
-                "git_dirty": git["dirty"], "trials": s.get("trials"),
-                **{k: s.get(k) for k in ("cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
-                                         "success_rate", "open_time_mean", "open_time_sd",
-                                         "converged", "n_models_mean", "td_rmse_heldout")},
-                "computed": res.computed, "run_dir": str(run_dir),
-            })
-        append_runs(paths, rows)
+        from pipeline.runs import table_rows
+
+        append_runs(paths, table_rows(summary, provenance, run_dir, paths.out))
         if not _in_multirun():
             name = experiment or results.tasks[0].label if len(results.tasks) else "run"
             report = paths.report_dir(str(name))
-            _write_json(report / P.RUN_SUMMARY, summary)
-            _atomic_write(report / P.RUN_METRICS, lambda p: trials.write_parquet(p))
+            write_json(report / P.RUN_SUMMARY, summary, sort_keys=False)
+            write_parquet(report / P.RUN_METRICS, trials)
     return run_dir / P.RUN_SUMMARY
+
+
+def link(source: Path, target: Path) -> Path:
+    """A hard link of `source` at `target` (a copy across file systems), replacing `target`."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(source, tmp)
+    except OSError:
+        shutil.copyfile(source, tmp)
+    os.replace(tmp, target)
+    return target
+
+
+def keep_outputs(run_dir: Path, res) -> None:
+    """Hard-link what a task's metrics refer to into the run folder, so deleting .cache/ loses
+    nothing a run reports: each trial's policy (policies/<label>/trial<i>.npz; a task on a
+    user's file: policies/<label>.npz) and evaluation rollouts (rollouts/<label>/trial<i>/).
+    The `policy` and `evaluation` columns of the task's trials, and a file task's
+    ``policy_path``, point there."""
+    from pipeline.stages import POLICY, ROLLOUT_FILES
+
+    label = P.safe_name(res.label, "task label")
+    if res.task == "from_dataset":
+        target = link(res.entries[0]["fit"].file(POLICY), run_dir / P.RUN_POLICY_DIR / f"{label}.npz")
+        res.summary["policy_path"] = str(target)
+        res.trials = res.trials.with_columns(pl.lit(str(target)).alias("policy"))
+        return
+    policies, evaluations = [], []
+    for i, entries in enumerate(res.entries):
+        policies.append(str(link(entries["fit"].file(POLICY),
+                                 run_dir / P.RUN_POLICY_DIR / label / f"trial{i}.npz")))
+        folder = run_dir / P.RUN_ROLLOUT_DIR / label / f"trial{i}"
+        for name in ROLLOUT_FILES:
+            if entries["evaluate"].has(name):
+                link(entries["evaluate"].file(name), folder / name)
+        evaluations.append(str(folder) if folder.is_dir() else None)
+    res.trials = res.trials.with_columns(pl.Series("policy", policies, dtype=pl.Utf8),
+                                         pl.Series("evaluation", evaluations, dtype=pl.Utf8))
 
 
 def _in_multirun() -> bool:
@@ -167,3 +165,68 @@ def _in_multirun() -> bool:
         return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
     except Exception:  # noqa: BLE001 - no Hydra: a plain Python call
         return False
+
+
+def record_failure(run_dir: str | os.PathLike, paths: P.Paths, cfg_or_overrides=None,
+                   error: BaseException | str = "", status: str = "failed",
+                   started: str | None = None) -> Path:
+    """Record a run that failed during its stages: ``error.json`` in its folder (status, the
+    error's type and one-line message, the time, the overrides, the task) and its row in the
+    run table (status failed, or "interrupted" for a kill). Returns the path of error.json.
+
+    cfg_or_overrides : the run's config (its overrides are taken from Hydra or the run
+        folder's .hydra/overrides.yaml) or the list of overrides; None: from .hydra/.
+    started : the run's start time (ISO 8601), if known.
+    """
+    import errno as _errno
+    import json
+
+    import yaml
+
+    from pipeline.runs import STATUSES, append_runs, table_rows
+
+    if status not in STATUSES[1:]:
+        raise ValueError(f"status must be one of {', '.join(STATUSES[1:])}, got {status!r}")
+    run_dir = Path(run_dir).resolve()
+    doc = {"status": status, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "started": started}
+    if isinstance(error, BaseException):
+        lines = str(error).strip().splitlines()
+        code = _errno.errorcode.get(error.errno) if isinstance(error, OSError) and error.errno else None
+        doc["type"] = type(error).__name__
+        doc["message"] = (lines[0] if lines else "") + (f" ({code})" if code else "")
+    else:
+        lines = str(error).strip().splitlines()
+        doc["type"], doc["message"] = None, lines[0] if lines else ""
+    overrides = None
+    if isinstance(cfg_or_overrides, DictConfig):
+        cfg = cfg_or_overrides
+        doc["experiment"] = OmegaConf.select(cfg, "experiment")
+        doc["task"] = OmegaConf.select(cfg, "task.name")
+        doc["label"] = OmegaConf.select(cfg, "name") or doc["task"]
+        try:
+            doc["config_hash"] = config_hash(cfg)
+        except Exception:  # noqa: BLE001 - a config that fails to resolve has no hash
+            doc["config_hash"] = None
+        try:
+            from hydra.core.hydra_config import HydraConfig
+
+            if HydraConfig.initialized():
+                overrides = list(HydraConfig.get().overrides.task)
+        except Exception:  # noqa: BLE001 - no Hydra: a plain Python call
+            pass
+    elif cfg_or_overrides is not None:
+        overrides = [str(o) for o in cfg_or_overrides]
+    hydra_overrides = run_dir / ".hydra" / "overrides.yaml"
+    if overrides is None and hydra_overrides.is_file():
+        overrides = yaml.safe_load(hydra_overrides.read_text()) or []
+    doc["overrides"] = overrides or []
+    try:
+        doc["run_id"] = run_dir.relative_to(paths.out).as_posix()
+    except ValueError:
+        doc["run_id"] = run_dir.as_posix()
+    target = write_json(run_dir / P.RUN_ERROR, doc, sort_keys=False)
+    provenance = None
+    if (run_dir / P.RUN_PROVENANCE).is_file():
+        provenance = json.loads((run_dir / P.RUN_PROVENANCE).read_text())
+    append_runs(paths, table_rows(None, provenance, run_dir, paths.out, error=doc))
+    return target

@@ -1,12 +1,14 @@
 """Every config group option and experiment composes; invalid values stop the run before any work."""
 
+import re
+
 import pytest
 from conftest import run_pipeline
 from omegaconf import OmegaConf
 
 from pipeline import config
 from pipeline.paths import CONF_DIR, PROJECT_ROOT
-from pipeline.stages import data_params, model_params
+from pipeline.params import data_params, model_params
 
 
 def _options(group: str) -> list[str]:
@@ -43,7 +45,8 @@ def test_default_is_the_paper_pendulum():
     assert label == "pendulum" and cfg.trials == 20
     assert data_params(one) == {"n_episodes": 20, "n_steps": 400, "hold": 1, "n_samples": None}
     m = model_params(one, dt=1 / 40)
-    assert (m["sigma2"], m["w_min"], m["gamma"], m["gamma_sample"], m["max_iter"]) == (0.125, 0.03, 0.85, 0.85, 20)
+    sw = m["switches"]
+    assert (sw["sigma2"], sw["w_min"], m["gamma"], m["gamma_sample"], sw["max_iter"]) == (0.125, 0.03, 0.85, 0.85, 20)
     assert cfg.noise.level == 0.0
 
 
@@ -80,22 +83,33 @@ INVALID = [
     ("model.gamma_period=-1", "model.gamma_period must be null"),
     ("model.w_min=1", "model.w_min must be in (0, 1)"),
     ("model.sigma2=[0.1,-0.2]", "model.sigma2 must be > 0"),
-    ("model.sigma2=[]", "model.sigma2 must be > 0"),
+    ("model.sigma2=[]", "model.sigma2 must be a scalar or have shape (2,)"),
+    ("model.sigma2=[1,2,3]", "model.sigma2 must be a scalar or have shape (2,), got shape (3,)"),
+    ("model.u_min=[1,2]", "model.u_min must be a scalar or have shape (1,), got shape (2,)"),
+    ("model.u_min=3", "model.u_min must be < u_max"),
+    ("model.u_min=nan", "model.u_min must be finite"),
+    ("model.policy_improvement=bogus", "model.policy_improvement: Invalid value 'bogus', expected one of [box, clip]"),
+    ("model.max_iter=abc", "model.max_iter: Value 'abc' of type 'str' could not be converted to Integer"),
+    ("+model.extra.damping=0.5", "model.extra is not a switch of LWLSPI"),
+    ("model.damping=1.5", "model.damping must be in [0, 1)"),
+    ("model.evaluation=global", "model.evaluation: Invalid value 'global'"),
 ]
 
 
 def test_sigma2_may_be_one_value_per_observation_dimension():
-    from pipeline.stages import model_params
+    from pipeline.params import model_params
 
     [(_, one)] = config.check(config.compose(["model.sigma2=[0.1,0.2]"]))
-    assert model_params(one, 0.025)["sigma2"] == [0.1, 0.2]
+    assert model_params(one, 0.025)["switches"]["sigma2"] == [0.1, 0.2]
+    with pytest.raises(config.ConfigError, match=r"model.sigma2 must be a scalar or have shape \(2,\)"):
+        config.check(config.compose(["model.sigma2=[0.1,0.2,0.3]"]))  # the pendulum observes 2 values
 
 
 @pytest.mark.parametrize(("override", "message"), INVALID)
 def test_invalid_value_is_rejected_in_validate(override, message):
     if override.startswith("task="):  # Hydra cannot compose an unknown group option; the CLI
         override = "task.name=nope"    # rejects it before composing (test below)
-    with pytest.raises(config.ConfigError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
+    with pytest.raises(config.ConfigError, match=re.escape(message)):
         config.check(config.compose([override]))
 
 

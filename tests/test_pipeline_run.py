@@ -13,7 +13,7 @@ from pipeline import config, run_experiment
 from pipeline.paths import Paths
 from pipeline.runs import main as runs_main
 from pipeline.runs import read_runs, select
-from pipeline.stages import seed_for
+from pipeline.params import seed_for
 
 
 def _cfg(out, *extra):
@@ -56,10 +56,11 @@ def test_tiny_end_to_end_cli(pipeline_out):
 
 def test_cache_hit_miss_and_noise_invalidation(pipeline_out):
     first = run_experiment(_cfg(pipeline_out)).tasks[0]
-    assert first.by_stage == {s: {"computed": 2, "cached": 0} for s in ("generate", "noise", "fit", "evaluate")}
+    assert first.by_stage == {**{s: {"computed": 2, "cached": 0} for s in ("generate", "noise", "fit", "evaluate")},
+                              "trials": {"computed": 1, "cached": 0}}
     again = run_experiment(_cfg(pipeline_out)).tasks[0]
-    assert again.computed == 0 and again.cached == 8
-    assert again.trials.drop("evaluation", "policy").equals(first.trials.drop("evaluation", "policy"))
+    assert again.computed == 0 and again.cached == 9
+    assert again.trials.equals(first.trials) and again.table.key == first.table.key
     noisy = run_experiment(_cfg(pipeline_out, "noise.level=0.05")).tasks[0]
     assert noisy.by_stage["generate"] == {"computed": 0, "cached": 2}
     for stage in ("noise", "fit", "evaluate"):
@@ -69,7 +70,8 @@ def test_cache_hit_miss_and_noise_invalidation(pipeline_out):
     assert model.by_stage["fit"]["computed"] == model.by_stage["evaluate"]["computed"] == 2
     # one more trial only computes the new trial: trial i's seed does not depend on `trials`
     more = run_experiment(_cfg(pipeline_out, "trials=3")).tasks[0]
-    assert more.computed == 4 and more.cached == 8
+    assert more.by_stage["trials"] == {"computed": 1, "cached": 0}
+    assert more.computed == 4 + 1 and more.cached == 8
 
 
 def test_byte_identical_reruns_and_trial_seeds(tmp_path):

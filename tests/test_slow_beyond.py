@@ -15,7 +15,7 @@ pytestmark = pytest.mark.slow
 
 def _run(tmp_path, *overrides):
     from pipeline import config
-    from pipeline.stages import run_experiment
+    from pipeline.experiment import run_experiment
 
     cfg = config.compose([*overrides, f"paths.out={tmp_path}"])
     with warnings.catch_warnings():

@@ -15,6 +15,5 @@ model:
   sigma2: [0.08, 0.08, 0.03]
   gamma: 0.9
   max_iter: 1000
-  extra:
-    obs_scale: std
-    evaluation: blended
+  obs_scale: std
+  evaluation: blended

@@ -1,0 +1,466 @@
+"""The stage graph: what a stage is, what its key is, and the one runner that computes them.
+
+Everything that produces a number goes through here: the trials of ``python -m pipeline``,
+the paper's figures, the runs beyond the paper, the baselines and the DP limits.
+
+A *stage* is a plain function registered with `stage`::
+
+    @stage("fit", version=1, sources=("lwlspi", "pipeline.data.dataset"))
+    def fit(params: dict, inputs: dict[str, Entry], out: Path) -> list[str]:
+        ...  # read inputs["data"].file("dataset.parquet"), write files into out, name them
+
+A *node* is one call of a stage: the stage's name, its parameters (plain JSON) and its input
+nodes. Its key is the sha256 of {stage, code version, params, input keys}; the code version is
+the stage's own `version`, the package version and the digest of the `sources` it runs. So the
+key of every node of a graph is known before anything runs, and nothing but its declared
+inputs, parameters and code can change a node's output (`pipeline.cache` keeps it whole).
+
+The runner (`run`) takes the nodes a caller wants, finds those not in the cache, and computes
+them in *waves*: a wave holds every pending node whose pending inputs lie in earlier waves,
+except that a node with one pending input joins its input's wave (a chain such as generate ->
+noise -> fit -> evaluate is one unit of work). Each wave's chains are dealt into parts, and the
+parts run either in this process or as the jobs of one Hydra multirun of `pipeline.worker` on
+any launcher (basic, joblib, submitit_local, submitit_slurm): the same function computes a
+part in both cases, and a node's bytes do not depend on who computed it. Two parts that need
+the same node wait on its cache lock, and the second finds it done.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline.cache import Cache, Entry, code_version, digest
+from pipeline.io import write_json
+
+log = logging.getLogger("pipeline")
+
+
+# =============================================================================================
+# Stages
+# =============================================================================================
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A registered stage: its function, its code version and the sources hashed into its key."""
+
+    name: str
+    fn: Callable[[dict, dict[str, Entry], Path], Iterable[str] | None]
+    version: int
+    sources: tuple[str, ...]
+
+    def code(self) -> dict:
+        return code_version(self.version, self.sources)
+
+
+STAGES: dict[str, Stage] = {}
+
+
+def stage(name: str, *, version: int, sources: Sequence[str]):
+    """Register ``fn(params, inputs, out) -> file names`` as the stage `name`.
+
+    version : bump when the function's own code changes what it writes.
+    sources : the packages or modules whose source digest is part of the key (an edit of
+        the algorithm or of a simulator invalidates what they produced).
+    """
+    def register(fn):
+        if name in STAGES and STAGES[name].fn.__qualname__ != fn.__qualname__:
+            raise ValueError(f"stage {name!r} is registered twice")
+        STAGES[name] = Stage(name, fn, int(version), tuple(sources))
+        return fn
+    return register
+
+
+def _load_stage_modules() -> None:
+    """Import the modules that register stages (a worker process starts with none)."""
+    import importlib
+
+    for module in STAGE_MODULES:
+        importlib.import_module(module)
+
+
+# Every module that defines stages; a worker imports them all before computing a part.
+STAGE_MODULES = ("pipeline.stages",)
+
+
+# =============================================================================================
+# Nodes
+# =============================================================================================
+
+
+def _plain_json(value: Any) -> Any:
+    """`value` as the JSON round trip gives it (tuples -> lists, numpy -> lists), so a stage
+    gets the same params whether it runs here or in a worker that read them from a file."""
+    return json.loads(json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
+
+
+@dataclass(frozen=True, eq=False)
+class Node:
+    """One call of a stage. Build with `node`; `key` identifies its output in the cache.
+
+    context : values the stage needs but that cannot change its output, kept out of the key
+        (e.g. the path of a user's file whose sha256 is in params).
+    """
+
+    stage: str
+    params: dict
+    inputs: dict[str, Node]
+    key: str
+    context: dict = field(default_factory=dict)
+
+    def __hash__(self) -> int:
+        return hash(self.key)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Node) and other.key == self.key
+
+    def __repr__(self) -> str:
+        return f"Node({self.stage}:{self.key[:12]})"
+
+
+def node(stage_name: str, params: Mapping[str, Any], inputs: Mapping[str, Node] | None = None,
+         context: Mapping[str, Any] | None = None) -> Node:
+    """The node of `stage_name` on `params` and `inputs` (its key computed now)."""
+    _load_stage_modules()
+    if stage_name not in STAGES:
+        raise KeyError(f"no stage named {stage_name!r}; known: {', '.join(sorted(STAGES))}")
+    params = _plain_json(dict(params))
+    inputs = dict(inputs or {})
+    key = digest({"stage": stage_name, "code": STAGES[stage_name].code(), "params": params,
+                  "inputs": {name: n.key for name, n in sorted(inputs.items())}})
+    return Node(stage_name, params, inputs, key, _plain_json(dict(context or {})))
+
+
+def closure(targets: Iterable[Node]) -> list[Node]:
+    """Every node the targets need, inputs before the nodes that read them (each once)."""
+    order: list[Node] = []
+    seen: set[str] = set()
+
+    def visit(n: Node) -> None:
+        stack = [(n, iter(sorted(n.inputs.items())))]
+        seen.add(n.key)
+        while stack:
+            top, it = stack[-1]
+            for _, child in it:
+                if child.key not in seen:
+                    seen.add(child.key)
+                    stack.append((child, iter(sorted(child.inputs.items()))))
+                    break
+            else:
+                stack.pop()
+                order.append(top)
+
+    for t in targets:
+        if t.key not in seen:
+            visit(t)
+    return order
+
+
+# =============================================================================================
+# Computing one node, and one part of a wave (the same code in this process and in workers)
+# =============================================================================================
+
+
+class Counter:
+    """Nodes computed and found, per stage."""
+
+    def __init__(self) -> None:
+        self.by_stage: dict[str, dict[str, int]] = {}
+        self.computed_keys: set[str] = set()
+
+    def add(self, n: Node, computed: bool) -> None:
+        c = self.by_stage.setdefault(n.stage, {"computed": 0, "cached": 0})
+        c["computed" if computed else "cached"] += 1
+        if computed:
+            self.computed_keys.add(n.key)
+
+    @property
+    def computed(self) -> int:
+        return sum(c["computed"] for c in self.by_stage.values())
+
+    @property
+    def cached(self) -> int:
+        return sum(c["cached"] for c in self.by_stage.values())
+
+
+def ensure(cache: Cache, n: Node, done: dict[str, Entry], counter: Counter | None = None) -> Entry:
+    """The trusted entry of `n`, computing it (and any missing input, inputs first) if needed.
+
+    done : entries already known in this process (key -> Entry), filled as nodes complete.
+    Only one cache lock is held at a time, so two processes can never wait on each other.
+    """
+    for m in closure([n]):
+        if m.key in done:
+            continue
+        st = STAGES[m.stage]
+        inputs = {name: done[child.key] for name, child in m.inputs.items()}
+
+        def compute(out: Path, st=st, m=m, inputs=inputs):
+            return st.fn(dict(m.params, **m.context), inputs, out)
+
+        entry = cache.get_or_compute(m.stage, m.key, compute,
+                                     meta={"params": m.params,
+                                           "inputs": {k: v.key for k, v in m.inputs.items()}})
+        done[m.key] = entry
+        if counter is not None:
+            counter.add(m, entry.computed)
+    return done[n.key]
+
+
+# =============================================================================================
+# Waves and parts
+# =============================================================================================
+
+
+def waves(pending: Sequence[Node]) -> list[list[Node]]:
+    """The pending nodes (in closure order) grouped into waves; chains stay in one wave."""
+    index = {n.key: n for n in pending}
+    rank: dict[str, int] = {}
+    for n in pending:
+        deps = [c for c in n.inputs.values() if c.key in index]
+        if not deps:
+            rank[n.key] = 0
+        elif len(deps) == 1:
+            rank[n.key] = rank[deps[0].key]
+        else:
+            rank[n.key] = max(rank[c.key] for c in deps) + 1
+    out: list[list[Node]] = [[] for _ in range(max(rank.values(), default=-1) + 1)]
+    for n in pending:
+        out[rank[n.key]].append(n)
+    return out
+
+
+def chain_ends(wave: Sequence[Node]) -> list[Node]:
+    """The nodes of a wave that no other node of the same wave reads (one per chain)."""
+    keys = {n.key for n in wave}
+    read = {c.key for n in wave for c in n.inputs.values() if c.key in keys}
+    return [n for n in wave if n.key not in read]
+
+
+def deal(ends: Sequence[Node], n_parts: int) -> list[list[Node]]:
+    """Deal the chain ends into at most n_parts parts, round robin (in order)."""
+    n_parts = max(1, min(int(n_parts), len(ends)))
+    return [list(ends[i::n_parts]) for i in range(n_parts)]
+
+
+# =============================================================================================
+# Plans: a wave written down for worker processes
+# =============================================================================================
+
+
+def plan_document(parts: Sequence[Sequence[Node]], cache_root: Path) -> dict:
+    nodes: dict[str, dict] = {}
+    for n in closure([t for part in parts for t in part]):
+        nodes[n.key] = {"stage": n.stage, "params": n.params, "context": n.context,
+                        "inputs": {k: v.key for k, v in n.inputs.items()}}
+    return {"cache": str(cache_root), "nodes": nodes,
+            "parts": [[t.key for t in part] for part in parts]}
+
+
+def nodes_from_plan(doc: dict) -> dict[str, Node]:
+    built: dict[str, Node] = {}
+    specs = doc["nodes"]
+
+    def build(key: str) -> Node:
+        if key not in built:
+            spec = specs[key]
+            built[key] = Node(spec["stage"], spec["params"],
+                              {name: build(k) for name, k in spec["inputs"].items()}, key,
+                              spec.get("context", {}))
+        return built[key]
+
+    for key in specs:
+        build(key)
+    return built
+
+
+def run_part(doc: dict, part: int) -> Counter:
+    """Compute part `part` of a plan document (what each worker job does)."""
+    _load_stage_modules()
+    cache = Cache(doc["cache"])
+    nodes = nodes_from_plan(doc)
+    counter = Counter()
+    done: dict[str, Entry] = {}
+    for key in doc["parts"][part]:
+        ensure(cache, nodes[key], done, counter)
+    return counter
+
+
+# =============================================================================================
+# Launchers
+# =============================================================================================
+
+
+@dataclass(frozen=True)
+class Launcher:
+    """Where the parts of a wave run.
+
+    name : None = in this process, one part after another; else a launcher of conf/launcher/
+        (basic, joblib, submitit_local, submitit_slurm), through one Hydra multirun of
+        `python -m pipeline.worker` per wave.
+    overrides : further Hydra overrides for that multirun (e.g. hydra.launcher.partition=cpu).
+    parts : how many parts a wave is dealt into (default: 32, or 1 in this process).
+    """
+
+    name: str | None = None
+    overrides: tuple[str, ...] = ()
+    parts: int | None = None
+
+    @property
+    def n_parts(self) -> int:
+        return self.parts or (1 if self.name is None else 32)
+
+    def run(self, doc: dict, workdir: Path) -> None:
+        if self.name is None:
+            for i in range(len(doc["parts"])):
+                run_part(doc, i)
+            return
+        workdir.mkdir(parents=True, exist_ok=True)
+        plan_path = write_json(workdir / "plan.json", doc)
+        parts = ",".join(str(i) for i in range(len(doc["parts"])))
+        cmd = [sys.executable, "-m", "pipeline.worker", "-m", f"plan={plan_path}", f"part={parts}",
+               f"launcher={self.name}", f"hydra.sweep.dir={workdir}", *self.overrides]
+        log.info(f"wave of {len(doc['parts'])} part(s) on launcher={self.name}: {workdir}")
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        (workdir / "launcher.log").write_text(proc.stdout + proc.stderr)
+        if proc.returncode != 0:
+            raise LaunchError(_launch_error(self.name, proc.stdout + proc.stderr, workdir))
+
+
+class LaunchError(RuntimeError):
+    """A wave's multirun failed to start or a job failed; the message is one line."""
+
+
+def _launch_error(name: str, output: str, workdir: Path) -> str:
+    lines = [x.strip() for x in output.splitlines() if x.strip()]
+    hint = next((x for x in reversed(lines) if x.startswith("error:")), None)
+    if hint:
+        return hint.removeprefix("error:").strip()
+    last = lines[-1] if lines else "no output"
+    return (f"launcher={name} failed: {last[:300]} (full log: {workdir / 'launcher.log'}; "
+            "check the launcher's settings, e.g. hydra.launcher.partition)")
+
+
+# =============================================================================================
+# The runner
+# =============================================================================================
+
+
+class Progress:
+    """A tqdm bar on a terminal; elsewhere (nohup, Slurm, a pipe) a log line per tenth of the work,
+    with counts and the elapsed time, so a job's log shows how far it got."""
+
+    def __init__(self, total: int, what: str = "stages"):
+        self.total, self.what, self.done = int(total), what, 0
+        self.t0 = time.perf_counter()
+        self.bar = None
+        self.next_log = 1
+
+    def __enter__(self) -> Progress:
+        if self.total and sys.stderr.isatty():
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, unit="stage", leave=False)
+        return self
+
+    def step(self, label: str = "") -> None:
+        self.done += 1
+        if self.bar is not None:
+            self.bar.set_description(label)
+            self.bar.update()
+        elif self.done >= self.next_log * self.total / 10 or self.done == self.total:
+            self.next_log = int(10 * self.done / self.total) + 1
+            log.info(f"{self.done}/{self.total} {self.what} computed "
+                     f"({time.perf_counter() - self.t0:.0f} s)")
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@dataclass
+class Status:
+    """Which nodes of a request are in the cache and which would run."""
+
+    cached: list[Node]
+    pending: list[Node]
+
+    def table(self) -> dict[str, dict[str, int]]:
+        out: dict[str, dict[str, int]] = {}
+        for kind, nodes in (("cached", self.cached), ("pending", self.pending)):
+            for n in nodes:
+                out.setdefault(n.stage, {"cached": 0, "pending": 0})[kind] += 1
+        return dict(sorted(out.items()))
+
+
+def status(cache: Cache, targets: Iterable[Node]) -> Status:
+    """Cached and pending nodes of the targets' closure (nothing is computed or written)."""
+    cached, pending = [], []
+    for n in closure(targets):
+        (cached if cache.lookup(n.stage, n.key) is not None else pending).append(n)
+    return Status(cached, pending)
+
+
+@dataclass
+class Outcome:
+    """What `run` returns: every node's entry (key -> Entry) and the counts."""
+
+    entries: dict[str, Entry]
+    counter: Counter
+    seconds: float = 0.0
+
+    def __getitem__(self, n: Node) -> Entry:
+        return self.entries[n.key]
+
+    @property
+    def computed_keys(self) -> set[str]:
+        return self.counter.computed_keys
+
+
+def run(cache: Cache, targets: Iterable[Node], launcher: Launcher | None = None,
+        workdir: Path | None = None) -> Outcome:
+    """Compute every node the targets need that is not cached; the entries of all of them.
+
+    launcher : where the waves run (default: in this process).
+    workdir : where a launcher's plans and logs go (default <cache>/.graph/<time>).
+    """
+    t0 = time.perf_counter()
+    launcher = launcher or Launcher()
+    targets = list(targets)
+    order = closure(targets)
+    counter = Counter()
+    done: dict[str, Entry] = {}
+    pending = []
+    for n in order:
+        hit = cache.lookup(n.stage, n.key)
+        if hit is None:
+            pending.append(n)
+        else:
+            done[n.key] = hit
+            counter.add(n, False)
+    if launcher.name is None:  # in this process: one pass in closure order, no plan file
+        with Progress(len(pending)) as progress:
+            for n in pending:
+                ensure(cache, n, done, counter)
+                progress.step(n.stage)
+    else:
+        workdir = workdir or cache.root / ".graph" / time.strftime("%Y%m%d-%H%M%S")
+        for w, wave in enumerate(waves(pending)):
+            parts = deal(chain_ends(wave), launcher.n_parts)
+            launcher.run(plan_document(parts, cache.root), workdir / f"wave{w}")
+            for n in wave:
+                hit = cache.lookup(n.stage, n.key)
+                if hit is None:
+                    raise LaunchError(f"stage {n.stage} ({n.key[:12]}) is missing after its wave ran "
+                                      f"on launcher={launcher.name}; see {workdir / f'wave{w}'}")
+                done[n.key] = hit
+                counter.add(n, True)
+    return Outcome(done, counter, time.perf_counter() - t0)

@@ -1,0 +1,187 @@
+"""Config -> stage parameters: the config subtree each stage reads, typed, as hashed into its key.
+
+The model node of the config is typed by `LWLSPIConfig` (a Hydra structured config: a
+misspelt switch or a value of the wrong type is refused when the config is composed), and it
+is the constructor: `make_model` builds `lwlspi.LWLSPI` from it with nothing translated by
+hand but the discount (gamma per `gamma_period` seconds -> per sample) and the default action
+bounds.
+
+Seeds: trial i of a run with ``seed = s`` uses ``SeedSequence(s, spawn_key=(i, stage))``
+(the same as ``SeedSequence(s).spawn(i + 1)[i].spawn(stage + 1)[stage]``), so one trial can
+be re-run alone, by any launcher, in any order, with the same bytes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
+
+# =============================================================================================
+# The model config: every switch of lwlspi.LWLSPI, typed
+# =============================================================================================
+
+
+class PolicyImprovement(enum.Enum):
+    box = "box"    # the exact minimiser of the local quadratic inside [u_min, u_max]
+    clip = "clip"  # the paper's unconstrained (18), clipped
+
+
+class Singular(enum.Enum):
+    lstsq = "lstsq"  # minimum-norm solution where A_k is rank deficient
+    solve = "solve"
+
+
+class Accumulation(enum.Enum):
+    matmul = "matmul"
+    einsum = "einsum"
+
+
+class SelectIterate(enum.Enum):
+    last = "last"        # the last iterate (Algorithm 1)
+    train = "train"      # the iterate with the smallest Bellman residual on the data
+    heldout = "heldout"  # the same on held-out transitions
+
+
+class Evaluation(enum.Enum):
+    local = "local"      # each model's own LSTD (13)
+    blended = "blended"  # the blended successor value in the TD target
+
+
+class ObsScale(enum.Enum):
+    std = "std"  # observations standardised before the receptive fields are placed
+
+
+@dataclass
+class LWLSPIConfig:
+    """``model``: the hyper-parameters of lwlspi.LWLSPI (docs/lwlspi.md), defaults = Algorithm 1.
+
+    sigma2, w_min, gamma and gamma_period default to the task file's values (conf/task/).
+    """
+
+    sigma2: Any = MISSING           # squared width of the weights; a number or one per obs. dimension
+    w_min: float = MISSING          # a new local model wherever no model is activated above w_min
+    gamma: float = MISSING          # discount factor, in [0, 1)
+    gamma_period: float | None = None  # seconds gamma applies to; null = per sample
+    max_iter: int = 20
+    tol: float = 1e-6
+    ridge: float = 1e-8
+    policy_improvement: PolicyImprovement = PolicyImprovement.box
+    initial_policy: Any = None      # null = pi_0(y) = 0 (another needs the Python API)
+    u_min: Any = None               # null = the system's (or the dataset's) action bounds
+    u_max: Any = None
+    normalise_weights: bool = True
+    min_weight: float | None = None
+    singular: Singular = Singular.lstsq
+    rcond: float = 1e-10
+    accumulation: Accumulation = Accumulation.matmul
+    stop_on_cycle: bool = False
+    damping: float = 0.0
+    select_iterate: SelectIterate = SelectIterate.last
+    holdout_fraction: float = 0.2
+    obs_scale: ObsScale | None = None
+    evaluation: Evaluation = Evaluation.local
+
+
+# The switches passed to LWLSPI as they are (the others are converted in model_params).
+_CONVERTED = ("gamma", "gamma_period", "u_min", "u_max", "initial_policy")
+SWITCHES = tuple(f.name for f in dataclasses.fields(LWLSPIConfig) if f.name not in _CONVERTED)
+
+ConfigStore.instance().store(group="model", name="lwlspi_schema", node=LWLSPIConfig)
+
+
+# =============================================================================================
+# Helpers
+# =============================================================================================
+
+
+def plain(node) -> Any:
+    """A config node as plain Python values (resolved); other values as they are."""
+    if isinstance(node, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(node, resolve=True, enum_to_str=True)
+    if isinstance(node, enum.Enum):
+        return node.value
+    return node
+
+
+def floats(value):
+    """None, a float, or a list of floats."""
+    if value is None:
+        return None
+    value = plain(value)
+    return [float(v) for v in value] if isinstance(value, list) else float(value)
+
+
+def seed_for(seed: int, trial: int, stage: str) -> np.random.SeedSequence:
+    """The SeedSequence of one stage of one trial."""
+    return np.random.SeedSequence(int(seed), spawn_key=(int(trial), SEED_STAGE[stage]))
+
+
+# The stage index in a trial's spawn key (trial, stage).
+SEED_STAGE = {"generate": 0, "noise": 1, "split": 2}
+
+
+def seed_doc(ss: np.random.SeedSequence) -> dict:
+    """A SeedSequence as plain JSON (what a stage's params hold)."""
+    return {"entropy": int(ss.entropy), "spawn_key": [int(k) for k in ss.spawn_key]}
+
+
+def seed_from_doc(doc: dict) -> np.random.SeedSequence:
+    return np.random.SeedSequence(int(doc["entropy"]), spawn_key=tuple(int(k) for k in doc["spawn_key"]))
+
+
+# =============================================================================================
+# Stage parameters
+# =============================================================================================
+
+
+def system_params(cfg: DictConfig) -> dict:
+    return {"system": str(cfg.task.system), "params": plain(cfg.task.params) or {}}
+
+
+def data_params(cfg: DictConfig) -> dict:
+    d = cfg.data
+    # the effective number of trajectories, so 5 x factor 7 and 35 x factor 1 share a cache entry
+    return {"n_episodes": int(d.n_episodes) * int(d.episodes_factor), "n_steps": int(d.n_steps),
+            "hold": int(d.hold), "n_samples": None if d.n_samples is None else int(d.n_samples)}
+
+
+def noise_params(cfg: DictConfig) -> dict:
+    return {"level": float(cfg.noise.level)}
+
+
+def eval_params(cfg: DictConfig) -> dict:
+    e = cfg.eval
+    return {"duration": float(e.duration), "control_every": int(e.control_every),
+            "per_iteration": bool(e.per_iteration), "save_rollouts": bool(e.save_rollouts)}
+
+
+def model_params(cfg: DictConfig, dt: float) -> dict:
+    """The LWLSPI arguments of ``cfg.model`` for data sampled every dt seconds.
+
+    gamma is the discount per gamma_period seconds; the learner gets the per-sample
+    ``gamma_sample = gamma ** (dt / gamma_period)`` (gamma itself when gamma_period is null).
+    """
+    m = cfg.model
+    gamma, period = float(m.gamma), None if m.gamma_period is None else float(m.gamma_period)
+    gamma_sample = gamma if period is None else gamma ** (dt / period)
+    switches = {name: plain(getattr(m, name)) for name in SWITCHES}
+    switches["sigma2"] = floats(switches["sigma2"])
+    return {"gamma": gamma, "gamma_period": period, "dt": float(dt), "gamma_sample": gamma_sample,
+            "u_min": floats(m.u_min), "u_max": floats(m.u_max), "switches": switches}
+
+
+def make_model(params: dict, bounds: tuple) -> Any:
+    """lwlspi.LWLSPI from `model_params`; bounds = the data's (u_min, u_max), used where the
+    config leaves them null."""
+    from lwlspi import LWLSPI
+
+    u_min = bounds[0] if params["u_min"] is None else params["u_min"]
+    u_max = bounds[1] if params["u_max"] is None else params["u_max"]
+    return LWLSPI(gamma=params["gamma_sample"], u_min=u_min, u_max=u_max, initial_policy=None,
+                  **params["switches"])
