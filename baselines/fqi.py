@@ -146,6 +146,16 @@ class FQI:
             raise ValueError(f"u_min must be < u_max and both finite, got {u_min} and {u_max}")
         return u_min, u_max
 
+    def check_params(self, n_obs: int, n_act: int) -> FQI:
+        """Validate the hyper-parameters for data with n_obs observation and n_act action
+        dimensions, as `fit` does first (ValueError naming the bad value); returns self.
+
+        Also checks that scikit-learn can be imported, so a caller can refuse early.
+        """
+        self._validate(int(n_act))
+        _extra_trees()
+        return self
+
     # -- the regression ----------------------------------------------------------------
 
     def _forest(self, seed):

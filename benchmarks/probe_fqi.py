@@ -1,12 +1,15 @@
 """FQI (Extra-Trees, Ernst 2005) on the paper pendulum: quality and fit time per trial.
 
-    python benchmarks/probe_fqi.py [--trials 5] [--n-iter 100] [--n-jobs 2] [--out F.json]
+    python benchmarks/probe_fqi.py [--trials 5] [--n-iter 100] [--n-jobs 2] [--sensor raw]
+                                   [--out F.json]
 
 Data of trial i is exactly the pipeline's (seed 0): ``sims.babble`` of 20 x 400 samples,
 hold 1, from ``SeedSequence(0, spawn_key=(i, 0))``. Each fitted policy runs from the
 paper's 10 test starts for 400 samples (10 s); cost and t_up are the means over the starts
 (``sims.metrics``). Settings are those of the issue's probe: gamma 0.95 per sample, 11
 torques, 100 iterations, Ernst's forest (50 trees, K = all inputs, n_min = 2).
+``--sensor`` picks the pendulum's observation (raw: the paper's unwrapped angle; cos_sin:
+best_pendulum's (cos q, sin q, q')); the babbled states are the same for every sensor.
 Run on purpose; nothing here is a test.
 """
 
@@ -35,15 +38,16 @@ def main(argv=None) -> int:
     parser.add_argument("--gamma", type=float, default=0.95)
     parser.add_argument("--n-actions", type=int, default=11)
     parser.add_argument("--n-jobs", type=int, default=2)
+    parser.add_argument("--sensor", default="raw", choices=sims.SENSORS)
     parser.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
     args = parser.parse_args(argv)
 
     # ---- configuration ----------------------------------------------------------------
-    env = sims.make_system("pendulum")
+    env = sims.make_system("pendulum", sensor=args.sensor)
     starts = env.test_starts()
     rows = []
     print(f"FQI gamma={args.gamma} n_actions={args.n_actions} n_iter={args.n_iter} "
-          f"n_jobs={args.n_jobs}, {len(starts)} test starts x 400 samples")
+          f"n_jobs={args.n_jobs} sensor={args.sensor}, {len(starts)} test starts x 400 samples")
     print(f"{'trial':>5} {'cost':>8} {'t_up [s]':>9} {'fit [s]':>8} {'s/iter':>7}")
     for i in range(args.trials):
         # ---- data: trial i of the pipeline, seed 0

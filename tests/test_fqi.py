@@ -201,6 +201,8 @@ def test_bad_hyper_parameters_are_named(kw, message):
     y, u, y_next, j = random_batch(0, n=20)
     with pytest.raises(ValueError, match=message):
         FQI(**kw).fit(y, u, y_next, j)
+    with pytest.raises(ValueError, match=message):
+        FQI(**kw).check_params(2, 1)
 
 
 def test_unfitted_and_shape_errors():
