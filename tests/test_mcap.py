@@ -278,3 +278,18 @@ def test_damaged_files_give_a_dataset_error(tmp_path):
             assert "not an MCAP file" in text or "mcap recover" in text, (name, text)
     with pytest.raises(DatasetError, match="no such MCAP file"):
         import_mcap(tmp_path / "missing.mcap")
+
+
+def test_other_message_encodings_are_named(tmp_path):
+    from pipeline.data.dataset import DatasetError
+
+    path = tmp_path / "proto.mcap"
+    with open(path, "wb") as stream:
+        w = Writer(stream)
+        w.start()
+        sid = w.register_schema("pkg.Joints", "protobuf", b"\x00")
+        ch = w.register_channel("/joints", "protobuf", sid)
+        w.add_message(ch, log_time=0, publish_time=0, data=b"\x00", sequence=0)
+        w.finish()
+    with pytest.raises(DatasetError, match=r"'/joints' has message encoding 'protobuf'.*out of scope"):
+        import_mcap(path, observation="/joints:position", action="/joints:u", cost="/joints:c")

@@ -209,3 +209,12 @@ def test_a_ros2_log_becomes_a_dataset(tmp_path):
     ds = read_dataset(write_dataset(tmp_path / "log.parquet", tr, {
         "sample_period": 0.02, "action_bounds": {"low": [0, -24], "high": [24, 0]}}))
     assert ds.arrays()[0].shape == (49, 3) and ds.n_act == 2
+
+
+def test_without_the_decoder_package_the_error_says_what_to_install(tmp_path, monkeypatch):
+    import sys
+
+    path = write_robot_log(tmp_path / "log.mcap", n_joint=3, n_cmd=1)
+    monkeypatch.setitem(sys.modules, "mcap_ros2.decoder", None)  # as if not installed
+    with pytest.raises(DatasetError, match=r"CDR.*pip install 'lwlspi\[ros2\]'"):
+        import_mcap(path, observation=OBS, action="/arm/command:data", cost="/task/cost:data")
