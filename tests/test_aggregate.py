@@ -1,0 +1,96 @@
+"""pipeline.aggregate reads a sweep's own job folders only, types the swept keys as the run
+table does, leaves failed jobs out, and refuses any folder that is not a sweep."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import polars as pl
+import pytest
+from conftest import PROJECT_ROOT, pipeline_env, run_pipeline
+
+from pipeline.aggregate import AggregateError, aggregate, sweep_jobs
+
+TINY = ["trials=1", "data.n_samples=400", "eval.duration=1.0", "model.max_iter=2"]
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory) -> Path:
+    """paths.out with one single run and a three-job sweep (noise.level=0,0.05,0.1)."""
+    out = tmp_path_factory.mktemp("agg") / "out"
+    run_pipeline(out, *TINY)
+    run_pipeline(out, *TINY, "noise.level=0,0.05,0.1", multirun=True)
+    return out
+
+
+@pytest.fixture
+def sweep(swept, tmp_path) -> Path:
+    """A private copy of the sweep folder."""
+    (folder,) = swept.glob("multirun/*/*")
+    copy = tmp_path / "sweep"
+    shutil.copytree(folder, copy)
+    return copy
+
+
+def _cli(folder) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pipeline.aggregate", str(folder)], cwd=PROJECT_ROOT,
+                          capture_output=True, text=True, env=pipeline_env(), timeout=120)
+
+
+def test_a_sweep_is_its_job_folders(sweep):
+    assert [j.name for j in sweep_jobs(sweep)] == ["0", "1", "2"]
+    per_trial, per_job = aggregate(sweep)
+    assert per_job["job"].to_list() == ["0", "1", "2"] and per_trial["job"].to_list() == ["0", "1", "2"]
+    assert per_job["noise.level"].to_list() == [0.0, 0.05, 0.1]
+    assert per_job.schema["noise.level"] == pl.Float64 and per_trial.schema["noise.level"] == pl.Float64
+    assert per_job.schema["trials"] == pl.Int64 and per_job.schema["model.max_iter"] == pl.Int64
+    for job in ("0", "1", "2"):
+        summary = json.loads((sweep / job / "summary.json").read_text())
+        (entry,) = summary["tasks"]
+        row = per_job.filter(pl.col("job") == job).row(0, named=True)
+        assert row["cost_mean"] == entry["cost_mean"] and row["label"] == entry["label"]
+        trial = pl.read_parquet(sweep / job / "metrics.parquet")
+        assert per_trial.filter(pl.col("job") == job).select(trial.columns).equals(trial)
+    assert pl.read_parquet(sweep / "aggregate.parquet").equals(per_trial)
+    assert pl.read_parquet(sweep / "aggregate_summary.parquet").equals(per_job)
+
+
+def test_only_job_folders_are_read_and_failed_jobs_are_left_out(sweep, caplog):
+    stray = sweep / "copied-by-hand"  # a run folder that is not one of the sweep's jobs
+    shutil.copytree(sweep / "0", stray)
+    shutil.rmtree(stray / ".hydra")
+    (sweep / "1" / "summary.json").unlink()  # a job that failed
+    (sweep / "1" / "error.json").write_text('{"status": "failed"}\n')
+    _, per_job = aggregate(sweep)
+    assert per_job["job"].to_list() == ["0", "2"]
+    assert "1 job(s)" in caplog.text and "failed or did not finish" in caplog.text
+
+
+@pytest.mark.parametrize("which", ["paths.out", "multirun", "a job", "outputs", "missing"])
+def test_a_folder_that_is_not_a_sweep_is_refused(swept, which):
+    (folder,) = swept.glob("multirun/*/*")
+    target = {"paths.out": swept, "multirun": swept / "multirun", "a job": folder / "0",
+              "outputs": swept / "outputs", "missing": swept / "nope"}[which]
+    before = sorted(p for p in swept.rglob("aggregate*.parquet"))
+    with pytest.raises(AggregateError, match="not a (sweep )?folder"):
+        aggregate(target)
+    proc = _cli(target)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: ")
+    assert "multirun.yaml" in proc.stderr or "not a folder" in proc.stderr
+    assert sorted(p for p in swept.rglob("aggregate*.parquet")) == before  # nothing written
+
+
+def test_a_sweep_without_a_finished_job_is_an_error(sweep):
+    for job in ("0", "1", "2"):
+        (sweep / job / "summary.json").unlink()
+    with pytest.raises(AggregateError, match="no finished job"):
+        aggregate(sweep)
+    assert _cli(sweep).returncode == 2
+
+
+def test_the_command_line_prints_the_swept_key(sweep):
+    proc = _cli(sweep)
+    assert proc.returncode == 0, proc.stderr
+    assert "noise.level" in proc.stdout and proc.stdout.splitlines()[-1] == str(sweep / "aggregate.parquet")

@@ -1,0 +1,426 @@
+"""The run table (pipeline.runs): one schema whatever wrote the rows, rows rebuilt from the run
+folders, a damaged table healed, failed and interrupted runs, a full disk, the query and
+plot commands, `show`, file modes, and the MLflow export read back with MLflow's own client."""
+
+import errno
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from conftest import PROJECT_ROOT, pipeline_env, run_pipeline
+
+from pipeline import config, records, run_experiment
+from pipeline import runs as R
+from pipeline.paths import Paths
+
+TINY = ["trials=2", "data.n_samples=400", "eval.duration=1.0", "model.max_iter=2"]
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    """A paths.out with one single run and a two-job sweep of the real pipeline (basic launcher)."""
+    out = tmp_path_factory.mktemp("runs") / "out"
+    run_pipeline(out, *TINY)
+    run_pipeline(out, *TINY, "noise.level=0,0.1", multirun=True)
+    return out
+
+
+@pytest.fixture
+def out(recorded, tmp_path) -> Path:
+    """A private copy of `recorded` to damage."""
+    copy = tmp_path / "out"
+    shutil.copytree(recorded, copy, symlinks=True)
+    _relocate(copy, recorded)
+    return copy
+
+
+def _relocate(copy: Path, original: Path) -> None:
+    """Point the copied records (run_dir fields) at the copy."""
+    for name in ("summary.json", "provenance.json"):
+        for f in copy.rglob(name):
+            stat = f.stat()
+            f.write_text(f.read_text().replace(str(original), str(copy)))
+            os.utime(f, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # the run's end time stays
+    table = Paths.under(copy).run_table
+    frame = pl.read_parquet(table)
+    frame = frame.with_columns(pl.col(c).str.replace_all(str(original), str(copy), literal=True)
+                               for c in ("run_dir", "overrides"))
+    frame.write_parquet(table)
+
+
+def _sweep(out: Path) -> str:
+    (folder,) = out.glob("multirun/*/*")
+    return folder.relative_to(out).as_posix()
+
+
+def _cli(out: Path, *args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pipeline.runs", *args, "--out", str(out)], cwd=PROJECT_ROOT,
+                          capture_output=True, text=True, env=pipeline_env(), timeout=120)
+
+
+def _without_time(frame: pl.DataFrame) -> pl.DataFrame:
+    return frame.drop("duration_s").sort("run_id", "label")
+
+
+# =============================================================================================
+# Rows and types
+# =============================================================================================
+
+
+def test_rows_of_a_run_and_a_sweep(recorded):
+    runs = R.read_runs(recorded)
+    assert runs.schema == {**R.SCHEMA, **{c: runs.schema[c] for c in runs.columns if c.startswith(R.PARAM)}}
+    assert list(runs.columns[:len(R.SCHEMA)]) == list(R.SCHEMA)
+    single, *jobs = runs.sort("run_id", descending=True).iter_rows(named=True)  # outputs/ after multirun/
+    assert single["run_id"].startswith("outputs/") and single["sweep_id"] is None
+    sweep = _sweep(recorded)
+    assert [j["sweep_id"] for j in jobs] == [sweep, sweep]
+    assert sorted(j["param.noise.level"] for j in jobs) == [0.0, 0.1]
+    assert set(runs["status"]) == {"ok"} and runs["error"].null_count() == len(runs)
+    assert runs.schema["param.noise.level"] == pl.Float64 and runs.schema["param.trials"] == pl.Int64
+    assert runs.schema["param.eval.duration"] == pl.Float64 and runs["param.trials"].to_list() == [2, 2, 2]
+    assert "param.paths.out" not in runs.columns and "param.hydra.mode" not in runs.columns
+    assert all(0 < d < 120 for d in runs["duration_s"]) and runs["git_revision"].null_count() == 0
+    assert runs["trials"].to_list() == [2, 2, 2] and runs["cost_mean"].null_count() == 0
+
+
+def test_a_rebuild_from_the_run_folders_gives_the_same_table(out):
+    table = Paths.under(out).run_table
+    before = pl.read_parquet(table)
+    scanned = R.scan(out)
+    assert _without_time(scanned).equals(_without_time(before))
+    assert np.allclose(scanned.sort("run_id")["duration_s"], before.sort("run_id")["duration_s"], atol=0.5)
+    proc = _cli(out, "rebuild")
+    assert proc.returncode == 0, proc.stderr
+    assert "3 row(s) from 3 run folder(s) (3 ok)" in proc.stdout
+    (bak,) = table.parent.glob("runs.parquet.bak-*")
+    assert pl.read_parquet(bak).equals(before)
+    assert _without_time(pl.read_parquet(table)).equals(_without_time(before))
+
+
+def test_types_do_not_depend_on_the_values_python_types(tmp_path):
+    paths = Paths.under(tmp_path)
+    summary = {"run_id": "outputs/a", "overrides": ["trials=3", "noise.level=0", "model.tol=1e-6",
+                                                   "eval.per_iteration=true", "model.sigma2=[1,2]", "name=x y",
+                                                   "+experiment=table1", "~model.u_min", "paths.out=/p"],
+               "tasks": [{"label": "a", "task": "pendulum", "trials": 3, "cost_mean": 1.0, "converged": 2}]}
+    numpy_summary = json.loads(json.dumps(summary))
+    numpy_summary["tasks"][0].update(trials=np.int32(3), cost_mean=np.float32(1.0), converged=np.int64(2),
+                                     cost_sd=float("nan"))
+    a = R.to_frame(R.table_rows(summary, None, tmp_path / "outputs" / "a", tmp_path))
+    b = R.to_frame(R.table_rows(numpy_summary, None, tmp_path / "outputs" / "a", tmp_path))
+    assert a.schema == b.schema and a.equals(b)
+    row = a.row(0, named=True)
+    assert row["param.noise.level"] == 0.0 and a.schema["param.noise.level"] == pl.Float64
+    assert row["param.model.tol"] == 1e-6 and a.schema["param.trials"] == pl.Int64
+    assert row["param.eval.per_iteration"] is True and row["param.model.sigma2"] == "[1, 2]"
+    assert row["param.name"] == "x y" and row["param.experiment"] == "table1"
+    assert "param.model.u_min" not in a.columns and "param.paths.out" not in a.columns
+    # an older table (trials Int32, no status): cast to the schema, its rows ok
+    old = a.drop("status", "error", "sweep_id", "duration_s").with_columns(pl.col("trials").cast(pl.Int32),
+                                                                          pl.lit("outputs/old").alias("run_id"))
+    paths.runs.mkdir(parents=True)
+    old.write_parquet(paths.run_table)
+    R.append_runs(paths, R.table_rows(summary, None, tmp_path / "outputs" / "a", tmp_path))
+    both = R.read_runs(tmp_path)
+    assert both["status"].to_list() == ["ok", "ok"] and both.schema["trials"] == pl.Int64
+    # a param numeric in one run and text in another: text
+    R.append_runs(paths, R.table_rows({**summary, "run_id": "outputs/b", "overrides": ["noise.level=high"]},
+                                      None, tmp_path / "outputs" / "b", tmp_path))
+    assert R.read_runs(tmp_path)["param.noise.level"].to_list() == ["0.0", "0.0", "high"]
+
+
+def test_the_same_run_again_replaces_its_rows(tmp_path):
+    paths = Paths.under(tmp_path)
+    summary = {"run_id": "outputs/a", "overrides": [], "tasks": [{"label": "a", "task": "pendulum", "trials": 1}]}
+    R.append_runs(paths, R.table_rows(summary, None, tmp_path / "outputs" / "a", tmp_path))
+    summary["tasks"][0]["trials"] = 2
+    R.append_runs(paths, R.table_rows(summary, None, tmp_path / "outputs" / "a", tmp_path))
+    assert R.read_runs(tmp_path)["trials"].to_list() == [2]
+
+
+def test_joblib_and_basic_launchers_give_the_same_types(recorded, tmp_path):
+    other = tmp_path / "joblib"
+    run_pipeline(other, *TINY, "noise.level=0,0.1", "launcher=joblib", multirun=True)
+    basic = R.read_runs(recorded).filter(pl.col("sweep_id").is_not_null())
+    joblib = R.read_runs(other)
+    assert joblib.drop("param.launcher").schema == basic.schema
+    assert joblib.schema["param.launcher"] == pl.Utf8 and set(joblib["param.launcher"]) == {"joblib"}
+    assert (joblib.sort("param.noise.level")["cost_mean"].to_list()
+            == basic.sort("param.noise.level")["cost_mean"].to_list())
+
+
+# =============================================================================================
+# Damage, failures, full disks
+# =============================================================================================
+
+
+def _new_run(out: Path, name: str, *extra) -> Path:
+    overrides = [f"paths.out={out}", *TINY, *extra]
+    run_dir = out / "outputs" / "later" / name
+    run_experiment(config.compose(overrides), run_dir=run_dir, overrides=overrides)
+    return run_dir
+
+
+@pytest.mark.parametrize("damage", ["empty", "truncated", "garbage", "not a run table"])
+def test_a_damaged_table_is_moved_aside_and_rebuilt_by_the_next_run(out, damage, capsys):
+    table = Paths.under(out).run_table
+    good = table.read_bytes()
+    before = pl.read_parquet(table)
+    if damage == "empty":
+        table.write_bytes(b"")
+    elif damage == "truncated":
+        table.write_bytes(good[: len(good) // 2])
+    elif damage == "garbage":
+        table.write_bytes(b"not parquet at all\n" * 50)
+    else:
+        pl.DataFrame({"x": [1, 2]}).write_parquet(table)
+    damaged = table.read_bytes()
+    run_dir = _new_run(out, "after-damage")
+    err = capsys.readouterr().err.strip().splitlines()
+    warnings = [ln for ln in err if "run table" in ln]
+    assert len(warnings) == 1 and warnings[0].startswith("warning: the run table") and "damaged" in warnings[0]
+    (aside,) = table.parent.glob("runs.parquet.corrupt-*")
+    assert aside.read_bytes() == damaged
+    runs = R.read_runs(out)
+    assert len(runs) == 4 and runs["run_id"].n_unique() == 4
+    assert set(runs["run_id"]) == set(before["run_id"]) | {run_dir.relative_to(out).as_posix()}
+    old = runs.filter(pl.col("run_id").is_in(before["run_id"].implode()))
+    assert _without_time(old).equals(_without_time(before))
+
+
+def test_reading_a_damaged_table_heals_it(out):
+    table = Paths.under(out).run_table
+    table.write_bytes(b"")
+    proc = _cli(out, "--format", "csv", "--columns", "run_id,status")
+    assert proc.returncode == 0
+    assert len(pl.read_csv(proc.stdout.encode())) == 3
+    assert proc.stderr.count("\n") == 1 and "moved aside as runs.parquet.corrupt-" in proc.stderr
+    assert len(pl.read_parquet(table)) == 3
+
+
+def test_a_failed_run_gets_a_row_and_an_error_json(out):
+    paths = Paths.under(out)
+    run_dir = out / "outputs" / "later" / "failed"
+    run_dir.mkdir(parents=True)
+    overrides = [f"paths.out={out}", "trials=2", "noise.level=0.3"]
+    cfg = config.compose(overrides)
+    err = OSError(errno.ENOSPC, "No space left on device")
+    target = records.record_failure(run_dir, paths, overrides, err)
+    doc = json.loads(target.read_text())
+    assert target == run_dir / "error.json" and doc["status"] == "failed" and doc["type"] == "OSError"
+    assert doc["message"] == "[Errno 28] No space left on device (ENOSPC)" and doc["overrides"] == overrides
+    runs = R.read_runs(out)
+    (row,) = runs.filter(pl.col("status") == "failed").iter_rows(named=True)
+    assert row["error"] == "OSError: [Errno 28] No space left on device (ENOSPC)"
+    assert row["run_id"] == "outputs/later/failed" and row["param.noise.level"] == 0.3 and row["cost_mean"] is None
+    # with the config: the task and its hash; a multi-line message keeps its first line
+    second = out / "outputs" / "later" / "failed2"
+    records.record_failure(second, paths, cfg, ValueError("bad value\nsecond line"))
+    (row2,) = R.read_runs(out).filter(pl.col("run_id") == "outputs/later/failed2").iter_rows(named=True)
+    assert row2["error"] == "ValueError: bad value" and row2["label"] == "pendulum" and row2["config_hash"]
+    with pytest.raises(ValueError, match="status must be one of failed, interrupted"):
+        records.record_failure(second, paths, cfg, "x", status="ok")
+    # the rebuild finds them again
+    rebuilt, _ = R.rebuild(out)
+    failed = rebuilt.filter(pl.col("status") == "failed").sort("run_id")
+    assert failed["error"].to_list() == ["OSError: [Errno 28] No space left on device (ENOSPC)",
+                                         "ValueError: bad value"]
+
+
+def test_a_run_folder_without_summary_or_error_is_interrupted(out):
+    (job,) = [p for p in out.glob("multirun/*/*/1")]
+    (job / "summary.json").unlink()
+    rebuilt, _ = R.rebuild(out)
+    (row,) = rebuilt.filter(pl.col("status") == "interrupted").iter_rows(named=True)
+    assert row["run_id"].endswith("/1") and row["param.noise.level"] == 0.1 and row["cost_mean"] is None
+    assert row["label"] == "pendulum" and row["sweep_id"] == _sweep(out)
+    # a job killed before its provenance: only Hydra's .hydra/ and the log
+    (job / "provenance.json").unlink()
+    rebuilt, _ = R.rebuild(out)
+    assert rebuilt.filter(pl.col("status") == "interrupted")["run_id"].to_list() == [row["run_id"]]
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS])
+def test_a_full_or_read_only_disk_leaves_the_old_table(out, monkeypatch, code):
+    paths = Paths.under(out)
+    table = paths.run_table
+    good = table.read_bytes()
+
+    def full(self, *args, **kwargs):
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(pl.DataFrame, "write_parquet", full)
+    summary = {"run_id": "outputs/x", "overrides": [], "tasks": [{"label": "x", "task": "pendulum"}]}
+    with pytest.raises(R.RunTableError, match=errno.errorcode[code]) as caught:
+        R.append_runs(paths, R.table_rows(summary, None, out / "outputs" / "x", out))
+    assert caught.value.errno == code and "rebuild" in str(caught.value)
+    assert table.read_bytes() == good
+    assert sorted(p.name for p in table.parent.iterdir()) == [".runs.lock", "runs.parquet"]
+
+
+def test_appends_from_several_processes_lose_no_row(tmp_path):
+    code = ("import sys; from pipeline import runs as R; from pipeline.paths import Paths; out = sys.argv[1]; "
+            "[R.append_runs(Paths.under(out), [{'run_id': f'outputs/{sys.argv[2]}-{i}', 'label': 'x'}]) "
+            "for i in range(5)]")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path), str(k)], cwd=PROJECT_ROOT,
+                              env=pipeline_env()) for k in range(4)]
+    assert [p.wait(timeout=120) for p in procs] == [0] * 4
+    assert R.read_runs(tmp_path)["run_id"].n_unique() == 20
+
+
+def test_files_are_written_with_the_umask(tmp_path):
+    paths = Paths.under(tmp_path)
+    summary = {"run_id": "outputs/x", "overrides": [], "tasks": [{"label": "x", "task": "pendulum"}]}
+    for mask in (0o022, 0o002):
+        old = os.umask(mask)
+        try:
+            R.append_runs(paths, R.table_rows(summary, None, tmp_path / "outputs" / "x", tmp_path))
+            target = records.record_failure(tmp_path / "outputs" / f"f{mask}", paths, [], "boom")
+        finally:
+            os.umask(old)
+        assert paths.run_table.stat().st_mode & 0o777 == 0o666 & ~mask
+        assert target.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+# =============================================================================================
+# The command line: sort, best, columns, formats, plot, show
+# =============================================================================================
+
+
+def test_sort_best_columns_and_formats(recorded):
+    proc = _cli(recorded, "--sort", "cost_mean", "--format", "csv")
+    assert proc.returncode == 0, proc.stderr
+    frame = pl.read_csv(proc.stdout.encode())
+    assert frame["cost_mean"].to_list() == sorted(R.read_runs(recorded)["cost_mean"].to_list())
+    assert "status" in frame.columns and "param.noise.level" in frame.columns
+    desc = pl.read_csv(_cli(recorded, "--sort", "cost_mean", "--desc", "--format", "csv").stdout.encode())
+    assert desc["cost_mean"].to_list() == frame["cost_mean"].to_list()[::-1]
+
+    runs = R.read_runs(recorded)
+    jobs = runs.filter(pl.col("sweep_id") == _sweep(recorded))
+    for flag, pick in (([], min), (["--max"], max)):
+        proc = _cli(recorded, "--best", "cost_mean", *flag, "--format", "json", "--columns", "run_id,sweep_id,cost_mean")
+        rows = json.loads(proc.stdout)
+        assert [sorted(r) for r in rows] == [["cost_mean", "run_id", "sweep_id"]] * 2
+        (best_job,) = [r for r in rows if r["sweep_id"] == _sweep(recorded)]
+        assert best_job["cost_mean"] == pick(jobs["cost_mean"].to_list())
+        (single,) = [r for r in rows if r["sweep_id"] is None]
+        assert single["run_id"].startswith("outputs/")
+
+    md = _cli(recorded, "--columns", "run_id,noise.level,cost_*", "--format", "md").stdout.splitlines()
+    assert md[0] == "| run_id | param.noise.level | cost_mean | cost_sd |" and md[1] == "|---|---|---|---|"
+    assert len(md) == 2 + len(runs) and all(line.startswith("| ") and line.endswith(" |") for line in md[2:])
+    table = _cli(recorded, "--columns", "run_id,cost_mean").stdout
+    assert "cost_mean" in table and "run_id" in table
+
+    for bad in (["--sort", "cost_mena"], ["--columns", "run_id,nope"], ["--best", "nope"], ["--columns", "zz*"]):
+        proc = _cli(recorded, *bad)
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and proc.stderr.startswith("error: ")
+        assert "Traceback" not in proc.stderr
+
+
+def test_best_per_sweep_and_label():
+    frame = R.to_frame([
+        {"run_id": "a", "sweep_id": "s1", "label": "x", "cost_mean": 3.0},
+        {"run_id": "b", "sweep_id": "s1", "label": "x", "cost_mean": 1.0},
+        {"run_id": "b", "sweep_id": "s1", "label": "y", "cost_mean": 5.0},
+        {"run_id": "c", "sweep_id": "s2", "label": "x", "cost_mean": 2.0},
+        {"run_id": "d", "sweep_id": "s2", "label": "x", "cost_mean": float("nan")},
+        {"run_id": "e", "sweep_id": "s2", "label": "x", "cost_mean": 0.5, "status": "failed"},
+        {"run_id": "f", "sweep_id": None, "label": "x", "cost_mean": 9.0},
+    ])
+    low = R.best(frame, "cost_mean")
+    assert low.select("run_id", "label").rows() == [("b", "x"), ("b", "y"), ("c", "x"), ("f", "x")]
+    high = R.best(frame, "cost_mean", maximise=True)
+    assert high.select("run_id", "label").rows() == [("a", "x"), ("b", "y"), ("c", "x"), ("f", "x")]
+
+
+def test_plot_of_a_sweep(recorded, tmp_path):
+    sweep = _sweep(recorded)
+    proc = _cli(recorded, "plot", sweep, "--x", "noise.level", "--y", "cost_mean", "--file", str(tmp_path / "fig"))
+    assert proc.returncode == 0, proc.stderr
+    png, pdf = (Path(line) for line in proc.stdout.split())
+    assert png == tmp_path / "fig.png" and pdf == tmp_path / "fig.pdf"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and pdf.read_bytes()[:5] == b"%PDF-"
+    assert pdf.read_bytes().rstrip().endswith(b"%%EOF")
+    import matplotlib.image
+
+    image = matplotlib.image.imread(png)
+    assert image.ndim == 3 and image.shape[0] > 100 and image[..., :3].std() > 0  # not blank
+    # the default place: in the sweep folder, named after the axes; the sweep as a folder path
+    written = R.plot_sweep(R.read_runs(recorded), str(recorded / sweep), "noise.level", "t_up_mean", recorded)
+    assert [p.name for p in written] == ["t_up_mean_vs_noise_level.png", "t_up_mean_vs_noise_level.pdf"]
+    assert all(p.parent == recorded / sweep and p.stat().st_size > 1000 for p in written)
+    # the error bars are the runs' s.d.: two trials differ
+    assert R.read_runs(recorded)["cost_sd"].min() > 0
+    bad = _cli(recorded, "plot", "multirun/nope", "--x", "noise.level")
+    assert bad.returncode == 2 and "no sweep 'multirun/nope'" in bad.stderr
+
+
+def test_show_prints_a_snippet_that_loads_the_policy(recorded):
+    runs = R.read_runs(recorded)
+    run_id = runs.filter(pl.col("sweep_id").is_null())["run_id"][0]
+    proc = _cli(recorded, "show", run_id)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert "policy files:" in lines and "use it:" in lines
+    snippet = "\n".join(ln.strip() for ln in lines[lines.index("use it:") + 1:])
+    assert snippet.startswith("from lwlspi import LWLSPI\nm = LWLSPI.load(") and "m.policy(y)" in snippet
+    metrics = pl.read_parquet(recorded / run_id / "metrics.parquet")
+    path = metrics["policy"][0]
+    assert f"pendulum: {path}" in proc.stdout and Path(path).is_file()
+    y = np.array([[0.1, -0.2], [3.0, 0.5]])
+    scope = {"y": y}
+    exec(snippet.split("   #")[0], scope)  # noqa: S102 - the printed snippet must run as printed
+    from lwlspi import LWLSPI
+
+    assert np.array_equal(scope["u"], LWLSPI.load(path).policy(y))
+    assert _cli(recorded, "show", "outputs/nope").returncode == 2
+
+
+# =============================================================================================
+# MLflow
+# =============================================================================================
+
+
+def test_export_to_mlflow_reads_back_with_mlflows_client(out, monkeypatch, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    records.record_failure(out / "outputs" / "later" / "failed", Paths.under(out), ["noise.level=0.5"], "disk on fire")
+    elsewhere = tmp_path / "cwd"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    runs = R.read_runs(out)
+    counts = R.export_mlflow(runs, out, log=lambda line: None)
+    assert counts["exported"] == 4 and counts["skipped"] == 0
+    assert list(elsewhere.iterdir()) == [] and (out / "mlruns" / "mlflow.db").is_file()  # nothing in the cwd
+    client = MlflowClient(tracking_uri=R.mlflow_uri(out))
+    sweep = client.get_experiment_by_name(_sweep(out))
+    found = client.search_runs([sweep.experiment_id], order_by=["params.`noise.level` ASC"])
+    assert [r.data.params["noise.level"] for r in found] == ["0.0", "0.1"]
+    jobs = runs.filter(pl.col("sweep_id").is_not_null()).sort("param.noise.level")
+    for run, row in zip(found, jobs.iter_rows(named=True), strict=True):
+        assert run.data.metrics["cost_mean"] == row["cost_mean"] and run.data.metrics["trials"] == 2
+        assert run.data.tags["run_id"] == row["run_id"] and run.info.status == "FINISHED"
+        names = {a.path for a in client.list_artifacts(run.info.run_id)}
+        assert {"summary.json", "metrics.parquet", "policies"} <= names
+        policies = client.list_artifacts(run.info.run_id, "policies")
+        assert [Path(p.path).name for p in policies] == ["trial0.npz", "trial1.npz"]
+        local = Path(client.download_artifacts(run.info.run_id, "summary.json", str(tmp_path)))
+        assert json.loads(local.read_text()) == json.loads((Path(row["run_dir"]) / "summary.json").read_text())
+    single = client.get_experiment_by_name("runs")
+    failed = client.search_runs([single.experiment_id], filter_string="attributes.status = 'FAILED'")
+    assert len(failed) == 1 and failed[0].data.tags["error"] == "disk on fire"
+    assert failed[0].data.params["noise.level"] == "0.5"
+    # again, from the command line: nothing twice
+    proc = _cli(out, "export-mlflow")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[-1].startswith("mlflow: 0 run(s) exported, 4 already there")
+    assert R.export_mlflow(runs, out, sweep=_sweep(out), log=lambda line: None)["skipped"] == 2
