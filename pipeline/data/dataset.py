@@ -6,7 +6,7 @@ two end-of-episode flags. The true state of a simulator is kept next to it as a
 diagnostic: it is marked so in the schema, and no learner reads it.
 
     import polars as pl
-    df = pl.read_parquet("datasets/pendulum.parquet")
+    df = pl.read_parquet("datasets/pendulum/<key16>.parquet")   # as a pipeline run exports it
     print(df.head())
 
 Columns (N rows, R = n_obs, Q = n_act, P = n_state):

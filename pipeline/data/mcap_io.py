@@ -1,7 +1,11 @@
 """MCAP export of rollouts and datasets, and import of recorded logs as transitions.
 
-Every message is JSON (MCAP message encoding ``json``, schema encoding ``jsonschema``),
-so a file opens in Foxglove and in any MCAP reader without generated code.
+Export: every message is JSON (MCAP message encoding ``json``, schema encoding
+``jsonschema``), so a file opens in Foxglove and in any MCAP reader without generated code.
+Import (`import_mcap`): JSON or ROS 2 messages (``cdr`` with ``ros2msg`` schemas, decoded by
+mcap-ros2-support), observation, action and cost each from several fields and topics, on
+the clock's readings or on a sample-period grid (zero-order hold or linear); see
+docs/datasets.md, "Importing your own log".
 
 Topics (one message per sensor reading or per transition, see docs/datasets.md):
 
