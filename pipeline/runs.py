@@ -558,7 +558,9 @@ def pick_columns(frame: pl.DataFrame, spec: str) -> pl.DataFrame:
 
 
 def _default_columns(frame: pl.DataFrame) -> list[str]:
-    params = [c for c in frame.columns if c.startswith(PARAM)]
+    """The headline columns that hold something; of the param.* columns, those that differ
+    between the rows shown (all of them for one row)."""
+    params = [c for c in frame.columns if c.startswith(PARAM) and (len(frame) < 2 or frame[c].n_unique() > 1)]
     show = [*_SHOW, *params, "error"]
     return [c for c in show if c in frame.columns and frame[c].null_count() < len(frame)]
 

@@ -5,6 +5,7 @@ plot commands, `show`, file modes, and the MLflow export read back with MLflow's
 import errno
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -424,3 +425,24 @@ def test_export_to_mlflow_reads_back_with_mlflows_client(out, monkeypatch, tmp_p
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.splitlines()[-1].startswith("mlflow: 0 run(s) exported, 4 already there")
     assert R.export_mlflow(runs, out, sweep=_sweep(out), log=lambda line: None)["skipped"] == 2
+
+
+# =============================================================================================
+# The documented example
+# =============================================================================================
+
+_EXAMPLE = re.compile(r"<!-- example: ([\w-]+) -->\s*\n```bash\n(.*?)\n```", re.S)
+
+
+def test_the_documented_best_of_sweep_example_runs(tmp_path):
+    blocks = [code for name, code in _EXAMPLE.findall((PROJECT_ROOT / "docs" / "pipeline.md").read_text())
+              if name == "best-of-sweep"]
+    assert len(blocks) == 1
+    env = {**pipeline_env(), "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    done = subprocess.run(["bash", "-euo", "pipefail", "-c", blocks[0]], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, f"{done.stdout}\n{done.stderr}"
+    runs = R.read_runs(tmp_path)
+    best_row = runs.sort("cost_mean").row(0, named=True)
+    assert best_row["run_id"] in done.stdout and (tmp_path / "cost_vs_noise.png").stat().st_size > 1000
+
