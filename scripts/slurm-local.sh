@@ -82,6 +82,9 @@ wait_for() {  # wait_for SECONDS DESCRIPTION COMMAND...
     done
 }
 
+# nproc, not capped by OMP_NUM_THREADS (which GNU nproc honours, and the Makefile sets to 1)
+ncpus() { env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc; }
+
 memory_mb() {
     local m
     m=$(slurmd -C 2>/dev/null | sed -n 's/.*RealMemory=\([0-9]*\).*/\1/p')
@@ -132,7 +135,7 @@ KillWait=5
 InactiveLimit=0
 SlurmctldTimeout=30
 SlurmdTimeout=30
-NodeName=$HOST NodeAddr=127.0.0.1 CPUs=$(nproc) RealMemory=$(memory_mb) State=UNKNOWN
+NodeName=$HOST NodeAddr=127.0.0.1 CPUs=$(ncpus) RealMemory=$(memory_mb) State=UNKNOWN
 PartitionName=$PARTITION Nodes=$HOST Default=YES MaxTime=INFINITE State=UP
 EOF
     cat >"$ETC/slurmdbd.conf.new" <<EOF
@@ -268,7 +271,7 @@ cmd_start() {
     fi
     wait_for 30 sacct sacct -n -X -S now \
         || die "sacct does not answer (see $LOG/slurmctld.log and $LOG/slurmdbd.log)"
-    echo "$PROG: running: node $HOST $(node_state), partition $PARTITION, $(nproc) CPUs; SLURM_CONF=$CONF"
+    echo "$PROG: running: node $HOST $(node_state), partition $PARTITION, $(ncpus) CPUs; SLURM_CONF=$CONF"
 }
 
 cmd_status() {

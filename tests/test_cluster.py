@@ -101,9 +101,12 @@ def _jobs(sweep: Path) -> dict[float, Path]:
 
 
 def _metrics(job: Path, out: Path) -> pl.DataFrame:
-    """A job's metrics.parquet with paths.out written as <out> (the only machine-specific part)."""
+    """A job's metrics.parquet without its path columns (files under paths.out: the run folder
+    differs by run; the files' bytes are compared as cache entries)."""
     frame = pl.read_parquet(job / "metrics.parquet")
-    return frame.with_columns(pl.col(pl.String).str.replace_all(str(out), "<out>", literal=True))
+    paths = [c for c in frame.select(pl.col(pl.String)).columns
+             if frame[c].str.starts_with(str(out)).any()]
+    return frame.drop(paths)
 
 
 def _cache(out: Path) -> dict[str, str]:
