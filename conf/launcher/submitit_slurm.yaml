@@ -3,6 +3,9 @@
 # on the command line, e.g.  launcher=submitit_slurm hydra.launcher.partition=cpu
 # paths.out must be on a file system shared by the login and compute nodes (the cache is
 # shared through it, with fcntl locks: use a file system that supports them, e.g. not all NFSv3).
+# Logs: <sweep dir>/.submitit/<job id>/. A half-finished sweep: re-run the same command (the
+# cache keeps every finished stage). docs/pipeline.md, "Running on a Slurm cluster".
+# scripts/slurm-local.sh start gives a one-node test cluster (partition debug); make test-cluster.
 defaults:
   - override /hydra/launcher: submitit_slurm
 hydra:
@@ -19,3 +22,6 @@ hydra:
     submitit_folder: ${hydra.sweep.dir}/.submitit/%j
     setup:
       - export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
+  callbacks:
+    slurm_errors:            # sbatch refusals and cancelled jobs: one line naming the fix (pipeline/slurm.py)
+      _target_: pipeline.slurm.SlurmErrors
