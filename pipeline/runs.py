@@ -406,6 +406,11 @@ def merge(old: pl.DataFrame, new: pl.DataFrame) -> pl.DataFrame:
 # =============================================================================================
 
 
+def default_out() -> Path:
+    """paths.out when none is given: the pipeline's default (the project root)."""
+    return P.PROJECT_ROOT
+
+
 def _load(table: Path) -> pl.DataFrame | None:
     """The table, or None if it is damaged (empty, truncated, not Parquet, not a run table)."""
     try:
@@ -477,7 +482,7 @@ def append_runs(paths: P.Paths, rows: list[dict]) -> None:
 def rebuild(out: str | Path | None = None) -> tuple[pl.DataFrame, Path | None]:
     """Rebuild the table from the run folders; the old table (if any) is kept beside it as
     ``runs.parquet.bak-<UTC time>`` (``.corrupt-<UTC time>`` if damaged). Returns (table, old)."""
-    paths = P.Paths.under(out or P.PROJECT_ROOT)
+    paths = P.Paths.under(out or default_out())
     paths.runs.mkdir(parents=True, exist_ok=True)
     with file_lock(paths.run_table_lock):
         kind = None
@@ -489,7 +494,7 @@ def rebuild(out: str | Path | None = None) -> tuple[pl.DataFrame, Path | None]:
 def read_runs(out: str | Path | None = None) -> pl.DataFrame:
     """The run table under paths.out (default: the project root); empty if none yet. A
     damaged table is moved aside and rebuilt (with a warning)."""
-    paths = P.Paths.under(out or P.PROJECT_ROOT)
+    paths = P.Paths.under(out or default_out())
     if not paths.run_table.exists():
         return pl.DataFrame()
     frame = _load(paths.run_table)
@@ -862,7 +867,7 @@ def main(argv=None) -> int:
     parser.add_argument("--task", default=None, help="only this task (or task label)")
     parser.add_argument("--where", default=None, help='a SQL condition, e.g. "cost_mean < -1 AND trials = 20"')
     parser.add_argument("--last", type=int, default=None,
-                        help="only the N most recent rows (0 = all; default 20, or all with --sort/--best)")
+                        help="only the N most recent rows (0 = all; default 20, or all with --sort/--best/--sweep)")
     parser.add_argument("--sort", default=None, metavar="COLUMN", help="sort by this column (ascending)")
     parser.add_argument("--desc", action="store_true", help="with --sort: descending")
     parser.add_argument("--best", default=None, metavar="METRIC",
@@ -875,9 +880,9 @@ def main(argv=None) -> int:
     parser.add_argument("--y", default="cost_mean", help="plot: the metric (default cost_mean; bars: its _sd)")
     parser.add_argument("-o", "--file", default=None,
                         help="plot: the output file (FILE.png and FILE.pdf; default: in the sweep folder)")
-    parser.add_argument("--sweep", default=None, help="export-mlflow: only this sweep")
+    parser.add_argument("--sweep", default=None, help="only the runs of this sweep (a sweep_id or its folder)")
     args = parser.parse_args(argv)
-    out = Path(args.out or P.PROJECT_ROOT).expanduser().resolve()
+    out = Path(args.out or default_out()).expanduser().resolve()
     try:
         return _command(parser, args, out)
     except RunTableError as e:
@@ -904,7 +909,10 @@ def _command(parser, args, out: Path) -> int:
         print(show(_run_folder(frame, args.args[0], out)))
         return 0
     if frame.is_empty():
-        print(f"no runs recorded under {P.Paths.under(out).run_table}")
+        found = len(run_folders(out))
+        print(f"no runs recorded under {P.Paths.under(out).run_table}"
+              + (f"; {found} run folder(s) found: `python -m pipeline.runs rebuild --out {out}` indexes them"
+                 if found else ""))
         return 0
     if args.command == "compare":
         if len(args.args) < 2:
@@ -926,7 +934,9 @@ def _command(parser, args, out: Path) -> int:
         print(f"mlflow: {counts['exported']} run(s) exported, {counts['skipped']} already there; "
               f"store {counts['uri']}")
         return 0
-    last = args.last if args.last is not None else (0 if args.sort or args.best else 20)
+    if args.sweep:
+        _, frame = _sweep_rows(frame, args.sweep, out)
+    last = args.last if args.last is not None else (0 if args.sort or args.best or args.sweep else 20)
     try:
         frame = select(frame, args.task, args.where, last or None)
     except Exception as e:  # noqa: BLE001 - a user's bad --where expression

@@ -315,6 +315,8 @@ def test_sort_best_columns_and_formats(recorded):
         (single,) = [r for r in rows if r["sweep_id"] is None]
         assert single["run_id"].startswith("outputs/")
 
+    one_sweep = pl.read_csv(_cli(recorded, "--sweep", _sweep(recorded), "--format", "csv").stdout.encode())
+    assert sorted(one_sweep["run_id"]) == sorted(jobs["run_id"])
     md = _cli(recorded, "--columns", "run_id,noise.level,cost_*", "--format", "md").stdout.splitlines()
     assert md[0] == "| run_id | param.noise.level | cost_mean | cost_sd |" and md[1] == "|---|---|---|---|"
     assert len(md) == 2 + len(runs) and all(line.startswith("| ") and line.endswith(" |") for line in md[2:])
