@@ -6,7 +6,13 @@ ambiguous.
 
 __version__ = "0.1.0"
 
-from ._errors import DimensionError, NotFittedError  # noqa: E402
+from ._errors import (  # noqa: E402
+    DataValueError,
+    DimensionError,
+    DivergenceError,
+    DivergenceWarning,
+    NotFittedError,
+)
 from .features import local_derivatives, quadratic_features  # noqa: E402
 from .improvement import box_minimise, clip_minimise  # noqa: E402
 from .model import LWLSPI, DataWeightWarning  # noqa: E402
@@ -16,6 +22,9 @@ __all__ = [
     "LWLSPI",
     "NotFittedError",
     "DimensionError",
+    "DataValueError",
+    "DivergenceError",
+    "DivergenceWarning",
     "DataWeightWarning",
     "quadratic_features",
     "local_derivatives",

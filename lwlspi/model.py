@@ -12,7 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import __version__
-from ._errors import DimensionError, NotFittedError
+from ._errors import (
+    DataValueError,
+    DimensionError,
+    DivergenceError,
+    DivergenceWarning,
+    NotFittedError,
+)
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, accumulate_einsum, solve_models
@@ -21,6 +27,11 @@ from .weights import allocate_centres, normalised_weights, raw_activation
 __all__ = ["LWLSPI", "DataWeightWarning"]
 
 _FORMAT = "lwlspi-model"
+
+# The largest magnitude fit accepts in the data (and the command bounds): the features (15)
+# are products of two values and A_k sums products of two features, so |value| <= 1e50 keeps
+# every A_k entry below 1e200 times the total weight, far from float64's 1.8e308.
+MAX_ABS_VALUE = 1e50
 
 
 class DataWeightWarning(UserWarning):
@@ -32,7 +43,7 @@ class DataWeightWarning(UserWarning):
 # ---------------------------------------------------------------------------------------
 
 
-def _as_float_array(name, value, ndim, fix=""):
+def _as_float_array(name, value, ndim, fix="", limit=None):
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -47,9 +58,17 @@ def _as_float_array(name, value, ndim, fix=""):
         raise ValueError(f"{name} is empty (shape {arr.shape}): fit needs at least one transition")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ValueError(
-            f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)}, value "
-            f"{arr[tuple(bad)]}): remove or impute those samples"
+        raise DataValueError(
+            f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)}, i.e. row "
+            f"{int(bad[0])}, value {arr[tuple(bad)]}): remove or impute those samples"
+        )
+    if limit is not None and not np.all(np.abs(arr) <= limit):
+        bad = np.argwhere(~(np.abs(arr) <= limit))[0]
+        raise DataValueError(
+            f"{name} has a value beyond +-{limit:g} (first at index {tuple(int(i) for i in bad)}, "
+            f"i.e. row {int(bad[0])}, value {arr[tuple(bad)]:g}): its quadratic features (15) and "
+            f"their sums A_k would overflow float64; rescale {name} (other units), or remove "
+            f"those samples"
         )
     return arr
 
@@ -170,6 +189,17 @@ class LWLSPI:
         sigma2 (and centres, if given) are in units of the data spread: a scalar sigma2
         then means the per-dimension width sigma2 * Var(y_r). The policy applies the same
         map (``obs_shift_``, ``obs_scale_``).
+
+    Numerical safety (docs/lwlspi.md, "Divergence")
+    ------------------------------------------------
+    on_divergence : {"fallback", "raise"}, default "fallback"
+        What fit does when A_k, b_k, theta or the TD error of an iteration is not finite
+        (the fitted-Q sweep of evaluation="blended" can grow geometrically until it
+        overflows). "fallback": stop, keep the iterates before it (the last finite one is
+        the model), converged_ = False, a DivergenceWarning naming the iteration and the
+        models, and history_[-1]["diverged"] = {"iteration", "quantity", "models"}.
+        "raise": a DivergenceError with the same information. Either way, if the first
+        iterate is already not finite, DivergenceError.
     """
 
     def __init__(
@@ -197,6 +227,7 @@ class LWLSPI:
         holdout_fraction=0.2,
         obs_scale=None,
         evaluation="local",
+        on_divergence="fallback",
     ):
         self.sigma2 = sigma2
         self.w_min = w_min
@@ -220,12 +251,13 @@ class LWLSPI:
         self.holdout_fraction = holdout_fraction
         self.obs_scale = obs_scale
         self.evaluation = evaluation
+        self.on_divergence = on_divergence
 
     _PARAMS = (
         "sigma2", "w_min", "gamma", "u_min", "u_max", "max_iter", "tol", "ridge",
         "policy_improvement", "initial_policy", "normalise_weights", "min_weight", "singular",
         "rcond", "centres", "accumulation", "stop_on_cycle", "damping", "select_iterate",
-        "holdout_fraction", "obs_scale", "evaluation",
+        "holdout_fraction", "obs_scale", "evaluation", "on_divergence",
     )  # fmt: skip
 
     def get_params(self) -> dict:
@@ -288,6 +320,10 @@ class LWLSPI:
             raise ValueError(f"obs_scale must be None or 'std', got {self.obs_scale!r}")
         if not isinstance(self.normalise_weights, bool | np.bool_):
             raise ValueError(f"normalise_weights must be True or False, got {self.normalise_weights!r}")
+        if self.on_divergence not in ("fallback", "raise"):
+            raise ValueError(
+                f"on_divergence must be 'fallback' or 'raise', got {self.on_divergence!r}"
+            )
         if not isinstance(self.stop_on_cycle, bool | np.bool_):
             raise ValueError(f"stop_on_cycle must be True or False, got {self.stop_on_cycle!r}")
         if self.min_weight is not None:
@@ -300,6 +336,12 @@ class LWLSPI:
         sigma2 = _vector_param("sigma2", self.sigma2, R, positive=True)
         u_min = _vector_param("u_min", self.u_min, Q)
         u_max = _vector_param("u_max", self.u_max, Q)
+        for name, bound in (("u_min", u_min), ("u_max", u_max)):
+            if np.any(np.abs(bound) > MAX_ABS_VALUE):
+                raise ValueError(
+                    f"{name} must be within +-{MAX_ABS_VALUE:g} (the features of larger commands "
+                    f"overflow), got {bound.tolist()}: use the actuator's real limits"
+                )
         if np.any(u_min >= u_max):
             i = int(np.flatnonzero(u_min >= u_max)[0])
             raise ValueError(
@@ -309,10 +351,11 @@ class LWLSPI:
         return sigma2, u_min, u_max
 
     def _validate_data(self, y, u, y_next, j, terminal, sample_weight):
-        y = _as_float_array("y", y, 2)
-        u = _as_float_array("u", u, 2)
-        y_next = _as_float_array("y_next", y_next, 2)
-        j = _as_float_array("j", j, 1)
+        lim = MAX_ABS_VALUE
+        y = _as_float_array("y", y, 2, limit=lim)
+        u = _as_float_array("u", u, 2, limit=lim)
+        y_next = _as_float_array("y_next", y_next, 2, limit=lim)
+        j = _as_float_array("j", j, 1, limit=lim)
         N, R = y.shape
         for name, arr, shape in (("u", u, (N, u.shape[1])), ("y_next", y_next, (N, R)), ("j", j, (N,))):
             if arr.shape != shape:
@@ -332,7 +375,7 @@ class LWLSPI:
         if sample_weight is None:
             sample_weight = np.ones(N)
         else:
-            sample_weight = _as_float_array("sample_weight", sample_weight, 1)
+            sample_weight = _as_float_array("sample_weight", sample_weight, 1, limit=MAX_ABS_VALUE)
             if sample_weight.shape != (N,):
                 raise DimensionError(
                     f"sample_weight must have shape ({N},), got {sample_weight.shape}"
@@ -439,9 +482,16 @@ class LWLSPI:
         self.converged_, self.cycle_ = False, None
         for it in range(1, self.max_iter + 1):
             t_start = time.perf_counter()
-            A, b = lstd.statistics(theta_old)                          # lines 4-6
-            theta, n_def = solve_models(A, b, lstd.diag_phi, self.ridge, self.rcond,
-                                        self.singular)                 # line 7, (14)
+            with np.errstate(over="ignore", invalid="ignore"):  # non-finite values are caught below
+                A, b = lstd.statistics(theta_old)                      # lines 4-6
+                bad = _nonfinite_models(A=A, b_k=b)
+                if bad is None:
+                    theta, n_def = solve_models(A, b, lstd.diag_phi, self.ridge, self.rcond,
+                                                self.singular)         # line 7, (14)
+                    bad = _nonfinite_models(theta=theta)
+            if bad is not None:
+                self._diverged(history, it, *bad)
+                break
             thetas[it - 1] = theta
             theta_pol = self._averaged(theta, theta_old)
             rel = _relative_change(theta, theta_old)  # the undamped update against the policy's theta
@@ -454,7 +504,11 @@ class LWLSPI:
                     self.cycle_ = self.cycle_ or dict(record["cycle"], detected_at=it)
                     stop = self.stop_on_cycle
             improve = not stop and it < self.max_iter
-            record["td_rms"] = lstd.improve(theta, theta_pol, improve)  # TD error (6); line 9
+            with np.errstate(over="ignore", invalid="ignore"):
+                record["td_rms"] = lstd.improve(theta, theta_pol, improve)  # TD error (6); line 9
+            if not np.isfinite(record["td_rms"]):
+                self._diverged(history, it, "td_rms", lstd.td_models())
+                break
             history.append(record)
             theta_old = theta_pol
             self.converged_ = rel < self.tol
@@ -462,6 +516,27 @@ class LWLSPI:
             if stop:
                 break
         return history
+
+    def _diverged(self, history, it, quantity, models) -> None:
+        """Iteration it is not finite: raise, or keep the iterates before it (on_divergence)."""
+        models = [int(k) for k in models]
+        shown = f"{models[:10]}{'...' if len(models) > 10 else ''}"
+        what = (f"iteration {it}: {quantity} is not finite (NaN or inf) for {len(models)} "
+                f"local model(s) {shown}")
+        fix = ("a smaller gamma, a larger ridge, evaluation='local', fewer local models (a "
+               "larger sigma2), or select_iterate='train'")
+        self.converged_ = False
+        if self.on_divergence == "raise" or not history:
+            kept = "no finite iterate to keep" if not history else "on_divergence='raise'"
+            raise DivergenceError(f"LWLSPI diverged at {what} ({kept}): try {fix}", it, quantity,
+                                  models)
+        history[-1]["diverged"] = {"iteration": it, "quantity": quantity, "models": models}
+        warnings.warn(
+            f"LWLSPI diverged at {what}: the model keeps iterate {it - 1}, the last finite one, "
+            f"and converged_ is False; try {fix}, or on_divergence='raise'",
+            DivergenceWarning,
+            stacklevel=4,
+        )
 
     def _averaged(self, theta, theta_old):
         """The policy's theta: bar theta = (1 - damping) theta + damping bar theta_old (damping 0: theta)."""
@@ -532,6 +607,24 @@ class LWLSPI:
             table = self._derivative_table(theta)
         return self._greedy_from_blend(Wt @ table, y)
 
+    def _command(self, theta, Wt, y, table=None):
+        """``_greedy`` for the user: where the blended model overflows (u not finite), pi_0 = 0
+        clipped into the box, with a DivergenceWarning. Never NaN for finite y."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            u = self._greedy(theta, Wt, y, table)
+        bad = ~np.all(np.isfinite(u), axis=1)
+        if bad.any():
+            u[bad] = np.clip(0.0, self.u_min_, self.u_max_)
+            warnings.warn(
+                f"the blended model is not finite at {int(bad.sum())} of {bad.size} states (first "
+                f"row {int(np.flatnonzero(bad)[0])}): the command there is 0 clipped into "
+                f"[u_min, u_max]; such states are far outside the data, or theta is huge "
+                f"(see converged_ and history_)",
+                DivergenceWarning,
+                stacklevel=3,
+            )
+        return u
+
     def _bellman_residual(self, theta, y, u, y_next, j, live) -> float:
         """RMS of Q(y, u) - j - gamma min_u' Q(ybar, u') (scaled observations): the selection score."""
         Wt = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
@@ -561,8 +654,9 @@ class LWLSPI:
         cached = getattr(self, "_policy_table", None)
         if cached is None or cached[0] is not self.theta_:
             cached = self._policy_table = (self.theta_, self._derivative_table(self.theta_))
-        W = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
-        return self._greedy(self.theta_, W, y, cached[1])
+        with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
+            W = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
+        return self._command(self.theta_, W, y, cached[1])
 
     def q_value(self, y, u) -> np.ndarray:
         """(12) tilde Q(y, u) = sum_k hat w_k(y) theta_k . phi(y, u): (n, R), (n, Q) -> (n,)."""
@@ -597,7 +691,9 @@ class LWLSPI:
 
         def pi(y):
             y = self._scaled(self._check_obs("y", y))
-            return self._greedy(theta, normalised_weights(y, self.centres_, 1.0 / self.sigma2_), y, table)
+            with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
+                W = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
+            return self._command(theta, W, y, table)
 
         return pi
 
@@ -627,6 +723,7 @@ class LWLSPI:
             "cycle": self.cycle_,
             "history_cycle": [h["cycle"] for h in self.history_],
             "history_n_rank_deficient": [h["n_rank_deficient"] for h in self.history_],
+            "history_diverged": [h.get("diverged") for h in self.history_],
             "selected_iteration": self.selected_iteration_,
         }
         arrays = {
@@ -679,6 +776,9 @@ class LWLSPI:
             }
             for i in range(model.n_iter_)
         ]
+        for h, diverged in zip(model.history_, header.get("history_diverged", []), strict=False):
+            if diverged is not None:
+                h["diverged"] = diverged
         return model
 
 
@@ -778,11 +878,22 @@ class _InMemoryLSTD:
         model, d = self.model, self.data
         M = theta.shape[1]
         blended_next = self.W_next @ np.concatenate([theta, model._derivative_table(theta_pol)], axis=1)
+        self._td_args = (theta, blended_next[:, :M])
         td = _td_rms(theta, self.Phi, self.Phi_next, self.W_pred, blended_next[:, :M], d.j, d.live,
                      model.gamma, d.s)
         if improve:
             self.u_next = model._greedy_from_blend(blended_next[:, M:], d.y_next)  # line 9, at ybar_n
         return td
+
+    def td_models(self) -> np.ndarray:
+        """After a non-finite TD error: the models nearest (largest hat w) to the bad samples."""
+        d = self.data
+        theta, theta_next = self._td_args
+        with np.errstate(over="ignore", invalid="ignore"):
+            delta = _td_errors(theta, self.Phi, self.Phi_next, self.W_pred, theta_next, d.j, d.live,
+                               self.model.gamma)
+            bad = _td_bad_rows(d.s * delta * delta)
+        return np.unique(np.argmax(self.W_pred[bad], axis=1))
 
     def bellman_residuals(self, thetas) -> list[float]:
         """The selection score of every theta on the held-out rows (or on all rows with weight)."""
@@ -821,12 +932,27 @@ def _holdout_mask(N, fraction, block=40) -> np.ndarray:
     return (np.arange(N) // block) % period == period - 1
 
 
+def _norms(x) -> np.ndarray:
+    """||x|| along the last axis; where the plain sum of squares overflows, computed scaled."""
+    n = np.linalg.norm(x, axis=-1)
+    redo = ~np.isfinite(n) & np.all(np.isfinite(x), axis=-1)
+    if redo.any():
+        xs = x[redo]
+        top = np.max(np.abs(xs), axis=-1, keepdims=True)
+        n[redo] = top[..., 0] * np.linalg.norm(xs / top, axis=-1)
+    return n
+
+
 def _relative_changes(theta, thetas) -> np.ndarray:
-    """max_k ||theta_k - past_k|| / ||past_k|| against each past iterate: (K, M), (T, K, M) -> (T,)."""
-    num = np.linalg.norm(theta[None] - thetas, axis=2)
-    den = np.linalg.norm(thetas, axis=2)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    """max_k ||theta_k - past_k|| / ||past_k|| against each past iterate: (K, M), (T, K, M) -> (T,).
+
+    0/0 counts as 0 and x/0 as inf; a non-finite theta gives NaN (never "no change").
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        num = _norms(theta[None] - thetas)
+        den = _norms(thetas)
         r = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.where(num > 0, np.inf, 0.0))
+    r = np.where(np.isnan(num) | np.isnan(den), np.nan, r)
     return r.max(axis=1, initial=0.0)
 
 
@@ -839,6 +965,15 @@ def _cycle(theta, past, tol, it) -> dict | None:
     return {"repeats_iteration": first, "period": it - first}
 
 
+def _nonfinite_models(**arrays) -> tuple[str, np.ndarray] | None:
+    """The first of the named (K, ...) arrays with a non-finite entry, and the models k where it is."""
+    for name, arr in arrays.items():
+        bad = ~np.all(np.isfinite(arr.reshape(arr.shape[0], -1)), axis=1)
+        if bad.any():
+            return ("A_k" if name == "A" else name), np.flatnonzero(bad)
+    return None
+
+
 def _relative_change(theta, theta_old) -> float:
     """max_k ||theta_k - theta_k_old|| / ||theta_k_old|| (inf at the first iteration)."""
     if theta_old is None:
@@ -846,12 +981,24 @@ def _relative_change(theta, theta_old) -> float:
     return float(_relative_changes(theta, theta_old[None])[0])
 
 
-def _td_rms(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma, s) -> float:
-    """RMS (sample-weighted) of the TD error (6) of the global model (12) under the evaluated policy.
+def _td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma) -> np.ndarray:
+    """The TD error (6) of the global model (12) under the evaluated policy, per sample (N,).
 
     theta_next : (N, M), sum_k hat w_k(ybar_n) theta_k, the blended parameters at the successors.
     """
     q = np.einsum("nm,nm->n", Phi, Wt @ theta)
     q_next = np.einsum("nm,nm->n", Phi_next, theta_next)
-    delta = q - (j + gamma * live * q_next)
+    return q - (j + gamma * live * q_next)
+
+
+def _td_bad_rows(sq) -> np.ndarray:
+    """The samples behind a non-finite TD error: non-finite s delta^2, else (the sum overflowed)
+    those within a factor 1e3 of the largest."""
+    bad = ~np.isfinite(sq)
+    return bad if bad.any() else sq >= 1e-3 * np.max(sq)
+
+
+def _td_rms(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma, s) -> float:
+    """RMS (sample-weighted) of the TD error (6), see ``_td_errors``."""
+    delta = _td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma)
     return float(np.sqrt(np.sum(s * delta * delta) / np.sum(s)))
