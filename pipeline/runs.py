@@ -432,6 +432,10 @@ def _move_aside(table: Path, kind: str) -> Path:
 
 
 def _write(paths: P.Paths, frame: pl.DataFrame) -> None:
+    """Replace the table (the caller holds the lock). Temporary files of a writer that was
+    killed mid-write are removed first: under the lock, no other writer has one open."""
+    for stale in paths.runs.glob(f".{paths.run_table.name}.*.tmp"):
+        stale.unlink(missing_ok=True)
     try:
         io.write_parquet(paths.run_table, frame)
     except OSError as e:

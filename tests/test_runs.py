@@ -266,6 +266,22 @@ def test_a_full_or_read_only_disk_leaves_the_old_table(out, monkeypatch, code):
     assert sorted(p.name for p in table.parent.iterdir()) == [".runs.lock", "runs.parquet"]
 
 
+def test_a_writer_killed_mid_write_leaves_the_old_table_and_a_temp_file_the_next_write_removes(out):
+    paths = Paths.under(out)
+    good = paths.run_table.read_bytes()
+    code = ("import os, sys, polars as pl; from pipeline import runs as R; from pipeline.paths import Paths\n"
+            "pl.DataFrame.write_parquet = lambda self, f, **kw: (f.write(b'PAR1 half a table'), f.flush(), "
+            "os.kill(os.getpid(), 9))\n"
+            "R.append_runs(Paths.under(sys.argv[1]), [{'run_id': 'outputs/killed', 'label': 'x'}])")
+    proc = subprocess.run([sys.executable, "-c", code, str(out)], cwd=PROJECT_ROOT, env=pipeline_env(), timeout=60)
+    assert proc.returncode == -9
+    (tmp,) = paths.runs.glob(".runs.parquet.*.tmp")
+    assert paths.run_table.read_bytes() == good and tmp.read_bytes() == b"PAR1 half a table"
+    assert len(R.read_runs(out)) == 3
+    _new_run(out, "after-kill")
+    assert list(paths.runs.glob(".runs.parquet.*.tmp")) == [] and len(R.read_runs(out)) == 4
+
+
 def test_appends_from_several_processes_lose_no_row(tmp_path):
     code = ("import sys; from pipeline import runs as R; from pipeline.paths import Paths; out = sys.argv[1]; "
             "[R.append_runs(Paths.under(out), [{'run_id': f'outputs/{sys.argv[2]}-{i}', 'label': 'x'}]) "
