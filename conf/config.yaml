@@ -21,6 +21,7 @@ trials: 20          # repeated trials, each on its own data set
 seed: 0             # root entropy of the numpy SeedSequence; trial i uses spawn_key (i,), stage s (i, s)
 name: null          # optional label for the run table (default: the experiment or the task name)
 experiment: null    # set by conf/experiment/*.yaml to its own name
+description: null   # what an experiment changes, in a line (conf/experiment/*.yaml; the reports print it)
 # A multi-task run (e.g. +experiment=table1): a list of {task: NAME, label: TEXT, overrides: [k=v, ...]}.
 # null = the single task selected by the task group.
 tasks: null

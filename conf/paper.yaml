@@ -5,6 +5,7 @@
 pendulum:
   cost: [-1.79, 1.43]
   t_up: [3.06, 1.11]
+  n_models: 88   # "on average 88 local models" (Sec. IV-A)
 door_pull:
   success: 100
   open_time: [1.04, 0.08]

@@ -56,6 +56,7 @@ class Stage:
     fn: Callable[[dict, dict[str, Entry], Path], Iterable[str] | None]
     version: int
     sources: tuple[str, ...]
+    local: bool = False  # cheap (it gathers others' outputs): runs where the graph is run
 
     def code(self) -> dict:
         return code_version(self.version, self.sources)
@@ -64,17 +65,19 @@ class Stage:
 STAGES: dict[str, Stage] = {}
 
 
-def stage(name: str, *, version: int, sources: Sequence[str]):
+def stage(name: str, *, version: int, sources: Sequence[str], local: bool = False):
     """Register ``fn(params, inputs, out) -> file names`` as the stage `name`.
 
     version : bump when the function's own code changes what it writes.
     sources : the packages or modules whose source digest is part of the key (an edit of
         the algorithm or of a simulator invalidates what they produced).
+    local : a cheap stage that only gathers other stages' outputs (a table of trials): it is
+        computed in the process that runs the graph, never sent to a launcher.
     """
     def register(fn):
         if name in STAGES and STAGES[name].fn.__qualname__ != fn.__qualname__:
             raise ValueError(f"stage {name!r} is registered twice")
-        STAGES[name] = Stage(name, fn, int(version), tuple(sources))
+        STAGES[name] = Stage(name, fn, int(version), tuple(sources), bool(local))
         return fn
     return register
 
@@ -453,7 +456,9 @@ def run(cache: Cache, targets: Iterable[Node], launcher: Launcher | None = None,
                 progress.step(n.stage)
     else:
         workdir = workdir or cache.root / ".graph" / time.strftime("%Y%m%d-%H%M%S")
-        for w, wave in enumerate(waves(pending)):
+        local = [n for n in pending if STAGES[n.stage].local]
+        remote = [n for n in pending if not STAGES[n.stage].local]
+        for w, wave in enumerate(waves(remote)):
             parts = deal(chain_ends(wave), launcher.n_parts)
             launcher.run(plan_document(parts, cache.root), workdir / f"wave{w}")
             for n in wave:
@@ -463,4 +468,6 @@ def run(cache: Cache, targets: Iterable[Node], launcher: Launcher | None = None,
                                       f"on launcher={launcher.name}; see {workdir / f'wave{w}'}")
                 done[n.key] = hit
                 counter.add(n, True)
+        for n in local:  # in closure order: their inputs are done, or computed here
+            ensure(cache, n, done, counter)
     return Outcome(done, counter, time.perf_counter() - t0)

@@ -246,7 +246,7 @@ def evaluate(params: dict, inputs: dict, out: Path) -> list[str]:
     return names
 
 
-@stage("trials", version=1, sources=("pipeline.stages",))
+@stage("trials", version=1, sources=("pipeline.stages",), local=True)
 def trials(params: dict, inputs: dict, out: Path) -> list[str]:
     """One task's trials in one table: trials.parquet (one row per trial: the mean metrics over
     the test starts and the fit's summary) and, if evaluated per iteration, per_iteration.parquet.

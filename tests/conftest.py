@@ -1,5 +1,9 @@
 """Shared fixtures. The pipeline ones run `python -m pipeline` on a tiny budget into tmp folders."""
 
+# The pipeline first, before anything imports numpy: it pins the numerical kernels (pipeline.kernels)
+# for this process as for the processes it starts, so in-process and launcher results agree.
+import pipeline  # noqa: F401, I001
+
 import os
 import subprocess
 import sys

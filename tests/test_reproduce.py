@@ -1,8 +1,9 @@
-"""A tiny-budget reproduction (pipeline.report.reproduce.TINY: 2 trials, small data) into a tmp folder.
+"""A tiny-budget reproduction (conf/reproduce/tiny.yaml: 2 trials, small data) into a tmp folder.
 
 Checks the contents, not stored numbers: six rows in table1.csv equal to the aggregate of the
 per-trial Parquet files, every figure written as PNG and PDF, README.md with the paper's
-numbers, and a second (cached) run that rewrites the same bytes.
+numbers, a second (cached) run that rewrites the same bytes, the joblib launcher writing
+the same reports, and a render from reports/data/ alone.
 """
 
 from __future__ import annotations
@@ -16,7 +17,11 @@ import polars as pl
 import pytest
 
 from pipeline.report import reproduce as R
-from pipeline.stages import PAPER
+from pipeline import graph
+from pipeline.summary import paper
+
+TINY = R.load_spec("tiny")
+PAPER = paper()
 
 FIGURES = ("fig3b", "fig3c", "fig4a", "fig4b", "fig5")
 
@@ -24,13 +29,13 @@ FIGURES = ("fig3b", "fig3c", "fig4a", "fig4b", "fig5")
 @pytest.fixture(scope="module")
 def reports(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    return R.reproduce(out, R.TINY, n_jobs=2)
+    return R.reproduce(out, "tiny")
 
 
 def _digests(folder):
     return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "timing.json"
-            and p.name != "README.md"}
+            and not any(part.startswith(".") for part in p.relative_to(folder).parts)}
 
 
 def _close(a, b):
@@ -45,7 +50,7 @@ def test_table1_has_six_rows_equal_to_the_aggregated_per_trial_metrics(reports):
     trials = pl.read_parquet(reports / "data" / "table1.parquet")
     for row in t1.iter_rows(named=True):
         sub = trials.filter(pl.col("label") == row["label"])
-        assert len(sub) == row["trials"] == R.TINY.trials
+        assert len(sub) == row["trials"] == TINY.trials
         ok = sub["success"].to_numpy() >= 0.5
         assert _close(row["success_pct"], 100.0 * ok.mean())
         cost = sub["cost"].to_numpy()
@@ -57,7 +62,7 @@ def test_table1_has_six_rows_equal_to_the_aggregated_per_trial_metrics(reports):
             assert _close(row["open_time_sd"], float(opened.std(ddof=1)))
         paper = PAPER[row["label"]]
         assert row["paper_success_pct"] == paper["success"]
-        assert (row["paper_cost_mean"], row["paper_cost_sd"]) == paper["cost"]
+        assert [row["paper_cost_mean"], row["paper_cost_sd"]] == paper["cost"]
 
 
 def test_every_figure_is_written_as_png_and_pdf(reports):
@@ -81,20 +86,45 @@ def test_readme_and_table_show_the_papers_numbers(reports):
 
 def test_fig3c_and_fig4_data_come_from_the_runs(reports):
     per_it = pl.read_parquet(reports / "data" / "fig3_per_iteration.parquet")
-    assert sorted(per_it["trial"].unique().to_list()) == list(range(R.TINY.trials))
+    assert sorted(per_it["trial"].unique().to_list()) == list(range(TINY.trials))
     fig3 = pl.read_parquet(reports / "data" / "fig3.parquet")
     # the final iteration's evaluation is the evaluation of the fitted policy
     last = per_it.filter(pl.col("iteration") == per_it["iteration"].max()).sort("trial")
     assert np.allclose(last["cost"].to_numpy(), fig3.sort("trial")["cost"].to_numpy())
     sens = pl.read_csv(reports / "sensitivity.csv")
-    assert set(sens["run"].to_list()) == set(R.SENSITIVITY)
+    assert set(sens["run"].to_list()) == {str(s.experiment) for s in TINY.sensitivity}
+    # the Fig. 4 grids are the tiny spec's, which replaces the experiment files' grids
+    runs = json.loads((reports / "data" / "runs.json").read_text())["runs"]
+    assert [r["x"] for r in runs if r["group"] == "fig4_noise"] == [float(v) for v in TINY.grids.fig4_noise]
 
 
 def test_a_second_run_rewrites_the_same_bytes(reports):
     before = _digests(reports)
-    again = R.reproduce(reports.parent, R.TINY, n_jobs=1)
+    again = R.reproduce(reports.parent, "tiny")
     assert again == reports
     assert _digests(reports) == before
     timing = json.loads((reports / "timing.json").read_text())
-    assert timing["this_run"]["stages_computed"] == 0
-    assert timing["cold"]["cold_start"] and not timing["this_run"]["cold_start"]
+    assert timing["reproduce"]["stages_computed"] == 0
+    assert timing["reproduce_cold"]["cold_start"] and not timing["reproduce"]["cold_start"]
+
+
+def test_render_from_the_data_alone_writes_the_same_bytes(reports, tmp_path):
+    import shutil
+
+    copy = tmp_path / "reports"
+    shutil.copytree(reports / "data", copy / "data")
+    R.render(copy)
+    assert _digests(copy) == _digests(reports)
+
+
+def test_joblib_launcher_writes_the_same_reports(reports, tmp_path):
+    other = R.reproduce(tmp_path, "tiny", graph.Launcher("joblib", parts=4))
+    assert _digests(other) == _digests(reports)
+    timing = json.loads((other / "timing.json").read_text())
+    assert timing["reproduce"]["launcher"] == "joblib" and timing["reproduce"]["stages_computed"] > 0
+
+
+def test_reproduce_refuses_a_bad_launcher_in_one_line(capsys):
+    assert R.main(["--tiny", "launcher=nope"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: launcher must be one of") and "\n" not in err

@@ -5,4 +5,4 @@ experiment: fig4_data
 hydra:
   sweeper:
     params:
-      data.n_episodes: 1,2,5,10,20,40
+      data.n_episodes: 2,5,10,20,30

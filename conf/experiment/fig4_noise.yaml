@@ -5,4 +5,4 @@ experiment: fig4_noise
 hydra:
   sweeper:
     params:
-      noise.level: 0,0.025,0.05,0.1,0.2
+      noise.level: 0,0.001,0.01,0.05,0.2

@@ -1,19 +1,22 @@
-"""``python -m pipeline.report.reproduce``: the paper's Figures 3-5 and Table I, regenerated into reports/.
+"""``python -m pipeline.report.reproduce``: the paper's Figures 3-5 and Table I, into reports/.
 
-    python -m pipeline.report.reproduce                 # everything, 20 trials per point (make reproduce)
-    python -m pipeline.report.reproduce --jobs 1        # one process (same bytes, slower)
-    python -m pipeline.report.reproduce --tiny --out D  # a tiny budget into D/reports (tests)
-    python -m pipeline.report.reproduce --beyond        # pipeline.report.beyond.main(reports dir) instead
+    python -m pipeline.report.reproduce                        # make reproduce (conf/reproduce/paper.yaml)
+    python -m pipeline.report.reproduce --tiny --out D         # a tiny budget into D/reports (tests)
+    python -m pipeline.report.reproduce launcher=joblib        # the stages on any Hydra launcher
+    python -m pipeline.report.reproduce launcher=submitit_slurm hydra.launcher.partition=cpu
+    python -m pipeline.report.reproduce --render               # redraw reports/ from reports/data only
 
-Every number comes from `pipeline.stages.run_experiment` and its content-hash cache: the
-runs are listed below (`plan`), computed once (in `--jobs` worker processes, each task of a
-run a job of its own), then read back from the cache in this process, in a fixed order,
-and drawn (`pipeline.report.figures`) and written up (`pipeline.report.text`). A second run finds
-every stage in the cache and rewrites the same bytes; only the measured wall time changes.
+A short story in three parts:
 
-Outputs under ``<paths.out>/reports/``: fig3b, fig3c, fig4a, fig4b, fig5 (.png and .pdf),
-table1.md, table1.csv, sensitivity.csv, data/*.parquet (the per-trial metrics of every
-run), timing.json and README.md. See docs/reports.md.
+1. **Configuration.** Which runs, with which overrides, comes from conf/reproduce/*.yaml and the
+   experiment files (their grids, their descriptions); nothing is retyped here.
+2. **Compute.** Every run is planned as nodes of the one stage graph (`pipeline.experiment.plan`)
+   and all of them are run at once (`pipeline.graph.run`), in this process or in waves on a
+   Hydra launcher. Whatever is cached is not recomputed; the result is read from the entries.
+3. **Data, then render.** `reports/data/` is written whole from the entries: the per-trial metrics
+   of every run, the arrays the figures draw and the runs' settings. Every figure, table and
+   number of the text is then rendered from `reports/data/` alone (`render`), so the text can
+   hold no number that the runs did not produce. Measured times go to `reports/timing.json` only.
 """
 
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
@@ -22,200 +25,28 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
+import os
+import shutil
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import polars as pl
+from omegaconf import DictConfig, OmegaConf
 
 from pipeline import config as _config
-from pipeline.paths import PROJECT_ROOT, Paths
+from pipeline import graph
+from pipeline.cache import Cache
+from pipeline.io import write_csv, write_json, write_parquet, write_text
+from pipeline.paths import CONF_DIR, PROJECT_ROOT, Paths
+from pipeline.summary import mean_sd, paper
 
 # =============================================================================================
-# Configuration: the budget and the runs of the reproduction
+# Configuration: the runs of the reproduction (conf/reproduce/*.yaml)
 # =============================================================================================
 
-
-@dataclass(frozen=True)
-class Budget:
-    """How much to run. `FULL` is the paper's budget; `TINY` is for tests."""
-
-    name: str
-    trials: int
-    fig4_episodes: tuple[int, ...]       # Fig. 4(a) grid: trajectories of 400 samples
-    fig4_noise: tuple[float, ...]        # Fig. 4(b) grid: noise variance / data variance
-    paper_episodes: int = 20             # the paper's point (8000 samples); reuses the Fig. 3 run
-    pendulum: tuple[str, ...] = ()       # extra overrides of every pendulum run
-    doors: tuple[str, ...] = ()          # extra overrides of every door run
-
-
-FULL = Budget("full", trials=20, fig4_episodes=(2, 5, 10, 20, 30), fig4_noise=(0.0, 0.001, 0.01, 0.05, 0.2))
-TINY = Budget("tiny", trials=2, fig4_episodes=(1, 2), fig4_noise=(0.0, 0.1), paper_episodes=2,
-              pendulum=("data.n_episodes=2", "model.max_iter=2", "eval.duration=2.0"),
-              doors=("data.n_steps=120", "model.max_iter=2", "eval.duration=1.0"))
-
-# The sensitivity runs (conf/experiment/sens_*.yaml): each changes one modelling reading the
-# paper leaves open; README.md compares each with its baseline run, row by row.
-SENSITIVITY = {
-    "sens_pendulum_wrapped": "pendulum observation with the wrapped angle (task.params.sensor=wrapped)",
-    "sens_doors_hold1": "door babbling with a fresh force every sample, as in the paper (data.hold=1)",
-    "sens_doors_gamma_sample": "door gamma = 0.9 per 5 ms sample, as in the paper (model.gamma_period=null)",
-    "sens_doors_chord": "door gap as the uncapped chord 2 w sin(|q|/2) (task.params.gap=chord)",
-    "sens_doors_iter1": "door policy after one iteration (model.max_iter=1)",
-    "sens_doors_handle": "door handle at 0.7 m from the hinge instead of the free edge (task.params.handle_radius=0.7)",
-    "sens_doors_stops": "door stops perfectly inelastic, restitution 0 instead of 0.1 (task.params.restitution=0.0)",
-}
-
-
-@dataclass(frozen=True)
-class Run:
-    """One call of run_experiment: a name, its overrides (as for ``python -m pipeline``)."""
-
-    name: str
-    overrides: tuple[str, ...]
-    kind: str  # fig3 | fig4_data | fig4_noise | table1 | sensitivity
-
-
-def _overrides(*groups) -> tuple[str, ...]:
-    """Merge 'key=value' lists left to right (a later key wins), keeping first-seen order."""
-    merged: dict[str, str] = {}
-    for group in groups:
-        for text in group:
-            key, _, value = text.partition("=")
-            merged.pop(key, None)
-            merged[key] = value
-    return tuple(f"{k}={v}" for k, v in merged.items())
-
-
-def plan(budget: Budget, out: Path, cache: Path | None = None) -> list[Run]:
-    """Every run of the reproduction, in the order they are read back and reported.
-
-    cache : another paths.cache (e.g. an empty folder, to time a cold run); the numbers do
-        not depend on it (a key holds no path).
-    """
-    common = (f"trials={budget.trials}", f"paths.out={out}") + ((f"paths.cache={cache}",) if cache else ())
-    pend = _overrides(common, budget.pendulum)
-    doors = _overrides(common, budget.doors)
-    runs = [Run("fig3", _overrides(["+experiment=fig3"], pend), "fig3")]
-    for n in budget.fig4_episodes:
-        if n != budget.paper_episodes:  # the paper's point is the Fig. 3 run
-            runs.append(Run(f"fig4_data_{n}", _overrides(["+experiment=fig4_data"], pend,
-                                                         [f"data.n_episodes={n}"]), "fig4_data"))
-    for level in budget.fig4_noise:
-        if level != 0.0:
-            runs.append(Run(f"fig4_noise_{level:g}", _overrides(["+experiment=fig4_noise"], pend,
-                                                               [f"noise.level={level}"]), "fig4_noise"))
-    runs.append(Run("table1", _overrides(["+experiment=table1"], doors), "table1"))
-    for name in SENSITIVITY:
-        base = pend if "pendulum" in name else doors
-        runs.append(Run(name, _overrides([f"+experiment={name}"], base), "sensitivity"))
-    return runs
-
-
-# =============================================================================================
-# Execution: every task of every run as an independent job, then read back from the cache
-# =============================================================================================
-
-
-def _jobs(runs: list[Run]) -> list[tuple[float, tuple[str, ...], int]]:
-    """(estimated cost, overrides, task index) for every task of every run, costliest first."""
-    jobs = []
-    for run in runs:
-        for i, (_, one) in enumerate(_config.check(_config.compose(run.overrides))):
-            n = one.data.n_samples or one.data.n_episodes * one.data.n_steps
-            per_trial = (2.5 if one.task.system == "pendulum" else 3.0) * n / (8000 if one.task.system == "pendulum" else 3000)
-            if one.eval.per_iteration:
-                per_trial += 0.45 * (one.model.max_iter + 1)
-            jobs.append((per_trial * one.trials, run.overrides, i))
-    return sorted(jobs, key=lambda j: -j[0])
-
-
-def _run_job(overrides: tuple[str, ...], index: int) -> tuple[int, int]:
-    """Compute (or find) every stage of one task of one run: (stages computed, stages cached)."""
-    from pipeline.stages import run_experiment
-
-    label_cfg = _config.check(_config.compose(overrides))[index][1]
-    res = run_experiment(label_cfg, run_dir=None)
-    return sum(t.computed for t in res.tasks), sum(t.cached for t in res.tasks)
-
-
-def pin_sources() -> dict[str, str]:
-    """The source digests of every stage's code, taken once, at the start of the reproduction.
-
-    A stage's cache key holds the digest of the sources it runs (pipeline.cache.source_digest,
-    memoised per process). Taking them once here, and handing the same digests to every
-    worker, keeps all runs of one reproduction on one code version even when a source file
-    is edited while it runs (the checkout is shared): the edit is picked up by the next
-    reproduction, not half-way through this one.
-    """
-    from pipeline import cache
-    from pipeline.stages import SOURCES
-
-    for modules in SOURCES.values():
-        for name in modules:
-            cache.source_digest([name])
-    return dict(cache._SOURCE_DIGESTS)
-
-
-def _init_worker(digests: dict[str, str]) -> None:
-    from pipeline import cache
-
-    cache._SOURCE_DIGESTS.update(digests)
-
-
-def compute(runs: list[Run], n_jobs: int) -> tuple[int, int]:
-    """Fill the cache for every run, the jobs costliest first, over n_jobs processes.
-
-    Returns (stages computed, stages found in the cache). A stage shared by two jobs (the
-    same data set in two runs) is computed once: the second job waits on its cache lock.
-    """
-    jobs = _jobs(runs)
-    digests = pin_sources()
-    if n_jobs <= 1:
-        counts = [_run_job(ov, i) for _, ov, i in jobs]
-    else:
-        with ProcessPoolExecutor(n_jobs, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_init_worker, initargs=(digests,)) as pool:
-            counts = [f.result() for f in [pool.submit(_run_job, ov, i) for _, ov, i in jobs]]
-    return sum(c for c, _ in counts), sum(c for _, c in counts)
-
-
-@dataclass
-class Collected:
-    """What the report needs from one run: its config and the Results of run_experiment."""
-
-    run: Run
-    results: object
-    cfg: object
-    paths: Paths
-    extra: dict = field(default_factory=dict)
-
-
-def collect(runs: list[Run]) -> dict[str, Collected]:
-    """Every run read back through run_experiment (each stage a cache hit after `compute`)."""
-    from pipeline.stages import run_experiment
-
-    out = {}
-    for run in runs:
-        cfg = _config.compose(run.overrides)
-        res = run_experiment(cfg, run_dir=None)
-        out[run.name] = Collected(run, res, cfg, Paths.from_config(cfg.paths))
-        late = sum(t.computed for t in res.tasks)
-        if late:  # compute() filled the cache for this very config: a stage changed its key
-            print(f"warning: run {run.name}: {late} stage(s) computed while collecting "
-                  "(their key changed after compute)", file=sys.stderr)
-    return out
-
-
-# =============================================================================================
-# Tables: per-trial frames and their aggregates (the numbers of every figure and table)
-# =============================================================================================
-
-_PATH_COLUMNS = ("policy", "evaluation")
 TABLE1_ROWS = {  # label -> the name in the paper's Table I
     "door_pull": "Pull door", "door_push": "Push door", "door_pull_closer": "Pull w/ closer",
     "door_push_obstacle": "Push w/ obstacle", "door_swing": "Swing door",
@@ -223,98 +54,214 @@ TABLE1_ROWS = {  # label -> the name in the paper's Table I
 }
 
 
-def trial_frame(c: Collected) -> pl.DataFrame:
-    """The per-trial metrics of a run without the (machine-specific) cache paths."""
-    frame = c.results.trials
-    return frame.drop([col for col in _PATH_COLUMNS if col in frame.columns]).with_columns(
-        pl.lit(c.run.name).alias("run"))
+def load_spec(budget: str = "paper") -> DictConfig:
+    """conf/reproduce/<budget>.yaml, its `defaults` file merged under it."""
+    path = CONF_DIR / "reproduce" / f"{budget}.yaml"
+    if not path.is_file():
+        names = sorted(p.stem for p in path.parent.glob("*.yaml"))
+        raise _config.ConfigError(f"budget must be one of {', '.join(names)}, got {budget!r}")
+    spec = OmegaConf.load(path)
+    base = spec.pop("defaults", None)
+    if base is not None:
+        spec = OmegaConf.merge(load_spec(str(base)), spec)
+    spec.budget = budget
+    return spec
 
 
-def _mean_sd(values) -> tuple[float | None, float | None]:
-    from pipeline.stages import _mean_sd as stages_mean_sd
+@dataclass(frozen=True)
+class Run:
+    """One run of the reproduction: `python -m pipeline <overrides>`."""
 
-    return stages_mean_sd(values)
-
-
-def door_row(frame: pl.DataFrame) -> dict:
-    """Success %, opening time of the successful trials and cost (mean ± s.d.) of one door."""
-    success = frame["success"].to_numpy() >= 0.5
-    t_mean, t_sd = _mean_sd(frame.filter(pl.Series(success))["open_time"].to_list())
-    c_mean, c_sd = _mean_sd(frame["cost"].to_list())
-    s_mean, s_sd = _mean_sd(frame.filter(pl.Series(success))["cost"].to_list())
-    return {"trials": len(frame), "success_pct": 100.0 * float(success.mean()),
-            "open_time_mean": t_mean, "open_time_sd": t_sd, "cost_mean": c_mean, "cost_sd": c_sd,
-            "cost_success_mean": s_mean, "cost_success_sd": s_sd,
-            "n_models_mean": float(frame["n_models"].mean()), "converged": int(frame["converged"].sum())}
+    name: str
+    experiment: str
+    kind: str                   # pendulum | doors
+    overrides: tuple[str, ...]
+    group: str                  # the spec entry it comes from (fig3, fig4_data, ..., sensitivity)
+    sweep_key: str | None = None
+    x: float | None = None      # its value of the swept key
+    base: str | None = None     # sensitivity: the run it is compared with
 
 
-def pendulum_row(frame: pl.DataFrame) -> dict:
-    c_mean, c_sd = _mean_sd(frame["cost"].to_list())
-    t_mean, t_sd = _mean_sd(frame["t_up"].to_list())
-    k_mean, k_sd = _mean_sd(frame["n_models"].to_list())
-    return {"trials": len(frame), "cost_mean": c_mean, "cost_sd": c_sd, "t_up_mean": t_mean,
-            "t_up_sd": t_sd, "n_models_mean": k_mean, "n_models_sd": k_sd,
-            "n_samples": int(frame["n_samples"][0])}
+def _merge(*groups) -> tuple[str, ...]:
+    """Merge 'key=value' lists left to right (a later key wins), keeping first-seen order."""
+    merged: dict[str, str] = {}
+    for group in groups:
+        for text in group:
+            key, _, value = str(text).partition("=")
+            merged.pop(key, None)
+            merged[key] = value
+    return tuple(f"{k}={v}" for k, v in merged.items())
 
 
-def table1(frame: pl.DataFrame) -> pl.DataFrame:
-    """Table I, ours beside the paper's, from the per-trial frame of the table1 run."""
-    from pipeline.stages import PAPER
-
-    rows = []
-    for label, door in TABLE1_ROWS.items():
-        sub = frame.filter(pl.col("label") == label)
-        paper = PAPER[label]
-        rows.append({"label": label, "door": door, **door_row(sub),
-                     "n_samples": int(sub["n_samples"][0]),
-                     "paper_success_pct": float(paper["success"]),
-                     "paper_open_time_mean": paper["open_time"][0], "paper_open_time_sd": paper["open_time"][1],
-                     "paper_cost_mean": paper["cost"][0], "paper_cost_sd": paper["cost"][1]})
-    return pl.DataFrame(rows)
+def grid(spec: DictConfig, experiment: str, key: str) -> list[float]:
+    """The sweep grid of an experiment: the spec's `grids` entry, else its hydra.sweeper.params."""
+    if experiment in (spec.get("grids") or {}):
+        return [float(v) for v in spec.grids[experiment]]
+    exp = OmegaConf.load(CONF_DIR / "experiment" / f"{experiment}.yaml")
+    text = str(OmegaConf.select(exp, f"hydra.sweeper.params.{key}") or "")
+    if not text:
+        raise _config.ConfigError(f"experiment {experiment} declares no grid for {key} "
+                                  "(hydra.sweeper.params) and the reproduce spec gives none")
+    return [float(v) for v in text.split(",")]
 
 
-def sensitivity(collected: dict[str, Collected]) -> pl.DataFrame:
-    """One row per (sensitivity run, task label) beside the same label of its baseline run."""
-    base_door = trial_frame(collected["table1"])
-    base_pend = trial_frame(collected["fig3"])
-    rows = []
-    for name, what in SENSITIVITY.items():
-        if name not in collected:
+def plan_runs(spec: DictConfig, common: tuple[str, ...]) -> list[Run]:
+    """Every run of the spec, in the order they are reported."""
+    extra = {kind: tuple(str(o) for o in spec.overrides[kind]) for kind in ("pendulum", "doors")}
+    head = (f"trials={int(spec.trials)}",) + common
+    runs: list[Run] = []
+    for r in spec.runs:
+        base = _merge([f"+experiment={r.experiment}"], head, extra[r.kind])
+        if r.get("sweep") is None:
+            runs.append(Run(str(r.name), str(r.experiment), str(r.kind), base, str(r.name)))
             continue
-        frame = trial_frame(collected[name])
-        for label in frame["label"].unique(maintain_order=True).to_list():
-            sub = frame.filter(pl.col("label") == label)
-            task = str(sub["task"][0])
-            row = {"run": name, "label": label, "task": task, "what": what,
-                   "overrides": " ".join(_run_overrides(collected[name], label))}
-            if task == "pendulum":
-                ours, base = pendulum_row(sub), pendulum_row(base_pend)
-                keys = ("cost_mean", "cost_sd", "t_up_mean", "t_up_sd", "n_models_mean")
-            else:
-                ours = door_row(sub)
-                base = door_row(base_door.filter(pl.col("label") == task))
-                keys = ("success_pct", "open_time_mean", "open_time_sd", "cost_mean", "cost_sd")
-            row["trials"] = ours["trials"]
-            for k in keys:
-                row[k] = ours[k]
-                row[f"base_{k}"] = base[k]
-            rows.append(row)
-    return pl.DataFrame(rows, infer_schema_length=None)
+        for x in grid(spec, str(r.experiment), str(r.sweep)):
+            value = int(x) if float(x).is_integer() and r.sweep.endswith("n_episodes") else x
+            runs.append(Run(f"{r.name}_{x:g}", str(r.experiment), str(r.kind),
+                            _merge(base, [f"{r.sweep}={value}"]), str(r.name), str(r.sweep), float(x)))
+    for s in spec.sensitivity:
+        runs.append(Run(str(s.experiment), str(s.experiment), str(s.kind),
+                        _merge([f"+experiment={s.experiment}"], head, extra[s.kind]), "sensitivity",
+                        base=str(s.base)))
+    return runs
 
 
-def _run_overrides(c: Collected, label: str) -> list[str]:
-    """The overrides a sensitivity task applies over its baseline (from its experiment file)."""
-    from omegaconf import OmegaConf
+# =============================================================================================
+# Compute: every run's nodes in one graph
+# =============================================================================================
 
-    exp = OmegaConf.load(_config.CONF_DIR / "experiment" / f"{c.run.name}.yaml")
+
+@dataclass
+class Collected:
+    """One run, computed: its config and its tasks' results (entries, trial frames)."""
+
+    run: Run
+    cfg: DictConfig
+    tasks: list  # pipeline.experiment.TaskResult
+
+    @property
+    def trials(self) -> pl.DataFrame:
+        return pl.concat([t.trials for t in self.tasks], how="diagonal_relaxed").with_columns(
+            pl.lit(self.run.name).alias("run"))
+
+    @property
+    def per_iteration(self) -> pl.DataFrame | None:
+        frames = [t.per_iteration for t in self.tasks if t.per_iteration is not None]
+        return pl.concat(frames, how="diagonal_relaxed") if frames else None
+
+
+def compute(runs: list[Run], launcher: graph.Launcher | None = None) -> tuple[dict[str, Collected], graph.Outcome]:
+    """Plan every run, run the whole graph once, and read every run back from its entries."""
+    from pipeline.experiment import plan, read_simulated
+
+    cfgs = {r.name: _config.compose(r.overrides) for r in runs}
+    plans = {name: plan(cfg) for name, cfg in cfgs.items()}
+    cache = Cache(Paths.from_config(next(iter(cfgs.values())).paths).cache)
+    outcome = graph.run(cache, [n for ps in plans.values() for p in ps for n in p.targets], launcher)
+    collected = {r.name: Collected(r, cfgs[r.name], [read_simulated(p, outcome) for p in plans[r.name]])
+                 for r in runs}
+    return collected, outcome
+
+
+# =============================================================================================
+# Data: reports/data/, written whole from the entries
+# =============================================================================================
+
+
+def _settings(c: Collected) -> dict:
+    """What the text says about a run's settings, from its resolved config (one per task)."""
+    from pipeline.params import plain, system_params
+    from pipeline.stages import make_system
+
+    out = {}
+    for label, one in _config.check(c.cfg):
+        out[label] = {"task": str(one.task.name), "system": plain(one.task.system),
+                      "dt": float(make_system(system_params(one)).dt),
+                      "task_params": plain(one.task.params), "data": plain(one.data),
+                      "model": {k: plain(one.model[k]) for k in ("sigma2", "w_min", "gamma",
+                                                                  "gamma_period", "max_iter", "tol")},
+                      "eval": {k: plain(one.eval[k]) for k in ("duration", "control_every")}}
+    return out
+
+
+def _fig3b_arrays(c: Collected) -> dict[str, pl.DataFrame]:
+    """Trial 0 of the Fig. 3 run: its training observations, its centres, its test run from q = -pi."""
+    import sims
+    from lwlspi import LWLSPI
+    from pipeline.data.dataset import read_dataset
+    from pipeline.stages import DATASET, POLICY
+
+    task = c.tasks[0]
+    y = read_dataset(task.file(0, "noise", DATASET)).arrays()[0]
+    model = LWLSPI.load(task.file(0, "fit", POLICY))
+    obs = np.load(task.file(0, "evaluate", "observation.npy"))
+    starts = np.asarray(sims.make_system("pendulum", **dict(c.cfg.task.params)).test_starts())
+    i0 = int(np.argmin(starts[:, 0]))  # the start q = -pi
+    sigma2 = np.broadcast_to(np.asarray(model.sigma2, dtype=float), (y.shape[1],))
+    cols = [f"y{i}" for i in range(y.shape[1])]
+    return {
+        "fig3b_data": pl.DataFrame(y, schema=cols),
+        "fig3b_centres": pl.DataFrame(model.centres_, schema=cols).with_columns(
+            *[pl.lit(float(s)).alias(f"sigma2_{i}") for i, s in enumerate(sigma2)]),
+        "fig3b_run": pl.DataFrame(obs[i0], schema=cols),
+    }
+
+
+def _fig5_arrays(c: Collected) -> pl.DataFrame:
+    """Trial 0 of every door: its babbling (q, qdot) and its test run."""
+    from pipeline.data.dataset import read_dataset
+    from pipeline.stages import DATASET
+
+    frames = []
+    for task in c.tasks:
+        train = read_dataset(task.file(0, "noise", DATASET)).frame["state"].to_numpy()[:, :2]
+        run = np.load(task.file(0, "evaluate", "state.npy"))[0][:, :2]
+        for kind, arr in (("train", train), ("run", run)):
+            frames.append(pl.DataFrame({"label": task.label, "task": task.task, "kind": kind,
+                                        "q": arr[:, 0], "qdot": arr[:, 1],
+                                        "success": bool(task.trials["success"][0] >= 0.5)}))
+    return pl.concat(frames)
+
+
+def write_data(collected: dict[str, Collected], data_dir: Path) -> None:
+    """reports/data/, rewritten whole: written into a fresh folder, then swapped in."""
+    tmp = data_dir.with_name(f".{data_dir.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    opts = {"compression": "zstd", "statistics": False}
+    for name, c in collected.items():
+        write_parquet(tmp / f"{name}.parquet", c.trials, **opts)
+    fig3 = collected["fig3"]
+    write_parquet(tmp / "fig3_per_iteration.parquet", fig3.per_iteration, **opts)
+    for name, frame in _fig3b_arrays(fig3).items():
+        write_parquet(tmp / f"{name}.parquet", frame, **opts)
+    write_parquet(tmp / "fig5.parquet", _fig5_arrays(collected["table1"]), **opts)
+    runs = [{"name": c.run.name, "experiment": c.run.experiment, "kind": c.run.kind,
+             "group": c.run.group, "sweep_key": c.run.sweep_key, "x": c.run.x, "base": c.run.base,
+             "description": c.cfg.get("description"),
+             "overrides": [o for o in c.run.overrides if not o.startswith("paths.")],
+             "task_overrides": _task_overrides(c), "settings": _settings(c)}
+            for c in collected.values()]
+    write_json(tmp / "runs.json", {"runs": runs})
+    old = data_dir.with_name(f".{data_dir.name}.old.{os.getpid()}")
+    if data_dir.exists():
+        os.rename(data_dir, old)
+    os.rename(tmp, data_dir)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _task_overrides(c: Collected) -> dict[str, list[str]]:
+    """Per task label: the overrides its experiment file applies (what a sensitivity run changes)."""
+    exp = OmegaConf.load(CONF_DIR / "experiment" / f"{c.run.experiment}.yaml")
     tasks = exp.get("tasks")
     if tasks is None:
-        return [f"{k}={v}" for k, v in _flat(OmegaConf.to_container(exp)).items()
-                if k not in ("experiment",)]
+        flat = _flat(OmegaConf.to_container(exp))
+        return {t.label: [f"{k}={v}" for k, v in flat.items() if k not in ("experiment", "description")]
+                for t in c.tasks}
+    out = {}
     for entry in tasks:
-        if str(entry.get("label") or entry.task) == label:
-            return [str(t) for t in entry.get("overrides") or []]
-    return []
+        out[str(entry.get("label") or entry.task)] = [str(t) for t in entry.get("overrides") or []]
+    return out
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -328,165 +275,201 @@ def _flat(d: dict, prefix: str = "") -> dict:
 
 
 # =============================================================================================
-# Figures: arrays from the cached files of the runs
+# Render: tables and aggregates from reports/data/ alone
 # =============================================================================================
 
 
-def _cache_file(c: Collected, task_index: int, trial: int, stage: str, name: str) -> Path:
-    key = c.results.tasks[task_index].keys[trial][stage]
-    return c.paths.stage_dir(stage) / key / name
+def door_row(frame: pl.DataFrame) -> dict:
+    """Success %, opening time of the successful trials and cost (mean ± s.d.) of one door."""
+    success = frame["success"].to_numpy() >= 0.5
+    t_mean, t_sd = mean_sd(frame.filter(pl.Series(success))["open_time"].to_list())
+    c_mean, c_sd = mean_sd(frame["cost"].to_list())
+    s_mean, s_sd = mean_sd(frame.filter(pl.Series(success))["cost"].to_list())
+    return {"trials": len(frame), "success_pct": 100.0 * float(success.mean()),
+            "open_time_mean": t_mean, "open_time_sd": t_sd, "cost_mean": c_mean, "cost_sd": c_sd,
+            "cost_success_mean": s_mean, "cost_success_sd": s_sd,
+            "n_models_mean": float(frame["n_models"].mean()), "converged": int(frame["converged"].sum())}
 
 
-def draw_fig3b(c: Collected, reports: Path) -> dict:
-    from lwlspi import LWLSPI
-    from pipeline.data.dataset import read_dataset
-    from pipeline.report import figures
-    from pipeline.stages import DATASET
-
-    task = c.results.tasks[0]
-    ds = read_dataset(_cache_file(c, 0, 0, "noise", DATASET))
-    model = LWLSPI.load(task.trials["policy"][0])
-    obs = np.load(Path(task.trials["evaluation"][0]) / "observation.npy")
-    starts = np.asarray(__import__("sims").make_system("pendulum", **dict(c.cfg.task.params)).test_starts())
-    i0 = int(np.argmin(starts[:, 0]))  # the start q = -pi
-    sensor = str(c.cfg.task.params.get("sensor", "raw"))
-    figures.fig3b(reports / "fig3b", ds.arrays()[0], model.centres_, model.sigma2, obs[i0],
-                  note=f"trial 0, {sensor} angle")
-    y = ds.arrays()[0]
-    return {"n_models": int(model.centres_.shape[0]), "sigma2": model.sigma2,
-            "y_sd": [float(v) for v in y.std(axis=0)],
-            "q_range": [float(y[:, 0].min()), float(y[:, 0].max())],
-            "radius": float(np.atleast_1d(figures.isoline_radius(model.sigma2))[0]), "sensor": sensor}
+def pendulum_row(frame: pl.DataFrame) -> dict:
+    c_mean, c_sd = mean_sd(frame["cost"].to_list())
+    t_mean, t_sd = mean_sd(frame["t_up"].to_list())
+    k_mean, k_sd = mean_sd(frame["n_models"].to_list())
+    return {"trials": len(frame), "cost_mean": c_mean, "cost_sd": c_sd, "t_up_mean": t_mean,
+            "t_up_sd": t_sd, "n_models_mean": k_mean, "n_models_sd": k_sd,
+            "n_samples": int(frame["n_samples"][0])}
 
 
-def draw_fig3c(c: Collected, reports: Path) -> pl.DataFrame:
-    from pipeline.report import figures
-    from pipeline.stages import PAPER
-
-    per_it = c.results.per_iteration
-    stats = (per_it.group_by("iteration").agg(pl.col("cost").mean().alias("cost_mean"),
-                                              pl.col("cost").std(ddof=1).alias("cost_sd"),
-                                              pl.col("t_up").mean().alias("t_up_mean"),
-                                              pl.col("t_up").std(ddof=1).alias("t_up_sd"),
-                                              pl.len().alias("trials"))
-             .sort("iteration"))
-    figures.fig3c(reports / "fig3c", stats["iteration"].to_numpy(), stats["cost_mean"].to_numpy(),
-                  stats["cost_sd"].fill_null(0.0).to_numpy(), int(stats["trials"].max()),
-                  PAPER["pendulum"]["cost"])
-    return stats
-
-
-def draw_fig4(collected: dict[str, Collected], budget: Budget, reports: Path) -> pl.DataFrame:
-    from pipeline.report import figures
-    from pipeline.stages import PAPER
-
+def table1(frame: pl.DataFrame) -> pl.DataFrame:
+    """Table I, ours beside the paper's, from the per-trial frame of the table1 run."""
+    numbers = paper()
     rows = []
-    base = pendulum_row(trial_frame(collected["fig3"]))
-    for n in budget.fig4_episodes:
-        r = base if n == budget.paper_episodes else pendulum_row(trial_frame(collected[f"fig4_data_{n}"]))
-        rows.append({"axis": "n_samples", "x": float(r["n_samples"]), **r})
-    for level in budget.fig4_noise:
-        r = base if level == 0.0 else pendulum_row(trial_frame(collected[f"fig4_noise_{level:g}"]))
-        rows.append({"axis": "noise_level", "x": float(level), **r})
-    frame = pl.DataFrame(rows)
-    paper = {k: PAPER["pendulum"][k] for k in ("cost", "t_up")}
+    for label, door in TABLE1_ROWS.items():
+        sub = frame.filter(pl.col("label") == label)
+        p = numbers[label]
+        rows.append({"label": label, "door": door, **door_row(sub),
+                     "n_samples": int(sub["n_samples"][0]),
+                     "paper_success_pct": float(p["success"]),
+                     "paper_open_time_mean": p["open_time"][0], "paper_open_time_sd": p["open_time"][1],
+                     "paper_cost_mean": p["cost"][0], "paper_cost_sd": p["cost"][1]})
+    return pl.DataFrame(rows)
+
+
+def sensitivity(data: Data) -> pl.DataFrame:
+    """One row per (sensitivity run, task label) beside the same label of its baseline run."""
+    rows = []
+    for run in data.runs_in("sensitivity"):
+        frame = data.frame(run["name"])
+        base_frame = data.frame(run["base"])
+        for label in frame["label"].unique(maintain_order=True).to_list():
+            sub = frame.filter(pl.col("label") == label)
+            task = str(sub["task"][0])
+            row = {"run": run["name"], "label": label, "task": task, "what": run["description"],
+                   "overrides": " ".join(run["task_overrides"].get(label, []))}
+            if task == "pendulum":
+                ours, base = pendulum_row(sub), pendulum_row(base_frame)
+                keys = ("cost_mean", "cost_sd", "t_up_mean", "t_up_sd", "n_models_mean")
+            else:
+                ours = door_row(sub)
+                base = door_row(base_frame.filter(pl.col("label") == task))
+                keys = ("success_pct", "open_time_mean", "open_time_sd", "cost_mean", "cost_sd")
+            row["trials"] = ours["trials"]
+            for k in keys:
+                row[k] = ours[k]
+                row[f"base_{k}"] = base[k]
+            rows.append(row)
+    return pl.DataFrame(rows, infer_schema_length=None)
+
+
+class Data:
+    """reports/data/, read back: the runs' settings and frames."""
+
+    def __init__(self, data_dir: Path):
+        self.dir = Path(data_dir)
+        self.runs = json.loads((self.dir / "runs.json").read_text())["runs"]
+
+    def frame(self, name: str) -> pl.DataFrame:
+        return pl.read_parquet(self.dir / f"{name}.parquet")
+
+    def runs_in(self, group: str) -> list[dict]:
+        return [r for r in self.runs if r["group"] == group]
+
+    def run(self, name: str) -> dict:
+        return next(r for r in self.runs if r["name"] == name)
+
+    def settings(self, name: str, label: str | None = None) -> dict:
+        s = self.run(name)["settings"]
+        return s[label] if label is not None else next(iter(s.values()))
+
+
+def fig3c_stats(per_it: pl.DataFrame) -> pl.DataFrame:
+    return (per_it.group_by("iteration").agg(pl.col("cost").mean().alias("cost_mean"),
+                                             pl.col("cost").std(ddof=1).alias("cost_sd"),
+                                             pl.col("t_up").mean().alias("t_up_mean"),
+                                             pl.col("t_up").std(ddof=1).alias("t_up_sd"),
+                                             pl.len().alias("trials"))
+            .sort("iteration"))
+
+
+def fig4_frame(data: Data) -> pl.DataFrame:
+    """Fig. 4's points: the data grid and the noise grid, one run each."""
+    rows = []
+    for axis, group in (("n_samples", "fig4_data"), ("noise_level", "fig4_noise")):
+        for run in data.runs_in(group):
+            r = pendulum_row(data.frame(run["name"]))
+            rows.append({"axis": axis, "x": float(r["n_samples"]) if axis == "n_samples" else run["x"], **r})
+    return pl.DataFrame(rows)
+
+
+def render(reports: Path) -> None:
+    """Every figure, table and the README of reports/, from reports/data/ and timing.json."""
+    from pipeline.report import figures
+    from pipeline.report import text as report_text
+
+    data = Data(reports / "data")
+    numbers = paper()
+    fig3 = data.frame("fig3")
+    trials = int(fig3["trial"].max()) + 1
+
+    # --- Fig. 3(b): trial 0's data, centres and test run
+    y = data.frame("fig3b_data").to_numpy()
+    cent = data.frame("fig3b_centres")
+    sig_cols = [c for c in cent.columns if c.startswith("sigma2_")]
+    sigma2 = [float(cent[c][0]) for c in sig_cols] if len(cent) else [0.0]
+    sigma2_v = sigma2[0] if len(set(sigma2)) == 1 else sigma2
+    centres = cent.drop(sig_cols).to_numpy()
+    run_y = data.frame("fig3b_run").to_numpy()
+    sensor = str(data.settings("fig3")["task_params"].get("sensor", "raw"))
+    figures.fig3b(reports / "fig3b", y, centres, sigma2_v, run_y, note=f"trial 0, {sensor} angle")
+    fig3b = {"n_models": int(centres.shape[0]), "sigma2": sigma2_v,
+             "y_sd": [float(v) for v in y.std(axis=0)],
+             "q_range": [float(y[:, 0].min()), float(y[:, 0].max())],
+             "radius": float(np.atleast_1d(figures.isoline_radius(sigma2_v))[0]), "sensor": sensor}
+
+    # --- Fig. 3(c)
+    f3c = fig3c_stats(data.frame("fig3_per_iteration"))
+    figures.fig3c(reports / "fig3c", f3c["iteration"].to_numpy(), f3c["cost_mean"].to_numpy(),
+                  f3c["cost_sd"].fill_null(0.0).to_numpy(), int(f3c["trials"].max()),
+                  tuple(numbers["pendulum"]["cost"]))
+
+    # --- Fig. 4
+    fig4 = fig4_frame(data)
+    p = {k: tuple(numbers["pendulum"][k]) for k in ("cost", "t_up")}
     for axis, stem, xlabel, title, paper_x, log_x in (
             ("n_samples", "fig4a", "number of data N (samples)", "Fig. 4(a): pendulum vs number of data",
-             float(base["n_samples"]), True),
+             float(pendulum_row(fig3)["n_samples"]), True),
             ("noise_level", "fig4b", "noise level (noise variance / data variance)",
              "Fig. 4(b): pendulum vs noise on y and j", 0.0, False)):
-        sub = frame.filter(pl.col("axis") == axis).sort("x")
+        sub = fig4.filter(pl.col("axis") == axis).sort("x")
         stats = {k: (sub[f"{k}_mean"].to_numpy(), sub[f"{k}_sd"].to_numpy()) for k in ("cost", "t_up")}
-        figures.fig4(reports / stem, sub["x"].to_numpy(), stats, xlabel, title, budget.trials,
-                     paper_x, paper, log_x=log_x)
-    return frame
+        figures.fig4(reports / stem, sub["x"].to_numpy(), stats, xlabel, title, trials, paper_x, p, log_x=log_x)
 
-
-def draw_fig5(c: Collected, reports: Path) -> list[dict]:
+    # --- Fig. 5 and Table I
     import sims
-    from pipeline.data.dataset import read_dataset
-    from pipeline.report import figures
-    from pipeline.stages import DATASET
 
-    panels, info = [], []
-    for ti, task in enumerate(c.results.tasks):
-        kind = str(task.task).removeprefix("door_")
-        bounds = sims.door_phase_bounds(kind)
-        ds = read_dataset(_cache_file(c, ti, 0, "noise", DATASET))
-        train = ds.frame["state"].to_numpy()[:, :2]
-        state = np.load(Path(task.trials["evaluation"][0]) / "state.npy")[0][:, :2]
-        ok = bool(task.trials["success"][0] >= 0.5)
+    f5 = data.frame("fig5")
+    panels, fig5 = [], []
+    for label in f5["label"].unique(maintain_order=True).to_list():
+        sub = f5.filter(pl.col("label") == label)
+        task = str(sub["task"][0])
+        bounds = sims.door_phase_bounds(task.removeprefix("door_"))
+        train = sub.filter(pl.col("kind") == "train").select("q", "qdot").to_numpy()
+        state = sub.filter(pl.col("kind") == "run").select("q", "qdot").to_numpy()
+        ok = bool(sub["success"][0])
         opens = [q for q in (-bounds.q_open, bounds.q_open) if bounds.q_min <= q <= bounds.q_max]
-        panels.append({"title": TABLE1_ROWS[task.label], "train": train, "run": state, "open": opens,
+        panels.append({"title": TABLE1_ROWS[label], "train": train, "run": state, "open": opens,
                        "obstacle": getattr(bounds, "q_jam", None),
                        "xlim": (bounds.q_min, bounds.q_max), "outcome": "success" if ok else "failure"})
-        info.append({"label": task.label, "success": ok, "q_final": float(state[-1, 0]),
+        fig5.append({"label": label, "success": ok, "q_final": float(state[-1, 0]),
                      "max_abs_q_data": float(np.abs(train[:, 0]).max())})
     figures.fig5(reports / "fig5", panels)
-    return info
+    t1 = table1(data.frame("table1"))
+    write_csv(reports / "table1.csv", t1)
+    write_text(reports / "table1.md", report_text.table1_markdown(t1, trials))
+    sens = sensitivity(data)
+    write_csv(reports / "sensitivity.csv", sens)
+
+    timing = json.loads((reports / "timing.json").read_text()) if (reports / "timing.json").is_file() else None
+    context = {
+        "trials": trials, "data": data, "paper": numbers, "pendulum": pendulum_row(fig3),
+        "fig3b": fig3b, "fig3c": f3c, "fig4": fig4, "fig5": fig5, "table1": t1,
+        "sensitivity": sens, "timing": timing,
+        "fits": {r["name"]: _fit_stats(data.frame(r["name"])) for r in data.runs},
+    }
+    write_text(reports / "README.md", report_text.readme(context))
+
+
+def _fit_stats(frame: pl.DataFrame) -> dict:
+    return {"converged": int(frame["converged"].sum()), "fits": len(frame),
+            "n_iter_mean": float(frame["n_iter"].mean())}
 
 
 # =============================================================================================
-# Writing
+# Timing (reports/timing.json: the only file a re-run changes)
 # =============================================================================================
 
 
-def _write_parquet(frame: pl.DataFrame, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    frame.write_parquet(tmp, compression="zstd", statistics=False)
-    tmp.replace(path)
-
-
-def _write_text(text: str, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
-def _write_csv(frame: pl.DataFrame, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    frame.write_csv(tmp)
-    tmp.replace(path)
-
-
-def cache_is_empty(cache: Path) -> bool:
-    """True when the cache holds no entry at all (a cold start): no ``<stage>/<key>/`` folder."""
-    if not cache.is_dir():
-        return True
-    return not any(p.is_dir() and not p.name.startswith(".")
-                   for stage in cache.iterdir() if stage.is_dir() for p in stage.iterdir())
-
-
-def _timing(reports: Path, seconds: float, computed: int, cached: int, n_jobs: int, budget: str,
-            cold: bool) -> dict:
-    """timing.json: this run, and the last run that started from an empty cache (a cold run).
-
-    Within one cold run some stages are still found in the cache: runs that share a data set
-    (e.g. Fig. 4's noise levels share Fig. 3's babbling data) compute it once.
-    """
-    path = reports / "timing.json"
-    old = {}
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-        except ValueError:
-            old = {}
-    import os
-
-    t = os.times()
-    cpu = t.user + t.system + t.children_user + t.children_system  # this process and its workers
-    this = {"seconds": round(seconds, 1), "cpu_seconds": round(cpu, 1),
-            "stages_computed": computed, "stages_cached": cached,
-            "jobs": n_jobs, "budget": budget, "cpus": os.cpu_count(),
-            "load_average_1min_at_end": round(os.getloadavg()[0], 2), "cpu_model": _cpu_model()}
-    this["cold_start"] = cold
-    timing = {"this_run": this, "cold": this if cold else old.get("cold")}
-    _write_text(json.dumps(timing, indent=1, sort_keys=True) + "\n", path)
-    return timing
-
-
-def _cpu_model() -> str:
+def cpu_model() -> str:
     """The CPU's name (non-converging runs differ between CPU types: docs/reports.md)."""
     import platform
 
@@ -500,67 +483,81 @@ def _cpu_model() -> str:
     return f"{name}, {isa}" if isa else name
 
 
-def reproduce(out: Path = PROJECT_ROOT, budget: Budget = FULL, n_jobs: int = 2,
+def write_timing(path: Path, key: str, seconds: float, cpu_seconds: float, outcome: graph.Outcome,
+                 launcher: graph.Launcher, cold: bool) -> dict:
+    """Record one timed run under `key` in timing.json (and as `key`_cold when it started cold)."""
+    old = {}
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except ValueError:
+            old = {}
+    this = {"seconds": round(seconds, 1), "cpu_seconds": round(cpu_seconds, 1),
+            "stages_computed": outcome.counter.computed, "stages_cached": outcome.counter.cached,
+            "by_stage": outcome.counter.by_stage, "launcher": launcher.name or "in-process",
+            "cpus": os.cpu_count(), "load_average_1min_at_end": round(os.getloadavg()[0], 2),
+            "cpu_model": cpu_model(), "cold_start": cold}
+    old[key] = this
+    if cold:
+        old[f"{key}_cold"] = this
+    write_json(path, old)
+    return old
+
+
+def cpu_seconds() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def cache_is_empty(cache: Path) -> bool:
+    """True when the cache holds no entry at all (a cold start): no ``<stage>/<key>/`` folder."""
+    if not cache.is_dir():
+        return True
+    return not any(p.is_dir() and not p.name.startswith(".")
+                   for stage in cache.iterdir() if stage.is_dir() and not stage.name.startswith(".")
+                   for p in stage.iterdir())
+
+
+# =============================================================================================
+# The whole reproduction, and the command line
+# =============================================================================================
+
+
+def reproduce(out: Path = PROJECT_ROOT, budget: str = "paper", launcher: graph.Launcher | None = None,
               cache: Path | None = None) -> Path:
-    """Run, collect, draw and write everything; returns the reports folder."""
-    from pipeline.report import text as report_text
-
-    t0 = time.perf_counter()
+    """Compute (or find), write reports/data/, time, render; returns the reports folder."""
+    t0, c0 = time.perf_counter(), cpu_seconds()
     out = Path(out).expanduser().resolve()
-    runs = plan(budget, out, None if cache is None else Path(cache).expanduser().resolve())
-    cache_root = Paths.from_config(_config.compose(runs[0].overrides).paths).cache
-    cold = cache_is_empty(cache_root)
-    computed, cached = compute(runs, n_jobs)
-    collected = collect(runs)
-    reports = collected["fig3"].paths.reports
-    (reports / "data").mkdir(parents=True, exist_ok=True)
-
-    # --- per-trial data of every run
-    for name, c in collected.items():
-        _write_parquet(trial_frame(c), reports / "data" / f"{name}.parquet")
-    _write_parquet(collected["fig3"].results.per_iteration, reports / "data" / "fig3_per_iteration.parquet")
-
-    # --- figures and tables
-    fig3b = draw_fig3b(collected["fig3"], reports)
-    fig3c = draw_fig3c(collected["fig3"], reports)
-    fig4 = draw_fig4(collected, budget, reports)
-    fig5 = draw_fig5(collected["table1"], reports)
-    t1 = table1(trial_frame(collected["table1"]))
-    _write_csv(t1, reports / "table1.csv")
-    _write_text(report_text.table1_markdown(t1, budget.trials), reports / "table1.md")
-    sens = sensitivity(collected)
-    _write_csv(sens, reports / "sensitivity.csv")
-
-    timing = _timing(reports, time.perf_counter() - t0, computed, cached, n_jobs, budget.name, cold)
-    context = {
-        "budget": budget, "runs": runs, "pendulum": pendulum_row(trial_frame(collected["fig3"])),
-        "fig3b": fig3b, "fig3c": fig3c, "fig4": fig4, "fig5": fig5, "table1": t1,
-        "sensitivity": sens, "timing": timing,
-        "fits": {name: _fit_stats(trial_frame(c)) for name, c in collected.items()},
-        "limits": _limits(reports),
-    }
-    _write_text(report_text.readme(context), reports / "README.md")
-    return reports
+    common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
+    runs = plan_runs(load_spec(budget), common)
+    paths = Paths.from_config(_config.compose(runs[0].overrides).paths)
+    cold = cache_is_empty(paths.cache)
+    collected, outcome = compute(runs, launcher)
+    write_data(collected, paths.reports / "data")
+    write_timing(paths.reports / "timing.json", "reproduce", time.perf_counter() - t0,
+                 cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
+    render(paths.reports)
+    return paths.reports
 
 
-def _fit_stats(frame: pl.DataFrame) -> dict:
-    return {"converged": int(frame["converged"].sum()), "fits": len(frame),
-            "n_iter_mean": float(frame["n_iter"].mean())}
-
-
-def _limits(reports: Path) -> dict | None:
-    path = reports / "limits.json"
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except ValueError:
-        return None
-
-
-# =============================================================================================
-# Command line
-# =============================================================================================
+def parse_launcher(args: list[str], parts: int | None) -> graph.Launcher | None:
+    """`launcher=NAME` and hydra.* overrides from a command line; None = in this process."""
+    name = None
+    rest = []
+    for a in args:
+        if a.startswith("launcher="):
+            name = a.split("=", 1)[1]
+        elif a.lstrip("+~").startswith("hydra."):
+            rest.append(a)
+        else:
+            raise _config.ConfigError(f"unexpected argument {a!r}: give launcher=NAME and hydra.launcher.* "
+                                      "overrides only (e.g. launcher=joblib hydra.launcher.n_jobs=2)")
+    names = sorted(p.stem for p in (CONF_DIR / "launcher").glob("*.yaml"))
+    if name is not None and name not in names:
+        raise _config.ConfigError(f"launcher must be one of {', '.join(names)}, got {name!r}")
+    if name is None and rest:
+        raise _config.ConfigError("hydra.* overrides need a launcher, e.g. launcher=joblib")
+    return None if name is None else graph.Launcher(name, tuple(rest), parts)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -569,28 +566,26 @@ def main(argv: list[str] | None = None) -> int:
                         help="paths.out: the root of .cache/ and reports/ (default: the project root)")
     parser.add_argument("--cache", type=Path, default=None,
                         help="paths.cache (default <out>/.cache); an empty folder times a cold run")
-    parser.add_argument("--jobs", type=int, default=2, help="worker processes for the runs (default 2)")
-    parser.add_argument("--tiny", action="store_true", help="a tiny budget (2 trials, small data), for tests")
-    parser.add_argument("--beyond", action="store_true",
-                        help="run pipeline.report.beyond.main(<out>/reports) instead of the paper's results")
+    parser.add_argument("--tiny", action="store_true", help="a tiny budget (conf/reproduce/tiny.yaml), for tests")
+    parser.add_argument("--budget", default=None, help="a file of conf/reproduce/ (default paper)")
+    parser.add_argument("--parts", type=int, default=None,
+                        help="with a launcher: how many jobs each wave is dealt into (default 32)")
+    parser.add_argument("--render", action="store_true", help="only redraw reports/ from reports/data/")
+    parser.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
     args = parser.parse_args(argv)
-    if args.jobs < 1:
-        parser.error(f"--jobs must be >= 1, got {args.jobs}")
-    if args.beyond:
-        try:
-            from pipeline.report import beyond
-        except ModuleNotFoundError as e:
-            if e.name != "pipeline.report.beyond":
-                raise
-            print("error: --beyond needs pipeline/beyond.py, which does not exist yet "
-                  "(another module's work); run `make reproduce` for the paper's results", file=sys.stderr)
-            return 2
-        beyond.main(Path(args.out).expanduser().resolve() / "reports")
-        return 0
-    t0 = time.perf_counter()
-    reports = reproduce(args.out, TINY if args.tiny else FULL, args.jobs, args.cache)
-    print(f"reports written to {reports} in {time.perf_counter() - t0:.0f} s "
-          f"(see {reports / 'README.md'})")
+    try:
+        launcher = parse_launcher(args.overrides, args.parts)
+        budget = args.budget or ("tiny" if args.tiny else "paper")
+        t0 = time.perf_counter()
+        if args.render:
+            reports = Paths.under(args.out).reports
+            render(reports)
+        else:
+            reports = reproduce(args.out, budget, launcher, args.cache)
+    except (_config.ConfigError, graph.LaunchError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"reports written to {reports} in {time.perf_counter() - t0:.0f} s (see {reports / 'README.md'})")
     return 0
 
 
@@ -598,4 +593,4 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["FULL", "TINY", "Budget", "Run", "main", "plan", "reproduce"]
+__all__ = ["Data", "Run", "compute", "load_spec", "main", "plan_runs", "render", "reproduce"]

@@ -2,7 +2,7 @@
 
 Nothing here runs anything or holds a number of ours: every value is read from the context
 that `pipeline.report.reproduce.reproduce` builds from the cached runs. The paper's values come
-from `pipeline.stages.PAPER`.
+from conf/paper.yaml (`pipeline.summary.paper`), the settings from reports/data/runs.json.
 """
 
 from __future__ import annotations
@@ -98,36 +98,20 @@ def _sens_table(ctx: dict) -> list[str]:
     return lines
 
 
-def _timing_text(timing: dict) -> str:
-    this, cold = timing["this_run"], timing.get("cold")
-    text = (f"This run of `make reproduce` took **{this['seconds']:.0f} s** wall time "
-            f"({this['stages_computed']} stages computed, {this['stages_cached']} found in the cache; "
-            f"{this['jobs']} worker processes on {this['cpus']} CPUs"
-            + (f" ({this['cpu_model']})" if this.get("cpu_model") else "") + ", "
-            + (f"{this['cpu_seconds']:.0f} CPU seconds, " if "cpu_seconds" in this else "")
-            + f"1-minute load average {this['load_average_1min_at_end']} at the end).")
-    if cold is not None and not this.get("cold_start"):
-        text += (f" The last run with nothing cached took **{cold['seconds']:.0f} s** "
-                 f"({cold['stages_computed']} stages, {cold['jobs']} workers, "
-                 + (f"{cold['cpu_seconds']:.0f} CPU seconds, " if "cpu_seconds" in cold else "")
-                 + f"load average {cold['load_average_1min_at_end']} at the end; a load above the "
-                 "number of CPUs means other jobs shared the machine).")
-    elif this.get("cold_start"):
-        text += (" The cache was empty at the start: this is the cold time (stages found in the cache "
-                 "were computed earlier in the same run, for another run sharing them).")
-    return text + " The times are in timing.json; they are the only thing a re-run changes."
-
-
 def readme(ctx: dict) -> str:
-    b = ctx["budget"]
+    trials = ctx["trials"]
+    data = ctx["data"]
     pend = ctx["pendulum"]
     t1: pl.DataFrame = ctx["table1"]
     fig4: pl.DataFrame = ctx["fig4"]
     f3c: pl.DataFrame = ctx["fig3c"]
     fits = ctx["fits"]
-    from pipeline.stages import PAPER
-
-    P = PAPER["pendulum"]
+    P = ctx["paper"]["pendulum"]
+    ps, ds = data.settings("fig3"), data.settings("table1", "door_pull")
+    pm_, dm = ps["model"], ds["model"]
+    hold_ms = ds["data"]["hold"] * ds["dt"] * 1000
+    door_gamma = (f"γ = {dm['gamma']:g} per {1000 * dm['gamma_period']:g} ms** ({dm['gamma']:g}^{ds['dt'] / dm['gamma_period']:g} per sample)"
+                  if dm["gamma_period"] else f"γ = {dm['gamma']:g} per sample**")
     best = f3c.sort("cost_mean").row(0, named=True)
     first = f3c.filter(pl.col("iteration") == 1).row(0, named=True) if f3c.height > 1 else best
     last = f3c.sort("iteration").row(-1, named=True)
@@ -139,14 +123,11 @@ def readme(ctx: dict) -> str:
     w("Everything in this folder is written by `make reproduce` (`python -m pipeline.report.reproduce`) "
       "from the seeded, cached pipeline: the runs, their overrides and their per-trial metrics "
       "are in `data/*.parquet`; re-running rewrites the same bytes. "
-      + (f"Budget: **{b.name}** ({b.trials} trials per point)." if b.name != "full" else
-         f"{b.trials} trials per point, each trial on its own data set (seed 0, trial i uses "
-         "SeedSequence(0, spawn_key=(i, stage))).")
-      + " How it is built: docs/reports.md.")
+      + f"{trials} trials per point, each trial on its own data set (seed 0, trial i uses "
+        "SeedSequence(0, spawn_key=(i, stage))). How it is built: docs/reports.md.")
     w("")
-    w("## Wall time")
-    w("")
-    w(_timing_text(ctx["timing"]))
+    w("Measured times (wall, CPU, stages computed and cached, the machine) are in `timing.json`, the "
+      "only file a re-run changes.")
     w("")
 
     # --- settings
@@ -159,9 +140,10 @@ def readme(ctx: dict) -> str:
     w(f"| data | {pend['n_samples']} samples: babbling runs of 10 s at 40 Hz from rest at q0 ~ U[-2π, 2π], "
       f"τ ~ U[-5, 5] N m fresh every sample | {n_door} samples: babbling runs of 3 s at 200 Hz from the "
       f"closed door at rest (swing with extra data: {n_extra}), f ~ U[-25, 25] N per axis, "
-      "**each force held 10 samples (50 ms)** |")
+      f"**each force held {ds['data']['hold']} samples ({hold_ms:g} ms)** |")
     w(f"| observation | (q, q̇), sensor `{ctx['fig3b']['sensor']}` (raw = **the unwrapped q**) | handle (r, ṙ) ∈ R^4, handle at the free edge (1 m) |")
-    w("| model | σ² = 0.125, w_min = 0.03, γ = 0.85 per 25 ms sample | σ² = 1.5, w_min = 0.3, **γ = 0.9 per 50 ms** (0.9^0.1 per sample) |")
+    w(f"| model | σ² = {pm_['sigma2']:g}, w_min = {pm_['w_min']:g}, γ = {pm_['gamma']:g} per {1000 * ps['dt']:g} ms sample | "
+      f"σ² = {dm['sigma2']:g}, w_min = {dm['w_min']:g}, **{door_gamma} |")
     w(f"| policy iteration | π0 = 0, 20 iterations (converged in {fits['fig3']['converged']}/{fits['fig3']['fits']} fits) | "
       f"π0 = 0, 20 iterations (converged in {fits['table1']['converged']}/{fits['table1']['fits']} fits) |")
     w("| evaluation | 10 runs of 10 s from rest at linspace(-π, π, 10); cost = Σ j dt, mean over the starts; "
@@ -176,7 +158,7 @@ def readme(ctx: dict) -> str:
     w("")
     w("| | cost | t_up (s) | local models K |")
     w("|---|---|---|---|")
-    w(f"| paper | {pm(*P['cost'])} | {pm(*P['t_up'])} | 88 (mean) |")
+    w(f"| paper | {pm(*P['cost'])} | {pm(*P['t_up'])} | {P['n_models']} (mean) |")
     w(f"| ours ({pend['trials']} trials) | {pm(pend['cost_mean'], pend['cost_sd'])} | "
       f"{pm(pend['t_up_mean'], pend['t_up_sd'])} | {pm(pend['n_models_mean'], pend['n_models_sd'], 0)} |")
     w("")
@@ -187,7 +169,7 @@ def readme(ctx: dict) -> str:
     fb = ctx["fig3b"]
     w(f"Trial 0: its training data, its K = {fb['n_models']} local model centres with the "
       f"w_k = 0.1 isolines (circles of radius sqrt(2 σ² ln 10) = {fb['radius']:.3f} in the observation "
-      "space, σ² = 0.125) and the learnt policy's test run from q = -π. The observation is the raw angle, "
+      f"space, σ² = {fb['sigma2']}) and the learnt policy's test run from q = -π. The observation is the raw angle, "
       "so the data spread over [-2π, 2π] and beyond and the upright positions q = 0 and q = ±2π are "
       "different points for the learner. The paper's figure shows the same layout.")
     w("")
@@ -234,7 +216,7 @@ def readme(ctx: dict) -> str:
           f"{pm(r['open_time_mean'], r['open_time_sd'])} | {pm(r['paper_open_time_mean'], r['paper_open_time_sd'])} | "
           f"{pm(r['cost_mean'], r['cost_sd'])} | {pm(r['paper_cost_mean'], r['paper_cost_sd'])} |")
     w("")
-    w(SAMPLING_NOTE if b.trials == 20 else "(tiny budget: the rates are only indicative)")
+    w(SAMPLING_NOTE if trials == 20 else f"({trials} trials per row: the rates are only indicative)")
     w(" Files: table1.md, table1.csv (full precision), data/table1.parquet (per trial).")
     w("")
     w("![Fig. 5](fig5.png)")
@@ -257,10 +239,9 @@ def readme(ctx: dict) -> str:
     for para in differences(ctx):
         w(para)
         w("")
-    if ctx.get("limits"):
-        w("Exact-model limits: `limits.json` (written by benchmarks/limits.py, not by this command) "
-          "holds the dynamic-programming controller's cost on the same tasks.")
-        w("")
+    w("The exact-model limits (the dynamic-programming controller on the same tasks) are in beyond.md "
+      "(`make reproduce-beyond`).")
+    w("")
     return "\n".join(out)
 
 
@@ -281,6 +262,12 @@ def differences(ctx: dict) -> list[str]:
     """
     paras = []
     pend, t1, fits = ctx["pendulum"], ctx["table1"], ctx["fits"]
+    P = ctx["paper"]["pendulum"]
+    (pc, pc_sd), (pt, pt_sd) = P["cost"], P["t_up"]
+    f3c_all: pl.DataFrame = ctx["fig3c"]
+    zero = f3c_all.filter(pl.col("iteration") == 0)
+    zero_cost = f"{zero['cost_mean'][0]:+.2f}" if zero.height else "n/a"
+    ds = ctx["data"].settings("table1", "door_pull")
     f3c: pl.DataFrame = ctx["fig3c"]
     fig4: pl.DataFrame = ctx["fig4"]
     fb = ctx["fig3b"]
@@ -291,22 +278,22 @@ def differences(ctx: dict) -> list[str]:
             "**Pendulum: the sensor reading (raw vs wrapped angle).** The paper says y = x; we take it "
             "literally, the raw unwrapped angle (docs/sims.md, choice 7). With it: cost "
             f"{pm(pend['cost_mean'], pend['cost_sd'])}, t_up {pm(pend['t_up_mean'], pend['t_up_sd'])} s "
-            f"(paper -1.79 ± 1.43, 3.06 ± 1.11 s): the mean cost is {abs(pend['cost_mean'] + 1.79) / 1.43:.2f} "
-            f"paper s.d. from the paper's, the mean t_up {abs(pend['t_up_mean'] - 3.06) / 1.11:.2f} s.d. "
+            f"(paper {pm(pc, pc_sd)}, {pm(pt, pt_sd)} s): the mean cost is {abs(pend['cost_mean'] - pc) / pc_sd:.2f} "
+            f"paper s.d. from the paper's, the mean t_up {abs(pend['t_up_mean'] - pt) / pt_sd:.2f} s.d. "
             "`sens_pendulum_wrapped` "
             f"(`{wrapped['overrides']}`) observes wrap(q) in [-π, π) instead: cost "
             f"{pm(wrapped['cost_mean'], wrapped['cost_sd'])}, t_up {pm(wrapped['t_up_mean'], wrapped['t_up_sd'])} s. "
-            f"The raw reading is {'the closer' if abs(pend['cost_mean'] + 1.79) < abs(wrapped['cost_mean'] + 1.79) else 'not the closer'} "
+            f"The raw reading is {'the closer' if abs(pend['cost_mean'] - pc) < abs(wrapped['cost_mean'] - pc) else 'not the closer'} "
             "match to the paper's cost. A likely cause (not isolated by a run of its own): with the wrapped angle a swing through "
             "the downward position jumps from π to -π between two samples, so the transitions there join "
             "far-apart local models and the TD targets of the models at the seam are inconsistent; with "
             "the raw angle the dynamics are smooth and each upright position (q = 0, ±2π) gets models of "
             "its own, at the price of more models (next paragraph).")
     paras.append(
-        "**Pendulum: the number of local models.** The paper reports K = 88 on average; ours "
+        f"**Pendulum: the number of local models.** The paper reports K = {P['n_models']} on average; ours "
         f"K = {pm(pend['n_models_mean'], pend['n_models_sd'], 0)} (raw angle) and "
         + (f"{_f(wrapped['n_models_mean'], 0)} (wrapped angle, `sens_pendulum_wrapped`)" if wrapped else "n/a")
-        + ". Neither reading gives 88. K grows with the data (Fig. 4(a) table: "
+        + f". Neither reading gives {P['n_models']}. K grows with the data (Fig. 4(a) table: "
         + ", ".join(f"{int(r['x'])} samples K = {_f(r['n_models_mean'], 0)}"
                     for r in fig4.filter(pl.col("axis") == "n_samples").iter_rows(named=True))
         + "); the allocation rule (a new centre wherever no model is activated above w_min = 0.03) "
@@ -321,7 +308,7 @@ def differences(ctx: dict) -> list[str]:
         last = f3c.sort("iteration").row(-1, named=True)
         paras.append(
             "**Pendulum: cost over the iterations (Fig. 3(c)).** As in the paper, one iteration does "
-            f"almost all the work: iteration 1 {pm(it1['cost_mean'], it1['cost_sd'])}, from +4.79 for π0 = 0. "
+            f"almost all the work: iteration 1 {pm(it1['cost_mean'], it1['cost_sd'])}, from {zero_cost} for π0 = 0. "
             "Unlike the paper's \"minor improvements from there on\", our cost then wanders: the best mean "
             f"is at iteration {best['iteration']} ({pm(best['cost_mean'], best['cost_sd'])}), the worst at "
             f"iteration {worst['iteration']} ({pm(worst['cost_mean'], worst['cost_sd'])}), iteration "
@@ -340,7 +327,7 @@ def differences(ctx: dict) -> list[str]:
                           for r in noise.iter_rows(named=True))
         paras.append(
             "**Pendulum: noise (Fig. 4(b)).** The paper shows a gradual degradation; ours "
-            f"(the zero policy costs +4.79): {parts}. The paper defines the noise only as \"variance proportional to the scale "
+            f"(the zero policy costs {zero_cost}): {parts}. The paper defines the noise only as \"variance proportional to the scale "
             "of the data\"; we read the scale as the data's variance per dimension (docs/datasets.md). With "
             f"the raw angle the babbling data have s.d. {q_sd:.2f} rad in q (q0 ~ U[-2π, 2π], then unwinding), so a level "
             "that sounds small puts an error on q comparable to the width of a local model "
@@ -372,7 +359,8 @@ def differences(ctx: dict) -> list[str]:
         paras.append(
             "**Doors: the babbling hold time.** The paper draws a fresh force every 5 ms sample; with that, "
             "the door barely moves during babbling (max |q| 0.6-1.0 rad in 5 x 3 s, docs/sims.md), so "
-            "there are no data near the open door. We hold each force for 10 samples (50 ms). "
+            f"there are no data near the open door. We hold each force for {ds['data']['hold']} samples "
+            f"({ds['data']['hold'] * ds['dt'] * 1000:g} ms). "
             f"`sens_doors_hold1` on the pull door (`{hold['overrides']}`): {_door_pair(hold)}. The "
             "paper's literal babbling gives fewer successes, and those open slowly, by extrapolation "
             "from data near the closed door; it cannot give the paper's 100 %. " + SAMPLING_SHORT)

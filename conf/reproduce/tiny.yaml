@@ -1,0 +1,9 @@
+# A tiny budget of conf/reproduce/paper.yaml, for tests: same runs, small data, few iterations.
+defaults: paper
+trials: 2
+overrides:
+  pendulum: [data.n_episodes=2, model.max_iter=2, eval.duration=2.0]
+  doors: [data.n_steps=120, model.max_iter=2, eval.duration=1.0]
+grids:
+  fig4_data: [1, 2]
+  fig4_noise: [0, 0.1]
