@@ -7,8 +7,8 @@ from conftest import run_pipeline
 from omegaconf import OmegaConf
 
 from pipeline import config
-from pipeline.paths import CONF_DIR, PROJECT_ROOT
 from pipeline.params import data_params, model_params
+from pipeline.paths import CONF_DIR, PROJECT_ROOT
 
 
 def _options(group: str) -> list[str]:

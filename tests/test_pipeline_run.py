@@ -10,10 +10,10 @@ import polars as pl
 from conftest import PIPELINE_TINY, run_pipeline
 
 from pipeline import config, run_experiment
+from pipeline.params import seed_for
 from pipeline.paths import Paths
 from pipeline.runs import main as runs_main
 from pipeline.runs import read_runs, select
-from pipeline.params import seed_for
 
 
 def _cfg(out, *extra):

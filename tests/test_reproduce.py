@@ -16,8 +16,8 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pipeline.report import reproduce as R
 from pipeline import graph
+from pipeline.report import reproduce as R
 from pipeline.summary import paper
 
 TINY = R.load_spec("tiny")
