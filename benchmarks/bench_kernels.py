@@ -121,8 +121,12 @@ def speed(repeats: int) -> dict:
             **{f"{k}_all": [x[k] for x in rs] for k in ("fit_iteration_ms", "rollout_ms")},
         }
     p, u = out["modes"]["pinned"], out["modes"]["unpinned"]
-    out["ratio_pinned_over_unpinned"] = {
-        k: p[f"{k}_median"] / u[f"{k}_median"] for k in ("fit_iteration_ms", "rollout_ms")}
+    keys = ("fit_iteration_ms", "rollout_ms")
+    out["ratio_pinned_over_unpinned"] = {k: p[f"{k}_median"] / u[f"{k}_median"] for k in keys}
+    # the same from each repeat's pair (neighbours in time, so they share the machine's load)
+    out["ratio_paired_median"] = {
+        k: statistics.median(a / b for a, b in zip(p[f"{k}_all"], u[f"{k}_all"], strict=True))
+        for k in keys}
     return out
 
 
@@ -175,7 +179,10 @@ def main() -> None:
 
     git = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True,
                          text=True).stdout.strip() or f"not a git checkout: {ROOT}"
-    doc = {"cpu": cpu_model(), "cpu_count": os.cpu_count(), "git": git, "speed": speed(args.repeats)}
+    doc = {"cpu": cpu_model(), "cpu_count": os.cpu_count(), "git": git,
+           "load_average_before": os.getloadavg()[0]}
+    doc["speed"] = speed(args.repeats)
+    doc["load_average_after"] = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench_kernels_") as tmp:
         doc["fingerprint"] = fingerprint(Path(tmp))
 
@@ -183,13 +190,18 @@ def main() -> None:
 
     write_json(args.out, doc)
     s = doc["speed"]
-    print(f"{doc['cpu']}, {doc['cpu_count']} CPUs, git {git}; median of {s['repeats']} fresh processes each")
+    print(f"{doc['cpu']}, {doc['cpu_count']} CPUs, git {git}; median of {s['repeats']} fresh "
+          "processes each")
     print(f"{'':<10} {'kernels':<40} {'fit iteration ms':>17} {'rollout ms':>11}")
     for mode, m in s["modes"].items():
         kern = f"numpy {'+'.join(m['kernels']['numpy_enabled'])}, BLAS {'/'.join(m['kernels']['blas'])}"
         print(f"{mode:<10} {kern:<40} {m['fit_iteration_ms_median']:>17.2f} {m['rollout_ms_median']:>11.1f}")
     r = s["ratio_pinned_over_unpinned"]
     print(f"pinned / unpinned: fit iteration {r['fit_iteration_ms']:.3f}, rollout {r['rollout_ms']:.3f}")
+    r = s["ratio_paired_median"]
+    print(f"  (median of the per-repeat ratios: fit iteration {r['fit_iteration_ms']:.3f}, rollout "
+          f"{r['rollout_ms']:.3f}; load average {doc['load_average_before']:.1f} -> "
+          f"{doc['load_average_after']:.1f} on {doc['cpu_count']} CPUs)")
     f = doc["fingerprint"]
     print(f"\nfingerprint: {f['command']}, cost of each trial (full precision)")
     for name, v in f["variants"].items():
