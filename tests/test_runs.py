@@ -146,15 +146,18 @@ def test_the_same_run_again_replaces_its_rows(tmp_path):
     assert R.read_runs(tmp_path)["trials"].to_list() == [2]
 
 
-def test_joblib_and_basic_launchers_give_the_same_types(recorded, tmp_path):
-    other = tmp_path / "joblib"
-    run_pipeline(other, *TINY, "noise.level=0,0.1", "launcher=joblib", multirun=True)
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+def test_every_launcher_gives_the_same_types(recorded, tmp_path, launcher):
+    other = tmp_path / launcher
+    run_pipeline(other, *TINY, "noise.level=0,0.1", f"launcher={launcher}", multirun=True)
     basic = R.read_runs(recorded).filter(pl.col("sweep_id").is_not_null())
-    joblib = R.read_runs(other)
-    assert joblib.drop("param.launcher").schema == basic.schema
-    assert joblib.schema["param.launcher"] == pl.Utf8 and set(joblib["param.launcher"]) == {"joblib"}
-    assert (joblib.sort("param.noise.level")["cost_mean"].to_list()
+    runs = R.read_runs(other)
+    assert runs.drop("param.launcher").schema == basic.schema
+    assert runs.schema["param.launcher"] == pl.Utf8 and set(runs["param.launcher"]) == {launcher}
+    assert runs["sweep_id"].n_unique() == 1 and runs["sweep_id"][0].startswith("multirun/")
+    assert (runs.sort("param.noise.level")["cost_mean"].to_list()
             == basic.sort("param.noise.level")["cost_mean"].to_list())
+    assert _without_time(R.scan(other)).equals(_without_time(runs))  # and the rebuild agrees
 
 
 # =============================================================================================
@@ -226,6 +229,7 @@ def test_a_failed_run_gets_a_row_and_an_error_json(out):
     records.record_failure(second, paths, cfg, ValueError("bad value\nsecond line"))
     (row2,) = R.read_runs(out).filter(pl.col("run_id") == "outputs/later/failed2").iter_rows(named=True)
     assert row2["error"] == "ValueError: bad value" and row2["label"] == "pendulum" and row2["config_hash"]
+    assert "status: failed - ValueError: bad value" in R.show(second)
     with pytest.raises(ValueError, match="status must be one of failed, interrupted"):
         records.record_failure(second, paths, cfg, "x", status="ok")
     # the rebuild finds them again
