@@ -226,12 +226,14 @@ def table_rows(summary: dict | None, provenance: dict | None, run_dir: str | Pat
                          "config_hash": hashes.get(label), "computed": (tasks.get(label) or {}).get("computed"),
                          **{k: _plain(entry.get(k)) for k in METRICS}})
         return rows
+    hydra_label, hydra_task = _hydra_task(run_dir)
     if error is not None:
+        base["time"] = base["time"] or error.get("time")
         return [{**base, "status": error.get("status", "failed"), "error": error_line(error),
-                 "label": error.get("label"), "task": error.get("task"),
+                 "label": error.get("label") or hydra_label, "task": error.get("task") or hydra_task,
                  "config_hash": error.get("config_hash") or (next(iter(hashes.values())) if len(hashes) == 1 else None)}]
-    label = next(iter(tasks), None) or _hydra_label(run_dir)
-    return [{**base, "status": "interrupted", "error": None, "label": label, "task": None,
+    label = next(iter(tasks), None) or hydra_label
+    return [{**base, "status": "interrupted", "error": None, "label": label, "task": hydra_task,
              "config_hash": hashes.get(label)}]
 
 
@@ -241,17 +243,19 @@ def error_line(error: dict) -> str:
     return f"{kind}: {message}" if kind and message else kind or message
 
 
-def _hydra_label(run_dir: Path) -> str | None:
+def _hydra_task(run_dir: Path) -> tuple[str | None, str | None]:
+    """(label, task name) from the job's .hydra/config.yaml, for a run that left no summary."""
     f = run_dir / ".hydra" / "config.yaml"
     try:
         doc = yaml.safe_load(f.read_text()) if f.is_file() else None
-    except yaml.YAMLError:
-        return None
+    except (OSError, yaml.YAMLError):
+        return None, None
     if not isinstance(doc, dict):
-        return None
+        return None, None
     task = doc.get("task")
+    task = task.get("name") if isinstance(task, dict) and isinstance(task.get("name"), str) else None
     name = doc.get("name")
-    return name if isinstance(name, str) else task.get("name") if isinstance(task, dict) else None
+    return (name if isinstance(name, str) else task), task
 
 
 def _read_json(path: Path):

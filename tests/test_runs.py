@@ -245,7 +245,7 @@ def test_a_run_folder_without_summary_or_error_is_interrupted(out):
     rebuilt, _ = R.rebuild(out)
     (row,) = rebuilt.filter(pl.col("status") == "interrupted").iter_rows(named=True)
     assert row["run_id"].endswith("/1") and row["param.noise.level"] == 0.1 and row["cost_mean"] is None
-    assert row["label"] == "pendulum" and row["sweep_id"] == _sweep(out)
+    assert row["label"] == row["task"] == "pendulum" and row["sweep_id"] == _sweep(out)
     # a job killed before its provenance: only Hydra's .hydra/ and the log
     (job / "provenance.json").unlink()
     rebuilt, _ = R.rebuild(out)
