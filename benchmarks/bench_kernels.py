@@ -127,6 +127,8 @@ def speed(repeats: int) -> dict:
     out["ratio_paired_median"] = {
         k: statistics.median(a / b for a, b in zip(p[f"{k}_all"], u[f"{k}_all"], strict=True))
         for k in keys}
+    # the fastest process of each mode: the cost on an idle core (as bench_fit.py quotes it)
+    out["ratio_of_minima"] = {k: min(p[f"{k}_all"]) / min(u[f"{k}_all"]) for k in keys}
     return out
 
 
@@ -198,10 +200,12 @@ def main() -> None:
         print(f"{mode:<10} {kern:<40} {m['fit_iteration_ms_median']:>17.2f} {m['rollout_ms_median']:>11.1f}")
     r = s["ratio_pinned_over_unpinned"]
     print(f"pinned / unpinned: fit iteration {r['fit_iteration_ms']:.3f}, rollout {r['rollout_ms']:.3f}")
-    r = s["ratio_paired_median"]
-    print(f"  (median of the per-repeat ratios: fit iteration {r['fit_iteration_ms']:.3f}, rollout "
-          f"{r['rollout_ms']:.3f}; load average {doc['load_average_before']:.1f} -> "
-          f"{doc['load_average_after']:.1f} on {doc['cpu_count']} CPUs)")
+    r, q = s["ratio_paired_median"], s["ratio_of_minima"]
+    print(f"  median of the per-repeat ratios: fit iteration {r['fit_iteration_ms']:.3f}, rollout "
+          f"{r['rollout_ms']:.3f}; ratio of the minima: {q['fit_iteration_ms']:.3f}, "
+          f"{q['rollout_ms']:.3f}")
+    print(f"  load average {doc['load_average_before']:.1f} -> {doc['load_average_after']:.1f} "
+          f"on {doc['cpu_count']} CPUs: the spread between repeats is other processes")
     f = doc["fingerprint"]
     print(f"\nfingerprint: {f['command']}, cost of each trial (full precision)")
     for name, v in f["variants"].items():
