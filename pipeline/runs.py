@@ -676,8 +676,8 @@ def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,
     xc, yc = column(rows, x), column(rows, y)
     sd = yc[:-len("_mean")] + "_sd" if yc.endswith("_mean") else f"{yc}_sd"
     sd = sd if sd in rows.columns and rows[sd].null_count() < len(rows) else None
-    if rows[xc].dtype not in _NUMERIC:
-        raise UsageError(f"{xc} is not numeric ({rows[xc].dtype}); plot needs a numeric swept parameter")
+    if rows[xc].dtype not in _NUMERIC:  # names (task=a,b): one category each, in sorted order
+        rows = rows.with_columns(pl.col(xc).cast(pl.Utf8).fill_null("null"))
     others = [c for c in rows.columns if c.startswith(PARAM) and c != xc and rows[c].n_unique() > 1]
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     groups = rows.group_by(["label", *others], maintain_order=True)

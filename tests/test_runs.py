@@ -387,6 +387,19 @@ def test_plot_of_a_sweep(recorded, tmp_path):
     assert bad.returncode == 2 and "no sweep 'multirun/nope'" in bad.stderr
 
 
+def test_plot_of_a_sweep_over_names_and_two_keys(tmp_path):
+    rows = [{"run_id": f"m/s/{i}", "sweep_id": "m/s", "label": "x", "param.model.policy_improvement": pi,
+             "param.noise.level": level, "cost_mean": i * 0.1, "cost_sd": 0.01}
+            for i, (pi, level) in enumerate([(a, b) for a in ("box", "clip") for b in (0.0, 0.1)])]
+    frame = R.to_frame(rows)
+    png, pdf = R.plot_sweep(frame, "m/s", "model.policy_improvement", "cost_mean", tmp_path, tmp_path / "f.png")
+    assert png == tmp_path / "f.png" and pdf == tmp_path / "f.pdf"
+    assert png.read_bytes()[:4] == b"\x89PNG" and pdf.read_bytes()[:5] == b"%PDF-"
+    import matplotlib.pyplot as plt
+
+    assert plt.get_fignums() == []  # the figure is closed
+
+
 def test_show_prints_a_snippet_that_loads_the_policy(recorded):
     runs = R.read_runs(recorded)
     run_id = runs.filter(pl.col("sweep_id").is_null())["run_id"][0]
