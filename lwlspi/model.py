@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import numbers
+import os
 import time
 import warnings
 from collections.abc import Callable
@@ -19,6 +20,7 @@ from ._errors import (
     DivergenceWarning,
     NotFittedError,
 )
+from .chunked import ChunkedLSTD, chunk_rows, in_memory_bytes, parse_bytes
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, accumulate_einsum, solve_models
@@ -200,6 +202,18 @@ class LWLSPI:
         models, and history_[-1]["diverged"] = {"iteration", "quantity", "models"}.
         "raise": a DivergenceError with the same information. Either way, if the first
         iterate is already not finite, DivergenceError.
+
+    Memory and cores (docs/lwlspi.md, "Memory and cores")
+    ------------------------------------------------------
+    max_memory : None, int or str such as "2GB", default "2GB"
+        Working-memory budget of fit (the input arrays not counted). When the in-memory pass
+        (three (N, K) weight arrays) fits, it is used: the result is then bit-identical to
+        max_memory=None. Otherwise the statistics are accumulated over chunks of rows sized
+        from the budget, with the weights recomputed at each pass; results agree with the
+        in-memory pass to rounding. None: always in memory.
+    n_jobs : int >= 1 or -1, default 1
+        Threads over chunks (chunked path only; BLAS at one thread each). -1: all cores.
+        The partial sums are added in chunk order, so every n_jobs gives the same bytes.
     """
 
     def __init__(
@@ -228,6 +242,8 @@ class LWLSPI:
         obs_scale=None,
         evaluation="local",
         on_divergence="fallback",
+        max_memory="2GB",
+        n_jobs=1,
     ):
         self.sigma2 = sigma2
         self.w_min = w_min
@@ -252,12 +268,15 @@ class LWLSPI:
         self.obs_scale = obs_scale
         self.evaluation = evaluation
         self.on_divergence = on_divergence
+        self.max_memory = max_memory
+        self.n_jobs = n_jobs
 
     _PARAMS = (
         "sigma2", "w_min", "gamma", "u_min", "u_max", "max_iter", "tol", "ridge",
         "policy_improvement", "initial_policy", "normalise_weights", "min_weight", "singular",
         "rcond", "centres", "accumulation", "stop_on_cycle", "damping", "select_iterate",
         "holdout_fraction", "obs_scale", "evaluation", "on_divergence",
+        "max_memory", "n_jobs",
     )  # fmt: skip
 
     def get_params(self) -> dict:
@@ -324,6 +343,10 @@ class LWLSPI:
             raise ValueError(
                 f"on_divergence must be 'fallback' or 'raise', got {self.on_divergence!r}"
             )
+        parse_bytes(self.max_memory)
+        if not (isinstance(self.n_jobs, numbers.Integral) and not isinstance(self.n_jobs, bool)
+                and (self.n_jobs >= 1 or self.n_jobs == -1)):
+            raise ValueError(f"n_jobs must be an integer >= 1 or -1 (all cores), got {self.n_jobs!r}")
         if not isinstance(self.stop_on_cycle, bool | np.bool_):
             raise ValueError(f"stop_on_cycle must be True or False, got {self.stop_on_cycle!r}")
         if self.min_weight is not None:
@@ -409,7 +432,7 @@ class LWLSPI:
         data = self._prepare(y, u, y_next, j, terminal, sample_weight)
         centres = self._allocate(data)                       # Sec. IV-A: the local models
         self._set_model(data, centres)
-        lstd = _InMemoryLSTD(self, data, centres)             # weights (13), Alg. 1 line 1
+        lstd = self._lstd(data, centres)                      # weights (13), Alg. 1 line 1
         self._warn_low_weight(lstd.total_weight, data.M)
         history = self._iterate(lstd)                         # Alg. 1 lines 2-10
         self._select(history, lstd)
@@ -458,6 +481,19 @@ class LWLSPI:
         self.sigma2_ = data.sigma2
         self.u_min_, self.u_max_ = data.u_min, data.u_max
         self._initial_policy_lost = False
+
+    _chunk_rows = None  # tests set rows per chunk here to force the chunked path
+
+    def _lstd(self, data, centres):
+        """The pass over the data: in memory if it fits max_memory (or einsum), else in chunks."""
+        N, K, M = data.y.shape[0], centres.shape[0], data.M
+        budget = parse_bytes(self.max_memory)
+        rows = self._chunk_rows
+        if rows is None and (budget is None or self.accumulation == "einsum"
+                             or in_memory_bytes(N, K, M) <= budget):
+            return _InMemoryLSTD(self, data, centres)
+        n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
+        return ChunkedLSTD(self, data, centres, int(rows or chunk_rows(budget, K, M)), n_jobs)
 
     def _warn_low_weight(self, total, M) -> None:
         """DataWeightWarning for the models whose data weight sum_n w_kn s_n is below min_weight."""

@@ -143,6 +143,7 @@ BAD = {  # every keyword the estimator takes, with a value fit must refuse, and 
     "damping": (1.0, "damping must be in"), "select_iterate": ("x", "select_iterate must be"),
     "holdout_fraction": (0.9, "holdout_fraction must be in"), "obs_scale": ("x", "obs_scale must be"),
     "evaluation": ("x", "evaluation must be"), "on_divergence": ("x", "on_divergence must be"),
+    "max_memory": ("lots", "max_memory must be None, a number"), "n_jobs": (0, "n_jobs must be"),
 }
 
 

@@ -1,0 +1,238 @@
+"""The statistics of (13)-(14) accumulated over chunks of transitions: memory bounded in N.
+
+Every quantity of an iteration is a sum over the samples n (A_k, b_k, sum_n w_kn s_n, the
+TD error's sum of squares) or a map of one sample (the improved command (18) at ybar_n). So
+the data are taken in chunks of rows; each chunk's weights, features and partial sums are
+computed, used and dropped. A chunk's work is a pure function of the chunk and of theta, so
+chunks can run on threads (``n_jobs``); the partial sums are always added in chunk order,
+whatever finished first, so the result does not depend on ``n_jobs``. What is kept between
+iterations is O(K M^2) plus the commands at the successors, (N, Q).
+
+The weights are recomputed at every pass (the in-memory path keeps three (N, K) arrays
+instead); with them, one iteration makes two passes: the statistics of the evaluated policy,
+then the TD error of the new theta together with the improved policy.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from .features import n_features, quadratic_features, u_columns
+from .lstd import _weighted_outer
+from .weights import normalised_weights, raw_activation
+
+__all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows"]
+
+_CHUNK_ELEMENTS = 1 << 19  # K x rows of one chunk's weight matrix: 4 MB, cache friendly
+
+
+def parse_bytes(value) -> int | None:
+    """'2GB', '512MB', '1.5GiB', 10**9 -> bytes; None -> None (no budget: one pass in memory)."""
+    if value is None:
+        return None
+    if isinstance(value, int | np.integer) and not isinstance(value, bool):
+        n = int(value)
+    else:
+        m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([kKmMgGtT]?)(i?)[bB]?\s*", str(value))
+        if not m:
+            raise ValueError(
+                f"max_memory must be None, a number of bytes or a size such as '2GB' or "
+                f"'512MB', got {value!r}"
+            )
+        base = 1024 if m.group(3) else 1000
+        n = int(float(m.group(1)) * base ** " kmgt".index(m.group(2).lower() or " "))
+    if n <= 0:
+        raise ValueError(f"max_memory must be > 0, got {value!r}: use e.g. '2GB' or None")
+    return n
+
+
+def in_memory_bytes(N, K, M) -> int:
+    """Working memory of the in-memory path: three (N, K) weight arrays, two transient ones while
+    they are computed, Phi and Phi_next, and one (32768, M^2) block of outer products."""
+    return 8 * (N * (5 * K + 4 * M + 8) + min(N, 32768) * M * M)
+
+
+def chunk_rows(budget, K, M) -> int:
+    """Rows per chunk: two chunks' working set within the budget, at most about 4 MB of weights."""
+    per_row = 8 * (6 * K + M * M + 4 * M + 16)
+    return int(max(1, min(budget // (2 * per_row), max(256, _CHUNK_ELEMENTS // max(K, 1)))))
+
+
+class ChunkedLSTD:
+    """The same interface as the in-memory pass of ``lwlspi.model``, over row ranges of the data.
+
+    model : the LWLSPI being fitted; data : its ``_Data`` (arrays, possibly memory-mapped);
+    centres : (K, R); rows : rows per chunk; n_jobs : threads over chunks.
+    """
+
+    def __init__(self, model, data, centres, rows, n_jobs=1):
+        self.model, self.data, self.centres = model, data, centres
+        self.inv_sigma2 = 1.0 / data.sigma2
+        N, R = data.y.shape
+        self.R, self.Q = R, data.u.shape[1]
+        self.M = M = n_features(R, self.Q)
+        self.theta_shape = (centres.shape[0], M)
+        self.u_cols = u_columns(R, self.Q)
+        self.y_cols = np.setdiff1d(np.arange(M), self.u_cols)
+        self.ranges = [(a, min(a + rows, N)) for a in range(0, N, rows)]
+        self.n_jobs = n_jobs
+        # ---- Alg. 1 line 1: the statistics that do not depend on the policy, chunk by chunk
+        A_phi, b, A_next_y, total = self._reduce(self._setup_chunk)
+        self.A_phi, self.b, self.total_weight = A_phi, b, total
+        self.A_next = np.zeros_like(A_phi)
+        self.A_next[:, :, self.y_cols] = A_next_y
+        self.diag_phi = np.einsum("kii->ki", A_phi)
+
+    # -- the map over chunks and the reduction in a fixed order ------------------------
+
+    def _map(self, fn):
+        """fn(a, e) for every chunk, results in chunk order; threads when n_jobs > 1 (BLAS at one
+        thread each), at most 2 n_jobs chunks in flight."""
+        if self.n_jobs == 1:
+            for a, e in self.ranges:
+                yield fn(a, e)
+            return
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1), ThreadPoolExecutor(self.n_jobs) as pool:
+            pending = deque()
+            for a, e in self.ranges:
+                pending.append(pool.submit(fn, a, e))
+                if len(pending) >= 2 * self.n_jobs:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+
+    def _reduce(self, fn):
+        """The element-wise sum over chunks of fn's tuple of arrays, added in chunk order."""
+        total = None
+        for part in self._map(fn):
+            total = list(part) if total is None else [t + p for t, p in zip(total, part, strict=True)]
+        return total
+
+    # -- per-chunk pieces (pure functions of the chunk and of theta) -------------------
+
+    def _weights(self, y):
+        """hat w (or w, normalise_weights=False) at y: (n, K)."""
+        if self.model.normalise_weights:
+            return normalised_weights(y, self.centres, self.inv_sigma2)
+        return raw_activation(y, self.centres, self.inv_sigma2)
+
+    def _data_weights(self, a, e):
+        """W (K, n): the weights of (13) times the sample weights, of rows a:e."""
+        d = self.data
+        return np.ascontiguousarray(self._weights(d.y[a:e]).T * d.s[None, a:e])
+
+    def _setup_chunk(self, a, e):
+        d = self.data
+        W = self._data_weights(a, e)
+        Phi = quadratic_features(d.y[a:e], d.u[a:e])
+        fixed = quadratic_features(d.y_next[a:e], np.zeros((e - a, self.Q)))[:, self.y_cols]
+        return (_weighted_outer(W, Phi, Phi),                         # A^phi_k = Phi^T W_k Phi
+                W @ (Phi * d.j[a:e, None]),                            # b_k = Phi^T W_k j
+                _weighted_outer(W, Phi, fixed * d.live[a:e, None]),    # y-only columns of phibar
+                W.sum(axis=1))
+
+    def _statistics_chunk(self, a, e, theta_old):
+        d, model = self.data, self.model
+        W = self._data_weights(a, e)
+        Phi = quadratic_features(d.y[a:e], d.u[a:e])
+        Phi_next = quadratic_features(d.y_next[a:e], self.u_next[a:e])  # line 4
+        if model.evaluation == "blended":
+            q_next = 0.0
+            if theta_old is not None:
+                W_next = normalised_weights(d.y_next[a:e], self.centres, self.inv_sigma2)
+                q_next = np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
+            return (W @ (Phi * (d.j[a:e] + model.gamma * d.live[a:e] * q_next)[:, None]),)
+        return (_weighted_outer(W, Phi, Phi_next[:, self.u_cols] * d.live[a:e, None]),)
+
+    def _improve_chunk(self, a, e, theta, table, improve):
+        from .model import _td_errors
+
+        d, model = self.data, self.model
+        W_next = normalised_weights(d.y_next[a:e], self.centres, self.inv_sigma2)
+        W_pred = normalised_weights(d.y[a:e], self.centres, self.inv_sigma2)
+        blended = W_next @ np.concatenate([theta, table], axis=1)
+        Phi = quadratic_features(d.y[a:e], d.u[a:e])
+        Phi_next = quadratic_features(d.y_next[a:e], self.u_next[a:e])
+        delta = _td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], d.j[a:e],
+                           d.live[a:e], model.gamma)
+        sq = d.s[a:e] * delta * delta
+        u_new = model._greedy_from_blend(blended[:, self.M :], d.y_next[a:e]) if improve else None
+        return np.sum(sq), u_new, sq, W_pred
+
+    # -- the interface of fit's loop ---------------------------------------------------
+
+    def start(self) -> None:
+        """Alg. 1 line 2: pi_0 at the successors, (N, Q)."""
+        d = self.data
+        self.u_next = np.empty((d.y.shape[0], self.Q))
+        for a, e in self.ranges:
+            self.u_next[a:e] = self.model._initial_actions(d.y_next[a:e])
+
+    def statistics(self, theta_old):
+        """Alg. 1 lines 4-6, summed over the chunks in order: A_k (K, M, M), b_k (K, M)."""
+        (part,) = self._reduce(lambda a, e: self._statistics_chunk(a, e, theta_old))
+        if self.model.evaluation == "blended":
+            return self.A_phi, part
+        self.A_next[:, :, self.u_cols] = part
+        return self.A_phi - self.model.gamma * self.A_next, self.b
+
+    def improve(self, theta, theta_pol, improve: bool) -> float:
+        """The TD error (6) of theta (RMS), and, if improve, line 9: (18) of theta_pol at ybar."""
+        table = self.model._derivative_table(theta_pol)
+        self._pending = (theta, table)
+        new = np.empty_like(self.u_next) if improve else None
+        ssq = 0.0
+        for (a, e), (part, u_new, _, _) in zip(
+                self.ranges, self._map(lambda a, e: self._improve_chunk(a, e, theta, table, improve)),
+                strict=True):
+            ssq = ssq + part
+            if improve:
+                new[a:e] = u_new
+        if improve:
+            self.u_next = new
+        return float(np.sqrt(ssq / np.sum(self.data.s)))
+
+    def td_models(self) -> np.ndarray:
+        """After a non-finite TD error: the models nearest (largest hat w) to the bad samples."""
+        from .model import _td_bad_rows
+
+        theta, table = self._pending
+        sq, Wp = [], []
+        with np.errstate(over="ignore", invalid="ignore"):
+            for _, _, s, w in self._map(lambda a, e: self._improve_chunk(a, e, theta, table, False)):
+                sq.append(s)
+                Wp.append(w)
+            sq = np.concatenate(sq)
+            bad = _td_bad_rows(sq)
+        return np.unique(np.argmax(np.concatenate(Wp)[bad], axis=1))
+
+    def bellman_residuals(self, thetas) -> list[float]:
+        """The selection score of every theta, summed over the chunks (see LWLSPI._bellman_residual)."""
+        d, model = self.data, self.model
+        rows = d.heldout if d.heldout is not None else d.s > 0
+        tables = [model._derivative_table(t) for t in thetas]
+
+        def chunk(a, e):
+            r = rows[a:e]
+            y, y_next = d.y[a:e][r], d.y_next[a:e][r]
+            Wt = normalised_weights(y, self.centres, self.inv_sigma2)
+            Wn = normalised_weights(y_next, self.centres, self.inv_sigma2)
+            Phi = quadratic_features(y, d.u[a:e][r])
+            out = np.empty(len(thetas))
+            for i, (theta, table) in enumerate(zip(thetas, tables, strict=True)):
+                q = np.einsum("nm,nm->n", Phi, Wt @ theta)
+                u_star = model._greedy(theta, Wn, y_next, table)
+                q_next = np.einsum("nm,nm->n", quadratic_features(y_next, u_star), Wn @ theta)
+                delta = q - (d.j[a:e][r] + model.gamma * d.live[a:e][r] * q_next)
+                out[i] = np.sum(delta * delta)
+            return (out,)
+
+        (ssq,) = self._reduce(chunk)
+        return [float(v) for v in np.sqrt(ssq / np.count_nonzero(rows))]
+

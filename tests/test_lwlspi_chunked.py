@@ -1,0 +1,109 @@
+"""Memory bounded in N: the chunked accumulation equals the in-memory pass, for every chunk size
+and every number of threads."""
+
+import warnings
+
+import numpy as np
+import pytest
+from test_lwlspi_helpers import make_model, pendulum_data
+
+from lwlspi import LWLSPI
+from lwlspi.chunked import chunk_rows, in_memory_bytes, parse_bytes
+from lwlspi.features import n_features
+from lwlspi.model import ChunkedLSTD, _InMemoryLSTD
+
+
+@pytest.fixture(scope="module")
+def data():
+    y, u, yn, j = pendulum_data(np.random.default_rng(3), n_episodes=3, n_steps=150)
+    N = y.shape[0]
+    terminal = np.zeros(N, dtype=bool)
+    terminal[::9] = True
+    weight = np.random.default_rng(1).integers(0, 3, N).astype(float)
+    weight[0] = 1.0
+    return y, u, yn, j, terminal, weight
+
+
+def fit(data, rows=None, **kw):
+    y, u, yn, j, terminal, weight = data
+    m = make_model(**kw)
+    m._chunk_rows = rows
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return m.fit(y, u, yn, j, terminal=terminal, sample_weight=weight)
+
+
+CONVERGING = {  # each converges (tol 1e-9) on these data, so rounding is not amplified
+    "default": dict(sigma2=2.0, w_min=0.2, gamma=0.3),
+    "blended, obs_scale": dict(sigma2=0.5, w_min=0.2, gamma=0.5, evaluation="blended", obs_scale="std"),
+    "raw weights, damping": dict(sigma2=2.0, w_min=0.2, gamma=0.3, normalise_weights=False, damping=0.3),
+    "select_iterate=heldout": dict(sigma2=2.0, w_min=0.2, gamma=0.3, select_iterate="heldout"),
+}
+
+
+@pytest.mark.parametrize("name", CONVERGING)
+@pytest.mark.parametrize("rows", [1, 7, 64, 333, 100000])
+def test_chunked_equals_in_memory_to_1e_10(data, name, rows):
+    kw = dict(CONVERGING[name], tol=1e-9, max_iter=60)
+    ref = fit(data, **kw, max_memory=None)
+    got = fit(data, rows=rows, **kw)
+    assert ref.converged_ and got.converged_ and got.n_iter_ == ref.n_iter_
+    np.testing.assert_array_equal(got.centres_, ref.centres_)
+    scale = np.abs(ref.theta_).max()
+    np.testing.assert_allclose(got.theta_, ref.theta_, rtol=1e-10, atol=1e-10 * scale)
+    for a, b in zip(got.history_, ref.history_, strict=True):
+        np.testing.assert_allclose(a["td_rms"], b["td_rms"], rtol=1e-10)
+        if "bellman_residual" in b:
+            np.testing.assert_allclose(a["bellman_residual"], b["bellman_residual"], rtol=1e-10)
+    assert got.selected_iteration_ == ref.selected_iteration_
+    y = data[0]
+    np.testing.assert_allclose(got.policy(y), ref.policy(y), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("kw", [{}, dict(evaluation="blended", max_iter=6), dict(select_iterate="train")])
+def test_every_n_jobs_gives_the_same_bytes(data, kw):
+    a = fit(data, rows=50, n_jobs=1, **kw)
+    b = fit(data, rows=50, n_jobs=2, **kw)
+    assert a.theta_.tobytes() == b.theta_.tobytes()
+    for ha, hb in zip(a.history_, b.history_, strict=True):
+        assert ha["theta"].tobytes() == hb["theta"].tobytes() and ha["td_rms"] == hb["td_rms"]
+
+
+def test_the_default_budget_keeps_the_reproduction_s_sizes_in_memory():
+    """N up to 21000 and K up to 300 (the committed reproduction) run the in-memory pass at the
+    default budget, so they are bit-identical to max_memory=None; 10^6 x 200 models do not."""
+    M = n_features(2, 1)
+    budget = parse_bytes(LWLSPI().max_memory)
+    assert in_memory_bytes(21000, 300, M) <= budget
+    assert in_memory_bytes(10**6, 200, M) > budget
+    assert in_memory_bytes(21000, 300, n_features(4, 1)) <= budget
+
+
+def test_the_path_is_chosen_from_the_budget(data, monkeypatch):
+    seen = []
+    for cls in (ChunkedLSTD, _InMemoryLSTD):
+        orig = cls.__init__
+
+        def spy(self, *a, _orig=orig, **k):
+            seen.append(type(self).__name__)
+            _orig(self, *a, **k)
+
+        monkeypatch.setattr(cls, "__init__", spy)
+    small = fit(data, max_memory=10_000, max_iter=3)   # 10 kB: chunks
+    default = fit(data, max_iter=3)
+    none = fit(data, max_memory=None, max_iter=3)
+    assert seen == ["ChunkedLSTD", "_InMemoryLSTD", "_InMemoryLSTD"]
+    assert default.theta_.tobytes() == none.theta_.tobytes()
+    np.testing.assert_allclose(small.theta_, none.theta_, rtol=1e-6, atol=1e-8 * np.abs(none.theta_).max())
+
+
+def test_sizes_and_budgets():
+    assert parse_bytes("2GB") == 2 * 10**9 and parse_bytes("1.5GiB") == int(1.5 * 2**30)
+    assert parse_bytes("512MB") == 512 * 10**6 and parse_bytes(4096) == 4096 and parse_bytes(None) is None
+    for bad in ("lots", "-1GB", 0, "2 XB"):
+        with pytest.raises(ValueError, match="max_memory must be"):
+            parse_bytes(bad)
+    M = n_features(2, 1)
+    rows = chunk_rows(parse_bytes("2GB"), 200, M)
+    assert 256 <= rows and rows * 200 <= 2**19 + 256 * 200   # about 4 MB of weights per chunk
+    assert chunk_rows(100_000, 200, M) * 2 * 8 * 6 * 200 <= 100_000  # two chunks within the budget
