@@ -30,9 +30,12 @@ def scaled_sq_dist(y: np.ndarray, c: np.ndarray, inv_sigma2: np.ndarray) -> np.n
     relies on this to be bit-identical blockwise and sequentially).
     """
     out = np.zeros((y.shape[0], c.shape[0]))
-    for r in range(y.shape[1]):
-        diff = y[:, r, None] - c[None, :, r]
-        out += diff * diff * inv_sigma2[r]
+    diff = np.empty_like(out)
+    for r in range(y.shape[1]):  # out += (y_r - c_r)^2 / sigma2_r, in place (the same operations)
+        np.subtract(y[:, r, None], c[None, :, r], out=diff)
+        np.multiply(diff, diff, out=diff)
+        np.multiply(diff, inv_sigma2[r], out=diff)
+        out += diff
     return out
 
 
@@ -47,11 +50,13 @@ def normalised_weights(y, c, inv_sigma2) -> np.ndarray:
     The shift makes hat w well defined far from every centre (the nearest centre then takes
     all the weight) instead of 0/0. Returns an ndarray of shape (n, K); rows sum to 1.
     """
-    a = -0.5 * scaled_sq_dist(y, c, inv_sigma2)
+    a = scaled_sq_dist(y, c, inv_sigma2)
+    a *= -0.5
     a -= a.max(axis=1, keepdims=True)
-    w = np.exp(np.maximum(a, EXP_FLOOR))
-    w /= w.sum(axis=1, keepdims=True)
-    return w
+    np.maximum(a, EXP_FLOOR, out=a)  # in place: the same operations as exp(max(a, floor)) / sum
+    np.exp(a, out=a)
+    a /= a.sum(axis=1, keepdims=True)
+    return a
 
 
 def _activated(y, c, inv_sigma2, w_min) -> np.ndarray:

@@ -1,0 +1,205 @@
+"""Time per iteration and peak memory of LWLSPI.fit from 10^4 to 10^7 transitions.
+
+    python benchmarks/bench_scale.py [--quick]
+
+Each case (N, path, workers) runs in a fresh subprocess with one BLAS thread, so its peak
+resident memory (resource.getrusage ru_maxrss, the input arrays included) is its own. The data
+are synthetic pendulum-like transitions (uniform random angle, velocity and torque, one Euler
+step of q'' = u + 9.81 sin q); the K centres are fixed (the allocator's on the first 10^4
+samples) so that every N fits the same K models. An iteration's time is fit's own record,
+history_[i]["seconds"]: the per-sample work of the iteration (the statistics of A_k, b_k,
+the TD error and the improved policy at the successors) plus the K solves; the one-off setup
+is left out, and so is the last iteration (it stops before the improvement). The median of
+the timed iterations is reported.
+
+Writes reports/bench/scale.json, scale.md, scale.png and scale.pdf.
+"""
+
+import os
+
+# ---- BLAS threading is set once, before numpy is imported -----------------------------
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import json  # noqa: E402
+import resource  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "reports" / "bench"
+SIGMA2, W_MIN, GAMMA, U_MAX, DT = 0.25, 0.03, 0.85, 5.0, 0.025
+QUICK = "--quick" in sys.argv
+SIZES = [10**4, 10**5, 10**6] if QUICK else [10**4, 10**5, 10**6, 10**7]
+IN_MEMORY_LIMIT = 12 * 2**30  # run max_memory=None only where its working set is below this
+
+
+# ---- data and centres ------------------------------------------------------------------
+def transitions(n, seed=0):
+    """Pendulum-like random transitions (y = (q, qdot)), built in place to keep the peak low."""
+    rng = np.random.default_rng(seed)
+    y = np.empty((n, 2))
+    y[:, 0] = rng.uniform(-np.pi, np.pi, n)
+    y[:, 1] = rng.uniform(-8.0, 8.0, n)
+    u = rng.uniform(-U_MAX, U_MAX, (n, 1))
+    y_next = np.empty_like(y)
+    y_next[:, 0] = y[:, 0] + DT * y[:, 1]
+    y_next[:, 1] = y[:, 1] + DT * (u[:, 0] + 9.81 * np.sin(y[:, 0]))
+    j = -np.exp(-((np.cos(y[:, 0]) - 1.0) ** 2)) + 0.01 * u[:, 0] ** 2
+    return y, u, y_next, j
+
+
+def centres():
+    from lwlspi import allocate_centres
+
+    return allocate_centres(transitions(10**4, seed=1)[0], np.full(2, 1 / SIGMA2), W_MIN)
+
+
+# ---- one case, in this process -----------------------------------------------------------
+def run_case(n, path, n_jobs, n_iter):
+    from lwlspi import LWLSPI
+    from lwlspi.chunked import in_memory_bytes
+    from lwlspi.features import n_features
+
+    c = centres()
+    data = transitions(n)
+    model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=-U_MAX, u_max=U_MAX,
+                   max_iter=n_iter + 1, tol=0.0, centres=c, n_jobs=n_jobs,
+                   max_memory=None if path == "None" else "2GB")
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(*data)
+    wall = time.perf_counter() - t0
+    seconds = [h["seconds"] for h in model.history_[:-1]]
+    K, M = c.shape[0], n_features(2, 1)
+    chunked = path != "None" and in_memory_bytes(n, K, M) > 2 * 10**9
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kB
+    med = float(np.median(seconds))
+    return {"N": n, "K": K, "M": M, "max_memory": path, "n_jobs": n_jobs,
+            "pass": "chunked" if chunked else "in-memory", "iteration_seconds": seconds,
+            "median_seconds": med, "ns_per_sample_model_iteration": 1e9 * med / (n * K),
+            "setup_seconds": wall - sum(h["seconds"] for h in model.history_),
+            "peak_rss_bytes": rss, "bytes_per_sample": rss / n,
+            "input_bytes": int(sum(a.nbytes for a in data))}
+
+
+# ---- the sweep: one subprocess per case ------------------------------------------------------
+def cases():
+    from lwlspi.chunked import in_memory_bytes
+
+    K = centres().shape[0]
+    for n in SIZES:
+        n_iter = 3 if n >= 10**7 else 5
+        for n_jobs in (1, 2):
+            yield n, "2GB", n_jobs, n_iter
+        if in_memory_bytes(n, K, 10) <= IN_MEMORY_LIMIT:
+            yield n, "None", 1, n_iter
+
+
+def sweep():
+    rows = []
+    for n, path, n_jobs, n_iter in cases():
+        cmd = [sys.executable, __file__, "--case", str(n), path, str(n_jobs), str(n_iter)]
+        t0 = time.time()
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        print(f"N={n:>9} max_memory={path:>4} n_jobs={n_jobs} {row['pass']:>9}: "
+              f"{row['median_seconds']:8.3f} s/iter, {row['ns_per_sample_model_iteration']:6.2f} ns, "
+              f"peak RSS {row['peak_rss_bytes'] / 2**30:6.2f} GiB ({time.time() - t0:.0f} s)", flush=True)
+    return rows
+
+
+def summary(rows):
+    """The issue's targets, from the measured rows."""
+    by = {(r["N"], r["max_memory"], r["n_jobs"]): r for r in rows}
+    out = {}
+    big = max(r["N"] for r in rows)
+    out["largest_N_peak_rss_GiB"] = by[(big, "2GB", 1)]["peak_rss_bytes"] / 2**30
+    ns = [by[(n, "2GB", 1)]["ns_per_sample_model_iteration"] for n in SIZES if n >= 10**5]
+    out["ns_ratio_max_over_min_1e5_up"] = max(ns) / min(ns)
+    out["speedup_2_workers"] = {str(n): by[(n, "2GB", 1)]["median_seconds"] / by[(n, "2GB", 2)]["median_seconds"]
+                                for n in SIZES}
+    return out
+
+
+def atomic_write(path: Path, data: bytes):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def report(rows, summ):
+    lines = ["# LWLSPI.fit: time per iteration and peak memory against N",
+             "", "`python benchmarks/bench_scale.py` (one BLAS thread per worker; a shared, noisy "
+             f"2-core machine). K = {rows[0]['K']} fixed centres, M = {rows[0]['M']}; synthetic "
+             "pendulum-like data. ns = median iteration time / (N K). Peak RSS includes the input arrays.",
+             "", "| N | max_memory | n_jobs | pass | s / iteration | ns / (sample x model x iter) | setup s | peak RSS GiB | bytes / sample |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['N']:.0e} | {r['max_memory']} | {r['n_jobs']} | {r['pass']} | {r['median_seconds']:.3f} | "
+                     f"{r['ns_per_sample_model_iteration']:.2f} | {r['setup_seconds']:.1f} | "
+                     f"{r['peak_rss_bytes'] / 2**30:.2f} | {r['bytes_per_sample']:.0f} |")
+    sp = ", ".join(f"N={float(k):.0e}: {v:.2f}x" for k, v in summ["speedup_2_workers"].items())
+    lines += ["", "Targets (issue 11), measured:",
+              f"- peak RSS at the largest N, 1 worker: {summ['largest_N_peak_rss_GiB']:.2f} GiB (target <= 4 GiB)",
+              f"- ns per (sample x model x iteration), default budget, 1 worker, max/min over N >= 1e5: "
+              f"{summ['ns_ratio_max_over_min_1e5_up']:.2f}x (target <= 1.3x)",
+              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6)", ""]
+    atomic_write(OUT / "scale.md", "\n".join(lines).encode())
+    atomic_write(OUT / "scale.json", json.dumps({"rows": rows, "summary": summ}, indent=1).encode())
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for (path, n_jobs), style in {("2GB", 1): "o-", ("2GB", 2): "s--", ("None", 1): "^:"}.items():
+        sel = [r for r in rows if r["max_memory"] == path and r["n_jobs"] == n_jobs]
+        if not sel:
+            continue
+        label = f"max_memory={path}, n_jobs={n_jobs}"
+        axes[0].plot([r["N"] for r in sel], [r["ns_per_sample_model_iteration"] for r in sel], style, label=label)
+        axes[1].plot([r["N"] for r in sel], [r["bytes_per_sample"] for r in sel], style, label=label)
+    axes[0].set_ylabel("ns per (sample x model x iteration)")
+    axes[1].set_ylabel("peak RSS / N (bytes per sample)")
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_xlabel("N (transitions)")
+        ax.grid(True, alpha=0.3)
+    axes[1].set_yscale("log")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    for ext in ("png", "pdf"):
+        with tempfile.NamedTemporaryFile(dir=OUT, suffix=f".{ext}", delete=False) as f:
+            fig.savefig(f, format=ext, metadata={"CreationDate": None} if ext == "pdf" else None)
+        os.chmod(f.name, 0o644)
+        os.replace(f.name, OUT / f"scale.{ext}")
+
+
+def main():
+    if "--case" in sys.argv:
+        i = sys.argv.index("--case")
+        n, path, n_jobs, n_iter = sys.argv[i + 1 : i + 5]
+        print(json.dumps(run_case(int(n), path, int(n_jobs), int(n_iter))))
+        return
+    rows = sweep()
+    summ = summary(rows)
+    report(rows, summ)
+    print(json.dumps(summ, indent=1))
+
+
+if __name__ == "__main__":
+    main()
