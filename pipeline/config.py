@@ -157,6 +157,12 @@ def validate(cfg: DictConfig) -> None:
         _number(cfg, "eval.holdout_fraction", low=0, high=1, high_open=True,
                 allowed="in [0, 1) (share of episodes held out)")
     _number(cfg, "noise.level", low=0, allowed=">= 0 (noise variance / data variance)")
+    try:
+        from pipeline.params import noise_params
+
+        noise_params(cfg)
+    except ValueError as e:
+        raise ConfigError(f"key noise.on: {e}") from None
     _get(cfg, "model.sigma2"), _get(cfg, "model.w_min")  # the required ones first, in this order
     _number(cfg, "model.gamma", low=0, high=1, high_open=True, allowed="in [0, 1)")
     _number(cfg, "model.gamma_period", low=0, low_open=True, allow_none=True,

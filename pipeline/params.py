@@ -152,7 +152,15 @@ def data_params(cfg: DictConfig) -> dict:
 
 
 def noise_params(cfg: DictConfig) -> dict:
-    return {"level": float(cfg.noise.level)}
+    """{"level"} and, only when noise.on is not both y and j, {"on"} (so the default's key is
+    the one it always had)."""
+    from pipeline.data.noise import NOISE_ON, check_on
+
+    out = {"level": float(cfg.noise.level)}
+    on = check_on(plain(cfg.noise.get("on", list(NOISE_ON))))
+    if on != tuple(sorted(NOISE_ON)):
+        out["on"] = list(on)
+    return out
 
 
 def eval_params(cfg: DictConfig) -> dict:

@@ -129,15 +129,18 @@ def load(params: dict, inputs: dict, out: Path) -> list[str]:
 def noise(params: dict, inputs: dict, out: Path) -> list[str]:
     """Sensor noise on y and j (pipeline.data.noise): writes dataset.parquet.
 
-    params : {"noise": noise_params, "seed": seed_doc}; inputs : {"data"}
+    params : {"noise": noise_params (with "on" only when not both y and j), "seed": seed_doc};
+    inputs : {"data"}
     """
     from pipeline.data.dataset import read_dataset, write_dataset
-    from pipeline.data.noise import add_noise
+    from pipeline.data.noise import NOISE_ON, add_noise
 
     level, seed = params["noise"]["level"], seed_from_doc(params["seed"])
+    on = params["noise"].get("on", NOISE_ON)  # absent = both y and j
     ds = read_dataset(inputs["data"].file(DATASET))
-    tr = add_noise(ds.transitions(), level, np.random.default_rng(seed))
-    metadata = dict(ds.metadata, noise={"level": level, "seed": seed_doc(seed)})
+    tr = add_noise(ds.transitions(), level, np.random.default_rng(seed), on)
+    extra = {"on": list(on)} if "on" in params["noise"] else {}
+    metadata = dict(ds.metadata, noise={"level": level, "seed": seed_doc(seed), **extra})
     write_dataset(out / DATASET, tr, metadata)
     return [DATASET]
 

@@ -2,7 +2,8 @@
 
 Pendulum (Sec. IV-A)
     cost = sum_t j_t dt over the run (the time integral of (20));
-    t_up = dt * #{t < T : |wrap(q_t)| < pi/4}, time spent upright.
+    t_up = dt * #{t < T : |wrap(q_t)| < pi/4}, time spent upright (PendulumParams.t_up_angle
+        = "raw" reads the unwrapped q_t instead: upright only near q = 0 itself).
 Door (Sec. IV-B)
     cost = sum_t j_t dt over the run (the time integral of (21));
     success = |q_T| >= pi/2 and |q'_T| < 0.05 rad/s at the end of the run;
@@ -17,16 +18,19 @@ from __future__ import annotations
 import numpy as np
 
 from sims.door import OPEN_ANGLE, REST_SPEED, Door
-from sims.pendulum import UPRIGHT_ANGLE, Pendulum, wrap_angle
+from sims.pendulum import T_UP_ANGLES, UPRIGHT_ANGLE, Pendulum, wrap_angle
 from sims.transitions import Rollout
 
 
-def pendulum_metrics(rollout: Rollout) -> dict[str, np.ndarray]:
-    """cost (n,) and t_up (n,) in seconds."""
+def pendulum_metrics(rollout: Rollout, t_up_angle: str = "wrapped") -> dict[str, np.ndarray]:
+    """cost (n,) and t_up (n,) in seconds; t_up_angle "wrapped" (default) or "raw" (T_UP_ANGLES)."""
+    if t_up_angle not in T_UP_ANGLES:
+        raise ValueError(f"t_up_angle must be one of {T_UP_ANGLES}, got {t_up_angle!r}")
     q = rollout.state[:, :-1, 0]
+    angle = wrap_angle(q) if t_up_angle == "wrapped" else q
     return {
         "cost": rollout.cost.sum(axis=1) * rollout.dt,
-        "t_up": np.count_nonzero(np.abs(wrap_angle(q)) < UPRIGHT_ANGLE, axis=1) * rollout.dt,
+        "t_up": np.count_nonzero(np.abs(angle) < UPRIGHT_ANGLE, axis=1) * rollout.dt,
     }
 
 
@@ -46,7 +50,7 @@ def door_metrics(rollout: Rollout) -> dict[str, np.ndarray]:
 def metrics(system, rollout: Rollout) -> dict[str, np.ndarray]:
     """Per-run metrics of `rollout` on `system` (a Pendulum or a Door); see module docstring."""
     if isinstance(system, Pendulum):
-        return pendulum_metrics(rollout)
+        return pendulum_metrics(rollout, system.params.t_up_angle)
     if isinstance(system, Door):
         return door_metrics(rollout)
     raise TypeError(f"metrics are defined for Pendulum and Door systems, got {type(system).__name__}")

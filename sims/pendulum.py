@@ -21,6 +21,15 @@ from sims._rk4 import check_batch, check_states, rk4_substep
 
 SENSORS = ("raw", "wrapped", "cos_sin")
 UPRIGHT_ANGLE = np.pi / 4  # |wrapped q| below this counts as "upright" for t_up (Sec. IV-A)
+# The test starts, at rest at 10 angles q (Sec. IV-A: "evenly-spaced joint angles q in [-pi, pi]"):
+#   "paper"  np.linspace(-pi, pi, 10): both ends, so the hanging state twice (+-pi), no q = 0;
+#   "even"   np.linspace(-pi, pi, 11)[:-1]: 10 angles a step 2 pi / 10 apart, q = -pi and q = 0 once each;
+#   "offset" the "paper" angles moved by half their step (pi / 9): held-out starts, none of the paper's.
+TEST_STARTS = ("paper", "even", "offset")
+# t_up counts the samples with |angle| < UPRIGHT_ANGLE, the angle read as
+#   "wrapped"  wrap(q) in [-pi, pi): upright at q = 0, +-2 pi, ... (every upright position);
+#   "raw"      the unwrapped q: upright only at q = 0 itself (the paper's "|q| < pi/4" read literally).
+T_UP_ANGLES = ("wrapped", "raw")
 
 
 @dataclass(frozen=True)
@@ -35,6 +44,10 @@ class PendulumParams:
         RK4 step per 25 ms sample is already accurate to about 4e-7 rad in one sample
         against a tight-tolerance DOP853 solution, and it keeps 8000 babbling samples plus
         10 test runs at about 60 ms (see docs/sims.md); raise it for more accuracy.
+    test_starts : which 10 test starts `Pendulum.test_starts` gives: "paper" (default),
+        "even" or "offset" (see TEST_STARTS); evaluation only.
+    t_up_angle : the angle t_up reads (sims.metrics): "wrapped" (default) or "raw" (see
+        T_UP_ANGLES); evaluation only.
     """
 
     m: float = 1.0
@@ -45,8 +58,14 @@ class PendulumParams:
     w_tau: float = 7.5e-4
     dt: float = 1.0 / 40.0
     substeps: int = 1
+    test_starts: str = "paper"
+    t_up_angle: str = "wrapped"
 
     def __post_init__(self) -> None:
+        if self.test_starts not in TEST_STARTS:
+            raise ValueError(f"test_starts must be one of {TEST_STARTS}, got {self.test_starts!r}")
+        if self.t_up_angle not in T_UP_ANGLES:
+            raise ValueError(f"t_up_angle must be one of {T_UP_ANGLES}, got {self.t_up_angle!r}")
         for name in ("m", "l", "g", "tau_max", "dt"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -54,6 +73,17 @@ class PendulumParams:
             raise ValueError(f"mu and w_tau must be >= 0, got mu={self.mu}, w_tau={self.w_tau}")
         if int(self.substeps) != self.substeps or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps}")
+
+
+def test_angles(kind: str = "paper") -> np.ndarray:
+    """The 10 test-start angles of a TEST_STARTS reading (rad)."""
+    if kind == "paper":
+        return np.linspace(-np.pi, np.pi, 10)
+    if kind == "even":
+        return np.linspace(-np.pi, np.pi, 11)[:-1]
+    if kind == "offset":
+        return np.linspace(-np.pi, np.pi, 10) + np.pi / 9.0
+    raise ValueError(f"test starts must be one of {TEST_STARTS}, got {kind!r}")
 
 
 def wrap_angle(q: np.ndarray) -> np.ndarray:
@@ -147,8 +177,10 @@ class Pendulum:
 
     # ------------------------------------------------------------- start states
     def test_starts(self) -> np.ndarray:
-        """The paper's 10 test starts: at rest at q = np.linspace(-pi, pi, 10). Shape (10, 2)."""
-        q = np.linspace(-np.pi, np.pi, 10)
+        """The 10 test starts at rest, shape (10, 2); the angles as `params.test_starts` selects:
+        "paper" q = np.linspace(-pi, pi, 10), "even" np.linspace(-pi, pi, 11)[:-1], "offset" the
+        "paper" angles + pi / 9 (half their step)."""
+        q = test_angles(self.params.test_starts)
         return np.stack((q, np.zeros_like(q)), axis=1)
 
     def babble_start(self, rng: np.random.Generator, n: int) -> np.ndarray:

@@ -108,6 +108,20 @@ def test_attributes_and_starts():
     assert -2 * np.pi <= b[:, 0].min() < -5.5 and 5.5 < b[:, 0].max() <= 2 * np.pi
 
 
+def test_test_start_readings():
+    even = Pendulum(PendulumParams(test_starts="even")).test_starts()
+    np.testing.assert_array_equal(even[:, 0], np.linspace(-np.pi, np.pi, 11)[:-1])
+    assert np.count_nonzero(np.isclose(np.abs(even[:, 0]), np.pi)) == 1  # the hanging state once
+    assert np.isclose(even[:, 0], 0.0).any() and np.all(even[:, 1] == 0.0)
+    paper = Pendulum().test_starts()[:, 0]
+    assert np.count_nonzero(np.isclose(np.abs(paper), np.pi)) == 2 and not np.isclose(paper, 0.0).any()
+    offset = Pendulum(PendulumParams(test_starts="offset")).test_starts()[:, 0]
+    np.testing.assert_allclose(offset - paper, np.pi / 9)  # half a step: none of the paper's angles
+    assert np.abs(offset[:, None] - paper[None, :]).min() > 0.3
+    with pytest.raises(ValueError, match="test_starts must be one of"):
+        PendulumParams(test_starts="random")
+
+
 def test_bad_input_is_rejected():
     p = Pendulum()
     with pytest.raises(ValueError, match=r"x must have shape \(n, 2\)"):

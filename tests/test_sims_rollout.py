@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import sims
-from sims import Door, Pendulum, PolicyError, Rollout
+from sims import Door, Pendulum, PendulumParams, PolicyError, Rollout
 
 
 def test_shapes_and_consistency_with_step():
@@ -110,6 +110,17 @@ def test_pendulum_metrics_on_a_hand_built_trajectory():
     m = sims.metrics(Pendulum(), ro)
     assert m["t_up"][0] == pytest.approx(0.5 * 4)  # samples 0, 1, 3, 5
     assert m["cost"][0] == pytest.approx(0.5 * 2.0)
+
+
+def test_pendulum_t_up_on_the_raw_angle_counts_only_the_upright_position_at_zero():
+    # the same trajectory: raw |q| < pi/4 only at samples 0 and 3 (2 pi + 0.1 and 4 pi - 0.2 are not)
+    q = [[0.0, 2 * np.pi + 0.1, np.pi / 4, -np.pi / 4 + 1e-3, np.pi, 4 * np.pi - 0.2, 0.0]]
+    ro = _rollout(q, np.zeros((1, 7)), [[1.0, -2.0, 0.5, 0.5, 3.0, -1.0]], dt=0.5)
+    raw = sims.metrics(Pendulum(PendulumParams(t_up_angle="raw")), ro)
+    assert raw["t_up"][0] == pytest.approx(0.5 * 2)
+    assert raw["cost"][0] == pytest.approx(0.5 * 2.0)  # the cost does not depend on the reading
+    with pytest.raises(ValueError, match="t_up_angle must be one of"):
+        PendulumParams(t_up_angle="unwrapped")
 
 
 def test_door_metrics_on_hand_built_trajectories():

@@ -73,12 +73,27 @@ def _reading_positions(transitions: Transitions) -> tuple[np.ndarray, np.ndarray
     return pos_obs, pos_next, int(n + extra.sum())
 
 
-def add_noise(transitions, level: float, rng: np.random.Generator):
+NOISE_ON = ("y", "j")  # what may be corrupted: the observations y, the cost j
+
+
+def check_on(on) -> tuple[str, ...]:
+    """`on` as a sorted tuple of NOISE_ON names (at least one)."""
+    names = [on] if isinstance(on, str) else list(on)
+    bad = [n for n in names if n not in NOISE_ON]
+    if bad or not names:
+        raise ValueError(f"noise on must be a non-empty list of {NOISE_ON}, got {on!r} (e.g. noise.on=[y])")
+    return tuple(sorted(set(names)))
+
+
+def add_noise(transitions, level: float, rng: np.random.Generator, on=NOISE_ON):
     """Corrupt observations and cost with zero-mean Gaussian noise; commands stay exact.
 
     transitions : sims.Transitions or a polars DataFrame with the dataset columns
     level : float >= 0, noise variance as a fraction of each dimension's clean variance
     rng : numpy.random.Generator, the only source of randomness
+    on : which of "y" (observations) and "j" (cost) get noise (default both). The draws are
+        the same whatever `on` says (y's first, then j's): noise on y alone is exactly the
+        y part of the noise on both, so the readings are paired by seed.
 
     Returns the same type as given. ``level = 0`` returns the data unchanged (and draws
     nothing). Each distinct reading is corrupted once, so within an episode the noisy
@@ -87,7 +102,7 @@ def add_noise(transitions, level: float, rng: np.random.Generator):
     if isinstance(transitions, pl.DataFrame):
         from pipeline.data.dataset import frame_to_transitions, transitions_to_frame
 
-        return transitions_to_frame(add_noise(frame_to_transitions(transitions), level, rng))
+        return transitions_to_frame(add_noise(frame_to_transitions(transitions), level, rng, on))
     if not isinstance(transitions, Transitions):
         raise TypeError(f"add_noise needs a sims.Transitions or a polars DataFrame, got "
                         f"{type(transitions).__name__}")
@@ -95,6 +110,7 @@ def add_noise(transitions, level: float, rng: np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got "
                         f"{type(rng).__name__}")
     level = _check_level(level)
+    on = check_on(on)
     if level == 0.0:
         return transitions
     sigma_y, sigma_j = noise_std(transitions, level)
@@ -104,8 +120,10 @@ def add_noise(transitions, level: float, rng: np.random.Generator):
     e = rng.standard_normal((n_readings, y.shape[1])) * sigma_y
     # j~_n = j_n + e_n,  e_n ~ N(0, sigma_j^2), one draw per transition
     e_j = rng.standard_normal(len(transitions)) * sigma_j
-    return transitions.replace(
-        observation=y + e[pos_obs],
-        next_observation=np.asarray(transitions.next_observation, dtype=np.float64) + e[pos_next],
-        cost=np.asarray(transitions.cost, dtype=np.float64) + e_j,
-    )
+    noisy = {}
+    if "y" in on:
+        noisy["observation"] = y + e[pos_obs]
+        noisy["next_observation"] = np.asarray(transitions.next_observation, dtype=np.float64) + e[pos_next]
+    if "j" in on:
+        noisy["cost"] = np.asarray(transitions.cost, dtype=np.float64) + e_j
+    return transitions.replace(**noisy)
