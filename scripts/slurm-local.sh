@@ -177,7 +177,7 @@ start_munge() {
     wait_for 10 munged test -S "$MUNGE_SOCKET" || die "munged did not open $MUNGE_SOCKET (see $LOG/munged.log)"
 }
 
-db() { mariadb --no-defaults --socket="$DB_SOCKET" -u root "$@"; }
+db() { mariadb --no-defaults --socket="$DB_SOCKET" -u "$USER_NAME" "$@"; }  # unix_socket: the OS user
 
 start_db() {
     mkdir -p "$STATE/db"
