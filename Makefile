@@ -57,10 +57,10 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_fit.py
 
 reproduce: $(STAMP)
-	$(PY) -m pipeline.report.reproduce
+	$(PY) -m pipeline.report.reproduce $(ARGS)
 
 reproduce-beyond: $(STAMP)
-	$(PY) -m pipeline.report.reproduce --beyond
+	$(PY) -m pipeline.report.beyond $(ARGS)
 
 # Deep offline-RL peers (d3rlpy 2.8.1, CPU torch 2.13.0) in a venv of their own: d3rlpy pins
 # gymnasium 1.0.0, the lock has 1.4. Run on purpose, never in CI (docs/baselines.md).

@@ -203,16 +203,20 @@ def test_u_quadratic_layout():
 
 
 @pytest.mark.parametrize("name", ["best_pendulum", "best_doors"])
-def test_best_experiments_compose(name):
+def test_best_experiments_compose_into_the_model_they_name(name):
     from pipeline import config
+    from pipeline.params import SWITCHES, make_model, model_params, plain
 
     pairs = config.check(config.compose([f"+experiment={name}"]))
+    for _, cfg in pairs:
+        model = make_model(model_params(cfg, 0.025), (np.array([-1.0]), np.array([1.0])))
+        got = model.get_params()
+        for switch in SWITCHES:  # every typed config switch reaches LWLSPI as it is
+            assert got[switch] == plain(cfg.model[switch]), switch
     if name == "best_pendulum":
         (label, cfg), = pairs
         assert label == "pendulum" and cfg.task.params.sensor == "cos_sin"
-        assert cfg.model.extra.evaluation == "blended"
-        make_kw = dict(cfg.model.extra)
-        LWLSPI(**make_kw)  # every extra key is an LWLSPI switch
+        assert model.evaluation == "blended" and model.obs_scale == "std" and model.sigma2 == [0.08, 0.08, 0.03]
     else:
         assert [p[0] for p in pairs] == ["door_pull", "door_push", "door_pull_closer", "door_push_obstacle",
                                          "door_swing", "door_swing_extra"]
@@ -231,14 +235,35 @@ def test_paired_ci_is_the_t_interval():
     assert m == pytest.approx(d.mean()) and lo == pytest.approx(m - half) and hi == pytest.approx(m + half)
 
 
+def test_paired_success_interval_is_exact_on_the_discordant_pairs():
+    from scipy import stats
+
+    from pipeline.report.beyond import paired_success_ci
+
+    same = np.array([True, False, True, True])
+    assert paired_success_ci(same, same) == (0.0, 0.0, 0.0)  # no discordant pair: no evidence of a change
+    a = np.array([True] * 8 + [False] * 12)
+    b = np.array([False] * 6 + [True] * 2 + [False] * 12)  # 6 pairs a-only, 0 b-only, 14 concordant
+    m, lo, hi = paired_success_ci(a, b)
+    ci = stats.binomtest(6, 6).proportion_ci(method="exact")
+    assert m == pytest.approx(30.0)  # (6 - 0) / 20 points
+    assert (lo, hi) == pytest.approx((100 * (2 * ci.low - 1) * 6 / 20, 100 * (2 * ci.high - 1) * 6 / 20))
+    assert lo > 0  # 6 wins, no loss: exact two-sided p = 2 / 2**6 < 0.05
+    five = paired_success_ci(a[1:], b[1:])  # 5 wins, no loss: p = 2 / 2**5 > 0.05, the interval holds 0
+    assert five[1] < 0 < five[2]
+    assert paired_success_ci(b, a) == pytest.approx((-m, -hi, -lo))
+
+
 @pytest.mark.parametrize(("name", "tiny"), [
     ("best_pendulum", ["data.n_episodes=3", "model.max_iter=5", "eval.duration=1.0"]),
     ("best_doors", ["data.n_steps=200", "data.n_episodes=2", "model.max_iter=3", "eval.duration=0.5"]),
 ])
 def test_best_experiments_run_end_to_end(name, tiny, tmp_path):
-    """A tiny budget of each best_* experiment through the pipeline: every task fits and is evaluated."""
+    """A tiny budget of each best_* experiment through the pipeline: every task fits and is
+    evaluated, and the fitted model carries the experiment's switches."""
     from pipeline import config
-    from pipeline.stages import run_experiment
+    from pipeline.experiment import run_experiment
+    from pipeline.stages import POLICY
 
     cfg = config.compose([f"+experiment={name}", "trials=1", f"paths.out={tmp_path}", *tiny])
     with warnings.catch_warnings():
@@ -247,37 +272,82 @@ def test_best_experiments_run_end_to_end(name, tiny, tmp_path):
     labels = res.trials["label"].to_list()
     assert len(labels) == (1 if name == "best_pendulum" else 6)
     assert res.trials["cost"].is_finite().all()
+    fitted = LWLSPI.load(res.tasks[0].file(0, "fit", POLICY))
     if name == "best_pendulum":  # the per-dimension sigma2 reaches the model: 3 observation dims
-        assert res.trials["n_models"][0] >= 1
+        assert fitted.sigma2 == [0.08, 0.08, 0.03] and fitted.centres_.shape[1] == 3
+        assert fitted.evaluation == "blended" and fitted.obs_scale == "std"
+    else:
+        assert fitted.max_iter == 3 and fitted.n_iter_ <= 3
 
 
-def test_gym_check_uses_the_best_pendulum_switches():
+def test_gym_check_uses_the_best_pendulum_switches(tmp_path):
     from pipeline import config
-    from pipeline.report.beyond import BEST_PENDULUM, GYM, best_pendulum_params
-    from pipeline.stages import _model
+    from pipeline.params import model_params
+    from pipeline.report.beyond import plan_nodes
+    from pipeline.report.reproduce import load_spec
 
-    m = config.check(config.compose(list(BEST_PENDULUM)))[0][1].model
-    model = _model(best_pendulum_params(GYM["dt"]), (np.array([-2.0]), np.array([2.0])))
-    assert model.evaluation == m.extra.evaluation and model.gamma == m.gamma  # gamma per sample (no period)
-    assert model.obs_scale == m.extra.obs_scale and list(np.atleast_1d(model.sigma2)) == list(m.sigma2)
+    spec = load_spec("beyond_tiny")
+    nodes = plan_nodes(spec, (f"paths.out={tmp_path}",))
+    best = config.check(config.compose(["+experiment=best_pendulum"]))[0][1]
+    for n in nodes["gym"]["best"]:
+        assert n.params["model"] == model_params(best, float(spec.gym.dt))
+        assert n.params["model"]["gamma_sample"] == best.model.gamma  # gamma per sample (no period)
+    assert len(nodes["limits"]) == len(spec.limits) and len(nodes["global"]) == spec.trials
 
 
-def test_write_summaries_puts_each_best_experiment_beside_the_paper_and_the_limit(tmp_path):
-    import json
+@pytest.fixture(scope="module")
+def tiny_beyond(tmp_path_factory):
+    from pipeline.report.beyond import beyond
 
-    from pipeline.report import beyond
-
-    tiny = (beyond.BEST_PENDULUM + ("data.n_episodes=2", "model.max_iter=3", "eval.duration=0.5"),
-            beyond.BEST_DOORS + ("data.n_steps=100", "data.n_episodes=2", "eval.duration=0.2"))
-    limits = {"tasks": {"pendulum": {"cost_mean": -8.5}, "door_swing": {"cost_mean": -2.3}}}
+    out = tmp_path_factory.mktemp("beyond")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        runs = {o: beyond._run_variant(o, str(tmp_path), 1)[1] for o in tiny}
-    beyond.write_summaries(tmp_path, runs, limits)
-    pend = json.loads((tmp_path / "best_pendulum_summary.json").read_text())
-    doors = json.loads((tmp_path / "best_doors_summary.json").read_text())
-    assert pend["experiment"] == "best_pendulum" and len(pend["tasks"]) == 1
-    assert pend["tasks"][0]["limit"] == {"cost_mean": -8.5} and "paper" in pend["tasks"][0]
+        return beyond(out, "beyond_tiny")
+
+
+def _digests(folder):
+    import hashlib
+
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "timing.json"}
+
+
+def test_tiny_beyond_writes_every_row_and_the_summaries(tiny_beyond):
+    import json
+
+    md = (tiny_beyond / "beyond.md").read_text()
+    rows = json.loads((tiny_beyond / "beyond_data" / "rows.json").read_text())
+    for v in rows["variants"]["pendulum"]:
+        assert f"| {v['name']} |" in md
+    for v in rows["variants"]["doors"]:
+        assert f"| {v['name']} success | {v['name']} cost |" in md
+    assert "| global LSPI |" in md and "Pendulum-v1" in md
+    limits = json.loads((tiny_beyond / "limits.json").read_text())["tasks"]
+    assert set(limits) == {"door_pull", "door_pull+success"}
+    assert not any("wall_time_s" in str(v) for v in limits.values())  # times only in timing.json
+    pend = json.loads((tiny_beyond / "best_pendulum_summary.json").read_text())
+    doors = json.loads((tiny_beyond / "best_doors_summary.json").read_text())
+    assert pend["experiment"] == "best_pendulum" and len(pend["tasks"]) == 1 and "paper" in pend["tasks"][0]
+    assert pend["tasks"][0]["limit"] is None  # no pendulum limit in this budget: said, not invented
     by_label = {t["label"]: t for t in doors["tasks"]}
-    assert len(by_label) == 6 and by_label["door_swing_extra"]["limit"] == {"cost_mean": -2.3}
-    assert by_label["door_pull"]["limit"] is None  # not in these limits: said, not invented
+    assert len(by_label) == 6 and by_label["door_pull"]["limit"] == limits["door_pull"]
+    for ext in ("png", "pdf"):
+        assert (tiny_beyond / f"beyond.{ext}").stat().st_size > 1000
+
+
+def test_tiny_beyond_renders_from_its_data_and_reruns_from_the_cache(tiny_beyond, tmp_path):
+    import json
+    import shutil
+
+    from pipeline.report.beyond import beyond, render
+
+    copy = tmp_path / "reports"
+    shutil.copytree(tiny_beyond / "beyond_data", copy / "beyond_data")
+    shutil.copy(tiny_beyond / "limits.json", copy / "limits.json")
+    render(copy)
+    before = _digests(tiny_beyond)
+    assert {k: v for k, v in _digests(copy).items()} == {k: v for k, v in before.items() if k in _digests(copy)}
+    again = beyond(tiny_beyond.parent, "beyond_tiny")
+    assert _digests(again) == before
+    timing = json.loads((again / "timing.json").read_text())["reproduce_beyond"]
+    assert timing["stages_computed"] == 0 and timing["stages_cached"] > 0

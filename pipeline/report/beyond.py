@@ -1,20 +1,18 @@
-"""Beyond the paper: each improvement, the global LSPI baseline and the DP limit, side by side.
+"""``python -m pipeline.report.beyond``: each improvement, the global LSPI baseline, the Gymnasium
+check and the DP limits, side by side (make reproduce-beyond).
 
-    python -m pipeline.report.reproduce --beyond        # make reproduce-beyond: writes reports/beyond.*
-    python -m pipeline.report.beyond [--trials N] [--jobs J] [--out DIR]
+    python -m pipeline.report.beyond                          # conf/reproduce/beyond.yaml
+    python -m pipeline.report.beyond launcher=joblib          # the stages on any Hydra launcher
+    python -m pipeline.report.beyond --budget beyond_tiny --out D   # tests
+    python -m pipeline.report.beyond --render                 # redraw from reports/beyond_data/ only
 
-Every LWLSPI variant is a list of ``python -m pipeline`` overrides, run through
-`pipeline.stages.run_experiment` and its content-hash cache: the same seeded trials as the
-default run (trial i babbles with SeedSequence(seed, spawn_key=(i, 0))), so every variant
-is paired with the paper's configuration by seed. The global LSPI baseline
-(`baselines.global_lspi`) and the Gymnasium check are not pipeline stages; their per-trial
-results are cached as JSON under ``<paths.out>/.cache/beyond/`` (written atomically, keyed
-by the content hash of the settings and of the sources they run).
-
-Outputs: ``reports/beyond.md`` (tables with 95 % t-intervals of the paired differences),
-``reports/beyond.png`` / ``.pdf`` and ``reports/best_pendulum_summary.json`` /
-``best_doors_summary.json`` (what ``python -m pipeline +experiment=best_*`` prints). The limit column comes from ``reports/limits.json``
-(benchmarks/limits.py).
+The same story as `pipeline.report.reproduce`: **configuration** from conf/reproduce/beyond.yaml
+(every variant is a list of ``python -m pipeline`` overrides on the default run's seeded
+trials, so every row is paired by seed with the paper's configuration); **compute** every
+variant's trials, every baseline trial and every limit as nodes of the one stage graph, in one
+run; **data** into ``reports/beyond_data/`` (rewritten whole) and ``reports/limits.json``;
+**render** ``reports/beyond.md``, ``beyond.png``/``.pdf`` and ``best_*_summary.json`` from the
+data alone. Times go to ``reports/timing.json`` only.
 """
 
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
@@ -24,224 +22,118 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import time
-import warnings
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import polars as pl
+from omegaconf import OmegaConf
 
-from pipeline.paths import PROJECT_ROOT
+from pipeline import config as _config
+from pipeline import graph
+from pipeline.cache import Cache
+from pipeline.io import atomic_write, write_json, write_parquet, write_text
+from pipeline.paths import PROJECT_ROOT, Paths
+from pipeline.report.reproduce import (
+    cache_is_empty,
+    cpu_seconds,
+    load_spec,
+    parse_launcher,
+    write_timing,
+)
+from pipeline.summary import paper
 
-# =============================================================================================
-# Configuration: the variants (each a list of pipeline overrides) and the baselines
-# =============================================================================================
-
-BEST_PENDULUM = ("+experiment=best_pendulum",)
-BEST_DOORS = ("+experiment=best_doors",)
-
-
-@dataclass(frozen=True)
-class Variant:
-    name: str
-    overrides: tuple[str, ...]
-    what: str
-    base: str = "literal"  # the row its paired differences are taken against (same seeds); "" = none
-
-
-PENDULUM = [
-    Variant("literal", (), base="", what="the paper's configuration: raw angle, gamma 0.85 per sample, sigma2 0.125, local LSTD, last iterate"),
-    # --- each switch alone, on the paper's configuration
-    Variant("select_train", ("++model.extra.select_iterate=train",), "keep the iterate with the smallest Bellman residual on the data"),
-    Variant("select_heldout", ("++model.extra.select_iterate=heldout",), "the same on 20 % held-out transitions (not fitted)"),
-    Variant("damping_0.5", ("++model.extra.damping=0.5", "model.max_iter=50"), "averaged policy updates, bar theta = (theta + bar theta_old) / 2"),
-    Variant("gamma_0.9", ("model.gamma=0.9",), "longer horizon alone: gamma 0.9 per sample"),
-    Variant("wrapped", ("++task.params.sensor=wrapped",), "angle wrapped to [-pi, pi)"),
-    Variant("cos_sin", ("++task.params.sensor=cos_sin",), "angle as (cos q, sin q)"),
-    # --- the ladder to the best configuration
-    Variant("cos_sin+std", ("++task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05"),
-            "+ observations standardised, sigma2 = 0.05 data variances"),
-    Variant("cos_sin+std+blended", ("++task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05",
-                                    "++model.extra.evaluation=blended", "model.max_iter=1000"),
-            "+ blended successor value in the TD target"),
-    Variant("cos_sin+std+blended+gamma_0.9", ("++task.params.sensor=cos_sin", "++model.extra.obs_scale=std", "model.sigma2=0.05",
-                                              "++model.extra.evaluation=blended", "model.max_iter=1000", "model.gamma=0.9"),
-            "+ gamma 0.9 per sample"),
-    Variant("best", BEST_PENDULUM, "+ sigma2 0.08 data variances for cos q, sin q and 0.03 for qdot: "
-            "conf/experiment/best_pendulum.yaml"),
-    # --- variations of the best configuration
-    Variant("best-local", BEST_PENDULUM + ("++model.extra.evaluation=local",), "best, but the paper's local LSTD"),
-    Variant("best+gamma_0.95", BEST_PENDULUM + ("model.gamma=0.95",), "best with gamma 0.95"),
-    Variant("best+damping_0.5", BEST_PENDULUM + ("++model.extra.damping=0.5",), "best with averaged updates"),
-    Variant("best+select_heldout", BEST_PENDULUM + ("++model.extra.select_iterate=heldout",), "best, iterate chosen on held-out data"),
-    Variant("best+raw_weights", BEST_PENDULUM + ("++model.extra.normalise_weights=false",),
-            "best with raw activations as the weights of (13) (the policy still blends normalised weights)"),
-    # --- the choices above were made on seed 0's 20 data sets; seed 1 gives 20 fresh ones
-    Variant("literal, seed 1", ("seed=1",), "the paper's configuration on 20 fresh data sets (validation)", base=""),
-    Variant("best, seed 1", BEST_PENDULUM + ("seed=1",), "best on the same 20 fresh data sets (validation)",
-            base="literal, seed 1"),
-]
-
-DOORS = [
-    Variant("table1", ("+experiment=table1",), "the documented reading (hold 10, gamma per 50 ms), local LSTD"),
-    Variant("best_doors", BEST_DOORS, "conf/experiment/best_doors.yaml: hold 20, one iteration"),
-    Variant("hold20+select", ("+experiment=table1", "data.hold=20", "++model.extra.select_iterate=train"),
-            "hold 20, 20 iterations, the iterate with the smallest Bellman residual on the data"),
-]
-
-# The global LSPI baseline: the observation reading where it did best in exploration.
-GLOBAL = {"sensor": "wrapped", "gamma": 0.85, "n_centres": 15, "width": 1.0, "max_iter": 20}
-GYM = {"env": "Pendulum-v1", "dt": 0.05, "n_episodes": 40, "trials": 5, "test_episodes": 10}  # dt: Pendulum-v1's
-
-CODE = ("sims", "lwlspi", "baselines", "pipeline.report.beyond", "pipeline.data.gym_adapter")
-
+DATA = "beyond_data"
 
 # =============================================================================================
-# Running: LWLSPI variants through the pipeline; the baselines through a small JSON cache
+# Compute: the nodes of every row
 # =============================================================================================
 
 
-def _run_variant(overrides: tuple[str, ...], out: str, trials: int) -> tuple[list[dict], list[dict]]:
-    """All tasks of one variant (through the pipeline cache): one row per (task, trial), and the
-    run's summary.json entries (one per task)."""
-    from pipeline import config
-    from pipeline.stages import run_experiment
-
-    cfg = config.compose([*overrides, f"paths.out={out}", f"trials={trials}"])
-    res = run_experiment(cfg, run_dir=None)
-    rows = [{k: v for k, v in row.items() if k not in ("policy", "evaluation")}
-            for row in res.trials.iter_rows(named=True)]
-    return rows, res.summary
+def _variant_cfg(overrides, common: tuple[str, ...], trials: int, kind_overrides):
+    return _config.compose([*overrides, f"trials={trials}", *common, *kind_overrides])
 
 
-def write_summaries(out_dir: Path, runs: dict[tuple[str, ...], list[dict]], limits: dict | None) -> None:
-    """<name>_summary.json for each `python -m pipeline +experiment=<name>` run in `runs`
-    (overrides -> its summary.json entries): no run folder, paths or times (same bytes), each
-    entry with the paper's numbers (already in it) and the DP limit beside them."""
-    from pipeline.records import _atomic_write, _nan_to_none
+def plan_nodes(spec, common: tuple[str, ...]) -> dict:
+    """Every node of the report: {"pendulum"|"doors": {variant: [TaskPlan]}, "global": [nodes],
+    "gym": {variant: [nodes]}, "limits": {name: node}}."""
+    from pipeline.experiment import plan
+    from pipeline.params import model_params, seed_doc, seed_for
 
-    lim = (limits or {}).get("tasks", {})
-    for overrides, entries in runs.items():
-        name = overrides[0].split("=", 1)[1]
-        tasks = [{**e, "limit": lim.get(e["label"], lim.get(e["task"]))} for e in entries]
-        doc = {"experiment": name, "command": f"python -m pipeline {' '.join(overrides)}",
-               "tasks": _nan_to_none(tasks)}
-        text = json.dumps(doc, indent=1, sort_keys=True) + "\n"
-        _atomic_write(out_dir / f"{name}_summary.json", lambda p, text=text: p.write_text(text))
-
-
-def _cached(cache: Path, doc: dict, compute) -> dict:
-    from pipeline.cache import code_version, digest
-    from pipeline.records import _atomic_write
-
-    key = digest({"doc": doc, "code": code_version(1, CODE)})
-    path = cache / f"{key}.json"
-    if path.is_file():
-        return json.loads(path.read_text())
-    value = compute()
-    _atomic_write(path, lambda p: p.write_text(json.dumps(value, sort_keys=True)))
-    return value
-
-
-def _global_trial(i: int, settings: dict) -> dict:
-    import sims
-    from baselines.global_lspi import GlobalLSPI
-    from pipeline.stages import seed_for
-
-    env = sims.make_system("pendulum", sensor=settings["sensor"])
-    tr = sims.babble(env, np.random.default_rng(seed_for(0, i, "generate")), 20, 400)
-    t0 = time.perf_counter()
-    m = GlobalLSPI(gamma=settings["gamma"], u_min=env.u_min, u_max=env.u_max, n_centres=settings["n_centres"],
-                   width=settings["width"], max_iter=settings["max_iter"])
-    m.fit(tr.observation, tr.action, tr.next_observation, tr.cost, tr.terminated)
-    fit_s = time.perf_counter() - t0
-    met = sims.metrics(env, sims.rollout(env, m.policy, env.test_starts(), 400))
-    return {"trial": i, "cost": float(met["cost"].mean()), "t_up": float(met["t_up"].mean()),
-            "converged": bool(m.converged_), "n_iter": m.n_iter_, "n_models": m.n_features_,
-            "fit_seconds": fit_s, "seconds_per_iter": float(np.median([h["seconds"] for h in m.history_]))}
+    trials = int(spec.trials)
+    extra = {k: [str(o) for o in (spec.get("overrides") or {}).get(k, [])] for k in ("pendulum", "doors")}
+    nodes: dict = {"pendulum": {}, "doors": {}, "global": [], "gym": {}, "limits": {}}
+    for kind in ("pendulum", "doors"):
+        for v in spec[kind]:
+            cfg = _variant_cfg([str(o) for o in v.overrides], common, trials, extra[kind])
+            nodes[kind][str(v.name)] = plan(cfg)
+    g = OmegaConf.to_container(spec.global_lspi)
+    data = {"n_episodes": int(spec.global_data.n_episodes), "n_steps": int(spec.global_data.n_steps)}
+    for i in range(trials):
+        nodes["global"].append(graph.node("global_lspi", {
+            "settings": g, "data": data, "seed": seed_doc(seed_for(0, i, "generate"))}))
+    gym = spec.gym
+    for v in gym.variants:
+        cfg = _config.check(_config.compose([str(o) for o in v.overrides]))[0][1]
+        model = model_params(cfg, float(gym.dt))
+        nodes["gym"][str(v.name)] = [graph.node("gym_check", {
+            "env": str(gym.env), "n_episodes": int(gym.n_episodes), "test_episodes": int(gym.test_episodes),
+            "seed": seed_doc(seed_for(0, i, "generate")), "test_seed": 10_000 + 100 * i, "model": model})
+            for i in range(int(gym.trials))]
+    for lim in spec.limits:
+        args = {k: v for k, v in OmegaConf.to_container(lim).items() if k not in ("name", "task")}
+        nodes["limits"][str(lim.name)] = graph.node("dp_limit", {"task": str(lim.task), "arguments": args})
+    return nodes
 
 
-def _gym_trial(i: int, settings: dict, variant: str) -> dict:
-    import gymnasium as gym
-
-    from lwlspi import LWLSPI
-    from pipeline.data.gym_adapter import babble_env, run_policy
-    from pipeline.stages import _model, seed_for
-
-    env = gym.make(settings["env"])
-    tr = babble_env(env, np.random.default_rng(seed_for(0, i, "generate")), settings["n_episodes"])
-    lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
-    if variant == "literal":  # the paper's settings, as a user would take them over
-        m = LWLSPI(sigma2=0.125, w_min=0.03, gamma=0.85, u_min=lo, u_max=hi)
-    else:  # the best_pendulum model, unchanged (Pendulum-v1 observes cos q, sin q, qdot already)
-        m = _model(best_pendulum_params(settings["dt"]), (lo, hi))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        m.fit(tr.observation, tr.action, tr.next_observation, tr.cost, terminal=tr.terminated)
-    r = run_policy(env, m.policy, settings["test_episodes"], seed=10_000 + 100 * i)
-    return {"trial": i, "return": float(np.mean(r["returns"])), "converged": bool(m.converged_),
-            "n_iter": m.n_iter_, "n_models": int(m.centres_.shape[0])}
-
-
-def best_pendulum_params(dt: float) -> dict:
-    """`pipeline.stages.model_params` of conf/experiment/best_pendulum.yaml for a system sampled
-    every dt seconds (the Gymnasium check builds its model from these with `stages._model`)."""
-    from pipeline import config
-    from pipeline.stages import model_params
-
-    return model_params(config.check(config.compose(list(BEST_PENDULUM)))[0][1], dt)
-
-
-def time_fits(trial: int = 0) -> list[dict]:
-    """Wall time of one fit of literal, best and global LSPI on the same trial's data (not cached:
-    the pipeline stores no timings, so its bytes stay reproducible)."""
-    import sims
-    from baselines.global_lspi import GlobalLSPI
-    from lwlspi import LWLSPI
-    from pipeline import config
-    from pipeline.stages import _model, model_params, seed_for
-
-    out = []
-    for name, overrides in (("literal", ()), ("best", BEST_PENDULUM)):
-        cfg = config.check(config.compose(list(overrides)))[0][1]
-        env = sims.make_system("pendulum", **dict(cfg.task.params))
-        tr = sims.babble(env, np.random.default_rng(seed_for(0, trial, "generate")), 20, 400)
-        m: LWLSPI = _model(model_params(cfg, env.dt), (env.u_min, env.u_max))
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            m.fit(tr.observation, tr.action, tr.next_observation, tr.cost, tr.terminated)
-        wall = time.perf_counter() - t0
-        out.append({"name": name, "fit_s": wall, "n_iter": m.n_iter_,
-                    "ms_iter": 1e3 * float(np.median([h["seconds"] for h in m.history_]))})
-    env = sims.make_system("pendulum", sensor=GLOBAL["sensor"])
-    tr = sims.babble(env, np.random.default_rng(seed_for(0, trial, "generate")), 20, 400)
-    g = GlobalLSPI(gamma=GLOBAL["gamma"], u_min=env.u_min, u_max=env.u_max, n_centres=GLOBAL["n_centres"],
-                   width=GLOBAL["width"], max_iter=GLOBAL["max_iter"])
-    t0 = time.perf_counter()
-    g.fit(tr.observation, tr.action, tr.next_observation, tr.cost, tr.terminated)
-    out.append({"name": "global LSPI", "fit_s": time.perf_counter() - t0, "n_iter": g.n_iter_,
-                "ms_iter": 1e3 * float(np.median([h["seconds"] for h in g.history_]))})
+def _targets(nodes: dict) -> list[graph.Node]:
+    out = [n for kind in ("pendulum", "doors") for plans in nodes[kind].values() for p in plans for n in p.targets]
+    out += nodes["global"] + [n for ns in nodes["gym"].values() for n in ns] + list(nodes["limits"].values())
     return out
 
 
-def discounted_limit(gamma: float = 0.9) -> dict:
-    """The DP controller that optimises the gamma-discounted cost (best_pendulum's horizon) on
-    the known model, scored on the undiscounted test metric; grid refined as for the limit."""
-    from baselines.dp import limit_metrics
-
-    r = limit_metrics("pendulum", refine=True, discount=gamma)
-    return {"gamma": gamma, **{k: float(r[k]) for k in ("cost_mean", "cost_sd", "t_up_mean", "t_up_sd")}}
+# =============================================================================================
+# Data: reports/beyond_data/ and reports/limits.json, from the entries
+# =============================================================================================
 
 
-def _baseline_job(kind: str, i: int, cache: str, variant: str = "") -> dict:
-    if kind == "global":
-        return _cached(Path(cache), {"kind": "global", "trial": i, **GLOBAL}, lambda: _global_trial(i, GLOBAL))
-    switches = best_pendulum_params(GYM["dt"]) if variant == "best" else {}  # the yaml is part of the key
-    return _cached(Path(cache), {"kind": "gym", "trial": i, "variant": variant, "switches": switches, **GYM},
-                   lambda: _gym_trial(i, GYM, variant))
+def write_data(spec, nodes: dict, outcome: graph.Outcome, reports: Path) -> None:
+    from pipeline.experiment import read_simulated
+    from pipeline.report.baseline_stages import read
+
+    tmp = reports / f".{DATA}.{os.getpid()}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    summaries = {}
+    for kind in ("pendulum", "doors"):
+        frames = []
+        for name, plans in nodes[kind].items():
+            results = [read_simulated(p, outcome) for p in plans]
+            summaries[(kind, name)] = [r.summary for r in results]
+            frames += [r.trials.with_columns(pl.lit(name).alias("variant")) for r in results]
+        write_parquet(tmp / f"{kind}.parquet", pl.concat(frames, how="diagonal_relaxed"))
+    write_parquet(tmp / "global.parquet", pl.DataFrame(
+        [{"trial": i, **read(outcome[n])} for i, n in enumerate(nodes["global"])]))
+    write_parquet(tmp / "gym.parquet", pl.DataFrame(
+        [{"variant": v, "trial": i, **read(outcome[n])} for v, ns in nodes["gym"].items() for i, n in enumerate(ns)]))
+    limits = {name: read(outcome[n]) for name, n in nodes["limits"].items()}
+    variants = {kind: [OmegaConf.to_container(v) for v in spec[kind]] for kind in ("pendulum", "doors")}
+    write_json(tmp / "rows.json", {"variants": variants, "global_lspi": OmegaConf.to_container(spec.global_lspi),
+                                   "global_data": OmegaConf.to_container(spec.global_data),
+                                   "gym": OmegaConf.to_container(spec.gym), "targets": OmegaConf.to_container(spec.targets),
+                                   "summaries": {f"{k}/{n}": s for (k, n), s in summaries.items()}})
+    final = reports / DATA
+    old = reports / f".{DATA}.old.{os.getpid()}"
+    if final.exists():
+        os.rename(final, old)
+    os.rename(tmp, final)
+    shutil.rmtree(old, ignore_errors=True)
+    write_json(reports / "limits.json", {
+        "what": "DP limit per task: finite-horizon value iteration with the known model on a grid over "
+                "the true state; mean/sd over the paper's test starts of sum(j*dt) (pipeline stage dp_limit)",
+        "command": "make reproduce-beyond (conf/reproduce/beyond.yaml, limits)", "tasks": limits})
 
 
 # =============================================================================================
@@ -262,6 +154,27 @@ def paired_ci(a, b, level: float = 0.95) -> tuple[float, float, float]:
     return m, m - half, m + half
 
 
+def paired_success_ci(a, b, level: float = 0.95) -> tuple[float, float, float]:
+    """Difference of two paired success rates (percentage points) with an exact interval.
+
+    Only the discordant pairs carry information (McNemar): with n10 trials where a succeeds and
+    b fails and n01 the reverse, the difference is (n10 - n01) / n; the interval maps the
+    Clopper-Pearson interval of n10 / (n10 + n01) to (2 p - 1) (n10 + n01) / n.
+    """
+    from scipy import stats
+
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    n = a.size
+    n10, n01 = int((a & ~b).sum()), int((~a & b).sum())
+    m = n10 + n01
+    diff = 100.0 * (n10 - n01) / n if n else float("nan")
+    if m == 0:
+        return diff, 0.0, 0.0
+    ci = stats.binomtest(n10, m).proportion_ci(confidence_level=level, method="exact")
+    lo, hi = ((2 * ci.low - 1) * m / n, (2 * ci.high - 1) * m / n)
+    return diff, 100.0 * lo, 100.0 * hi
+
+
 def _ms(v) -> str:
     v = np.asarray(v, dtype=float)
     return f"{v.mean():.2f} ± {v.std(ddof=1) if v.size > 1 else 0.0:.2f}"
@@ -273,152 +186,186 @@ def _ci(a, b) -> str:
 
 
 # =============================================================================================
-# Report
+# Render: beyond.md, beyond.png/.pdf and the best_* summaries, from the data alone
 # =============================================================================================
 
 
-def _by_trial(rows, task):
-    rows = sorted((r for r in rows if r["label"] == task), key=lambda r: r["trial"])
-    return {k: np.array([r[k] for r in rows], dtype=float) for k in ("cost", "t_up", "success", "converged",
-                                                                      "n_iter", "n_models", "seconds_per_iter")
-            if rows and k in rows[0]}
+def _by_trial(frame: pl.DataFrame, variant: str, label: str) -> dict[str, np.ndarray]:
+    sub = frame.filter((pl.col("variant") == variant) & (pl.col("label") == label)).sort("trial")
+    return {k: sub[k].cast(pl.Float64).to_numpy() for k in ("cost", "t_up", "success", "converged", "n_iter", "n_models")
+            if k in sub.columns and len(sub)}
 
 
-def write_report(out_dir: Path, pend: dict, doors: dict, glob: list[dict], gym: dict, limits: dict | None,
-                 trials: int, wall: float, timing: list[dict], discounted: dict | None = None) -> None:
-    from pipeline.stages import PAPER
+def write_summaries(reports: Path, rows: dict, limits: dict) -> None:
+    """<name>_summary.json for each `+experiment=<name>` variant: its summary.json entries (paper
+    numbers in them) with the DP limit beside them; no paths or times (the same bytes)."""
+    for kind, v in (("pendulum", "best"), ("doors", "best_doors")):
+        entries = rows["summaries"].get(f"{kind}/{v}")
+        if entries is None:
+            continue
+        variant = next(x for x in rows["variants"][kind] if x["name"] == v)
+        name = variant["overrides"][0].split("=", 1)[1]
+        tasks = [{**e, "limit": limits.get(e["label"], limits.get(e["task"]))} for e in entries]
+        doc = {"experiment": name, "command": f"python -m pipeline {' '.join(variant['overrides'])}", "tasks": tasks}
+        write_json(reports / f"{name}_summary.json", doc)
 
-    lim = (limits or {}).get("tasks", {})
-    lit = _by_trial(pend["literal"], "pendulum")
+
+def render(reports: Path) -> None:
+    data = reports / DATA
+    rows = json.loads((data / "rows.json").read_text())
+    pend, doors = pl.read_parquet(data / "pendulum.parquet"), pl.read_parquet(data / "doors.parquet")
+    glob, gym = pl.read_parquet(data / "global.parquet"), pl.read_parquet(data / "gym.parquet")
+    limits = json.loads((reports / "limits.json").read_text())["tasks"]
+    write_summaries(reports, rows, limits)
+    write_text(reports / "beyond.md", report(rows, pend, doors, glob, gym, limits))
+    plot(reports, rows, pend, doors, glob, limits)
+
+
+def report(rows: dict, pend: pl.DataFrame, doors: pl.DataFrame, glob: pl.DataFrame, gym: pl.DataFrame,
+           limits: dict) -> str:
+    P = paper()
+    pv, dv = rows["variants"]["pendulum"], rows["variants"]["doors"]
+    trials = int(pend["trial"].max()) + 1
+    lit = _by_trial(pend, "literal", "pendulum")
     L = ["# Beyond the paper: improvements, a global baseline and the limit", "",
-         f"Written by `python -m pipeline.report.reproduce --beyond` (pipeline/beyond.py) in {wall:.0f} s. "
-         f"{trials} seeded trials per row (the default run's trials, so rows are paired by seed); "
-         "mean ± s.d. over trials; Δ = variant − literal, mean of the paired differences with its "
-         "95 % t-interval (the seed-1 rows: against literal on seed 1). Docs: docs/beyond.md.", "",
-         "## Pendulum (8000 babbling samples, 10 test starts, 10 s)", "",
+         "Written by `make reproduce-beyond` (`python -m pipeline.report.beyond`, the rows of "
+         f"conf/reproduce/beyond.yaml). {trials} seeded trials per row (the default run's trials, so rows are "
+         "paired by seed); mean ± s.d. over trials; Δ = variant − its base (literal unless said), the mean of "
+         "the paired differences with its 95 % t-interval; for success rates an exact (McNemar, Clopper-Pearson) "
+         "interval. Measured times are in timing.json. Docs: docs/beyond.md.", "",
+         f"## Pendulum ({int(pend['n_samples'].max())} babbling samples per data set)", "",
          "| variant | cost | t_up (s) | converged | iterations | K | Δ cost [95 % CI] | Δ t_up [95 % CI] | what |",
          "|---|---|---|---|---|---|---|---|---|"]
-    p = PAPER["pendulum"]
+    p = P["pendulum"]
     L.append(f"| paper (Sec. IV-A) | {p['cost'][0]:.2f} ± {p['cost'][1]:.2f} | {p['t_up'][0]:.2f} ± {p['t_up'][1]:.2f} "
-             "| – | – | 88 | – | – | the published numbers |")
-    names = [v.name for v in PENDULUM]
-    for v in PENDULUM:
-        t = _by_trial(pend[v.name], "pendulum")
-        b = _by_trial(pend[v.base], "pendulum") if v.base else None
+             f"| – | – | {p['n_models']} | – | – | the published numbers |")
+    for v in pv:
+        t = _by_trial(pend, v["name"], "pendulum")
+        base = v.get("base", "literal")
+        b = _by_trial(pend, base, "pendulum") if base else None
         delta = "– | –" if b is None else f"{_ci(t['cost'], b['cost'])} | {_ci(t['t_up'], b['t_up'])}"
-        L.append(f"| {v.name} | {_ms(t['cost'])} | {_ms(t['t_up'])} | {int(t['converged'].sum())}/{len(t['cost'])} "
-                 f"| {t['n_iter'].mean():.0f} | {t['n_models'].mean():.0f} | {delta} | {v.what} |")
-    g = {k: np.array([r[k] for r in glob], dtype=float) for k in glob[0]}
+        what = v["what"] + (f" (Δ against {base})" if base not in ("literal", "") else "")
+        L.append(f"| {v['name']} | {_ms(t['cost'])} | {_ms(t['t_up'])} | {int(t['converged'].sum())}/{len(t['cost'])} "
+                 f"| {t['n_iter'].mean():.0f} | {t['n_models'].mean():.0f} | {delta} | {what} |")
+    g = {k: glob[k].cast(pl.Float64).to_numpy() for k in ("cost", "t_up", "converged", "n_iter", "n_models")}
+    gs = rows["global_lspi"]
     L.append(f"| global LSPI | {_ms(g['cost'])} | {_ms(g['t_up'])} | {int(g['converged'].sum())}/{len(g['cost'])} "
              f"| {g['n_iter'].mean():.0f} | {g['n_models'].mean():.0f} features "
              f"| {_ci(g['cost'], lit['cost'])} | {_ci(g['t_up'], lit['t_up'])} | baselines.global_lspi: "
-             f"{GLOBAL['n_centres']}x{GLOBAL['n_centres']} RBF grid x quadratic in u, {GLOBAL['sensor']} angle, "
-             f"gamma {GLOBAL['gamma']} (fit {g['fit_seconds'].mean():.1f} s) |")
-    if "pendulum" in lim:
-        lp = lim["pendulum"]
-        L.append(f"| limit (DP, known model) | {lp['cost_mean']:.2f} ± {lp['cost_sd']:.2f} | {lp['t_up_mean']:.2f} ± "
-                 f"{lp['t_up_sd']:.2f} | – | – | – | – | – | reports/limits.json (sd over the 10 starts) |")
-    if discounted:
-        d = discounted
-        L.append(f"| limit at gamma {d['gamma']} (DP, known model) | {d['cost_mean']:.2f} ± {d['cost_sd']:.2f} "
-                 f"| {d['t_up_mean']:.2f} ± {d['t_up_sd']:.2f} | – | – | – | – | – | the best any controller can do "
-                 f"when it optimises best's discounted cost (gamma {d['gamma']} per sample), scored undiscounted "
-                 "(sd over the 10 starts) |")
-    L += ["", "Targets for best: t_up ≥ 8.0 s, cost ≤ −7.5, s.d. of t_up ≤ 0.5 s, ≥ 19/20 converged.", "",
+             f"{gs['n_centres']}x{gs['n_centres']} RBF grid x quadratic in u, {gs['sensor']} angle, gamma {gs['gamma']} |")
+    for name, what in (("pendulum", "the undiscounted test metric"),
+                       *[(k, f"solved with gamma {k.split('=')[1]} per sample, scored undiscounted")
+                         for k in limits if k.startswith("pendulum@")]):
+        if name in limits:
+            lp = limits[name]
+            L.append(f"| limit{'' if name == 'pendulum' else ' ' + name.split('@')[1]} (DP, known model) | "
+                     f"{lp['cost_mean']:.2f} ± {lp['cost_sd']:.2f} | {lp['t_up_mean']:.2f} ± {lp['t_up_sd']:.2f} "
+                     f"| – | – | – | – | – | {what} (s.d. over the 10 starts; limits.json `{name}`) |")
+    tg = rows["targets"]["pendulum"]
+    L += ["", f"Targets for best: t_up ≥ {tg['t_up_mean']} s, cost ≤ {tg['cost_mean']}, s.d. of t_up ≤ "
+          f"{tg['t_up_sd']} s, every fit converged.", "",
           "| trials | t_up (s) | cost | s.d. of t_up (s) | converged | median t_up (s) | median cost | trials with t_up < 7 s |",
           "|---|---|---|---|---|---|---|---|"]
-    for name, what in (("best", "seed 0 (the choices were made here)"), ("best, seed 1", "seed 1 (fresh data sets)")):
-        bt = _by_trial(pend[name], "pendulum")
-        L.append(f"| {what} | {bt['t_up'].mean():.2f} | {bt['cost'].mean():.2f} | {bt['t_up'].std(ddof=1):.2f} "
+    for name in [v["name"] for v in pv if v["name"].startswith("best") and ("seed" in v["name"] or v["name"] == "best")]:
+        bt = _by_trial(pend, name, "pendulum")
+        L.append(f"| {name} | {bt['t_up'].mean():.2f} | {bt['cost'].mean():.2f} | {bt['t_up'].std(ddof=1):.2f} "
                  f"| {int(bt['converged'].sum())}/{len(bt['cost'])} | {np.median(bt['t_up']):.2f} "
                  f"| {np.median(bt['cost']):.2f} | {int((bt['t_up'] < 7).sum())} |")
-    L += ["",
-          "Fit time on trial 0's data (this machine, one BLAS thread, other jobs running; "
-          "benchmarks/bench_variants.py times every switch):", "",
-          "| model | fit (s) | iterations | ms / iteration (median) |", "|---|---|---|---|"]
-    L += [f"| {t['name']} | {t['fit_s']:.2f} | {t['n_iter']} | {t['ms_iter']:.1f} |" for t in timing]
-    L += [""]
     # doors
-    L += ["## Doors (3000 samples; swing_extra 21000)", "",
-          "| door | " + " | ".join(f"{v.name} success | {v.name} cost" for v in DOORS)
-          + f" | Δ success (points) {DOORS[1].name} − {DOORS[0].name} [95 % CI] | Δ cost [95 % CI] | paper | limit |",
-          "|---|" + "---|---|" * len(DOORS) + "---|---|---|---|"]
-    labels = sorted({r["label"] for r in doors[DOORS[0].name]}, key=lambda s: list(PAPER).index(s) if s in PAPER else 99)
+    labels = [lab for lab in P if lab.startswith("door") and lab in set(doors["label"].to_list())]
+    first, second = dv[0]["name"], dv[1]["name"]
+    L += ["", "## Doors", "",
+          "Success needs |q| ≥ π/2 and |q̇| < 0.05 rad/s at the end of the 3 s test; the cost is averaged over all "
+          "trials, failures included. Limit columns: the DP optimum of the cost alone (which may leave the door "
+          "moving, so it need not succeed) and the DP with success required (a terminal cost asking the door to "
+          "end open and at rest).", "",
+          "| door | " + " | ".join(f"{v['name']} success | {v['name']} cost" for v in dv)
+          + f" | Δ success (points) {second} − {first} [95 % exact] | Δ cost [95 % CI] | paper | limit cost (success) "
+          "| limit with success required: cost (success) |",
+          "|---|" + "---|---|" * len(dv) + "---|---|---|---|---|"]
     for lab in labels:
         cells = []
-        for v in DOORS:
-            t = _by_trial(doors[v.name], lab)
+        for v in dv:
+            t = _by_trial(doors, v["name"], lab)
             cells.append(f"{100 * t['success'].mean():.0f} % | {_ms(t['cost'])}" if t else "– | –")
-        pp = PAPER.get(lab, {})
-        lt = lim.get(lab, lim.get(lab.replace("_extra", ""), {}))
-        limit = f"{lt['cost_mean']:.2f}" if "cost_mean" in lt else "–"
-        a, b = _by_trial(doors[DOORS[1].name], lab), _by_trial(doors[DOORS[0].name], lab)
-        ds = paired_ci(100 * a["success"], 100 * b["success"])
+        pp = P.get(lab, {})
+        base_lab = lab.replace("_extra", "")
+        lt, ls = limits.get(base_lab, {}), limits.get(f"{base_lab}+success", {})
+        lim1 = f"{lt['cost_mean']:.2f} ({100 * lt['success_rate']:.0f} %)" if "cost_mean" in lt else "–"
+        lim2 = f"{ls['cost_mean']:.2f} ({100 * ls['success_rate']:.0f} %)" if "cost_mean" in ls else "–"
+        a, b = _by_trial(doors, second, lab), _by_trial(doors, first, lab)
+        ds = paired_success_ci(a["success"] >= 0.5, b["success"] >= 0.5)
         cells.append(f"{ds[0]:+.0f} [{ds[1]:+.0f}, {ds[2]:+.0f}] | {_ci(a['cost'], b['cost'])}")
-        L.append(f"| {lab} | " + " | ".join(cells) + f" | {pp.get('success', '–')} %, {pp.get('cost', ['–'])[0]} | {limit} |")
-    L += ["", f"## Generality: Gymnasium {GYM['env']} ({GYM['n_episodes']} babbling episodes of 200 steps, "
-          f"{GYM['trials']} trials, {GYM['test_episodes']} test episodes each; return, higher is better)", "",
+        L.append(f"| {lab} | " + " | ".join(cells)
+                 + f" | {pp.get('success', '–')} %, {pp.get('cost', ['–'])[0]} | {lim1} | {lim2} |")
+    gy = rows["gym"]
+    L += ["", f"## Generality: Gymnasium {gy['env']} ({gy['n_episodes']} babbling episodes, "
+          f"{gy['trials']} trials, {gy['test_episodes']} test episodes each; return, higher is better)", "",
           "| variant | return | converged | K | Δ return [95 % CI] |", "|---|---|---|---|---|"]
-    gl = np.array([r["return"] for r in gym["literal"]])
-    for name, rows in gym.items():
-        r = np.array([x["return"] for x in rows])
-        conv = sum(x["converged"] for x in rows)
-        k = np.mean([x["n_models"] for x in rows])
-        L.append(f"| {name} | {_ms(r)} | {conv}/{len(rows)} | {k:.0f} | {'–' if name == 'literal' else _ci(r, gl)} |")
+    gl = gym.filter(pl.col("variant") == gy["variants"][0]["name"]).sort("trial")["return"].to_numpy()
+    for v in gy["variants"]:
+        sub = gym.filter(pl.col("variant") == v["name"]).sort("trial")
+        r = sub["return"].to_numpy()
+        delta = "–" if v["name"] == gy["variants"][0]["name"] else _ci(r, gl)
+        L.append(f"| {v['name']} | {_ms(r)} | {int(sub['converged'].sum())}/{len(sub)} | {sub['n_models'].mean():.0f} | {delta} |")
     L += ["", "Rows are reproducible one by one: every pendulum/door row is `python -m pipeline` with the overrides "
-          "listed in pipeline/beyond.py (PENDULUM, DOORS)."]
-    (out_dir / "beyond.md").write_text("\n".join(L) + "\n")
-    _plot(out_dir, pend, names, g, lim.get("pendulum"), doors, labels)
+          "listed in conf/reproduce/beyond.yaml; the per-trial data are in beyond_data/."]
+    return "\n".join(L) + "\n"
 
 
-def _plot(out_dir: Path, pend: dict, names: list[str], g: dict, limit: dict | None, doors: dict,
-          door_labels: list[str]) -> None:
+def plot(reports: Path, rows: dict, pend: pl.DataFrame, doors: pl.DataFrame, glob: pl.DataFrame, limits: dict) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.stages import PAPER
-
+    P = paper()
+    names = [v["name"] for v in rows["variants"]["pendulum"]]
+    limit = limits.get("pendulum")
     labels = ["paper", *names, "global LSPI"] + (["limit"] if limit else [])
+    trials = int(pend["trial"].max()) + 1
     fig = plt.figure(figsize=(17, 5.8))
     grid = fig.add_gridspec(1, 3, width_ratios=(1, 1, 1.1))
     axes = [fig.add_subplot(grid[0, 0])]
     axes.append(fig.add_subplot(grid[0, 1], sharey=axes[0]))
     door_ax = fig.add_subplot(grid[0, 2])
     for ax, key in zip(axes, ("t_up", "cost"), strict=True):
-        means, sds = [PAPER["pendulum"][key][0]], [PAPER["pendulum"][key][1]]
+        means, sds = [P["pendulum"][key][0]], [P["pendulum"][key][1]]
         for n in names:
-            v = _by_trial(pend[n], "pendulum")[key]
+            v = _by_trial(pend, n, "pendulum")[key]
             means.append(v.mean())
-            sds.append(v.std(ddof=1))
-        means.append(g[key].mean())
-        sds.append(g[key].std(ddof=1))
+            sds.append(v.std(ddof=1) if v.size > 1 else 0.0)
+        gv = glob[key].to_numpy()
+        means.append(gv.mean())
+        sds.append(gv.std(ddof=1) if gv.size > 1 else 0.0)
         if limit:
             means.append(limit[f"{key}_mean"])
             sds.append(0.0)
-        colors = ["0.6"] + ["C0" if n.startswith("literal") else "C2" if n in ("best", "best, seed 1") else "C1"
-                            for n in names] + ["C4"] \
-            + (["k"] if limit else [])
+        colors = ["0.6"] + ["C0" if n.startswith("literal") else "C2" if n.startswith("best") and "-" not in n
+                            and "+" not in n else "C1" for n in names] + ["C4"] + (["k"] if limit else [])
         ax.barh(range(len(labels)), means, xerr=sds, color=colors, capsize=2)
         ax.set_xlabel({"t_up": "t_up (s), higher is better", "cost": "cost (sum of j dt), lower is better"}[key])
         ax.grid(axis="x", alpha=0.3)
     axes[0].set_yticks(range(len(labels)), labels)
     axes[0].invert_yaxis()
     plt.setp(axes[1].get_yticklabels(), visible=False)
-    axes[0].set_title("pendulum (20 trials per row)")
-    # doors: success rate per door, paper and each door variant (the limit opens every door)
-    rows = [("paper", {lab: PAPER.get(lab, {}).get("success", float("nan")) for lab in door_labels}, "0.6")]
-    rows += [(v.name, {lab: 100 * _by_trial(doors[v.name], lab)["success"].mean() for lab in door_labels},
-              "C2" if v.name == "best_doors" else "C0" if v.name == "table1" else "C1") for v in DOORS]
-    width = 0.8 / len(rows)
-    for r, (name, rates, color) in enumerate(rows):
-        door_ax.bar(np.arange(len(door_labels)) + (r - (len(rows) - 1) / 2) * width,
-                    [rates[lab] for lab in door_labels], width, label=name, color=color)
-    door_ax.axhline(100, color="k", lw=1, ls="--", label="limit (DP): 100 %")
+    axes[0].set_title(f"pendulum ({trials} trials per row)")
+    door_labels = [lab for lab in P if lab.startswith("door") and lab in set(doors["label"].to_list())]
+    bars = [("paper", {lab: P.get(lab, {}).get("success", float("nan")) for lab in door_labels}, "0.6")]
+    bars += [(v["name"], {lab: 100 * _by_trial(doors, v["name"], lab)["success"].mean() for lab in door_labels},
+              "C2" if v["name"].startswith("best") else "C0" if v["name"] == "table1" else "C1")
+             for v in rows["variants"]["doors"]]
+    success_limit = {lab: 100 * limits[f"{lab.replace('_extra', '')}+success"]["success_rate"]
+                     for lab in door_labels if f"{lab.replace('_extra', '')}+success" in limits}
+    if success_limit:
+        bars.append(("limit (DP, success required)", success_limit, "k"))
+    width = 0.8 / len(bars)
+    for r, (name, rates, color) in enumerate(bars):
+        door_ax.bar(np.arange(len(door_labels)) + (r - (len(bars) - 1) / 2) * width,
+                    [rates.get(lab, float("nan")) for lab in door_labels], width, label=name, color=color)
     door_ax.set_xticks(range(len(door_labels)),
                        [lab.replace("door_", "").replace("_", " ") for lab in door_labels], rotation=20)
-    door_ax.set_ylabel("success (%), 20 trials per bar")
+    door_ax.set_ylabel(f"success (%), {trials} trials per bar")
     door_ax.set_ylim(0, 135)
     door_ax.set_yticks(range(0, 101, 20))
     door_ax.set_title("doors")
@@ -427,55 +374,57 @@ def _plot(out_dir: Path, pend: dict, names: list[str], g: dict, limit: dict | No
     fig.suptitle("Paper, literal reproduction, each variant, global LSPI and the DP limit (mean ± s.d. over trials)")
     fig.tight_layout()
     for ext in ("png", "pdf"):
-        tmp = out_dir / f".beyond.{os.getpid()}.{ext}"
-        fig.savefig(tmp, dpi=110, format=ext, metadata={"CreationDate": None} if ext == "pdf" else None)
-        os.replace(tmp, out_dir / f"beyond.{ext}")
+        atomic_write(reports / f"beyond.{ext}", lambda f, ext=ext: fig.savefig(
+            f, dpi=110, format=ext, metadata={"CreationDate": None} if ext == "pdf" else {"Software": None}))
     plt.close(fig)
 
 
 # =============================================================================================
-# Entry points
+# The whole report, and the command line
 # =============================================================================================
 
 
-def main(out_dir, trials: int = 20, jobs: int = 2) -> Path:
-    """Run (or read from the cache) every row and write out_dir/beyond.md, .png, .pdf."""
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    out = str(out_dir.parent)
-    cache = str(Path(out) / ".cache" / "beyond")
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        fut_p = {v.name: pool.submit(_run_variant, v.overrides, out, trials) for v in PENDULUM}
-        fut_d = {v.name: pool.submit(_run_variant, v.overrides, out, trials) for v in DOORS}
-        fut_g = [pool.submit(_baseline_job, "global", i, cache) for i in range(trials)]
-        fut_y = {name: [pool.submit(_baseline_job, "gym", i, cache, name) for i in range(GYM["trials"])]
-                 for name in ("literal", "best")}
-        pend_runs = {k: f.result() for k, f in fut_p.items()}
-        door_runs = {k: f.result() for k, f in fut_d.items()}
-        glob = [f.result() for f in fut_g]
-        gym = {k: [f.result() for f in fs] for k, fs in fut_y.items()}
-    discounted = _cached(Path(cache), {"kind": "dp", "system": "pendulum", "gamma": 0.9}, discounted_limit)
-    limits_path = out_dir / "limits.json"
-    limits = json.loads(limits_path.read_text()) if limits_path.is_file() else None
-    pend = {k: rows for k, (rows, _) in pend_runs.items()}
-    doors = {k: rows for k, (rows, _) in door_runs.items()}
-    write_summaries(out_dir, {BEST_PENDULUM: pend_runs["best"][1], BEST_DOORS: door_runs["best_doors"][1]}, limits)
-    timing = time_fits()
-    write_report(out_dir, pend, doors, glob, gym, limits, trials, time.perf_counter() - t0, timing, discounted)
-    print(f"wrote {out_dir / 'beyond.md'} and beyond.png/.pdf in {time.perf_counter() - t0:.0f} s")
-    return out_dir / "beyond.md"
+def beyond(out: Path = PROJECT_ROOT, budget: str = "beyond", launcher: graph.Launcher | None = None,
+           cache: Path | None = None) -> Path:
+    """Compute (or find) every row, write the data, time, render; returns the reports folder."""
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    out = Path(out).expanduser().resolve()
+    common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
+    spec = load_spec(budget)
+    paths = Paths.from_config(_config.compose(list(common)).paths)
+    cold = cache_is_empty(paths.cache)
+    nodes = plan_nodes(spec, common)
+    outcome = graph.run(Cache(paths.cache), _targets(nodes), launcher)
+    write_data(spec, nodes, outcome, paths.reports)
+    write_timing(paths.reports / "timing.json", "reproduce_beyond", time.perf_counter() - t0,
+                 cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
+    render(paths.reports)
+    return paths.reports
 
 
-def _cli(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipeline.report.beyond", description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT, help="paths.out (reports go to OUT/reports)")
-    ap.add_argument("--trials", type=int, default=20)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--cache", type=Path, default=None, help="paths.cache (default <out>/.cache)")
+    ap.add_argument("--budget", default="beyond", help="a file of conf/reproduce/ (default beyond)")
+    ap.add_argument("--parts", type=int, default=None, help="with a launcher: jobs per wave (default 32)")
+    ap.add_argument("--render", action="store_true", help="only redraw from reports/beyond_data/")
+    ap.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
     a = ap.parse_args(argv)
-    main(a.out.expanduser().resolve() / "reports", trials=a.trials, jobs=a.jobs)
+    t0 = time.perf_counter()
+    try:
+        launcher = parse_launcher(a.overrides, a.parts)
+        if a.render:
+            reports = Paths.under(a.out).reports
+            render(reports)
+        else:
+            reports = beyond(a.out, a.budget, launcher, a.cache)
+    except (_config.ConfigError, graph.LaunchError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {reports / 'beyond.md'} and beyond.png/.pdf in {time.perf_counter() - t0:.0f} s")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(_cli())
+    sys.exit(main())
