@@ -21,7 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .features import n_features, quadratic_features, u_columns
+from .features import quadratic_features, u_columns
 from .lstd import _weighted_outer
 from .weights import normalised_weights, raw_activation
 
@@ -63,25 +63,24 @@ def chunk_rows(budget, K, M) -> int:
 
 
 class ChunkedLSTD:
-    """The same interface as the in-memory pass of ``lwlspi.model``, over row ranges of the data.
+    """The same interface as the in-memory pass of ``lwlspi.model``, over chunks of the data.
 
-    model : the LWLSPI being fitted; data : its ``_Data`` (arrays, possibly memory-mapped);
-    centres : (K, R); rows : rows per chunk; n_jobs : threads over chunks.
+    model : the LWLSPI being fitted; data : anything with ``N``, ``n_act``, ``M``, ``sigma2``
+    and ``chunks(rows)`` yielding (a, e, chunk) for global rows a:e, chunk a ``_Data`` of
+    those rows (in-memory arrays, or a re-read source); centres : (K, R); rows : rows per
+    chunk; n_jobs : threads over chunks.
     """
 
     def __init__(self, model, data, centres, rows, n_jobs=1):
         self.model, self.data, self.centres = model, data, centres
         self.inv_sigma2 = 1.0 / data.sigma2
-        N, R = data.y.shape
-        self.R, self.Q = R, data.u.shape[1]
-        self.M = M = n_features(R, self.Q)
-        self.theta_shape = (centres.shape[0], M)
-        self.u_cols = u_columns(R, self.Q)
-        self.y_cols = np.setdiff1d(np.arange(M), self.u_cols)
-        self.ranges = [(a, min(a + rows, N)) for a in range(0, N, rows)]
-        self.n_jobs = n_jobs
+        self.Q, self.M = data.n_act, data.M
+        self.theta_shape = (centres.shape[0], self.M)
+        self.u_cols = u_columns(data.n_obs, self.Q)
+        self.y_cols = np.setdiff1d(np.arange(self.M), self.u_cols)
+        self.rows, self.n_jobs = rows, n_jobs
         # ---- Alg. 1 line 1: the statistics that do not depend on the policy, chunk by chunk
-        A_phi, b, A_next_y, total = self._reduce(self._setup_chunk)
+        A_phi, b, A_next_y, total, self.s_sum = self._reduce(self._setup_chunk)
         self.A_phi, self.b, self.total_weight = A_phi, b, total
         self.A_next = np.zeros_like(A_phi)
         self.A_next[:, :, self.y_cols] = A_next_y
@@ -90,93 +89,91 @@ class ChunkedLSTD:
     # -- the map over chunks and the reduction in a fixed order ------------------------
 
     def _map(self, fn):
-        """fn(a, e) for every chunk, results in chunk order; threads when n_jobs > 1 (BLAS at one
-        thread each), at most 2 n_jobs chunks in flight."""
+        """fn(chunk) for every chunk, results in chunk order; threads when n_jobs > 1 (BLAS at one
+        thread each), at most 2 n_jobs chunks in flight. The chunks are read in this thread."""
+        chunks = self.data.chunks(self.rows)
         if self.n_jobs == 1:
-            for a, e in self.ranges:
-                yield fn(a, e)
+            for a, e, c in chunks:
+                yield a, e, fn(c, a, e)
             return
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(limits=1), ThreadPoolExecutor(self.n_jobs) as pool:
             pending = deque()
-            for a, e in self.ranges:
-                pending.append(pool.submit(fn, a, e))
+            for a, e, c in chunks:
+                pending.append((a, e, pool.submit(fn, c, a, e)))
                 if len(pending) >= 2 * self.n_jobs:
-                    yield pending.popleft().result()
+                    a0, e0, f = pending.popleft()
+                    yield a0, e0, f.result()
             while pending:
-                yield pending.popleft().result()
+                a0, e0, f = pending.popleft()
+                yield a0, e0, f.result()
 
     def _reduce(self, fn):
         """The element-wise sum over chunks of fn's tuple of arrays, added in chunk order."""
         total = None
-        for part in self._map(fn):
+        for _, _, part in self._map(fn):
             total = list(part) if total is None else [t + p for t, p in zip(total, part, strict=True)]
         return total
 
     # -- per-chunk pieces (pure functions of the chunk and of theta) -------------------
 
-    def _weights(self, y):
-        """hat w (or w, normalise_weights=False) at y: (n, K)."""
+    def _data_weights(self, c):
+        """W (K, n): the weights of (13) (hat w, or w with normalise_weights=False) times s."""
         if self.model.normalise_weights:
-            return normalised_weights(y, self.centres, self.inv_sigma2)
-        return raw_activation(y, self.centres, self.inv_sigma2)
+            w = normalised_weights(c.y, self.centres, self.inv_sigma2)
+        else:
+            w = raw_activation(c.y, self.centres, self.inv_sigma2)
+        return np.ascontiguousarray(w.T * c.s[None, :])
 
-    def _data_weights(self, a, e):
-        """W (K, n): the weights of (13) times the sample weights, of rows a:e."""
-        d = self.data
-        return np.ascontiguousarray(self._weights(d.y[a:e]).T * d.s[None, a:e])
-
-    def _setup_chunk(self, a, e):
-        d = self.data
-        W = self._data_weights(a, e)
-        Phi = quadratic_features(d.y[a:e], d.u[a:e])
-        fixed = quadratic_features(d.y_next[a:e], np.zeros((e - a, self.Q)))[:, self.y_cols]
+    def _setup_chunk(self, c, a, e):
+        W = self._data_weights(c)
+        Phi = quadratic_features(c.y, c.u)
+        fixed = quadratic_features(c.y_next, np.zeros((e - a, self.Q)))[:, self.y_cols]
         return (_weighted_outer(W, Phi, Phi),                         # A^phi_k = Phi^T W_k Phi
-                W @ (Phi * d.j[a:e, None]),                            # b_k = Phi^T W_k j
-                _weighted_outer(W, Phi, fixed * d.live[a:e, None]),    # y-only columns of phibar
-                W.sum(axis=1))
+                W @ (Phi * c.j[:, None]),                              # b_k = Phi^T W_k j
+                _weighted_outer(W, Phi, fixed * c.live[:, None]),      # y-only columns of phibar
+                W.sum(axis=1), np.sum(c.s))
 
-    def _statistics_chunk(self, a, e, theta_old):
-        d, model = self.data, self.model
-        W = self._data_weights(a, e)
-        Phi = quadratic_features(d.y[a:e], d.u[a:e])
-        Phi_next = quadratic_features(d.y_next[a:e], self.u_next[a:e])  # line 4
+    def _statistics_chunk(self, c, a, e, theta_old):
+        model = self.model
+        W = self._data_weights(c)
+        Phi = quadratic_features(c.y, c.u)
+        Phi_next = quadratic_features(c.y_next, self.u_next[a:e])  # line 4
         if model.evaluation == "blended":
             q_next = 0.0
             if theta_old is not None:
-                W_next = normalised_weights(d.y_next[a:e], self.centres, self.inv_sigma2)
+                W_next = normalised_weights(c.y_next, self.centres, self.inv_sigma2)
                 q_next = np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
-            return (W @ (Phi * (d.j[a:e] + model.gamma * d.live[a:e] * q_next)[:, None]),)
-        return (_weighted_outer(W, Phi, Phi_next[:, self.u_cols] * d.live[a:e, None]),)
+            return (W @ (Phi * (c.j + model.gamma * c.live * q_next)[:, None]),)
+        return (_weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
 
-    def _improve_chunk(self, a, e, theta, table, improve):
+    def _improve_chunk(self, c, a, e, theta, table, improve):
         from .model import _td_errors
 
-        d, model = self.data, self.model
-        W_next = normalised_weights(d.y_next[a:e], self.centres, self.inv_sigma2)
-        W_pred = normalised_weights(d.y[a:e], self.centres, self.inv_sigma2)
+        model = self.model
+        W_next = normalised_weights(c.y_next, self.centres, self.inv_sigma2)
+        W_pred = normalised_weights(c.y, self.centres, self.inv_sigma2)
         blended = W_next @ np.concatenate([theta, table], axis=1)
-        Phi = quadratic_features(d.y[a:e], d.u[a:e])
-        Phi_next = quadratic_features(d.y_next[a:e], self.u_next[a:e])
-        delta = _td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], d.j[a:e],
-                           d.live[a:e], model.gamma)
-        sq = d.s[a:e] * delta * delta
-        u_new = model._greedy_from_blend(blended[:, self.M :], d.y_next[a:e]) if improve else None
+        Phi = quadratic_features(c.y, c.u)
+        Phi_next = quadratic_features(c.y_next, self.u_next[a:e])
+        delta = _td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], c.j, c.live,
+                           model.gamma)
+        sq = c.s * delta * delta
+        u_new = model._greedy_from_blend(blended[:, self.M :], c.y_next) if improve else None
         return np.sum(sq), u_new, sq, W_pred
 
     # -- the interface of fit's loop ---------------------------------------------------
 
     def start(self) -> None:
         """Alg. 1 line 2: pi_0 at the successors, (N, Q)."""
-        d = self.data
-        self.u_next = np.empty((d.y.shape[0], self.Q))
-        for a, e in self.ranges:
-            self.u_next[a:e] = self.model._initial_actions(d.y_next[a:e])
+        self.u_next = np.empty((self.data.N, self.Q))
+        for a, e, c in self.data.chunks(self.rows):
+            self.u_next[a:e] = self.model._initial_actions(c.y_next)
 
     def statistics(self, theta_old):
         """Alg. 1 lines 4-6, summed over the chunks in order: A_k (K, M, M), b_k (K, M)."""
-        (part,) = self._reduce(lambda a, e: self._statistics_chunk(a, e, theta_old))
+        (part,) = self._reduce(lambda c, a, e: self._statistics_chunk(c, a, e, theta_old))
         if self.model.evaluation == "blended":
             return self.A_phi, part
         self.A_next[:, :, self.u_cols] = part
@@ -188,15 +185,14 @@ class ChunkedLSTD:
         self._pending = (theta, table)
         new = np.empty_like(self.u_next) if improve else None
         ssq = 0.0
-        for (a, e), (part, u_new, _, _) in zip(
-                self.ranges, self._map(lambda a, e: self._improve_chunk(a, e, theta, table, improve)),
-                strict=True):
+        for a, e, (part, u_new, _, _) in self._map(
+                lambda c, a, e: self._improve_chunk(c, a, e, theta, table, improve)):
             ssq = ssq + part
             if improve:
                 new[a:e] = u_new
         if improve:
             self.u_next = new
-        return float(np.sqrt(ssq / np.sum(self.data.s)))
+        return float(np.sqrt(ssq / self.s_sum))
 
     def td_models(self) -> np.ndarray:
         """After a non-finite TD error: the models nearest (largest hat w) to the bad samples."""
@@ -205,34 +201,32 @@ class ChunkedLSTD:
         theta, table = self._pending
         sq, Wp = [], []
         with np.errstate(over="ignore", invalid="ignore"):
-            for _, _, s, w in self._map(lambda a, e: self._improve_chunk(a, e, theta, table, False)):
+            for _, _, (_, _, s, w) in self._map(
+                    lambda c, a, e: self._improve_chunk(c, a, e, theta, table, False)):
                 sq.append(s)
                 Wp.append(w)
-            sq = np.concatenate(sq)
-            bad = _td_bad_rows(sq)
+            bad = _td_bad_rows(np.concatenate(sq))
         return np.unique(np.argmax(np.concatenate(Wp)[bad], axis=1))
 
     def bellman_residuals(self, thetas) -> list[float]:
         """The selection score of every theta, summed over the chunks (see LWLSPI._bellman_residual)."""
-        d, model = self.data, self.model
-        rows = d.heldout if d.heldout is not None else d.s > 0
+        model = self.model
         tables = [model._derivative_table(t) for t in thetas]
 
-        def chunk(a, e):
-            r = rows[a:e]
-            y, y_next = d.y[a:e][r], d.y_next[a:e][r]
+        def chunk(c, a, e):
+            r = c.heldout if c.heldout is not None else c.s > 0
+            y, y_next = c.y[r], c.y_next[r]
             Wt = normalised_weights(y, self.centres, self.inv_sigma2)
             Wn = normalised_weights(y_next, self.centres, self.inv_sigma2)
-            Phi = quadratic_features(y, d.u[a:e][r])
+            Phi = quadratic_features(y, c.u[r])
             out = np.empty(len(thetas))
             for i, (theta, table) in enumerate(zip(thetas, tables, strict=True)):
                 q = np.einsum("nm,nm->n", Phi, Wt @ theta)
                 u_star = model._greedy(theta, Wn, y_next, table)
                 q_next = np.einsum("nm,nm->n", quadratic_features(y_next, u_star), Wn @ theta)
-                delta = q - (d.j[a:e][r] + model.gamma * d.live[a:e][r] * q_next)
+                delta = q - (c.j[r] + model.gamma * c.live[r] * q_next)
                 out[i] = np.sum(delta * delta)
-            return (out,)
+            return out, np.count_nonzero(r)
 
-        (ssq,) = self._reduce(chunk)
-        return [float(v) for v in np.sqrt(ssq / np.count_nonzero(rows))]
-
+        ssq, count = self._reduce(chunk)
+        return [float(v) for v in np.sqrt(ssq / count)]

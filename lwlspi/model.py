@@ -8,7 +8,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -438,6 +438,44 @@ class LWLSPI:
         self._select(history, lstd)
         return self
 
+    def fit_chunks(self, source):
+        """Algorithm 1 on transitions read chunk by chunk from a source, never all at once.
+
+        source : a callable returning an iterable of chunks, or a re-iterable (e.g. a list);
+        a chunk is (y, u, y_next, j), (y, u, y_next, j, terminal) or (y, u, y_next, j,
+        terminal, sample_weight) with the shapes of ``fit`` (terminal, sample_weight may be
+        None). The source is read once to check and count (twice with obs_scale="std"),
+        once for the allocation and the setup, twice per iteration, and once more for
+        select_iterate != "last". Rows are numbered in source order (held-out blocks,
+        allocation order). Always the chunked path (max_memory sizes the chunks; None: the
+        source's chunks as they are): the result equals ``fit`` on the concatenated arrays
+        to rounding. Returns self.
+        """
+        data = _Stream(self, source).scan()
+        budget = parse_bytes(self.max_memory)
+        centres = self._allocate_stream(data)
+        self._set_model(data, centres)
+        K = centres.shape[0]
+        rows = self._chunk_rows or (chunk_rows(budget, K, data.M) if budget else data.N)
+        n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
+        lstd = ChunkedLSTD(self, data, centres, int(rows), n_jobs)
+        self._warn_low_weight(lstd.total_weight, data.M)
+        history = self._iterate(lstd)
+        self._select(history, lstd)
+        return self
+
+    def _allocate_stream(self, data) -> np.ndarray:
+        """Sec. IV-A over a stream: the one pass in order, carrying the centres from chunk to chunk."""
+        if self.centres is not None:
+            centres = _as_float_array("centres", self.centres, 2).copy()
+            if centres.shape[1] != data.n_obs:
+                raise DimensionError(f"centres must have shape (K, {data.n_obs}), got {centres.shape}")
+            return centres
+        centres = np.empty((0, data.n_obs))
+        for _, _, c in data.chunks(data.N):
+            centres = allocate_centres(c.y[c.s > 0], 1.0 / data.sigma2, self.w_min, centres=centres)
+        return centres
+
     def _prepare(self, y, u, y_next, j, terminal, sample_weight) -> _Data:
         """Validated data in the model's units (obs_scale) with the held-out rows' weight set to 0."""
         y, u, y_next, j, terminal, s = self._validate_data(y, u, y_next, j, terminal, sample_weight)
@@ -475,7 +513,7 @@ class LWLSPI:
 
     def _set_model(self, data, centres) -> None:
         """The fitted state that the policy needs (the weights, the bounds, the units)."""
-        self.n_obs_, self.n_act_ = data.y.shape[1], data.u.shape[1]
+        self.n_obs_, self.n_act_ = data.n_obs, data.n_act
         self.obs_shift_, self.obs_scale_ = data.obs_shift, data.obs_scale
         self.centres_ = centres
         self.sigma2_ = data.sigma2
@@ -849,6 +887,123 @@ class _Data:
     def M(self) -> int:
         return n_features(self.y.shape[1], self.u.shape[1])
 
+    @property
+    def N(self) -> int:
+        return self.y.shape[0]
+
+    @property
+    def n_obs(self) -> int:
+        return self.y.shape[1]
+
+    @property
+    def n_act(self) -> int:
+        return self.u.shape[1]
+
+    def rows(self, a, e) -> _Data:
+        """Rows a:e (views, no copies)."""
+        return replace(self, y=self.y[a:e], u=self.u[a:e], y_next=self.y_next[a:e], j=self.j[a:e],
+                       live=self.live[a:e], s=self.s[a:e],
+                       heldout=None if self.heldout is None else self.heldout[a:e])
+
+    def chunks(self, rows):
+        """(a, e, rows a:e) for consecutive chunks of at most `rows` rows."""
+        for a in range(0, self.N, rows):
+            e = min(a + rows, self.N)
+            yield a, e, self.rows(a, e)
+
+
+class _Stream:
+    """Transitions from a re-iterable source of chunks, validated and scaled as they are read.
+
+    source : a callable returning an iterable of chunks, or an iterable that can be iterated
+    again (a list, a dataset object); a chunk is (y, u, y_next, j), (..., terminal) or
+    (..., terminal, sample_weight), arrays as ``fit`` takes them (terminal and sample_weight
+    may be None). The first pass (``scan``) counts the rows, checks every chunk and, with
+    obs_scale="std", computes the mean and s.d. (a second pass, for the s.d.).
+    """
+
+    def __init__(self, model, source):
+        if not callable(source) and iter(source) is source:
+            raise TypeError(
+                "fit_chunks needs a source it can read several times (once per pass): pass a "
+                "list of chunks, or a function that returns a fresh iterator, not a generator"
+            )
+        self.model, self.source = model, source
+
+    def _raw(self):
+        """(offset, validated chunk arrays) for every chunk of the source, in order."""
+        a = 0
+        for i, chunk in enumerate(self.source() if callable(self.source) else self.source):
+            chunk = tuple(chunk)
+            if not 4 <= len(chunk) <= 6:
+                raise DimensionError(
+                    f"chunk {i}: expected (y, u, y_next, j[, terminal[, sample_weight]]), got "
+                    f"{len(chunk)} items"
+                )
+            chunk = chunk + (None,) * (6 - len(chunk))
+            try:
+                y, u, y_next, j, terminal, s = self.model._validate_data(*chunk)
+            except ValueError as exc:
+                raise type(exc)(f"chunk {i} (rows from {a}): {exc}") from exc
+            yield a, (y, u, y_next, j, terminal, s)
+            a += y.shape[0]
+
+    def scan(self):
+        """First pass: sizes, parameters, standardisation and the held-out share."""
+        model = self.model
+        n, dims, tot, tot2, wsum, n_held, n_pos = 0, None, 0.0, 0.0, 0, 0, 0
+        for a, (y, u, _, _, _, s) in self._raw():
+            if dims is None:
+                dims = (y.shape[1], u.shape[1])
+            elif (y.shape[1], u.shape[1]) != dims:
+                raise DimensionError(
+                    f"chunk at rows from {a}: y and u must have {dims[0]} and {dims[1]} columns as "
+                    f"in the first chunk, got {y.shape[1]} and {u.shape[1]}"
+                )
+            pos = s > 0
+            tot = tot + y[pos].sum(axis=0)
+            wsum += int(pos.sum())
+            if model.select_iterate == "heldout":
+                n_held += int((_holdout_rows(a, a + y.shape[0], model.holdout_fraction) & pos).sum())
+                n_pos += int(pos.sum())
+            n += y.shape[0]
+        if dims is None:
+            raise ValueError("the source gave no chunks: fit needs at least one transition")
+        if wsum == 0:
+            raise ValueError("sample_weight must have at least one positive entry over all chunks")
+        self.N, (self.n_obs, self.n_act) = n, dims
+        self.M = n_features(*dims)
+        self.sigma2, self.u_min, self.u_max = model._validate_params(*dims)
+        self.obs_shift, self.obs_scale = np.zeros(dims[0]), np.ones(dims[0])
+        if model.obs_scale == "std":
+            mean = tot / wsum
+            for _, (y, _, _, _, _, s) in self._raw():
+                tot2 = tot2 + ((y[s > 0] - mean) ** 2).sum(axis=0)
+            sd = np.sqrt(tot2 / wsum)
+            self.obs_shift, self.obs_scale = mean, np.where(sd > 0, sd, 1.0)
+        if model.select_iterate == "heldout" and (n_held == 0 or n_held == n_pos):
+            raise ValueError(
+                f"holdout_fraction={model.holdout_fraction} leaves no data to fit or none to "
+                f"hold out with N={n} transitions: use select_iterate='train' or more data"
+            )
+        return self
+
+    def chunks(self, rows):
+        """(a, e, chunk _Data) in the model's units, the source's chunks split to at most `rows`."""
+        model = self.model
+        for a, (y, u, y_next, j, terminal, s) in self._raw():
+            heldout = None
+            if model.select_iterate == "heldout":
+                heldout = _holdout_rows(a, a + y.shape[0], model.holdout_fraction) & (s > 0)
+                s = np.where(heldout, 0.0, s)
+            d = _Data(y=(y - self.obs_shift) / self.obs_scale, u=u,
+                      y_next=(y_next - self.obs_shift) / self.obs_scale, j=j,
+                      live=(~terminal).astype(float), s=s, heldout=heldout, sigma2=self.sigma2,
+                      u_min=self.u_min, u_max=self.u_max, obs_shift=self.obs_shift,
+                      obs_scale=self.obs_scale)
+            for b, e, c in d.chunks(rows):
+                yield a + b, a + e, c
+
 
 class _InMemoryLSTD:
     """The statistics of (13)-(14) in one pass over all N transitions, weights kept in memory.
@@ -964,8 +1119,13 @@ def _standardisation(y, s) -> tuple[np.ndarray, np.ndarray]:
 
 def _holdout_mask(N, fraction, block=40) -> np.ndarray:
     """Held-out rows: every round(1/fraction)-th block of `block` consecutive rows (the last of each period)."""
+    return _holdout_rows(0, N, fraction, block)
+
+
+def _holdout_rows(a, e, fraction, block=40) -> np.ndarray:
+    """``_holdout_mask`` for the global rows a:e."""
     period = max(2, int(round(1.0 / fraction)))
-    return (np.arange(N) // block) % period == period - 1
+    return (np.arange(a, e) // block) % period == period - 1
 
 
 def _norms(x) -> np.ndarray:

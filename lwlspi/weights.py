@@ -78,7 +78,7 @@ def allocate_centres_sequential(y, inv_sigma2, w_min) -> np.ndarray:
     return np.asarray(centres).reshape(len(centres), y.shape[1])
 
 
-def allocate_centres(y, inv_sigma2, w_min, block: int = 512) -> np.ndarray:
+def allocate_centres(y, inv_sigma2, w_min, block: int = 512, centres=None) -> np.ndarray:
     """The same one-pass allocation as ``allocate_centres_sequential``, vectorised.
 
     The data are taken in blocks. A block is first tested against all centres that exist
@@ -86,11 +86,12 @@ def allocate_centres(y, inv_sigma2, w_min, block: int = 512) -> np.ndarray:
     necessarily becomes a centre; the remaining data of the block are then tested against
     that new centre alone, and so on. Every datum is therefore tested against exactly the
     centres placed before it, with the same arithmetic, so the result is identical to the
-    sequential pass. Returns an ndarray of shape (K, R).
+    sequential pass. ``centres`` (K0, R): the centres already placed (the pass continues from
+    them, as for data read in chunks). Returns an ndarray of shape (K, R).
     """
     y = np.asarray(y, dtype=float)
     N, R = y.shape
-    centres = np.empty((0, R))
+    centres = np.empty((0, R)) if centres is None else np.asarray(centres, dtype=float)
     for start in range(0, N, block):
         yb = y[start : start + block]
         if centres.shape[0]:

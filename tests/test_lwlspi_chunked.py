@@ -107,3 +107,54 @@ def test_sizes_and_budgets():
     rows = chunk_rows(parse_bytes("2GB"), 200, M)
     assert 256 <= rows and rows * 200 <= 2**19 + 256 * 200   # about 4 MB of weights per chunk
     assert chunk_rows(100_000, 200, M) * 2 * 8 * 6 * 200 <= 100_000  # two chunks within the budget
+
+
+def as_chunks(data, sizes):
+    """The data cut into consecutive chunks of the given sizes (the last takes the rest)."""
+    y, u, yn, j, terminal, weight = data
+    cuts = np.cumsum(sizes)
+    cuts = cuts[cuts < y.shape[0]]
+    return [tuple(a[idx] for a in (y, u, yn, j, terminal, weight))
+            for idx in np.split(np.arange(y.shape[0]), cuts)]
+
+
+@pytest.mark.parametrize("name", CONVERGING)
+@pytest.mark.parametrize("sizes, rows", [([450], None), ([1, 99, 200], None), ([130] * 4, 17)])
+def test_fit_chunks_equals_fit_on_the_concatenated_arrays(data, name, sizes, rows):
+    kw = dict(CONVERGING[name], tol=1e-9, max_iter=60)
+    ref = fit(data, **kw, max_memory=None)
+    m = make_model(**kw)
+    m._chunk_rows = rows
+    chunks = as_chunks(data, sizes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        got = m.fit_chunks(chunks)                       # a list: re-iterable
+        again = make_model(**kw).fit_chunks(lambda: iter(chunks))  # a function: a fresh iterator
+    assert got.converged_ and got.n_iter_ == ref.n_iter_
+    if "obs_scale" not in kw:  # the allocation carries over from chunk to chunk: the same centres
+        np.testing.assert_array_equal(got.centres_, ref.centres_)
+    np.testing.assert_allclose(got.centres_, ref.centres_, rtol=1e-12, atol=1e-14)  # std: rounding
+    np.testing.assert_allclose(got.obs_shift_, ref.obs_shift_, rtol=1e-12)
+    np.testing.assert_allclose(got.obs_scale_, ref.obs_scale_, rtol=1e-12)
+    scale = np.abs(ref.theta_).max()
+    np.testing.assert_allclose(got.theta_, ref.theta_, rtol=1e-10, atol=1e-10 * scale)
+    np.testing.assert_allclose(again.theta_, ref.theta_, rtol=1e-10, atol=1e-10 * scale)
+    assert got.selected_iteration_ == ref.selected_iteration_
+
+
+def test_fit_chunks_reads_short_chunks_and_names_a_bad_one(data):
+    y, u, yn, j, terminal, weight = data
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        short = make_model(max_iter=2).fit_chunks([(y[:200], u[:200], yn[:200], j[:200]),
+                                                   (y[200:], u[200:], yn[200:], j[200:], None, None)])
+        full = make_model(max_iter=2, max_memory=None).fit(y, u, yn, j)
+    np.testing.assert_allclose(short.theta_, full.theta_, rtol=1e-9, atol=1e-9 * np.abs(full.theta_).max())
+    bad = y[200:].copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(ValueError, match=r"chunk 1 \(rows from 200\): y contains NaN .*row 5"):
+        make_model().fit_chunks([(y[:200], u[:200], yn[:200], j[:200]), (bad, u[200:], yn[200:], j[200:])])
+    with pytest.raises(TypeError, match="several times"):
+        make_model().fit_chunks(c for c in [(y, u, yn, j)])
+    with pytest.raises(ValueError, match="gave no chunks"):
+        make_model().fit_chunks([])
