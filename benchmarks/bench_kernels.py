@@ -2,12 +2,15 @@
 
     python benchmarks/bench_kernels.py [--repeats 7] [--out reports/bench/kernels.json]
 
-Speed. One LWLSPI iteration at N = 8000 (bench_fit.py's data and timing: the median over
-the iterations of one fit) and one pendulum evaluation batch (sims.rollout of the fitted
-policy from the 10 test starts, 400 steps: what the evaluate stage runs per policy; best of
-3), pinned and unpinned, each in a fresh Python process that imports pipeline first (as
-every pipeline process does). The two are interleaved, the order swapped every repeat, and
-the median over the repeats is quoted as a ratio pinned / unpinned (> 1: pinning is slower).
+Speed. One LWLSPI iteration at N = 8000 (bench_fit.py's data and settings) and one
+pendulum evaluation batch (sims.rollout of the fitted policy from the 10 test starts, 400
+steps: what the evaluate stage runs per policy; best of 3), pinned and unpinned, each in a
+fresh Python process that imports pipeline first (as every pipeline process does). Times
+are CPU times (one BLAS thread: other processes on a shared machine hardly move them; an
+iteration = the CPU time of a 9-iteration fit minus that of a 1-iteration fit, per
+iteration), with the wall times beside them (bench_fit.py's per-iteration median). The
+two modes are interleaved, the order swapped every repeat, and the median over the
+repeats is quoted as a ratio pinned / unpinned (> 1: pinning is slower).
 
 Fingerprint. The default pendulum run ``python -m pipeline trials=3`` (20 literal iterations,
 never converged) under several kernel settings, each with an empty cache; `cost` and `t_up`
@@ -59,6 +62,9 @@ VARIANTS = {
                     "OPENBLAS_CORETYPE": "Sandybridge"},
 }
 FINGERPRINT_RUN = ["trials=3"]
+# CPU time (process_time: one thread, so other processes on the machine hardly move it), and the
+# wall time of the same work
+KEYS = ("fit_iteration_ms", "rollout_ms", "fit_iteration_wall_ms", "rollout_wall_ms")
 
 
 def env_with(settings: dict) -> dict:
@@ -77,26 +83,38 @@ def child() -> None:
     import warnings
 
     import numpy as np
-    from bench_fit import iteration_ms, pendulum_babbling
+    from bench_fit import GAMMA, SIGMA2, U_MAX, W_MIN, pendulum_babbling
 
     import sims
+    from lwlspi import LWLSPI
     from pipeline import kernels
 
     warnings.simplefilter("ignore")
     data = pendulum_babbling(np.random.default_rng(0), 8000)
-    _, fit_ms, model = iteration_ms(data, n_iter=8)
+
+    def fit(n_iter):  # CPU seconds of a whole fit: the one-off work cancels in a difference
+        t0 = time.process_time()
+        model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=[-U_MAX], u_max=[U_MAX],
+                       max_iter=n_iter, tol=0.0).fit(*data)
+        return time.process_time() - t0, model
+
+    (c1, m1), (c9, model) = fit(1), fit(9)
+    wall = [h["seconds"] for h in model.history_[:-1]]  # as bench_fit.py: the last one stops early
     pend = sims.make_system("pendulum")
     x0 = pend.test_starts()
-    times = []
+    cpu, elapsed = [], []
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0, w0 = time.process_time(), time.perf_counter()
         sims.rollout(pend, model.policy, x0, 400)
-        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - t0)
+        elapsed.append(time.perf_counter() - w0)
     info = kernels.info()
-    print(json.dumps({"fit_iteration_ms": fit_ms, "rollout_ms": 1e3 * min(times),
-                      "n_models": int(model.theta_.shape[0]),
-                      "numpy_enabled": info["numpy"]["enabled"],
-                      "blas": [b["architecture"] for b in info["blas"]]}))
+    print(json.dumps({
+        "fit_iteration_ms": 1e3 * (c9 - c1) / (model.n_iter_ - m1.n_iter_),
+        "fit_iteration_wall_ms": 1e3 * statistics.median(wall),
+        "rollout_ms": 1e3 * min(cpu), "rollout_wall_ms": 1e3 * min(elapsed),
+        "n_models": int(model.theta_.shape[0]), "numpy_enabled": info["numpy"]["enabled"],
+        "blas": [b["architecture"] for b in info["blas"]]}))
 
 
 def measure(mode: str) -> dict:
@@ -117,11 +135,11 @@ def speed(repeats: int) -> dict:
         out["modes"][mode] = {
             "kernels": {"numpy_enabled": rs[0]["numpy_enabled"], "blas": rs[0]["blas"]},
             "n_models": rs[0]["n_models"],
-            **{f"{k}_median": statistics.median(x[k] for x in rs) for k in ("fit_iteration_ms", "rollout_ms")},
-            **{f"{k}_all": [x[k] for x in rs] for k in ("fit_iteration_ms", "rollout_ms")},
+            **{f"{k}_median": statistics.median(x[k] for x in rs) for k in KEYS},
+            **{f"{k}_all": [x[k] for x in rs] for k in KEYS},
         }
     p, u = out["modes"]["pinned"], out["modes"]["unpinned"]
-    keys = ("fit_iteration_ms", "rollout_ms")
+    keys = KEYS
     out["ratio_pinned_over_unpinned"] = {k: p[f"{k}_median"] / u[f"{k}_median"] for k in keys}
     # the same from each repeat's pair (neighbours in time, so they share the machine's load)
     out["ratio_paired_median"] = {
@@ -194,18 +212,19 @@ def main() -> None:
     s = doc["speed"]
     print(f"{doc['cpu']}, {doc['cpu_count']} CPUs, git {git}; median of {s['repeats']} fresh "
           "processes each")
-    print(f"{'':<10} {'kernels':<40} {'fit iteration ms':>17} {'rollout ms':>11}")
+    print(f"{'':<10} {'kernels':<56} {'fit iteration ms':>17} {'rollout ms':>11}  (CPU; wall)")
     for mode, m in s["modes"].items():
         kern = f"numpy {'+'.join(m['kernels']['numpy_enabled'])}, BLAS {'/'.join(m['kernels']['blas'])}"
-        print(f"{mode:<10} {kern:<40} {m['fit_iteration_ms_median']:>17.2f} {m['rollout_ms_median']:>11.1f}")
-    r = s["ratio_pinned_over_unpinned"]
-    print(f"pinned / unpinned: fit iteration {r['fit_iteration_ms']:.3f}, rollout {r['rollout_ms']:.3f}")
-    r, q = s["ratio_paired_median"], s["ratio_of_minima"]
-    print(f"  median of the per-repeat ratios: fit iteration {r['fit_iteration_ms']:.3f}, rollout "
-          f"{r['rollout_ms']:.3f}; ratio of the minima: {q['fit_iteration_ms']:.3f}, "
-          f"{q['rollout_ms']:.3f}")
+        print(f"{mode:<10} {kern:<56} {m['fit_iteration_ms_median']:>8.2f};{m['fit_iteration_wall_ms_median']:>7.2f}"
+              f" {m['rollout_ms_median']:>6.1f};{m['rollout_wall_ms_median']:>5.1f}")
+    print("pinned / unpinned        fit iteration (CPU; wall)   rollout (CPU; wall)")
+    for name, r in (("ratio of the medians", s["ratio_pinned_over_unpinned"]),
+                    ("median of paired ratios", s["ratio_paired_median"]),
+                    ("ratio of the minima", s["ratio_of_minima"])):
+        print(f"  {name:<24} {r['fit_iteration_ms']:>8.3f}; {r['fit_iteration_wall_ms']:.3f}"
+              f"       {r['rollout_ms']:>10.3f}; {r['rollout_wall_ms']:.3f}")
     print(f"  load average {doc['load_average_before']:.1f} -> {doc['load_average_after']:.1f} "
-          f"on {doc['cpu_count']} CPUs: the spread between repeats is other processes")
+          f"on {doc['cpu_count']} CPUs (other processes: they spread the wall times)")
     f = doc["fingerprint"]
     print(f"\nfingerprint: {f['command']}, cost of each trial (full precision)")
     for name, v in f["variants"].items():
