@@ -272,7 +272,10 @@ class Cache:
             tmp = tmp_root / f"{key}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
             tmp.mkdir()
             try:
+                cpu0, wall0 = time.process_time(), time.perf_counter()
                 names = compute(tmp)
+                spent = {"cpu_s": round(time.process_time() - cpu0, 4),
+                         "wall_s": round(time.perf_counter() - wall0, 4)}
                 names = sorted(p.name for p in tmp.iterdir()) if names is None else sorted(names)
                 files = {}
                 for name in names:
@@ -283,7 +286,9 @@ class Cache:
                 if os.environ.get(_PAUSE_ENV) == stage:  # test hook: be killed here
                     (self.root / f".paused-{stage}").write_text(str(os.getpid()))
                     time.sleep(600)
-                manifest = {"stage": stage, "key": key, "files": files, "meta": canonical(meta or {})}
+                # "compute": what computing it cost (for `profile`; not part of what is verified)
+                manifest = {"stage": stage, "key": key, "files": files, "meta": canonical(meta or {}),
+                            "compute": spent}
                 with open(tmp / MANIFEST, "w") as f:
                     json.dump(manifest, f, sort_keys=True, indent=1)
                     f.flush()
@@ -361,6 +366,20 @@ def prune(root: str | os.PathLike, older_than_days: float | None = None,
     return doomed
 
 
+def profile(root: str | os.PathLike) -> dict[str, dict[str, float]]:
+    """Per stage: entries, and the CPU and wall seconds their computation took (sum, mean, max),
+    from the manifests (each records what computing its entry cost)."""
+    out: dict[str, dict[str, float]] = {}
+    for stage, entry in _entries(Path(root)):
+        spent = (_read_manifest(entry) or {}).get("compute") or {}
+        row = out.setdefault(stage, {"entries": 0, "cpu_s": 0.0, "wall_s": 0.0, "max_cpu_s": 0.0})
+        row["entries"] += 1
+        row["cpu_s"] += float(spent.get("cpu_s", 0.0))
+        row["wall_s"] += float(spent.get("wall_s", 0.0))
+        row["max_cpu_s"] = max(row["max_cpu_s"], float(spent.get("cpu_s", 0.0)))
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]["cpu_s"]))
+
+
 def _human(n: float) -> str:
     for unit in ("B", "KiB", "MiB", "GiB"):
         if n < 1024 or unit == "GiB":
@@ -387,7 +406,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m pipeline.cache",
                                  description="Report or bound the size of the stage cache.")
-    ap.add_argument("verb", choices=("du", "prune"))
+    ap.add_argument("verb", choices=("du", "prune", "profile"))
     ap.add_argument("--cache", type=Path, default=None, help="the cache folder (default <out>/.cache)")
     ap.add_argument("--out", type=Path, default=PROJECT_ROOT, help="paths.out (default: the project root)")
     ap.add_argument("--older-than", type=float, default=None, metavar="DAYS",
@@ -397,6 +416,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dry-run", action="store_true", help="prune: list what would go, remove nothing")
     a = ap.parse_args(argv)
     root = (a.cache or a.out / ".cache").expanduser().resolve()
+    if a.verb == "profile":
+        rows = profile(root)
+        total = sum(r["cpu_s"] for r in rows.values())
+        print(f"{'stage':<14}{'entries':>9}{'CPU s':>10}{'share':>8}{'mean s':>9}{'max s':>9}{'wall s':>10}   ({root})")
+        for stage, r in rows.items():
+            print(f"{stage:<14}{r['entries']:>9}{r['cpu_s']:>10.1f}{100 * r['cpu_s'] / max(total, 1e-9):>7.1f}%"
+                  f"{r['cpu_s'] / r['entries']:>9.2f}{r['max_cpu_s']:>9.2f}{r['wall_s']:>10.1f}")
+        print(f"{'total':<14}{sum(r['entries'] for r in rows.values()):>9}{total:>10.1f}")
+        return 0
     if a.verb == "du":
         rows = usage(root)
         total = sum(r["bytes"] for r in rows.values())
