@@ -92,6 +92,12 @@ def main():
     print(f"one iteration, einsum accumulation: {ms_e:7.2f} ms (median {med_e:7.2f})   straightforward reference")
     print(f"speed-up over einsum: {ms_e / ms:.1f}x (medians: {med_e / med:.1f}x)")
 
+    # ---- the memory budget at this size: the default (max_memory="2GB") against None ---------
+    ms_n, med_n, model_n = iteration_ms(data, n_iter=20 if QUICK else 60, max_memory=None)
+    same = model_n.theta_.tobytes() == model.theta_.tobytes()
+    print(f"max_memory=None:                    {ms_n:7.2f} ms (median {med_n:7.2f}); default / None: "
+          f"{ms / ms_n:.2f}x (medians {med / med_n:.2f}x), theta bit-identical: {same}")
+
     # ---- scaling with N (allocator's K) and with K (sigma2 varied) ------------------
     print("\niteration time vs N (sigma2 = 0.125, K from the allocator)")
     print(f"{'N':>8} {'K':>5} {'ms/iter':>9} {'median':>9} {'ns/(iter*sample*model)':>23}")

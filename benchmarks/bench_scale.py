@@ -65,14 +65,14 @@ def centres():
 # ---- one case, in this process -----------------------------------------------------------
 def run_case(n, path, n_jobs, n_iter):
     from lwlspi import LWLSPI
-    from lwlspi.chunked import in_memory_bytes
+    from lwlspi.chunked import in_memory_bytes, parse_bytes
     from lwlspi.features import n_features
 
     c = centres()
     data = transitions(n)
     model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=-U_MAX, u_max=U_MAX,
                    max_iter=n_iter + 1, tol=0.0, centres=c, n_jobs=n_jobs,
-                   max_memory=None if path == "None" else "2GB")
+                   max_memory=None if path == "None" else path)
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -80,7 +80,7 @@ def run_case(n, path, n_jobs, n_iter):
     wall = time.perf_counter() - t0
     seconds = [h["seconds"] for h in model.history_[:-1]]
     K, M = c.shape[0], n_features(2, 1)
-    chunked = path != "None" and in_memory_bytes(n, K, M) > 2 * 10**9
+    chunked = path != "None" and in_memory_bytes(n, K, M) > parse_bytes(path)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kB
     med = float(np.median(seconds))
     return {"N": n, "K": K, "M": M, "max_memory": path, "n_jobs": n_jobs,
@@ -100,6 +100,8 @@ def cases():
         n_iter = 3 if n >= 10**7 else 5
         for n_jobs in (1, 2):
             yield n, "2GB", n_jobs, n_iter
+        if n <= 10**5:  # a small budget: the chunked pass where the default keeps the data in memory
+            yield n, "100MB", 1, n_iter
         if in_memory_bytes(n, K, 10) <= IN_MEMORY_LIMIT:
             yield n, "None", 1, n_iter
 
@@ -126,6 +128,9 @@ def summary(rows):
     out["largest_N_peak_rss_GiB"] = by[(big, "2GB", 1)]["peak_rss_bytes"] / 2**30
     ns = [by[(n, "2GB", 1)]["ns_per_sample_model_iteration"] for n in SIZES if n >= 10**5]
     out["ns_ratio_max_over_min_1e5_up"] = max(ns) / min(ns)
+    chunked = [r["ns_per_sample_model_iteration"] for r in rows
+               if r["pass"] == "chunked" and r["n_jobs"] == 1 and r["N"] >= 10**5]
+    out["ns_ratio_chunked_pass_1e5_up"] = max(chunked) / min(chunked)
     out["speedup_2_workers"] = {str(n): by[(n, "2GB", 1)]["median_seconds"] / by[(n, "2GB", 2)]["median_seconds"]
                                 for n in SIZES}
     return out
@@ -155,7 +160,8 @@ def report(rows, summ):
     lines += ["", "Targets (issue 11), measured:",
               f"- peak RSS at the largest N, 1 worker: {summ['largest_N_peak_rss_GiB']:.2f} GiB (target <= 4 GiB)",
               f"- ns per (sample x model x iteration), default budget, 1 worker, max/min over N >= 1e5: "
-              f"{summ['ns_ratio_max_over_min_1e5_up']:.2f}x (target <= 1.3x)",
+              f"{summ['ns_ratio_max_over_min_1e5_up']:.2f}x (target <= 1.3x); the chunked pass alone "
+              f"(1 worker, N >= 1e5): {summ['ns_ratio_chunked_pass_1e5_up']:.2f}x",
               f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6)", ""]
     atomic_write(OUT / "scale.md", "\n".join(lines).encode())
     atomic_write(OUT / "scale.json", json.dumps({"rows": rows, "summary": summ}, indent=1).encode())
@@ -166,7 +172,8 @@ def report(rows, summ):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for (path, n_jobs), style in {("2GB", 1): "o-", ("2GB", 2): "s--", ("None", 1): "^:"}.items():
+    for (path, n_jobs), style in {("2GB", 1): "o-", ("2GB", 2): "s--", ("None", 1): "^:",
+                                  ("100MB", 1): "x-."}.items():
         sel = [r for r in rows if r["max_memory"] == path and r["n_jobs"] == n_jobs]
         if not sel:
             continue
