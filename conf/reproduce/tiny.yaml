@@ -6,4 +6,6 @@ overrides:
   doors: [data.n_steps=120, model.max_iter=2, eval.duration=1.0]
 grids:
   fig4_data: [1, 2]
-  fig4_noise: [0, 0.1]
+  fig4_noise: [0.001, 0.1]
+readings:
+  horizons: [1.0, 2.0]

@@ -150,6 +150,45 @@ def fig4(stem: Path, x: np.ndarray, stats: dict[str, tuple[np.ndarray, np.ndarra
         return _save(fig, stem)
 
 
+CURVE_STYLE = {"y+j": ("o-", "tab:blue", "noise on y and j (the paper)"),
+               "y": ("s--", "tab:orange", "noise on y only"),
+               "j": ("^:", "tab:green", "noise on j only")}
+
+
+def fig4b(stem: Path, curves: dict[str, tuple[np.ndarray, dict[str, tuple[np.ndarray, np.ndarray]]]],
+          clean: dict[str, tuple[float, float]], zero_cost: float | None, n_trials: int,
+          paper: dict[str, tuple[float, float]], title: str) -> list[Path]:
+    """Two panels, cost and t_up against the noise level on a log axis, one curve per noise.on.
+
+    curves : {"y+j" | "y" | "j": (levels, {"cost": (mean, sd), "t_up": (mean, sd)})}
+    clean : {"cost": (mean, sd), "t_up": (mean, sd)} without noise (a band: a log axis has no 0)
+    zero_cost : the cost of pi_0 = 0 (a dotted line), or None
+    """
+    names = {"cost": "cost (∫ j dt per run)", "t_up": "$t_{up}$ [s]"}
+    with plt.rc_context(STYLE):
+        fig, axes = _figure(8.4, 3.9, ncols=2)
+        for ax, key in zip(axes, ("cost", "t_up"), strict=True):
+            cm, cs = clean[key]
+            ax.axhline(cm, color="0.3", lw=1, label="ours, no noise (mean ± s.d.)")
+            ax.axhspan(cm - cs, cm + cs, color="0.3", alpha=0.08, lw=0)
+            pm, ps = paper[key]
+            ax.axhline(pm, color=PAPER_COLOUR, ls="--", lw=1, label=f"paper, no noise ({pm} ± {ps})")
+            if key == "cost" and zero_cost is not None:
+                ax.axhline(zero_cost, color="k", ls=":", lw=1, label="policy π0 = 0")
+            for curve, (x, stats) in curves.items():
+                fmt, colour, label = CURVE_STYLE.get(curve, ("o-", "k", curve))
+                m, sd = stats[key]
+                ax.errorbar(x, m, yerr=sd, fmt=fmt, color=colour, ms=4, capsize=2, lw=1,
+                            label=f"ours, {label}")
+            ax.set_xscale("log")
+            ax.set_xlabel("noise level (noise variance / data variance)")
+            ax.set_ylabel(names[key])
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncols=3)
+        fig.suptitle(f"{title} (mean ± s.d., {n_trials} trials per point)")
+        return _save(fig, stem)
+
+
 # =============================================================================================
 # Fig. 5: door phase portraits
 # =============================================================================================

@@ -111,7 +111,8 @@ def plan_runs(spec: DictConfig, common: tuple[str, ...]) -> list[Run]:
     head = (f"trials={int(spec.trials)}",) + common
     runs: list[Run] = []
     for r in spec.runs:
-        base = _merge([f"+experiment={r.experiment}"], head, extra[r.kind])
+        base = _merge([f"+experiment={r.experiment}"], head, extra[r.kind],
+                      [str(o) for o in r.get("overrides") or []])
         if r.get("sweep") is None:
             runs.append(Run(str(r.name), str(r.experiment), str(r.kind), base, str(r.name)))
             continue
@@ -150,17 +151,36 @@ class Collected:
         return pl.concat(frames, how="diagonal_relaxed") if frames else None
 
 
-def compute(runs: list[Run], launcher: graph.Launcher | None = None) -> tuple[dict[str, Collected], graph.Outcome]:
-    """Plan every run, run the whole graph once, and read every run back from its entries."""
+def readings_node(readings: DictConfig, p) -> graph.Node:
+    """The `pendulum_readings` node of the spec's `readings` on the fits of one pendulum task
+    (a `pipeline.experiment.TaskPlan`): evaluation only, so no fit is repeated."""
+    from pipeline.params import eval_params, system_params
+
+    ev = eval_params(p.cfg)
+    params = {"system": system_params(p.cfg), "control_every": ev["control_every"],
+              "gamma": p.gamma_sample, "trials": len(p.trials),
+              **{k: list(OmegaConf.to_container(readings[k]))
+                 for k in ("starts", "horizons", "cost", "action_term", "t_up_angle")}}
+    return graph.node("pendulum_readings", params, {f"fit/{i}": t["fit"] for i, t in enumerate(p.trials)})
+
+
+def compute(runs: list[Run], launcher: graph.Launcher | None = None, readings: DictConfig | None = None
+            ) -> tuple[dict[str, Collected], graph.Outcome, pl.DataFrame | None]:
+    """Plan every run, run the whole graph once, and read every run back from its entries
+    (and the readings study's table, when the spec has one)."""
+    import pipeline.report.stages as report_stages
     from pipeline.experiment import plan, read_simulated
 
     cfgs = {r.name: _config.compose(r.overrides) for r in runs}
     plans = {name: plan(cfg) for name, cfg in cfgs.items()}
     cache = Cache(Paths.from_config(next(iter(cfgs.values())).paths).cache)
-    outcome = graph.run(cache, [n for ps in plans.values() for p in ps for n in p.targets], launcher)
+    targets = [n for ps in plans.values() for p in ps for n in p.targets]
+    study = readings_node(readings, plans[str(readings.run)][0]) if readings is not None else None
+    outcome = graph.run(cache, targets + ([study] if study is not None else []), launcher)
     collected = {r.name: Collected(r, cfgs[r.name], [read_simulated(p, outcome) for p in plans[r.name]])
                  for r in runs}
-    return collected, outcome
+    table = pl.read_parquet(outcome[study].file(report_stages.READINGS)) if study is not None else None
+    return collected, outcome, table
 
 
 # =============================================================================================
@@ -175,13 +195,35 @@ def _settings(c: Collected) -> dict:
 
     out = {}
     for label, one in _config.check(c.cfg):
+        env = make_system(system_params(one))
         out[label] = {"task": str(one.task.name), "system": plain(one.task.system),
-                      "dt": float(make_system(system_params(one)).dt),
+                      "dt": float(env.dt), "seed": int(one.seed), "trials": int(one.trials),
                       "task_params": plain(one.task.params), "data": plain(one.data),
+                      "noise": plain(one.noise), "physics": _physics(env),
                       "model": {k: plain(one.model[k]) for k in ("sigma2", "w_min", "gamma",
-                                                                  "gamma_period", "max_iter", "tol")},
+                                                                  "gamma_period", "max_iter", "tol", "ridge",
+                                                                  "rcond", "singular", "policy_improvement")},
                       "eval": {k: plain(one.eval[k]) for k in ("duration", "control_every")}}
     return out
+
+
+def _physics(env) -> dict:
+    """A system's resolved physical and task parameters (sims' dataclass, derived values, the
+    task's thresholds and test starts), as the text quotes them."""
+    import dataclasses
+
+    import sims
+
+    p = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(env.params).items()}
+    starts = np.asarray(env.test_starts(), dtype=float)
+    p.update(n_starts=int(starts.shape[0]), start_angles=starts[:, 0].tolist(),
+             u_min=env.u_min.tolist(), u_max=env.u_max.tolist())
+    if isinstance(env, sims.Pendulum):
+        p.update(upright_angle=float(sims.UPRIGHT_ANGLE), sensor=env.sensor)
+    else:
+        p.update(inertia=float(env.params.hinge_inertia), handle_radius=float(env.params.handle_arm),
+                 open_angle=float(sims.OPEN_ANGLE), rest_speed=float(sims.REST_SPEED))
+    return p
 
 
 def _fig3b_arrays(c: Collected) -> dict[str, pl.DataFrame]:
@@ -223,7 +265,23 @@ def _fig5_arrays(c: Collected) -> pl.DataFrame:
     return pl.concat(frames)
 
 
-def write_data(collected: dict[str, Collected], data_dir: Path) -> None:
+def _babble_extent(collected: dict[str, Collected]) -> pl.DataFrame:
+    """Per door run, task and trial: how far the babbling data reach (max |q| of the states)."""
+    from pipeline.data.dataset import read_dataset
+    from pipeline.stages import DATASET
+
+    rows = []
+    for name, c in collected.items():
+        if c.run.kind != "doors":
+            continue
+        for task in c.tasks:
+            for i in range(len(task.entries)):
+                q = read_dataset(task.file(i, "noise", DATASET)).frame["state"].to_numpy()[:, 0]
+                rows.append({"run": name, "label": task.label, "trial": i, "max_abs_q": float(np.abs(q).max())})
+    return pl.DataFrame(rows)
+
+
+def write_data(collected: dict[str, Collected], data_dir: Path, readings: pl.DataFrame | None = None) -> None:
     """reports/data/, rewritten whole: written into a fresh folder, then swapped in."""
     tmp = data_dir.with_name(f".{data_dir.name}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -236,6 +294,9 @@ def write_data(collected: dict[str, Collected], data_dir: Path) -> None:
     for name, frame in _fig3b_arrays(fig3).items():
         write_parquet(tmp / f"{name}.parquet", frame, **opts)
     write_parquet(tmp / "fig5.parquet", _fig5_arrays(collected["table1"]), **opts)
+    write_parquet(tmp / "babble.parquet", _babble_extent(collected), **opts)
+    if readings is not None:
+        write_parquet(tmp / "readings.parquet", readings, **opts)
     runs = [{"name": c.run.name, "experiment": c.run.experiment, "kind": c.run.kind,
              "group": c.run.group, "sweep_key": c.run.sweep_key, "x": c.run.x, "base": c.run.base,
              "description": c.cfg.get("description"),
@@ -279,14 +340,71 @@ def _flat(d: dict, prefix: str = "") -> dict:
 # =============================================================================================
 
 
+CONFIDENCE = 0.95  # every interval of the reports
+
+
+def t_interval(values) -> tuple[float | None, float | None, float | None]:
+    """Mean and its two-sided CONFIDENCE t-interval over the finite values (None where undefined)."""
+    from scipy import stats
+
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None, None, None
+    m = float(v.mean())
+    if v.size < 2:
+        return m, None, None
+    half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
+    return m, m - half, m + half
+
+
+def clopper_pearson(k: int, n: int) -> tuple[float, float]:
+    """The exact (Clopper-Pearson) CONFIDENCE interval of a binomial proportion k / n."""
+    from scipy import stats
+
+    a = 1.0 - CONFIDENCE
+    lo = 0.0 if k == 0 else float(stats.beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(stats.beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def paired_success(base: np.ndarray, variant: np.ndarray) -> dict:
+    """Paired 0/1 outcomes (the same trials): the difference of the success rates and its exact
+    McNemar-type interval, conditional on the b + c discordant pairs (c = variant only succeeds,
+    b = base only): c ~ Binomial(b + c, p), the Clopper-Pearson interval of p mapped to
+    (b + c)(2p - 1) / n. In percentage points."""
+    base, variant = np.asarray(base, dtype=bool), np.asarray(variant, dtype=bool)
+    n = base.size
+    b, c = int(np.sum(base & ~variant)), int(np.sum(~base & variant))
+    if b + c == 0:
+        lo = hi = 0.0
+    else:
+        p_lo, p_hi = clopper_pearson(c, b + c)
+        lo, hi = (b + c) * (2 * p_lo - 1) / n, (b + c) * (2 * p_hi - 1) / n
+    return {"d_success_pct": 100.0 * (c - b) / n, "d_success_lo": 100.0 * lo,
+            "d_success_hi": 100.0 * hi, "discordant_base_only": b, "discordant_variant_only": c}
+
+
+def _paired(base: pl.DataFrame, variant: pl.DataFrame, column: str) -> dict:
+    """Mean paired difference variant - base of `column` (joined on the trial) and its t-interval."""
+    joined = base.select("trial", pl.col(column).alias("b")).join(
+        variant.select("trial", pl.col(column).alias("v")), on="trial", how="inner")
+    m, lo, hi = t_interval((joined["v"] - joined["b"]).to_list())
+    return {f"d_{column}_mean": m, f"d_{column}_lo": lo, f"d_{column}_hi": hi, "pairs": len(joined)}
+
+
 def door_row(frame: pl.DataFrame) -> dict:
     """Success %, opening time of the successful trials and cost (mean ± s.d.) of one door."""
     success = frame["success"].to_numpy() >= 0.5
     t_mean, t_sd = mean_sd(frame.filter(pl.Series(success))["open_time"].to_list())
     c_mean, c_sd = mean_sd(frame["cost"].to_list())
     s_mean, s_sd = mean_sd(frame.filter(pl.Series(success))["cost"].to_list())
+    lo, hi = clopper_pearson(int(success.sum()), len(frame))
+    _, c_lo, c_hi = t_interval(frame["cost"].to_list())
     return {"trials": len(frame), "success_pct": 100.0 * float(success.mean()),
+            "success_lo": 100.0 * lo, "success_hi": 100.0 * hi,
             "open_time_mean": t_mean, "open_time_sd": t_sd, "cost_mean": c_mean, "cost_sd": c_sd,
+            "cost_lo": c_lo, "cost_hi": c_hi,
             "cost_success_mean": s_mean, "cost_success_sd": s_sd,
             "n_models_mean": float(frame["n_models"].mean()), "converged": int(frame["converged"].sum())}
 
@@ -295,9 +413,11 @@ def pendulum_row(frame: pl.DataFrame) -> dict:
     c_mean, c_sd = mean_sd(frame["cost"].to_list())
     t_mean, t_sd = mean_sd(frame["t_up"].to_list())
     k_mean, k_sd = mean_sd(frame["n_models"].to_list())
-    return {"trials": len(frame), "cost_mean": c_mean, "cost_sd": c_sd, "t_up_mean": t_mean,
-            "t_up_sd": t_sd, "n_models_mean": k_mean, "n_models_sd": k_sd,
-            "n_samples": int(frame["n_samples"][0])}
+    _, c_lo, c_hi = t_interval(frame["cost"].to_list())
+    _, t_lo, t_hi = t_interval(frame["t_up"].to_list())
+    return {"trials": len(frame), "cost_mean": c_mean, "cost_sd": c_sd, "cost_lo": c_lo, "cost_hi": c_hi,
+            "t_up_mean": t_mean, "t_up_sd": t_sd, "t_up_lo": t_lo, "t_up_hi": t_hi,
+            "n_models_mean": k_mean, "n_models_sd": k_sd, "n_samples": int(frame["n_samples"][0])}
 
 
 def table1(frame: pl.DataFrame) -> pl.DataFrame:
@@ -316,7 +436,8 @@ def table1(frame: pl.DataFrame) -> pl.DataFrame:
 
 
 def sensitivity(data: Data) -> pl.DataFrame:
-    """One row per (sensitivity run, task label) beside the same label of its baseline run."""
+    """One row per (sensitivity run, task label) beside the same label of its baseline run, with
+    the paired differences (variant - baseline, trial by trial: the same seeds) and their intervals."""
     rows = []
     for run in data.runs_in("sensitivity"):
         frame = data.frame(run["name"])
@@ -327,17 +448,46 @@ def sensitivity(data: Data) -> pl.DataFrame:
             row = {"run": run["name"], "label": label, "task": task, "what": run["description"],
                    "overrides": " ".join(run["task_overrides"].get(label, []))}
             if task == "pendulum":
-                ours, base = pendulum_row(sub), pendulum_row(base_frame)
-                keys = ("cost_mean", "cost_sd", "t_up_mean", "t_up_sd", "n_models_mean")
+                base_sub = base_frame
+                ours, base = pendulum_row(sub), pendulum_row(base_sub)
+                keys = ("cost_mean", "cost_sd", "cost_lo", "cost_hi", "t_up_mean", "t_up_sd", "t_up_lo",
+                        "t_up_hi", "n_models_mean")
+                paired = {**_paired(base_sub, sub, "cost"), **_paired(base_sub, sub, "t_up")}
             else:
-                ours = door_row(sub)
-                base = door_row(base_frame.filter(pl.col("label") == task))
-                keys = ("success_pct", "open_time_mean", "open_time_sd", "cost_mean", "cost_sd")
+                base_sub = base_frame.filter(pl.col("label") == label)
+                ours, base = door_row(sub), door_row(base_sub)
+                keys = ("success_pct", "success_lo", "success_hi", "open_time_mean", "open_time_sd",
+                        "cost_mean", "cost_sd", "cost_lo", "cost_hi")
+                joined = base_sub.select("trial", pl.col("success").alias("b")).join(
+                    sub.select("trial", pl.col("success").alias("v")), on="trial", how="inner")
+                paired = {**_paired(base_sub, sub, "cost"),
+                          **paired_success(joined["b"].to_numpy() >= 0.5, joined["v"].to_numpy() >= 0.5)}
             row["trials"] = ours["trials"]
             for k in keys:
                 row[k] = ours[k]
                 row[f"base_{k}"] = base[k]
+            row.update(paired)
             rows.append(row)
+    return pl.DataFrame(rows, infer_schema_length=None)
+
+
+READING_KEYS = ("starts", "horizon", "cost_reading", "action_term", "t_up_angle")
+
+
+def readings_table(frame: pl.DataFrame, numbers: dict) -> pl.DataFrame:
+    """The readings study, one row per cell: mean cost and t_up over the trials, their
+    CONFIDENCE t-intervals, and whether each interval holds the paper's mean (and both do)."""
+    rows = []
+    pc, pt = numbers["pendulum"]["cost"][0], numbers["pendulum"]["t_up"][0]
+    for key, sub in frame.group_by(list(READING_KEYS), maintain_order=True):
+        c, c_lo, c_hi = t_interval(sub["cost"].to_list())
+        t, t_lo, t_hi = t_interval(sub["t_up"].to_list())
+        cost_in = c_lo is not None and c_lo <= pc <= c_hi
+        t_in = t_lo is not None and t_lo <= pt <= t_hi
+        rows.append({**dict(zip(READING_KEYS, key, strict=True)), "trials": len(sub),
+                     "cost_mean": c, "cost_lo": c_lo, "cost_hi": c_hi, "t_up_mean": t, "t_up_lo": t_lo,
+                     "t_up_hi": t_hi, "cost_holds_paper": cost_in, "t_up_holds_paper": t_in,
+                     "both_hold_paper": cost_in and t_in})
     return pl.DataFrame(rows, infer_schema_length=None)
 
 
@@ -371,13 +521,23 @@ def fig3c_stats(per_it: pl.DataFrame) -> pl.DataFrame:
             .sort("iteration"))
 
 
+def noise_on(run: dict) -> str:
+    """Which measurements a run corrupts: "y+j", "y" or "j" (from its settings)."""
+    on = next(iter(run["settings"].values()))["noise"].get("on") or ["y", "j"]
+    return "+".join(sorted(on, key=["y", "j"].index))
+
+
 def fig4_frame(data: Data) -> pl.DataFrame:
-    """Fig. 4's points: the data grid and the noise grid, one run each."""
+    """Fig. 4's points: the data grid (`fig4_data`) and the noise grids (every group whose runs
+    sweep noise.level: one curve per noise.on)."""
     rows = []
-    for axis, group in (("n_samples", "fig4_data"), ("noise_level", "fig4_noise")):
-        for run in data.runs_in(group):
+    for run in data.runs:
+        if run["group"] == "fig4_data":
             r = pendulum_row(data.frame(run["name"]))
-            rows.append({"axis": axis, "x": float(r["n_samples"]) if axis == "n_samples" else run["x"], **r})
+            rows.append({"axis": "n_samples", "curve": "clean", "x": float(r["n_samples"]), **r})
+        elif run["sweep_key"] == "noise.level":
+            r = pendulum_row(data.frame(run["name"]))
+            rows.append({"axis": "noise_level", "curve": noise_on(run), "x": run["x"], **r})
     return pl.DataFrame(rows)
 
 
@@ -389,7 +549,7 @@ def render(reports: Path) -> None:
     data = Data(reports / "data")
     numbers = paper()
     fig3 = data.frame("fig3")
-    trials = int(fig3["trial"].max()) + 1
+    trials = int(data.settings("fig3")["trials"])
 
     # --- Fig. 3(b): trial 0's data, centres and test run
     y = data.frame("fig3b_data").to_numpy()
@@ -415,14 +575,22 @@ def render(reports: Path) -> None:
     # --- Fig. 4
     fig4 = fig4_frame(data)
     p = {k: tuple(numbers["pendulum"][k]) for k in ("cost", "t_up")}
-    for axis, stem, xlabel, title, paper_x, log_x in (
-            ("n_samples", "fig4a", "number of data N (samples)", "Fig. 4(a): pendulum vs number of data",
-             float(pendulum_row(fig3)["n_samples"]), True),
-            ("noise_level", "fig4b", "noise level (noise variance / data variance)",
-             "Fig. 4(b): pendulum vs noise on y and j", 0.0, False)):
-        sub = fig4.filter(pl.col("axis") == axis).sort("x")
-        stats = {k: (sub[f"{k}_mean"].to_numpy(), sub[f"{k}_sd"].to_numpy()) for k in ("cost", "t_up")}
-        figures.fig4(reports / stem, sub["x"].to_numpy(), stats, xlabel, title, trials, paper_x, p, log_x=log_x)
+    sub = fig4.filter(pl.col("axis") == "n_samples").sort("x")
+    stats = {k: (sub[f"{k}_mean"].to_numpy(), sub[f"{k}_sd"].to_numpy()) for k in ("cost", "t_up")}
+    figures.fig4(reports / "fig4a", sub["x"].to_numpy(), stats, "number of data N (samples)",
+                 "Fig. 4(a): pendulum vs number of data", trials, float(pendulum_row(fig3)["n_samples"]), p,
+                 log_x=True)
+    noise = fig4.filter(pl.col("axis") == "noise_level")
+    curves = {}
+    for curve in noise["curve"].unique(maintain_order=True).to_list():
+        sub = noise.filter(pl.col("curve") == curve).sort("x")
+        curves[curve] = (sub["x"].to_numpy(),
+                         {k: (sub[f"{k}_mean"].to_numpy(), sub[f"{k}_sd"].to_numpy()) for k in ("cost", "t_up")})
+    clean = pendulum_row(fig3)
+    zero = f3c.filter(pl.col("iteration") == 0)
+    figures.fig4b(reports / "fig4b", curves, {k: (clean[f"{k}_mean"], clean[f"{k}_sd"]) for k in ("cost", "t_up")},
+                  float(zero["cost_mean"][0]) if zero.height else None, trials, p,
+                  "Fig. 4(b): pendulum vs noise")
 
     # --- Fig. 5 and Table I
     import sims
@@ -448,12 +616,15 @@ def render(reports: Path) -> None:
     write_text(reports / "table1.md", report_text.table1_markdown(t1, trials))
     sens = sensitivity(data)
     write_csv(reports / "sensitivity.csv", sens)
+    readings = readings_table(data.frame("readings"), numbers) if (data.dir / "readings.parquet").is_file() else None
+    if readings is not None:
+        write_csv(reports / "readings.csv", readings)
 
     timing = json.loads((reports / "timing.json").read_text()) if (reports / "timing.json").is_file() else None
     context = {
         "trials": trials, "data": data, "paper": numbers, "pendulum": pendulum_row(fig3),
         "fig3b": fig3b, "fig3c": f3c, "fig4": fig4, "fig5": fig5, "table1": t1,
-        "sensitivity": sens, "timing": timing,
+        "sensitivity": sens, "timing": timing, "readings": readings, "babble": data.frame("babble"),
         "fits": {r["name"]: _fit_stats(data.frame(r["name"])) for r in data.runs},
     }
     write_text(reports / "README.md", report_text.readme(context))
@@ -529,11 +700,12 @@ def reproduce(out: Path = PROJECT_ROOT, budget: str = "paper", launcher: graph.L
     t0, c0 = time.perf_counter(), cpu_seconds()
     out = Path(out).expanduser().resolve()
     common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
-    runs = plan_runs(load_spec(budget), common)
+    spec = load_spec(budget)
+    runs = plan_runs(spec, common)
     paths = Paths.from_config(_config.compose(runs[0].overrides).paths)
     cold = cache_is_empty(paths.cache)
-    collected, outcome = compute(runs, launcher)
-    write_data(collected, paths.reports / "data")
+    collected, outcome, readings = compute(runs, launcher, spec.get("readings"))
+    write_data(collected, paths.reports / "data", readings)
     write_timing(paths.reports / "timing.json", "reproduce", time.perf_counter() - t0,
                  cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
     render(paths.reports)
