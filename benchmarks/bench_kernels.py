@@ -7,7 +7,7 @@ pendulum evaluation batch (sims.rollout of the fitted policy from the 10 test st
 steps: what the evaluate stage runs per policy; best of 3), pinned and unpinned, each in a
 fresh Python process that imports pipeline first (as every pipeline process does). Times
 are CPU times (one BLAS thread: other processes on a shared machine hardly move them; an
-iteration = the CPU time of a 9-iteration fit minus that of a 1-iteration fit, per
+iteration = the CPU time of a 31-iteration fit minus that of a 1-iteration fit, per
 iteration), with the wall times beside them (bench_fit.py's per-iteration median). The
 two modes are interleaved, the order swapped every repeat, and the median over the
 repeats is quoted as a ratio pinned / unpinned (> 1: pinning is slower).
@@ -98,7 +98,7 @@ def child() -> None:
                        max_iter=n_iter, tol=0.0).fit(*data)
         return time.process_time() - t0, model
 
-    (c1, m1), (c9, model) = fit(1), fit(9)
+    (c1, m1), (c9, model) = fit(1), fit(31)
     wall = [h["seconds"] for h in model.history_[:-1]]  # as bench_fit.py: the last one stops early
     pend = sims.make_system("pendulum")
     x0 = pend.test_starts()
