@@ -27,7 +27,22 @@ from .weights import normalised_weights, raw_activation
 
 __all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows"]
 
-_CHUNK_ELEMENTS = 1 << 19  # K x rows of one chunk's weight matrix: 4 MB, cache friendly
+_CHUNK_ELEMENTS = 1 << 19  # K x rows of one chunk's weight matrix: 4 MB
+_BLOCK_ELEMENTS = 1 << 16  # K x rows of the blocks the weights are computed in: 0.5 MB, in cache
+
+
+def _blocked(weights, y, centres, inv_sigma2) -> np.ndarray:
+    """weights(y, centres, inv_sigma2) (n, K) computed in blocks of rows that stay in cache.
+
+    The weights of a row do not depend on the other rows, so the result is bit-identical."""
+    n, K = y.shape[0], centres.shape[0]
+    step = max(64, _BLOCK_ELEMENTS // max(K, 1))
+    if n <= step:
+        return weights(y, centres, inv_sigma2)
+    out = np.empty((n, K))
+    for a in range(0, n, step):
+        out[a : a + step] = weights(y[a : a + step], centres, inv_sigma2)
+    return out
 
 
 def parse_bytes(value) -> int | None:
@@ -121,9 +136,9 @@ class ChunkedLSTD:
     def _data_weights(self, c):
         """W (K, n): the weights of (13) (hat w, or w with normalise_weights=False) times s."""
         if self.model.normalise_weights:
-            w = normalised_weights(c.y, self.centres, self.inv_sigma2)
+            w = _blocked(normalised_weights, c.y, self.centres, self.inv_sigma2)
         else:
-            w = raw_activation(c.y, self.centres, self.inv_sigma2)
+            w = _blocked(raw_activation, c.y, self.centres, self.inv_sigma2)
         return np.ascontiguousarray(w.T * c.s[None, :])
 
     def _setup_chunk(self, c, a, e):
@@ -143,7 +158,7 @@ class ChunkedLSTD:
         if model.evaluation == "blended":
             q_next = 0.0
             if theta_old is not None:
-                W_next = normalised_weights(c.y_next, self.centres, self.inv_sigma2)
+                W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
                 q_next = np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
             return (W @ (Phi * (c.j + model.gamma * c.live * q_next)[:, None]),)
         return (_weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
@@ -152,8 +167,8 @@ class ChunkedLSTD:
         from .model import _td_errors
 
         model = self.model
-        W_next = normalised_weights(c.y_next, self.centres, self.inv_sigma2)
-        W_pred = normalised_weights(c.y, self.centres, self.inv_sigma2)
+        W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
+        W_pred = _blocked(normalised_weights, c.y, self.centres, self.inv_sigma2)
         blended = W_next @ np.concatenate([theta, table], axis=1)
         Phi = quadratic_features(c.y, c.u)
         Phi_next = quadratic_features(c.y_next, self.u_next[a:e])
