@@ -87,3 +87,43 @@ def test_import_is_lazy_and_the_missing_venv_is_named():
     data = sims.babble(env, np.random.default_rng(0), 1, 10)
     with pytest.raises(ImportError, match="make peers-venv"):
         train_peer("td3+bc", data, env.u_min, env.u_max, n_steps=2, eval_every=1)
+
+
+# ---------------------------------------------------------------------------------------
+# in .venv-peers only (make peers-venv): against d3rlpy itself
+# ---------------------------------------------------------------------------------------
+
+
+def test_replay_matches_d3rlpys_own_picker():
+    d3rlpy = pytest.importorskip("d3rlpy", reason="needs d3rlpy: run in .venv-peers (make peers-venv)")
+    from baselines.peers import _mdp_dataset
+
+    env = sims.make_system("pendulum")
+    data = sims.babble(env, np.random.default_rng(3), 2, 30)
+    term = data.terminated.copy()
+    term[12] = True
+    arrays = dataset_arrays(data.replace(terminated=term), env.u_min, env.u_max)
+    picker = d3rlpy.dataset.BasicTransitionPicker()
+    theirs = [(t.observation, t.action, t.reward[0], t.next_observation, bool(t.terminal))
+              for ep in _mdp_dataset(d3rlpy, arrays).episodes
+              for t in (picker(ep, i) for i in range(ep.transition_count))]
+    for a, b in zip(zip(*theirs, strict=True), d3rlpy_transitions(arrays), strict=True):
+        assert np.array_equal(np.array(a).reshape(b.shape), b)
+
+
+@pytest.mark.parametrize("name", ["td3+bc", "iql"])
+def test_a_few_steps_train_a_bounded_reproducible_policy(name):
+    pytest.importorskip("d3rlpy", reason="needs d3rlpy: run in .venv-peers (make peers-venv)")
+    env = sims.make_system("pendulum")
+    data = sims.babble(env, np.random.default_rng(4), 2, 200)
+    y = np.random.default_rng(5).normal(0, 5, (64, 2))
+
+    def run():
+        r = train_peer(name, data, env.u_min, env.u_max, n_steps=6, eval_every=3, seed=0, n_threads=1,
+                       evaluate=lambda policy: {"u_mean": float(policy(y).mean())})
+        return r, r.policy(y)
+
+    (r1, u1), (_, u2) = run(), run()
+    assert [c["step"] for c in r1.curve] == [3, 6] and r1.dataset_transitions == len(data)
+    assert u1.shape == (64, 1) and np.all((u1 >= env.u_min) & (u1 <= env.u_max))
+    assert np.array_equal(u1, u2)
