@@ -81,6 +81,27 @@ def test_pinned_inside_every_job(tmp_path, launcher):
         assert proc.pid not in pids
 
 
+SPAWN = """
+import json, multiprocessing, os
+from concurrent.futures import ProcessPoolExecutor
+import pipeline.kernels
+with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+    worker = pool.submit(pipeline.kernels.info).result()
+print(json.dumps({"parent": os.getpid(), "worker": worker}))
+"""
+
+
+@needs_avx2
+def test_pinned_inside_spawned_workers():
+    """pipeline.report.reproduce's pool: `spawn` workers of a process that imported pipeline."""
+    proc = subprocess.run([sys.executable, "-c", SPAWN], cwd=PROJECT_ROOT, env=clean_env(),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.splitlines()[-1])
+    assert out["worker"]["pid"] != out["parent"]
+    assert_pinned(out["worker"])
+
+
 # ---- the switch, and the user's own values ---------------------------------------------------
 def test_switch_off_leaves_the_environment_alone():
     out, _ = fresh_info(clean_env(LWLSPI_PIN_KERNELS="0"))
