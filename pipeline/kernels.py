@@ -28,6 +28,7 @@ provenance.json.
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import sys
@@ -165,3 +166,16 @@ def info() -> dict:
         "avx2_path": bool(numpy_avx2 and openblas
                           and all(b["architecture"] == "Haswell" for b in openblas)),
     }
+
+
+@functools.cache
+def path_id() -> str:
+    """A short name of the kernels this process runs, for a cache key or a log line.
+
+    "x86_64 numpy:X86_V3 blas:Haswell" when pinned on an AVX2 CPU. Stage results computed
+    under different kernels differ in the last bits (the literal runs: in every digit), so
+    a cache shared between pinned and unpinned processes should keep them apart.
+    """
+    i = info()
+    blas = sorted({b["architecture"] or "?" for b in i["blas"] if b["internal_api"] == "openblas"})
+    return f"{i['machine']} numpy:{'+'.join(i['numpy']['enabled']) or 'baseline'} blas:{'/'.join(blas) or 'none'}"

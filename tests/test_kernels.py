@@ -173,3 +173,18 @@ def test_pin_on_a_mapping_and_the_switch_values():
         with pytest.raises(ValueError, match=f"LWLSPI_PIN_KERNELS='{value}'.*use 1"):
             kernels.requested({"LWLSPI_PIN_KERNELS": value})
     assert kernels.requested({}) and kernels.requested({"LWLSPI_PIN_KERNELS": "1"})
+
+
+@needs_avx2
+def test_path_id_tells_pinned_from_unpinned():
+    code = "import pipeline.kernels as k; print(k.path_id())"
+    ids = {}
+    for switch in ("1", "0"):
+        proc = subprocess.run([sys.executable, "-c", code], cwd=PROJECT_ROOT,
+                              env=clean_env(LWLSPI_PIN_KERNELS=switch), capture_output=True,
+                              text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        ids[switch] = proc.stdout.strip()
+    assert ids["1"] == f"{platform.machine()} numpy:X86_V3 blas:Haswell"
+    if AVX512:
+        assert ids["0"] != ids["1"]
