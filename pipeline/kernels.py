@@ -74,7 +74,11 @@ def _cpu_flags() -> set[str] | None:
 
 
 def plan(environ=None, machine: str | None = None, flags: set[str] | None = ...) -> dict:
-    """What `pin` would do: {"set": {var: value}, "kept": {var: value}, "skipped": {var: why}}."""
+    """What `pin` would do: {"set": {var: value}, "kept": {var: value}, "skipped": {var: why}}.
+
+    machine and flags default to this CPU's (platform.machine(), /proc/cpuinfo); flags=None
+    means "unknown" (no /proc/cpuinfo).
+    """
     env = os.environ if environ is None else environ
     machine = platform.machine() if machine is None else machine
     flags = _cpu_flags() if flags is ... else flags
