@@ -6,7 +6,8 @@ fixture may both call it). Checked against the basic launcher, on the same budge
 - every job of a two-job sweep writes the same bytes (cache entries and metrics);
 - a job cancelled with `scancel` mid-stage: re-running the same command finishes the sweep,
   recomputing only the stages the cancelled job had not finished, to the same bytes;
-- an sbatch refusal (a wrong partition) and a missing sbatch give one line naming the fix;
+- an sbatch refusal (a wrong partition; in a sweep and in the reproduction) and a missing
+  sbatch give one line naming the fix;
 - submitit's "Bypassing sacct error" warnings do not appear (the cluster keeps accounting);
 - a tiny reproduction through the stage graph writes the same reports/ (timing aside).
 
@@ -247,12 +248,20 @@ def _reports(out: Path) -> dict[str, bytes]:
     return files
 
 
-def test_a_tiny_reproduction_through_slurm_writes_the_basic_reports(tmp_path, slurm_env):
-    def reproduce(out: Path, *overrides: str, env: dict) -> subprocess.CompletedProcess:
-        cmd = [sys.executable, "-m", "pipeline.report.reproduce", "--tiny", "--out", str(out), *overrides]
-        return subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, env=env,
-                              timeout=900)
+def _reproduce(out: Path, *overrides: str, env: dict) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "pipeline.report.reproduce", "--tiny", "--out", str(out), *overrides]
+    return subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, env=env, timeout=900)
 
+
+def test_an_sbatch_refusal_in_the_reproduction_is_one_line(tmp_path, slurm_env):
+    proc = _reproduce(tmp_path, "launcher=submitit_slurm", "hydra.launcher.partition=nosuchpartition",
+                      env=slurm_env)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode != 0 and len(lines) == 1, proc.stderr
+    assert "nosuchpartition" in lines[0] and "hydra.launcher.partition=" in lines[0], proc.stderr
+
+
+def test_a_tiny_reproduction_through_slurm_writes_the_basic_reports(tmp_path, slurm_env):
     def jobs_since(start: str) -> list[str]:
         sacct = subprocess.run(["sacct", "-n", "-X", "-P", "-o", "JobID", "-S", start],
                                capture_output=True, text=True, env=slurm_env, timeout=60, check=True)
@@ -260,13 +269,10 @@ def test_a_tiny_reproduction_through_slurm_writes_the_basic_reports(tmp_path, sl
 
     start = time.strftime("%Y-%m-%dT%H:%M:%S")
     time.sleep(1)
-    on_slurm = reproduce(tmp_path / "slurm", *SLURM, env=slurm_env)
-    if on_slurm.returncode == 2 and "unrecognized arguments: launcher=submitit_slurm" in on_slurm.stderr:
-        pytest.xfail("pipeline.report.reproduce does not take launcher overrides yet (argparse: "
-                     "unrecognized arguments): the lead's stage-graph reproduce adds them")
+    on_slurm = _reproduce(tmp_path / "slurm", *SLURM, env=slurm_env)
     _ok(on_slurm)
     assert jobs_since(start), "the reproduction submitted no Slurm job"
-    _ok(reproduce(tmp_path / "basic", env=pipeline_env()))
+    _ok(_reproduce(tmp_path / "basic", env=pipeline_env()))
     got, want = _reports(tmp_path / "slurm"), _reports(tmp_path / "basic")
     assert got.keys() == want.keys()
     assert [name for name in got if got[name] != want[name]] == []
