@@ -21,7 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .features import quadratic_features, u_columns
+from .features import n_features, quadratic_features, u_columns
 from .lstd import _weighted_outer
 from .weights import normalised_weights, raw_activation
 
@@ -77,63 +77,22 @@ def chunk_rows(budget, K, M) -> int:
     return int(max(1, min(budget // (2 * per_row), max(256, _CHUNK_ELEMENTS // max(K, 1)))))
 
 
-class ChunkedLSTD:
-    """The same interface as the in-memory pass of ``lwlspi.model``, over chunks of the data.
+class ChunkKernel:
+    """The per-chunk work of one pass: pure functions of a chunk, its commands and theta.
 
-    model : the LWLSPI being fitted; data : anything with ``N``, ``n_act``, ``M``, ``sigma2``
-    and ``chunks(rows)`` yielding (a, e, chunk) for global rows a:e, chunk a ``_Data`` of
-    those rows (in-memory arrays, or a re-read source); centres : (K, R); rows : rows per
-    chunk; n_jobs : threads over chunks.
+    Holds only what does not change during a fit (the model's settings, the centres), so it
+    can be shipped once to threads or to other processes (lwlspi.dask). A chunk is a
+    ``_Data`` of some rows; u : the commands at its successors (n, Q).
     """
 
-    def __init__(self, model, data, centres, rows, n_jobs=1):
-        self.model, self.data, self.centres = model, data, centres
-        self.inv_sigma2 = 1.0 / data.sigma2
-        self.Q, self.M = data.n_act, data.M
-        self.theta_shape = (centres.shape[0], self.M)
-        self.u_cols = u_columns(data.n_obs, self.Q)
+    def __init__(self, model, centres, n_obs, n_act):
+        self.model, self.centres = model, centres
+        self.inv_sigma2 = 1.0 / model.sigma2_
+        self.Q, self.M = n_act, n_features(n_obs, n_act)
+        self.u_cols = u_columns(n_obs, n_act)
         self.y_cols = np.setdiff1d(np.arange(self.M), self.u_cols)
-        self.rows, self.n_jobs = rows, n_jobs
-        # ---- Alg. 1 line 1: the statistics that do not depend on the policy, chunk by chunk
-        A_phi, b, A_next_y, total, self.s_sum = self._reduce(self._setup_chunk)
-        self.A_phi, self.b, self.total_weight = A_phi, b, total
-        self.A_next = np.zeros_like(A_phi)
-        self.A_next[:, :, self.y_cols] = A_next_y
-        self.diag_phi = np.einsum("kii->ki", A_phi)
 
-    # -- the map over chunks and the reduction in a fixed order ------------------------
-
-    def _map(self, fn):
-        """fn(chunk) for every chunk, results in chunk order; threads when n_jobs > 1 (BLAS at one
-        thread each), at most 2 n_jobs chunks in flight. The chunks are read in this thread."""
-        chunks = self.data.chunks(self.rows)
-        if self.n_jobs == 1:
-            for a, e, c in chunks:
-                yield a, e, fn(c, a, e)
-            return
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1), ThreadPoolExecutor(self.n_jobs) as pool:
-            pending = deque()
-            for a, e, c in chunks:
-                pending.append((a, e, pool.submit(fn, c, a, e)))
-                if len(pending) >= 2 * self.n_jobs:
-                    a0, e0, f = pending.popleft()
-                    yield a0, e0, f.result()
-            while pending:
-                a0, e0, f = pending.popleft()
-                yield a0, e0, f.result()
-
-    def _reduce(self, fn):
-        """The element-wise sum over chunks of fn's tuple of arrays, added in chunk order."""
-        total = None
-        for _, _, part in self._map(fn):
-            total = list(part) if total is None else [t + p for t, p in zip(total, part, strict=True)]
-        return total
-
-    # -- per-chunk pieces (pure functions of the chunk and of theta) -------------------
-
-    def _data_weights(self, c):
+    def data_weights(self, c):
         """W (K, n): the weights of (13) (hat w, or w with normalise_weights=False) times s."""
         if self.model.normalise_weights:
             w = _blocked(normalised_weights, c.y, self.centres, self.inv_sigma2)
@@ -141,20 +100,26 @@ class ChunkedLSTD:
             w = _blocked(raw_activation, c.y, self.centres, self.inv_sigma2)
         return np.ascontiguousarray(w.T * c.s[None, :])
 
-    def _setup_chunk(self, c, a, e):
-        W = self._data_weights(c)
+    def initial(self, c):
+        """Alg. 1 line 2: pi_0 at the chunk's successors."""
+        return self.model._initial_actions(c.y_next)
+
+    def setup(self, c):
+        """Alg. 1 line 1: the chunk's A^phi_k, b_k, y-only columns of sum w phi phibar^T, weight."""
+        W = self.data_weights(c)
         Phi = quadratic_features(c.y, c.u)
-        fixed = quadratic_features(c.y_next, np.zeros((e - a, self.Q)))[:, self.y_cols]
+        fixed = quadratic_features(c.y_next, np.zeros((c.y.shape[0], self.Q)))[:, self.y_cols]
         return (_weighted_outer(W, Phi, Phi),                         # A^phi_k = Phi^T W_k Phi
                 W @ (Phi * c.j[:, None]),                              # b_k = Phi^T W_k j
                 _weighted_outer(W, Phi, fixed * c.live[:, None]),      # y-only columns of phibar
                 W.sum(axis=1), np.sum(c.s))
 
-    def _statistics_chunk(self, c, a, e, theta_old):
+    def statistics(self, c, u, theta_old):
+        """Alg. 1 lines 4-6 on the chunk: the u-columns of sum w phi phibar^T (or b_k, blended)."""
         model = self.model
-        W = self._data_weights(c)
+        W = self.data_weights(c)
         Phi = quadratic_features(c.y, c.u)
-        Phi_next = quadratic_features(c.y_next, self.u_next[a:e])  # line 4
+        Phi_next = quadratic_features(c.y_next, u)  # line 4
         if model.evaluation == "blended":
             q_next = 0.0
             if theta_old is not None:
@@ -163,35 +128,116 @@ class ChunkedLSTD:
             return (W @ (Phi * (c.j + model.gamma * c.live * q_next)[:, None]),)
         return (_weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
 
-    def _improve_chunk(self, c, a, e, theta, table, improve):
+    def td_squares(self, c, u, theta, table):
+        """s delta^2 of the TD error (6) of theta under the commands u, the blended table at the
+        successors, and hat w at the data: ((n,), (n, M + .), (n, K))."""
         from .model import _td_errors
 
-        model = self.model
         W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
         W_pred = _blocked(normalised_weights, c.y, self.centres, self.inv_sigma2)
         blended = W_next @ np.concatenate([theta, table], axis=1)
         Phi = quadratic_features(c.y, c.u)
-        Phi_next = quadratic_features(c.y_next, self.u_next[a:e])
+        Phi_next = quadratic_features(c.y_next, u)
         delta = _td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], c.j, c.live,
-                           model.gamma)
-        sq = c.s * delta * delta
-        u_new = model._greedy_from_blend(blended[:, self.M :], c.y_next) if improve else None
-        return np.sum(sq), u_new, sq, W_pred
+                           self.model.gamma)
+        return c.s * delta * delta, blended, W_pred
+
+    def improve(self, c, u, theta, table, improve):
+        """The chunk's sum of s delta^2 and, if improve, line 9: (18) at its successors."""
+        sq, blended, _ = self.td_squares(c, u, theta, table)
+        u_new = self.model._greedy_from_blend(blended[:, self.M :], c.y_next) if improve else None
+        return np.sum(sq), u_new
+
+    def bellman_squares(self, c, thetas, tables):
+        """Sum over the chunk's selection rows of the squared Bellman residual of every theta."""
+        model = self.model
+        r = c.heldout if c.heldout is not None else c.s > 0
+        y, y_next = c.y[r], c.y_next[r]
+        Wt = normalised_weights(y, self.centres, self.inv_sigma2)
+        Wn = normalised_weights(y_next, self.centres, self.inv_sigma2)
+        Phi = quadratic_features(y, c.u[r])
+        out = np.empty(len(thetas))
+        for i, (theta, table) in enumerate(zip(thetas, tables, strict=True)):
+            q = np.einsum("nm,nm->n", Phi, Wt @ theta)
+            u_star = model._greedy(theta, Wn, y_next, table)
+            q_next = np.einsum("nm,nm->n", quadratic_features(y_next, u_star), Wn @ theta)
+            delta = q - (c.j[r] + model.gamma * c.live[r] * q_next)
+            out[i] = np.sum(delta * delta)
+        return out, np.count_nonzero(r)
+
+
+class ChunkedLSTD:
+    """The same interface as the in-memory pass of ``lwlspi.model``, over chunks of the data.
+
+    model : the LWLSPI being fitted; data : anything with ``N``, ``n_obs``, ``n_act``, ``M``
+    and ``chunks(rows)`` yielding (a, e, chunk) for global rows a:e, chunk a ``_Data`` of
+    those rows (in-memory arrays, or a re-read source); centres : (K, R); rows : rows per
+    chunk; n_jobs : threads over chunks. The subclass in lwlspi.dask runs the same kernel
+    on a Dask cluster (``_map`` and the commands' storage are what differ).
+    """
+
+    def __init__(self, model, data, centres, rows, n_jobs=1):
+        self.model, self.data, self.centres = model, data, centres
+        self.kernel = ChunkKernel(model, centres, data.n_obs, data.n_act)
+        self.Q, self.M = data.n_act, data.M
+        self.theta_shape = (centres.shape[0], self.M)
+        self.rows, self.n_jobs = rows, n_jobs
+        # ---- Alg. 1 line 1: the statistics that do not depend on the policy, chunk by chunk
+        A_phi, b, A_next_y, total, self.s_sum = self._reduce(lambda k, c, u: k.setup(c), None)
+        self.A_phi, self.b, self.total_weight = A_phi, b, total
+        self.A_next = np.zeros_like(A_phi)
+        self.A_next[:, :, self.kernel.y_cols] = A_next_y
+        self.diag_phi = np.einsum("kii->ki", A_phi)
+
+    # -- the map over chunks and the reduction in a fixed order ------------------------
+
+    def _map(self, fn, u):
+        """fn(kernel, chunk, u[a:e]) for every chunk, in chunk order; threads when n_jobs > 1
+        (BLAS at one thread each), at most 2 n_jobs chunks in flight, the chunks read here."""
+        k = self.kernel
+
+        def args(a, e, c):
+            return k, c, None if u is None else u[a:e]
+
+        chunks = self.data.chunks(self.rows)
+        if self.n_jobs == 1:
+            for a, e, c in chunks:
+                yield a, e, fn(*args(a, e, c))
+            return
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1), ThreadPoolExecutor(self.n_jobs) as pool:
+            pending = deque()
+            for a, e, c in chunks:
+                pending.append((a, e, pool.submit(fn, *args(a, e, c))))
+                if len(pending) >= 2 * self.n_jobs:
+                    a0, e0, f = pending.popleft()
+                    yield a0, e0, f.result()
+            while pending:
+                a0, e0, f = pending.popleft()
+                yield a0, e0, f.result()
+
+    def _reduce(self, fn, u):
+        """The element-wise sum over chunks of fn's tuple of arrays, added in chunk order."""
+        total = None
+        for _, _, part in self._map(fn, u):
+            total = list(part) if total is None else [t + p for t, p in zip(total, part, strict=True)]
+        return total
 
     # -- the interface of fit's loop ---------------------------------------------------
 
     def start(self) -> None:
         """Alg. 1 line 2: pi_0 at the successors, (N, Q)."""
         self.u_next = np.empty((self.data.N, self.Q))
-        for a, e, c in self.data.chunks(self.rows):
-            self.u_next[a:e] = self.model._initial_actions(c.y_next)
+        for a, e, u0 in self._map(lambda k, c, u: k.initial(c), None):
+            self.u_next[a:e] = u0
 
     def statistics(self, theta_old):
         """Alg. 1 lines 4-6, summed over the chunks in order: A_k (K, M, M), b_k (K, M)."""
-        (part,) = self._reduce(lambda c, a, e: self._statistics_chunk(c, a, e, theta_old))
+        (part,) = self._reduce(lambda k, c, u: k.statistics(c, u, theta_old), self.u_next)
         if self.model.evaluation == "blended":
             return self.A_phi, part
-        self.A_next[:, :, self.u_cols] = part
+        self.A_next[:, :, self.kernel.u_cols] = part
         return self.A_phi - self.model.gamma * self.A_next, self.b
 
     def improve(self, theta, theta_pol, improve: bool) -> float:
@@ -200,8 +246,8 @@ class ChunkedLSTD:
         self._pending = (theta, table)
         new = np.empty_like(self.u_next) if improve else None
         ssq = 0.0
-        for a, e, (part, u_new, _, _) in self._map(
-                lambda c, a, e: self._improve_chunk(c, a, e, theta, table, improve)):
+        for a, e, (part, u_new) in self._map(lambda k, c, u: k.improve(c, u, theta, table, improve),
+                                             self.u_next):
             ssq = ssq + part
             if improve:
                 new[a:e] = u_new
@@ -216,8 +262,8 @@ class ChunkedLSTD:
         theta, table = self._pending
         sq, Wp = [], []
         with np.errstate(over="ignore", invalid="ignore"):
-            for _, _, (_, _, s, w) in self._map(
-                    lambda c, a, e: self._improve_chunk(c, a, e, theta, table, False)):
+            for _, _, (s, _, w) in self._map(lambda k, c, u: k.td_squares(c, u, theta, table),
+                                             self.u_next):
                 sq.append(s)
                 Wp.append(w)
             bad = _td_bad_rows(np.concatenate(sq))
@@ -225,23 +271,6 @@ class ChunkedLSTD:
 
     def bellman_residuals(self, thetas) -> list[float]:
         """The selection score of every theta, summed over the chunks (see LWLSPI._bellman_residual)."""
-        model = self.model
-        tables = [model._derivative_table(t) for t in thetas]
-
-        def chunk(c, a, e):
-            r = c.heldout if c.heldout is not None else c.s > 0
-            y, y_next = c.y[r], c.y_next[r]
-            Wt = normalised_weights(y, self.centres, self.inv_sigma2)
-            Wn = normalised_weights(y_next, self.centres, self.inv_sigma2)
-            Phi = quadratic_features(y, c.u[r])
-            out = np.empty(len(thetas))
-            for i, (theta, table) in enumerate(zip(thetas, tables, strict=True)):
-                q = np.einsum("nm,nm->n", Phi, Wt @ theta)
-                u_star = model._greedy(theta, Wn, y_next, table)
-                q_next = np.einsum("nm,nm->n", quadratic_features(y_next, u_star), Wn @ theta)
-                delta = q - (c.j[r] + model.gamma * c.live[r] * q_next)
-                out[i] = np.sum(delta * delta)
-            return out, np.count_nonzero(r)
-
-        ssq, count = self._reduce(chunk)
+        tables = [self.model._derivative_table(t) for t in thetas]
+        ssq, count = self._reduce(lambda k, c, u: k.bellman_squares(c, thetas, tables), None)
         return [float(v) for v in np.sqrt(ssq / count)]

@@ -1,0 +1,197 @@
+"""LWLSPI's chunked accumulation on a Dask cluster (optional: ``pip install lwlspi[dask]``).
+
+    from lwlspi import LWLSPI
+    from lwlspi.dask import fit_dask
+
+    model = fit_dask(LWLSPI(sigma2=0.125), shards)                   # LocalCluster, 2 processes
+    model = fit_dask(LWLSPI(sigma2=0.125), shards, address="tcp://scheduler:8786")
+
+``shards`` is a list. Each item is a chunk, (y, u, y_next, j[, terminal[, sample_weight]]) as
+``LWLSPI.fit_chunks`` takes them, or a callable that returns one, called on a worker (for
+example ``functools.partial(load_shard, path)``), so that the data never pass through this
+process. Each shard is loaded, checked and scaled once and stays on its worker; every pass of
+the fit (setup, two per iteration) sends the kernel's small arguments (theta and the policy's
+table) to the workers, and gets back each shard's A_k, b_k partial sums, which are added here in
+shard order. The commands at the successors stay on the workers too. The result is the one of
+``fit_chunks`` on the same shards with ``max_memory=None`` (every shard one chunk): the same
+kernel, the same order of additions.
+
+Not imported by ``import lwlspi``: the core needs only numpy and scipy.
+"""
+
+from __future__ import annotations
+
+import operator
+from types import SimpleNamespace
+
+import numpy as np
+
+from .chunked import ChunkedLSTD, ChunkKernel
+from .features import n_features
+from .model import LWLSPI, _Data, _holdout_rows
+from .weights import allocate_centres
+
+__all__ = ["fit_dask"]
+
+
+def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=None) -> LWLSPI:
+    """Fit ``model`` (Algorithm 1) on shards held by a Dask cluster; returns the fitted model.
+
+    address : a scheduler address (``"tcp://host:8786"``), or None for a ``LocalCluster`` of
+    ``n_workers`` processes with one thread each, started and closed here. client : an open
+    ``distributed.Client`` to use instead (left open).
+    """
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if client is None:
+        if address is None:
+            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            address = cluster
+        own = Client(address)
+    else:
+        own = None
+    try:
+        return _fit(model, list(shards), own or client)
+    finally:
+        if own is not None:
+            own.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# ---- functions run on the workers ----------------------------------------------------------
+
+
+def _load(shard, model):
+    chunk = shard() if callable(shard) else shard
+    chunk = tuple(chunk) + (None,) * (6 - len(tuple(chunk)))
+    return model._validate_data(*chunk)
+
+
+def _scan(raw):
+    y, u, _, _, _, s = raw
+    pos = s > 0
+    return y.shape[0], (y.shape[1], u.shape[1]), y[pos].sum(axis=0), int(pos.sum())
+
+
+def _square_deviations(raw, mean):
+    y, s = raw[0], raw[5]
+    return ((y[s > 0] - mean) ** 2).sum(axis=0)
+
+
+def _prepare(raw, model, a, meta):
+    y, u, y_next, j, terminal, s = raw
+    heldout = None
+    if model.select_iterate == "heldout":
+        heldout = _holdout_rows(a, a + y.shape[0], model.holdout_fraction) & (s > 0)
+        s = np.where(heldout, 0.0, s)
+    return _Data(y=(y - meta.obs_shift) / meta.obs_scale, u=u,
+                 y_next=(y_next - meta.obs_shift) / meta.obs_scale, j=j,
+                 live=(~terminal).astype(float), s=s, heldout=heldout, sigma2=meta.sigma2,
+                 u_min=meta.u_min, u_max=meta.u_max, obs_shift=meta.obs_shift,
+                 obs_scale=meta.obs_scale)
+
+
+def _allocate(c, inv_sigma2, w_min, centres):
+    return allocate_centres(c.y[c.s > 0], inv_sigma2, w_min, centres=centres)
+
+
+def _held_count(c):
+    """(held-out rows, rows with positive weight before the hold-out) of a prepared shard."""
+    held = int(c.heldout.sum())
+    return held, int((c.s > 0).sum()) + held
+
+
+# ---- the pass over the shards on the cluster --------------------------------------------
+
+
+class DaskLSTD(ChunkedLSTD):
+    """``ChunkedLSTD`` whose chunks are the shards on the workers (futures), as are the commands."""
+
+    def __init__(self, model, meta, centres, client, shards, offsets):
+        self.client, self.shards, self.offsets = client, shards, offsets
+        self._kernel_future = None
+        super().__init__(model, meta, centres, rows=None, n_jobs=1)
+
+    def _map(self, fn, u):
+        """fn(kernel, shard, u_shard) on the workers for every shard; results gathered in order."""
+        if self._kernel_future is None:
+            self._kernel_future = self.client.scatter(self.kernel, broadcast=True)
+        futures = [self.client.submit(fn, self._kernel_future, c, None if u is None else u[i], pure=False)
+                   for i, c in enumerate(self.shards)]
+        for (a, e), f in zip(self.offsets, futures, strict=True):
+            yield a, e, f.result()
+
+    def start(self) -> None:
+        self.u_next = [self.client.submit(ChunkKernel.initial, self._kernel(), c, pure=False)
+                       for c in self.shards]
+
+    def _kernel(self):
+        if self._kernel_future is None:
+            self._kernel_future = self.client.scatter(self.kernel, broadcast=True)
+        return self._kernel_future
+
+    def improve(self, theta, theta_pol, improve: bool) -> float:
+        table = self.model._derivative_table(theta_pol)
+        self._pending = (theta, table)
+        parts = [self.client.submit(ChunkKernel.improve, self._kernel(), c, self.u_next[i], theta,
+                                    table, improve, pure=False) for i, c in enumerate(self.shards)]
+        ssq = 0.0
+        for p in parts:  # in shard order
+            ssq = ssq + self.client.submit(operator.getitem, p, 0, pure=False).result()
+        if improve:
+            self.u_next = [self.client.submit(operator.getitem, p, 1, pure=False) for p in parts]
+        return float(np.sqrt(ssq / self.s_sum))
+
+
+def _fit(model, shards, client):
+    if not shards:
+        raise ValueError("fit_dask got no shards: pass a list of chunks or of callables returning one")
+    data = [client.scatter(s) if not callable(s) else s for s in shards]
+    raw = [client.submit(_load, s, model, pure=False) for s in data]
+    scans = client.gather([client.submit(_scan, r, pure=False) for r in raw])
+    dims = scans[0][1]
+    for i, (_, d, _, _) in enumerate(scans):
+        if d != dims:
+            raise ValueError(f"shard {i}: y and u must have {dims[0]} and {dims[1]} columns as in "
+                             f"shard 0, got {d[0]} and {d[1]}")
+    sizes = [s[0] for s in scans]
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    offsets = list(zip(starts[:-1].tolist(), starts[1:].tolist(), strict=True))
+    sigma2, u_min, u_max = model._validate_params(*dims)
+    wsum = sum(s[3] for s in scans)
+    if wsum == 0:
+        raise ValueError("sample_weight must have at least one positive entry over all shards")
+    shift, scale = np.zeros(dims[0]), np.ones(dims[0])
+    if model.obs_scale == "std":
+        shift = sum(s[2] for s in scans) / wsum
+        dev = client.gather([client.submit(_square_deviations, r, shift, pure=False) for r in raw])
+        sd = np.sqrt(sum(dev) / wsum)
+        scale = np.where(sd > 0, sd, 1.0)
+    meta = SimpleNamespace(N=int(starts[-1]), n_obs=dims[0], n_act=dims[1], M=n_features(*dims),
+                           sigma2=sigma2, u_min=u_min, u_max=u_max, obs_shift=shift, obs_scale=scale)
+    prepared = [client.submit(_prepare, r, model, a, meta, pure=False)
+                for r, (a, _) in zip(raw, offsets, strict=True)]
+    del raw
+    if model.select_iterate == "heldout":
+        held = client.gather([client.submit(_held_count, p, pure=False) for p in prepared])
+        n_held, n_pos = sum(h for h, _ in held), sum(p for _, p in held)
+        if n_held == 0 or n_held == n_pos:
+            raise ValueError(
+                f"holdout_fraction={model.holdout_fraction} leaves no data to fit or none to "
+                f"hold out with N={meta.N} transitions: use select_iterate='train' or more data")
+    if model.centres is not None:
+        centres = model._allocate_stream(SimpleNamespace(n_obs=dims[0]))
+    else:  # Sec. IV-A: one pass in shard order, the centres carried from shard to shard
+        centres = np.empty((0, dims[0]))
+        for p in prepared:
+            centres = client.submit(_allocate, p, 1.0 / sigma2, model.w_min, centres, pure=False)
+        centres = centres.result()
+    model._set_model(meta, centres)
+    lstd = DaskLSTD(model, meta, centres, client, prepared, offsets)
+    model._warn_low_weight(lstd.total_weight, meta.M)
+    history = model._iterate(lstd)
+    model._select(history, lstd)
+    return model

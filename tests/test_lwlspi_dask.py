@@ -1,0 +1,71 @@
+"""lwlspi.dask: the chunked accumulation on a Dask LocalCluster of 2 worker processes equals the
+single-process fit (fit_chunks on the same shards, bit for bit)."""
+
+import functools
+import sys
+import warnings
+
+import numpy as np
+import pytest
+from test_lwlspi_helpers import make_model, pendulum_data
+
+pytest.importorskip("distributed", reason="the [dask] extra (pip install lwlspi[dask]) is not installed")
+
+from lwlspi.dask import fit_dask  # noqa: E402
+
+
+def shards_of(n_shards=3, seed=3):
+    y, u, yn, j = pendulum_data(np.random.default_rng(seed), n_episodes=3, n_steps=150)
+    terminal = np.zeros(y.shape[0], dtype=bool)
+    terminal[::11] = True
+    idx = np.array_split(np.arange(y.shape[0]), n_shards)
+    return [(y[i], u[i], yn[i], j[i], terminal[i], None) for i in idx]
+
+
+def load_shard(i):
+    """A shard made on the worker (as a loader of a file would)."""
+    return shards_of()[i]
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as c:
+        yield c
+
+
+@pytest.mark.parametrize("kw", [dict(max_iter=4), dict(evaluation="blended", obs_scale="std", max_iter=5),
+                                dict(select_iterate="heldout", max_iter=3)])
+def test_the_cluster_fit_equals_the_single_process_fit(client, kw):
+    shards = shards_of()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = make_model(max_memory=None, **kw).fit_chunks(shards)
+        got = fit_dask(make_model(**kw), shards, client=client)
+        loaded = fit_dask(make_model(**kw), [functools.partial(load_shard, i) for i in range(3)], client=client)
+    for m in (got, loaded):
+        assert m.n_iter_ == ref.n_iter_ and m.selected_iteration_ == ref.selected_iteration_
+        assert m.centres_.tobytes() == ref.centres_.tobytes()
+        for a, b in zip(m.history_, ref.history_, strict=True):
+            assert a["theta"].tobytes() == b["theta"].tobytes() and a["td_rms"] == b["td_rms"]
+    # and the single-process chunked fit equals fit on the concatenated arrays to rounding
+    y = np.concatenate([s[0] for s in shards])
+    np.testing.assert_allclose(got.policy(y), ref.policy(y), rtol=0, atol=0)
+
+
+def test_the_default_is_a_local_cluster_of_two_processes():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = fit_dask(make_model(max_iter=2), shards_of(2))
+        ref = make_model(max_iter=2, max_memory=None).fit_chunks(shards_of(2))
+    assert m.theta_.tobytes() == ref.theta_.tobytes()
+
+
+def test_the_core_does_not_import_dask():
+    import subprocess
+
+    code = "import lwlspi, sys; print(any(m.split('.')[0] in ('dask', 'distributed') for m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
