@@ -22,6 +22,9 @@ hydra:
     submitit_folder: ${hydra.sweep.dir}/.submitit/%j
     setup:
       - export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
+      # pinned kernels on the node (pipeline/kernels.py): unless LWLSPI_PIN_KERNELS=0 or set already
+      - 'if [ "$LWLSPI_PIN_KERNELS" != 0 ] && [ "$(uname -m)" = x86_64 ] && [ -z "$NPY_ENABLE_CPU_FEATURES$NPY_DISABLE_CPU_FEATURES" ]; then export NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"; fi'
+      - 'if [ "$LWLSPI_PIN_KERNELS" != 0 ] && [ -z "$OPENBLAS_CORETYPE" ] && grep -qw avx2 /proc/cpuinfo && grep -qw fma /proc/cpuinfo; then export OPENBLAS_CORETYPE=Haswell; fi'
   callbacks:
     slurm_errors:            # sbatch refusals and cancelled jobs: one line naming the fix (pipeline/slurm.py)
       _target_: pipeline.slurm.SlurmErrors
