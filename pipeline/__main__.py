@@ -103,8 +103,24 @@ def dry_run(cfgs: list) -> int:
     return 0
 
 
+def _record(run_dir: str, cfg: DictConfig, error: BaseException, status: str, started: str) -> None:
+    """error.json and a run-table row for a run that stopped during its stages (best effort: a
+    full disk while recording must not hide the error itself)."""
+    from pipeline import records
+    from pipeline.paths import Paths
+
+    try:
+        records.record_failure(run_dir, Paths.from_config(cfg.paths), cfg, error, status=status, started=started)
+    except Exception as e:  # noqa: BLE001 - reported, and the original error goes on
+        print(f"warning: could not record the failure in {run_dir}: {e}", file=sys.stderr)
+
+
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=_config.CONFIG_NAME)
 def main(cfg: DictConfig) -> None:
+    import os
+    import time
+
+    from pipeline.errors import REPORT, user_message
     from pipeline.experiment import run_experiment
     from pipeline.summary import format_summary
 
@@ -113,7 +129,21 @@ def main(cfg: DictConfig) -> None:
     except _config.ConfigError as e:
         _fail(str(e))
     hc = HydraConfig.get()
-    results = run_experiment(cfg, run_dir=hc.runtime.output_dir, overrides=list(hc.overrides.task))
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    try:
+        results = run_experiment(cfg, run_dir=hc.runtime.output_dir, overrides=list(hc.overrides.task))
+    except KeyboardInterrupt as e:
+        _record(hc.runtime.output_dir, cfg, e, "interrupted", started)
+        raise
+    except Exception as e:
+        _record(hc.runtime.output_dir, cfg, e, "failed", started)
+        message = user_message(e)
+        if message is None:
+            print(f"error: {REPORT} ({hc.runtime.output_dir}/error.json)", file=sys.stderr)
+            raise
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        _fail(f"{message} (run folder {hc.runtime.output_dir}: pipeline.log, error.json)")
     for entry in results.summary:
         print("\n".join(format_summary(entry)))
     print(f"summary: {results.summary_path}", flush=True)

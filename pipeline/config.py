@@ -170,8 +170,106 @@ def validate(cfg: DictConfig) -> None:
     if _get(cfg, "model.initial_policy") is not None:
         raise ConfigError("model.initial_policy must be null (pi_0(y) = 0); "
                           "another initial policy needs the Python API (lwlspi.LWLSPI)")
-    check_model(cfg)
-    _get(cfg, "paths.out")
+    dims = data_dims(Path(str(_get(cfg, "data.path"))).expanduser().resolve()) if source == "dataset" \
+        else (None, None)  # the data read only once the settings are complete
+    check_model(cfg, *dims)
+    _booleans(cfg)
+    _no_effect(cfg, source)
+    check_paths(cfg)
+
+
+_DIMS: dict[tuple, tuple[int | None, int | None]] = {}
+
+
+def data_dims(path: Path) -> tuple[int | None, int | None]:
+    """(n_obs, n_act) of a user's file, read and validated right away, so bad data is refused
+    before any stage runs (a .parquet is read whole, as the load stage would; an .mcap only
+    opened, its dimensions known after the import). Raises ConfigError with the file's problem."""
+    from pipeline.data.dataset import DatasetError, read_dataset
+
+    st = path.stat()
+    key = (str(path), st.st_size, st.st_mtime_ns)
+    if key not in _DIMS:
+        try:
+            if path.suffix.lower() == ".parquet":
+                ds = read_dataset(path)
+                _DIMS[key] = (ds.n_obs, ds.n_act)
+            else:
+                from pipeline.data.mcap_io import read_mcap_metadata
+
+                read_mcap_metadata(path)
+                _DIMS[key] = (None, None)
+        except DatasetError as e:
+            raise ConfigError(" ".join(str(e).split())) from None
+    return _DIMS[key]
+
+
+def _booleans(cfg: DictConfig) -> None:
+    """Switches that must be real booleans (a YAML `no` or `off` is a string here, not False)."""
+    for key in ("eval.per_iteration", "eval.save_rollouts", "data.export"):
+        value = _get(cfg, key)
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} must be true or false, got {value!r}")
+
+
+# Keys that only one kind of task reads, with their defaults: a changed value on the other kind
+# would be silently ignored, so it is refused.
+_ONLY = {"dataset": {"eval.holdout_fraction": 0.2, "data.path": None},
+         "simulator": {"data.episodes_factor": 1, "data.n_samples": None, "eval.control_every": 1,
+                       "eval.per_iteration": False}}
+
+
+def _no_effect(cfg: DictConfig, source: str) -> None:
+    for kind, keys in _ONLY.items():
+        if kind == source:
+            continue
+        for key, default in keys.items():
+            value = OmegaConf.select(cfg, key, default=default)
+            if value != default:
+                task = _get(cfg, "task.name")
+                raise ConfigError(f"{key} has no effect on task={task} (it is read by "
+                                  f"{'task=from_dataset' if kind == 'dataset' else 'the simulated tasks'}), "
+                                  f"got {value!r}: remove it")
+
+
+def check_paths(cfg: DictConfig) -> None:
+    """paths.out (and the folders under it) usable, and every name that becomes a file or folder
+    name safe: nothing is written outside paths.out because of a name."""
+    import os
+
+    from pipeline.paths import safe_name
+
+    out = _get(cfg, "paths.out")
+    if out is None or not str(out).strip():
+        raise ConfigError("paths.out must be a folder, got an empty value: set e.g. paths.out=/scratch/me "
+                          "or leave it out (default: the project root)")
+    root = Path(str(out)).expanduser().resolve()
+    if root == Path(root.anchor):
+        raise ConfigError(f"paths.out must not be the file-system root, got {out!r}: use a folder of its own")
+    for key in ("paths.out", "paths.cache", "paths.datasets", "paths.reports", "paths.runs"):
+        folder = Path(str(_get(cfg, key))).expanduser().resolve()
+        probe = folder
+        while not probe.exists() and probe != probe.parent:
+            probe = probe.parent
+        if probe.exists() and not probe.is_dir():
+            raise ConfigError(f"{key} must be a folder, but {probe} is a file: choose another folder")
+        if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+            raise ConfigError(f"{key} is not writable ({probe}): point it to a folder you can write")
+        if probe.exists():
+            try:
+                st = os.statvfs(probe)
+            except OSError:
+                st = None
+            if st is not None and st.f_flag & os.ST_RDONLY:
+                raise ConfigError(f"{key} is on a read-only file system ({probe}): point it to a writable folder")
+    try:
+        for key in ("name", "experiment"):
+            value = OmegaConf.select(cfg, key)
+            if value is not None:
+                safe_name(str(value), key)
+        safe_name(str(_get(cfg, "task.name")), "task.name")
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -226,6 +324,12 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
                 raise ConfigError(f"tasks[{i}].overrides: expected 'key=value', got {text!r}")
         one = OmegaConf.merge(one, OmegaConf.from_dotlist([str(t) for t in overrides]))
         label = str(entry.get("label") or entry.task)
+        try:
+            from pipeline.paths import safe_name
+
+            safe_name(label, f"tasks[{i}].label")
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
         one.name = label
         out.append((label, one))
     labels = [label for label, _ in out]

@@ -130,6 +130,10 @@ def test_from_dataset_needs_a_path_and_the_widths(tmp_path):
     f.write_bytes(b"")
     with pytest.raises(config.ConfigError, match="model.sigma2 is required"):
         config.check(config.compose(["task=from_dataset", f"data.path={f}"]))
+    # with the settings complete, the file itself is read before any stage: an empty one is refused
+    with pytest.raises(config.ConfigError, match=str(f)):
+        config.check(config.compose(["task=from_dataset", f"data.path={f}", "model.sigma2=1",
+                                     "model.w_min=0.1", "model.gamma=0.9"]))
 
 
 def test_one_blas_thread_is_set_before_numpy_is_imported():

@@ -1,0 +1,57 @@
+"""The one path for the user's mistakes: which errors are theirs, and the line each one gets.
+
+An error caused by the user's data, config or environment is reported as one line naming the
+file or key, the problem and the fix, with exit status 2 and no traceback (set
+HYDRA_FULL_ERROR=1 to see it anyway). Anything else is a bug: it keeps its traceback, exits
+with 1, and the user is asked to report it.
+"""
+
+from __future__ import annotations
+
+import errno
+
+# OSErrors that come from the user's environment (a disk, a permission), not from the code.
+ENVIRONMENT_ERRNOS = {
+    errno.ENOSPC: "the disk is full: free space or point paths.out (or paths.cache) elsewhere",
+    errno.EDQUOT: "the disk quota is exceeded: free space or point paths.out elsewhere",
+    errno.EROFS: "the file system is read-only: point paths.out to a writable folder",
+    errno.EACCES: "permission denied: point paths.out to a folder you can write",
+    errno.EPERM: "operation not permitted: point paths.out to a folder you can write",
+    errno.ENOTDIR: "a path component is a file, not a folder: check paths.out and the paths under it",
+    errno.EISDIR: "a folder is where a file was expected: check the paths given",
+    errno.ENAMETOOLONG: "a file name is too long: use a shorter name or paths.out",
+}
+
+REPORT = ("this is a bug in lwlspi, not in your input: please report it as an issue of the project, "
+          "with the traceback above and the run folder's pipeline.log")
+
+
+def _user_types() -> tuple[type, ...]:
+    from lwlspi import DataValueError, DimensionError, DivergenceError
+    from pipeline.config import ConfigError
+    from pipeline.data.dataset import DatasetError
+    from pipeline.graph import LaunchError
+
+    types = [ConfigError, DatasetError, LaunchError, DataValueError, DimensionError, DivergenceError]
+    try:
+        from pipeline.runs import RunTableError
+
+        types.append(RunTableError)
+    except ImportError:  # pragma: no cover - older run table module
+        pass
+    return tuple(types)
+
+
+def user_message(error: BaseException) -> str | None:
+    """The one line for an error of the user's, or None for a bug."""
+    if isinstance(error, OSError) and error.errno in ENVIRONMENT_ERRNOS:
+        name = errno.errorcode.get(error.errno, str(error.errno))
+        where = f" ({error.filename})" if error.filename else ""
+        return f"{name}{where}: {ENVIRONMENT_ERRNOS[error.errno]}"
+    if isinstance(error, _user_types()):
+        lines = [x.strip() for x in str(error).strip().splitlines() if x.strip()]
+        return " ".join(lines) if len(lines) <= 3 else lines[0]
+    cause = error.__cause__ or error.__context__
+    if cause is not None and cause is not error:
+        return user_message(cause)
+    return None
