@@ -9,8 +9,9 @@ whatever finished first, so the result does not depend on ``n_jobs``. What is ke
 iterations is O(K M^2) plus the commands at the successors, (N, Q).
 
 The weights are recomputed at every pass (the in-memory path keeps three (N, K) arrays
-instead); with them, one iteration makes two passes: the statistics of the evaluated policy,
-then the TD error of the new theta together with the improved policy.
+instead). One pass per iteration: it gives the TD error of the new theta, the improved
+policy at the successors, and, with those commands, the next iteration's A_k, b_k (two
+weight evaluations per chunk: at y and at ybar). The first iteration has a pass of its own.
 """
 
 from __future__ import annotations
@@ -114,23 +115,28 @@ class ChunkKernel:
                 _weighted_outer(W, Phi, fixed * c.live[:, None]),      # y-only columns of phibar
                 W.sum(axis=1), np.sum(c.s))
 
-    def statistics(self, c, u, theta_old):
-        """Alg. 1 lines 4-6 on the chunk: the u-columns of sum w phi phibar^T (or b_k, blended)."""
+    def statistics(self, c, u, theta_old, W=None, Phi=None, W_next=None):
+        """Alg. 1 lines 4-6 on the chunk: the u-columns of sum w phi phibar^T (or b_k, blended).
+
+        W, Phi, W_next : the chunk's data weights, features and successor weights, when the
+        caller has them already (``improve``)."""
         model = self.model
-        W = self.data_weights(c)
-        Phi = quadratic_features(c.y, c.u)
+        W = self.data_weights(c) if W is None else W
+        Phi = quadratic_features(c.y, c.u) if Phi is None else Phi
         Phi_next = quadratic_features(c.y_next, u)  # line 4
         if model.evaluation == "blended":
             q_next = 0.0
             if theta_old is not None:
-                W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
+                if W_next is None:
+                    W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
                 q_next = np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
             return (W @ (Phi * (c.j + model.gamma * c.live * q_next)[:, None]),)
         return (_weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
 
     def td_squares(self, c, u, theta, table):
-        """s delta^2 of the TD error (6) of theta under the commands u, the blended table at the
-        successors, and hat w at the data: ((n,), (n, M + .), (n, K))."""
+        """s delta^2 of the TD error (6) of theta under the commands u, and what it was computed
+        from: (s delta^2 (n,), blended table at the successors (n, M + .), hat w at the data
+        (n, K), hat w at the successors (n, K), Phi (n, M))."""
         from .model import _td_errors
 
         W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
@@ -140,13 +146,21 @@ class ChunkKernel:
         Phi_next = quadratic_features(c.y_next, u)
         delta = _td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], c.j, c.live,
                            self.model.gamma)
-        return c.s * delta * delta, blended, W_pred
+        return c.s * delta * delta, blended, W_pred, W_next, Phi
 
-    def improve(self, c, u, theta, table, improve):
-        """The chunk's sum of s delta^2 and, if improve, line 9: (18) at its successors."""
-        sq, blended, _ = self.td_squares(c, u, theta, table)
-        u_new = self.model._greedy_from_blend(blended[:, self.M :], c.y_next) if improve else None
-        return np.sum(sq), u_new
+    def improve(self, c, u, theta, table, theta_pol, improve):
+        """One pass over the chunk for the end of an iteration and the start of the next: the sum
+        of s delta^2 (TD error of theta), and, if improve, line 9 ((18) of theta_pol at the
+        successors) and lines 4-6 of the next iteration for those commands (``statistics``
+        with the weights computed here). Returns (sum, u_new or None, statistics or None)."""
+        sq, blended, W_pred, W_next, Phi = self.td_squares(c, u, theta, table)
+        if not improve:
+            return np.sum(sq), None, None
+        u_new = self.model._greedy_from_blend(blended[:, self.M :], c.y_next)
+        W = None
+        if self.model.normalise_weights:  # the data weights are hat w times s: no second exp
+            W = np.ascontiguousarray(W_pred.T * c.s[None, :])
+        return np.sum(sq), u_new, self.statistics(c, u_new, theta_pol, W, Phi, W_next)
 
     def bellman_squares(self, c, thetas, tables):
         """Sum over the chunk's selection rows of the squared Bellman residual of every theta."""
@@ -233,8 +247,14 @@ class ChunkedLSTD:
             self.u_next[a:e] = u0
 
     def statistics(self, theta_old):
-        """Alg. 1 lines 4-6, summed over the chunks in order: A_k (K, M, M), b_k (K, M)."""
-        (part,) = self._reduce(lambda k, c, u: k.statistics(c, u, theta_old), self.u_next)
+        """Alg. 1 lines 4-6, summed over the chunks in order: A_k (K, M, M), b_k (K, M).
+
+        After ``improve`` the sums were made in its pass already (for theta_old = its theta_pol)."""
+        ahead, self._ahead = getattr(self, "_ahead", None), None
+        if ahead is not None and ahead[0] is theta_old:
+            part = ahead[1]
+        else:
+            (part,) = self._reduce(lambda k, c, u: k.statistics(c, u, theta_old), self.u_next)
         if self.model.evaluation == "blended":
             return self.A_phi, part
         self.A_next[:, :, self.kernel.u_cols] = part
@@ -245,14 +265,16 @@ class ChunkedLSTD:
         table = self.model._derivative_table(theta_pol)
         self._pending = (theta, table)
         new = np.empty_like(self.u_next) if improve else None
-        ssq = 0.0
-        for a, e, (part, u_new) in self._map(lambda k, c, u: k.improve(c, u, theta, table, improve),
-                                             self.u_next):
+        ssq, stats = 0.0, None
+        for a, e, (part, u_new, st) in self._map(
+                lambda k, c, u: k.improve(c, u, theta, table, theta_pol, improve), self.u_next):
             ssq = ssq + part
             if improve:
                 new[a:e] = u_new
+                stats = st[0] if stats is None else stats + st[0]
         if improve:
             self.u_next = new
+            self._ahead = (theta_pol, stats)
         return float(np.sqrt(ssq / self.s_sum))
 
     def td_models(self) -> np.ndarray:
@@ -262,8 +284,8 @@ class ChunkedLSTD:
         theta, table = self._pending
         sq, Wp = [], []
         with np.errstate(over="ignore", invalid="ignore"):
-            for _, _, (s, _, w) in self._map(lambda k, c, u: k.td_squares(c, u, theta, table),
-                                             self.u_next):
+            for _, _, (s, _, w, _, _) in self._map(lambda k, c, u: k.td_squares(c, u, theta, table),
+                                                   self.u_next):
                 sq.append(s)
                 Wp.append(w)
             bad = _td_bad_rows(np.concatenate(sq))

@@ -137,12 +137,17 @@ class DaskLSTD(ChunkedLSTD):
         table = self.model._derivative_table(theta_pol)
         self._pending = (theta, table)
         parts = [self.client.submit(ChunkKernel.improve, self._kernel(), c, self.u_next[i], theta,
-                                    table, improve, pure=False) for i, c in enumerate(self.shards)]
-        ssq = 0.0
+                                    table, theta_pol, improve, pure=False)
+                 for i, c in enumerate(self.shards)]
+        ssq, stats = 0.0, None
         for p in parts:  # in shard order
             ssq = ssq + self.client.submit(operator.getitem, p, 0, pure=False).result()
+            if improve:
+                st = self.client.submit(operator.getitem, p, 2, pure=False).result()[0]
+                stats = st if stats is None else stats + st
         if improve:
             self.u_next = [self.client.submit(operator.getitem, p, 1, pure=False) for p in parts]
+            self._ahead = (theta_pol, stats)
         return float(np.sqrt(ssq / self.s_sum))
 
 
