@@ -128,10 +128,24 @@ def source_digest(modules: Iterable[str]) -> str:
     return h.hexdigest()
 
 
+_KERNELS: list[str] = []
+
+
+def kernels() -> str:
+    """The numerical kernels of this process (pipeline.kernels.path_id, read once): results
+    computed under other kernels differ in the last bits, so they get other keys."""
+    if not _KERNELS:
+        from pipeline.kernels import path_id
+
+        _KERNELS.append(path_id())
+    return _KERNELS[0]
+
+
 def code_version(stage_version: int, modules: Iterable[str]) -> dict[str, Any]:
-    """The code version of a stage: its own CODE_VERSION, the package version, the sources."""
+    """The code version of a stage: its own version, the package version, the digest of the
+    sources it runs, and the numerical kernels (pipeline.kernels) it runs on."""
     return {"stage": int(stage_version), "package": package_version(),
-            "sources": source_digest(modules)}
+            "sources": source_digest(modules), "kernels": kernels()}
 
 
 # ---------------------------------------------------------------------------------------------
