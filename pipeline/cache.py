@@ -300,15 +300,18 @@ class Cache:
                 if os.environ.get(_PAUSE_ENV) == stage:  # test hook: be killed here
                     (self.root / f".paused-{stage}").write_text(str(os.getpid()))
                     time.sleep(600)
-                # "compute": what computing it cost (for `profile`; not part of what is verified)
-                manifest = {"stage": stage, "key": key, "files": files, "meta": canonical(meta or {}),
-                            "compute": spent}
+                manifest = {"stage": stage, "key": key, "files": files, "meta": canonical(meta or {})}
                 with open(tmp / MANIFEST, "w") as f:
                     json.dump(manifest, f, sort_keys=True, indent=1)
                     f.flush()
                     os.fsync(f.fileno())
                 os.rename(tmp, final)
                 fsync_dir(final.parent)
+                # what computing it cost, beside the entry (for `profile`; an entry's own bytes
+                # do not depend on who computed it, or how fast)
+                with contextlib.suppress(OSError):
+                    (stage_dir / ".profile").mkdir(exist_ok=True)
+                    (stage_dir / ".profile" / f"{key}.json").write_text(json.dumps(spent))
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise
@@ -377,15 +380,19 @@ def prune(root: str | os.PathLike, older_than_days: float | None = None,
     if not dry_run:
         for p in doomed:
             shutil.rmtree(p, ignore_errors=True)
+            (p.parent / ".profile" / f"{p.name}.json").unlink(missing_ok=True)
     return doomed
 
 
 def profile(root: str | os.PathLike) -> dict[str, dict[str, float]]:
     """Per stage: entries, and the CPU and wall seconds their computation took (sum, mean, max),
-    from the manifests (each records what computing its entry cost)."""
+    from ``<stage>/.profile/<key>.json`` (written beside each entry by its writer)."""
     out: dict[str, dict[str, float]] = {}
     for stage, entry in _entries(Path(root)):
-        spent = (_read_manifest(entry) or {}).get("compute") or {}
+        try:
+            spent = json.loads((entry.parent / ".profile" / f"{entry.name}.json").read_text())
+        except (OSError, ValueError):
+            spent = {}
         row = out.setdefault(stage, {"entries": 0, "cpu_s": 0.0, "wall_s": 0.0, "max_cpu_s": 0.0})
         row["entries"] += 1
         row["cpu_s"] += float(spent.get("cpu_s", 0.0))
