@@ -23,7 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .features import n_features, quadratic_features, u_columns
-from .lstd import _weighted_outer
+from .lstd import td_bad_rows, td_errors, weighted_outer
 from .weights import normalised_weights, raw_activation
 
 __all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows"]
@@ -83,7 +83,7 @@ class ChunkKernel:
 
     Holds only what does not change during a fit (the model's settings, the centres), so it
     can be shipped once to threads or to other processes (lwlspi.dask). A chunk is a
-    ``_Data`` of some rows; u : the commands at its successors (n, Q).
+    ``Transitions`` of some rows; u : the commands at its successors (n, Q).
     """
 
     def __init__(self, model, centres, n_obs, n_act):
@@ -110,9 +110,9 @@ class ChunkKernel:
         W = self.data_weights(c)
         Phi = quadratic_features(c.y, c.u)
         fixed = quadratic_features(c.y_next, np.zeros((c.y.shape[0], self.Q)))[:, self.y_cols]
-        return (_weighted_outer(W, Phi, Phi),                         # A^phi_k = Phi^T W_k Phi
+        return (weighted_outer(W, Phi, Phi),                         # A^phi_k = Phi^T W_k Phi
                 W @ (Phi * c.j[:, None]),                              # b_k = Phi^T W_k j
-                _weighted_outer(W, Phi, fixed * c.live[:, None]),      # y-only columns of phibar
+                weighted_outer(W, Phi, fixed * c.live[:, None]),      # y-only columns of phibar
                 W.sum(axis=1), np.sum(c.s))
 
     def statistics(self, c, u, theta_old, W=None, Phi=None, W_next=None):
@@ -131,20 +131,18 @@ class ChunkKernel:
                     W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
                 q_next = np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
             return (W @ (Phi * (c.j + model.gamma * c.live * q_next)[:, None]),)
-        return (_weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
+        return (weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
 
     def td_squares(self, c, u, theta, table):
         """s delta^2 of the TD error (6) of theta under the commands u, and what it was computed
         from: (s delta^2 (n,), blended table at the successors (n, M + .), hat w at the data
         (n, K), hat w at the successors (n, K), Phi (n, M))."""
-        from .model import _td_errors
-
         W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
         W_pred = _blocked(normalised_weights, c.y, self.centres, self.inv_sigma2)
         blended = W_next @ np.concatenate([theta, table], axis=1)
         Phi = quadratic_features(c.y, c.u)
         Phi_next = quadratic_features(c.y_next, u)
-        delta = _td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], c.j, c.live,
+        delta = td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], c.j, c.live,
                            self.model.gamma)
         return c.s * delta * delta, blended, W_pred, W_next, Phi
 
@@ -184,7 +182,7 @@ class ChunkedLSTD:
     """The same interface as the in-memory pass of ``lwlspi.model``, over chunks of the data.
 
     model : the LWLSPI being fitted; data : anything with ``N``, ``n_obs``, ``n_act``, ``M``
-    and ``chunks(rows)`` yielding (a, e, chunk) for global rows a:e, chunk a ``_Data`` of
+    and ``chunks(rows)`` yielding (a, e, chunk) for global rows a:e, chunk a ``Transitions`` of
     those rows (in-memory arrays, or a re-read source); centres : (K, R); rows : rows per
     chunk; n_jobs : threads over chunks. The subclass in lwlspi.dask runs the same kernel
     on a Dask cluster (``_map`` and the commands' storage are what differ).
@@ -279,8 +277,6 @@ class ChunkedLSTD:
 
     def td_models(self) -> np.ndarray:
         """After a non-finite TD error: the models nearest (largest hat w) to the bad samples."""
-        from .model import _td_bad_rows
-
         theta, table = self._pending
         sq, Wp = [], []
         with np.errstate(over="ignore", invalid="ignore"):
@@ -288,7 +284,7 @@ class ChunkedLSTD:
                                                    self.u_next):
                 sq.append(s)
                 Wp.append(w)
-            bad = _td_bad_rows(np.concatenate(sq))
+            bad = td_bad_rows(np.concatenate(sq))
         return np.unique(np.argmax(np.concatenate(Wp)[bad], axis=1))
 
     def bellman_residuals(self, thetas) -> list[float]:

@@ -28,7 +28,7 @@ import numpy as np
 
 from .chunked import ChunkedLSTD, ChunkKernel
 from .features import n_features
-from .model import LWLSPI, _Data, _holdout_rows
+from .model import LWLSPI, Transitions, holdout_rows
 from .weights import allocate_centres
 
 __all__ = ["fit_dask"]
@@ -85,9 +85,9 @@ def _prepare(raw, model, a, meta):
     y, u, y_next, j, terminal, s = raw
     heldout = None
     if model.select_iterate == "heldout":
-        heldout = _holdout_rows(a, a + y.shape[0], model.holdout_fraction) & (s > 0)
+        heldout = holdout_rows(a, a + y.shape[0], model.holdout_fraction) & (s > 0)
         s = np.where(heldout, 0.0, s)
-    return _Data(y=(y - meta.obs_shift) / meta.obs_scale, u=u,
+    return Transitions(y=(y - meta.obs_shift) / meta.obs_scale, u=u,
                  y_next=(y_next - meta.obs_shift) / meta.obs_scale, j=j,
                  live=(~terminal).astype(float), s=s, heldout=heldout, sigma2=meta.sigma2,
                  u_min=meta.u_min, u_max=meta.u_max, obs_shift=meta.obs_shift,

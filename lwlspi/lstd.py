@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LSTDAccumulator", "accumulate_einsum", "solve_models"]
+__all__ = ["LSTDAccumulator", "accumulate_einsum", "solve_models", "weighted_outer", "td_errors",
+           "td_bad_rows"]
 
 _CHUNK = 32768  # rows per outer-product block (bounds the memory of the (N, M*M) product)
 
 
-def _weighted_outer(W, P, Pcols) -> np.ndarray:
+def weighted_outer(W, P, Pcols) -> np.ndarray:
     """sum_n W[k, n] P[n, :, None] Pcols[n, None, :] for all k: (K,N), (N,M), (N,C) -> (K, M, C)."""
     K, N = W.shape
     M, C = P.shape[1], Pcols.shape[1]
@@ -48,17 +49,17 @@ class LSTDAccumulator:
         self.u_cols = np.asarray(u_cols)
         self.y_cols = np.setdiff1d(np.arange(M), self.u_cols)
         # A^phi_k = Phi^T W_k Phi (symmetric, policy independent)
-        self.A_phi = _weighted_outer(self.W, self.Phi, self.Phi)
+        self.A_phi = weighted_outer(self.W, self.Phi, self.Phi)
         # b_k = Phi^T W_k j  (Alg. 1, line 6)
         self.b = self.W @ (self.Phi * j[:, None])
         # the y-only columns of sum_n w_kn phi_n phibar_n^T never change
         self.A_next = np.zeros_like(self.A_phi)
         fixed = Phi_next_fixed[:, self.y_cols] * live[:, None]
-        self.A_next[:, :, self.y_cols] = _weighted_outer(self.W, self.Phi, fixed)
+        self.A_next[:, :, self.y_cols] = weighted_outer(self.W, self.Phi, fixed)
 
     def statistics(self, Phi_next_u, gamma):
         """A_k (K, M, M) and b_k (K, M) for successor features whose u-columns are Phi_next_u (N, C)."""
-        self.A_next[:, :, self.u_cols] = _weighted_outer(self.W, self.Phi, Phi_next_u * self.live[:, None])
+        self.A_next[:, :, self.u_cols] = weighted_outer(self.W, self.Phi, Phi_next_u * self.live[:, None])
         return self.A_phi - gamma * self.A_next, self.b
 
 
@@ -129,3 +130,20 @@ def _svd_solve(A, b, rcond):
     s_inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
     x = np.einsum("kji,kj->ki", Vt, s_inv * np.einsum("kji,kj->ki", U, b))
     return x, int(np.sum(~keep.all(axis=1)))
+
+
+def td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma) -> np.ndarray:
+    """The TD error (6) of the global model (12) under the evaluated policy, per sample (N,).
+
+    theta_next : (N, M), sum_k hat w_k(ybar_n) theta_k, the blended parameters at the successors.
+    """
+    q = np.einsum("nm,nm->n", Phi, Wt @ theta)
+    q_next = np.einsum("nm,nm->n", Phi_next, theta_next)
+    return q - (j + gamma * live * q_next)
+
+
+def td_bad_rows(sq) -> np.ndarray:
+    """The samples behind a non-finite TD error: non-finite s delta^2, else (the sum overflowed)
+    those within a factor 1e3 of the largest."""
+    bad = ~np.isfinite(sq)
+    return bad if bad.any() else sq >= 1e-3 * np.max(sq)

@@ -23,7 +23,7 @@ from ._errors import (
 from .chunked import ChunkedLSTD, chunk_rows, in_memory_bytes, parse_bytes
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .improvement import box_minimise, clip_minimise
-from .lstd import LSTDAccumulator, accumulate_einsum, solve_models
+from .lstd import LSTDAccumulator, accumulate_einsum, solve_models, td_bad_rows, td_errors
 from .weights import allocate_centres, normalised_weights, raw_activation
 
 __all__ = ["LWLSPI", "DataWeightWarning"]
@@ -476,7 +476,7 @@ class LWLSPI:
             centres = allocate_centres(c.y[c.s > 0], 1.0 / data.sigma2, self.w_min, centres=centres)
         return centres
 
-    def _prepare(self, y, u, y_next, j, terminal, sample_weight) -> _Data:
+    def _prepare(self, y, u, y_next, j, terminal, sample_weight) -> Transitions:
         """Validated data in the model's units (obs_scale) with the held-out rows' weight set to 0."""
         y, u, y_next, j, terminal, s = self._validate_data(y, u, y_next, j, terminal, sample_weight)
         N, R = y.shape
@@ -497,7 +497,7 @@ class LWLSPI:
                     f"hold out with N={N} transitions: use select_iterate='train' or more data"
                 )
             s = np.where(heldout, 0.0, s)
-        return _Data(y=y, u=u, y_next=y_next, j=j, live=(~terminal).astype(float), s=s,
+        return Transitions(y=y, u=u, y_next=y_next, j=j, live=(~terminal).astype(float), s=s,
                      heldout=heldout, sigma2=sigma2, u_min=u_min, u_max=u_max,
                      obs_shift=shift, obs_scale=scale)
 
@@ -862,7 +862,7 @@ class LWLSPI:
 
 
 @dataclass
-class _Data:
+class Transitions:
     """The transitions as fit uses them: y, y_next in the model's units (obs_scale applied).
 
     y, y_next : (N, R); u : (N, Q); j : (N,); live : (N,), 1.0 where the transition has a
@@ -899,7 +899,7 @@ class _Data:
     def n_act(self) -> int:
         return self.u.shape[1]
 
-    def rows(self, a, e) -> _Data:
+    def rows(self, a, e) -> Transitions:
         """Rows a:e (views, no copies)."""
         return replace(self, y=self.y[a:e], u=self.u[a:e], y_next=self.y_next[a:e], j=self.j[a:e],
                        live=self.live[a:e], s=self.s[a:e],
@@ -964,7 +964,7 @@ class _Stream:
             tot = tot + y[pos].sum(axis=0)
             wsum += int(pos.sum())
             if model.select_iterate == "heldout":
-                n_held += int((_holdout_rows(a, a + y.shape[0], model.holdout_fraction) & pos).sum())
+                n_held += int((holdout_rows(a, a + y.shape[0], model.holdout_fraction) & pos).sum())
                 n_pos += int(pos.sum())
             n += y.shape[0]
         if dims is None:
@@ -989,14 +989,14 @@ class _Stream:
         return self
 
     def chunks(self, rows):
-        """(a, e, chunk _Data) in the model's units, the source's chunks split to at most `rows`."""
+        """(a, e, chunk Transitions) in the model's units, the source's chunks split to at most `rows`."""
         model = self.model
         for a, (y, u, y_next, j, terminal, s) in self._raw():
             heldout = None
             if model.select_iterate == "heldout":
-                heldout = _holdout_rows(a, a + y.shape[0], model.holdout_fraction) & (s > 0)
+                heldout = holdout_rows(a, a + y.shape[0], model.holdout_fraction) & (s > 0)
                 s = np.where(heldout, 0.0, s)
-            d = _Data(y=(y - self.obs_shift) / self.obs_scale, u=u,
+            d = Transitions(y=(y - self.obs_shift) / self.obs_scale, u=u,
                       y_next=(y_next - self.obs_shift) / self.obs_scale, j=j,
                       live=(~terminal).astype(float), s=s, heldout=heldout, sigma2=self.sigma2,
                       u_min=self.u_min, u_max=self.u_max, obs_shift=self.obs_shift,
@@ -1014,7 +1014,7 @@ class _InMemoryLSTD:
     gives the TD error (6) of the new theta and the improved policy (18) at the successors.
     """
 
-    def __init__(self, model, data: _Data, centres: np.ndarray):
+    def __init__(self, model, data: Transitions, centres: np.ndarray):
         self.model, self.data = model, data
         y, u, y_next, j, live, s = data.y, data.u, data.y_next, data.j, data.live, data.s
         inv_sigma2 = 1.0 / data.sigma2
@@ -1081,9 +1081,9 @@ class _InMemoryLSTD:
         d = self.data
         theta, theta_next = self._td_args
         with np.errstate(over="ignore", invalid="ignore"):
-            delta = _td_errors(theta, self.Phi, self.Phi_next, self.W_pred, theta_next, d.j, d.live,
+            delta = td_errors(theta, self.Phi, self.Phi_next, self.W_pred, theta_next, d.j, d.live,
                                self.model.gamma)
-            bad = _td_bad_rows(d.s * delta * delta)
+            bad = td_bad_rows(d.s * delta * delta)
         return np.unique(np.argmax(self.W_pred[bad], axis=1))
 
     def bellman_residuals(self, thetas) -> list[float]:
@@ -1119,11 +1119,11 @@ def _standardisation(y, s) -> tuple[np.ndarray, np.ndarray]:
 
 def _holdout_mask(N, fraction, block=40) -> np.ndarray:
     """Held-out rows: every round(1/fraction)-th block of `block` consecutive rows (the last of each period)."""
-    return _holdout_rows(0, N, fraction, block)
+    return holdout_rows(0, N, fraction, block)
 
 
-def _holdout_rows(a, e, fraction, block=40) -> np.ndarray:
-    """``_holdout_mask`` for the global rows a:e."""
+def holdout_rows(a, e, fraction, block=40) -> np.ndarray:
+    """The held-out rows among the global rows a:e (see ``_holdout_mask``)."""
     period = max(2, int(round(1.0 / fraction)))
     return (np.arange(a, e) // block) % period == period - 1
 
@@ -1177,24 +1177,7 @@ def _relative_change(theta, theta_old) -> float:
     return float(_relative_changes(theta, theta_old[None])[0])
 
 
-def _td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma) -> np.ndarray:
-    """The TD error (6) of the global model (12) under the evaluated policy, per sample (N,).
-
-    theta_next : (N, M), sum_k hat w_k(ybar_n) theta_k, the blended parameters at the successors.
-    """
-    q = np.einsum("nm,nm->n", Phi, Wt @ theta)
-    q_next = np.einsum("nm,nm->n", Phi_next, theta_next)
-    return q - (j + gamma * live * q_next)
-
-
-def _td_bad_rows(sq) -> np.ndarray:
-    """The samples behind a non-finite TD error: non-finite s delta^2, else (the sum overflowed)
-    those within a factor 1e3 of the largest."""
-    bad = ~np.isfinite(sq)
-    return bad if bad.any() else sq >= 1e-3 * np.max(sq)
-
-
 def _td_rms(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma, s) -> float:
-    """RMS (sample-weighted) of the TD error (6), see ``_td_errors``."""
-    delta = _td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma)
+    """RMS (sample-weighted) of the TD error (6), see ``lstd.td_errors``."""
+    delta = td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma)
     return float(np.sqrt(np.sum(s * delta * delta) / np.sum(s)))
