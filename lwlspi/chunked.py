@@ -99,7 +99,7 @@ class ChunkKernel:
             w = _blocked(normalised_weights, c.y, self.centres, self.inv_sigma2)
         else:
             w = _blocked(raw_activation, c.y, self.centres, self.inv_sigma2)
-        return np.ascontiguousarray(w.T * c.s[None, :])
+        return (w * c.s[:, None]).T  # a transposed view: BLAS takes it as it is, no copy
 
     def initial(self, c):
         """Alg. 1 line 2: pi_0 at the chunk's successors."""
@@ -157,7 +157,7 @@ class ChunkKernel:
         u_new = self.model._greedy_from_blend(blended[:, self.M :], c.y_next)
         W = None
         if self.model.normalise_weights:  # the data weights are hat w times s: no second exp
-            W = np.ascontiguousarray(W_pred.T * c.s[None, :])
+            W = (W_pred * c.s[:, None]).T
         return np.sum(sq), u_new, self.statistics(c, u_new, theta_pol, W, Phi, W_next)
 
     def bellman_squares(self, c, thetas, tables):
