@@ -159,3 +159,22 @@ def test_every_keyword_is_stored_returned_and_validated_at_fit():
         with pytest.raises(ValueError, match=message), warnings.catch_warnings():
             warnings.simplefilter("ignore")
             m.fit(y, u, yn, j)
+
+
+def test_a_model_file_from_before_the_new_switches_loads(tmp_path, data):
+    """Files written before on_divergence, max_memory, n_jobs and history_diverged existed."""
+    import json
+
+    m = fit(data, max_iter=3)
+    m.save(tmp_path / "new.npz")
+    with np.load(tmp_path / "new.npz") as f:
+        arrays = {k: f[k] for k in f.files}
+    header = json.loads(str(arrays["header"]))
+    for key in ("on_divergence", "max_memory", "n_jobs"):
+        del header["params"][key]
+    del header["history_diverged"]
+    arrays["header"] = np.str_(json.dumps(header))
+    np.savez(tmp_path / "old.npz", **arrays)
+    old = LWLSPI.load(tmp_path / "old.npz")
+    assert (old.on_divergence, old.max_memory, old.n_jobs) == ("fallback", "2GB", 1)
+    np.testing.assert_array_equal(old.policy(data[0]), m.policy(data[0]))
