@@ -423,20 +423,20 @@ def _parse_size(text: str) -> int:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    from pipeline.paths import PROJECT_ROOT
+    from pipeline.paths import default_out
 
     ap = argparse.ArgumentParser(prog="python -m pipeline.cache",
                                  description="Report or bound the size of the stage cache.")
     ap.add_argument("verb", choices=("du", "prune", "profile"))
     ap.add_argument("--cache", type=Path, default=None, help="the cache folder (default <out>/.cache)")
-    ap.add_argument("--out", type=Path, default=PROJECT_ROOT, help="paths.out (default: the project root)")
+    ap.add_argument("--out", type=Path, default=None, help="paths.out (default: the project root)")
     ap.add_argument("--older-than", type=float, default=None, metavar="DAYS",
                     help="prune: remove entries not used for this many days")
     ap.add_argument("--max-size", default=None, metavar="SIZE",
                     help="prune: then remove the least recently used entries down to SIZE (e.g. 2GiB)")
     ap.add_argument("--dry-run", action="store_true", help="prune: list what would go, remove nothing")
     a = ap.parse_args(argv)
-    root = (a.cache or a.out / ".cache").expanduser().resolve()
+    root = (a.cache or (a.out or default_out()) / ".cache").expanduser().resolve()
     if a.verb == "profile":
         rows = profile(root)
         total = sum(r["cpu_s"] for r in rows.values())

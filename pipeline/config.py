@@ -21,11 +21,11 @@ from omegaconf.errors import (
 )
 
 import pipeline.params  # noqa: F401  (registers the typed model config with Hydra's ConfigStore)
-from pipeline.paths import CONF_DIR, PROJECT_ROOT
+from pipeline.paths import CONF_DIR, default_out
 
 # ${lwlspi_root:} is the project root (the default paths.out); ${lwlspi_or:a,b} the first non-null.
 if not OmegaConf.has_resolver("lwlspi_root"):
-    OmegaConf.register_new_resolver("lwlspi_root", lambda: str(PROJECT_ROOT))
+    OmegaConf.register_new_resolver("lwlspi_root", lambda: str(default_out()))
 if not OmegaConf.has_resolver("lwlspi_or"):
     OmegaConf.register_new_resolver("lwlspi_or", lambda *args: next((a for a in args if a is not None), None))
 

@@ -1,6 +1,7 @@
 """Where every file of the pipeline lives. Stages never build paths by hand.
 
-Everything is under ``paths.out`` (default: the project root)::
+Everything is under ``paths.out`` (default: the project root of a source checkout; the
+current folder for an installed package)::
 
     <out>/.cache/<stage>/<key>/...        content-addressed stage outputs (pipeline.cache)
     <out>/.cache/<stage>/.locks/<key>.lock
@@ -17,8 +18,31 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
-CONF_DIR = PROJECT_ROOT / "conf"
+PROJECT_ROOT = Path(__file__).resolve().parent.parent  # the source checkout (or site-packages)
+SOURCE_CHECKOUT = (PROJECT_ROOT / "pyproject.toml").is_file() and (PROJECT_ROOT / "conf" / "config.yaml").is_file()
+
+
+def _conf_dir() -> Path:
+    """conf/ of the checkout, or the copy a non-editable install puts under <prefix>/share/lwlspi/."""
+    if SOURCE_CHECKOUT:
+        return PROJECT_ROOT / "conf"
+    import site
+    import sys
+
+    for prefix in (sys.prefix, site.getuserbase(), sys.base_prefix):
+        candidate = Path(prefix) / "share" / "lwlspi" / "conf"
+        if (candidate / "config.yaml").is_file():
+            return candidate
+    return PROJECT_ROOT / "conf"  # not found: the error then names this path
+
+
+CONF_DIR = _conf_dir()
+
+
+def default_out() -> Path:
+    """The default paths.out: the project root of a source checkout, else the current folder
+    (an installed package never writes into site-packages)."""
+    return PROJECT_ROOT if SOURCE_CHECKOUT else Path.cwd()
 
 # Files of a run folder.
 RUN_CONFIG = "config.yaml"             # the resolved config of the run

@@ -412,7 +412,7 @@ def merge(old: pl.DataFrame, new: pl.DataFrame) -> pl.DataFrame:
 
 def default_out() -> Path:
     """paths.out when none is given: the pipeline's default (the project root)."""
-    return P.PROJECT_ROOT
+    return P.default_out()
 
 
 def _load(table: Path) -> pl.DataFrame | None:

@@ -35,7 +35,7 @@ from pipeline import config as _config
 from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
-from pipeline.paths import PROJECT_ROOT, Paths
+from pipeline.paths import Paths, default_out
 from pipeline.report.reproduce import (
     cache_is_empty,
     cpu_seconds,
@@ -384,11 +384,11 @@ def plot(reports: Path, rows: dict, pend: pl.DataFrame, doors: pl.DataFrame, glo
 # =============================================================================================
 
 
-def beyond(out: Path = PROJECT_ROOT, budget: str = "beyond", launcher: graph.Launcher | None = None,
+def beyond(out: Path | None = None, budget: str = "beyond", launcher: graph.Launcher | None = None,
            cache: Path | None = None) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
     t0, c0 = time.perf_counter(), cpu_seconds()
-    out = Path(out).expanduser().resolve()
+    out = Path(out or default_out()).expanduser().resolve()
     common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
     spec = load_spec(budget)
     paths = Paths.from_config(_config.compose(list(common)).paths)
@@ -404,7 +404,7 @@ def beyond(out: Path = PROJECT_ROOT, budget: str = "beyond", launcher: graph.Lau
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipeline.report.beyond", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, default=PROJECT_ROOT, help="paths.out (reports go to OUT/reports)")
+    ap.add_argument("--out", type=Path, default=None, help="paths.out (reports go to OUT/reports)")
     ap.add_argument("--cache", type=Path, default=None, help="paths.cache (default <out>/.cache)")
     ap.add_argument("--budget", default="beyond", help="a file of conf/reproduce/ (default beyond)")
     ap.add_argument("--parts", type=int, default=None, help="with a launcher: jobs per wave (default 32)")
@@ -415,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         launcher = parse_launcher(a.overrides, a.parts)
         if a.render:
-            reports = Paths.under(a.out).reports
+            reports = Paths.under(a.out or default_out()).reports
             render(reports)
         else:
             reports = beyond(a.out, a.budget, launcher, a.cache)

@@ -40,7 +40,7 @@ from pipeline import config as _config
 from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import write_csv, write_json, write_parquet, write_text
-from pipeline.paths import CONF_DIR, PROJECT_ROOT, Paths
+from pipeline.paths import CONF_DIR, Paths, default_out
 from pipeline.summary import mean_sd, paper
 
 # =============================================================================================
@@ -98,7 +98,8 @@ def grid(spec: DictConfig, experiment: str, key: str) -> list[float]:
     if experiment in (spec.get("grids") or {}):
         return [float(v) for v in spec.grids[experiment]]
     exp = OmegaConf.load(CONF_DIR / "experiment" / f"{experiment}.yaml")
-    text = str(OmegaConf.select(exp, f"hydra.sweeper.params.{key}") or "")
+    params = OmegaConf.select(exp, "hydra.sweeper.params") or {}
+    text = str(params.get(key) or "")  # the key holds dots: not a path
     if not text:
         raise _config.ConfigError(f"experiment {experiment} declares no grid for {key} "
                                   "(hydra.sweeper.params) and the reproduce spec gives none")
@@ -217,7 +218,7 @@ def _physics(env) -> dict:
     p = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(env.params).items()}
     starts = np.asarray(env.test_starts(), dtype=float)
     p.update(n_starts=int(starts.shape[0]), start_angles=starts[:, 0].tolist(),
-             u_min=env.u_min.tolist(), u_max=env.u_max.tolist())
+             u_min=env.u_min.tolist(), u_max=env.u_max.tolist(), n_obs=int(env.n_obs))
     if isinstance(env, sims.Pendulum):
         p.update(upright_angle=float(sims.UPRIGHT_ANGLE), sensor=env.sensor)
     else:
@@ -561,7 +562,8 @@ def render(reports: Path) -> None:
     run_y = data.frame("fig3b_run").to_numpy()
     sensor = str(data.settings("fig3")["task_params"].get("sensor", "raw"))
     figures.fig3b(reports / "fig3b", y, centres, sigma2_v, run_y, note=f"trial 0, {sensor} angle")
-    fig3b = {"n_models": int(centres.shape[0]), "sigma2": sigma2_v,
+    trial0 = fig3.sort("trial").row(0, named=True)  # the trial the arrays come from
+    fig3b = {"n_models": int(trial0["n_models"]), "sigma2": sigma2_v,
              "y_sd": [float(v) for v in y.std(axis=0)],
              "q_range": [float(y[:, 0].min()), float(y[:, 0].max())],
              "radius": float(np.atleast_1d(figures.isoline_radius(sigma2_v))[0]), "sensor": sensor}
@@ -613,7 +615,7 @@ def render(reports: Path) -> None:
     figures.fig5(reports / "fig5", panels)
     t1 = table1(data.frame("table1"))
     write_csv(reports / "table1.csv", t1)
-    write_text(reports / "table1.md", report_text.table1_markdown(t1, trials))
+    write_text(reports / "table1.md", report_text.table1_markdown(t1, trials, data.settings("table1", "door_pull")))
     sens = sensitivity(data)
     write_csv(reports / "sensitivity.csv", sens)
     readings = readings_table(data.frame("readings"), numbers) if (data.dir / "readings.parquet").is_file() else None
@@ -625,13 +627,15 @@ def render(reports: Path) -> None:
         "trials": trials, "data": data, "paper": numbers, "pendulum": pendulum_row(fig3),
         "fig3b": fig3b, "fig3c": f3c, "fig4": fig4, "fig5": fig5, "table1": t1,
         "sensitivity": sens, "timing": timing, "readings": readings, "babble": data.frame("babble"),
-        "fits": {r["name"]: _fit_stats(data.frame(r["name"])) for r in data.runs},
+        "fits": {r["name"]: _fit_stats(data.frame(r["name"]), r) for r in data.runs},
     }
     write_text(reports / "README.md", report_text.readme(context))
 
 
-def _fit_stats(frame: pl.DataFrame) -> dict:
-    return {"converged": int(frame["converged"].sum()), "fits": len(frame),
+def _fit_stats(frame: pl.DataFrame, run: dict) -> dict:
+    """Fits that converged, out of the run's fits (its trials setting x its tasks)."""
+    return {"converged": int(frame["converged"].sum()),
+            "fits": sum(int(s["trials"]) for s in run["settings"].values()),
             "n_iter_mean": float(frame["n_iter"].mean())}
 
 
@@ -694,11 +698,11 @@ def cache_is_empty(cache: Path) -> bool:
 # =============================================================================================
 
 
-def reproduce(out: Path = PROJECT_ROOT, budget: str = "paper", launcher: graph.Launcher | None = None,
+def reproduce(out: Path | None = None, budget: str = "paper", launcher: graph.Launcher | None = None,
               cache: Path | None = None) -> Path:
     """Compute (or find), write reports/data/, time, render; returns the reports folder."""
     t0, c0 = time.perf_counter(), cpu_seconds()
-    out = Path(out).expanduser().resolve()
+    out = Path(out or default_out()).expanduser().resolve()
     common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
     spec = load_spec(budget)
     runs = plan_runs(spec, common)
@@ -734,8 +738,8 @@ def parse_launcher(args: list[str], parts: int | None) -> graph.Launcher | None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipeline.report.reproduce", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=PROJECT_ROOT,
-                        help="paths.out: the root of .cache/ and reports/ (default: the project root)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="paths.out: the root of .cache/ and reports/ (default: the project root, or the current folder)")
     parser.add_argument("--cache", type=Path, default=None,
                         help="paths.cache (default <out>/.cache); an empty folder times a cold run")
     parser.add_argument("--tiny", action="store_true", help="a tiny budget (conf/reproduce/tiny.yaml), for tests")
@@ -750,7 +754,7 @@ def main(argv: list[str] | None = None) -> int:
         budget = args.budget or ("tiny" if args.tiny else "paper")
         t0 = time.perf_counter()
         if args.render:
-            reports = Paths.under(args.out).reports
+            reports = Paths.under(args.out or default_out()).reports
             render(reports)
         else:
             reports = reproduce(args.out, budget, launcher, args.cache)
