@@ -103,7 +103,7 @@ class ChunkKernel:
 
     def initial(self, c):
         """Alg. 1 line 2: pi_0 at the chunk's successors."""
-        return self.model._initial_actions(c.y_next)
+        return self.model._initial_at(c.y_next)
 
     def setup(self, c):
         """Alg. 1 line 1: the chunk's A^phi_k, b_k, y-only columns of sum w phi phibar^T, weight."""

@@ -67,7 +67,7 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
 def _load(shard, model):
     chunk = shard() if callable(shard) else shard
     chunk = tuple(chunk) + (None,) * (6 - len(tuple(chunk)))
-    return model._validate_data(*chunk)
+    return model._validate_data(*chunk, require_positive=False)
 
 
 def _scan(raw):

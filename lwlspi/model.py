@@ -373,7 +373,7 @@ class LWLSPI:
             )
         return sigma2, u_min, u_max
 
-    def _validate_data(self, y, u, y_next, j, terminal, sample_weight):
+    def _validate_data(self, y, u, y_next, j, terminal, sample_weight, require_positive=True):
         lim = MAX_ABS_VALUE
         y = _as_float_array("y", y, 2, limit=lim)
         u = _as_float_array("u", u, 2, limit=lim)
@@ -403,7 +403,7 @@ class LWLSPI:
                 raise DimensionError(
                     f"sample_weight must have shape ({N},), got {sample_weight.shape}"
                 )
-            if np.any(sample_weight < 0) or not np.any(sample_weight > 0):
+            if np.any(sample_weight < 0) or not (np.any(sample_weight > 0) or not require_positive):
                 raise ValueError(
                     "sample_weight must be >= 0 with at least one positive entry, got min "
                     f"{sample_weight.min()} and max {sample_weight.max()}"
@@ -631,6 +631,12 @@ class LWLSPI:
         self.theta_ = history[self.selected_iteration_ - 1]["theta"]
 
     # -- policy ------------------------------------------------------------------------
+
+    def _initial_at(self, y_next):
+        """pi_0 at successors given in the model's units: the callable sees observations as given."""
+        if self.obs_scale == "std" and self.initial_policy is not None:
+            y_next = y_next * self.obs_scale_ + self.obs_shift_
+        return self._initial_actions(y_next)
 
     def _initial_actions(self, y):
         n, Q = y.shape[0], self.n_act_
@@ -942,7 +948,7 @@ class _Stream:
                 )
             chunk = chunk + (None,) * (6 - len(chunk))
             try:
-                y, u, y_next, j, terminal, s = self.model._validate_data(*chunk)
+                y, u, y_next, j, terminal, s = self.model._validate_data(*chunk, require_positive=False)
             except ValueError as exc:
                 raise type(exc)(f"chunk {i} (rows from {a}): {exc}") from exc
             yield a, (y, u, y_next, j, terminal, s)
@@ -1042,7 +1048,7 @@ class _InMemoryLSTD:
 
     def start(self) -> None:
         """Alg. 1 line 2: the initial policy pi_0 at the successors."""
-        self.u_next = self.model._initial_actions(self.data.y_next)
+        self.u_next = self.model._initial_at(self.data.y_next)
 
     def statistics(self, theta_old):
         """Alg. 1 lines 4-6: A_k (K, M, M) and b_k (K, M) for the policy at the successors.

@@ -158,3 +158,30 @@ def test_fit_chunks_reads_short_chunks_and_names_a_bad_one(data):
         make_model().fit_chunks(c for c in [(y, u, yn, j)])
     with pytest.raises(ValueError, match="gave no chunks"):
         make_model().fit_chunks([])
+
+
+def test_a_chunk_may_have_no_weight_and_pi_0_sees_observations_as_given(data):
+    """A chunk whose sample weights are all 0 is allowed (the total must be positive), and with
+    obs_scale="std" a callable initial policy gets the observations in the user's units, in fit
+    as in policy_at(0)."""
+    y, u, yn, j, terminal, weight = data
+    seen = []
+
+    def pi0(obs):
+        seen.append(obs.copy())
+        return -0.1 * obs[:, :1]
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = make_model(max_iter=2, obs_scale="std", initial_policy=pi0).fit(y, u, yn, j)
+        chunked = make_model(max_iter=2, obs_scale="std", initial_policy=pi0)
+        chunked.fit_chunks([(y[:100], u[:100], yn[:100], j[:100], None, np.zeros(100)),
+                            (y[100:], u[100:], yn[100:], j[100:])])
+    np.testing.assert_allclose(seen[0], yn, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.concatenate(seen[1:]), yn, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(m.policy_at(0)(yn), np.clip(-0.1 * yn[:, :1], -5, 5))
+    ref = make_model(max_iter=2, max_memory=None, obs_scale="std", initial_policy=pi0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref.fit(y, u, yn, j, sample_weight=np.r_[np.zeros(100), np.ones(y.shape[0] - 100)])
+    np.testing.assert_allclose(chunked.theta_, ref.theta_, rtol=1e-9, atol=1e-9 * np.abs(ref.theta_).max())
