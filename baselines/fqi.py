@@ -146,6 +146,16 @@ class FQI:
             raise ValueError(f"u_min must be < u_max and both finite, got {u_min} and {u_max}")
         return u_min, u_max
 
+    _PARAMS = ("gamma", "u_min", "u_max", "n_actions", "n_iter", "n_estimators",
+               "min_samples_split", "max_features", "tol", "n_jobs", "random_state")
+
+    def get_params(self) -> dict:
+        """The constructor arguments, as given."""
+        return {name: getattr(self, name) for name in self._PARAMS}
+
+    def __repr__(self) -> str:
+        return f"FQI({', '.join(f'{k}={v!r}' for k, v in self.get_params().items())})"
+
     def check_params(self, n_obs: int, n_act: int) -> FQI:
         """Validate the hyper-parameters for data with n_obs observation and n_act action
         dimensions, as `fit` does first (ValueError naming the bad value); returns self.

@@ -72,10 +72,11 @@ def test_chain_q_k_equals_value_iteration(n_iter):
 def test_converges_to_closed_form_q_star_and_greedy_is_optimal(dims):
     gamma = 0.7
     y, u, y_next, j, terminal = grid_world(5, dims)
-    model = FQI(gamma=gamma, u_min=-1, u_max=1, n_actions=3, n_iter=80, random_state=1)
+    model = FQI(gamma=gamma, u_min=-1, u_max=1, n_actions=3, n_iter=20, random_state=1)
     model.fit(y, u, y_next, j, terminal)
     q_star = chebyshev_q_star(y_next, terminal, gamma)
-    np.testing.assert_allclose(model.q_value(y, u), q_star, atol=gamma**80 / (1 - gamma) + 1e-12)
+    # every path to the origin is at most 4 steps long: value iteration is exact from Q_5 on
+    np.testing.assert_allclose(model.q_value(y, u), q_star, rtol=1e-12)
     # the greedy command reduces the distance to the origin by one, as every optimal command does
     s = np.unique(y, axis=0)
     a = model.policy(s)
@@ -203,6 +204,13 @@ def test_bad_hyper_parameters_are_named(kw, message):
         FQI(**kw).fit(y, u, y_next, j)
     with pytest.raises(ValueError, match=message):
         FQI(**kw).check_params(2, 1)
+
+
+def test_get_params_round_trips_the_constructor():
+    model = FQI(gamma=0.9, u_min=-2, u_max=3, n_actions=(5, 7), n_iter=7, tol=1e-3, n_jobs=2, random_state=4)
+    clone = FQI(**model.get_params())
+    assert clone.get_params() == model.get_params() and repr(clone) == repr(model)
+    assert set(model.get_params()) == set(FQI.__init__.__code__.co_varnames[1:12])
 
 
 def test_unfitted_and_shape_errors():
