@@ -128,3 +128,101 @@ def test_reproduce_refuses_a_bad_launcher_in_one_line(capsys):
     assert R.main(["--tiny", "launcher=nope"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: launcher must be one of") and "\n" not in err
+
+
+# ---------------------------------------------------------------------------------------------
+# The readings study, the paired statistics, Fig. 4(b)'s noise.on curves
+# ---------------------------------------------------------------------------------------------
+
+
+def test_the_readings_study_contains_our_own_reading(reports):
+    """The cell (integral with the torque term, wrapped t_up, our starts, the eval horizon) is
+    the fig3 run's own evaluation, trial by trial, though computed by another stage."""
+    rd = pl.read_parquet(reports / "data" / "readings.parquet")
+    fig3 = pl.read_parquet(reports / "data" / "fig3.parquet").sort("trial")
+    duration = float(TINY.overrides.pendulum[-1].split("=")[1])
+    ours = rd.filter((pl.col("starts") == "paper") & (pl.col("horizon") == duration)
+                     & (pl.col("cost_reading") == "integral") & pl.col("action_term")
+                     & (pl.col("t_up_angle") == "wrapped")).sort("trial")
+    assert ours["trial"].to_list() == fig3["trial"].to_list()
+    assert np.allclose(ours["cost"].to_numpy(), fig3["cost"].to_numpy(), rtol=0, atol=1e-12)
+    assert np.allclose(ours["t_up"].to_numpy(), fig3["t_up"].to_numpy(), rtol=0, atol=1e-12)
+    # every cell of the spec's grid, for every trial
+    spec = TINY.readings
+    n_cells = (len(spec.starts) * len(spec.horizons) * len(spec.cost) * len(spec.action_term)
+               * len(spec.t_up_angle))
+    assert len(rd) == n_cells * TINY.trials
+    table = pl.read_csv(reports / "readings.csv")
+    assert len(table) == n_cells
+    # the raw t_up never exceeds the wrapped one (raw upright is a subset of wrapped upright)
+    wide = rd.pivot(on="t_up_angle", index=["trial", "starts", "horizon", "cost_reading", "action_term"],
+                    values="t_up")
+    assert (wide["raw"] <= wide["wrapped"] + 1e-12).all()
+
+
+def test_evaluation_only_sensitivity_runs_share_the_policies(reports):
+    """t_up on the raw angle: the same fits (same data), so the cost is the same in every trial."""
+    base = pl.read_parquet(reports / "data" / "fig3.parquet").sort("trial")
+    raw = pl.read_parquet(reports / "data" / "sens_pendulum_t_up_raw.parquet").sort("trial")
+    assert np.array_equal(base["cost"].to_numpy(), raw["cost"].to_numpy())
+    assert np.array_equal(base["n_models"].to_numpy(), raw["n_models"].to_numpy())
+    assert (raw["t_up"].to_numpy() <= base["t_up"].to_numpy() + 1e-12).all()
+
+
+def test_sensitivity_paired_differences_are_those_of_the_trials(reports):
+    sens = pl.read_csv(reports / "sensitivity.csv")
+    for r in sens.iter_rows(named=True):
+        base = pl.read_parquet(reports / "data" / f"{'fig3' if r['task'] == 'pendulum' else 'table1'}.parquet")
+        if r["task"] != "pendulum":
+            base = base.filter(pl.col("label") == r["label"])
+        var = pl.read_parquet(reports / "data" / f"{r['run']}.parquet").filter(pl.col("label") == r["label"])
+        j = base.select("trial", "cost", "success" if r["task"] != "pendulum" else "t_up").join(
+            var.select("trial", "cost", "success" if r["task"] != "pendulum" else "t_up"), on="trial", suffix="_v")
+        assert r["pairs"] == len(j) == TINY.trials
+        assert _close(r["d_cost_mean"], float((j["cost_v"] - j["cost"]).mean()))
+        assert r["d_cost_lo"] <= r["d_cost_mean"] <= r["d_cost_hi"]
+        if r["task"] != "pendulum":
+            b, v = j["success"].to_numpy() >= 0.5, j["success_v"].to_numpy() >= 0.5
+            assert r["discordant_base_only"] == int((b & ~v).sum())
+            assert r["discordant_variant_only"] == int((~b & v).sum())
+            assert _close(r["d_success_pct"], 100.0 * (v.mean() - b.mean()))
+
+
+def test_paired_success_interval_and_clopper_pearson():
+    # 20 pairs, 6 gained and 1 lost: c ~ Bin(7, p), CP(6, 7) = [0.4212, 0.9964]
+    base = np.array([1] * 1 + [0] * 6 + [1] * 5 + [0] * 8, dtype=bool)
+    var = np.array([0] * 1 + [1] * 6 + [1] * 5 + [0] * 8, dtype=bool)
+    r = R.paired_success(base, var)
+    assert (r["discordant_base_only"], r["discordant_variant_only"]) == (1, 6)
+    assert r["d_success_pct"] == pytest.approx(25.0)
+    lo, hi = R.clopper_pearson(6, 7)
+    assert (lo, hi) == pytest.approx((0.42128, 0.99639), abs=1e-4)
+    assert r["d_success_lo"] == pytest.approx(100 * 7 * (2 * lo - 1) / 20)
+    assert r["d_success_hi"] == pytest.approx(100 * 7 * (2 * hi - 1) / 20)
+    assert R.clopper_pearson(0, 20)[0] == 0.0 and R.clopper_pearson(20, 20)[1] == 1.0
+    m, lo, hi = R.t_interval([1.0, 2.0, 3.0])
+    assert m == 2.0 and hi - m == pytest.approx(2.4842, abs=1e-3)  # t(0.975, 2) = 4.303, s = 1
+
+
+def test_fig4b_has_a_curve_per_noise_target(reports):
+    runs = json.loads((reports / "data" / "runs.json").read_text())["runs"]
+    swept = [r for r in runs if r["sweep_key"] == "noise.level"]
+    assert {R.noise_on(r) for r in swept} == {"y+j", "y", "j"}
+    for r in swept:  # every curve on the same (tiny) grid
+        assert sorted(x["x"] for x in swept if R.noise_on(x) == R.noise_on(r)) == sorted(
+            float(v) for v in TINY.grids.fig4_noise)
+
+
+def test_noise_on_one_target_is_that_part_of_the_noise_on_both():
+    import sims
+    from pipeline.data.noise import add_noise
+
+    tr = sims.babble(sims.make_system("pendulum"), np.random.default_rng(0), 2, 50)
+    both = add_noise(tr, 0.1, np.random.default_rng(1))
+    y = add_noise(tr, 0.1, np.random.default_rng(1), ["y"])
+    j = add_noise(tr, 0.1, np.random.default_rng(1), ["j"])
+    assert np.array_equal(y.observation, both.observation) and np.array_equal(y.cost, tr.cost)
+    assert np.array_equal(j.cost, both.cost) and np.array_equal(j.observation, tr.observation)
+    assert not np.array_equal(both.cost, tr.cost)
+    with pytest.raises(ValueError, match="noise on must be"):
+        add_noise(tr, 0.1, np.random.default_rng(1), ["u"])
