@@ -458,9 +458,14 @@ def run(cache: Cache, targets: Iterable[Node], launcher: Launcher | None = None,
         workdir = workdir or cache.root / ".graph" / time.strftime("%Y%m%d-%H%M%S")
         local = [n for n in pending if STAGES[n.stage].local]
         remote = [n for n in pending if not STAGES[n.stage].local]
-        for w, wave in enumerate(waves(remote)):
+        all_waves = waves(remote)
+        for w, wave in enumerate(all_waves):
             parts = deal(chain_ends(wave), launcher.n_parts)
+            t_wave = time.perf_counter()
             launcher.run(plan_document(parts, cache.root), workdir / f"wave{w}")
+            log.info(f"wave {w + 1}/{len(all_waves)} on launcher={launcher.name}: {len(wave)} stage(s) in "
+                     f"{len(parts)} job(s) done in {time.perf_counter() - t_wave:.0f} s "
+                     f"({time.perf_counter() - t0:.0f} s so far)")
             for n in wave:
                 hit = cache.lookup(n.stage, n.key)
                 if hit is None:

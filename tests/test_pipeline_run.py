@@ -129,3 +129,20 @@ def test_from_dataset_reads_an_mcap_log(pipeline_out):
     (res,) = run_experiment(cfg).tasks
     assert res.summary["n_samples"] > 0 and res.summary["n_models"] > 0
     assert Path(res.summary["policy_path"]).is_file()
+
+
+def test_progress_is_logged_when_not_on_a_terminal(pipeline_out):
+    """Under nohup, Slurm or a pipe there is no tqdm bar: the log gets a line per tenth of the
+    stages, with counts and the elapsed time, on stdout and in the run folder's pipeline.log."""
+    import subprocess
+    import sys
+
+    from conftest import PIPELINE_TINY, PROJECT_ROOT, pipeline_env
+
+    proc = subprocess.run([sys.executable, "-m", "pipeline", *PIPELINE_TINY, f"paths.out={pipeline_out}"],
+                          cwd=PROJECT_ROOT, env=pipeline_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = [x for x in proc.stdout.splitlines() if "stages computed" in x]
+    assert lines and lines[-1].startswith("9/9 stages computed (")  # 2 trials x 4 stages + the table
+    logfile = next((pipeline_out / "outputs").rglob("pipeline.log"))
+    assert sum("stages computed" in x for x in logfile.read_text().splitlines()) == len(lines)
