@@ -61,23 +61,73 @@ def precheck(argv: list[str]) -> list:
     groups = {"task": _config.task_names(), "experiment": _config.experiment_names()}
     for arg in overrides:
         key, eq, value = arg.lstrip("+~").partition("=")
+        try:
+            arg.encode("utf-8")
+        except UnicodeEncodeError:
+            _fail(f"{key}: the value holds bytes that are not UTF-8 (a file name in another encoding?), "
+                  "which Hydra cannot read: rename the file, or give a link to it with a UTF-8 name")
         if eq and key in groups:
             for v in value.split(","):
                 if v not in groups[key]:
                     _fail(f"{key} must be one of {', '.join(groups[key])}, got {v!r}")
     try:
         todo = jobs(overrides)
-    except OverrideParseException:
-        return []
+    except OverrideParseException as e:
+        _fail(_parse_error(overrides, e))
     cfgs = []
     for job in todo:
         try:
             cfg = _config.compose(job)
             _config.check(cfg)
+            _check_run_dirs(overrides, cfg)
         except _config.ConfigError as e:
             _fail(str(e))
         cfgs.append(cfg)
     return cfgs
+
+
+def _parse_error(overrides: list[str], error: Exception) -> str:
+    """One line for an override Hydra's grammar cannot read: which one, and why."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    bad = overrides[0] if overrides else ""
+    for arg in overrides:
+        try:
+            OverridesParser.create().parse_overrides([arg])
+        except OverrideParseException:
+            bad = arg
+            break
+    why = next((x.strip() for x in str(error).splitlines() if x.strip()), "cannot be parsed")
+    return (f"the override {bad!r} cannot be parsed ({why}): write key=value, quote lists and "
+            "strings with special characters (e.g. 'model.sigma2=[0.1,0.2]'); see "
+            "https://hydra.cc/docs/advanced/override_grammar/basic/")
+
+
+def _check_run_dirs(job: list[str], cfg) -> None:
+    """hydra.run.dir / hydra.sweep.dir, when given, must be a folder under paths.out (Hydra
+    creates them before any of our code runs)."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    out = Path(str(cfg.paths.out)).expanduser().resolve()
+    for arg in job:
+        key, _, value = arg.lstrip("+~").partition("=")
+        if key not in ("hydra.run.dir", "hydra.sweep.dir"):
+            continue
+        if not value.strip():
+            raise _config.ConfigError(f"{key} must be a folder, got an empty value: leave it out "
+                                      f"(default: under paths.out) or give a folder under {out}")
+        try:  # ${paths.out}, ${now:...}: resolved as Hydra will; anything else is left to Hydra
+            probe = OmegaConf.merge(OmegaConf.create({"paths": OmegaConf.to_container(cfg.paths, resolve=True)}),
+                                    {"probe": value})
+            folder = Path(str(probe.probe)).expanduser().resolve()
+        except Exception:  # noqa: BLE001 - Hydra's own interpolations (${hydra.job.num}, ...)
+            continue
+        if folder != out and out not in folder.parents:
+            raise _config.ConfigError(f"{key} must be under paths.out ({out}), got {value!r}: "
+                                      f"leave it out, or give e.g. {key}={out}/outputs/mine")
 
 
 def dry_run(cfgs: list) -> int:
@@ -103,22 +153,40 @@ def dry_run(cfgs: list) -> int:
     return 0
 
 
-def _record(run_dir: str, cfg: DictConfig, error: BaseException, status: str, started: str) -> None:
+def _record(run_dir: str, cfg: DictConfig, error: BaseException, status: str, started: str) -> str:
     """error.json and a run-table row for a run that stopped during its stages (best effort: a
-    full disk while recording must not hide the error itself)."""
+    full disk while recording must not hide the error itself). Returns where the record is,
+    for the error line."""
+    import errno
+
     from pipeline import records
     from pipeline.paths import Paths
 
     try:
         records.record_failure(run_dir, Paths.from_config(cfg.paths), cfg, error, status=status, started=started)
     except Exception as e:  # noqa: BLE001 - reported, and the original error goes on
-        print(f"warning: could not record the failure in {run_dir}: {e}", file=sys.stderr)
+        why = errno.errorcode.get(getattr(e, "errno", None) or 0) or type(e).__name__
+        return f"run folder {run_dir}: pipeline.log; the failure could not be recorded ({why})"
+    return f"run folder {run_dir}: pipeline.log, error.json"
+
+
+def _to_log(message: str, exc: bool = False) -> None:
+    """An error line (and with exc, the traceback) in the run folder's pipeline.log only; the
+    console gets the one line of `_fail`."""
+    import logging
+
+    record = logging.getLogger("pipeline").makeRecord(
+        "pipeline", logging.ERROR, __file__, 0, message, None, sys.exc_info() if exc else None)
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, logging.FileHandler):
+            handler.handle(record)
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=_config.CONFIG_NAME)
 def main(cfg: DictConfig) -> None:
     import os
     import time
+    import traceback
 
     from pipeline.errors import REPORT, user_message
     from pipeline.experiment import run_experiment
@@ -130,22 +198,35 @@ def main(cfg: DictConfig) -> None:
         _fail(str(e))
     hc = HydraConfig.get()
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    full = os.environ.get("HYDRA_FULL_ERROR") == "1"
     try:
         results = run_experiment(cfg, run_dir=hc.runtime.output_dir, overrides=list(hc.overrides.task))
     except KeyboardInterrupt as e:
-        _record(hc.runtime.output_dir, cfg, e, "interrupted", started)
-        raise
+        where = _record(hc.runtime.output_dir, cfg, e, "interrupted", started)
+        _to_log("interrupted")
+        if full:
+            raise
+        print(f"interrupted ({where}); the cache keeps every finished stage: run the same "
+              "command again to go on", file=sys.stderr)
+        sys.exit(130)
     except Exception as e:
-        _record(hc.runtime.output_dir, cfg, e, "failed", started)
+        where = _record(hc.runtime.output_dir, cfg, e, "failed", started)
         message = user_message(e)
         if message is None:
-            print(f"error: {REPORT} ({hc.runtime.output_dir}/error.json)", file=sys.stderr)
+            _to_log("bug", exc=True)
+            if full:
+                raise
+            traceback.print_exc()
+            print(f"error: {REPORT} ({where})", file=sys.stderr)
+            sys.exit(1)
+        _to_log(message)
+        if full:
             raise
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        _fail(f"{message} (run folder {hc.runtime.output_dir}: pipeline.log, error.json)")
+        _fail(f"{message} ({where})")
     for entry in results.summary:
         print("\n".join(format_summary(entry)))
+        for warning in entry.get("warnings") or []:
+            print(f"  warning: {warning}")
     print(f"summary: {results.summary_path}", flush=True)
 
 

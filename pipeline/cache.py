@@ -25,6 +25,7 @@ import contextlib
 import fcntl
 import hashlib
 import json
+import logging
 import math
 import os
 import shutil
@@ -183,8 +184,8 @@ def _read_manifest(path: Path) -> dict | None:
         manifest = json.loads((path / MANIFEST).read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
-        return None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict) or not manifest["files"]:
+        return None  # every stage writes at least one file: an empty list is a damaged manifest
     return manifest
 
 
@@ -201,6 +202,15 @@ def verify(path: Path, key: str | None = None) -> bool:
         except (OSError, KeyError, TypeError):
             return False
     return True
+
+
+def _remove(path: Path) -> None:
+    """Remove a leftover folder or file (best effort)."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(OSError):
+            path.unlink()
 
 
 @contextlib.contextmanager
@@ -240,6 +250,25 @@ class Cache:
         with contextlib.suppress(OSError):
             os.utime(path)
 
+    def _folder(self, path: Path) -> Path:
+        """`path`, a folder of the cache's own (a stage's folder, its .locks or .tmp), created if
+        needed. Anything else standing there or above it inside the cache (a file, a dangling
+        link) holds no entry: it is removed, with a warning, and the folder made."""
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            return path
+        except (FileExistsError, NotADirectoryError):
+            pass
+        probe = self.root
+        for part in path.relative_to(self.root).parts:
+            probe = probe / part
+            if not probe.is_dir() and (probe.exists() or probe.is_symlink()):
+                logging.getLogger("pipeline").warning(
+                    f"cache: {probe} was a file, not a folder (a damaged cache); replaced by a folder")
+                probe.unlink(missing_ok=True)
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
     def entry_path(self, stage: str, key: str) -> Path:
         return self.root / stage / key
 
@@ -270,19 +299,18 @@ class Cache:
         if hit is not None:
             return hit
         stage_dir = self.root / stage
-        with file_lock(stage_dir / ".locks" / f"{key}.lock"):
+        with file_lock(self._folder(stage_dir / ".locks") / f"{key}.lock"):
             hit = self.lookup(stage, key)  # another job may have finished it while we waited
             if hit is not None:
                 return hit
             final = self.entry_path(stage, key)
-            tmp_root = stage_dir / ".tmp"
-            tmp_root.mkdir(parents=True, exist_ok=True)
+            tmp_root = self._folder(stage_dir / ".tmp")
             for stale in tmp_root.glob(f"{key}.*"):  # left by a killed writer of this key
-                shutil.rmtree(stale, ignore_errors=True)
-            if final.exists():  # present but not whole: corrupt or truncated
+                _remove(stale)
+            if final.exists() or final.is_symlink():  # present but not whole: corrupt or truncated
                 aside = tmp_root / f"{key}.bad.{uuid.uuid4().hex[:8]}"
                 os.rename(final, aside)
-                shutil.rmtree(aside, ignore_errors=True)
+                _remove(aside)
             tmp = tmp_root / f"{key}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
             tmp.mkdir()
             try:

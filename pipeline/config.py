@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, ListConfig, OmegaConf, SCMode
 from omegaconf.errors import (
     InterpolationResolutionError,
@@ -80,10 +81,10 @@ def _number(cfg, key, *, low=None, high=None, low_open=False, high_open=False, i
     return int(value) if integer else float(value)
 
 
-def _dims(cfg: DictConfig) -> tuple[int | None, int | None]:
-    """(n_obs, n_act) of a simulated task's system; (None, None) for a user's file."""
+def _dims(cfg: DictConfig) -> tuple[int | None, int | None, tuple | None]:
+    """(n_obs, n_act, (u_min, u_max)) of a simulated task's system; Nones for a user's file."""
     if _get(cfg, "task.source") != "simulator":
-        return None, None
+        return None, None, None
     from pipeline.params import system_params
     from pipeline.stages import make_system
 
@@ -91,13 +92,25 @@ def _dims(cfg: DictConfig) -> tuple[int | None, int | None]:
         env = make_system(system_params(cfg))
     except (TypeError, ValueError, KeyError) as e:
         raise ConfigError(f"task.params could not build the {cfg.task.system} system: {e}") from None
-    return int(env.n_obs), int(env.n_act)
+    return int(env.n_obs), int(env.n_act), (env.u_min.tolist(), env.u_max.tolist())
 
 
-def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = None) -> None:
+def _stand_in(given, other, step: float):
+    """A bound the config leaves null and no data gives yet: one unit beyond the other bound
+    (so only the config's own values are judged), or +-1."""
+    if given is not None:
+        return given
+    if other is None:
+        return step
+    return (np.asarray(other, dtype=float) + step).tolist()
+
+
+def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = None,
+                bounds: tuple | None = None) -> None:
     """Every switch of cfg.model, checked by lwlspi itself (LWLSPI.check_params) for data of
-    n_obs observation and n_act action dimensions (default: the task's system; for a user's
-    file, the lengths the config itself gives, until the data is read)."""
+    n_obs observation and n_act action dimensions and action bounds (u_min, u_max), used where
+    the config leaves them null (default: the task's system; for a user's file, the lengths
+    the config itself gives, until the data is read)."""
     from lwlspi import LWLSPI
     from pipeline.params import SWITCHES, LWLSPIConfig, make_model, model_params
 
@@ -109,20 +122,29 @@ def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = N
     for name in SWITCHES + ("u_min", "u_max"):
         _get(cfg, f"model.{name}")  # resolves, or names the missing key
     if n_obs is None:
-        n_obs, n_act = _dims(cfg)
+        n_obs, n_act, bounds = _dims(cfg)
     params = model_params(cfg, 1.0)
     lengths = lambda v: len(v) if isinstance(v, list) else 1  # noqa: E731
     if n_obs is None:
         n_obs = lengths(params["switches"]["sigma2"])
     if n_act is None:
         n_act = max(lengths(params["u_min"]), lengths(params["u_max"]))
-    bounds = ([-1.0] * n_act, [1.0] * n_act)  # only where the config leaves them null
+    if bounds is None:  # bounds not known before the import (an .mcap)
+        bounds = (_stand_in(params["u_min"], params["u_max"], -1.0),
+                  _stand_in(params["u_max"], params["u_min"], 1.0))
     try:
         model = make_model(params, bounds)
         assert isinstance(model, LWLSPI)
         model.check_params(n_obs, n_act)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"model.{str(e).splitlines()[0]}") from None
+
+
+# Sizes beyond these are refused before any work: a typo such as trials=1e9 would otherwise
+# spend minutes planning, then fill the memory or the disk.
+MAX_TRIALS = 10_000
+MAX_SAMPLES = 10**8       # per trial (data.n_episodes x data.n_steps, or data.n_samples)
+MAX_DURATION = 3600.0     # seconds of each test rollout
 
 
 def validate(cfg: DictConfig) -> None:
@@ -134,16 +156,23 @@ def validate(cfg: DictConfig) -> None:
     source = _get(cfg, "task.source")
     if source not in ("simulator", "dataset"):
         raise ConfigError(f"task.source must be 'simulator' or 'dataset', got {source!r}")
-    _number(cfg, "trials", low=1, integer=True, allowed="an integer >= 1")
-    _number(cfg, "seed", low=0, integer=True, allowed="an integer >= 0")
+    _number(cfg, "trials", low=1, high=MAX_TRIALS, integer=True,
+            allowed=f"an integer >= 1 (at most {MAX_TRIALS})")
+    _number(cfg, "seed", low=0, high=2**63 - 1, integer=True, allowed="an integer >= 0 (below 2^63)")
     if source == "simulator":
-        _number(cfg, "data.n_episodes", low=1, integer=True, allowed="an integer >= 1")
-        _number(cfg, "data.episodes_factor", low=1, integer=True, allowed="an integer >= 1")
-        _number(cfg, "data.n_steps", low=1, integer=True, allowed="an integer >= 1")
-        _number(cfg, "data.n_samples", low=1, integer=True, allow_none=True,
-                allowed="null or an integer >= 1")
+        n_episodes = _number(cfg, "data.n_episodes", low=1, integer=True, allowed="an integer >= 1")
+        factor = _number(cfg, "data.episodes_factor", low=1, integer=True, allowed="an integer >= 1")
+        n_steps = _number(cfg, "data.n_steps", low=1, integer=True, allowed="an integer >= 1")
+        n_samples = _number(cfg, "data.n_samples", low=1, integer=True, allow_none=True,
+                            allowed="null or an integer >= 1")
         _number(cfg, "data.hold", low=1, integer=True, allowed="an integer >= 1 (samples)")
-        _number(cfg, "eval.duration", low=0, low_open=True, allowed="> 0 (seconds)")
+        total = n_samples if n_samples is not None else n_episodes * factor * n_steps
+        if total > MAX_SAMPLES:
+            key = "data.n_samples" if n_samples is not None else "data.n_episodes x data.n_steps"
+            raise ConfigError(f"{key} asks for {total:g} samples per trial, above the limit of "
+                              f"{MAX_SAMPLES:g} (memory): use fewer samples")
+        _number(cfg, "eval.duration", low=0, low_open=True, high=MAX_DURATION,
+                allowed=f"in (0, {MAX_DURATION:g}] (seconds)")
         _number(cfg, "eval.control_every", low=1, integer=True, allowed="an integer >= 1")
     else:
         path = _get(cfg, "data.path")
@@ -170,21 +199,26 @@ def validate(cfg: DictConfig) -> None:
     if _get(cfg, "model.initial_policy") is not None:
         raise ConfigError("model.initial_policy must be null (pi_0(y) = 0); "
                           "another initial policy needs the Python API (lwlspi.LWLSPI)")
-    dims = data_dims(Path(str(_get(cfg, "data.path"))).expanduser().resolve()) if source == "dataset" \
-        else (None, None)  # the data read only once the settings are complete
-    check_model(cfg, *dims)
+    info = _data_info(Path(str(_get(cfg, "data.path"))).expanduser().resolve()) if source == "dataset" \
+        else (None, None, None)  # the data read only once the settings are complete
+    check_model(cfg, *info)
     _booleans(cfg)
     _no_effect(cfg, source)
     check_paths(cfg)
 
 
-_DIMS: dict[tuple, tuple[int | None, int | None]] = {}
+_DIMS: dict[tuple, tuple[int | None, int | None, tuple | None]] = {}
 
 
 def data_dims(path: Path) -> tuple[int | None, int | None]:
     """(n_obs, n_act) of a user's file, read and validated right away, so bad data is refused
     before any stage runs (a .parquet is read whole, as the load stage would; an .mcap only
     opened, its dimensions known after the import). Raises ConfigError with the file's problem."""
+    return _data_info(path)[:2]
+
+
+def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None]:
+    """`data_dims` and the file's action bounds (None for an .mcap: known after the import)."""
     from pipeline.data.dataset import DatasetError, read_dataset
 
     st = path.stat()
@@ -193,12 +227,14 @@ def data_dims(path: Path) -> tuple[int | None, int | None]:
         try:
             if path.suffix.lower() == ".parquet":
                 ds = read_dataset(path)
-                _DIMS[key] = (ds.n_obs, ds.n_act)
+                low, high = ds.action_bounds
+                _DIMS[key] = (ds.n_obs, ds.n_act, (np.asarray(low, dtype=float).tolist(),
+                                                   np.asarray(high, dtype=float).tolist()))
             else:
                 from pipeline.data.mcap_io import read_mcap_metadata
 
                 read_mcap_metadata(path)
-                _DIMS[key] = (None, None)
+                _DIMS[key] = (None, None, None)
         except DatasetError as e:
             raise ConfigError(" ".join(str(e).split())) from None
     return _DIMS[key]

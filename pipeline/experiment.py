@@ -204,6 +204,9 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
                                  "seed": seed_doc(seed_for(seed, 0, "noise"))}, {"data": loaded})
     first = graph.run(cache, [noisy])
     ds = read_dataset(first[noisy].file(DATASET))
+    # an .mcap's dimensions and bounds are known now, after its import: the model's lengths again
+    _config.check_model(cfg, ds.n_obs, ds.n_act, tuple(np.asarray(b, dtype=float).tolist()
+                                                       for b in ds.action_bounds))
     model = model_params(cfg, float(ds.metadata["sample_period"]))
     episodes = np.unique(ds.frame["episode"].to_numpy())
     fraction = float(cfg.eval.holdout_fraction)

@@ -75,6 +75,7 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
 
     run_dir = Path(results.run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / P.RUN_ERROR).unlink(missing_ok=True)  # a run folder has one outcome: this one
     try:
         run_id = run_dir.relative_to(paths.out).as_posix()
     except ValueError:
@@ -224,6 +225,8 @@ def record_failure(run_dir: str | os.PathLike, paths: P.Paths, cfg_or_overrides=
         doc["run_id"] = run_dir.relative_to(paths.out).as_posix()
     except ValueError:
         doc["run_id"] = run_dir.as_posix()
+    for name in (P.RUN_SUMMARY, P.RUN_METRICS, P.RUN_PER_ITERATION):  # one outcome per folder,
+        (run_dir / name).unlink(missing_ok=True)                     # and no metrics for a failure
     target = write_json(run_dir / P.RUN_ERROR, doc, sort_keys=False)
     provenance = None
     if (run_dir / P.RUN_PROVENANCE).is_file():
