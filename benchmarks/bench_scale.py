@@ -73,11 +73,12 @@ def run_case(n, path, n_jobs, n_iter):
     model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=-U_MAX, u_max=U_MAX,
                    max_iter=n_iter + 1, tol=0.0, centres=c, n_jobs=n_jobs,
                    max_memory=None if path == "None" else path)
-    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    t0, cpu0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model.fit(*data)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     seconds = [h["seconds"] for h in model.history_[:-1]]
     K, M = c.shape[0], n_features(2, 1)
     chunked = path != "None" and in_memory_bytes(n, K, M) > parse_bytes(path)
@@ -88,7 +89,10 @@ def run_case(n, path, n_jobs, n_iter):
             "median_seconds": med, "ns_per_sample_model_iteration": 1e9 * med / (n * K),
             "setup_seconds": wall - sum(h["seconds"] for h in model.history_),
             "peak_rss_bytes": rss, "bytes_per_sample": rss / n,
-            "input_bytes": int(sum(a.nbytes for a in data))}
+            "input_bytes": int(sum(a.nbytes for a in data)),
+            "fit_cpu_seconds": cpu, "fit_wall_seconds": wall,
+            "fit_cpu_over_wall": cpu / wall,  # how much of the cores the fit got (shared machine)
+            "load_average_1min": [load0, os.getloadavg()[0]]}
 
 
 # ---- the sweep: one subprocess per case ------------------------------------------------------
@@ -133,6 +137,12 @@ def summary(rows):
     out["ns_ratio_chunked_pass_1e5_up"] = max(chunked) / min(chunked)
     out["speedup_2_workers"] = {str(n): by[(n, "2GB", 1)]["median_seconds"] / by[(n, "2GB", 2)]["median_seconds"]
                                 for n in SIZES}
+    # CPU-seconds of the whole fit, 2 workers over 1: near 1 means the threads add no work, so on
+    # two idle cores 2 workers would take about half the time (not measurable under contention)
+    out["cpu_seconds_2_over_1_workers"] = {
+        str(n): by[(n, "2GB", 2)]["fit_cpu_seconds"] / by[(n, "2GB", 1)]["fit_cpu_seconds"] for n in SIZES}
+    out["fit_cpu_over_wall_range"] = [min(r["fit_cpu_over_wall"] for r in rows),
+                                      max(r["fit_cpu_over_wall"] for r in rows)]
     return out
 
 
@@ -150,19 +160,26 @@ def report(rows, summ):
              "", "`python benchmarks/bench_scale.py` (one BLAS thread per worker; a shared, noisy "
              f"2-core machine). K = {rows[0]['K']} fixed centres, M = {rows[0]['M']}; synthetic "
              "pendulum-like data. ns = median iteration time / (N K). Peak RSS includes the input arrays.",
-             "", "| N | max_memory | n_jobs | pass | s / iteration | ns / (sample x model x iter) | setup s | peak RSS GiB | bytes / sample |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "", "fit CPU / wall is the CPU time the fitting process got per wall second (2.0 = both "
+             "cores); the load average shows how many other processes wanted the two cores.",
+             "", "| N | max_memory | n_jobs | pass | s / iteration | ns / (sample x model x iter) | setup s | peak RSS GiB | bytes / sample | fit CPU / wall | load avg (start, end) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['N']:.0e} | {r['max_memory']} | {r['n_jobs']} | {r['pass']} | {r['median_seconds']:.3f} | "
                      f"{r['ns_per_sample_model_iteration']:.2f} | {r['setup_seconds']:.1f} | "
-                     f"{r['peak_rss_bytes'] / 2**30:.2f} | {r['bytes_per_sample']:.0f} |")
+                     f"{r['peak_rss_bytes'] / 2**30:.2f} | {r['bytes_per_sample']:.0f} | "
+                     f"{r['fit_cpu_over_wall']:.2f} | {r['load_average_1min'][0]:.1f}, {r['load_average_1min'][1]:.1f} |")
     sp = ", ".join(f"N={float(k):.0e}: {v:.2f}x" for k, v in summ["speedup_2_workers"].items())
+    cpu2 = ", ".join(f"N={float(k):.0e}: {v:.2f}" for k, v in summ["cpu_seconds_2_over_1_workers"].items())
     lines += ["", "Targets (issue 11), measured:",
               f"- peak RSS at the largest N, 1 worker: {summ['largest_N_peak_rss_GiB']:.2f} GiB (target <= 4 GiB)",
               f"- ns per (sample x model x iteration), default budget, 1 worker, max/min over N >= 1e5: "
               f"{summ['ns_ratio_max_over_min_1e5_up']:.2f}x (target <= 1.3x); the chunked pass alone "
               f"(1 worker, N >= 1e5): {summ['ns_ratio_chunked_pass_1e5_up']:.2f}x",
-              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6)", ""]
+              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6)",
+              f"- CPU-seconds of the whole fit, 2 workers / 1: {cpu2}; the fits got "
+              f"{summ['fit_cpu_over_wall_range'][0]:.2f}-{summ['fit_cpu_over_wall_range'][1]:.2f} "
+              "CPU-seconds per wall second (2.0 would be both cores)", ""]
     atomic_write(OUT / "scale.md", "\n".join(lines).encode())
     atomic_write(OUT / "scale.json", json.dumps({"rows": rows, "summary": summ}, indent=1).encode())
 
