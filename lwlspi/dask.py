@@ -10,7 +10,7 @@
 ``LWLSPI.fit_chunks`` takes them, or a callable that returns one, called on a worker (for
 example ``functools.partial(load_shard, path)``), so that the data never pass through this
 process. Each shard is loaded, checked and scaled once and stays on its worker; every pass of
-the fit (setup, two per iteration) sends the kernel's small arguments (theta and the policy's
+the fit (setup, one per iteration) sends the kernel's small arguments (theta and the policy's
 table) to the workers, and gets back each shard's A_k, b_k partial sums, which are added here in
 shard order. The commands at the successors stay on the workers too. The result is the one of
 ``fit_chunks`` on the same shards with ``max_memory=None`` (every shard one chunk): the same

@@ -445,8 +445,8 @@ class LWLSPI:
         a chunk is (y, u, y_next, j), (y, u, y_next, j, terminal) or (y, u, y_next, j,
         terminal, sample_weight) with the shapes of ``fit`` (terminal, sample_weight may be
         None). The source is read once to check and count (twice with obs_scale="std"),
-        once for the allocation and the setup, twice per iteration, and once more for
-        select_iterate != "last". Rows are numbered in source order (held-out blocks,
+        once for the allocation, once for the setup, once for the first iteration and then
+        once per iteration, and once more for select_iterate != "last". Rows are numbered in source order (held-out blocks,
         allocation order). Always the chunked path (max_memory sizes the chunks; None: the
         source's chunks as they are): the result equals ``fit`` on the concatenated arrays
         to rounding. Returns self.
