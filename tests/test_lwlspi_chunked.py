@@ -185,3 +185,22 @@ def test_a_chunk_may_have_no_weight_and_pi_0_sees_observations_as_given(data):
         warnings.simplefilter("ignore")
         ref.fit(y, u, yn, j, sample_weight=np.r_[np.zeros(100), np.ones(y.shape[0] - 100)])
     np.testing.assert_allclose(chunked.theta_, ref.theta_, rtol=1e-9, atol=1e-9 * np.abs(ref.theta_).max())
+
+
+def test_the_largest_reproduction_fit_is_bit_identical_at_the_default_budget():
+    """N = 21000 transitions and K near 300 models (the committed reproduction's largest): the
+    default budget runs the in-memory pass, so the bytes equal max_memory=None's."""
+    rng = np.random.default_rng(0)
+    y = np.column_stack([rng.uniform(-np.pi, np.pi, 21000), rng.uniform(-6, 6, 21000)])
+    u = rng.uniform(-5, 5, (21000, 1))
+    yn = y + 0.025 * np.column_stack([y[:, 1], u[:, 0] + 9.81 * np.sin(y[:, 0])])
+    j = -np.exp(-((np.cos(y[:, 0]) - 1.0) ** 2)) + 0.01 * u[:, 0] ** 2
+    fits = []
+    for budget in ("2GB", None):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fits.append(LWLSPI(sigma2=0.025, w_min=0.03, u_min=-5, u_max=5, max_iter=2,
+                               max_memory=budget).fit(y, u, yn, j))
+    assert 250 <= fits[0].centres_.shape[0] <= 400
+    assert fits[0].theta_.tobytes() == fits[1].theta_.tobytes()
+    assert [h["td_rms"] for h in fits[0].history_] == [h["td_rms"] for h in fits[1].history_]
