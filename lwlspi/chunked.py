@@ -8,8 +8,9 @@ chunks can run on threads (``n_jobs``); the partial sums are always added in chu
 whatever finished first, so the result does not depend on ``n_jobs``. What is kept between
 iterations is O(K M^2) plus the commands at the successors, (N, Q).
 
-The weights are recomputed at every pass (the in-memory path keeps three (N, K) arrays
-instead). One pass per iteration: it gives the TD error of the new theta, the improved
+The weights hat w at y and at ybar of the first chunks are kept between passes, as many as
+``cache_bytes`` (half the budget) holds; the others' are recomputed at every pass (the
+in-memory path keeps three (N, K) arrays instead). One pass per iteration: it gives the TD error of the new theta, the improved
 policy at the successors, and, with those commands, the next iteration's A_k, b_k (two
 weight evaluations per chunk: at y and at ybar). The first iteration has a pass of its own.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 import re
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 
@@ -93,10 +95,21 @@ class ChunkKernel:
         self.u_cols = u_columns(n_obs, n_act)
         self.y_cols = np.setdiff1d(np.arange(self.M), self.u_cols)
 
+    def hat_w(self, c, at):
+        """hat w (n, K) at the chunk's y (at="y") or y_next (at="y_next"); from the chunk's cache
+        when it has one (filled on first use: the same arrays as a recomputation)."""
+        cache = c.cache
+        if cache is not None and at in cache:
+            return cache[at]
+        w = _blocked(normalised_weights, c.y if at == "y" else c.y_next, self.centres, self.inv_sigma2)
+        if cache is not None:
+            cache[at] = w
+        return w
+
     def data_weights(self, c):
         """W (K, n): the weights of (13) (hat w, or w with normalise_weights=False) times s."""
         if self.model.normalise_weights:
-            w = _blocked(normalised_weights, c.y, self.centres, self.inv_sigma2)
+            w = self.hat_w(c, "y")
         else:
             w = _blocked(raw_activation, c.y, self.centres, self.inv_sigma2)
         return (w * c.s[:, None]).T  # a transposed view: BLAS takes it as it is, no copy
@@ -128,7 +141,7 @@ class ChunkKernel:
             q_next = 0.0
             if theta_old is not None:
                 if W_next is None:
-                    W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
+                    W_next = self.hat_w(c, "y_next")
                 q_next = np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
             return (W @ (Phi * (c.j + model.gamma * c.live * q_next)[:, None]),)
         return (weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
@@ -137,8 +150,8 @@ class ChunkKernel:
         """s delta^2 of the TD error (6) of theta under the commands u, and what it was computed
         from: (s delta^2 (n,), blended table at the successors (n, M + .), hat w at the data
         (n, K), hat w at the successors (n, K), Phi (n, M))."""
-        W_next = _blocked(normalised_weights, c.y_next, self.centres, self.inv_sigma2)
-        W_pred = _blocked(normalised_weights, c.y, self.centres, self.inv_sigma2)
+        W_next = self.hat_w(c, "y_next")
+        W_pred = self.hat_w(c, "y")
         blended = W_next @ np.concatenate([theta, table], axis=1)
         Phi = quadratic_features(c.y, c.u)
         Phi_next = quadratic_features(c.y_next, u)
@@ -188,12 +201,18 @@ class ChunkedLSTD:
     on a Dask cluster (``_map`` and the commands' storage are what differ).
     """
 
-    def __init__(self, model, data, centres, rows, n_jobs=1):
+    def __init__(self, model, data, centres, rows, n_jobs=1, cache_bytes=0):
         self.model, self.data, self.centres = model, data, centres
         self.kernel = ChunkKernel(model, centres, data.n_obs, data.n_act)
         self.Q, self.M = data.n_act, data.M
-        self.theta_shape = (centres.shape[0], self.M)
+        K = centres.shape[0]
+        self.theta_shape = (K, self.M)
         self.rows, self.n_jobs = rows, n_jobs
+        # the first chunks keep their hat w at y and at ybar between passes, within cache_bytes
+        n_cached = 0
+        if cache_bytes and model.normalise_weights:
+            n_cached = min(int(cache_bytes // (16 * rows * K)), -(-data.N // rows))
+        self.caches = [{} for _ in range(n_cached)]
         # ---- Alg. 1 line 1: the statistics that do not depend on the policy, chunk by chunk
         A_phi, b, A_next_y, total, self.s_sum = self._reduce(lambda k, c, u: k.setup(c), None)
         self.A_phi, self.b, self.total_weight = A_phi, b, total
@@ -211,7 +230,8 @@ class ChunkedLSTD:
         def args(a, e, c):
             return k, c, None if u is None else u[a:e]
 
-        chunks = self.data.chunks(self.rows)
+        chunks = ((a, e, c if i >= len(self.caches) else replace(c, cache=self.caches[i]))
+                  for i, (a, e, c) in enumerate(self.data.chunks(self.rows)))
         if self.n_jobs == 1:
             for a, e, c in chunks:
                 yield a, e, fn(*args(a, e, c))

@@ -209,8 +209,9 @@ class LWLSPI:
         Working-memory budget of fit (the input arrays not counted). When the in-memory pass
         (three (N, K) weight arrays) fits, it is used: the result is then bit-identical to
         max_memory=None. Otherwise the statistics are accumulated over chunks of rows sized
-        from the budget, with the weights recomputed at each pass; results agree with the
-        in-memory pass to rounding. None: always in memory.
+        from the budget; the weights are kept between passes for the chunks that half the
+        budget holds and recomputed for the others; results agree with the in-memory pass to
+        rounding. None: always in memory.
     n_jobs : int >= 1 or -1, default 1
         Threads over chunks (chunked path only; BLAS at one thread each). -1: all cores.
         The partial sums are added in chunk order, so every n_jobs gives the same bytes.
@@ -458,7 +459,8 @@ class LWLSPI:
         K = centres.shape[0]
         rows = self._chunk_rows or (chunk_rows(budget, K, data.M) if budget else data.N)
         n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
-        lstd = ChunkedLSTD(self, data, centres, int(rows), n_jobs)
+        lstd = ChunkedLSTD(self, data, centres, int(rows), n_jobs,
+                           cache_bytes=0 if budget is None else budget // 2)
         self._warn_low_weight(lstd.total_weight, data.M)
         history = self._iterate(lstd)
         self._select(history, lstd)
@@ -531,7 +533,8 @@ class LWLSPI:
                              or in_memory_bytes(N, K, M) <= budget):
             return _InMemoryLSTD(self, data, centres)
         n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
-        return ChunkedLSTD(self, data, centres, int(rows or chunk_rows(budget, K, M)), n_jobs)
+        return ChunkedLSTD(self, data, centres, int(rows or chunk_rows(budget, K, M)), n_jobs,
+                           cache_bytes=0 if budget is None else budget // 2)
 
     def _warn_low_weight(self, total, M) -> None:
         """DataWeightWarning for the models whose data weight sum_n w_kn s_n is below min_weight."""
@@ -888,6 +891,7 @@ class Transitions:
     u_max: np.ndarray
     obs_shift: np.ndarray
     obs_scale: np.ndarray
+    cache: dict | None = None  # the chunked pass keeps a chunk's weights here, when the budget allows
 
     @property
     def M(self) -> int:
@@ -909,7 +913,7 @@ class Transitions:
         """Rows a:e (views, no copies)."""
         return replace(self, y=self.y[a:e], u=self.u[a:e], y_next=self.y_next[a:e], j=self.j[a:e],
                        live=self.live[a:e], s=self.s[a:e],
-                       heldout=None if self.heldout is None else self.heldout[a:e])
+                       heldout=None if self.heldout is None else self.heldout[a:e], cache=None)
 
     def chunks(self, rows):
         """(a, e, rows a:e) for consecutive chunks of at most `rows` rows."""

@@ -204,3 +204,20 @@ def test_the_largest_reproduction_fit_is_bit_identical_at_the_default_budget():
     assert 250 <= fits[0].centres_.shape[0] <= 400
     assert fits[0].theta_.tobytes() == fits[1].theta_.tobytes()
     assert [h["td_rms"] for h in fits[0].history_] == [h["td_rms"] for h in fits[1].history_]
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_weights_kept_between_passes_change_nothing(data, n_jobs):
+    """Within the budget the first chunks keep hat w at y and ybar between passes (half the
+    budget): the bytes equal those of recomputing them every pass."""
+    kw = dict(evaluation="blended", max_iter=4, n_jobs=n_jobs)
+    kept = make_model(max_memory="1GB", **kw)      # every chunk's weights kept
+    some = make_model(max_memory=40_000, **kw)     # a few chunks' weights kept
+    none = make_model(max_memory=2_000, **kw)      # none: 2 kB holds no chunk's weights
+    for m in (kept, some, none):
+        m._chunk_rows = 40
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            m.fit(*data[:4], terminal=data[4], sample_weight=data[5])
+    assert kept.theta_.tobytes() == some.theta_.tobytes() == none.theta_.tobytes()
+    assert [h["td_rms"] for h in kept.history_] == [h["td_rms"] for h in none.history_]
