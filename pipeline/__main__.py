@@ -233,6 +233,10 @@ def main(cfg: DictConfig) -> None:
 def cli() -> None:
     """The console script `lwlspi-pipeline` (= python -m pipeline)."""
     argv = sys.argv[1:]
+    multirun = [a for a in argv if a in ("-m", "--multirun")]
+    if multirun:  # Hydra's parser takes it only before the overrides: put it there
+        argv = multirun[:1] + [a for a in argv if a not in ("-m", "--multirun")]
+        sys.argv[1:] = argv
     own_flags = any(a.startswith("-") and a not in ("-m", "--multirun", DRY_RUN) for a in argv)
     cfgs = [] if own_flags else precheck([a for a in argv if a != DRY_RUN])
     if DRY_RUN in argv:

@@ -145,6 +145,7 @@ def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = N
 MAX_TRIALS = 10_000
 MAX_SAMPLES = 10**8       # per trial (data.n_episodes x data.n_steps, or data.n_samples)
 MAX_DURATION = 3600.0     # seconds of each test rollout
+MAX_NOISE = 1e4           # noise.level: more drowns the data, and 1e300 overflows it
 
 
 def validate(cfg: DictConfig) -> None:
@@ -185,7 +186,8 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(f"data.path must end in .parquet or .mcap, got {path!r}")
         _number(cfg, "eval.holdout_fraction", low=0, high=1, high_open=True,
                 allowed="in [0, 1) (share of episodes held out)")
-    _number(cfg, "noise.level", low=0, allowed=">= 0 (noise variance / data variance)")
+    _number(cfg, "noise.level", low=0, high=MAX_NOISE,
+            allowed=f">= 0 (noise variance / data variance, at most {MAX_NOISE:g})")
     try:
         from pipeline.params import noise_params
 

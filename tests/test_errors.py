@@ -383,9 +383,11 @@ def test_a_data_error_during_the_stages_keeps_a_failed_run_folder(monkeypatch, c
     (["data.n_samples=1000000000"], ["data.n_samples asks for 1e+09 samples per trial"]),
     (["data.n_samples=null", "data.n_episodes=100000", "data.n_steps=100000"], ["data.n_episodes x data.n_steps"]),
     (["eval.duration=1e9"], ["eval.duration must be in (0, 3600]"]),
-    (["seed=-1"], ["seed must be an integer >= 0, got -1"]),
+    (["seed=-1"], ["seed must be an integer >= 0", "got -1"]),
     (["noise.level=nan"], ["noise.level must be >= 0", "got nan"]),
     (["noise.level=inf"], ["noise.level must be >= 0", "got inf"]),
+    (["noise.level=1e300"], ["noise.level must be >= 0", "at most 10000", "got 1e+300"]),  # was: an
+    # overflow inside the noise stage blamed on the data ("rescale the signal")
     (["tasks=[pendulum,pendulum]"], ["tasks: labels must be unique"]),
     (["tasks=[{task:pendulum,label:a},{task:door_pull,label:a}]"], ["tasks: labels must be unique, got ['a', 'a']"]),
     (["launcher=nope"], ["Could not find 'launcher/nope'"]),
@@ -402,6 +404,13 @@ def test_dry_run_with_a_bad_override_is_one_line_not_a_silent_success(monkeypatc
     code, _, err = cli(monkeypatch, capsys, "--dry-run", f"paths.out={out}", *TINY, *args)
     one_line(code, err)
     assert not out.exists()
+
+
+def test_multirun_flag_after_the_overrides_is_understood(monkeypatch, capsys, out):
+    """`python -m pipeline paths.out=X -m a=1,2` was an 8-line argparse usage error."""
+    code, stdout, err = cli(monkeypatch, capsys, "--dry-run", f"paths.out={out}", *TINY, "-m", "noise.level=0,0.1")
+    assert code == 0 and "(2 job(s); nothing was run)" in stdout, err
+    refused_before_work(monkeypatch, capsys, out, *TINY, "-m", "noise.level=0,-1", needles=("noise.level must be",))
 
 
 # =============================================================================================
