@@ -320,7 +320,7 @@ def test_tiny_beyond_writes_every_row_and_the_summaries(tiny_beyond):
     for v in rows["variants"]["pendulum"]:
         assert f"| {v['name']} |" in md
     for v in rows["variants"]["doors"]:
-        assert f"| {v['name']} success | {v['name']} cost |" in md
+        assert f"| door_pull | {v['name']} |" in md
     assert "| global LSPI |" in md and "Pendulum-v1" in md
     limits = json.loads((tiny_beyond / "limits.json").read_text())["tasks"]
     assert set(limits) == {"door_pull", "door_pull+success"}

@@ -97,21 +97,49 @@ pendulum:
   - seed=1
   what: best on the same 20 fresh data sets (validation)
   base: literal, seed 1
+# --- held-out test starts: the 10 starts offset by half a step (sims PendulumParams.test_starts)
+- name: literal, offset starts
+  overrides:
+  - ++task.params.test_starts=offset
+  what: the paper's configuration from 10 other test starts (linspace offset by half a step)
+  base: ''
+- name: best, offset starts
+  overrides:
+  - +experiment=best_pendulum
+  - ++task.params.test_starts=offset
+  what: best from the same held-out test starts (the choices were made on the paper's starts)
+  base: literal, offset starts
 doors:
 - name: table1
   overrides:
   - +experiment=table1
   what: the documented reading (hold 10, gamma per 50 ms), local LSTD
+  base: ''
 - name: best_doors
   overrides:
   - +experiment=best_doors
   what: 'conf/experiment/best_doors.yaml: hold 20, one iteration'
+  base: table1
 - name: hold20+select
   overrides:
   - +experiment=table1
   - data.hold=20
   - model.select_iterate=train
   what: hold 20, 20 iterations, the iterate with the smallest Bellman residual on the data
+  base: table1
+# --- best_doors was chosen on seed 0: seed 1 gives 20 fresh data sets per door
+- name: table1, seed 1
+  overrides:
+  - +experiment=table1
+  - seed=1
+  what: the documented reading on 20 fresh data sets (validation)
+  base: ''
+- name: best_doors, seed 1
+  overrides:
+  - +experiment=best_doors
+  - seed=1
+  what: best_doors on the same 20 fresh data sets (validation)
+  base: table1, seed 1
 overrides:          # extra overrides of every LWLSPI row, by kind (a smaller budget, for tests)
   pendulum: []
   doors: []

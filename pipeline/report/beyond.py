@@ -271,33 +271,39 @@ def report(rows: dict, pend: pl.DataFrame, doors: pl.DataFrame, glob: pl.DataFra
         L.append(f"| {name} | {bt['t_up'].mean():.2f} | {bt['cost'].mean():.2f} | {bt['t_up'].std(ddof=1):.2f} "
                  f"| {int(bt['converged'].sum())}/{len(bt['cost'])} | {np.median(bt['t_up']):.2f} "
                  f"| {np.median(bt['cost']):.2f} | {int((bt['t_up'] < 7).sum())} |")
-    # doors
+    # doors: one row per (door, variant), each against its base on the same seeds
     labels = [lab for lab in P if lab.startswith("door") and lab in set(doors["label"].to_list())]
-    first, second = dv[0]["name"], dv[1]["name"]
     L += ["", "## Doors", "",
-          "Success needs |q| ≥ π/2 and |q̇| < 0.05 rad/s at the end of the 3 s test; the cost is averaged over all "
-          "trials, failures included. Limit columns: the DP optimum of the cost alone (which may leave the door "
-          "moving, so it need not succeed) and the DP with success required (a terminal cost asking the door to "
-          "end open and at rest).", "",
-          "| door | " + " | ".join(f"{v['name']} success | {v['name']} cost" for v in dv)
-          + f" | Δ success (points) {second} − {first} [95 % exact] | Δ cost [95 % CI] | paper | limit cost (success) "
-          "| limit with success required: cost (success) |",
-          "|---|" + "---|---|" * len(dv) + "---|---|---|---|---|"]
+          "Success needs |q| ≥ π/2 and |q̇| < 0.05 rad/s at the end of the test run; the cost is averaged over all "
+          "trials, failures included. Δ success: percentage points against the row's base on the same seeds, with an "
+          "exact interval from the discordant pairs (McNemar, Clopper-Pearson). Limits: the DP optimum of the cost "
+          "alone (it may leave the door moving, so it need not succeed) and the DP with success required (a "
+          "terminal cost asking the door to end open and at rest); both are the known-model optimum, not a target "
+          "a learner on 3000 babbling samples must meet.", "",
+          "| door | variant | success | cost | Δ success [95 % exact] | Δ cost [95 % CI] | what |",
+          "|---|---|---|---|---|---|---|"]
     for lab in labels:
-        cells = []
-        for v in dv:
-            t = _by_trial(doors, v["name"], lab)
-            cells.append(f"{100 * t['success'].mean():.0f} % | {_ms(t['cost'])}" if t else "– | –")
         pp = P.get(lab, {})
         base_lab = lab.replace("_extra", "")
         lt, ls = limits.get(base_lab, {}), limits.get(f"{base_lab}+success", {})
-        lim1 = f"{lt['cost_mean']:.2f} ({100 * lt['success_rate']:.0f} %)" if "cost_mean" in lt else "–"
-        lim2 = f"{ls['cost_mean']:.2f} ({100 * ls['success_rate']:.0f} %)" if "cost_mean" in ls else "–"
-        a, b = _by_trial(doors, second, lab), _by_trial(doors, first, lab)
-        ds = paired_success_ci(a["success"] >= 0.5, b["success"] >= 0.5)
-        cells.append(f"{ds[0]:+.0f} [{ds[1]:+.0f}, {ds[2]:+.0f}] | {_ci(a['cost'], b['cost'])}")
-        L.append(f"| {lab} | " + " | ".join(cells)
-                 + f" | {pp.get('success', '–')} %, {pp.get('cost', ['–'])[0]} | {lim1} | {lim2} |")
+        L.append(f"| {lab} | paper | {pp.get('success', '–')} % | {pp.get('cost', ['–'])[0]} | – | – | Table I |")
+        for v in dv:
+            t = _by_trial(doors, v["name"], lab)
+            if not t:
+                continue
+            base = v.get("base", "")
+            b = _by_trial(doors, base, lab) if base else None
+            if b:
+                ds = paired_success_ci(t["success"] >= 0.5, b["success"] >= 0.5)
+                delta = f"{ds[0]:+.0f} [{ds[1]:+.0f}, {ds[2]:+.0f}] | {_ci(t['cost'], b['cost'])}"
+            else:
+                delta = "– | –"
+            L.append(f"| {lab} | {v['name']} | {100 * t['success'].mean():.0f} % | {_ms(t['cost'])} | {delta} | "
+                     f"{v['what']}{f' (Δ against {base})' if base else ''} |")
+        for name, lim in (("limit, cost only (DP)", lt), ("limit, success required (DP)", ls)):
+            if "cost_mean" in lim:
+                L.append(f"| {lab} | {name} | {100 * lim['success_rate']:.0f} % | {lim['cost_mean']:.2f} | – | – | "
+                         "known model, s.d. 0 (one test start) |")
     gy = rows["gym"]
     L += ["", f"## Generality: Gymnasium {gy['env']} ({gy['n_episodes']} babbling episodes, "
           f"{gy['trials']} trials, {gy['test_episodes']} test episodes each; return, higher is better)", "",
