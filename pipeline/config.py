@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from omegaconf import DictConfig, ListConfig, OmegaConf, SCMode
 from omegaconf.errors import (
     InterpolationResolutionError,
@@ -407,6 +408,11 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
             return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
     except (HydraException, OmegaConfBaseException) as e:
         raise ConfigError(composition_error(e)) from None
+    except yaml.YAMLError as e:  # a config file (an experiment of one's own) that is not YAML
+        mark = getattr(e, "problem_mark", None)
+        where = f"{mark.name}, line {mark.line + 1}" if mark is not None else "a config file"
+        raise ConfigError(f"{where}: not valid YAML ({getattr(e, 'problem', None) or e}): "
+                          "fix the file (see conf/experiment/*.yaml for examples)") from None
 
 
 def composition_error(e: BaseException) -> str:
@@ -416,6 +422,8 @@ def composition_error(e: BaseException) -> str:
     lines = [x.strip() for x in str(cause).splitlines() if x.strip()]
     key = next((x.split(":", 1)[1].strip() for x in lines if x.startswith("full_key:")), None)
     what = lines[0] if lines else type(cause).__name__
+    if what.endswith("raised while composing config:") and len(lines) > 1:  # a file's own error
+        what = f"{lines[1]} ({what.split(':', 1)[0]})"  # "Key 'x' not in ... (In 'experiment/y')"
     where = str(e).splitlines()[0] if cause is not e else ""
     where = where.removeprefix("Error merging override ").strip()
     text = f"{key}: {what}" if key else what

@@ -398,6 +398,38 @@ def test_bad_config_is_one_line_before_any_work(monkeypatch, capsys, out, args, 
     refused_before_work(monkeypatch, capsys, out, *TINY, *args, needles=needles)
 
 
+BROKEN_EXPERIMENTS = {
+    "not_yaml": ("model: [unclosed\n", ["not_yaml.yaml, line ", "not valid YAML", "fix the file"]),
+    "unknown_key": ("model:\n  bogus: 1\n", ["model.bogus: Key 'bogus' not in 'LWLSPIConfig'",
+                                            "In 'experiment/unknown_key'"]),
+    "wrong_type": ("model:\n  max_iter: many\n", ["model.max_iter: Value 'many'", "could not be converted"]),
+    "unknown_task": ("tasks:\n  - {task: nope}\n", ["tasks[].task must be one of"]),
+    "bare_override": ("tasks:\n  - {task: pendulum, overrides: [model.gamma]}\n",
+                      ["tasks[0].overrides: expected 'key=value', got 'model.gamma'"]),
+    "dangling": ("model:\n  gamma: ${nowhere.x}\n", ["model.gamma could not be resolved",
+                                                      "Interpolation key 'nowhere.x' not found"]),
+}
+
+
+@pytest.fixture(scope="module")
+def broken_conf(tmp_path_factory) -> Path:
+    """A copy of conf/ with experiment files of one's own that do not compose."""
+    import shutil
+
+    conf = tmp_path_factory.mktemp("conf") / "conf"
+    shutil.copytree(config.CONF_DIR, conf)
+    for name, (body, _) in BROKEN_EXPERIMENTS.items():
+        (conf / "experiment" / f"{name}.yaml").write_text(f"# @package _global_\nexperiment: {name}\n{body}")
+    return conf
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN_EXPERIMENTS))
+def test_an_experiment_file_that_does_not_compose_is_one_line(monkeypatch, capsys, out, broken_conf, name):
+    """A YAML error in one's own experiment file was a 60-line yaml traceback."""
+    monkeypatch.setattr(config, "CONF_DIR", broken_conf)
+    refused_before_work(monkeypatch, capsys, out, f"+experiment={name}", needles=BROKEN_EXPERIMENTS[name][1])
+
+
 @pytest.mark.parametrize("args", [["model.gamma=2"], ["model.sigma2=[1,"], ["-m", "noise.level=0,-1"]])
 def test_dry_run_with_a_bad_override_is_one_line_not_a_silent_success(monkeypatch, capsys, out, args):
     """`--dry-run` with a malformed override printed nothing and exited 0."""
