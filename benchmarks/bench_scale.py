@@ -204,7 +204,7 @@ def report(rows, summ):
         ax.set_xlabel("N (transitions)")
         ax.grid(True, alpha=0.3)
     axes[1].set_yscale("log")
-    axes[0].legend(fontsize=8)
+    axes[1].legend(fontsize=8, loc="lower left")
     fig.tight_layout()
     for ext in ("png", "pdf"):
         with tempfile.NamedTemporaryFile(dir=OUT, suffix=f".{ext}", delete=False) as f:
@@ -214,6 +214,10 @@ def report(rows, summ):
 
 
 def main():
+    if "--replot" in sys.argv:  # the report and plot again from reports/bench/scale.json
+        saved = json.loads((OUT / "scale.json").read_text())
+        report(saved["rows"], summary(saved["rows"]))
+        return
     if "--case" in sys.argv:
         i = sys.argv.index("--case")
         n, path, n_jobs, n_iter = sys.argv[i + 1 : i + 5]
