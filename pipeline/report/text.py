@@ -155,7 +155,7 @@ def _door_diff(r: dict) -> str:
         success = "success the same in every trial"
     else:
         success = (f"success {r['d_success_pct']:+.0f} points {ci(r['d_success_lo'], r['d_success_hi'], 0)} "
-                   f"({r['discordant_variant_only']} trials gained, {r['discordant_base_only']} lost)")
+                   f"(trials gained {r['discordant_variant_only']}, lost {r['discordant_base_only']})")
     return f"{success}, cost {mci(r['d_cost_mean'], r['d_cost_lo'], r['d_cost_hi'])}"
 
 
@@ -205,7 +205,6 @@ def _readings(ctx: dict) -> list[str]:
     w = out.append
     w("### Which reading of the metrics reproduces the paper's pair?")
     w("")
-    starts_desc = {"paper": "our starts", "even": "starts 2π/10 apart", "offset": "our starts moved half a step"}
     w(f"The paper's pair ({pm(*P['cost'])}, {pm(*P['t_up'])} s) against every reading of the cost, of t_up and "
       f"of the test starts, on the same learnt policies (the `fig3` fits, {trials} trials; evaluation only, "
       "`pipeline/report/stages.py`). Per cell: the mean over the trials and its "
@@ -237,19 +236,27 @@ def _readings(ctx: dict) -> list[str]:
     both = rd.filter(pl.col("both_hold_paper"))
     cost_ok = rd.filter(pl.col("cost_holds_paper")).select("starts", "horizon", "cost_reading", "action_term").unique()
     t_ok = rd.filter(pl.col("t_up_holds_paper")).select("starts", "horizon", "t_up_angle").unique()
+    horizon = float(ctx["data"].settings("fig3")["eval"]["duration"])
     if both.is_empty():
         w(f"**No reading holds both of the paper's means** (cost {_g(pc)}, t_up {_g(pt)} s) inside our intervals: "
           f"{cost_ok.height} (reading, starts, horizon) cells hold the paper's cost and {t_ok.height} "
           "(angle, starts, horizon) cells its t_up, never together. "
           + _closest(rd, pc, pt))
     else:
-        cells = "; ".join(f"{r['cost_reading']}{' +τ' if r['action_term'] else ''}, t_up on the "
-                          f"{r['t_up_angle']} angle, {starts_desc.get(r['starts'], r['starts'])}, "
-                          f"{_g(r['horizon'])} s: cost {mci(r['cost_mean'], r['cost_lo'], r['cost_hi'])}, "
-                          f"t_up {mci(r['t_up_mean'], r['t_up_lo'], r['t_up_hi'])} s"
-                          for r in both.iter_rows(named=True))
-        w(f"**The readings whose intervals hold both of the paper's means** (cost {_g(pc)}, t_up {_g(pt)} s): "
-          f"{cells}.")
+        def cells(frame: pl.DataFrame) -> str:
+            if frame.is_empty():
+                return "none"
+            return "; ".join(
+                f"{r['cost_reading']}{' +τ' if r['action_term'] else ''}, t_up on the {r['t_up_angle']} angle, "
+                f"`{r['starts']}` starts, {_g(r['horizon'])} s: cost "
+                f"{mci(r['cost_mean'], r['cost_lo'], r['cost_hi'])} ({r['cost_mean'] / pc:.1f} × the paper's mean), "
+                f"t_up {mci(r['t_up_mean'], r['t_up_lo'], r['t_up_hi'])} s" for r in frame.iter_rows(named=True))
+
+        at = both.filter(pl.col("horizon") == horizon)
+        w(f"**{both.height} of {rd.height} cells hold both of the paper's means** (cost {_g(pc)}, t_up {_g(pt)} s) "
+          f"inside our intervals. At the paper's horizon of {_g(horizon)} s: {cells(at)}. At the other horizons: "
+          f"{cells(both.filter(pl.col('horizon') != horizon))}. A cell whose mean is several times the paper's "
+          "holds it only through a wide interval.")
     w("")
     return out
 
@@ -627,8 +634,9 @@ def differences(ctx: dict) -> list[str]:
             "`sens_doors_hold1` (`data.hold` = "
             f"{h1} on every row but push): "
             + "; ".join(f"{TITLE[r['label']]} {_effect(r)}" for r in hold)
-            + ". The paper's literal babbling gives fewer successes, by extrapolation from data near the "
-            "closed door.")
+            + f". With the paper's hold the success rate falls on {sum(r['d_success_pct'] < 0 for r in hold)} "
+            f"rows and rises on {sum(r['d_success_pct'] > 0 for r in hold)}; the paired interval excludes no "
+            f"change on {sum(r['d_success_hi'] < 0 or r['d_success_lo'] > 0 for r in hold)}.")
     lit = _rows(ctx, "sens_doors_literal")
     if lit:
         ls = data.settings("sens_doors_literal", lit[0]["label"])
@@ -653,7 +661,7 @@ def differences(ctx: dict) -> list[str]:
             f"door, so within {dt / (1 - g):.2f} s no force pays off. We apply γ = {_g(ds['model']['gamma'])} per "
             f"{1000 * ds['model']['gamma_period']:g} ms ({g_ours:.4f} per sample, a horizon of about "
             f"{ds['dt'] / (1 - g_ours):.2f} s). `sens_doors_gamma_sample` on the push door (`{gam['overrides']}`): "
-            f"{_effect(gam)}: with the paper's literal reading the learnt force is about zero and the door stays closed.")
+            f"{_effect(gam)}: with the paper's literal reading {_opened(gam)}.")
     chord = _sens(ctx, "sens_doors_chord", "door_pull")
     if chord:
         limit = dph["hinge_limit"]
@@ -664,7 +672,8 @@ def differences(ctx: dict) -> list[str]:
             f"`2 w sin(|q|/2)` between the door edge and the frame): {_effect(chord)}. The chord rewards "
             f"swinging past {angle(dph['open_angle'])} to the hinge limit (it keeps growing, to "
             f"{2 * dph['width'] * math.sin(limit / 2):.2f} m at {angle(limit)}), so it makes costs more negative "
-            "and more spread, but success (which needs the door open and at rest) does not rise. Our successful "
+            f"and more spread, but success (which needs the door open and at rest) "
+            f"{'does not rise' if chord['d_success_pct'] <= 0 else 'rises'}. Our successful "
             f"pull trials cost {pm(pull['cost_success_mean'], pull['cost_success_sd'])} with the capped gap (paper "
             f"{pm(pull['paper_cost_mean'], pull['paper_cost_sd'])}, all successful): the capped gap gives the "
             "paper's cost scale for an opened door, and our mean cost is less negative than the paper's "
@@ -717,6 +726,13 @@ def differences(ctx: dict) -> list[str]:
         + (f" `sens_doors_stops` on the pull door (`{stops['overrides']}`, stops that absorb every "
            f"impact): {_effect(stops)}." if stops else ""))
     return [p for p in paras if p]
+
+
+def _opened(r: dict) -> str:
+    """'the door stays closed in every trial' or 'k % of the trials open the door'."""
+    if r["success_pct"] == 0:
+        return "no trial opens the door"
+    return f"{_pct(r['success_pct'])} % of the trials open the door"
 
 
 def starts_min(physics: dict) -> float:
