@@ -13,9 +13,11 @@ See docs/pipeline.md.
 
 import itertools
 import sys
+import time
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from pipeline import config as _config
@@ -170,6 +172,17 @@ def _record(run_dir: str, cfg: DictConfig, error: BaseException, status: str, st
     return f"run folder {run_dir}: pipeline.log, error.json"
 
 
+def _failed_jobs(started: float) -> list[str]:
+    """The job folders of the sweep that just ran that failed: an error.json written since
+    `started` (each failed job printed its own line and let the others run)."""
+    from pipeline.errors import SweepCallback
+
+    folder = SweepCallback.folder
+    if folder is None or not folder.is_dir():
+        return []
+    return sorted(str(f.parent) for f in folder.rglob("error.json") if f.stat().st_mtime >= started)
+
+
 def _to_log(message: str, exc: bool = False) -> None:
     """An error line (and with exc, the traceback) in the run folder's pipeline.log only; the
     console gets the one line of `_fail`."""
@@ -222,6 +235,9 @@ def main(cfg: DictConfig) -> None:
         _to_log(message)
         if full:
             raise
+        if hc.mode == RunMode.MULTIRUN:  # one job of a sweep: the others still run (cli exits with 2)
+            print(f"error: {message} ({where})", file=sys.stderr, flush=True)
+            return
         _fail(f"{message} ({where})")
     for entry in results.summary:
         print("\n".join(format_summary(entry)))
@@ -241,7 +257,17 @@ def cli() -> None:
     cfgs = [] if own_flags else precheck([a for a in argv if a != DRY_RUN])
     if DRY_RUN in argv:
         sys.exit(dry_run(cfgs))
+    started = time.time() - 1
+    if not own_flags:  # (also for hydra.mode=MULTIRUN, a sweep without -m)
+        from pipeline.errors import SweepCallback
+
+        SweepCallback.folder = None
+        sys.argv.append("+hydra.callbacks.lwlspi_sweep._target_=pipeline.errors.SweepCallback")
     main()
+    failed = _failed_jobs(started)
+    if failed:
+        _fail(f"{len(failed)} job(s) of the sweep failed (lines above; error.json in "
+              f"{', '.join(failed)}); the other jobs finished")
 
 
 if __name__ == "__main__":

@@ -287,6 +287,9 @@ def check_paths(cfg: DictConfig) -> None:
         raise ConfigError(f"paths.out must not be the file-system root, got {out!r}: use a folder of its own")
     for key in ("paths.out", "paths.cache", "paths.datasets", "paths.reports", "paths.runs"):
         folder = Path(str(_get(cfg, key))).expanduser().resolve()
+        if folder == Path(folder.anchor):
+            raise ConfigError(f"{key} must not be the file-system root, got {_get(cfg, key)!r}: "
+                              "leave it out (default: under paths.out) or use a folder of its own")
         probe = folder
         while not probe.exists() and probe != probe.parent:
             probe = probe.parent

@@ -9,6 +9,9 @@ with 1, and the user is asked to report it.
 from __future__ import annotations
 
 import errno
+from pathlib import Path
+
+from hydra.experimental.callback import Callback
 
 # OSErrors that come from the user's environment (a disk, a permission), not from the code.
 ENVIRONMENT_ERRNOS = {
@@ -55,3 +58,14 @@ def user_message(error: BaseException) -> str | None:
     if cause is not None and cause is not error:
         return user_message(cause)
     return None
+
+
+class SweepCallback(Callback):
+    """Keeps the folder of the sweep that runs, whatever the launcher: a job that fails with a
+    user error prints its line and lets the others run, and the command exits with 2 at the
+    end if any job left an error.json (`pipeline.__main__.cli`)."""
+
+    folder: Path | None = None
+
+    def on_multirun_start(self, config, **kwargs) -> None:
+        SweepCallback.folder = Path(str(config.hydra.sweep.dir))

@@ -167,15 +167,19 @@ def test_an_empty_paths_out_is_refused_and_nothing_lands_in_the_working_folder(t
 
 @pytest.mark.parametrize(("value", "needle"), [
     ("/", "paths.out must not be the file-system root"),
+    ("/ paths.runs=/", "paths.out must not be the file-system root"),
+    ("OUT paths.runs=/", "paths.runs must not be the file-system root"),
+    ("OUT paths.cache=/", "paths.cache must not be the file-system root"),
     ("FILE", "is a file: choose another folder"),
     ("FILE/below", "is a file: choose another folder"),
 ])
 def test_paths_out_the_root_or_a_file_is_refused(monkeypatch, capsys, tmp_path, value, needle):
     (tmp_path / "FILE").write_text("x")
-    value = value.replace("FILE", str(tmp_path / "FILE"))
-    code, _, err = cli(monkeypatch, capsys, f"paths.out={value}", *TINY)
+    value = value.replace("FILE", str(tmp_path / "FILE")).replace("OUT", str(tmp_path / "out"))
+    code, _, err = cli(monkeypatch, capsys, *f"paths.out={value}".split(), *TINY)
     one_line(code, err, needle)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"]
+    assert not Path("/runs").exists() and not Path("/.cache").exists()
 
 
 def test_a_read_only_or_unwritable_paths_out_is_refused(monkeypatch, capsys, tmp_path):
@@ -493,6 +497,26 @@ def test_a_bug_keeps_its_traceback_exits_1_and_says_where_to_report(monkeypatch,
     doc, row = failed_run(out)
     assert doc["type"] == "RuntimeError"
     assert "Traceback" in (run_folder(out) / "pipeline.log").read_text()
+
+
+def test_a_failed_sweep_job_lets_the_others_run_and_the_sweep_exits_2(monkeypatch, capsys, out):
+    """The first job that failed stopped the sweep (and joblib cancelled the rest)."""
+    real, calls = lwlspi.LWLSPI.save, []
+
+    def save(self, path, *args, **kwargs):
+        calls.append(path)
+        if len(calls) == 1:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        return real(self, path, *args, **kwargs)
+    monkeypatch.setattr(lwlspi.LWLSPI, "save", save)
+    code, _, err = cli(monkeypatch, capsys, "-m", f"paths.out={out}", *TINY, "noise.level=0,0.1")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 2 and "Traceback" not in err, err
+    assert lines[0].startswith("error: ENOSPC (") and "/multirun/" in lines[0]
+    assert lines[1].startswith("error: 1 job(s) of the sweep failed") and lines[1].endswith("the other jobs finished")
+    runs = R.read_runs(out).sort("run_id")
+    assert runs["status"].to_list() == ["failed", "ok"] and runs["param.noise.level"].to_list() == [0.0, 0.1]
+    assert len(list((out / "multirun").rglob("aggregate.parquet"))) == 1  # of the finished job
 
 
 def test_hydra_full_error_shows_the_traceback(monkeypatch, capsys, out):
