@@ -12,6 +12,7 @@ See docs/pipeline.md.
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
 
 import itertools
+import signal
 import sys
 import time
 
@@ -219,9 +220,10 @@ def main(cfg: DictConfig) -> None:
         _to_log("interrupted")
         if full:
             raise
-        print(f"interrupted ({where}); the cache keeps every finished stage: run the same "
+        what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
+        print(f"{what} ({where}); the cache keeps every finished stage: run the same "
               "command again to go on", file=sys.stderr)
-        sys.exit(130)
+        sys.exit(128 + (signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT))
     except Exception as e:
         where = _record(hc.runtime.output_dir, cfg, e, "failed", started)
         message = user_message(e)
@@ -246,8 +248,18 @@ def main(cfg: DictConfig) -> None:
     print(f"summary: {results.summary_path}", flush=True)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a scheduler's time limit, `kill`): ends the run as Ctrl-C does, recorded as interrupted."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated()
+
+
 def cli() -> None:
     """The console script `lwlspi-pipeline` (= python -m pipeline)."""
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # (a launcher's own handler is kept)
+        signal.signal(signal.SIGTERM, _terminate)
     argv = sys.argv[1:]
     multirun = [a for a in argv if a in ("-m", "--multirun")]
     if multirun:  # Hydra's parser takes it only before the overrides: put it there

@@ -299,7 +299,11 @@ class Cache:
         if hit is not None:
             return hit
         stage_dir = self.root / stage
-        with file_lock(self._folder(stage_dir / ".locks") / f"{key}.lock"):
+        lock = self._folder(stage_dir / ".locks") / f"{key}.lock"
+        if lock.is_dir() and not lock.is_symlink():  # a folder where the lock file goes: damage
+            logging.getLogger("pipeline").warning(f"cache: {lock} was a folder, not a lock file; removed")
+            _remove(lock)
+        with file_lock(lock):
             hit = self.lookup(stage, key)  # another job may have finished it while we waited
             if hit is not None:
                 return hit

@@ -574,18 +574,23 @@ def test_a_corrupt_cache_entry_is_recomputed(tmp_path, damage):
     assert not any((tmp_path / "noise" / ".tmp").iterdir())  # nothing left aside
 
 
-@pytest.mark.parametrize("folder", [".locks", ".tmp", ""])
+@pytest.mark.parametrize("folder", [".locks", ".tmp", "", "lock"])
 def test_a_cache_folder_replaced_by_a_file_heals(tmp_path, caplog, folder):
-    """.locks replaced by a file gave a FileExistsError traceback on every later run."""
+    """.locks replaced by a file gave a FileExistsError traceback on every later run (and a lock
+    file replaced by a folder an IsADirectoryError)."""
     stage = tmp_path / "fit"
     stage.mkdir()
-    target = stage / folder if folder else stage
-    if target.is_dir():
-        target.rmdir()
-    target.write_text("junk")
+    if folder == "lock":
+        (stage / ".locks" / f"{'d' * 64}.lock").mkdir(parents=True)
+    else:
+        target = stage / folder if folder else stage
+        if target.is_dir():
+            target.rmdir()
+        target.write_text("junk")
     entry = Cache(tmp_path).get_or_compute("fit", "d" * 64, _write({"fit.json": b"{}"}))
     assert entry.computed and (stage / ".locks").is_dir() and (stage / ".tmp").is_dir()
-    assert f"{target} was a file, not a folder" in caplog.text
+    assert (stage / ".locks" / f"{'d' * 64}.lock").is_file()
+    assert ("was a folder, not a lock file" if folder == "lock" else f"{target} was a file, not a folder") in caplog.text
 
 
 def test_a_damaged_cache_heals_through_the_cli(monkeypatch, capsys, out):
@@ -655,9 +660,12 @@ def test_files_are_created_like_ordinary_files_not_0600(monkeypatch, capsys, out
     assert oct(folder.stat().st_mode & 0o777) == "0o775"
 
 
-def test_ctrl_c_mid_run_is_interrupted_and_the_cache_intact(out):
-    """SIGINT while the fit stage writes: one line, exit 130, error.json and a row with status
-    interrupted, no half entry; the same command then computes only what was missing."""
+@pytest.mark.parametrize(("sig", "said"), [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "terminated (SIGTERM)")])
+def test_ctrl_c_or_sigterm_mid_run_is_interrupted_and_the_cache_intact(out, sig, said):
+    """SIGINT (Ctrl-C) or SIGTERM (a scheduler's time limit) while the fit stage writes: one
+    line, exit 128 + the signal, error.json and a row with status interrupted, no half entry;
+    the same command then computes only what was missing. Before: SIGINT gave a 40-line
+    traceback, SIGTERM no record at all."""
     env = pipeline_env(LWLSPI_CACHE_PAUSE_STAGE="fit")
     cmd = [sys.executable, "-m", "pipeline", f"paths.out={out}", *TINY]
     proc = subprocess.Popen(cmd, cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -665,11 +673,11 @@ def test_ctrl_c_mid_run_is_interrupted_and_the_cache_intact(out):
     while not (out / ".cache" / ".paused-fit").exists():
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
         time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    assert proc.returncode == 128 + sig, err
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("interrupted (run folder ") and "Traceback" not in err
+    assert len(lines) == 1 and lines[0].startswith(f"{said} (run folder ") and "Traceback" not in err
     folder = run_folder(out)
     assert json.loads((folder / "error.json").read_text())["status"] == "interrupted"
     assert R.read_runs(out)["status"].to_list() == ["interrupted"]
@@ -679,6 +687,8 @@ def test_ctrl_c_mid_run_is_interrupted_and_the_cache_intact(out):
     assert all(verify(e) for s in ("generate", "noise") for e in (out / ".cache" / s).iterdir()
                if not e.name.startswith("."))
     (out / ".cache" / ".paused-fit").unlink()
+    if sig == signal.SIGTERM:
+        return
     again = subprocess.run(cmd, cwd=PROJECT_ROOT, env=pipeline_env(), capture_output=True, text=True, timeout=120)
     assert again.returncode == 0, again.stderr
     assert "3 stage(s) computed, 2 from the cache" in again.stdout
