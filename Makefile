@@ -27,7 +27,7 @@ endif
 endif
 export LWLSPI_PIN_KERNELS
 
-.PHONY: run test test-cluster lint reproduce reproduce-beyond bench clean-venv peers-venv
+.PHONY: run test test-cluster lint reproduce reproduce-beyond bench clean-venv peers-venv reproduce-peers
 
 $(STAMP): pyproject.toml requirements.lock
 	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if (3, 11) <= v < (3, 14) else "Python 3.11-3.13 is needed, found %d.%d: set PYTHON=python3.12 (for example)" % v)'
@@ -71,6 +71,10 @@ $(PEERS_STAMP): pyproject.toml requirements.lock scripts/peers-venv.sh
 	PYTHON=$(PYTHON) VENV=$(PEERS_VENV) scripts/peers-venv.sh
 
 peers-venv: $(PEERS_STAMP)
+
+# LWLSPI, FQI and d3rlpy on the same batches (conf/reproduce/peers.yaml): reports/peers.md
+reproduce-peers: $(STAMP) $(PEERS_STAMP)
+	$(PY) -m pipeline.report.peers $(ARGS)
 
 clean-venv:
 	rm -rf $(VENV)

@@ -91,7 +91,8 @@ def _load_stage_modules() -> None:
 
 
 # Every module that defines stages; a worker imports them all before computing a part.
-STAGE_MODULES = ("pipeline.stages", "pipeline.report.baseline_stages", "pipeline.report.stages")
+STAGE_MODULES = ("pipeline.stages", "pipeline.report.baseline_stages", "pipeline.report.stages",
+                 "pipeline.report.peer_stages")
 
 
 # =============================================================================================

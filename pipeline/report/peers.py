@@ -1,0 +1,449 @@
+"""``python -m pipeline.report.peers``: LWLSPI, FQI and the d3rlpy peers on the same batches
+(make reproduce-peers).
+
+    python -m pipeline.report.peers                               # conf/reproduce/peers.yaml
+    python -m pipeline.report.peers launcher=joblib hydra.launcher.n_jobs=2
+    python -m pipeline.report.peers --budget peers_tiny --out D   # tests
+    python -m pipeline.report.peers --render                      # redraw from reports/peers_data/
+
+**Configuration** from conf/reproduce/peers.yaml: the paper's tasks as `python -m pipeline`
+overrides (their LWLSPI trials are the pipeline's own, and FQI and d3rlpy read trial i's `noise`
+dataset, so every method of a row learns from the same batch), the Gymnasium tasks (a gym_data
+batch per trial, shared by gym_lwlspi, FQI and d3rlpy), each method's settings. **Compute**
+every node in one `graph.run`. **Data** into ``reports/peers_data/`` (rewritten whole).
+**Render** ``reports/peers.md`` and ``peers.png``/``.pdf`` from the data alone; fit times go
+to ``reports/timing.json`` only.
+"""
+
+# (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+from omegaconf import OmegaConf
+
+from pipeline import config as _config
+from pipeline import graph
+from pipeline.cache import Cache
+from pipeline.io import atomic_write, write_json, write_parquet, write_text
+from pipeline.paths import Paths, default_out
+from pipeline.report.beyond import paired_ci, paired_success_ci
+from pipeline.report.reproduce import (
+    cache_is_empty,
+    cpu_seconds,
+    load_spec,
+    parse_launcher,
+    write_timing,
+)
+
+DATA = "peers_data"
+METHODS = ("LWLSPI", "FQI", "td3+bc", "iql", "cql")
+
+# =============================================================================================
+# Compute: the nodes of every row
+# =============================================================================================
+
+
+def _fqi_params(spec) -> dict:
+    f = OmegaConf.to_container(spec.fqi)
+    f["n_actions_per_dim"] = {str(k): int(v) for k, v in f["n_actions_per_dim"].items()}
+    return f
+
+
+def _peer_nodes(spec, task_doc: dict, data: list[graph.Node], n: int) -> dict[str, list[graph.Node]]:
+    from pipeline.report.peer_stages import peers_available
+
+    p = spec.peers
+    if n == 0 or (p.get("only_if_venv", False) and not peers_available()):
+        return {}
+    return {str(m): [graph.node("peer_trial", {"task": task_doc, "method": str(m), "n_steps": int(p.n_steps),
+                                               "eval_every": int(p.eval_every), "seed": i,
+                                               "n_threads": int(p.n_threads)}, {"data": data[i]})
+                     for i in range(n)] for m in p.methods}
+
+
+def plan_nodes(spec, common: tuple[str, ...]) -> dict:
+    """{task label: {"kind", "task": task doc, "LWLSPI": [nodes], "FQI": [nodes], peer: [nodes]}}."""
+    from pipeline.experiment import plan
+    from pipeline.params import model_params, seed_doc, seed_for
+
+    fqi = _fqi_params(spec)
+    seed = int(spec.seed)
+    rows: dict = {}
+    for t in spec.paper:
+        n = max(int(t.trials), int(t.peer_trials))
+        cfg = _config.compose([*map(str, t.overrides), f"trials={n}", f"seed={seed}", *common,
+                               *map(str, (spec.get("paper_overrides") or []))])
+        for p in plan(cfg):
+            ev = p.trials[0]["evaluate"].params
+            doc = {"kind": "sim", "system": ev["system"],
+                   "eval": {"duration": ev["eval"]["duration"], "control_every": ev["eval"]["control_every"]}}
+            data = [tr["noise"] for tr in p.trials]
+            rows[p.label] = {"kind": "sim", "task": doc, "LWLSPI": [tr["evaluate"] for tr in p.trials[: int(t.trials)]],
+                             "fit": [tr["fit"] for tr in p.trials[: int(t.trials)]],
+                             "FQI": [graph.node("fqi_trial", {"task": doc, "fqi": fqi, "random_state": i},
+                                                {"data": data[i]}) for i in range(int(t.trials))],
+                             **_peer_nodes(spec, doc, data, int(t.peer_trials))}
+    g = spec.gym_lwlspi
+    gcfg = _config.check(_config.compose([*map(str, g.overrides)]))[0][1]
+    for t in spec.gym:
+        import gymnasium as gym
+
+        from pipeline.data.gym_adapter import sample_period
+
+        env = str(t.env)
+        n = max(int(t.trials), int(t.peer_trials))
+        doc = {"kind": "gym", "env": env, "test_episodes": int(t.test_episodes), "test_seed": int(spec.gym_test_seed)}
+        data = [graph.node("gym_data", {"env": env, "n_transitions": int(t.n_transitions),
+                                        "seed": seed_doc(seed_for(seed, i, "generate"))}) for i in range(n)]
+        model = model_params(gcfg, float(sample_period(gym.make(env))))
+        rows[env] = {"kind": "gym", "task": doc,
+                     "LWLSPI": [graph.node("gym_lwlspi", {"task": doc, "model": model}, {"data": data[i]})
+                                for i in range(int(t.trials))],
+                     "FQI": [graph.node("fqi_trial", {"task": doc, "fqi": fqi, "random_state": i}, {"data": data[i]})
+                             for i in range(int(t.trials))],
+                     **_peer_nodes(spec, doc, data, int(t.peer_trials))}
+    return rows
+
+
+def _targets(rows: dict) -> list[graph.Node]:
+    return [n for r in rows.values() for m in (*METHODS, "fit") for n in r.get(m, [])]
+
+
+# =============================================================================================
+# Data: reports/peers_data/, from the entries
+# =============================================================================================
+
+
+def _lwlspi_sim(entry) -> dict:
+    from pipeline.stages import STARTS, trial_values
+
+    starts = pl.read_parquet(entry.file(STARTS))
+    return trial_values({k: starts[k].to_numpy() for k in starts.columns if k != "start"})
+
+
+def _profile_seconds(entry) -> float | None:
+    try:
+        return float(json.loads((entry.path.parent / ".profile" / f"{entry.path.name}.json").read_text())["wall_s"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def write_data(spec, rows: dict, outcome: graph.Outcome, reports: Path) -> dict:
+    """peers_data/trials.parquet, curves.parquet, rows.json; returns the fit seconds (for timing.json)."""
+    from pipeline.report.peer_stages import CURVE, TIMING, read
+
+    trials, curves, seconds = [], [], {}
+    for label, r in rows.items():
+        for method in METHODS:
+            for i, n in enumerate(r.get(method, [])):
+                e = outcome[n]
+                if method == "LWLSPI" and r["kind"] == "sim":
+                    res = _lwlspi_sim(e)
+                    fit = outcome[r["fit"][i]]
+                    res.update({k: v for k, v in read(fit, "fit.json").items()
+                                if k in ("converged", "n_iter", "n_models", "n_samples")})
+                    sec = _profile_seconds(fit)
+                else:
+                    res = read(e)
+                    sec = read(e, TIMING).get("fit_seconds")
+                    if method not in ("LWLSPI", "FQI"):
+                        for c in read(e, CURVE):
+                            curves.append({"task": label, "method": method, "trial": i, **c})
+                trials.append({"task": label, "method": method, "trial": i, "failed": res.pop("failed", None),
+                               **{k: float(v) for k, v in res.items() if isinstance(v, (int, float, bool))}})
+                seconds.setdefault(label, {}).setdefault(method, []).append(sec)
+    tmp = reports / f".{DATA}.{os.getpid()}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    write_parquet(tmp / "trials.parquet", pl.DataFrame(trials, infer_schema_length=None))
+    curve_frame = pl.DataFrame(curves, infer_schema_length=None) if curves else pl.DataFrame(
+        {"task": [], "method": [], "trial": [], "step": []}, schema={"task": pl.String, "method": pl.String,
+                                                                    "trial": pl.Int64, "step": pl.Int64})
+    write_parquet(tmp / "curves.parquet", curve_frame)
+    write_json(tmp / "rows.json", {"spec": OmegaConf.to_container(spec),
+                                   "tasks": {label: {"kind": r["kind"], "task": r["task"],
+                                                     "methods": [m for m in METHODS if r.get(m)]}
+                                             for label, r in rows.items()}})
+    final, old = reports / DATA, reports / f".{DATA}.old.{os.getpid()}"
+    if final.exists():
+        os.rename(final, old)
+    os.rename(tmp, final)
+    shutil.rmtree(old, ignore_errors=True)
+    return seconds
+
+
+# =============================================================================================
+# Render: peers.md and peers.png/.pdf, from the data alone
+# =============================================================================================
+
+
+def _metrics(kind: str, label: str) -> list[str]:
+    if kind == "gym":
+        return ["return"]
+    return ["cost", "success"] if label.startswith("door") else ["cost", "t_up"]
+
+
+def _values(frame: pl.DataFrame, label: str, method: str, key: str) -> np.ndarray:
+    sub = frame.filter((pl.col("task") == label) & (pl.col("method") == method)).sort("trial")
+    if key not in sub.columns:
+        return np.full(len(sub), np.nan)
+    return sub[key].cast(pl.Float64).fill_null(float("nan")).to_numpy()
+
+
+def _ms(v: np.ndarray, pct: bool = False) -> str:
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "–"
+    if pct:
+        return f"{100 * v.mean():.0f} % ({int(v.sum())}/{v.size})"
+    return f"{v.mean():.2f} ± {v.std(ddof=1) if v.size > 1 else 0.0:.2f}"
+
+
+def _delta(a: np.ndarray, b: np.ndarray, success: bool) -> str:
+    n = min(a.size, b.size)
+    a, b = a[:n], b[:n]
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 2:
+        return "–"
+    if success:
+        m, lo, hi = paired_success_ci(a[ok] > 0.5, b[ok] > 0.5)
+        return f"{m:+.0f} pp [{lo:+.0f}, {hi:+.0f}] ({int(ok.sum())})"
+    m, lo, hi = paired_ci(a[ok], b[ok])
+    return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}] ({int(ok.sum())})"
+
+
+def _t_interval(v: np.ndarray) -> tuple[float, float, float]:
+    from scipy import stats
+
+    v = v[np.isfinite(v)]
+    m = float(v.mean())
+    half = float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
+    return m, m - half, m + half
+
+
+def verdict(trials: pl.DataFrame, label: str = "Pendulum-v1", n: int = 3) -> dict | None:
+    """Issue 15's Pendulum-v1 target: LWLSPI's mean return over its first n data seeds inside or
+    above FQI's 95 % t-interval (over FQI's data sets)."""
+    lw, fq = _values(trials, label, "LWLSPI", "return"), _values(trials, label, "FQI", "return")
+    lw, fq = lw[:n][np.isfinite(lw[:n])], fq[np.isfinite(fq)]
+    if lw.size == 0 or fq.size < 2:
+        return None
+    m, lo, hi = _t_interval(fq)
+    mean = float(lw.mean())
+    return {"lwlspi_mean": mean, "lwlspi_n": int(lw.size), "fqi_mean": m, "fqi_low": lo, "fqi_high": hi,
+            "fqi_n": int(fq.size), "met": bool(mean >= lo), "short_by": float(max(0.0, lo - mean))}
+
+
+def render(reports: Path) -> None:
+    data = reports / DATA
+    rows = json.loads((data / "rows.json").read_text())
+    trials, curves = pl.read_parquet(data / "trials.parquet"), pl.read_parquet(data / "curves.parquet")
+    write_text(reports / "peers.md", report(rows, trials, curves))
+    plot(reports, rows, trials, curves)
+
+
+def _method_label(spec: dict, method: str) -> str:
+    f, p = spec["fqi"], spec["peers"]
+    if method == "LWLSPI":
+        return "LWLSPI"
+    if method == "FQI":
+        return f"FQI (extra trees, γ {f['gamma']}, {f['n_iter']} it.)"
+    return f"d3rlpy {method.upper().replace('TD3+BC', 'TD3+BC')} ({p['n_steps'] // 1000}k steps)"
+
+
+def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
+    spec = rows["spec"]
+    f, p, g = spec["fqi"], spec["peers"], spec["gym_lwlspi"]
+    L = ["# The field, side by side: LWLSPI, FQI and d3rlpy on the same batches", "",
+         f"Written by `make reproduce-peers` (`python -m pipeline.report.peers --budget {spec['budget']}`, "
+         f"conf/reproduce/{spec['budget']}.yaml) from reports/peers_data/ alone. Every method of a row learns "
+         "from the same batch: trial i of the paper's tasks is the pipeline's seeded babbling of trial i (the "
+         "`noise` dataset its LWLSPI fit reads), trial i of a Gymnasium task is the gym_data batch of seed i. "
+         "All methods are scored by the same code on the same test starts or test episodes. Mean ± s.d. over "
+         "data sets; Δ = method − LWLSPI, the mean of the paired differences over the data sets both have, "
+         "with its 95 % t-interval (for success rates an exact McNemar / Clopper-Pearson interval, in "
+         "percentage points); (n) = pairs. Fit times (training only, wall seconds on shared cores) are in "
+         "reports/timing.json (`reproduce_peers_fit_seconds`), not here: they depend on the machine's load.", "",
+         "## Tuning effort", "",
+         "- **LWLSPI**: none per task. The paper's systems run the repository's experiment files "
+         f"({', '.join('`' + ' '.join(t['overrides']) + '`' for t in spec['paper'])}), chosen earlier on these "
+         "systems (docs/beyond.md). Every Gymnasium task gets the same generic switches: "
+         f"`{' '.join(g['overrides'])}` (observations standardised, sigma2 in data-variance units on every "
+         f"dimension, blended evaluation), with γ {gcfg_gamma(g)} per environment step. Only what the method "
+         "reads from the data (the scale of each dimension, its centres) differs between tasks.",
+         f"- **FQI**: Ernst, Geurts & Wehenkel (2005)'s settings on every task, none tuned: {f['n_estimators']} "
+         f"extra trees, K = all inputs, n_min = {f['min_samples_split']}, γ {f['gamma']} per step, "
+         f"{f['n_iter']} iterations, {f['n_actions_per_dim']['1']} actions (1-D command) or "
+         f"{f['n_actions_per_dim']['2']} per dimension (2-D: "
+         f"{f['n_actions_per_dim']['2'] ** 2} actions, for compute).",
+         f"- **d3rlpy** ({', '.join(p['methods'])}): d3rlpy 2.8.1's reproduction-script hyper-parameters "
+         "(baselines/peers.py), γ 0.99, untouched; "
+         f"{p['n_steps']} gradient steps (the papers: 0.5-1M) because of the compute cap, scored every "
+         f"{p['eval_every']} steps (the curves of the plot show whether they flattened).", ""]
+    L += ["## Results", ""]
+    for label, t in rows["tasks"].items():
+        keys = _metrics(t["kind"], label)
+        lw = {k: _values(trials, label, "LWLSPI", k) for k in keys}
+        L += [f"### {label}", "", "| method | data sets | " + " | ".join(keys) + " | " +
+              " | ".join(f"Δ {k} [95 % CI] (n)" for k in keys) + " | failed |",
+              "|---|---|" + "---|" * (2 * len(keys) + 1)]
+        for m in t["methods"]:
+            sub = trials.filter((pl.col("task") == label) & (pl.col("method") == m))
+            fails = [x for x in sub["failed"].to_list() if x]
+            vals = {k: _values(trials, label, m, k) for k in keys}
+            cells = [_ms(vals[k], pct=k == "success") for k in keys]
+            deltas = ["–" if m == "LWLSPI" else _delta(vals[k], lw[k], k == "success") for k in keys]
+            fail = f"{len(fails)}: {fails[0]}" if fails else "0"
+            L.append(f"| {_method_label(spec, m)} | {len(sub)} | " + " | ".join(cells) + " | " + " | ".join(deltas)
+                     + f" | {fail} |")
+        L.append("")
+    v = verdict(trials)
+    if v is not None:
+        L += ["## Pendulum-v1: the issue's target", "",
+              f"LWLSPI's mean return over its first {v['lwlspi_n']} data seeds is **{v['lwlspi_mean']:.1f}**; FQI's "
+              f"mean over {v['fqi_n']} data sets is {v['fqi_mean']:.1f}, 95 % t-interval "
+              f"[{v['fqi_low']:.1f}, {v['fqi_high']:.1f}]. Target (inside or above that interval): "
+              + ("**met**." if v["met"] else f"**not met**, short by {v['short_by']:.1f} of the interval's low end."),
+              ""]
+    if len(curves):
+        L += ["## Learning curves of the d3rlpy peers (mean over data sets)", "",
+              "| task | method | metric | " + " | ".join(f"{s}" for s in sorted(set(curves["step"].to_list()))) + " |",
+              "|---|---|---|" + "---|" * len(set(curves["step"].to_list()))]
+        steps = sorted(set(curves["step"].to_list()))
+        for (label, m), sub in sorted(curves.group_by(["task", "method"]), key=lambda kv: kv[0]):
+            for k in _metrics(rows["tasks"][label]["kind"], label):
+                if k not in sub.columns:
+                    continue
+                means = {s: sub.filter(pl.col("step") == s)[k].mean() for s in steps}
+                L.append(f"| {label} | {m} | {k} | " + " | ".join("–" if means[s] is None else f"{means[s]:.2f}"
+                                                                for s in steps) + " |")
+        L.append("")
+    return "\n".join(L) + "\n"
+
+
+def gcfg_gamma(g: dict) -> str:
+    gam = [o for o in g["overrides"] if o.startswith("model.gamma=")]
+    return gam[-1].split("=", 1)[1] if gam else "(the experiment's)"
+
+
+def plot(reports: Path, rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(rows["tasks"].items())
+    curve_tasks = sorted(set(curves["task"].to_list())) if len(curves) else []
+    n = len(tasks) + len(curve_tasks)
+    cols = min(4, n)
+    nrows = -(-n // cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 3.4 * nrows), squeeze=False)
+    colors = {m: f"C{i}" for i, m in enumerate(METHODS)}
+    for ax, (label, t) in zip(axes.flat, tasks, strict=False):
+        key = _metrics(t["kind"], label)[-1]
+        for x, m in enumerate(t["methods"]):
+            v = _values(trials, label, m, key)
+            v = v[np.isfinite(v)]
+            if v.size:
+                ax.bar(x, v.mean(), color=colors[m], alpha=0.6)
+                ax.plot(np.full(v.size, x) + np.linspace(-0.15, 0.15, v.size), v, "k.", ms=4)
+        ax.set_xticks(range(len(t["methods"])), t["methods"], rotation=20, fontsize=8)
+        ax.set_title(f"{label}: {key}", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+    for ax, label in zip(list(axes.flat)[len(tasks):], curve_tasks, strict=False):
+        key = _metrics(rows["tasks"][label]["kind"], label)[-1]
+        for m in rows["tasks"][label]["methods"]:
+            if m in ("LWLSPI", "FQI"):
+                v = _values(trials, label, m, key)
+                v = v[np.isfinite(v)]
+                if v.size:
+                    ax.axhline(v.mean(), color=colors[m], ls="--", label=f"{m} (mean)")
+                continue
+            sub = curves.filter((pl.col("task") == label) & (pl.col("method") == m))
+            if key not in sub.columns:
+                continue
+            for i, (_, tr) in enumerate(sorted(sub.group_by("trial"), key=lambda kv: kv[0])):
+                tr = tr.sort("step")
+                ax.plot(tr["step"].to_numpy(), tr[key].to_numpy(), color=colors[m], alpha=0.7,
+                        label=m if i == 0 else None)
+        ax.set_title(f"{label}: d3rlpy {key} vs gradient steps", fontsize=9)
+        ax.set_xlabel("gradient steps", fontsize=8)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    fig.suptitle("Same batches, same tests: bars = mean over data sets, dots = data sets "
+                 "(higher is better except cost)", fontsize=10)
+    fig.tight_layout()
+    for ext in ("png", "pdf"):
+        atomic_write(reports / f"peers.{ext}", lambda fh, ext=ext: fig.savefig(
+            fh, dpi=100, format=ext, metadata={"CreationDate": None} if ext == "pdf" else {"Software": None}))
+    plt.close(fig)
+
+
+# =============================================================================================
+# The whole report, and the command line
+# =============================================================================================
+
+
+def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launcher | None = None,
+          cache: Path | None = None) -> Path:
+    """Compute (or find) every row, write the data, time, render; returns the reports folder."""
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    out = Path(out or default_out()).expanduser().resolve()
+    common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
+    spec = load_spec(budget)
+    paths = Paths.from_config(_config.compose(list(common)).paths)
+    cold = cache_is_empty(paths.cache)
+    rows = plan_nodes(spec, common)
+    outcome = graph.run(Cache(paths.cache), _targets(rows), launcher)
+    seconds = write_data(spec, rows, outcome, paths.reports)
+    timing = paths.reports / "timing.json"
+    write_timing(timing, f"reproduce_peers_{budget}" if budget != "peers" else "reproduce_peers",
+                 time.perf_counter() - t0, cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
+    doc = json.loads(timing.read_text())
+    doc[f"reproduce_{budget}_fit_seconds"] = {
+        "what": "per task, per method: training wall seconds of each data set (null: failed or not measured); "
+                "LWLSPI on the paper's tasks: the fit stage's wall time from the cache profile",
+        "tasks": seconds}
+    write_json(timing, doc)
+    render(paths.reports)
+    return paths.reports
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipeline.report.peers", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=None, help="paths.out (reports go to OUT/reports)")
+    ap.add_argument("--cache", type=Path, default=None, help="paths.cache (default <out>/.cache)")
+    ap.add_argument("--budget", default="peers", help="a file of conf/reproduce/ (default peers)")
+    ap.add_argument("--parts", type=int, default=None, help="with a launcher: jobs per wave (default 32)")
+    ap.add_argument("--render", action="store_true", help="only redraw from reports/peers_data/")
+    ap.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
+    a = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        launcher = parse_launcher(a.overrides, a.parts)
+        if a.render:
+            reports = Paths.under(a.out or default_out()).reports
+            render(reports)
+        else:
+            reports = peers(a.out, a.budget, launcher, a.cache)
+    except (_config.ConfigError, graph.LaunchError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {reports / 'peers.md'} and peers.png/.pdf in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,90 @@
+"""The peers report (`python -m pipeline.report.peers`) on its tiny budget: every row is
+present, the methods of a row learn from the same batch, the report renders from its data
+alone, and a rerun computes nothing."""
+
+import json
+import shutil
+
+import numpy as np
+import polars as pl
+import pytest
+
+from pipeline import graph
+from pipeline.cache import Cache
+from pipeline.report import peer_stages, peers
+from pipeline.report.reproduce import load_spec
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("peers")
+    reports = peers.peers(out, "peers_tiny")
+    return out, reports
+
+
+def _expected_rows(spec):
+    venv = peer_stages.peers_available()
+    rows = []
+    for label, n, n_peer in [("pendulum", t.trials, t.peer_trials) for t in spec.paper] + \
+            [(str(t.env), t.trials, t.peer_trials) for t in spec.gym]:
+        rows += [(label, m, i) for m in ("LWLSPI", "FQI") for i in range(int(n))]
+        if venv:
+            rows += [(label, str(m), i) for m in spec.peers.methods for i in range(int(n_peer))]
+    return sorted(rows)
+
+
+def test_every_row_is_present_and_scored(tiny):
+    _, reports = tiny
+    spec = load_spec("peers_tiny")
+    trials = pl.read_parquet(reports / peers.DATA / "trials.parquet")
+    got = sorted(zip(trials["task"].to_list(), trials["method"].to_list(), trials["trial"].to_list(), strict=True))
+    assert got == _expected_rows(spec)
+    assert trials["failed"].null_count() == len(trials), trials.filter(pl.col("failed").is_not_null())
+    gym_rows = trials.filter(pl.col("task") == "Pendulum-v1")
+    assert np.all(np.isfinite(gym_rows["return"].to_numpy()))
+    md = (reports / "peers.md").read_text()
+    for label in ("### pendulum", "### Pendulum-v1", "| LWLSPI |", "FQI (extra trees", "Pendulum-v1: the issue's target"):
+        assert label in md
+    assert (reports / "peers.png").stat().st_size > 0 and (reports / "peers.pdf").stat().st_size > 0
+    timing = json.loads((reports / "timing.json").read_text())
+    assert "reproduce_peers_tiny_fit_seconds" in timing
+    assert "seconds" not in md.split("## Results")[1]  # no wall time is rendered
+
+
+def test_methods_of_a_row_share_the_batch(tiny):
+    out, _ = tiny
+    spec = load_spec("peers_tiny")
+    rows = peers.plan_nodes(spec, (f"paths.out={out}",))
+    for r in rows.values():
+        lw_data = [n.inputs["data"] for n in r["FQI"]]
+        if r["kind"] == "sim":  # FQI reads the noise dataset that LWLSPI's fit of the same trial reads
+            assert [n.key for n in lw_data] == [f.inputs["data"].key for f in r["fit"]]
+        else:
+            assert [n.key for n in lw_data] == [n.inputs["data"].key for n in r["LWLSPI"]]
+        for m in ("td3+bc", "iql", "cql"):
+            for i, n in enumerate(r.get(m, [])):
+                assert n.inputs["data"].key == lw_data[i].key
+    assert len({n.inputs["data"].key for n in rows["Pendulum-v1"]["FQI"]}) == len(rows["Pendulum-v1"]["FQI"])
+
+
+def test_render_from_data_alone_and_rerun_computes_nothing(tiny):
+    out, reports = tiny
+    before = (reports / "peers.md").read_bytes()
+    copy = out / "copy"
+    shutil.copytree(reports / peers.DATA, copy / peers.DATA)
+    peers.render(copy)  # no cache, no spec: the data folder only
+    assert (copy / "peers.md").read_bytes() == before
+    spec = load_spec("peers_tiny")
+    rows = peers.plan_nodes(spec, (f"paths.out={out}",))
+    status = graph.status(Cache(out / ".cache"), peers._targets(rows))
+    assert status.pending == []
+    peers.peers(out, "peers_tiny")
+    assert (reports / "peers.md").read_bytes() == before
+    timing = json.loads((reports / "timing.json").read_text())
+    assert timing["reproduce_peers_peers_tiny"]["stages_computed"] == 0
+
+
+def test_missing_peers_venv_names_the_fix(tmp_path, monkeypatch):
+    monkeypatch.setattr(peer_stages, "PEERS_PYTHON", tmp_path / "nope" / "python")
+    with pytest.raises(peer_stages.PeersVenvMissing, match="make peers-venv"):
+        peer_stages.peer_trial({"method": "iql"}, {}, tmp_path)
