@@ -4,20 +4,21 @@
 # `noise` dataset). Gymnasium tasks: gym_data batch i, shared by every method.
 seed: 0
 gym_test_seed: 10000          # test episode k of every Gymnasium task is reset with seed 10000 + k
-paper:
-- {name: pendulum, overrides: [+experiment=best_pendulum], trials: 5, peer_trials: 3}
-- {name: doors, overrides: [+experiment=best_doors], trials: 3, peer_trials: 0}
+paper:                        # tier 0 runs first (the issue's headline comparisons), then tier 1
+- {name: pendulum, overrides: [+experiment=best_pendulum], trials: 5, peer_trials: 3, tier: 0}
+- {name: doors, overrides: [+experiment=best_doors], trials: 3, peer_trials: 0, tier: 1}
 paper_overrides: []           # extra overrides of every paper task (a smaller budget, for tests)
 gym:
-- {env: Pendulum-v1, n_transitions: 8000, test_episodes: 50, trials: 5, peer_trials: 3}
+- {env: Pendulum-v1, n_transitions: 8000, test_episodes: 50, trials: 5, peer_trials: 3, tier: 0}
 - {env: InvertedPendulum-v5, n_transitions: 8000, test_episodes: 50, trials: 3, peer_trials: 0}   # 4-D obs, terminal states (MuJoCo)
+- {env: MountainCarContinuous-v0, n_transitions: 8000, test_episodes: 50, trials: 3, peer_trials: 0}   # 2-D obs, terminal goal, sparse reward
 - {env: Reacher-v5, n_transitions: 8000, test_episodes: 50, trials: 3, peer_trials: 0}           # 10-D obs, 2-D action (MuJoCo)
-- {env: MountainCarContinuous-v0, n_transitions: 8000, test_episodes: 50, trials: 3, peer_trials: 0}   # 2-D obs, terminal goal, sparse
 # LWLSPI on every Gymnasium task: best_pendulum's generic switches (obs_scale std, blended
 # evaluation), sigma2 0.05 data variances on every dimension (best's per-dimension list fits
 # only a 3-D observation), gamma 0.9 per environment step (the rule FQI's gamma follows too).
 gym_lwlspi:
   overrides: [+experiment=best_pendulum, model.sigma2=0.05, model.gamma=0.9, model.gamma_period=null]
+  max_models: 1000            # a batch needing more local models is recorded as failed (compute)
 # FQI: Ernst, Geurts & Wehenkel (2005) on every task, nothing tuned per task.
 fqi:
   gamma: 0.95                 # per step (data sample)

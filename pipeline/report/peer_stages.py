@@ -132,7 +132,12 @@ def gym_data(params: dict, inputs: dict, out: Path) -> list[str]:
 def gym_lwlspi(params: dict, inputs: dict, out: Path) -> list[str]:
     """LWLSPI (pipeline.params.make_model(params["model"])) on a gym_data batch.
 
-    params : {"task": gym task document, "model": model_params}; inputs : {"data": gym_data}
+    params : {"task": gym task document, "model": model_params, "max_models": K cap}
+    inputs : {"data": gym_data}
+
+    A batch that needs more than max_models local models (high-dimensional observations) is a
+    failure of its own, recorded with its K: the fit's cost grows with K times the square of
+    the quadratic features, and the report's compute cap does not allow it.
     """
     from pipeline.data.dataset import read_dataset
     from pipeline.params import make_model
@@ -142,6 +147,10 @@ def gym_lwlspi(params: dict, inputs: dict, out: Path) -> list[str]:
     seconds = None
     try:
         m = make_model(params["model"], _bounds(ds))
+        k = m._allocate(m._prepare(y, u, y_next, j, terminal, None)).shape[0]  # the fit's own allocation
+        if k > int(params["max_models"]):
+            raise ValueError(f"{k} local models > the cap of {params['max_models']} (compute): sigma2 in data "
+                             f"variances is too narrow for {y.shape[1]} observation dimensions")
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -46,6 +46,7 @@ from pipeline.report.reproduce import (
 )
 
 DATA = "peers_data"
+NOT_RUN = "not computed: the run was stopped for time (make reproduce-peers resumes it from the cache)"
 METHODS = ("LWLSPI", "FQI", "td3+bc", "iql", "cql")
 
 # =============================================================================================
@@ -88,7 +89,7 @@ def plan_nodes(spec, common: tuple[str, ...]) -> dict:
             doc = {"kind": "sim", "system": ev["system"],
                    "eval": {"duration": ev["eval"]["duration"], "control_every": ev["eval"]["control_every"]}}
             data = [tr["noise"] for tr in p.trials]
-            rows[p.label] = {"kind": "sim", "task": doc, "LWLSPI": [tr["evaluate"] for tr in p.trials[: int(t.trials)]],
+            rows[p.label] = {"kind": "sim", "task": doc, "tier": int(t.get("tier", 1)), "LWLSPI": [tr["evaluate"] for tr in p.trials[: int(t.trials)]],
                              "fit": [tr["fit"] for tr in p.trials[: int(t.trials)]],
                              "FQI": [graph.node("fqi_trial", {"task": doc, "fqi": fqi, "random_state": i},
                                                 {"data": data[i]}) for i in range(int(t.trials))],
@@ -106,17 +107,21 @@ def plan_nodes(spec, common: tuple[str, ...]) -> dict:
         data = [graph.node("gym_data", {"env": env, "n_transitions": int(t.n_transitions),
                                         "seed": seed_doc(seed_for(seed, i, "generate"))}) for i in range(n)]
         model = model_params(gcfg, float(sample_period(gym.make(env))))
-        rows[env] = {"kind": "gym", "task": doc,
-                     "LWLSPI": [graph.node("gym_lwlspi", {"task": doc, "model": model}, {"data": data[i]})
+        rows[env] = {"kind": "gym", "task": doc, "tier": int(t.get("tier", 1)),
+                     "LWLSPI": [graph.node("gym_lwlspi", {"task": doc, "model": model,
+                                                            "max_models": int(g.max_models)}, {"data": data[i]})
                                 for i in range(int(t.trials))],
                      "FQI": [graph.node("fqi_trial", {"task": doc, "fqi": fqi, "random_state": i}, {"data": data[i]})
                              for i in range(int(t.trials))],
                      **_peer_nodes(spec, doc, data, int(t.peer_trials))}
-    return rows
+    return dict(sorted(rows.items(), key=lambda kv: kv[1]["kind"] != "gym"))  # Pendulum-v1 first
 
 
 def _targets(rows: dict) -> list[graph.Node]:
-    return [n for r in rows.values() for m in (*METHODS, "fit") for n in r.get(m, [])]
+    """Every node, tier by tier (a task's `tier` in the spec, default 1) and in a tier data set by
+    data set (trial 0 of every row first), so a run stopped early leaves whole pairs."""
+    out = [((r["tier"], i), n) for r in rows.values() for m in (*METHODS, "fit") for i, n in enumerate(r.get(m, []))]
+    return [n for _, n in sorted(out, key=lambda t: t[0])]
 
 
 # =============================================================================================
@@ -146,7 +151,10 @@ def write_data(spec, rows: dict, outcome: graph.Outcome, reports: Path) -> dict:
     for label, r in rows.items():
         for method in METHODS:
             for i, n in enumerate(r.get(method, [])):
-                e = outcome[n]
+                e = outcome.entries.get(n.key)
+                if e is None or (method == "LWLSPI" and r["kind"] == "sim" and r["fit"][i].key not in outcome.entries):
+                    trials.append({"task": label, "method": method, "trial": i, "failed": NOT_RUN})
+                    continue
                 if method == "LWLSPI" and r["kind"] == "sim":
                     res = _lwlspi_sim(e)
                     fit = outcome[r["fit"][i]]
@@ -299,12 +307,14 @@ def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
               "|---|---|" + "---|" * (2 * len(keys) + 1)]
         for m in t["methods"]:
             sub = trials.filter((pl.col("task") == label) & (pl.col("method") == m))
-            fails = [x for x in sub["failed"].to_list() if x]
+            fails = [x for x in sub["failed"].to_list() if x and x != NOT_RUN]
+            not_run = sum(x == NOT_RUN for x in sub["failed"].to_list())
             vals = {k: _values(trials, label, m, k) for k in keys}
             cells = [_ms(vals[k], pct=k == "success") for k in keys]
             deltas = ["–" if m == "LWLSPI" else _delta(vals[k], lw[k], k == "success") for k in keys]
             fail = f"{len(fails)}: {fails[0]}" if fails else "0"
-            L.append(f"| {_method_label(spec, m)} | {len(sub)} | " + " | ".join(cells) + " | " + " | ".join(deltas)
+            done = f"{len(sub) - not_run}" + (f" (+{not_run} not run)" if not_run else "")
+            L.append(f"| {_method_label(spec, m)} | {done} | " + " | ".join(cells) + " | " + " | ".join(deltas)
                      + f" | {fail} |")
         L.append("")
     v = verdict(trials)
@@ -397,7 +407,7 @@ def plot(reports: Path, rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) 
 
 
 def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launcher | None = None,
-          cache: Path | None = None) -> Path:
+          cache: Path | None = None, available: bool = False) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
     t0, c0 = time.perf_counter(), cpu_seconds()
     out = Path(out or default_out()).expanduser().resolve()
@@ -406,12 +416,18 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
     paths = Paths.from_config(_config.compose(list(common)).paths)
     cold = cache_is_empty(paths.cache)
     rows = plan_nodes(spec, common)
-    outcome = graph.run(Cache(paths.cache), _targets(rows), launcher)
+    if available:  # what the cache holds, nothing computed (a run stopped for time)
+        cache_ = Cache(paths.cache)
+        found = {n.key: e for n in graph.closure(_targets(rows)) if (e := cache_.lookup(n.stage, n.key)) is not None}
+        outcome = graph.Outcome(found, graph.Counter())
+    else:
+        outcome = graph.run(Cache(paths.cache), _targets(rows), launcher)
     seconds = write_data(spec, rows, outcome, paths.reports)
     timing = paths.reports / "timing.json"
-    write_timing(timing, f"reproduce_peers_{budget}" if budget != "peers" else "reproduce_peers",
-                 time.perf_counter() - t0, cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
-    doc = json.loads(timing.read_text())
+    if not available:
+        write_timing(timing, f"reproduce_peers_{budget}" if budget != "peers" else "reproduce_peers",
+                     time.perf_counter() - t0, cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
+    doc = json.loads(timing.read_text()) if timing.is_file() else {}
     doc[f"reproduce_{budget}_fit_seconds"] = {
         "what": "per task, per method: training wall seconds of each data set (null: failed or not measured); "
                 "LWLSPI on the paper's tasks: the fit stage's wall time from the cache profile",
@@ -428,6 +444,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget", default="peers", help="a file of conf/reproduce/ (default peers)")
     ap.add_argument("--parts", type=int, default=None, help="with a launcher: jobs per wave (default 32)")
     ap.add_argument("--render", action="store_true", help="only redraw from reports/peers_data/")
+    ap.add_argument("--available", action="store_true",
+                    help="compute nothing: write the data of the rows the cache holds (the others marked not run)")
     ap.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -437,7 +455,7 @@ def main(argv: list[str] | None = None) -> int:
             reports = Paths.under(a.out or default_out()).reports
             render(reports)
         else:
-            reports = peers(a.out, a.budget, launcher, a.cache)
+            reports = peers(a.out, a.budget, launcher, a.cache, a.available)
     except (_config.ConfigError, graph.LaunchError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
