@@ -88,3 +88,13 @@ def test_missing_peers_venv_names_the_fix(tmp_path, monkeypatch):
     monkeypatch.setattr(peer_stages, "PEERS_PYTHON", tmp_path / "nope" / "python")
     with pytest.raises(peer_stages.PeersVenvMissing, match="make peers-venv"):
         peer_stages.peer_trial({"method": "iql"}, {}, tmp_path)
+
+
+def test_available_renders_every_row_and_marks_the_missing(tmp_path):
+    reports = peers.peers(tmp_path, "peers_tiny", available=True)  # an empty cache: nothing computed
+    trials = pl.read_parquet(reports / peers.DATA / "trials.parquet")
+    got = sorted(zip(trials["task"].to_list(), trials["method"].to_list(), trials["trial"].to_list(), strict=True))
+    assert got == _expected_rows(load_spec("peers_tiny"))
+    assert set(trials["failed"].to_list()) == {peers.NOT_RUN}
+    assert "not run" in (reports / "peers.md").read_text()
+    assert not (tmp_path / ".cache").exists() or not any((tmp_path / ".cache").glob("*/*"))
