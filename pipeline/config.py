@@ -113,7 +113,7 @@ def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = N
     the config leaves them null (default: the task's system; for a user's file, the lengths
     the config itself gives, until the data is read)."""
     from lwlspi import LWLSPI
-    from pipeline.params import SWITCHES, LWLSPIConfig, make_model, model_params
+    from pipeline.params import SWITCHES, LWLSPIConfig, execution_params, make_model, model_params
 
     known = {f for f in LWLSPIConfig.__dataclass_fields__}
     unknown = sorted(set(_get(cfg, "model").keys()) - known)
@@ -134,7 +134,7 @@ def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = N
         bounds = (_stand_in(params["u_min"], params["u_max"], -1.0),
                   _stand_in(params["u_max"], params["u_min"], 1.0))
     try:
-        model = make_model(params, bounds)
+        model = make_model(params, bounds, execution_params(cfg))
         assert isinstance(model, LWLSPI)
         model.check_params(n_obs, n_act)
     except (TypeError, ValueError) as e:

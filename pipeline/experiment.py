@@ -28,6 +28,7 @@ from pipeline.cache import Cache, Entry, file_sha256
 from pipeline.params import (
     data_params,
     eval_params,
+    execution_params,
     floats,
     model_params,
     noise_params,
@@ -78,6 +79,7 @@ def plan_simulated(label: str, cfg: DictConfig) -> TaskPlan:
     system, data = system_params(cfg), data_params(cfg)
     level, ev = noise_params(cfg), eval_params(cfg)
     model = model_params(cfg, float(make_system(system).dt))
+    execution = execution_params(cfg)
     seed, n = int(cfg.seed), int(cfg.trials)
     out = TaskPlan(label, str(cfg.task.name), cfg, gamma_sample=model["gamma_sample"])
     inputs = {}
@@ -86,7 +88,8 @@ def plan_simulated(label: str, cfg: DictConfig) -> TaskPlan:
                                       "seed": seed_doc(seed_for(seed, i, "generate"))})
         noisy = graph.node("noise", {"noise": level, "seed": seed_doc(seed_for(seed, i, "noise"))},
                            {"data": gen})
-        fitted = graph.node("fit", {"model": model, "episodes": None}, {"data": noisy})
+        fitted = graph.node("fit", {"model": model, "episodes": None}, {"data": noisy},
+                            context={"execution": execution})
         evaluated = graph.node("evaluate", {"system": system, "eval": ev}, {"policy": fitted})
         out.trials.append({"generate": gen, "noise": noisy, "fit": fitted, "evaluate": evaluated})
         inputs[f"fit/{i}"], inputs[f"evaluate/{i}"] = fitted, evaluated
@@ -215,12 +218,13 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
     rng = np.random.default_rng(seed_for(seed, 0, "split"))
     heldout = sorted(int(e) for e in rng.permutation(episodes)[:n_out])
     train = sorted(int(e) for e in episodes if int(e) not in set(heldout))
-    final = graph.node("fit", {"model": model, "episodes": None}, {"data": noisy})
+    execution = execution_params(cfg)
+    final = graph.node("fit", {"model": model, "episodes": None}, {"data": noisy}, context={"execution": execution})
     nodes = {"load": loaded, "noise": noisy, "fit": final}
     diag_inputs = {"final": final, "data": noisy}
     if heldout:
         nodes["fit_train"] = diag_inputs["train"] = graph.node(
-            "fit", {"model": model, "episodes": train}, {"data": noisy})
+            "fit", {"model": model, "episodes": train}, {"data": noisy}, context={"execution": execution})
     nodes["diagnose"] = graph.node("diagnose", {"heldout": heldout}, diag_inputs)
     second = graph.run(cache, [nodes["diagnose"], final])
     entries = {s: second[n] for s, n in nodes.items()}

@@ -86,11 +86,17 @@ class LWLSPIConfig:
     holdout_fraction: float = 0.2
     obs_scale: ObsScale | None = None
     evaluation: Evaluation = Evaluation.local
+    on_divergence: str = "fallback"  # fallback | raise ("raise" cannot be an Enum name; lwlspi checks it)
+    max_memory: Any = "2GB"         # null (one pass in memory), bytes, or a size such as "2GB"
+    n_jobs: int = 1                 # threads over chunks; the same bytes for every n_jobs
 
 
-# The switches passed to LWLSPI as they are (the others are converted in model_params).
+# The switches passed to LWLSPI as they are (the others are converted in model_params). n_jobs
+# changes how fast, never what (the partial sums are added in chunk order): it is an execution
+# setting, kept out of the stage's key (`execution_params`).
 _CONVERTED = ("gamma", "gamma_period", "u_min", "u_max", "initial_policy")
-SWITCHES = tuple(f.name for f in dataclasses.fields(LWLSPIConfig) if f.name not in _CONVERTED)
+EXECUTION = ("n_jobs",)
+SWITCHES = tuple(f.name for f in dataclasses.fields(LWLSPIConfig) if f.name not in _CONVERTED + EXECUTION)
 
 ConfigStore.instance().store(group="model", name="lwlspi_schema", node=LWLSPIConfig)
 
@@ -184,12 +190,17 @@ def model_params(cfg: DictConfig, dt: float) -> dict:
             "u_min": floats(m.u_min), "u_max": floats(m.u_max), "switches": switches}
 
 
-def make_model(params: dict, bounds: tuple) -> Any:
-    """lwlspi.LWLSPI from `model_params`; bounds = the data's (u_min, u_max), used where the
-    config leaves them null."""
+def execution_params(cfg: DictConfig) -> dict:
+    """The model settings that change how fast a fit runs but not what it gives (not hashed)."""
+    return {name: plain(getattr(cfg.model, name)) for name in EXECUTION}
+
+
+def make_model(params: dict, bounds: tuple, execution: dict | None = None) -> Any:
+    """lwlspi.LWLSPI from `model_params` (and `execution_params`); bounds = the data's
+    (u_min, u_max), used where the config leaves them null."""
     from lwlspi import LWLSPI
 
     u_min = bounds[0] if params["u_min"] is None else params["u_min"]
     u_max = bounds[1] if params["u_max"] is None else params["u_max"]
     return LWLSPI(gamma=params["gamma_sample"], u_min=u_min, u_max=u_max, initial_policy=None,
-                  **params["switches"])
+                  **params["switches"], **(execution or {}))

@@ -154,7 +154,8 @@ def noise(params: dict, inputs: dict, out: Path) -> list[str]:
 def fit(params: dict, inputs: dict, out: Path) -> list[str]:
     """LWLSPI on the dataset (or on some of its episodes): writes policy.npz and fit.json.
 
-    params : {"model": model_params, "episodes": null or a list of episode numbers}
+    params : {"model": model_params, "episodes": null or a list of episode numbers}, and
+        outside the key {"execution": execution_params} (n_jobs)
     inputs : {"data"}
 
     fit.json: n_models, n_iter, converged, cycle, the data support of the models (sum over
@@ -168,7 +169,7 @@ def fit(params: dict, inputs: dict, out: Path) -> list[str]:
     if params["episodes"] is not None:
         keep = np.isin(ds.frame["episode"].to_numpy(), np.asarray(params["episodes"], dtype=np.int64))
         y, u, y_next, j, terminal = y[keep], u[keep], y_next[keep], j[keep], terminal[keep]
-    model = make_model(params["model"], ds.action_bounds)
+    model = make_model(params["model"], ds.action_bounds, params.get("execution"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model.fit(y, u, y_next, j, terminal=terminal)

@@ -9,8 +9,8 @@ import warnings
 
 import numpy as np
 import pytest
+from helpers import make_model, pendulum_data
 from scipy.linalg import solve_discrete_are
-from test_lwlspi_helpers import make_model, pendulum_data
 
 from baselines.global_lspi import GlobalLSPI, u_quadratic
 from lwlspi import LWLSPI, NotFittedError

@@ -5,7 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
-from test_lwlspi_helpers import make_model, pendulum_data
+from helpers import make_model, pendulum_data
 
 from lwlspi import LWLSPI
 from lwlspi.chunked import chunk_rows, in_memory_bytes, parse_bytes

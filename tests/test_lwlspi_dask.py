@@ -7,7 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
-from test_lwlspi_helpers import make_model, pendulum_data
+from helpers import make_model, pendulum_data
 
 pytest.importorskip("distributed", reason="the [dask] extra (pip install lwlspi[dask]) is not installed")
 

@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from test_lwlspi_helpers import make_model, pendulum_data
+from helpers import make_model, pendulum_data
 
 import lwlspi.model
 from lwlspi import LWLSPI, DataValueError, DivergenceError, DivergenceWarning

@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from test_lwlspi_helpers import pendulum_data
+from helpers import pendulum_data
 
 from lwlspi import LWLSPI, DataWeightWarning, box_minimise
 from lwlspi.improvement import blended_quadratic_value, clip_minimise

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from conftest import PIPELINE_TINY, PROJECT_ROOT, pipeline_env, run_pipeline
+from helpers import cache_entries
 
 from pipeline.cache import MANIFEST, Cache, digest, verify
 
@@ -92,13 +93,6 @@ def test_concurrent_threads_compute_once(tmp_path):
     assert {(e.path / "a").read_bytes() for e in results} == {b"same"}
 
 
-def _entries(out: Path) -> dict[str, bytes]:
-    root = out / ".cache"
-    files = {p.relative_to(root): p for p in sorted(root.rglob("*")) if p.is_file()}
-    return {rel.as_posix(): p.read_bytes() for rel, p in files.items()
-            if not any(part.startswith(".") for part in rel.parts)}  # not locks, tmp, markers
-
-
 def test_stage_killed_midway_then_rerun_to_the_same_bytes(tmp_path):
     killed, clean = tmp_path / "killed", tmp_path / "clean"
     cmd = [sys.executable, "-m", "pipeline", f"paths.out={killed}", *PIPELINE_TINY]
@@ -121,7 +115,7 @@ def test_stage_killed_midway_then_rerun_to_the_same_bytes(tmp_path):
     run_pipeline(killed, *PIPELINE_TINY)
     assert not list((fit_dir / ".tmp").iterdir())  # the next writer removed it
     run_pipeline(clean, *PIPELINE_TINY)
-    assert _entries(killed) == _entries(clean)
+    assert cache_entries(killed) == cache_entries(clean)
 
 
 def test_two_concurrent_runs_on_one_cache(tmp_path):

@@ -1,31 +1,22 @@
 """End-to-end runs on a tiny budget: outputs, cache hits and invalidation, byte-identical re-runs,
 task=from_dataset, the run table."""
 
-import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 import polars as pl
 from conftest import PIPELINE_TINY, run_pipeline
+from helpers import cache_digests
 
 from pipeline import config, run_experiment
 from pipeline.params import seed_for
-from pipeline.paths import Paths
 from pipeline.runs import main as runs_main
 from pipeline.runs import read_runs, select
 
 
 def _cfg(out, *extra):
     return config.compose([f"paths.out={out}", *PIPELINE_TINY, *extra])
-
-
-def _cache_files(out: Path) -> dict[str, str]:
-    """sha256 of every cached stage file, by path relative to the cache (manifests included)."""
-    root = Paths.under(out).cache
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file() and "/.locks/" not in p.as_posix()
-            and "/.tmp/" not in p.as_posix()}
 
 
 def test_tiny_end_to_end_cli(pipeline_out):
@@ -78,7 +69,7 @@ def test_byte_identical_reruns_and_trial_seeds(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     ra = run_experiment(_cfg(a, "eval.per_iteration=true"))
     rb = run_experiment(_cfg(b, "eval.per_iteration=true"))
-    fa, fb = _cache_files(a), _cache_files(b)
+    fa, fb = cache_digests(a), cache_digests(b)
     assert fa == fb and any(k.endswith("policy.npz") for k in fa)
     assert any(k.endswith("dataset.parquet") for k in fa) and any(k.endswith("starts.parquet") for k in fa)
     per_it = ra.per_iteration

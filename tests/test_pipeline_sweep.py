@@ -6,7 +6,7 @@ from pathlib import Path
 import polars as pl
 import pytest
 from conftest import PIPELINE_TINY, run_pipeline
-from test_pipeline_cache import _entries
+from helpers import cache_entries as _entries
 
 from pipeline.aggregate import aggregate
 from pipeline.runs import compare, read_runs

@@ -29,3 +29,6 @@ select_iterate: last           # last | train | heldout: which iterate is kept
 holdout_fraction: 0.2          # share of transitions held out for select_iterate=heldout
 obs_scale: null                # null | std: standardise observations before placing the fields
 evaluation: local              # local | blended: each model's own LSTD, or the blended successor value
+on_divergence: fallback        # fallback | raise: a non-finite iterate keeps the last finite one (converged false), or fails
+max_memory: 2GB                # null = one pass in memory; else the fit accumulates over chunks within this budget
+n_jobs: 1                      # threads over chunks (-1: all cores); the same bytes for every n_jobs (not in the cache key)
