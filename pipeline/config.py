@@ -181,9 +181,13 @@ def validate(cfg: DictConfig) -> None:
         if path is None:
             raise ConfigError("data.path is required for task=from_dataset: "
                               "set it on the command line, e.g. data.path=FILE.parquet")
-        if not Path(str(path)).expanduser().is_file():
+        from pipeline.data import shards
+
+        if shards.is_sharded(str(path)):
+            _shards_info(str(path))
+        elif not Path(str(path)).expanduser().is_file():
             raise ConfigError(f"data.path must be an existing .parquet or .mcap file, got {path!r}")
-        if Path(str(path)).suffix.lower() not in (".parquet", ".mcap"):
+        elif Path(str(path)).suffix.lower() not in (".parquet", ".mcap"):
             raise ConfigError(f"data.path must end in .parquet or .mcap, got {path!r}")
         _number(cfg, "eval.holdout_fraction", low=0, high=1, high_open=True,
                 allowed="in [0, 1) (share of episodes held out)")
@@ -220,10 +224,30 @@ def data_dims(path: Path) -> tuple[int | None, int | None]:
     return _data_info(path)[:2]
 
 
+def _shards_info(spec: str) -> tuple[int, int, tuple]:
+    """`_data_info` of a folder or glob of Parquet shards, from their footers alone (every
+    shard's rows are checked by the load_shards stage). Raises ConfigError: nothing matches,
+    a shard is no dataset file, or the shards' schemas differ."""
+    from pipeline.data import shards
+    from pipeline.data.dataset import DatasetError
+
+    try:
+        meta = shards.inspect(shards.shard_paths(spec))
+    except DatasetError as e:
+        raise ConfigError("data.path must be an existing .parquet or .mcap file, or a folder or glob of "
+                          f"dataset shards: {' '.join(str(e).split())}") from None
+    b = meta["action_bounds"]
+    return (int(meta["n_obs"]), int(meta["n_act"]),
+            (np.asarray(b["low"], dtype=float).tolist(), np.asarray(b["high"], dtype=float).tolist()))
+
+
 def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None]:
     """`data_dims` and the file's action bounds (None for an .mcap: known after the import)."""
+    from pipeline.data import shards
     from pipeline.data.dataset import DatasetError, read_dataset
 
+    if shards.is_sharded(str(path)):
+        return _shards_info(str(path))
     st = path.stat()
     key = (str(path), st.st_size, st.st_mtime_ns)
     if key not in _DIMS:

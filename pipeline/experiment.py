@@ -191,6 +191,10 @@ def read_simulated(p: TaskPlan, outcome: graph.Outcome) -> TaskResult:
 
 
 def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
+    from pipeline.data import shards
+
+    if shards.is_sharded(str(cfg.data.path)):
+        return _sharded_task(label, cfg, cache)
     from pipeline.data.dataset import read_dataset
 
     path = Path(str(cfg.data.path)).expanduser().resolve()
@@ -211,7 +215,41 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
     _config.check_model(cfg, ds.n_obs, ds.n_act, tuple(np.asarray(b, dtype=float).tolist()
                                                        for b in ds.action_bounds))
     model = model_params(cfg, float(ds.metadata["sample_period"]))
-    episodes = np.unique(ds.frame["episode"].to_numpy())
+    episode = ds.frame["episode"].to_numpy()
+    del ds
+    return _dataset_fits(label, cfg, cache, str(path), loaded, noisy, first, model, episode, "")
+
+
+def _sharded_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
+    """load_shards -> noise_shards -> fit_shards (all / training episodes) -> diagnose_shards:
+    the task on a folder or glob of Parquet shards, streamed (pipeline.data.shards)."""
+    from pipeline.data import shards
+
+    spec = str(cfg.data.path)
+    paths = shards.shard_paths(spec)
+    seed = int(cfg.seed)
+    loaded = graph.node("load_shards", {"suffix": "shards", "shards_sha256": [file_sha256(p) for p in paths]},
+                        context={"paths": [str(p) for p in paths]})
+    noisy = graph.node("noise_shards", {"noise": noise_params(cfg),
+                                        "seed": seed_doc(seed_for(seed, 0, "noise"))}, {"data": loaded})
+    first = graph.run(cache, [noisy])
+    noisy_paths = shards.entry_shards(first[noisy])
+    meta = shards.inspect(noisy_paths)
+    b = meta["action_bounds"]
+    _config.check_model(cfg, int(meta["n_obs"]), int(meta["n_act"]),
+                        (np.asarray(b["low"], dtype=float).tolist(), np.asarray(b["high"], dtype=float).tolist()))
+    model = model_params(cfg, float(meta["sample_period"]))
+    episode = shards.episode_column(noisy_paths)
+    return _dataset_fits(label, cfg, cache, spec, loaded, noisy, first, model, episode, "_shards")
+
+
+def _dataset_fits(label: str, cfg: DictConfig, cache: Cache, data_path: str, loaded: graph.Node,
+                  noisy: graph.Node, first: graph.Outcome, model: dict, episode: np.ndarray,
+                  kind: str) -> TaskResult:
+    """The fits and diagnostics of a task on a user's data (stages fit<kind>, diagnose<kind>),
+    its split into training and held-out episodes drawn from the episode numbers."""
+    seed = int(cfg.seed)
+    episodes = np.unique(episode)
     fraction = float(cfg.eval.holdout_fraction)
     n_out = min(max(int(round(fraction * episodes.size)), 1), episodes.size - 1) \
         if fraction > 0 and episodes.size >= 2 else 0
@@ -219,13 +257,14 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
     heldout = sorted(int(e) for e in rng.permutation(episodes)[:n_out])
     train = sorted(int(e) for e in episodes if int(e) not in set(heldout))
     execution = execution_params(cfg)
-    final = graph.node("fit", {"model": model, "episodes": None}, {"data": noisy}, context={"execution": execution})
+    final = graph.node("fit" + kind, {"model": model, "episodes": None}, {"data": noisy},
+                       context={"execution": execution})
     nodes = {"load": loaded, "noise": noisy, "fit": final}
     diag_inputs = {"final": final, "data": noisy}
     if heldout:
         nodes["fit_train"] = diag_inputs["train"] = graph.node(
-            "fit", {"model": model, "episodes": train}, {"data": noisy}, context={"execution": execution})
-    nodes["diagnose"] = graph.node("diagnose", {"heldout": heldout}, diag_inputs)
+            "fit" + kind, {"model": model, "episodes": train}, {"data": noisy}, context={"execution": execution})
+    nodes["diagnose"] = graph.node("diagnose" + kind, {"heldout": heldout}, diag_inputs)
     second = graph.run(cache, [nodes["diagnose"], final])
     entries = {s: second[n] for s, n in nodes.items()}
     info = json.loads(entries["fit"].file(FIT_INFO).read_text())
@@ -244,7 +283,7 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
                "heldout_episodes": diag["heldout_episodes"],
                "on_bounds_fraction": diag["on_bounds_fraction"],
                "on_bounds_fraction_per_dim": diag["on_bounds_fraction_per_dim"],
-               "gamma_sample": model["gamma_sample"], "data_path": str(path),
+               "gamma_sample": model["gamma_sample"], "data_path": data_path,
                "policy_path": str(entries["fit"].file(POLICY)), "warnings": info["warnings"]}
     counted = [first.counter, second.counter]
     by: dict[str, dict[str, int]] = {}
@@ -254,7 +293,7 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
             row_["computed"] += v["computed"]
             row_["cached"] += v["cached"]
     # the second run finds load and noise again: count them once
-    for s in ("load", "noise"):
+    for s in ("load" + kind, "noise" + kind):
         if s in by:
             by[s]["cached"] -= 1
     return TaskResult(label, "from_dataset", summary, pl.DataFrame([row]), None, [entries],

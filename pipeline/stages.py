@@ -317,3 +317,136 @@ def diagnose(params: dict, inputs: dict, out: Path) -> list[str]:
     doc["on_bounds_fraction_per_dim"] = on.mean(axis=0).tolist()
     (out / DIAGNOSTICS).write_text(json.dumps(doc, sort_keys=True, indent=1))
     return [DIAGNOSTICS]
+
+
+# =============================================================================================
+# A dataset in Parquet shards: the same four stages, streaming (pipeline.data.shards)
+# =============================================================================================
+
+
+@stage("load_shards", version=1, sources=("pipeline.data.dataset", "pipeline.data.shards"))
+def load_shards(params: dict, inputs: dict, out: Path) -> list[str]:
+    """A user's folder or glob of dataset shards: each validated (one at a time), then
+    hard-linked (or copied) into the entry as shard-00000.parquet, ...
+
+    params : {"suffix": "shards", "shards_sha256": one per shard, in order} and, outside the
+        key, "paths" (the shards whose sha256 are in the key).
+    """
+    from pipeline.data import shards
+
+    paths = [Path(p) for p in params["paths"]]
+    shards.validate(paths)
+    return shards.place(paths, out)
+
+
+@stage("noise_shards", version=1, sources=("pipeline.data.noise", "pipeline.data.dataset",
+                                           "pipeline.data.shards"))
+def noise_shards(params: dict, inputs: dict, out: Path) -> list[str]:
+    """Sensor noise on y and j of every shard, in two streaming passes (the variances over all
+    shards, then the noise shard by shard): writes shard-00000.parquet, ... The law is the
+    noise stage's; the draws differ from it (see pipeline.data.shards).
+
+    params, inputs : as the noise stage's.
+    """
+    from pipeline.data import shards
+    from pipeline.data.noise import NOISE_ON
+
+    level, seed = params["noise"]["level"], seed_from_doc(params["seed"])
+    on = params["noise"].get("on", NOISE_ON)
+    extra = {"on": list(on)} if "on" in params["noise"] else {}
+    doc = {"level": level, "seed": seed_doc(seed), **extra, "sharded": True}
+    return shards.noisy_shards(shards.entry_shards(inputs["data"]), out, level,
+                               np.random.default_rng(seed), on, doc)
+
+
+def _shard_bounds(paths: list[Path]) -> tuple[np.ndarray, np.ndarray]:
+    from pipeline.data import shards
+
+    b = shards.inspect(paths[:1])["action_bounds"]
+    return np.asarray(b["low"], dtype=np.float64), np.asarray(b["high"], dtype=np.float64)
+
+
+@stage("fit_shards", version=1, sources=("lwlspi", "pipeline.data.dataset", "pipeline.data.shards",
+                                         "pipeline.params"))
+def fit_shards(params: dict, inputs: dict, out: Path) -> list[str]:
+    """LWLSPI.fit_chunks over the shards (or over some of their episodes), chunk by chunk
+    within model.max_memory: writes policy.npz and fit.json (as the fit stage's).
+
+    params, inputs : as the fit stage's.
+    """
+    from pipeline.data import shards
+
+    paths = shards.entry_shards(inputs["data"])
+    source = shards.learner_chunks(paths, params["episodes"])
+    model = make_model(params["model"], _shard_bounds(paths), params.get("execution"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model.fit_chunks(source)
+    model.save(out / POLICY)
+    support, n = 0.0, 0
+    for y, *_ in source():
+        support = support + model.weights(y).sum(axis=0)
+        n += y.shape[0]
+    info = {
+        "n_samples": int(n), "n_models": int(model.centres_.shape[0]), "n_iter": int(model.n_iter_),
+        "converged": bool(model.converged_), "cycle": model.cycle_,
+        "support_min": float(np.min(support)), "support_median": float(np.median(support)),
+        "gamma_sample": params["model"]["gamma_sample"],
+        "warnings": sorted({f"{w.category.__name__}: {w.message}" for w in caught}),
+        "history": [{"iteration": h["iteration"], "relative_change": float(h["relative_change"]),
+                     "td_rms": float(h["td_rms"]), "n_rank_deficient": int(h["n_rank_deficient"])}
+                    for h in model.history_],
+    }
+    write_json(out / FIT_INFO, info)
+    return [POLICY, FIT_INFO]
+
+
+@stage("diagnose_shards", version=1, sources=("lwlspi", "pipeline.data.dataset", "pipeline.data.shards"))
+def diagnose_shards(params: dict, inputs: dict, out: Path) -> list[str]:
+    """The diagnose stage's diagnostics.json, accumulated batch by batch over the shards.
+
+    params, inputs : as the diagnose stage's.
+    """
+    from lwlspi import LWLSPI
+    from pipeline.data import shards
+    from pipeline.data.dataset import _column_numpy
+
+    heldout = np.asarray(params["heldout"], dtype=np.int64)
+    paths = shards.entry_shards(inputs["data"])
+    m = LWLSPI.load(inputs["train"].file(POLICY)) if "train" in inputs and heldout.size else None
+    final = LWLSPI.load(inputs["final"].file(POLICY))
+    lo, hi = final.u_min_, final.u_max_
+    tol = 1e-9 * np.maximum(1.0, np.abs(hi - lo))
+    sq = {"test": 0.0, "train": 0.0, "j": 0.0}
+    count = {"test": 0, "train": 0}
+    on_any, on_dim, n = 0, np.zeros(lo.shape[0]), 0
+    episodes: set[int] = set()
+    for t in shards.batches(paths, shards.LEARNER + ("episode",)):
+        y, u, y_next, j, terminal, episode = (_column_numpy(t, c) for c in shards.LEARNER + ("episode",))
+        episodes.update(np.unique(episode).tolist())
+        n += y.shape[0]
+        if m is not None:
+            q_next = np.where(~terminal, m.q_value(y_next, m.policy(y_next)), 0.0)
+            delta = j + m.gamma * q_next - m.q_value(y, u)
+            test = np.isin(episode, heldout)
+            sq["test"] += float(np.sum(delta[test] ** 2))
+            sq["train"] += float(np.sum(delta[~test] ** 2))
+            sq["j"] += float(np.sum(j**2))
+            count["test"] += int(test.sum())
+            count["train"] += int((~test).sum())
+        pi = final.policy(y)
+        on = (np.abs(pi - lo) <= tol) | (np.abs(pi - hi) <= tol)
+        on_any += int(on.any(axis=1).sum())
+        on_dim += on.sum(axis=0)
+    doc: dict[str, Any] = {"heldout_episodes": [int(e) for e in heldout], "n_episodes": len(episodes)}
+    if m is not None:
+        rms = lambda s, c: float(np.sqrt(s / c)) if c else float("nan")  # noqa: E731
+        doc["td_rmse_heldout"] = rms(sq["test"], count["test"])
+        doc["td_rmse_train"] = rms(sq["train"], count["train"])
+        doc["cost_rms"] = rms(sq["j"], n)
+    else:
+        doc["td_rmse_heldout"] = doc["td_rmse_train"] = None
+    doc["on_bounds_fraction"] = on_any / n if n else float("nan")
+    doc["on_bounds_fraction_per_dim"] = (on_dim / max(n, 1)).tolist()
+    (out / DIAGNOSTICS).write_text(json.dumps(doc, sort_keys=True, indent=1))
+    return [DIAGNOSTICS]

@@ -1,0 +1,282 @@
+"""A dataset in several Parquet files ("shards"), read chunk by chunk, never all at once.
+
+A big log is often written as many files: ``logs/part-00000.parquet``, ``part-00001``, ...
+Each shard is a dataset file of its own (`pipeline.data.dataset` format, with its
+``lwlspi.dataset`` metadata), and the dataset is their rows in the order of the file names
+(sorted as strings: zero-pad the numbers). Every shard has the same columns and the same
+n_obs, n_act, n_state, action_bounds and sample_period; an episode may run on from the end of
+one shard into the start of the next, but may not come back later.
+
+    paths = shard_paths("logs/")                # or "logs/part-*.parquet"
+    meta = inspect(paths)                       # footers only: shapes, bounds, equal schemas
+    validate(paths)                             # each shard read and checked, one at a time
+    for y, u, y_next, j, terminal, w in learner_chunks(paths)(): ...
+
+At most one shard is held in memory (validation, noise), or one batch of rows (`BATCH_ROWS`,
+the fit and the diagnostics): a shard must fit in memory, the dataset need not.
+
+Noise on shards (`noisy_shards`) has two passes: the population variance of each column over
+all shards (combined batch by batch, Chan et al.), then per shard the noise of
+`pipeline.data.noise` at that variance. The law is the same as the single-file noise; the
+draws are not (they are drawn shard by shard: y's, then j's, per shard), so a sharded dataset
+and the same rows in one file get different noise for the same seed.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import shutil
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.data.dataset import (
+    METADATA_KEY,
+    DatasetError,
+    _column_numpy,
+    _read_metadata,
+    read_dataset,
+    write_dataset,
+)
+
+SHARD_NAME = "shard-{:05d}.parquet"  # a shard's name inside a cache entry
+BATCH_ROWS = 1 << 16                 # rows per chunk read for the fit and the diagnostics
+_GLOB = set("*?[")
+_SAME = ("n_obs", "n_act", "n_state", "action_bounds", "sample_period", "control_period")
+LEARNER = ("observation", "action", "next_observation", "cost", "terminated")
+
+
+def is_sharded(spec: str | os.PathLike) -> bool:
+    """True when `spec` (a data.path) is a folder or a glob pattern, not one file."""
+    text = str(spec)
+    return bool(_GLOB & set(text)) or Path(text).expanduser().is_dir()
+
+
+def shard_paths(spec: str | os.PathLike) -> list[Path]:
+    """The shards of a folder (its *.parquet files) or of a glob, sorted by name.
+
+    Raises DatasetError when nothing matches or a match is not a .parquet file."""
+    text = str(Path(str(spec)).expanduser())
+    if Path(text).is_dir():
+        paths = sorted(Path(text).glob("*.parquet"))
+        if not paths:
+            raise DatasetError(f"{spec}: the folder holds no .parquet shard; fix: point data.path "
+                               "at a folder of dataset shards (*.parquet) or at one file")
+    else:
+        paths = sorted(Path(p) for p in glob.glob(text, recursive=True))
+        if not paths:
+            raise DatasetError(f"{spec}: the glob matches no file; fix: check the pattern (quote "
+                               "it on the command line, e.g. data.path='logs/part-*.parquet')")
+        other = [p for p in paths if p.suffix.lower() != ".parquet" or not p.is_file()]
+        if other:
+            raise DatasetError(f"{spec}: the glob matches {other[0]}, which is not a .parquet file; "
+                               "fix: narrow the pattern to the shards, e.g. 'logs/*.parquet'")
+    return [p.resolve() for p in paths]
+
+
+def _shape(meta: dict[str, Any]) -> dict[str, Any]:
+    return {k: meta.get(k) for k in _SAME}
+
+
+def _columns(schema: pa.Schema) -> list[tuple[str, str]]:
+    return [(f.name, str(f.type)) for f in schema]
+
+
+def inspect(paths: Sequence[Path]) -> dict[str, Any]:
+    """The metadata of the first shard, after checking from the footers alone (no data read)
+    that every shard is a dataset file with the same columns, shapes and bounds.
+
+    Returns that metadata with ``n_rows`` the total and ``shards`` the number of shards."""
+    first_meta: dict[str, Any] | None = None
+    first_cols: list | None = None
+    total = 0
+    for path in paths:
+        try:
+            pfile = pq.ParquetFile(path)
+        except (pa.ArrowException, OSError) as exc:
+            raise DatasetError(f"{path}: not a readable Parquet file, it is truncated or corrupt "
+                               f"({' '.join(str(exc).split())}); fix: copy the shard again") from None
+        schema = pfile.schema_arrow
+        if METADATA_KEY not in (schema.metadata or {}):
+            raise DatasetError(f"{path}: a shard without '{METADATA_KEY.decode()}' metadata; fix: "
+                               "write every shard with pipeline.data.dataset.write_dataset (a plain "
+                               "Parquet file is read only as a single data.path)")
+        meta = _read_metadata(path, schema)
+        cols = _columns(schema)
+        if first_meta is None:
+            first_meta, first_cols, first = meta, cols, path
+        elif _shape(meta) != _shape(first_meta) or cols != first_cols:
+            what = next((f"{k} {meta.get(k)!r} (first shard: {first_meta.get(k)!r})" for k in _SAME
+                         if meta.get(k) != first_meta.get(k)),
+                        f"columns {cols} (first shard: {first_cols})")
+            raise DatasetError(f"{path}: its schema differs from the first shard {first}: {what}; "
+                               "fix: write every shard with the same columns and metadata")
+        total += pfile.metadata.num_rows
+    assert first_meta is not None, "inspect needs at least one shard"
+    return dict(first_meta, n_rows=total, shards=len(paths))
+
+
+def validate(paths: Sequence[Path]) -> dict[str, int]:
+    """Read and check every shard as `read_dataset` does (one at a time), and that no episode
+    comes back after another began. Raises DatasetError naming the shard; returns counts."""
+    inspect(paths)
+    ended: set[int] = set()
+    last = None
+    rows = 0
+    for path in paths:
+        ds = read_dataset(path)
+        episode = ds.frame["episode"].to_numpy()
+        rows += episode.size
+        if not episode.size:
+            continue
+        firsts = episode[np.r_[True, episode[1:] != episode[:-1]]]
+        back = [int(e) for e in firsts if int(e) in ended and not (e == firsts[0] and e == last)]
+        if back:
+            raise DatasetError(f"{path}, column 'episode': episode {back[0]} also appears in an "
+                               "earlier shard, not right before; fix: keep each episode's rows "
+                               "contiguous, in shard order")
+        ended.update(int(e) for e in firsts)
+        last = int(episode[-1])
+    return {"n_rows": rows, "n_episodes": len(ended)}
+
+
+def place(paths: Sequence[Path], out: Path) -> list[str]:
+    """Hard-link (or copy, across file systems) the shards into `out` as shard-00000.parquet, ..."""
+    names = []
+    for i, path in enumerate(paths):
+        name = SHARD_NAME.format(i)
+        try:
+            os.link(path, out / name)
+        except OSError:
+            shutil.copyfile(path, out / name)
+        names.append(name)
+    return names
+
+
+def entry_shards(entry) -> list[Path]:
+    """The shard files of a cache entry, in order."""
+    return [entry.file(n) for n in sorted(entry.files()) if n.startswith("shard-")]
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading in chunks
+# ---------------------------------------------------------------------------------------------
+
+
+def batches(paths: Sequence[Path], columns: Sequence[str], rows: int = BATCH_ROWS) -> Iterator[pa.Table]:
+    """Tables of at most `rows` rows with `columns`, shard after shard, in order."""
+    for path in paths:
+        pfile = pq.ParquetFile(path)
+        for batch in pfile.iter_batches(batch_size=rows, columns=list(columns), use_threads=False):
+            yield pa.Table.from_batches([batch])
+
+
+def episode_column(paths: Sequence[Path]) -> np.ndarray:
+    """The episode number of every row, read from the shards' episode column alone."""
+    parts = [pq.read_table(p, columns=["episode"]).column("episode").to_numpy() for p in paths]
+    return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+
+
+def learner_chunks(paths: Sequence[Path], episodes=None,
+                   rows: int = BATCH_ROWS) -> Callable[[], Iterator[tuple]]:
+    """A source for ``LWLSPI.fit_chunks``: each call reads the shards again, yielding
+    (y, u, y_next, j, terminal, None) per batch, only the rows of `episodes` (None: all)."""
+    keep = None if episodes is None else np.asarray(episodes, dtype=np.int64)
+
+    def source() -> Iterator[tuple]:
+        columns = LEARNER + (("episode",) if keep is not None else ())
+        for t in batches(paths, columns, rows):
+            arrays = [_column_numpy(t, c) for c in LEARNER]
+            if keep is not None:
+                sel = np.isin(_column_numpy(t, "episode"), keep)
+                if not sel.any():
+                    continue
+                arrays = [a[sel] for a in arrays]
+            yield (*arrays, None)
+
+    return source
+
+
+# ---------------------------------------------------------------------------------------------
+# Noise in two passes
+# ---------------------------------------------------------------------------------------------
+
+
+def column_variance(paths: Sequence[Path]) -> tuple[np.ndarray, float, int]:
+    """Population variance (ddof 0) of each observation dimension and of the cost over all
+    shards, batch by batch: (var_y (R,), var_j, N). Batches are merged as in Chan et al.:
+    M2 = M2_a + M2_b + d^2 n_a n_b / n, d = mean_b - mean_a."""
+    n, mean, m2 = 0, None, None
+    for t in batches(paths, ("observation", "cost")):
+        x = np.column_stack([_column_numpy(t, "observation"), _column_numpy(t, "cost")])
+        nb = x.shape[0]
+        if not nb:
+            continue
+        mb = x.mean(axis=0)
+        m2b = ((x - mb) ** 2).sum(axis=0)
+        if mean is None:
+            n, mean, m2 = nb, mb, m2b
+            continue
+        d = mb - mean
+        total = n + nb
+        mean = mean + d * nb / total
+        m2 = m2 + m2b + d**2 * n * nb / total
+        n = total
+    if mean is None:
+        return np.zeros(0), 0.0, 0
+    var = m2 / n
+    return var[:-1], float(var[-1]), n
+
+
+def noisy_shards(paths: Sequence[Path], out: Path, level: float, rng: np.random.Generator,
+                 on: Sequence[str], noise_doc: dict) -> list[str]:
+    """Each shard with sensor noise (pipeline.data.noise's law), written to `out` under the
+    same shard names; metadata gets ``noise = noise_doc``.
+
+    sigma_y,i = sqrt(level Var(y_i)), sigma_j = sqrt(level Var(j)), the variances over all
+    shards (first pass). Per shard (second pass), one draw per distinct reading, then one per
+    transition for j; a reading shared across a shard boundary (the last next_observation of
+    one shard = the first observation of the next, same episode) keeps its first draw."""
+    from pipeline.data.noise import _check_level, _reading_positions, check_on
+
+    level, on = _check_level(level), check_on(on)
+    sigma_y = sigma_j = None
+    if level > 0:
+        var_y, var_j, _ = column_variance(paths)
+        sigma_y, sigma_j = np.sqrt(level * var_y), float(np.sqrt(level * var_j))
+    carry = None  # (episode, reading, its noise) of the last next_observation so far
+    names = []
+    for i, path in enumerate(paths):
+        ds = read_dataset(path)
+        tr = ds.transitions()
+        n = len(tr)
+        if level > 0 and n:
+            y = np.asarray(tr.observation, dtype=np.float64)
+            y_next = np.asarray(tr.next_observation, dtype=np.float64)
+            pos_obs, pos_next, n_readings = _reading_positions(tr)
+            # y~_m = y_m + e_m, one draw per distinct reading m;  j~_n = j_n + e_n
+            e = rng.standard_normal((n_readings, y.shape[1])) * sigma_y
+            e_j = rng.standard_normal(n) * sigma_j
+            if carry is not None and tr.episode[0] == carry[0] and np.array_equal(y[0], carry[1]):
+                e[pos_obs[0]] = carry[2]
+            carry = (tr.episode[-1], y_next[-1].copy(), e[pos_next[-1]].copy())
+            noisy = {}
+            if "y" in on:
+                noisy["observation"], noisy["next_observation"] = y + e[pos_obs], y_next + e[pos_next]
+            if "j" in on:
+                noisy["cost"] = np.asarray(tr.cost, dtype=np.float64) + e_j
+            tr = tr.replace(**noisy)
+        name = SHARD_NAME.format(i)
+        write_dataset(out / name, tr, dict(ds.metadata, noise=noise_doc))
+        names.append(name)
+        del ds, tr
+    return names
+
+
+__all__ = ["BATCH_ROWS", "SHARD_NAME", "batches", "column_variance", "entry_shards", "episode_column",
+           "inspect", "is_sharded", "learner_chunks", "noisy_shards", "place", "shard_paths", "validate"]

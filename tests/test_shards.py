@@ -1,0 +1,189 @@
+"""task=from_dataset on a folder or glob of Parquet shards (pipeline.data.shards): the same
+fit as one file, bad shards and bad globs refused in one line, streaming noise."""
+
+import os
+import sys
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from helpers import pendulum_data
+
+from pipeline import __main__ as entry
+from pipeline import config, run_experiment
+from pipeline.config import ConfigError
+from pipeline.data import shards
+from pipeline.data.dataset import DatasetError, dataset_from_arrays, read_dataset, write_dataset
+from pipeline.data.noise import add_noise
+from sims.transitions import Transitions
+
+FIT = ["task=from_dataset", "model.sigma2=2.0", "model.w_min=0.2", "model.gamma=0.3",
+       "model.max_iter=60", "model.tol=1e-9", "eval.holdout_fraction=0.25"]
+META = {"sample_period": 0.025, "action_bounds": {"low": [-5.0], "high": [5.0]}}
+
+
+def transitions(n_episodes=4, n_steps=150, seed=0) -> Transitions:
+    y, u, y_next, j = pendulum_data(np.random.default_rng(seed), n_episodes, n_steps)
+    return dataset_from_arrays(y, u, y_next, j, episode=np.repeat(np.arange(n_episodes), n_steps),
+                               dt=0.025)
+
+
+def rows(tr: Transitions, a: int, b: int) -> Transitions:
+    return type(tr)(**{f: getattr(tr, f)[a:b] for f in tr.__dataclass_fields__})
+
+
+def write_shards(folder, tr: Transitions, cuts, meta=META):
+    """Shards of the rows between the cuts (mid-episode cuts included)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    edges = [0, *cuts, len(tr)]
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        write_dataset(folder / f"part-{i:03d}.parquet", rows(tr, a, b), meta)
+    return folder
+
+
+def cli(monkeypatch, capsys, *args):
+    monkeypatch.setattr(sys, "argv", ["pipeline", *map(str, args)])
+    monkeypatch.setenv("HYDRA_FULL_ERROR", "0")
+    code = 0
+    try:
+        entry.cli()
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else 1
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+# =============================================================================================
+# The same fit as one file
+# =============================================================================================
+
+
+def test_shards_give_the_fit_of_the_same_rows_in_one_file(tmp_path):
+    from lwlspi import LWLSPI
+
+    tr = transitions()
+    one = write_dataset(tmp_path / "one.parquet", tr, META)
+    folder = write_shards(tmp_path / "logs", tr, [100, 150, 380, 450])  # cuts inside episodes too
+    results = {}
+    for name, path in (("file", one), ("folder", folder), ("glob", f"{folder}/part-*.parquet")):
+        cfg = config.compose([f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={path}", "noise.level=0"])
+        (res,) = run_experiment(cfg).tasks
+        results[name] = res
+    file, folder_res = results["file"], results["folder"]
+    assert set(folder_res.entries[0]) == {"load", "noise", "fit", "fit_train", "diagnose"}
+    assert folder_res.entries[0]["fit"].stage == "fit_shards"
+    assert results["glob"].entries[0]["fit"].key == folder_res.entries[0]["fit"].key  # same shards
+    a = LWLSPI.load(file.summary["policy_path"])
+    b = LWLSPI.load(folder_res.summary["policy_path"])
+    assert a.converged_ and b.converged_ and a.n_iter_ == b.n_iter_
+    np.testing.assert_array_equal(a.centres_, b.centres_)
+    np.testing.assert_allclose(b.theta_, a.theta_, rtol=1e-10, atol=1e-10 * np.abs(a.theta_).max())
+    s, t = file.summary, folder_res.summary
+    assert s["heldout_episodes"] == t["heldout_episodes"] and len(s["heldout_episodes"]) == 1
+    for key in ("n_samples", "n_episodes", "n_models", "n_iter", "converged"):
+        assert s[key] == t[key], key
+    for key in ("td_rmse_heldout", "td_rmse_train", "support_min", "support_median", "on_bounds_fraction"):
+        assert t[key] == pytest.approx(s[key], rel=1e-8), key
+
+
+# =============================================================================================
+# Refused, in one line
+# =============================================================================================
+
+
+def test_a_bad_shard_is_named_in_one_line(tmp_path, monkeypatch, capsys):
+    tr = transitions()
+    folder = write_shards(tmp_path / "logs", tr, [200, 400])
+    t = pq.read_table(folder / "part-001.parquet")  # a value write_dataset would refuse
+    cost = t.column("cost").to_numpy().copy()
+    cost[7] = 1e300
+    t = t.set_column(t.column_names.index("cost"), t.schema.field("cost"), pa.array(cost))
+    pq.write_table(t, folder / "part-001.parquet")  # passes the footer check
+    with pytest.raises(DatasetError) as info:
+        shards.validate(shards.shard_paths(folder))
+    assert "part-001.parquet" in str(info.value) and "column 'cost'" in str(info.value)
+    assert "\n" not in str(info.value)
+    code, err = cli(monkeypatch, capsys, f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={folder}")
+    assert code == 2 and len(err) == 1 and "part-001.parquet" in err[0] and "fix" in err[0], err
+
+
+def test_a_glob_that_matches_nothing_is_refused_before_any_stage(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "out"
+    code, err = cli(monkeypatch, capsys, f"paths.out={out}", *FIT, f"data.path={tmp_path}/none-*.parquet")
+    assert code == 2 and len(err) == 1 and "matches no file" in err[0] and "fix" in err[0], err
+    assert not out.exists()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ConfigError, match="holds no .parquet shard"):
+        config.check(config.compose([f"paths.out={out}", *FIT, f"data.path={tmp_path / 'empty'}"]))
+
+
+def test_shards_with_differing_schemas_are_refused(tmp_path, monkeypatch, capsys):
+    tr = transitions()
+    folder = write_shards(tmp_path / "logs", tr, [300])
+    other = dict(META, action_bounds={"low": [-2.0], "high": [2.0]})
+    write_dataset(folder / "part-001.parquet", rows(tr, 300, 600), other)
+    with pytest.raises(ConfigError, match="part-001.parquet: its schema differs from the first shard"):
+        config.check(config.compose([f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={folder}"]))
+    y2 = np.column_stack([tr.observation, tr.observation[:, :1]])  # three observation dimensions
+    write_dataset(folder / "part-001.parquet", rows(tr, 300, 600).replace(
+        observation=y2[300:600], next_observation=np.column_stack(
+            [tr.next_observation, tr.next_observation[:, :1]])[300:600]), META)
+    code, err = cli(monkeypatch, capsys, f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={folder}")
+    assert code == 2 and len(err) == 1 and "n_obs 3 (first shard: 2)" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_episode_coming_back_in_a_later_shard_is_refused(tmp_path):
+    tr = transitions()
+    folder = write_shards(tmp_path / "logs", tr, [300])
+    write_dataset(folder / "part-002.parquet", rows(tr, 0, 10), META)  # episode 0 again
+    with pytest.raises(DatasetError, match="part-002.parquet, column 'episode': episode 0 also appears"):
+        shards.validate(shards.shard_paths(folder))
+
+
+# =============================================================================================
+# Streaming pieces
+# =============================================================================================
+
+
+def test_streamed_variance_equals_the_whole_column(tmp_path):
+    tr = transitions()
+    paths = shards.shard_paths(write_shards(tmp_path / "logs", tr, [1, 77, 300, 301]))
+    var_y, var_j, n = shards.column_variance(paths)
+    assert n == len(tr)
+    np.testing.assert_allclose(var_y, tr.observation.var(axis=0), rtol=1e-12)
+    assert var_j == pytest.approx(tr.cost.var(), rel=1e-12)
+
+
+def test_streamed_noise_has_the_single_file_law_and_links_readings_across_shards(tmp_path):
+    tr = transitions(n_episodes=4, n_steps=2000, seed=1)
+    paths = shards.shard_paths(write_shards(tmp_path / "logs", tr, [1000, 2500, 6000]))
+    out = tmp_path / "noisy"
+    out.mkdir()
+    names = shards.noisy_shards(paths, out, 0.1, np.random.default_rng(3), ("j", "y"), {"level": 0.1})
+    noisy = [read_dataset(out / n).transitions() for n in names]
+    y = np.concatenate([t.observation for t in noisy])
+    y_next = np.concatenate([t.next_observation for t in noisy])
+    same_episode = tr.episode[1:] == tr.episode[:-1]
+    np.testing.assert_array_equal(y_next[:-1][same_episode], y[1:][same_episode])  # across cuts too
+    e = y - tr.observation
+    single = add_noise(tr, 0.1, np.random.default_rng(3)).observation - tr.observation
+    assert not np.allclose(e, single)  # other draws ...
+    np.testing.assert_allclose(e.var(axis=0), 0.1 * tr.observation.var(axis=0), rtol=0.1)  # ... same law
+    np.testing.assert_allclose(single.var(axis=0), 0.1 * tr.observation.var(axis=0), rtol=0.1)
+    j = np.concatenate([t.cost for t in noisy])
+    assert np.var(j - tr.cost) == pytest.approx(0.1 * tr.cost.var(), rel=0.1)
+    assert read_dataset(out / names[0]).metadata["noise"] == {"level": 0.1}
+    unchanged = tmp_path / "zero"
+    unchanged.mkdir()
+    shards.noisy_shards(paths, unchanged, 0.0, np.random.default_rng(3), ("j", "y"), {"level": 0.0})
+    for p, n in zip(paths, names, strict=True):
+        np.testing.assert_array_equal(read_dataset(unchanged / n).arrays()[0], read_dataset(p).arrays()[0])
+
+
+def test_a_glob_matching_another_kind_of_file_is_refused(tmp_path):
+    write_shards(tmp_path / "logs", transitions(), [300])
+    (tmp_path / "logs" / "part-notes.txt").write_text("x")
+    with pytest.raises(DatasetError, match="part-notes.txt, which is not a .parquet file"):
+        shards.shard_paths(f"{tmp_path}/logs/part-*")
+    assert os.path.basename(shards.shard_paths(tmp_path / "logs")[0]) == "part-000.parquet"
