@@ -178,7 +178,7 @@ def write_data(spec, rows: dict, outcome: graph.Outcome, reports: Path) -> dict:
         {"task": [], "method": [], "trial": [], "step": []}, schema={"task": pl.String, "method": pl.String,
                                                                     "trial": pl.Int64, "step": pl.Int64})
     write_parquet(tmp / "curves.parquet", curve_frame)
-    write_json(tmp / "rows.json", {"spec": OmegaConf.to_container(spec),
+    write_json(tmp / "rows.json", {"spec": OmegaConf.to_container(spec), "order": list(rows),
                                    "tasks": {label: {"kind": r["kind"], "task": r["task"],
                                                      "methods": [m for m in METHODS if r.get(m)]}
                                              for label, r in rows.items()}})
@@ -283,9 +283,11 @@ def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
          "percentage points); (n) = pairs. Fit times (training only, wall seconds on shared cores) are in "
          "reports/timing.json (`reproduce_peers_fit_seconds`), not here: they depend on the machine's load.", "",
          "## Tuning effort", "",
-         "- **LWLSPI**: none per task. The paper's systems run the repository's experiment files "
-         f"({', '.join('`' + ' '.join(t['overrides']) + '`' for t in spec['paper'])}), chosen earlier on these "
-         "systems (docs/beyond.md). Every Gymnasium task gets the same generic switches: "
+         "- **LWLSPI**: on the paper's systems, the repository's experiment files "
+         f"({', '.join('`' + ' '.join(t['overrides']) + '`' for t in spec['paper'])}), whose switches were "
+         "chosen earlier on seed 0 of these very systems and test starts (docs/beyond.md): tuned there, by "
+         "hand, on the data seeds used here. On the Gymnasium tasks, none per task: every task gets the same "
+         "generic switches: "
          f"`{' '.join(g['overrides'])}` (observations standardised, sigma2 in data-variance units on every "
          f"dimension, blended evaluation), with γ {gcfg_gamma(g)} per environment step. Only what the method "
          "reads from the data (the scale of each dimension, its centres) differs between tasks.",
@@ -299,7 +301,9 @@ def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
          f"{p['n_steps']} gradient steps (the papers: 0.5-1M) because of the compute cap, scored every "
          f"{p['eval_every']} steps (the curves of the plot show whether they flattened).", ""]
     L += ["## Results", ""]
-    for label, t in rows["tasks"].items():
+    L += summary(rows, trials)
+    for label in rows["order"]:
+        t = rows["tasks"][label]
         keys = _metrics(t["kind"], label)
         lw = {k: _values(trials, label, "LWLSPI", k) for k in keys}
         L += [f"### {label}", "", "| method | data sets | " + " | ".join(keys) + " | " +
@@ -341,6 +345,25 @@ def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
     return "\n".join(L) + "\n"
 
 
+def summary(rows: dict, trials: pl.DataFrame) -> list[str]:
+    """One line per task: each method's headline metric (mean over its data sets, their number)."""
+    methods = [m for m in METHODS if any(m in t["methods"] for t in rows["tasks"].values())]
+    L = ["The whole field at a glance: each task's headline metric, mean over data sets (number of data "
+         "sets); the per-task sections below give the spread, the paired differences and the failures.", "",
+         "| task | metric | " + " | ".join(methods) + " |", "|---|---|" + "---|" * len(methods)]
+    for label in rows["order"]:
+        t = rows["tasks"][label]
+        key = _metrics(t["kind"], label)[-1]
+        cells = []
+        for m in methods:
+            v = _values(trials, label, m, key) if m in t["methods"] else np.array([])
+            v = v[np.isfinite(v)]
+            cells.append("–" if v.size == 0 else (f"{100 * v.mean():.0f} % ({v.size})" if key == "success"
+                                                 else f"{v.mean():.2f} ({v.size})"))
+        L.append(f"| {label} | {key} | " + " | ".join(cells) + " |")
+    return L + [""]
+
+
 def gcfg_gamma(g: dict) -> str:
     gam = [o for o in g["overrides"] if o.startswith("model.gamma=")]
     return gam[-1].split("=", 1)[1] if gam else "(the experiment's)"
@@ -352,7 +375,7 @@ def plot(reports: Path, rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = list(rows["tasks"].items())
+    tasks = [(label, rows["tasks"][label]) for label in rows["order"]]
     curve_tasks = sorted(set(curves["task"].to_list())) if len(curves) else []
     n = len(tasks) + len(curve_tasks)
     cols = min(4, n)
