@@ -7,6 +7,8 @@ A simulated task of n trials is n chains generate -> noise -> fit -> evaluate (t
 by SeedSequence(seed, spawn_key=(i, stage))) and one `trials` node that gathers them. A task on
 a user's file is load -> noise -> fit (all episodes, and the training episodes) -> diagnose;
 its split into training and held-out episodes needs the data, so it is planned in two steps.
+On a folder or glob of Parquet shards the same chain runs streamed: load_shards -> noise_shards
+-> fit_shards -> diagnose_shards (pipeline.data.shards).
 """
 
 from __future__ import annotations
@@ -308,20 +310,13 @@ def _dataset_fits(label: str, cfg: DictConfig, cache: Cache, data_path: str, loa
 
 def _export(paths: Paths, task: str, entry: Entry) -> Path:
     """Hard-link a generated dataset into paths.datasets (a copy across file systems)."""
-    import shutil
+    from pipeline.io import hard_link
 
     source = entry.file(DATASET)
     target = paths.dataset_export(task, entry.key)
     if target.exists() and (os.path.samefile(target, source) or file_sha256(target) == file_sha256(source)):
         return target
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-    try:
-        os.link(source, tmp)
-    except OSError:
-        shutil.copyfile(source, tmp)
-    os.replace(tmp, target)
-    return target
+    return hard_link(source, target)
 
 
 def run_experiment(cfg: DictConfig, run_dir: str | os.PathLike | None = None,
