@@ -24,6 +24,7 @@ from .chunked import ChunkedLSTD, chunk_rows, in_memory_bytes, parse_bytes
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, accumulate_einsum, solve_models, td_bad_rows, td_errors
+from .symmetry import check_mirror, mirror_transitions
 from .weights import allocate_centres, normalised_weights, raw_activation
 
 __all__ = ["LWLSPI", "DataWeightWarning"]
@@ -191,6 +192,11 @@ class LWLSPI:
         sigma2 (and centres, if given) are in units of the data spread: a scalar sigma2
         then means the per-dimension width sigma2 * Var(y_r). The policy applies the same
         map (``obs_shift_``, ``obs_scale_``).
+    mirror : None or a pair (S_y, S_u) of sign lists (+1/-1), default None
+        A reflection symmetry of the system that the caller knows (lwlspi.symmetry): fit on
+        the data and their mirror images (S_y y, S_u u) -> S_y y_next with the same cost, 2N
+        transitions (about twice the time per iteration). None: the data as given (the paper).
+        Pendulum with y = (cos q, sin q, qdot): ([1, -1, -1], [-1]). Not in fit_chunks.
 
     Numerical safety (docs/lwlspi.md, "Divergence")
     ------------------------------------------------
@@ -245,6 +251,7 @@ class LWLSPI:
         on_divergence="fallback",
         max_memory="2GB",
         n_jobs=1,
+        mirror=None,
     ):
         self.sigma2 = sigma2
         self.w_min = w_min
@@ -271,14 +278,18 @@ class LWLSPI:
         self.on_divergence = on_divergence
         self.max_memory = max_memory
         self.n_jobs = n_jobs
+        self.mirror = mirror
 
     _PARAMS = (
         "sigma2", "w_min", "gamma", "u_min", "u_max", "max_iter", "tol", "ridge",
         "policy_improvement", "initial_policy", "normalise_weights", "min_weight", "singular",
         "rcond", "centres", "accumulation", "stop_on_cycle", "damping", "select_iterate",
         "holdout_fraction", "obs_scale", "evaluation", "on_divergence",
-        "max_memory", "n_jobs",
+        "max_memory", "n_jobs", "mirror",
     )  # fmt: skip
+    # switches added after models were saved: left out of the file at their default (None), so
+    # a default fit writes the same bytes as before they existed
+    _SAVED_ONLY_IF_SET = ("mirror",)
 
     def get_params(self) -> dict:
         """The constructor arguments, as given."""
@@ -357,6 +368,7 @@ class LWLSPI:
                 f"initial_policy must be None (pi_0 = 0) or a callable y -> u, got "
                 f"{self.initial_policy!r}"
             )
+        check_mirror(self.mirror, R, Q)
         sigma2 = _vector_param("sigma2", self.sigma2, R, positive=True)
         u_min = _vector_param("u_min", self.u_min, Q)
         u_max = _vector_param("u_max", self.u_max, Q)
@@ -430,6 +442,10 @@ class LWLSPI:
         term); sample_weight : None or non-negative array of shape (N,) multiplying the weights.
         Returns self.
         """
+        if self.mirror is not None:  # beyond the paper: the data and their mirror images (symmetry.py)
+            arrays = self._validate_data(y, u, y_next, j, terminal, sample_weight)
+            signs = check_mirror(self.mirror, arrays[0].shape[1], arrays[1].shape[1])
+            y, u, y_next, j, terminal, sample_weight = mirror_transitions(*arrays, *signs)
         data = self._prepare(y, u, y_next, j, terminal, sample_weight)
         centres = self._allocate(data)                       # Sec. IV-A: the local models
         self._set_model(data, centres)
@@ -452,6 +468,11 @@ class LWLSPI:
         source's chunks as they are): the result equals ``fit`` on the concatenated arrays
         to rounding. Returns self.
         """
+        if self.mirror is not None:
+            raise ValueError(
+                "mirror is not available in fit_chunks: mirror the chunks in the source (see "
+                "lwlspi.symmetry.mirror_transitions), or use fit"
+            )
         data = _Stream(self, source).scan()
         budget = parse_bytes(self.max_memory)
         centres = self._allocate_stream(data)
@@ -789,7 +810,8 @@ class LWLSPI:
         not saved (they are NaN after ``load``); everything that predicts is, bit for bit.
         """
         _check_fitted(self)
-        params = {k: _jsonable(v) for k, v in self.get_params().items() if k != "initial_policy"}
+        params = {k: _jsonable(v) for k, v in self.get_params().items() if k != "initial_policy"
+                  and not (k in self._SAVED_ONLY_IF_SET and v is None)}
         if self.initial_policy is not None or self._initial_policy_lost:
             initial = "callable"
         else:

@@ -89,6 +89,7 @@ class LWLSPIConfig:
     on_divergence: str = "fallback"  # fallback | raise ("raise" cannot be an Enum name; lwlspi checks it)
     max_memory: Any = "2GB"         # null (one pass in memory), bytes, or a size such as "2GB"
     n_jobs: int = 1                 # threads over chunks; the same bytes for every n_jobs
+    mirror: list[list[float]] | None = None  # [S_y, S_u]: a known reflection symmetry; fit on the data + mirror images (2x fit time)
 
 
 # The switches passed to LWLSPI as they are (the others are converted in model_params). n_jobs
@@ -96,6 +97,8 @@ class LWLSPIConfig:
 # setting, kept out of the stage's key (`execution_params`).
 _CONVERTED = ("gamma", "gamma_period", "u_min", "u_max", "initial_policy")
 EXECUTION = ("n_jobs",)
+# Switches added after results were cached: left out of the fit's key while off (None).
+AT_DEFAULT_NOT_KEYED = ("mirror",)
 SWITCHES = tuple(f.name for f in dataclasses.fields(LWLSPIConfig) if f.name not in _CONVERTED + EXECUTION)
 
 ConfigStore.instance().store(group="model", name="lwlspi_schema", node=LWLSPIConfig)
@@ -185,6 +188,9 @@ def model_params(cfg: DictConfig, dt: float) -> dict:
     gamma, period = float(m.gamma), None if m.gamma_period is None else float(m.gamma_period)
     gamma_sample = gamma if period is None else gamma ** (dt / period)
     switches = {name: plain(getattr(m, name)) for name in SWITCHES}
+    for name in AT_DEFAULT_NOT_KEYED:  # switches added later: absent at their default, so old keys hold
+        if switches[name] is None:
+            del switches[name]
     switches["sigma2"] = floats(switches["sigma2"])
     return {"gamma": gamma, "gamma_period": period, "dt": float(dt), "gamma_sample": gamma_sample,
             "u_min": floats(m.u_min), "u_max": floats(m.u_max), "switches": switches}
