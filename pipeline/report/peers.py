@@ -118,9 +118,11 @@ def plan_nodes(spec, common: tuple[str, ...]) -> dict:
 
 
 def _targets(rows: dict) -> list[graph.Node]:
-    """Every node, tier by tier (a task's `tier` in the spec, default 1) and in a tier data set by
-    data set (trial 0 of every row first), so a run stopped early leaves whole pairs."""
-    out = [((r["tier"], i), n) for r in rows.values() for m in (*METHODS, "fit") for i, n in enumerate(r.get(m, []))]
+    """Every node: LWLSPI's rows of every task first (seconds to minutes each), then the others tier
+    by tier (a task's `tier` in the spec, default 1) and in a tier data set by data set (trial 0
+    of every row first), so a run stopped early leaves every task's LWLSPI rows and whole pairs."""
+    out = [((m not in ("LWLSPI", "fit"), r["tier"], i), n) for r in rows.values() for m in (*METHODS, "fit")
+           for i, n in enumerate(r.get(m, []))]
     return [n for _, n in sorted(out, key=lambda t: t[0])]
 
 
@@ -390,6 +392,8 @@ def plot(reports: Path, rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) 
             if v.size:
                 ax.bar(x, v.mean(), color=colors[m], alpha=0.6)
                 ax.plot(np.full(v.size, x) + np.linspace(-0.15, 0.15, v.size), v, "k.", ms=4)
+            else:
+                ax.text(x, 0, "none", ha="center", va="bottom", fontsize=7, color="0.4")
         ax.set_xticks(range(len(t["methods"])), t["methods"], rotation=20, fontsize=8)
         ax.set_title(f"{label}: {key}", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
