@@ -12,6 +12,7 @@ See docs/pipeline.md.
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
 
 import itertools
+import os
 import signal
 import sys
 import time
@@ -198,7 +199,6 @@ def _to_log(message: str, exc: bool = False) -> None:
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=_config.CONFIG_NAME)
 def main(cfg: DictConfig) -> None:
-    import os
     import time
     import traceback
 
@@ -275,7 +275,15 @@ def cli() -> None:
 
         SweepCallback.folder = None
         sys.argv.append("+hydra.callbacks.lwlspi_sweep._target_=pipeline.errors.SweepCallback")
-    main()
+    try:
+        main()
+    except KeyboardInterrupt as e:  # outside a job (a launcher waiting for its jobs): no run folder
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        term = isinstance(e, Terminated)
+        print(f"{'terminated (SIGTERM)' if term else 'interrupted'}: the cache keeps every finished "
+              "stage; run the same command again to go on", file=sys.stderr)
+        sys.exit(128 + (signal.SIGTERM if term else signal.SIGINT))
     failed = _failed_jobs(started)
     if failed:
         _fail(f"{len(failed)} job(s) of the sweep failed (lines above; error.json in "

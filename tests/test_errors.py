@@ -163,6 +163,7 @@ def test_an_empty_paths_out_is_refused_and_nothing_lands_in_the_working_folder(t
                           capture_output=True, text=True, env=pipeline_env(), timeout=120)
     one_line(proc.returncode, proc.stderr, "paths.out must be a folder, got an empty value")
     assert list(tmp_path.iterdir()) == [] and not Path("/.cache").exists() and not Path("/runs").exists()
+    assert not Path("/outputs").exists() and not Path("/reports").exists()
 
 
 @pytest.mark.parametrize(("value", "needle"), [
@@ -176,10 +177,11 @@ def test_an_empty_paths_out_is_refused_and_nothing_lands_in_the_working_folder(t
 def test_paths_out_the_root_or_a_file_is_refused(monkeypatch, capsys, tmp_path, value, needle):
     (tmp_path / "FILE").write_text("x")
     value = value.replace("FILE", str(tmp_path / "FILE")).replace("OUT", str(tmp_path / "out"))
+    root = set(os.listdir("/"))
     code, _, err = cli(monkeypatch, capsys, *f"paths.out={value}".split(), *TINY)
     one_line(code, err, needle)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"]
-    assert not Path("/runs").exists() and not Path("/.cache").exists()
+    assert set(os.listdir("/")) == root  # before: /runs.parquet, /fit/, /noise/, ... with paths.runs=/
 
 
 def test_a_read_only_or_unwritable_paths_out_is_refused(monkeypatch, capsys, tmp_path):
@@ -267,7 +269,7 @@ def test_a_policy_name_under_from_dataset_cannot_escape(monkeypatch, capsys, out
     assert not Path("/elsewhere/p.npz").exists()
 
 
-@pytest.mark.parametrize("args", [[], ["hydra.run.dir="], ["hydra.run.dir=/tmp/lwlspi-elsewhere"]])
+@pytest.mark.parametrize("args", [[], ["hydra.run.dir="], ["hydra.run.dir=TMP/elsewhere"]])
 def test_the_run_folder_must_be_under_paths_out(monkeypatch, capsys, tmp_path, out, args):
     """An empty hydra.run.dir put a whole run folder into the working folder (the checkout)."""
     monkeypatch.chdir(tmp_path)
@@ -276,9 +278,10 @@ def test_the_run_folder_must_be_under_paths_out(monkeypatch, capsys, tmp_path, o
                                 f"hydra.run.dir={out}/outputs/mine")
         assert code == 0 and "nothing was run" in stdout, err
         return
+    args = [a.replace("TMP", str(tmp_path)) for a in args]
     line = refused_before_work(monkeypatch, capsys, out, *TINY, *args)
     assert "hydra.run.dir must be" in line
-    assert not Path("/tmp/lwlspi-elsewhere").exists() and list(tmp_path.iterdir()) == []
+    assert list(tmp_path.iterdir()) == []  # neither the working folder nor TMP/elsewhere
 
 
 # =============================================================================================
@@ -444,9 +447,10 @@ def test_dry_run_with_a_bad_override_is_one_line_not_a_silent_success(monkeypatc
 
 def test_multirun_flag_after_the_overrides_is_understood(monkeypatch, capsys, out):
     """`python -m pipeline paths.out=X -m a=1,2` was an 8-line argparse usage error."""
-    code, stdout, err = cli(monkeypatch, capsys, "--dry-run", f"paths.out={out}", *TINY, "-m", "noise.level=0,0.1")
-    assert code == 0 and "(2 job(s); nothing was run)" in stdout, err
     refused_before_work(monkeypatch, capsys, out, *TINY, "-m", "noise.level=0,-1", needles=("noise.level must be",))
+    code, stdout, err = cli(monkeypatch, capsys, f"paths.out={out}", *TINY, "-m", "noise.level=0")
+    assert code == 0 and "sweep aggregate:" in stdout and "usage:" not in err, err
+    assert R.read_runs(out)["sweep_id"].null_count() == 0
 
 
 # =============================================================================================
