@@ -5,6 +5,8 @@
                                      eval config  -> evaluate -> starts.parquet (+ rollouts)
     a task's trials -> trials -> trials.parquet (+ per_iteration.parquet)
     a user's file   -> load -> dataset.parquet -> noise -> fit (all / training episodes) -> diagnose
+    a user's shards -> load_shards -> shard-*.parquet -> noise_shards -> fit_shards -> diagnose_shards
+                       (the same, streamed shard by shard and chunk by chunk: pipeline.data.shards)
 
 A stage reads only its inputs (`pipeline.cache.Entry`, opened with ``entry.file(name)``) and
 its params, and writes only the files it names into the folder it is given. Its key, and how

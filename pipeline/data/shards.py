@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import glob
 import os
-import shutil
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -147,14 +146,11 @@ def validate(paths: Sequence[Path]) -> dict[str, int]:
 
 def place(paths: Sequence[Path], out: Path) -> list[str]:
     """Hard-link (or copy, across file systems) the shards into `out` as shard-00000.parquet, ..."""
-    names = []
-    for i, path in enumerate(paths):
-        name = SHARD_NAME.format(i)
-        try:
-            os.link(path, out / name)
-        except OSError:
-            shutil.copyfile(path, out / name)
-        names.append(name)
+    from pipeline.io import hard_link
+
+    names = [SHARD_NAME.format(i) for i in range(len(paths))]
+    for path, name in zip(paths, names, strict=True):
+        hard_link(path, out / name)
     return names
 
 
