@@ -640,6 +640,16 @@ def test_a_diverging_fit_is_reported_and_its_policy_is_finite(monkeypatch, capsy
     assert row["status"] == "ok" and row["converged"] == 0
 
 
+def test_on_divergence_raise_stops_the_run_with_one_line(monkeypatch, capsys, out, files):
+    code, _, err = cli(monkeypatch, capsys, f"paths.out={out}", "task=from_dataset",
+                       f"data.path={files['expanding']}", "model.sigma2=100", "model.w_min=0.5",
+                       "model.gamma=0.95", "model.max_iter=2000", "model.evaluation=blended",
+                       "eval.holdout_fraction=0", "model.on_divergence=raise")
+    one_line(code, err, "diverged at iteration", "td_rms", "error.json")
+    doc, _ = failed_run(out)
+    assert doc["type"] == "DivergenceError"
+
+
 # =============================================================================================
 # Permissions, kills, one run folder twice
 # =============================================================================================
