@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import time
@@ -27,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from pipeline import kernels
 from pipeline import paths as P
 from pipeline.cache import digest
-from pipeline.io import write_json, write_parquet, write_text
+from pipeline.io import hard_link, write_json, write_parquet, write_text
 
 _PACKAGES = ("lwlspi", "numpy", "scipy", "polars", "pyarrow", "hydra-core", "omegaconf",
              "hydra-joblib-launcher", "hydra-submitit-launcher", "tqdm", "mcap")
@@ -118,19 +117,6 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
     return run_dir / P.RUN_SUMMARY
 
 
-def link(source: Path, target: Path) -> Path:
-    """A hard link of `source` at `target` (a copy across file systems), replacing `target`."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(source, tmp)
-    except OSError:
-        shutil.copyfile(source, tmp)
-    os.replace(tmp, target)
-    return target
-
-
 def keep_outputs(run_dir: Path, res) -> None:
     """Hard-link what a task's metrics refer to into the run folder, so deleting .cache/ loses
     nothing a run reports: each trial's policy (policies/<label>/trial<i>.npz; a task on a
@@ -141,18 +127,18 @@ def keep_outputs(run_dir: Path, res) -> None:
 
     label = P.safe_name(res.label, "task label")
     if res.task == "from_dataset":
-        target = link(res.entries[0]["fit"].file(POLICY), run_dir / P.RUN_POLICY_DIR / f"{label}.npz")
+        target = hard_link(res.entries[0]["fit"].file(POLICY), run_dir / P.RUN_POLICY_DIR / f"{label}.npz")
         res.summary["policy_path"] = str(target)
         res.trials = res.trials.with_columns(pl.lit(str(target)).alias("policy"))
         return
     policies, evaluations = [], []
     for i, entries in enumerate(res.entries):
-        policies.append(str(link(entries["fit"].file(POLICY),
+        policies.append(str(hard_link(entries["fit"].file(POLICY),
                                  run_dir / P.RUN_POLICY_DIR / label / f"trial{i}.npz")))
         folder = run_dir / P.RUN_ROLLOUT_DIR / label / f"trial{i}"
         for name in ROLLOUT_FILES:
             if entries["evaluate"].has(name):
-                link(entries["evaluate"].file(name), folder / name)
+                hard_link(entries["evaluate"].file(name), folder / name)
         evaluations.append(str(folder) if folder.is_dir() else None)
     res.trials = res.trials.with_columns(pl.Series("policy", policies, dtype=pl.Utf8),
                                          pl.Series("evaluation", evaluations, dtype=pl.Utf8))
