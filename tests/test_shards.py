@@ -187,3 +187,19 @@ def test_a_glob_matching_another_kind_of_file_is_refused(tmp_path):
     with pytest.raises(DatasetError, match="part-notes.txt, which is not a .parquet file"):
         shards.shard_paths(f"{tmp_path}/logs/part-*")
     assert os.path.basename(shards.shard_paths(tmp_path / "logs")[0]) == "part-000.parquet"
+
+
+def test_noisy_shards_through_the_pipeline_are_seeded_and_cached(tmp_path):
+    folder = write_shards(tmp_path / "logs", transitions(), [250])
+    cfg = config.compose([f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={folder}", "noise.level=0.1",
+                          "model.max_iter=2"])
+    (first,) = run_experiment(cfg).tasks
+    noisy = first.entries[0]["noise"]
+    assert noisy.stage == "noise_shards" and first.by_stage["noise_shards"]["computed"] == 1
+    paths = shards.entry_shards(noisy)
+    assert [p.name for p in paths] == ["shard-00000.parquet", "shard-00001.parquet"]
+    meta = read_dataset(paths[0]).metadata["noise"]
+    assert meta["level"] == 0.1 and meta["sharded"] is True
+    assert not np.array_equal(read_dataset(paths[0]).arrays()[0], read_dataset(folder / "part-000.parquet").arrays()[0])
+    (again,) = run_experiment(cfg).tasks
+    assert again.computed == 0 and again.entries[0]["fit"].key == first.entries[0]["fit"].key
