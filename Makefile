@@ -56,6 +56,10 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_fit.py
 
+# The reports' stages on both cores by default; ARGS="launcher=submitit_slurm hydra.launcher.partition=cpu"
+# (or any launcher and hydra.launcher.* overrides) runs them elsewhere, with the same reports/.
+ARGS ?= launcher=joblib
+
 reproduce: $(STAMP)
 	$(PY) -m pipeline.report.reproduce $(ARGS)
 
