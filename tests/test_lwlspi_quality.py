@@ -67,7 +67,7 @@ def test_mirror_off_leaves_the_pipeline_fit_key_as_before():
 
     off = model_params(config.compose([]), 0.025)
     assert "mirror" not in off["switches"]
-    on = model_params(config.compose(["+experiment=best_pendulum_mirror"]), 0.025)
+    on = model_params(config.compose(["+experiment=best_pendulum"]), 0.025)
     assert on["switches"]["mirror"] == [[1.0, -1.0, -1.0], [-1.0]]
 
 

@@ -7,6 +7,9 @@
 #   - the TD target of each local model uses the blended model (12) at the successor
 #     (evaluation: blended), so values propagate between local models;
 #   - a longer horizon: gamma 0.9 per 25 ms sample (the paper: 0.85), with room to converge.
+#   - the pendulum's reflection symmetry (round 2, docs/beyond.md): the model is fitted on the data
+#     and their mirror images (cos q, sin q, qdot, tau) -> (cos q, -sin q, -qdot, -tau), which
+#     eqs. (19)-(20) leave unchanged (prior knowledge, a departure); about 1.7x the CPU per iteration.
 experiment: best_pendulum
 task:
   params:
@@ -17,3 +20,4 @@ model:
   max_iter: 1000
   obs_scale: std
   evaluation: blended
+  mirror: [[1.0, -1.0, -1.0], [-1.0]]
