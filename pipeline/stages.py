@@ -176,14 +176,20 @@ def fit(params: dict, inputs: dict, out: Path) -> list[str]:
         warnings.simplefilter("always")
         model.fit(y, u, y_next, j, terminal=terminal)
     model.save(out / POLICY)
-    support = model.weights(y).sum(axis=0)
-    info = {
-        "n_samples": int(y.shape[0]),
+    write_json(out / FIT_INFO, fit_info(model, y.shape[0], model.weights(y).sum(axis=0), params, caught))
+    return [POLICY, FIT_INFO]
+
+
+def fit_info(model, n_samples: int, support: np.ndarray, params: dict, caught) -> dict:
+    """fit.json of a fit: its size, convergence, the data support of the models (sum over the
+    data of each model's normalised weight: min and median), warnings and history."""
+    return {
+        "n_samples": int(n_samples),
         "n_models": int(model.centres_.shape[0]),
         "n_iter": int(model.n_iter_),
         "converged": bool(model.converged_),
         "cycle": model.cycle_,
-        "support_min": float(support.min()),
+        "support_min": float(np.min(support)),
         "support_median": float(np.median(support)),
         "gamma_sample": params["model"]["gamma_sample"],
         "warnings": sorted({f"{w.category.__name__}: {w.message}" for w in caught}),
@@ -191,8 +197,6 @@ def fit(params: dict, inputs: dict, out: Path) -> list[str]:
                      "td_rms": float(h["td_rms"]), "n_rank_deficient": int(h["n_rank_deficient"])}
                     for h in model.history_],
     }
-    write_json(out / FIT_INFO, info)
-    return [POLICY, FIT_INFO]
 
 
 # =============================================================================================
@@ -389,17 +393,7 @@ def fit_shards(params: dict, inputs: dict, out: Path) -> list[str]:
     for y, *_ in source():
         support = support + model.weights(y).sum(axis=0)
         n += y.shape[0]
-    info = {
-        "n_samples": int(n), "n_models": int(model.centres_.shape[0]), "n_iter": int(model.n_iter_),
-        "converged": bool(model.converged_), "cycle": model.cycle_,
-        "support_min": float(np.min(support)), "support_median": float(np.median(support)),
-        "gamma_sample": params["model"]["gamma_sample"],
-        "warnings": sorted({f"{w.category.__name__}: {w.message}" for w in caught}),
-        "history": [{"iteration": h["iteration"], "relative_change": float(h["relative_change"]),
-                     "td_rms": float(h["td_rms"]), "n_rank_deficient": int(h["n_rank_deficient"])}
-                    for h in model.history_],
-    }
-    write_json(out / FIT_INFO, info)
+    write_json(out / FIT_INFO, fit_info(model, n, support, params, caught))
     return [POLICY, FIT_INFO]
 
 
@@ -411,7 +405,7 @@ def diagnose_shards(params: dict, inputs: dict, out: Path) -> list[str]:
     """
     from lwlspi import LWLSPI
     from pipeline.data import shards
-    from pipeline.data.dataset import _column_numpy
+    from pipeline.data.dataset import column_numpy
 
     heldout = np.asarray(params["heldout"], dtype=np.int64)
     paths = shards.entry_shards(inputs["data"])
@@ -424,7 +418,7 @@ def diagnose_shards(params: dict, inputs: dict, out: Path) -> list[str]:
     on_any, on_dim, n = 0, np.zeros(lo.shape[0]), 0
     episodes: set[int] = set()
     for t in shards.batches(paths, shards.LEARNER + ("episode",)):
-        y, u, y_next, j, terminal, episode = (_column_numpy(t, c) for c in shards.LEARNER + ("episode",))
+        y, u, y_next, j, terminal, episode = (column_numpy(t, c) for c in shards.LEARNER + ("episode",))
         episodes.update(np.unique(episode).tolist())
         n += y.shape[0]
         if m is not None:

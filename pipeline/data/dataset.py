@@ -390,7 +390,7 @@ class Dataset:
         return self._table.num_rows
 
     def _column(self, name: str) -> np.ndarray:
-        return _column_numpy(self._table, name)
+        return column_numpy(self._table, name)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(y, u, y_next, j, terminal), exactly the arguments of ``LWLSPI.fit``.
@@ -417,7 +417,8 @@ class Dataset:
         )
 
 
-def _column_numpy(table: pa.Table, name: str) -> np.ndarray:
+def column_numpy(table: pa.Table, name: str) -> np.ndarray:
+    """One column of a dataset table as numpy: vectors (N, width) float64, booleans, int64, else float64."""
     col = table.column(name).combine_chunks()
     if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
         width = table.schema.field(name).type.list_size if pa.types.is_fixed_size_list(col.type) else None
@@ -439,7 +440,9 @@ def _fail(path: Path, column: str | None, problem: str, fix: str) -> DatasetErro
 _REGENERATE = "regenerate the file with pipeline.data.dataset.write_dataset"
 
 
-def _read_metadata(path: Path, schema: pa.Schema) -> dict[str, Any]:
+def read_metadata(path: Path, schema: pa.Schema) -> dict[str, Any]:
+    """The lwlspi.dataset metadata of a Parquet schema, parsed; DatasetError naming `path` if it
+    is missing or not a JSON object."""
     raw = (schema.metadata or {}).get(METADATA_KEY)
     try:
         meta = json.loads(raw)
@@ -544,19 +547,19 @@ def _plain_parquet(path: Path, table: pa.Table) -> tuple[pa.Table, dict[str, Any
         table = table.append_column("episode", pa.array(episode))
         assumed.append("one episode (no 'episode' column)")
     else:
-        episode = _column_numpy(table, "episode") if episode_ok else np.zeros(n, np.int64)
+        episode = column_numpy(table, "episode") if episode_ok else np.zeros(n, np.int64)
     starts = np.r_[True, episode[1:] != episode[:-1]] if n else np.zeros(0, bool)
     if "step" not in present:
         first = np.maximum.accumulate(np.where(starts, np.arange(n), 0)) if n else starts
         table = table.append_column("step", pa.array((np.arange(n) - first).astype(np.int64)))
         assumed.append("steps counted within each episode")
-    step = _column_numpy(table, "step") if pa.types.is_integer(table.schema.field("step").type) \
+    step = column_numpy(table, "step") if pa.types.is_integer(table.schema.field("step").type) \
         else np.zeros(n, np.int64)
     sample_period = 1.0
     if "time" in present and (pa.types.is_floating(table.schema.field("time").type)
                               or pa.types.is_integer(table.schema.field("time").type)) \
             and table.column("time").null_count == 0:
-        t = _column_numpy(table, "time")
+        t = column_numpy(table, "time")
         d = np.diff(t)[(~starts[1:]) & np.isfinite(np.diff(t))] if n > 1 else np.zeros(0)
         d = d[d > 0]
         if d.size:
@@ -572,14 +575,14 @@ def _plain_parquet(path: Path, table: pa.Table) -> tuple[pa.Table, dict[str, Any
         table = table.append_column("terminated", pa.array(np.zeros(n, bool)))
         assumed.append("no terminal transitions (no 'terminated' column)")
     if "truncated" not in present:
-        terminated = _column_numpy(table, "terminated") if pa.types.is_boolean(
+        terminated = column_numpy(table, "terminated") if pa.types.is_boolean(
             table.schema.field("terminated").type) else np.zeros(n, bool)
         last = np.r_[starts[1:], True] if n else np.zeros(0, bool)
         table = table.append_column("truncated", pa.array(last & ~terminated))
         assumed.append("each episode's last row truncated")
     low = high = [0.0] * max(n_act, 0)
     try:
-        u = _column_numpy(table, "action")
+        u = column_numpy(table, "action")
         if n and u.ndim == 2 and u.shape[1] == n_act and np.all(np.isfinite(u)):
             low, high = u.min(axis=0).tolist(), u.max(axis=0).tolist()
     except (pa.ArrowException, ValueError, TypeError):
@@ -665,7 +668,7 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
             raise _fail(path, name, f"holds values beyond +-{VALUE_LIMIT:g} ({bad.size} values, first "
                         f"{v[bad[0]]:g} at row {int(bad[0]) // per_row}), which overflow float64 once "
                         "squared", "drop those rows, or rescale the signal (e.g. to SI units)")
-    episode = _column_numpy(table, "episode")
+    episode = column_numpy(table, "episode")
     starts = episode[np.r_[True, episode[1:] != episode[:-1]]] if episode.size else episode
     if np.unique(starts).size != starts.size:
         raise _fail(path, "episode", "an episode is split over several blocks of rows; the rows "
@@ -689,7 +692,7 @@ def read_dataset(path: str | os.PathLike) -> Dataset:
         raise _fail(path, None, f"not a readable Parquet file, it is truncated or corrupt ({exc})",
                     f"{_REGENERATE}, or copy it again") from None
     plain = METADATA_KEY not in (schema.metadata or {})
-    meta = None if plain else _read_metadata(path, schema)
+    meta = None if plain else read_metadata(path, schema)
     try:
         table = pfile.read()
     except (pa.ArrowException, OSError) as exc:
@@ -722,7 +725,7 @@ def frame_to_transitions(frame: pl.DataFrame) -> Transitions:
     n = table.num_rows
 
     def get(name: str) -> np.ndarray:
-        return _column_numpy(table, name)
+        return column_numpy(table, name)
 
     has_state = "state" in table.column_names
     return Transitions(

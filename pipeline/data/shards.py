@@ -37,9 +37,9 @@ import pyarrow.parquet as pq
 from pipeline.data.dataset import (
     METADATA_KEY,
     DatasetError,
-    _column_numpy,
-    _read_metadata,
+    column_numpy,
     read_dataset,
+    read_metadata,
     write_dataset,
 )
 
@@ -105,7 +105,7 @@ def inspect(paths: Sequence[Path]) -> dict[str, Any]:
             raise DatasetError(f"{path}: a shard without '{METADATA_KEY.decode()}' metadata; fix: "
                                "write every shard with pipeline.data.dataset.write_dataset (a plain "
                                "Parquet file is read only as a single data.path)")
-        meta = _read_metadata(path, schema)
+        meta = read_metadata(path, schema)
         cols = _columns(schema)
         if first_meta is None:
             first_meta, first_cols, first = meta, cols, path
@@ -187,9 +187,9 @@ def learner_chunks(paths: Sequence[Path], episodes=None,
     def source() -> Iterator[tuple]:
         columns = LEARNER + (("episode",) if keep is not None else ())
         for t in batches(paths, columns, rows):
-            arrays = [_column_numpy(t, c) for c in LEARNER]
+            arrays = [column_numpy(t, c) for c in LEARNER]
             if keep is not None:
-                sel = np.isin(_column_numpy(t, "episode"), keep)
+                sel = np.isin(column_numpy(t, "episode"), keep)
                 if not sel.any():
                     continue
                 arrays = [a[sel] for a in arrays]
@@ -209,7 +209,7 @@ def column_variance(paths: Sequence[Path]) -> tuple[np.ndarray, float, int]:
     M2 = M2_a + M2_b + d^2 n_a n_b / n, d = mean_b - mean_a."""
     n, mean, m2 = 0, None, None
     for t in batches(paths, ("observation", "cost")):
-        x = np.column_stack([_column_numpy(t, "observation"), _column_numpy(t, "cost")])
+        x = np.column_stack([column_numpy(t, "observation"), column_numpy(t, "cost")])
         nb = x.shape[0]
         if not nb:
             continue
