@@ -29,7 +29,8 @@ import polars as pl
 from sims.transitions import Transitions
 
 
-def _check_level(level) -> float:
+def check_level(level) -> float:
+    """The noise level as a float >= 0 and finite; ValueError naming the fix otherwise."""
     try:
         level = float(level)
     except (TypeError, ValueError):
@@ -45,7 +46,7 @@ def noise_std(transitions: Transitions, level: float) -> tuple[np.ndarray, float
 
     sigma_y,i = sqrt(level * Var(y[:, i])),   sigma_j = sqrt(level * Var(j)).
     """
-    level = _check_level(level)
+    level = check_level(level)
     y = np.asarray(transitions.observation, dtype=np.float64)
     j = np.asarray(transitions.cost, dtype=np.float64)
     if len(transitions) == 0:
@@ -53,7 +54,7 @@ def noise_std(transitions: Transitions, level: float) -> tuple[np.ndarray, float
     return np.sqrt(level * y.var(axis=0)), float(np.sqrt(level * j.var()))
 
 
-def _reading_positions(transitions: Transitions) -> tuple[np.ndarray, np.ndarray, int]:
+def reading_positions(transitions: Transitions) -> tuple[np.ndarray, np.ndarray, int]:
     """Index of each row's y_n and y_n+1 in the sequence of distinct sensor readings.
 
     Row t's next_observation is the same reading as row t+1's observation when both rows
@@ -109,13 +110,13 @@ def add_noise(transitions, level: float, rng: np.random.Generator, on=NOISE_ON):
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got "
                         f"{type(rng).__name__}")
-    level = _check_level(level)
+    level = check_level(level)
     on = check_on(on)
     if level == 0.0:
         return transitions
     sigma_y, sigma_j = noise_std(transitions, level)
     y = np.asarray(transitions.observation, dtype=np.float64)
-    pos_obs, pos_next, n_readings = _reading_positions(transitions)
+    pos_obs, pos_next, n_readings = reading_positions(transitions)
     # y~_m = y_m + e_m,  e_m ~ N(0, diag(sigma_y^2)), one draw per distinct reading m
     e = rng.standard_normal((n_readings, y.shape[1])) * sigma_y
     # j~_n = j_n + e_n,  e_n ~ N(0, sigma_j^2), one draw per transition

@@ -238,9 +238,9 @@ def noisy_shards(paths: Sequence[Path], out: Path, level: float, rng: np.random.
     shards (first pass). Per shard (second pass), one draw per distinct reading, then one per
     transition for j; a reading shared across a shard boundary (the last next_observation of
     one shard = the first observation of the next, same episode) keeps its first draw."""
-    from pipeline.data.noise import _check_level, _reading_positions, check_on
+    from pipeline.data.noise import check_level, reading_positions, check_on
 
-    level, on = _check_level(level), check_on(on)
+    level, on = check_level(level), check_on(on)
     sigma_y = sigma_j = None
     if level > 0:
         var_y, var_j, _ = column_variance(paths)
@@ -254,7 +254,7 @@ def noisy_shards(paths: Sequence[Path], out: Path, level: float, rng: np.random.
         if level > 0 and n:
             y = np.asarray(tr.observation, dtype=np.float64)
             y_next = np.asarray(tr.next_observation, dtype=np.float64)
-            pos_obs, pos_next, n_readings = _reading_positions(tr)
+            pos_obs, pos_next, n_readings = reading_positions(tr)
             # y~_m = y_m + e_m, one draw per distinct reading m;  j~_n = j_n + e_n
             e = rng.standard_normal((n_readings, y.shape[1])) * sigma_y
             e_j = rng.standard_normal(n) * sigma_j
