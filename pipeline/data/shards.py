@@ -238,7 +238,7 @@ def noisy_shards(paths: Sequence[Path], out: Path, level: float, rng: np.random.
     shards (first pass). Per shard (second pass), one draw per distinct reading, then one per
     transition for j; a reading shared across a shard boundary (the last next_observation of
     one shard = the first observation of the next, same episode) keeps its first draw."""
-    from pipeline.data.noise import check_level, reading_positions, check_on
+    from pipeline.data.noise import check_level, check_on, reading_positions
 
     level, on = check_level(level), check_on(on)
     sigma_y = sigma_j = None
