@@ -27,8 +27,11 @@ the same node wait on its cache lock, and the second finds it done.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -333,10 +336,20 @@ class Launcher:
         cmd = [sys.executable, "-m", "pipeline.worker", "-m", f"plan={plan_path}", f"part={parts}",
                f"launcher={self.name}", f"hydra.sweep.dir={workdir}", *self.overrides]
         log.info(f"wave of {len(doc['parts'])} part(s) on launcher={self.name}: {workdir}")
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        (workdir / "launcher.log").write_text(proc.stdout + proc.stderr)
+        # its own process group, so that stopping this run (Ctrl-C, SIGTERM, an error here) also
+        # stops the launcher's workers instead of leaving them computing
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
+        try:
+            output, _ = proc.communicate()
+        except BaseException:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait()
+            raise
+        (workdir / "launcher.log").write_text(output)
         if proc.returncode != 0:
-            raise LaunchError(_launch_error(self.name, proc.stdout + proc.stderr, workdir))
+            raise LaunchError(_launch_error(self.name, output, workdir))
 
 
 class LaunchError(RuntimeError):
