@@ -5,7 +5,7 @@
 seed: 0
 gym_test_seed: 10000          # test episode k of every Gymnasium task is reset with seed 10000 + k
 paper:                        # tier 0 runs first (the issue's headline comparisons), then tier 1
-- {name: pendulum, overrides: [+experiment=best_pendulum], trials: 5, peer_trials: 3, tier: 0}
+- {name: pendulum, overrides: [+experiment=best_pendulum, model.mirror=null], trials: 5, peer_trials: 3, tier: 0}   # without best's pendulum mirror (added after this report's run)
 - {name: doors, overrides: [+experiment=best_doors], trials: 3, peer_trials: 0, tier: 1}
 paper_overrides: []           # extra overrides of every paper task (a smaller budget, for tests)
 gym:
@@ -17,7 +17,7 @@ gym:
 # evaluation), sigma2 0.05 data variances on every dimension (best's per-dimension list fits
 # only a 3-D observation), gamma 0.9 per environment step (the rule FQI's gamma follows too).
 gym_lwlspi:
-  overrides: [+experiment=best_pendulum, model.sigma2=0.05, model.gamma=0.9, model.gamma_period=null]
+  overrides: [+experiment=best_pendulum, model.sigma2=0.05, model.gamma=0.9, model.gamma_period=null, model.mirror=null]   # the mirror is the pendulum's symmetry, not a generic switch
   max_models: 1000            # a batch needing more local models is recorded as failed (compute)
 # FQI: Ernst, Geurts & Wehenkel (2005) on every task, nothing tuned per task.
 fqi:

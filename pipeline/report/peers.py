@@ -433,8 +433,55 @@ def plot(reports: Path, rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) 
 # =============================================================================================
 
 
+def _signature(n: graph.Node, memo: dict | None = None) -> str:
+    """A node's identity without the code version: its stage, params and inputs' signatures."""
+    from pipeline.cache import digest
+
+    return digest({"stage": n.stage, "params": n.params,
+                   "inputs": {k: _signature(v) for k, v in sorted(n.inputs.items())}})
+
+
+def _plan_keys(path: Path) -> dict[str, str]:
+    """signature -> key of every node of a plan.json (a run's wave, written by graph.run with a
+    launcher): the keys that run computed, whatever the code has become since."""
+    nodes = graph.nodes_from_plan(json.loads(Path(path).read_text()))
+    return {_signature(n): n.key for n in nodes.values()}
+
+
+def _cache_keys(root: Path) -> dict[str, str]:
+    """signature -> key of every cache entry (the newest where several code versions computed the
+    same stage on the same params and inputs), from the manifests' params and input keys."""
+    from pipeline.cache import MANIFEST, digest
+
+    metas, mtimes = {}, {}
+    for m in Path(root).glob(f"*/*/{MANIFEST}"):
+        try:
+            doc = json.loads(m.read_text())
+        except (OSError, ValueError):
+            continue
+        metas[doc["key"]] = (doc["stage"], doc.get("meta", {}))
+        mtimes[doc["key"]] = m.stat().st_mtime
+    sigs: dict[str, str | None] = {}
+
+    def sig(key: str) -> str | None:
+        if key not in sigs:
+            sigs[key] = None
+            if key in metas:
+                st, meta = metas[key]
+                ins = {k: sig(v) for k, v in sorted(meta.get("inputs", {}).items())}
+                if all(v is not None for v in ins.values()):
+                    sigs[key] = digest({"stage": st, "params": meta.get("params"), "inputs": ins})
+        return sigs[key]
+
+    out: dict[str, str] = {}
+    for key in sorted(metas, key=lambda k: mtimes[k]):
+        if (s_ := sig(key)) is not None:
+            out[s_] = key
+    return out
+
+
 def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launcher | None = None,
-          cache: Path | None = None, available: bool = False) -> Path:
+          cache: Path | None = None, available: bool = False, plan: Path | None = None) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
     t0, c0 = time.perf_counter(), cpu_seconds()
     out = Path(out or default_out()).expanduser().resolve()
@@ -445,7 +492,9 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
     rows = plan_nodes(spec, common)
     if available:  # what the cache holds, nothing computed (a run stopped for time)
         cache_ = Cache(paths.cache)
-        found = {n.key: e for n in graph.closure(_targets(rows)) if (e := cache_.lookup(n.stage, n.key)) is not None}
+        alias = (_cache_keys(paths.cache) if str(plan) == "any" else _plan_keys(plan)) if plan else {}
+        found = {n.key: e for n in graph.closure(_targets(rows))
+                 if (e := cache_.lookup(n.stage, alias.get(_signature(n), n.key))) is not None}
         outcome = graph.Outcome(found, graph.Counter())
     else:
         outcome = graph.run(Cache(paths.cache), _targets(rows), launcher)
@@ -473,6 +522,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--render", action="store_true", help="only redraw from reports/peers_data/")
     ap.add_argument("--available", action="store_true",
                     help="compute nothing: write the data of the rows the cache holds (the others marked not run)")
+    ap.add_argument("--plan", type=Path, default=None,
+                    help="with --available: find the entries by the keys of this plan.json (a run started "
+                         "before the code changed), or 'any': by params and inputs, any code version")
     ap.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -482,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
             reports = Paths.under(a.out or default_out()).reports
             render(reports)
         else:
-            reports = peers(a.out, a.budget, launcher, a.cache, a.available)
+            reports = peers(a.out, a.budget, launcher, a.cache, a.available, a.plan)
     except (_config.ConfigError, graph.LaunchError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
