@@ -145,7 +145,7 @@ def _profile_seconds(entry) -> float | None:
         return None
 
 
-def write_data(spec, rows: dict, outcome: graph.Outcome, reports: Path) -> dict:
+def write_data(spec, rows: dict, outcome: graph.Outcome, reports: Path, how: str = "") -> dict:
     """peers_data/trials.parquet, curves.parquet, rows.json; returns the fit seconds (for timing.json)."""
     from pipeline.report.peer_stages import CURVE, TIMING, read
 
@@ -180,7 +180,7 @@ def write_data(spec, rows: dict, outcome: graph.Outcome, reports: Path) -> dict:
         {"task": [], "method": [], "trial": [], "step": []}, schema={"task": pl.String, "method": pl.String,
                                                                     "trial": pl.Int64, "step": pl.Int64})
     write_parquet(tmp / "curves.parquet", curve_frame)
-    write_json(tmp / "rows.json", {"spec": OmegaConf.to_container(spec), "order": list(rows),
+    write_json(tmp / "rows.json", {"spec": OmegaConf.to_container(spec), "order": list(rows), "how": how,
                                    "tasks": {label: {"kind": r["kind"], "task": r["task"],
                                                      "methods": [m for m in METHODS if r.get(m)]}
                                              for label, r in rows.items()}})
@@ -284,6 +284,7 @@ def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
          "with its 95 % t-interval (for success rates an exact McNemar / Clopper-Pearson interval, in "
          "percentage points); (n) = pairs. Fit times (training only, wall seconds on shared cores) are in "
          "reports/timing.json (`reproduce_peers_fit_seconds`), not here: they depend on the machine's load.", "",
+         *([rows["how"], ""] if rows.get("how") else []),
          "## Tuning effort", "",
          "- **LWLSPI**: on the paper's systems, the repository's experiment files "
          f"({', '.join('`' + ' '.join(t['overrides']) + '`' for t in spec['paper'])}), whose switches were "
@@ -498,7 +499,12 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
         outcome = graph.Outcome(found, graph.Counter())
     else:
         outcome = graph.run(Cache(paths.cache), _targets(rows), launcher)
-    seconds = write_data(spec, rows, outcome, paths.reports)
+    how = "" if not available else (
+        "**A partial run.** This report was written by `--available` from what the cache held when the run was "
+        "stopped for time: rows marked *not run* were not computed (`make reproduce-peers` resumes them)."
+        + (" Entries were found by their stage, parameters and inputs (`--plan any`): the run computed them "
+           "before other code in the working tree changed, which changed their keys." if plan else ""))
+    seconds = write_data(spec, rows, outcome, paths.reports, how)
     timing = paths.reports / "timing.json"
     if not available:
         write_timing(timing, f"reproduce_peers_{budget}" if budget != "peers" else "reproduce_peers",
