@@ -144,6 +144,7 @@ BAD = {  # every keyword the estimator takes, with a value fit must refuse, and 
     "holdout_fraction": (0.9, "holdout_fraction must be in"), "obs_scale": ("x", "obs_scale must be"),
     "evaluation": ("x", "evaluation must be"), "on_divergence": ("x", "on_divergence must be"),
     "max_memory": ("lots", "max_memory must be None, a number"), "n_jobs": (0, "n_jobs must be"),
+    "mirror": ("x", "mirror must be None or a pair"),
 }
 
 
