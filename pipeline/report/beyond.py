@@ -19,7 +19,6 @@ data alone. Times go to ``reports/timing.json`` only.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -35,14 +34,16 @@ from pipeline import config as _config
 from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
-from pipeline.paths import Paths, default_out
-from pipeline.report.reproduce import (
+from pipeline.paths import Paths
+from pipeline.report.cli import (
     cache_is_empty,
+    common_overrides,
     cpu_seconds,
-    load_spec,
-    parse_launcher,
+    report_parser,
+    run_report,
     write_timing,
 )
+from pipeline.report.reproduce import load_spec
 from pipeline.summary import paper
 
 DATA = "beyond_data"
@@ -394,8 +395,7 @@ def beyond(out: Path | None = None, budget: str = "beyond", launcher: graph.Laun
            cache: Path | None = None) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
     t0, c0 = time.perf_counter(), cpu_seconds()
-    out = Path(out or default_out()).expanduser().resolve()
-    common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
+    out, common = common_overrides(out, cache)
     spec = load_spec(budget)
     paths = Paths.from_config(_config.compose(list(common)).paths)
     cold = cache_is_empty(paths.cache)
@@ -409,27 +409,10 @@ def beyond(out: Path | None = None, budget: str = "beyond", launcher: graph.Laun
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipeline.report.beyond", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, default=None, help="paths.out (reports go to OUT/reports)")
-    ap.add_argument("--cache", type=Path, default=None, help="paths.cache (default <out>/.cache)")
-    ap.add_argument("--budget", default="beyond", help="a file of conf/reproduce/ (default beyond)")
-    ap.add_argument("--parts", type=int, default=None, help="with a launcher: jobs per wave (default 32)")
-    ap.add_argument("--render", action="store_true", help="only redraw from reports/beyond_data/")
-    ap.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
+    ap = report_parser("python -m pipeline.report.beyond", __doc__.split("\n")[0], "beyond", "beyond_data")
     a = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    try:
-        launcher = parse_launcher(a.overrides, a.parts)
-        if a.render:
-            reports = Paths.under(a.out or default_out()).reports
-            render(reports)
-        else:
-            reports = beyond(a.out, a.budget, launcher, a.cache)
-    except (_config.ConfigError, graph.LaunchError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(f"wrote {reports / 'beyond.md'} and beyond.png/.pdf in {time.perf_counter() - t0:.0f} s")
-    return 0
+    return run_report(a, lambda launcher: beyond(a.out, a.budget, launcher, a.cache), render,
+                      "wrote {reports}/beyond.md and beyond.png/.pdf in {seconds} s")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ to ``reports/timing.json`` only.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -35,15 +34,17 @@ from pipeline import config as _config
 from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
-from pipeline.paths import Paths, default_out
+from pipeline.paths import Paths
 from pipeline.report.beyond import paired_ci, paired_success_ci
-from pipeline.report.reproduce import (
+from pipeline.report.cli import (
     cache_is_empty,
+    common_overrides,
     cpu_seconds,
-    load_spec,
-    parse_launcher,
+    report_parser,
+    run_report,
     write_timing,
 )
+from pipeline.report.reproduce import load_spec
 
 DATA = "peers_data"
 NOT_RUN = "not computed: the run was stopped for time (make reproduce-peers resumes it from the cache)"
@@ -485,8 +486,7 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
           cache: Path | None = None, available: bool = False, plan: Path | None = None) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
     t0, c0 = time.perf_counter(), cpu_seconds()
-    out = Path(out or default_out()).expanduser().resolve()
-    common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
+    out, common = common_overrides(out, cache)
     spec = load_spec(budget)
     paths = Paths.from_config(_config.compose(list(common)).paths)
     cold = cache_is_empty(paths.cache)
@@ -520,32 +520,15 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipeline.report.peers", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, default=None, help="paths.out (reports go to OUT/reports)")
-    ap.add_argument("--cache", type=Path, default=None, help="paths.cache (default <out>/.cache)")
-    ap.add_argument("--budget", default="peers", help="a file of conf/reproduce/ (default peers)")
-    ap.add_argument("--parts", type=int, default=None, help="with a launcher: jobs per wave (default 32)")
-    ap.add_argument("--render", action="store_true", help="only redraw from reports/peers_data/")
+    ap = report_parser("python -m pipeline.report.peers", __doc__.split("\n")[0], "peers", "peers_data")
     ap.add_argument("--available", action="store_true",
                     help="compute nothing: write the data of the rows the cache holds (the others marked not run)")
     ap.add_argument("--plan", type=Path, default=None,
                     help="with --available: find the entries by the keys of this plan.json (a run started "
                          "before the code changed), or 'any': by params and inputs, any code version")
-    ap.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
     a = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    try:
-        launcher = parse_launcher(a.overrides, a.parts)
-        if a.render:
-            reports = Paths.under(a.out or default_out()).reports
-            render(reports)
-        else:
-            reports = peers(a.out, a.budget, launcher, a.cache, a.available, a.plan)
-    except (_config.ConfigError, graph.LaunchError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(f"wrote {reports / 'peers.md'} and peers.png/.pdf in {time.perf_counter() - t0:.0f} s")
-    return 0
+    return run_report(a, lambda launcher: peers(a.out, a.budget, launcher, a.cache, a.available, a.plan),
+                      render, "wrote {reports}/peers.md and peers.png/.pdf in {seconds} s")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ A short story in three parts:
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -40,7 +39,15 @@ from pipeline import config as _config
 from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import write_csv, write_json, write_parquet, write_text
-from pipeline.paths import CONF_DIR, Paths, default_out
+from pipeline.paths import CONF_DIR, Paths
+from pipeline.report.cli import (
+    cache_is_empty,
+    common_overrides,
+    cpu_seconds,
+    report_parser,
+    run_report,
+    write_timing,
+)
 from pipeline.summary import mean_sd, paper
 
 # =============================================================================================
@@ -640,60 +647,6 @@ def _fit_stats(frame: pl.DataFrame, run: dict) -> dict:
 
 
 # =============================================================================================
-# Timing (reports/timing.json: the only file a re-run changes)
-# =============================================================================================
-
-
-def cpu_model() -> str:
-    """The CPU's name (non-converging runs differ between CPU types: docs/reports.md)."""
-    import platform
-
-    try:
-        info = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return platform.processor() or platform.machine()
-    name = next((x.split(":", 1)[1].strip() for x in info if x.startswith("model name")), platform.machine())
-    flags = set(next((x.split(":", 1)[1].split() for x in info if x.startswith("flags")), []))
-    isa = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else ""
-    return f"{name}, {isa}" if isa else name
-
-
-def write_timing(path: Path, key: str, seconds: float, cpu_seconds: float, outcome: graph.Outcome,
-                 launcher: graph.Launcher, cold: bool) -> dict:
-    """Record one timed run under `key` in timing.json (and as `key`_cold when it started cold)."""
-    old = {}
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-        except ValueError:
-            old = {}
-    this = {"seconds": round(seconds, 1), "cpu_seconds": round(cpu_seconds, 1),
-            "stages_computed": outcome.counter.computed, "stages_cached": outcome.counter.cached,
-            "by_stage": outcome.counter.by_stage, "launcher": launcher.name or "in-process",
-            "cpus": os.cpu_count(), "load_average_1min_at_end": round(os.getloadavg()[0], 2),
-            "cpu_model": cpu_model(), "cold_start": cold}
-    old[key] = this
-    if cold:
-        old[f"{key}_cold"] = this
-    write_json(path, old)
-    return old
-
-
-def cpu_seconds() -> float:
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
-
-
-def cache_is_empty(cache: Path) -> bool:
-    """True when the cache holds no entry at all (a cold start): no ``<stage>/<key>/`` folder."""
-    if not cache.is_dir():
-        return True
-    return not any(p.is_dir() and not p.name.startswith(".")
-                   for stage in cache.iterdir() if stage.is_dir() and not stage.name.startswith(".")
-                   for p in stage.iterdir())
-
-
-# =============================================================================================
 # The whole reproduction, and the command line
 # =============================================================================================
 
@@ -702,8 +655,7 @@ def reproduce(out: Path | None = None, budget: str = "paper", launcher: graph.La
               cache: Path | None = None) -> Path:
     """Compute (or find), write reports/data/, time, render; returns the reports folder."""
     t0, c0 = time.perf_counter(), cpu_seconds()
-    out = Path(out or default_out()).expanduser().resolve()
-    common = (f"paths.out={out}",) + ((f"paths.cache={Path(cache).expanduser().resolve()}",) if cache else ())
+    out, common = common_overrides(out, cache)
     spec = load_spec(budget)
     runs = plan_runs(spec, common)
     paths = Paths.from_config(_config.compose(runs[0].overrides).paths)
@@ -716,53 +668,13 @@ def reproduce(out: Path | None = None, budget: str = "paper", launcher: graph.La
     return paths.reports
 
 
-def parse_launcher(args: list[str], parts: int | None) -> graph.Launcher | None:
-    """`launcher=NAME` and hydra.* overrides from a command line; None = in this process."""
-    name = None
-    rest = []
-    for a in args:
-        if a.startswith("launcher="):
-            name = a.split("=", 1)[1]
-        elif a.lstrip("+~").startswith("hydra."):
-            rest.append(a)
-        else:
-            raise _config.ConfigError(f"unexpected argument {a!r}: give launcher=NAME and hydra.launcher.* "
-                                      "overrides only (e.g. launcher=joblib hydra.launcher.n_jobs=2)")
-    names = sorted(p.stem for p in (CONF_DIR / "launcher").glob("*.yaml"))
-    if name is not None and name not in names:
-        raise _config.ConfigError(f"launcher must be one of {', '.join(names)}, got {name!r}")
-    if name is None and rest:
-        raise _config.ConfigError("hydra.* overrides need a launcher, e.g. launcher=joblib")
-    return None if name is None else graph.Launcher(name, tuple(rest), parts)
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline.report.reproduce", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=None,
-                        help="paths.out: the root of .cache/ and reports/ (default: the project root, or the current folder)")
-    parser.add_argument("--cache", type=Path, default=None,
-                        help="paths.cache (default <out>/.cache); an empty folder times a cold run")
+    parser = report_parser("python -m pipeline.report.reproduce", __doc__.split("\n")[0], None, "data")
     parser.add_argument("--tiny", action="store_true", help="a tiny budget (conf/reproduce/tiny.yaml), for tests")
-    parser.add_argument("--budget", default=None, help="a file of conf/reproduce/ (default paper)")
-    parser.add_argument("--parts", type=int, default=None,
-                        help="with a launcher: how many jobs each wave is dealt into (default 32)")
-    parser.add_argument("--render", action="store_true", help="only redraw reports/ from reports/data/")
-    parser.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
     args = parser.parse_args(argv)
-    try:
-        launcher = parse_launcher(args.overrides, args.parts)
-        budget = args.budget or ("tiny" if args.tiny else "paper")
-        t0 = time.perf_counter()
-        if args.render:
-            reports = Paths.under(args.out or default_out()).reports
-            render(reports)
-        else:
-            reports = reproduce(args.out, budget, launcher, args.cache)
-    except (_config.ConfigError, graph.LaunchError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(f"reports written to {reports} in {time.perf_counter() - t0:.0f} s (see {reports / 'README.md'})")
-    return 0
+    budget = args.budget or ("tiny" if args.tiny else "paper")
+    return run_report(args, lambda launcher: reproduce(args.out, budget, launcher, args.cache), render,
+                      "reports written to {reports} in {seconds} s (see {reports}/README.md)")
 
 
 if __name__ == "__main__":
