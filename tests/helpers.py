@@ -1,7 +1,8 @@
 """Helpers shared by the tests (imported as `from helpers import ...`; pytest collects no test here).
 
-- make_model, pendulum_data: small pendulum-like transition data for the lwlspi tests (no
-  dependency on sims).
+- make_model, pendulum_data, weighted_transitions: small pendulum-like transition data for the
+  lwlspi tests (no dependency on sims).
+- run_and_sweep: a paths.out holding one run and one sweep of the real pipeline.
 - cache_entries, cache_digests: the bytes (or sha256) of every cached stage file under a
   paths.out, hidden folders (locks, temporary writers, profiles) left out.
 """
@@ -19,6 +20,28 @@ SMALL = dict(sigma2=0.5, w_min=0.1, gamma=0.85, u_min=[-5.0], u_max=[5.0], max_i
 def make_model(**kw):
     """An LWLSPI sized for pendulum_data (SMALL settings; keyword arguments override them)."""
     return LWLSPI(**{**SMALL, **kw})
+
+
+def weighted_transitions(terminal_every, **kw):
+    """pendulum_data(rng 3, **kw) with every `terminal_every`-th sample terminal and integer
+    sample weights 0-2 (the first 1): y, u, y_next, j, terminal, weight."""
+    y, u, yn, j = pendulum_data(np.random.default_rng(3), **kw)
+    N = y.shape[0]
+    terminal = np.zeros(N, dtype=bool)
+    terminal[::terminal_every] = True
+    weight = np.random.default_rng(1).integers(0, 3, N).astype(float)
+    weight[0] = 1.0
+    return y, u, yn, j, terminal, weight
+
+
+def run_and_sweep(out: Path, overrides, sweep: str) -> Path:
+    """paths.out `out` with one run of the pipeline on `overrides` and one sweep of `sweep`
+    (e.g. "noise.level=0,0.1") on top of them (basic launcher). Returns out."""
+    from conftest import run_pipeline
+
+    run_pipeline(out, *overrides)
+    run_pipeline(out, *overrides, sweep, multirun=True)
+    return out
 
 
 def pendulum_data(rng, n_episodes=4, n_steps=150, dt=0.025, u_max=5.0, obs="angle"):

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import polars as pl
 import pytest
-from conftest import PROJECT_ROOT, pipeline_env, run_pipeline
+from conftest import PROJECT_ROOT, pipeline_env
+from helpers import run_and_sweep
 
 from pipeline.aggregate import AggregateError, aggregate, sweep_jobs
 
@@ -19,10 +20,7 @@ TINY = ["trials=1", "data.n_samples=400", "eval.duration=1.0", "model.max_iter=2
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory) -> Path:
     """paths.out with one single run and a three-job sweep (noise.level=0,0.05,0.1)."""
-    out = tmp_path_factory.mktemp("agg") / "out"
-    run_pipeline(out, *TINY)
-    run_pipeline(out, *TINY, "noise.level=0,0.05,0.1", multirun=True)
-    return out
+    return run_and_sweep(tmp_path_factory.mktemp("agg") / "out", TINY, "noise.level=0,0.05,0.1")
 
 
 @pytest.fixture

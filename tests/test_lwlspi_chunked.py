@@ -5,7 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
-from helpers import make_model, pendulum_data
+from helpers import make_model, weighted_transitions
 
 from lwlspi import LWLSPI
 from lwlspi.chunked import chunk_rows, in_memory_bytes, parse_bytes
@@ -15,13 +15,7 @@ from lwlspi.model import ChunkedLSTD, _InMemoryLSTD
 
 @pytest.fixture(scope="module")
 def data():
-    y, u, yn, j = pendulum_data(np.random.default_rng(3), n_episodes=3, n_steps=150)
-    N = y.shape[0]
-    terminal = np.zeros(N, dtype=bool)
-    terminal[::9] = True
-    weight = np.random.default_rng(1).integers(0, 3, N).astype(float)
-    weight[0] = 1.0
-    return y, u, yn, j, terminal, weight
+    return weighted_transitions(9, n_episodes=3, n_steps=150)
 
 
 def fit(data, rows=None, **kw):

@@ -5,7 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
-from helpers import make_model, pendulum_data
+from helpers import make_model, pendulum_data, weighted_transitions
 
 from lwlspi import LWLSPI, quadratic_features
 
@@ -23,13 +23,7 @@ CONFIGS = {
 
 @pytest.fixture(scope="module")
 def data():
-    y, u, yn, j = pendulum_data(np.random.default_rng(3))
-    N = y.shape[0]
-    terminal = np.zeros(N, dtype=bool)
-    terminal[::7] = True
-    weight = np.random.default_rng(1).integers(0, 3, N).astype(float)
-    weight[0] = 1.0
-    return y, u, yn, j, terminal, weight
+    return weighted_transitions(7)
 
 
 def fit(data, **kw):

@@ -15,6 +15,7 @@ import numpy as np
 import polars as pl
 import pytest
 from conftest import PROJECT_ROOT, pipeline_env, run_pipeline
+from helpers import run_and_sweep
 
 from pipeline import config, records, run_experiment
 from pipeline import runs as R
@@ -26,10 +27,7 @@ TINY = ["trials=2", "data.n_samples=400", "eval.duration=1.0", "model.max_iter=2
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> Path:
     """A paths.out with one single run and a two-job sweep of the real pipeline (basic launcher)."""
-    out = tmp_path_factory.mktemp("runs") / "out"
-    run_pipeline(out, *TINY)
-    run_pipeline(out, *TINY, "noise.level=0,0.1", multirun=True)
-    return out
+    return run_and_sweep(tmp_path_factory.mktemp("runs") / "out", TINY, "noise.level=0,0.1")
 
 
 @pytest.fixture
