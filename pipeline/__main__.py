@@ -135,24 +135,37 @@ def _check_run_dirs(job: list[str], cfg) -> None:
 
 
 def dry_run(cfgs: list) -> int:
-    """Print, per stage, how many nodes of these jobs are cached and how many would run."""
+    """Print, per stage, how many nodes of these jobs are cached and how many would run.
+
+    A task on a user's data is planned in two steps: until its data are loaded (and noised),
+    its fit and diagnose keys are unknown, and those stages are listed as "after load"."""
+    from pipeline import config as _config
     from pipeline import graph
     from pipeline.cache import Cache
-    from pipeline.experiment import plan
+    from pipeline.experiment import dataset_status, plan_simulated
     from pipeline.paths import Paths
 
-    total = {}
+    total: dict[str, dict[str, int]] = {}
+    later: dict[str, int] = {}
     for cfg in cfgs:
         cache = Cache(Paths.from_config(cfg.paths).cache)
-        st = graph.status(cache, [n for p in plan(cfg) for n in p.targets])
-        for stage, row in st.table().items():
-            t = total.setdefault(stage, {"cached": 0, "pending": 0})
-            t["cached"] += row["cached"]
-            t["pending"] += row["pending"]
-    print(f"{'stage':<12}{'cached':>8}{'to run':>8}   ({len(cfgs)} job(s); nothing was run)")
-    for stage, row in total.items():
-        print(f"{stage:<12}{row['cached']:>8}{row['pending']:>8}")
-    print(f"{'total':<12}{sum(r['cached'] for r in total.values()):>8}"
+        for label, one in _config.check(cfg):
+            if one.task.source == "dataset":
+                st, unknown = dataset_status(one, cache)
+                for stage in unknown:
+                    later[stage] = later.get(stage, 0) + 1
+            else:
+                st = graph.status(cache, plan_simulated(label, one).targets)
+            for stage, row in st.table().items():
+                t = total.setdefault(stage, {"cached": 0, "pending": 0})
+                t["cached"] += row["cached"]
+                t["pending"] += row["pending"]
+    print(f"{'stage':<16}{'cached':>8}{'to run':>8}   ({len(cfgs)} job(s); nothing was run)")
+    for stage, row in sorted(total.items()):
+        print(f"{stage:<16}{row['cached']:>8}{row['pending']:>8}")
+    for stage, n in sorted(later.items()):
+        print(f"{stage:<16}{'':>8}{'after load':>12}  ({n} task(s): keyed by the data's dimensions)")
+    print(f"{'total':<16}{sum(r['cached'] for r in total.values()):>8}"
           f"{sum(r['pending'] for r in total.values()):>8}")
     return 0
 

@@ -192,64 +192,65 @@ def read_simulated(p: TaskPlan, outcome: graph.Outcome) -> TaskResult:
 # =============================================================================================
 
 
-def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
+@dataclass
+class DatasetPlan:
+    """The nodes of a task on a user's file or shards, planned in two steps: load and noise
+    first; the fits and diagnostics once the data's dimensions and episodes are known."""
+
+    kind: str             # "" (one file) or "_shards" (a folder or glob of Parquet shards)
+    data_path: str
+    loaded: graph.Node
+    noisy: graph.Node
+
+
+def plan_dataset(cfg: DictConfig) -> DatasetPlan:
+    """The first step of a task on a user's data: its load and noise nodes."""
     from pipeline.data import shards
 
-    if shards.is_sharded(str(cfg.data.path)):
-        return _sharded_task(label, cfg, cache)
-    from pipeline.data.dataset import read_dataset
-
-    path = Path(str(cfg.data.path)).expanduser().resolve()
+    seed = int(cfg.seed)
+    noise = {"noise": noise_params(cfg), "seed": seed_doc(seed_for(seed, 0, "noise"))}
+    spec = str(cfg.data.path)
+    if shards.is_sharded(spec):
+        paths = shards.shard_paths(spec)
+        loaded = graph.node("load_shards", {"suffix": "shards", "shards_sha256": [file_sha256(p) for p in paths]},
+                            context={"paths": [str(p) for p in paths]})
+        return DatasetPlan("_shards", spec, loaded, graph.node("noise_shards", noise, {"data": loaded}))
+    path = Path(spec).expanduser().resolve()
     suffix = path.suffix.lower()
     mcap_args = plain(cfg.data.mcap) or {}
     bounds = None
     if cfg.model.u_min is not None and cfg.model.u_max is not None:
         bounds = (np.atleast_1d(floats(cfg.model.u_min)).tolist(), np.atleast_1d(floats(cfg.model.u_max)).tolist())
-    seed = int(cfg.seed)
     loaded = graph.node("load", {"file_sha256": file_sha256(path), "suffix": suffix,
                                  "mcap": mcap_args if suffix == ".mcap" else {}, "bounds": bounds},
                         context={"path": str(path)})
-    noisy = graph.node("noise", {"noise": noise_params(cfg),
-                                 "seed": seed_doc(seed_for(seed, 0, "noise"))}, {"data": loaded})
-    first = graph.run(cache, [noisy])
-    ds = read_dataset(first[noisy].file(DATASET))
-    # an .mcap's dimensions and bounds are known now, after its import: the model's lengths again
+    return DatasetPlan("", str(path), loaded, graph.node("noise", noise, {"data": loaded}))
+
+
+def _after_load(cfg: DictConfig, p: DatasetPlan, noisy: Entry) -> tuple[dict, np.ndarray]:
+    """The model's params and the episode of every sample, from the loaded (noisy) data: an
+    .mcap's or the shards' dimensions and bounds are known only now, so the model is checked
+    against them again."""
+    if p.kind == "_shards":
+        from pipeline.data import shards
+
+        noisy_paths = shards.entry_shards(noisy)
+        meta = shards.inspect(noisy_paths)
+        b = meta["action_bounds"]
+        _config.check_model(cfg, int(meta["n_obs"]), int(meta["n_act"]),
+                            (np.asarray(b["low"], dtype=float).tolist(), np.asarray(b["high"], dtype=float).tolist()))
+        return model_params(cfg, float(meta["sample_period"])), shards.episode_column(noisy_paths)
+    from pipeline.data.dataset import read_dataset
+
+    ds = read_dataset(noisy.file(DATASET))
     _config.check_model(cfg, ds.n_obs, ds.n_act, tuple(np.asarray(b, dtype=float).tolist()
                                                        for b in ds.action_bounds))
-    model = model_params(cfg, float(ds.metadata["sample_period"]))
-    episode = ds.frame["episode"].to_numpy()
-    del ds
-    return _dataset_fits(label, cfg, cache, str(path), loaded, noisy, first, model, episode, "")
+    return model_params(cfg, float(ds.metadata["sample_period"])), ds.frame["episode"].to_numpy()
 
 
-def _sharded_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
-    """load_shards -> noise_shards -> fit_shards (all / training episodes) -> diagnose_shards:
-    the task on a folder or glob of Parquet shards, streamed (pipeline.data.shards)."""
-    from pipeline.data import shards
-
-    spec = str(cfg.data.path)
-    paths = shards.shard_paths(spec)
-    seed = int(cfg.seed)
-    loaded = graph.node("load_shards", {"suffix": "shards", "shards_sha256": [file_sha256(p) for p in paths]},
-                        context={"paths": [str(p) for p in paths]})
-    noisy = graph.node("noise_shards", {"noise": noise_params(cfg),
-                                        "seed": seed_doc(seed_for(seed, 0, "noise"))}, {"data": loaded})
-    first = graph.run(cache, [noisy])
-    noisy_paths = shards.entry_shards(first[noisy])
-    meta = shards.inspect(noisy_paths)
-    b = meta["action_bounds"]
-    _config.check_model(cfg, int(meta["n_obs"]), int(meta["n_act"]),
-                        (np.asarray(b["low"], dtype=float).tolist(), np.asarray(b["high"], dtype=float).tolist()))
-    model = model_params(cfg, float(meta["sample_period"]))
-    episode = shards.episode_column(noisy_paths)
-    return _dataset_fits(label, cfg, cache, spec, loaded, noisy, first, model, episode, "_shards")
-
-
-def _dataset_fits(label: str, cfg: DictConfig, cache: Cache, data_path: str, loaded: graph.Node,
-                  noisy: graph.Node, first: graph.Outcome, model: dict, episode: np.ndarray,
-                  kind: str) -> TaskResult:
-    """The fits and diagnostics of a task on a user's data (stages fit<kind>, diagnose<kind>),
-    its split into training and held-out episodes drawn from the episode numbers."""
+def plan_dataset_fits(cfg: DictConfig, p: DatasetPlan, model: dict, episode: np.ndarray) -> dict[str, graph.Node]:
+    """The second step: fit (all episodes), fit_train (the training episodes, when some are held
+    out) and diagnose; the split drawn from the episode numbers. Returns stage -> node."""
     seed = int(cfg.seed)
     episodes = np.unique(episode)
     fraction = float(cfg.eval.holdout_fraction)
@@ -259,15 +260,38 @@ def _dataset_fits(label: str, cfg: DictConfig, cache: Cache, data_path: str, loa
     heldout = sorted(int(e) for e in rng.permutation(episodes)[:n_out])
     train = sorted(int(e) for e in episodes if int(e) not in set(heldout))
     execution = execution_params(cfg)
-    final = graph.node("fit" + kind, {"model": model, "episodes": None}, {"data": noisy},
+    final = graph.node("fit" + p.kind, {"model": model, "episodes": None}, {"data": p.noisy},
                        context={"execution": execution})
-    nodes = {"load": loaded, "noise": noisy, "fit": final}
-    diag_inputs = {"final": final, "data": noisy}
+    nodes = {"load": p.loaded, "noise": p.noisy, "fit": final}
+    diag_inputs = {"final": final, "data": p.noisy}
     if heldout:
         nodes["fit_train"] = diag_inputs["train"] = graph.node(
-            "fit" + kind, {"model": model, "episodes": train}, {"data": noisy}, context={"execution": execution})
-    nodes["diagnose"] = graph.node("diagnose" + kind, {"heldout": heldout}, diag_inputs)
-    second = graph.run(cache, [nodes["diagnose"], final])
+            "fit" + p.kind, {"model": model, "episodes": train}, {"data": p.noisy}, context={"execution": execution})
+    nodes["diagnose"] = graph.node("diagnose" + p.kind, {"heldout": heldout}, diag_inputs)
+    return nodes
+
+
+def dataset_status(cfg: DictConfig, cache: Cache) -> tuple[graph.Status, list[str]]:
+    """What a task on a user's data would run (nothing is computed): the status of every node
+    known now, and the stages that cannot be planned before the data are loaded (their keys
+    need the data's dimensions and episodes), e.g. ["fit", "diagnose"]."""
+    p = plan_dataset(cfg)
+    noisy = cache.lookup(p.noisy.stage, p.noisy.key)
+    if noisy is None:
+        return graph.status(cache, [p.noisy]), ["fit" + p.kind, "diagnose" + p.kind]
+    model, episode = _after_load(cfg, p, noisy)
+    nodes = plan_dataset_fits(cfg, p, model, episode)
+    return graph.status(cache, [nodes["diagnose"], nodes["fit"]]), []
+
+
+def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
+    """load -> noise -> fit (all / training episodes) -> diagnose on a user's file, or the same
+    chain streamed on a folder or glob of Parquet shards (pipeline.data.shards)."""
+    p = plan_dataset(cfg)
+    first = graph.run(cache, [p.noisy])
+    model, episode = _after_load(cfg, p, first[p.noisy])
+    nodes = plan_dataset_fits(cfg, p, model, episode)
+    second = graph.run(cache, [nodes["diagnose"], nodes["fit"]])
     entries = {s: second[n] for s, n in nodes.items()}
     info = json.loads(entries["fit"].file(FIT_INFO).read_text())
     diag = json.loads(entries["diagnose"].file(DIAGNOSTICS).read_text())
@@ -285,8 +309,9 @@ def _dataset_fits(label: str, cfg: DictConfig, cache: Cache, data_path: str, loa
                "heldout_episodes": diag["heldout_episodes"],
                "on_bounds_fraction": diag["on_bounds_fraction"],
                "on_bounds_fraction_per_dim": diag["on_bounds_fraction_per_dim"],
-               "gamma_sample": model["gamma_sample"], "data_path": data_path,
+               "gamma_sample": model["gamma_sample"], "data_path": p.data_path,
                "policy_path": str(entries["fit"].file(POLICY)), "warnings": info["warnings"]}
+    kind = p.kind
     counted = [first.counter, second.counter]
     by: dict[str, dict[str, int]] = {}
     for c in counted:
@@ -360,5 +385,5 @@ def run_experiment(cfg: DictConfig, run_dir: str | os.PathLike | None = None,
     return out
 
 
-__all__ = ["Results", "TaskPlan", "TaskResult", "plan", "plan_simulated", "read_simulated",
-           "run_experiment"]
+__all__ = ["DatasetPlan", "Results", "TaskPlan", "TaskResult", "dataset_status", "plan", "plan_dataset",
+           "plan_dataset_fits", "plan_simulated", "read_simulated", "run_experiment"]

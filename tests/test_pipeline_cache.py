@@ -150,3 +150,37 @@ def test_flipped_byte_in_a_real_cached_dataset(tmp_path):
     assert again.by_stage["generate"] == {"computed": 1, "cached": 0}
     assert again.by_stage["fit"] == {"computed": 0, "cached": 1}  # same key downstream: still trusted
     assert (entry / "dataset.parquet").read_bytes() == good
+
+
+def _dry_run(out, *overrides) -> dict[str, tuple[str, str]]:
+    """`--dry-run`'s table: stage -> (cached, to run) as printed."""
+    proc = run_pipeline(out, *overrides, "--dry-run")
+    rows = {}
+    for line in proc.stdout.splitlines()[1:]:
+        name, *cols = line.split()
+        rows[name] = (cols[0], cols[1]) if cols[:1] != ["after"] else ("", "after load")
+    return rows
+
+
+def test_dry_run_counts_what_would_run_then_what_is_cached(tmp_path):
+    """`--dry-run` on a simulated task and on a task on a user's file: every stage listed, nothing
+    written; after the run, every stage cached. The file's fit and diagnose are keyed by the
+    data's dimensions, so before the load they are listed as "after load"."""
+    out = tmp_path / "out"
+    sim = [*PIPELINE_TINY, "model.max_iter=2"]
+    assert _dry_run(out, *sim) == {"evaluate": ("0", "2"), "fit": ("0", "2"), "generate": ("0", "2"),
+                                   "noise": ("0", "2"), "trials": ("0", "1"), "total": ("0", "9")}
+    assert not (out / ".cache").exists() or not any((out / ".cache").iterdir())
+    run_pipeline(out, *sim)
+    assert _dry_run(out, *sim)["total"] == ("9", "0")
+
+    data = sorted((out / "datasets").rglob("*.parquet"))[0]  # trial 0 or 1: two episodes each
+    own = ["task=from_dataset", f"data.path={data}", "model.sigma2=0.5", "model.w_min=0.1", "model.gamma=0.9",
+           "model.max_iter=2", "eval.holdout_fraction=0.5"]
+    before = _dry_run(out, *own)
+    assert before == {"load": ("0", "1"), "noise": ("0", "1"), "diagnose": ("", "after load"),
+                      "fit": ("", "after load"), "total": ("0", "2")}, before
+    run_pipeline(out, *own)
+    after = _dry_run(out, *own)  # two episodes: one held out, so fit (all) and fit (training)
+    assert after == {"diagnose": ("1", "0"), "fit": ("2", "0"), "load": ("1", "0"), "noise": ("1", "0"),
+                     "total": ("5", "0")}, after
