@@ -16,6 +16,7 @@ import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -170,7 +171,8 @@ def dry_run(cfgs: list) -> int:
     return 0
 
 
-def _record(run_dir: str, cfg: DictConfig, error: BaseException, status: str, started: str) -> str:
+def _record(run_dir: str, cfg: DictConfig, error: BaseException, status: str, started: str,
+            bug: bool = False) -> str:
     """error.json and a run-table row for a run that stopped during its stages (best effort: a
     full disk while recording must not hide the error itself). Returns where the record is,
     for the error line."""
@@ -180,7 +182,8 @@ def _record(run_dir: str, cfg: DictConfig, error: BaseException, status: str, st
     from pipeline.paths import Paths
 
     try:
-        records.record_failure(run_dir, Paths.from_config(cfg.paths), cfg, error, status=status, started=started)
+        records.record_failure(run_dir, Paths.from_config(cfg.paths), cfg, error, status=status, started=started,
+                               bug=bug)
     except Exception as e:  # noqa: BLE001 - reported, and the original error goes on
         why = errno.errorcode.get(getattr(e, "errno", None) or 0) or type(e).__name__
         return f"run folder {run_dir}: pipeline.log; the failure could not be recorded ({why})"
@@ -196,6 +199,16 @@ def _failed_jobs(started: float) -> list[str]:
     if folder is None or not folder.is_dir():
         return []
     return sorted(str(f.parent) for f in folder.rglob("error.json") if f.stat().st_mtime >= started)
+
+
+def _is_bug(error_json: Path) -> bool:
+    """Whether a job's error.json records a bug (an unexpected exception, not a user error)."""
+    import json
+
+    try:
+        return bool(json.loads(error_json.read_text()).get("bug"))
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def _to_log(message: str, exc: bool = False) -> None:
@@ -238,19 +251,22 @@ def main(cfg: DictConfig) -> None:
               "command again to go on", file=sys.stderr)
         sys.exit(128 + (signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT))
     except Exception as e:
-        where = _record(hc.runtime.output_dir, cfg, e, "failed", started)
         message = user_message(e)
+        where = _record(hc.runtime.output_dir, cfg, e, "failed", started, bug=message is None)
+        sweep = hc.mode == RunMode.MULTIRUN  # one job of a sweep: the others still run (cli exits 1 or 2)
         if message is None:
             _to_log("bug", exc=True)
             if full:
                 raise
             traceback.print_exc()
-            print(f"error: {REPORT} ({where})", file=sys.stderr)
+            print(f"error: {REPORT} ({where})", file=sys.stderr, flush=True)
+            if sweep:
+                return
             sys.exit(1)
         _to_log(message)
         if full:
             raise
-        if hc.mode == RunMode.MULTIRUN:  # one job of a sweep: the others still run (cli exits with 2)
+        if sweep:
             print(f"error: {message} ({where})", file=sys.stderr, flush=True)
             return
         _fail(f"{message} ({where})")
@@ -299,8 +315,13 @@ def cli() -> None:
         sys.exit(128 + (signal.SIGTERM if term else signal.SIGINT))
     failed = _failed_jobs(started)
     if failed:
-        _fail(f"{len(failed)} job(s) of the sweep failed (lines above; error.json in "
-              f"{', '.join(failed)}); the other jobs finished")
+        bugs = [f for f in failed if _is_bug(Path(f) / "error.json")]
+        message = (f"{len(failed)} job(s) of the sweep failed (lines above; error.json in "
+                   f"{', '.join(failed)}); the other jobs finished")
+        if bugs:  # a bug exits 1, as in a single run
+            print(f"error: {message}; {len(bugs)} of them hit a bug (tracebacks above)", file=sys.stderr)
+            sys.exit(1)
+        _fail(message)
 
 
 if __name__ == "__main__":

@@ -156,10 +156,11 @@ def _in_multirun() -> bool:
 
 def record_failure(run_dir: str | os.PathLike, paths: P.Paths, cfg_or_overrides=None,
                    error: BaseException | str = "", status: str = "failed",
-                   started: str | None = None) -> Path:
+                   started: str | None = None, bug: bool = False) -> Path:
     """Record a run that failed during its stages: ``error.json`` in its folder (status, the
-    error's type and one-line message, the time, the overrides, the task) and its row in the
-    run table (status failed, or "interrupted" for a kill). Returns the path of error.json.
+    error's type and one-line message, the time, the overrides, the task, whether it was a
+    bug) and its row in the run table (status failed, or "interrupted" for a kill). Returns
+    the path of error.json.
 
     cfg_or_overrides : the run's config (its overrides are taken from Hydra or the run
         folder's .hydra/overrides.yaml) or the list of overrides; None: from .hydra/.
@@ -175,7 +176,8 @@ def record_failure(run_dir: str | os.PathLike, paths: P.Paths, cfg_or_overrides=
     if status not in STATUSES[1:]:
         raise ValueError(f"status must be one of {', '.join(STATUSES[1:])}, got {status!r}")
     run_dir = Path(run_dir).resolve()
-    doc = {"status": status, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "started": started}
+    doc = {"status": status, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "started": started,
+           "bug": bool(bug)}
     if isinstance(error, BaseException):
         lines = str(error).strip().splitlines()
         code = _errno.errorcode.get(error.errno) if isinstance(error, OSError) and error.errno else None

@@ -523,6 +523,26 @@ def test_a_failed_sweep_job_lets_the_others_run_and_the_sweep_exits_2(monkeypatc
     assert len(list((out / "multirun").rglob("aggregate.parquet"))) == 1  # of the finished job
 
 
+def test_a_bug_in_one_sweep_job_lets_the_others_run_and_the_sweep_exits_1(monkeypatch, capsys, out):
+    """A bug in one job stopped the whole sweep: the other jobs never ran."""
+    real, calls = lwlspi.LWLSPI.fit, []
+
+    def fit(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("an internal inconsistency")
+        return real(self, *args, **kwargs)
+    monkeypatch.setattr(lwlspi.LWLSPI, "fit", fit)
+    code, _, err = cli(monkeypatch, capsys, "-m", f"paths.out={out}", *TINY, "noise.level=0,0.1")
+    assert code == 1 and "RuntimeError: an internal inconsistency" in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("error: 1 job(s) of the sweep failed") and last.endswith("1 of them hit a bug (tracebacks above)")
+    runs = R.read_runs(out).sort("run_id")
+    assert runs["status"].to_list() == ["failed", "ok"] and runs["param.noise.level"].to_list() == [0.0, 0.1]
+    (error,) = (out / "multirun").rglob("error.json")
+    assert json.loads(error.read_text())["bug"] is True
+
+
 def test_hydra_full_error_shows_the_traceback(monkeypatch, capsys, out):
     _fail_save(monkeypatch, errno.ENOSPC)
     monkeypatch.setenv("LWLSPI_TEST_FULL_ERROR", "1")
