@@ -199,7 +199,7 @@ def test_committed_sample_opens_and_validates():
 
 
 def test_field_paths():
-    from pipeline.data.mcap_io import _resolve, parse_field
+    from pipeline.data.mcap_io import _PathError, _resolve, parse_field
 
     msg = {"joints": [{"position": 1.0, "velocity": 2.0}, {"position": 3.0, "velocity": 4.0}],
            "position": [0.0, 1.0, 2.0, 3.0], "velocity": [5.0, 6.0]}
@@ -210,7 +210,17 @@ def test_field_paths():
     assert _resolve(msg, parse_field("position[::2]")) == [0.0, 2.0]
     assert _resolve(msg, parse_field("position[-1]")) == 3.0
     assert _resolve(msg, parse_field("velocity[1]")) == 6.0
-    for bad in ("position[", "a..b", "", "[]", ".a"):
+    named = {"joints": [{"name": "hip", "position": 1.0}, {"name": "knee", "position": 3.0}],
+             "name": ["a", "b", "c"], "position": [0.0, 1.0, 2.0]}
+    assert _resolve(named, parse_field("joints[name=knee].position")) == 3.0
+    assert _resolve(named, parse_field("joints[name=knee,hip].position")) == [3.0, 1.0]
+    assert _resolve(named, parse_field("position[name=c]")) == 2.0
+    assert _resolve(named, parse_field("position[ name = c, a ]")) == [2.0, 0.0]
+    with pytest.raises(_PathError, match="no name 'd' there; the names there are a, b, c"):
+        _resolve(named, parse_field("position[name=d]"))
+    with pytest.raises(_PathError, match="no field 'label' there"):
+        _resolve(named, parse_field("position[label=a]"))
+    for bad in ("position[", "a..b", "", "[]", ".a", "position[name=]", "position[name=a,]"):
         with pytest.raises(ValueError):
             parse_field(bad)
 

@@ -50,13 +50,15 @@ T0 = 1_700_000_000 * 1_000_000_000  # a realistic epoch start (ns)
 
 
 def write_robot_log(path, *, n_joint=100, n_cmd=25, latency_ns=0, gap_after=None, done_at=(),
-                    episodes=None):
+                    episodes=None, rotate_joints=False):
     """JointState (3 joints) every 10 ms, a 2-D command every 40 ms, a cost every 10 ms.
 
     Joint message k (time T0 + 10 k ms): position = (k, 2k, 3k), velocity = (k/4, 0, -k/4).
     Command m (time T0 + 40 m ms): data = (m, -m). Cost k: data = k / 2.
     The header stamp is the true time; the log time is `latency_ns` later. With gap_after = K
     the messages after the K-th joint message are shifted by 1 s (a pause between episodes).
+    With rotate_joints, message k lists its joints (name, position, velocity alike) rotated by
+    k mod 3 places, as a driver that publishes them in no fixed order would.
     """
     with open(path, "wb") as stream:
         w = Writer(stream)
@@ -76,6 +78,10 @@ def write_robot_log(path, *, n_joint=100, n_cmd=25, latency_ns=0, gap_after=None
                               "frame_id": "base"},
                    "name": ["shoulder", "elbow", "wrist"], "position": [k, 2.0 * k, 3.0 * k],
                    "velocity": [k / 4, 0.0, -k / 4], "effort": []}
+            if rotate_joints:
+                r = k % 3
+                for f in ("name", "position", "velocity"):
+                    msg[f] = msg[f][r:] + msg[f][:r]
             rows.append((t, "/joint_states", js, msg))
             rows.append((t, "/task/cost", f64, {"data": k / 2}))
             rows.append((t, "/done", flag, {"data": k in done_at}))
@@ -117,6 +123,23 @@ def test_zero_order_hold_on_a_grid(tmp_path):
     np.testing.assert_array_equal(tr.step, k)
     assert (tr.episode == 0).all() and tr.truncated.tolist() == [False] * 48 + [True]
     assert not tr.terminated.any() and tr.state.shape == (49, 0)
+
+
+def test_joints_selected_by_name_whatever_order_each_message_lists_them(tmp_path):
+    """sensor_msgs/JointState's name and position are parallel arrays in any order: position[0:2]
+    reads whichever joints come first; position[name=elbow,shoulder] reads those two joints."""
+    path = write_robot_log(tmp_path / "log.mcap", rotate_joints=True)
+    by_name = import_mcap(path, observation=["/joint_states:position[name=elbow,shoulder]",
+                                             "/joint_states:velocity[name=wrist]"],
+                          action="/arm/command:data", cost="/task/cost:data", sample_period=0.02, **LEGACY_OFF)
+    k = 2 * np.arange(49)  # the grid t = 20 ms x step reads joint message 2 x step
+    np.testing.assert_array_equal(by_name.observation, np.c_[2.0 * k, k, -k / 4])
+    by_place = import_mcap(path, observation="/joint_states:position[0:2]", action="/arm/command:data",
+                           cost="/task/cost:data", sample_period=0.02, **LEGACY_OFF)
+    assert not np.array_equal(by_place.observation, by_name.observation[:, [1, 0]])
+    with pytest.raises(DatasetError, match=r"no name 'knee' there; the names there are shoulder, elbow, wrist"):
+        import_mcap(path, observation="/joint_states:position[name=knee]", action="/arm/command:data",
+                    cost="/task/cost:data", sample_period=0.02, **LEGACY_OFF)
 
 
 def test_linear_alignment_between_messages(tmp_path):

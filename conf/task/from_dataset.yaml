@@ -8,7 +8,8 @@
 # data.mcap (empty by default: add each with +data.mcap.KEY=VALUE; docs/datasets.md, section 3):
 #   observation      sources of y: "TOPIC:FIELD", {topic, field|fields, scale, offset, alignment,
 #                    timestamp} or a list; concatenated. Default /observation:values (our export).
-#                    Field paths: joints.0.position, position[0:3], velocity[1], joints.position.
+#                    Field paths: joints.0.position, position[0:3], velocity[1], joints.position,
+#                    by name: position[name=shoulder,elbow] (JointState), joints[name=elbow].position.
 #                    The first source's topic is the clock (readings in event mode, episodes).
 #   action           sources of u (concatenated). Default /command:values.
 #   cost             sources of j (summed; scale: -1 turns a reward into a cost). Default /cost:value.

@@ -523,7 +523,8 @@ def read_mcap_metadata(path: str | os.PathLike) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- field paths
 
-_TOKEN = re.compile(r"\.?([A-Za-z_]\w*)|\.?(\d+)|\[\s*(-?\d*)\s*(:\s*(-?\d*)\s*(:\s*(-?\d*)\s*)?)?\]")
+_TOKEN = re.compile(r"\.?([A-Za-z_]\w*)|\.?(\d+)|\[\s*(-?\d*)\s*(:\s*(-?\d*)\s*(:\s*(-?\d*)\s*)?)?\]"
+                    r"|\[\s*([A-Za-z_]\w*)\s*=\s*([^\]]*)\]")
 
 
 def parse_field(text: str) -> list[tuple[str, Any]]:
@@ -531,7 +532,12 @@ def parse_field(text: str) -> list[tuple[str, Any]]:
 
     Names are separated by dots; ``[i]`` or ``.i`` indexes a sequence (``[-1]`` the last);
     ``[a:b]`` / ``[a:b:c]`` slices it; a name after a sequence applies to every element
-    (``joints.position`` is the position of each joint).
+    (``joints.position`` is the position of each joint). ``[KEY=A,B]`` selects by name, in the
+    order given: elements of a sequence of messages whose field KEY is A, B
+    (``joints[name=elbow].position``), or, in a sequence of numbers, the entries at the places
+    where the sibling sequence KEY holds A, B (``position[name=shoulder,elbow]`` of a
+    sensor_msgs/JointState, whose ``name`` and ``position`` are parallel and whose order any
+    publisher may change).
     """
     if not isinstance(text, str) or not text.strip():
         raise ValueError(f"a field path must be a non-empty string, got {text!r}")
@@ -542,8 +548,14 @@ def parse_field(text: str) -> list[tuple[str, Any]]:
         if m is None or (pos == 0 and text[0] == "."):
             raise ValueError(f"cannot parse field path {text!r} at {text[pos:]!r}; use names, dots, "
                              "[i] and [a:b] (e.g. joints.0.position, position[0:3], velocity[1])")
-        name, dotted, a, colon, b, colon2, c = m.groups()
-        if name is not None:
+        name, dotted, a, colon, b, colon2, c, key, wanted = m.groups()
+        if key is not None:
+            names = tuple(v.strip() for v in wanted.split(","))
+            if not all(names):
+                raise ValueError(f"empty name in [{key}={wanted}] of field path {text!r}; write e.g. "
+                                 f"[{key}=elbow] or [{key}=shoulder,elbow]")
+            tokens.append(("names", (key, names)))
+        elif name is not None:
             tokens.append(("key", name))
         elif dotted is not None:
             tokens.append(("index", int(dotted)))
@@ -573,19 +585,51 @@ class _PathError(Exception):
     """A field path does not fit a message: (the failing part, what exists there)."""
 
 
+def _field(value: Any, name: str) -> Any:
+    """The field `name` of a dict or a ROS 2 message object (a _PathError naming the fields there)."""
+    keys = _keys(value)
+    if name not in keys:
+        raise _PathError(f"no field {name!r} there; the fields there are "
+                         + (", ".join(keys) if keys else f"none (a {type(value).__name__})"))
+    return value[name] if isinstance(value, Mapping) else getattr(value, name)
+
+
+def _select(value: Any, parent: Any, key: str, names: tuple[str, ...]) -> Any:
+    """[key=A,B]: the elements named A, B of a sequence (see parse_field); one name, one element."""
+    items = list(value)
+    if items and all(_keys(v) for v in items):  # a sequence of messages: their own field `key`
+        labels = [str(_field(v, key)) for v in items]
+    else:  # numbers: the parent's parallel sequence `key` (sensor_msgs/JointState name/position)
+        if parent is None:
+            raise _PathError(f"[{key}=...] on a sequence of numbers needs a sibling sequence {key!r} "
+                             "beside it, and there is no message around it")
+        labels = _field(parent, key)
+        if not _is_sequence(labels) or len(labels) != len(items):
+            raise _PathError(f"[{key}=...] needs {key!r} to be a sequence as long as the one selected "
+                             f"({len(items)} entries), got {labels!r}")
+        labels = [str(v) for v in labels]
+    missing = [n for n in names if n not in labels]
+    if missing:
+        raise _PathError(f"no {key} {', '.join(map(repr, missing))} there; the {key}s there are "
+                         + (", ".join(labels) if labels else "none (an empty sequence)"))
+    chosen = [items[labels.index(n)] for n in names]
+    return chosen[0] if len(names) == 1 else chosen
+
+
 def _resolve(value: Any, tokens: list[tuple[str, Any]]) -> Any:
     """The value at `tokens` inside one decoded message (a dict or a ROS 2 message object)."""
+    parent = None
     for i, (kind, arg) in enumerate(tokens):
         if kind == "key":
             if _is_sequence(value):
                 return [_resolve(v, tokens[i:]) for v in value]
-            keys = _keys(value)
-            if arg not in keys:
-                raise _PathError(f"no field {arg!r} there; the fields there are "
-                                 + (", ".join(keys) if keys else f"none (a {type(value).__name__})"))
-            value = value[arg] if isinstance(value, Mapping) else getattr(value, arg)
-        elif not _is_sequence(value):
-            raise _PathError(f"[{arg}] needs a sequence, but a {type(value).__name__} is there")
+            parent, value = value, _field(value, arg)
+            continue
+        if not _is_sequence(value):
+            what = f"{arg[0]}={','.join(arg[1])}" if kind == "names" else arg
+            raise _PathError(f"[{what}] needs a sequence, but a {type(value).__name__} is there")
+        if kind == "names":
+            value = _select(value, parent, *arg)
         elif kind == "index":
             if not -len(value) <= arg < len(value):
                 raise _PathError(f"index [{arg}] is out of range: the sequence there has "
@@ -754,7 +798,8 @@ def _collect(path, reading: _Reading, channels, sources: list[Source], timestamp
         widths = sorted({v.size for v, p in zip(values, present, strict=True) if p})
         if len(widths) > 1:
             raise McapImportError(f"{path}: {s.label} has varying sizes {widths} over the log; fix: "
-                                  "select a fixed part with an index or a slice, e.g. position[0:2]")
+                                  "select a fixed part by name, index or slice, e.g. position[name=shoulder,elbow] "
+                                  "or position[0:2]")
         width = widths[0] if widths else 1
         if width == 0:
             raise McapImportError(f"{path}: {s.label} is empty in every message; fix: map a field "
@@ -838,8 +883,8 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     observation, action, cost : each a source ``"TOPIC:FIELD"``, a dict ``{topic, field |
         fields, scale, offset, alignment, timestamp}``, or a list of them. The observation
         and action are the concatenation of their sources, the cost the sum of its sources'
-        values. Field paths take dots, indices and slices (``joints.0.position``,
-        ``position[0:3]``, ``velocity[1]``). Default: our own topics ``/observation:values``,
+        values. Field paths take dots, indices, slices and names (``joints.0.position``,
+        ``position[0:3]``, ``velocity[1]``, ``position[name=elbow]``; see parse_field). Default: our own topics ``/observation:values``,
         ``/command:values``, ``/cost:value``, or the ``*_topic`` / ``*_field`` pairs.
     sample_period : None (event mode) or seconds (grid mode).
         Event mode: each message of the first observation source's topic (the clock) is
