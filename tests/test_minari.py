@@ -106,6 +106,44 @@ def test_a_foreign_minari_dataset_imports(tmp_path):
     assert ds.metadata["sample_period"] == 0.05 and ds.metadata["units"]["cost"]["name"] == "-reward"
 
 
+def test_a_goal_conditioned_dict_dataset_imports_flattened(tmp_path):
+    """A Dict observation space (observation, achieved_goal, desired_goal) was refused: its leaves
+    are now concatenated in the space's order, or those of --observation-keys in the order given."""
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    rng = np.random.default_rng(1)
+    space = gym.spaces.Dict({"observation": gym.spaces.Box(-np.inf, np.inf, (3,), np.float64),
+                             "achieved_goal": gym.spaces.Box(-1.0, 1.0, (2,), np.float64),
+                             "desired_goal": gym.spaces.Box(-1.0, 1.0, (2,), np.float64)})
+    obs = [{k: rng.normal(size=(6, s.shape[0])) for k, s in space.spaces.items()} for _ in range(2)]
+    buffers = [EpisodeBuffer(id=i, observations=obs[i], actions=rng.uniform(-1, 1, (5, 1)),
+                             rewards=rng.normal(size=5), terminations=np.r_[False, False, False, False, True],
+                             truncations=np.zeros(5, bool)) for i in range(2)]
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "m")
+    try:
+        with pytest.warns(UserWarning):
+            minari.create_dataset_from_buffers("goal/reach-v0", buffers, data_format="arrow",
+                                               observation_space=space,
+                                               action_space=gym.spaces.Box(-1.0, 1.0, (1,), np.float64))
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+    order = list(space.spaces)  # the space's own order of its keys
+    ds = read_dataset(from_minari("goal/reach-v0", tmp_path / "all.parquet", root=tmp_path / "m"))
+    tr = ds.transitions()
+    np.testing.assert_array_equal(tr.observation[:5], np.concatenate([obs[0][k][:-1] for k in order], axis=1))
+    np.testing.assert_array_equal(tr.next_observation[5:], np.concatenate([obs[1][k][1:] for k in order], axis=1))
+    columns = ds.metadata["source"]["observation_columns"]
+    assert [c["key"] for c in columns] == order and columns[-1]["columns"][1] == 7
+    picked = read_dataset(from_minari("goal/reach-v0", tmp_path / "two.parquet", root=tmp_path / "m",
+                                      observation_keys=["desired_goal", "observation"])).transitions()
+    np.testing.assert_array_equal(picked.observation[:5],
+                                  np.c_[obs[0]["desired_goal"][:-1], obs[0]["observation"][:-1]])
+    with pytest.raises(DatasetError, match=r"no observation key 'goal'; its observation keys are"):
+        from_minari("goal/reach-v0", tmp_path / "bad.parquet", root=tmp_path / "m", observation_keys=["goal"])
+
+
 def test_missing_or_existing_names(tmp_path):
     src = _babble(tmp_path, n_episodes=1, n_steps=5)
     to_minari(src, "lwlspi/a-v0", root=tmp_path / "m")

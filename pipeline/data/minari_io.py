@@ -143,14 +143,69 @@ def _array(x) -> np.ndarray:
     return a
 
 
+def _leaves(space, path: str = "") -> list[tuple[str, object]]:
+    """The Box leaves of a (nested) Dict or Tuple space, in the space's own order: (path, Box).
+    Paths join Dict keys and Tuple places with dots ("achieved_goal", "arm.0")."""
+    import gymnasium as gym
+
+    if isinstance(space, gym.spaces.Box):
+        return [(path, space)]
+    if isinstance(space, gym.spaces.Dict):
+        items = list(space.spaces.items())
+    elif isinstance(space, gym.spaces.Tuple):
+        items = [(str(i), s) for i, s in enumerate(space.spaces)]
+    else:
+        raise DatasetError(f"{path or 'the space'} is {space}; only Box spaces, and Dict or Tuple "
+                           "spaces of them, are imported; fix: flatten or convert the dataset first")
+    return [leaf for k, s in items for leaf in _leaves(s, f"{path}.{k}" if path else k)]
+
+
+def _pick(value, path: str):
+    """The array at a leaf path of a Dict/Tuple episode value (dicts and tuples of arrays)."""
+    for part in path.split(".") if path else []:
+        value = value[part] if isinstance(value, dict) else value[int(part)]
+    return value
+
+
+def _flat_columns(space, keys, what: str, dataset_id: str) -> list[tuple[str, object]]:
+    """The leaves read into the flat columns: all (in the space's order) or those of `keys`
+    (in the order given; a key names a leaf or a Dict/Tuple holding several)."""
+    leaves = _leaves(space)
+    if keys is None:
+        return leaves
+    keys = [str(k).strip() for k in keys]
+    chosen = []
+    for k in keys:
+        hit = [leaf for leaf in leaves if leaf[0] == k or leaf[0].startswith(k + ".")]
+        if not hit:
+            raise DatasetError(f"{dataset_id!r}: no {what} key {k!r}; its {what} keys are "
+                               f"{', '.join(p for p, _ in leaves)}; fix: pass some of those")
+        chosen += [leaf for leaf in hit if leaf not in chosen]
+    return chosen
+
+
+def _flatten(value, leaves, rows: int) -> np.ndarray:
+    """A Box, Dict or Tuple episode value as one float64 array (rows, width): each leaf
+    flattened per row, concatenated in the order of `leaves`."""
+    if leaves == [("", leaves[0][1])]:
+        return _array(value).astype(np.float64, copy=False).reshape(rows, -1)
+    return np.concatenate([np.asarray(_pick(value, p), dtype=np.float64).reshape(rows, -1)
+                           for p, _ in leaves], axis=1)
+
+
 def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
-                sample_period: float | None = None) -> Path:
+                sample_period: float | None = None, observation_keys=None) -> Path:
     """Write the local Minari dataset `dataset_id` as our dataset file; returns the path.
 
     A dataset written by `to_minari` comes back bit-identical (the same arrays, steps,
-    times and metadata). Any other Minari dataset with Box observation and action spaces
-    gets cost = -reward, steps counted from 0, time = step * `sample_period` (default 1 s),
-    and the action bounds of its action space (the data's min/max where infinite).
+    times and metadata). Any other Minari dataset gets cost = -reward, steps counted from 0,
+    time = step * `sample_period` (default 1 s), and the action bounds of its action space
+    (the data's min/max where infinite). Its spaces may be Box, or Dict / Tuple of Boxes
+    (goal-conditioned datasets: observation, achieved_goal, desired_goal): each is
+    flattened, its leaves concatenated in the space's order, and the metadata's
+    ``source.observation_columns`` / ``action_columns`` say which columns came from which
+    leaf. observation_keys : the Dict keys (or dotted paths) to keep, in this order
+    (default: all).
     """
     minari = _minari()
     with minari_root(root) as where:
@@ -164,22 +219,25 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
         meta_text = mds.storage.metadata.get(META_KEY)
         import gymnasium as gym
 
-        for name, space in (("observation", mds.observation_space), ("action", mds.action_space)):
-            if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-                raise DatasetError(f"{dataset_id!r}: its {name} space is {space}; only flat Box spaces "
-                                   "are imported; fix: flatten the dataset first")
+        obs_leaves = _flat_columns(mds.observation_space, observation_keys, "observation", dataset_id)
+        act_leaves = _flat_columns(mds.action_space, None, "action", dataset_id)
+        for name, leaves in (("observation", obs_leaves), ("action", act_leaves)):
+            for p, space in leaves:
+                if not isinstance(space, gym.spaces.Box):
+                    raise DatasetError(f"{dataset_id!r}: its {name} space {p} is {space}; only Box "
+                                       "leaves are imported; fix: flatten the dataset first")
         cols: dict[str, list[np.ndarray]] = {k: [] for k in (
             "episode", "step", "time", "state", "observation", "action", "cost", "next_state",
             "next_observation", "terminated", "truncated")}
         dt = float(sample_period) if sample_period is not None else 1.0
         for k, ep in enumerate(mds.iterate_episodes()):
-            obs = _array(ep.observations).astype(np.float64, copy=False)
-            T = obs.shape[0] - 1
+            T = int(np.asarray(ep.rewards).shape[0])
+            obs = _flatten(ep.observations, obs_leaves, T + 1)
             infos = ep.infos or {}
             ours = meta_text is not None and {"episode", "step", "time"} <= set(infos)
             cols["observation"].append(obs[:-1])
             cols["next_observation"].append(obs[1:])
-            cols["action"].append(_array(ep.actions).astype(np.float64, copy=False))
+            cols["action"].append(_flatten(ep.actions, act_leaves, T))
             cols["cost"].append(-np.asarray(ep.rewards, dtype=np.float64))
             cols["terminated"].append(np.asarray(ep.terminations, dtype=bool))
             cols["truncated"].append(np.asarray(ep.truncations, dtype=bool))
@@ -200,16 +258,28 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
         if meta_text is not None:
             metadata = json.loads(meta_text)
         else:
-            space = mds.action_space
-            low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+            low = np.concatenate([np.asarray(b.low, np.float64).ravel() for _, b in act_leaves])
+            high = np.concatenate([np.asarray(b.high, np.float64).ravel() for _, b in act_leaves])
             low = np.where(np.isfinite(low), low, tr.action.min(axis=0))
             high = np.where(np.isfinite(high), high, tr.action.max(axis=0))
             spec = mds.spec
             metadata = {"system": {"name": f"minari:{dataset_id}", "params": {}},
                         "sample_period": dt, "action_bounds": {"low": low.tolist(), "high": high.tolist()},
                         "units": {"cost": {"name": "-reward", "unit": ""}},
-                        "source": {"minari": dataset_id, "env_spec": str(getattr(spec, "env_spec", None))}}
+                        "source": {"minari": dataset_id, "env_spec": str(getattr(spec, "env_spec", None)),
+                                   "observation_columns": _column_sources(obs_leaves),
+                                   "action_columns": _column_sources(act_leaves)}}
     return write_dataset(out_path, tr, metadata)
+
+
+def _column_sources(leaves) -> list[dict]:
+    """Which flat columns each leaf became: [{"key": path, "columns": [a, b]}] (b exclusive)."""
+    out, a = [], 0
+    for p, space in leaves:
+        n = int(np.prod(space.shape)) if space.shape else 1
+        out.append({"key": p or None, "columns": [a, a + n]})
+        a += n
+    return out
 
 
 def main_to(args) -> None:
@@ -217,7 +287,9 @@ def main_to(args) -> None:
 
 
 def main_from(args) -> None:
-    print(from_minari(args.name, args.out, root=args.root, sample_period=args.sample_period))
+    keys = [k for k in args.observation_keys.split(",") if k.strip()] if args.observation_keys else None
+    print(from_minari(args.name, args.out, root=args.root, sample_period=args.sample_period,
+                      observation_keys=keys))
 
 
 def add_commands(sub) -> None:
@@ -236,6 +308,9 @@ def add_commands(sub) -> None:
     p.add_argument("--root", default=None, help=root_help)
     p.add_argument("--sample-period", type=float, default=None,
                    help="seconds per step for a dataset not written by to-minari (default 1)")
+    p.add_argument("--observation-keys", default=None, metavar="K1,K2",
+                   help="a Dict observation space: the keys to keep, in this order (default all), "
+                        "e.g. observation,desired_goal")
     p.set_defaults(run=main_from)
 
 
