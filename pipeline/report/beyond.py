@@ -23,7 +23,6 @@ import json
 import os
 import shutil
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +34,7 @@ from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
 from pipeline.paths import Paths
-from pipeline.report.cli import (
-    cache_is_empty,
-    common_overrides,
-    cpu_seconds,
-    report_parser,
-    run_report,
-    write_timing,
-)
+from pipeline.report.cli import Clock, common_overrides, report_parser, run_report
 from pipeline.report.reproduce import load_spec
 from pipeline.summary import paper
 
@@ -394,16 +386,14 @@ def plot(reports: Path, rows: dict, pend: pl.DataFrame, doors: pl.DataFrame, glo
 def beyond(out: Path | None = None, budget: str = "beyond", launcher: graph.Launcher | None = None,
            cache: Path | None = None) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
-    t0, c0 = time.perf_counter(), cpu_seconds()
     out, common = common_overrides(out, cache)
     spec = load_spec(budget)
     paths = Paths.from_config(_config.compose(list(common)).paths)
-    cold = cache_is_empty(paths.cache)
+    clock = Clock(paths.cache)
     nodes = plan_nodes(spec, common)
     outcome = graph.run(Cache(paths.cache), _targets(nodes), launcher)
     write_data(spec, nodes, outcome, paths.reports)
-    write_timing(paths.reports / "timing.json", "reproduce_beyond", time.perf_counter() - t0,
-                 cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
+    clock.record(paths.reports / "timing.json", "reproduce_beyond", outcome, launcher)
     render(paths.reports)
     return paths.reports
 

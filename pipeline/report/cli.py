@@ -22,7 +22,7 @@ from pipeline import graph
 from pipeline.io import write_json
 from pipeline.paths import CONF_DIR, Paths, default_out
 
-__all__ = ["cache_is_empty", "common_overrides", "cpu_model", "cpu_seconds", "parse_launcher",
+__all__ = ["Clock", "cache_is_empty", "common_overrides", "cpu_model", "cpu_seconds", "parse_launcher",
            "report_parser", "run_report", "write_timing"]
 
 
@@ -125,6 +125,20 @@ def write_timing(path: Path, key: str, seconds: float, cpu_seconds: float, outco
         old[f"{key}_cold"] = this
     write_json(path, old)
     return old
+
+
+class Clock:
+    """The clock of one report run, started when made: wall and CPU seconds (the launcher's
+    workers included), and whether the cache held no entry then (a cold run)."""
+
+    def __init__(self, cache: Path) -> None:
+        self.t0, self.c0 = time.perf_counter(), cpu_seconds()
+        self.cold = cache_is_empty(cache)
+
+    def record(self, path: Path, key: str, outcome: graph.Outcome, launcher: graph.Launcher | None) -> dict:
+        """Write the run so far into timing.json under `key` (see write_timing)."""
+        return write_timing(path, key, time.perf_counter() - self.t0, cpu_seconds() - self.c0, outcome,
+                            launcher or graph.Launcher(), self.cold)
 
 
 def cpu_seconds() -> float:

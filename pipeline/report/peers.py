@@ -23,7 +23,6 @@ import json
 import os
 import shutil
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -36,14 +35,7 @@ from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
 from pipeline.paths import Paths
 from pipeline.report.beyond import paired_ci, paired_success_ci
-from pipeline.report.cli import (
-    cache_is_empty,
-    common_overrides,
-    cpu_seconds,
-    report_parser,
-    run_report,
-    write_timing,
-)
+from pipeline.report.cli import Clock, common_overrides, report_parser, run_report
 from pipeline.report.reproduce import load_spec
 
 DATA = "peers_data"
@@ -485,11 +477,10 @@ def _cache_keys(root: Path) -> dict[str, str]:
 def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launcher | None = None,
           cache: Path | None = None, available: bool = False, plan: Path | None = None) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
-    t0, c0 = time.perf_counter(), cpu_seconds()
     out, common = common_overrides(out, cache)
     spec = load_spec(budget)
     paths = Paths.from_config(_config.compose(list(common)).paths)
-    cold = cache_is_empty(paths.cache)
+    clock = Clock(paths.cache)
     rows = plan_nodes(spec, common)
     if available:  # what the cache holds, nothing computed (a run stopped for time)
         cache_ = Cache(paths.cache)
@@ -507,8 +498,8 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
     seconds = write_data(spec, rows, outcome, paths.reports, how)
     timing = paths.reports / "timing.json"
     if not available:
-        write_timing(timing, f"reproduce_peers_{budget}" if budget != "peers" else "reproduce_peers",
-                     time.perf_counter() - t0, cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
+        clock.record(timing, f"reproduce_peers_{budget}" if budget != "peers" else "reproduce_peers", outcome,
+                     launcher)
     doc = json.loads(timing.read_text()) if timing.is_file() else {}
     doc[f"reproduce_{budget}_fit_seconds"] = {
         "what": "per task, per method: training wall seconds of each data set (null: failed or not measured); "

@@ -27,7 +27,6 @@ import json
 import os
 import shutil
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,14 +39,7 @@ from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import write_csv, write_json, write_parquet, write_text
 from pipeline.paths import CONF_DIR, Paths
-from pipeline.report.cli import (
-    cache_is_empty,
-    common_overrides,
-    cpu_seconds,
-    report_parser,
-    run_report,
-    write_timing,
-)
+from pipeline.report.cli import Clock, common_overrides, report_parser, run_report
 from pipeline.summary import mean_sd, paper
 
 # =============================================================================================
@@ -654,16 +646,14 @@ def _fit_stats(frame: pl.DataFrame, run: dict) -> dict:
 def reproduce(out: Path | None = None, budget: str = "paper", launcher: graph.Launcher | None = None,
               cache: Path | None = None) -> Path:
     """Compute (or find), write reports/data/, time, render; returns the reports folder."""
-    t0, c0 = time.perf_counter(), cpu_seconds()
     out, common = common_overrides(out, cache)
     spec = load_spec(budget)
     runs = plan_runs(spec, common)
     paths = Paths.from_config(_config.compose(runs[0].overrides).paths)
-    cold = cache_is_empty(paths.cache)
+    clock = Clock(paths.cache)
     collected, outcome, readings = compute(runs, launcher, spec.get("readings"))
     write_data(collected, paths.reports / "data", readings)
-    write_timing(paths.reports / "timing.json", "reproduce", time.perf_counter() - t0,
-                 cpu_seconds() - c0, outcome, launcher or graph.Launcher(), cold)
+    clock.record(paths.reports / "timing.json", "reproduce", outcome, launcher)
     render(paths.reports)
     return paths.reports
 
