@@ -25,9 +25,10 @@ def tiny(tmp_path_factory):
 def _expected_rows(spec):
     venv = peer_stages.peers_available()
     rows = []
-    for label, n, n_peer in [("pendulum", t.trials, t.peer_trials) for t in spec.paper] + \
-            [(str(t.env), t.trials, t.peer_trials) for t in spec.gym]:
-        rows += [(label, m, i) for m in ("LWLSPI", "FQI") for i in range(int(n))]
+    paper_methods = ("LWLSPI", "FQI", "FQI-h") if spec.fqi.horizon_matched else ("LWLSPI", "FQI")
+    for label, n, n_peer, methods in [("pendulum", t.trials, t.peer_trials, paper_methods) for t in spec.paper] + \
+            [(str(t.env), t.trials, t.peer_trials, ("LWLSPI", "FQI")) for t in spec.gym]:
+        rows += [(label, m, i) for m in methods for i in range(int(n))]
         if venv:
             rows += [(label, str(m), i) for m in spec.peers.methods for i in range(int(n_peer))]
     return sorted(rows)
@@ -43,7 +44,8 @@ def test_every_row_is_present_and_scored(tiny):
     gym_rows = trials.filter(pl.col("task") == "Pendulum-v1")
     assert np.all(np.isfinite(gym_rows["return"].to_numpy()))
     md = (reports / "peers.md").read_text()
-    for label in ("### pendulum", "### Pendulum-v1", "| LWLSPI |", "FQI (extra trees", "Pendulum-v1: the issue's target"):
+    for label in ("### pendulum", "### Pendulum-v1", "| LWLSPI |", "FQI (extra trees", "FQI-h (the same",
+                  "Pendulum-v1: the issue's target"):
         assert label in md
     assert (reports / "peers.png").stat().st_size > 0 and (reports / "peers.pdf").stat().st_size > 0
     timing = json.loads((reports / "timing.json").read_text())
@@ -57,6 +59,7 @@ def test_methods_of_a_row_share_the_batch(tiny):
     rows = peers.plan_nodes(spec, (f"paths.out={out}",))
     for r in rows.values():
         lw_data = [n.inputs["data"] for n in r["FQI"]]
+        assert [n.inputs["data"].key for n in r.get("FQI-h", r["FQI"])] == [n.key for n in lw_data]
         if r["kind"] == "sim":  # FQI reads the noise dataset that LWLSPI's fit of the same trial reads
             assert [n.key for n in lw_data] == [f.inputs["data"].key for f in r["fit"]]
         else:
@@ -65,6 +68,11 @@ def test_methods_of_a_row_share_the_batch(tiny):
             for i, n in enumerate(r.get(m, [])):
                 assert n.inputs["data"].key == lw_data[i].key
     assert len({n.inputs["data"].key for n in rows["Pendulum-v1"]["FQI"]}) == len(rows["Pendulum-v1"]["FQI"])
+    # FQI-h (paper tasks only) differs from FQI by its discount alone: the LWLSPI fit's per sample
+    (fh,), (fq,) = rows["pendulum"]["FQI-h"][:1], rows["pendulum"]["FQI"][:1]
+    assert fh.params["fqi"]["gamma"] == rows["pendulum"]["fit"][0].params["model"]["gamma_sample"] != fq.params["fqi"]["gamma"]
+    assert {k: v for k, v in fh.params["fqi"].items() if k != "gamma"} == {k: v for k, v in fq.params["fqi"].items() if k != "gamma"}
+    assert "FQI-h" not in rows["Pendulum-v1"]
 
 
 def test_render_from_data_alone_and_rerun_computes_nothing(tiny):

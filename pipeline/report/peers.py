@@ -40,7 +40,8 @@ from pipeline.report.reproduce import load_spec
 
 DATA = "peers_data"
 NOT_RUN = "not computed: the run was stopped for time (make reproduce-peers resumes it from the cache)"
-METHODS = ("LWLSPI", "FQI", "td3+bc", "iql", "cql")
+METHODS = ("LWLSPI", "FQI", "FQI-h", "td3+bc", "iql", "cql")
+FQI_METHODS = ("FQI", "FQI-h")  # FQI-h: FQI with the per-sample discount of the LWLSPI fit (paper tasks)
 
 # =============================================================================================
 # Compute: the nodes of every row
@@ -82,11 +83,16 @@ def plan_nodes(spec, common: tuple[str, ...]) -> dict:
             doc = {"kind": "sim", "system": ev["system"],
                    "eval": {"duration": ev["eval"]["duration"], "control_every": ev["eval"]["control_every"]}}
             data = [tr["noise"] for tr in p.trials]
+            horizon = {}
+            if spec.fqi.get("horizon_matched", False):  # FQI again with LWLSPI's discount per sample
+                fh = {**fqi, "gamma": float(p.trials[0]["fit"].params["model"]["gamma_sample"])}
+                horizon = {"FQI-h": [graph.node("fqi_trial", {"task": doc, "fqi": fh, "random_state": i},
+                                                {"data": data[i]}) for i in range(int(t.trials))]}
             rows[p.label] = {"kind": "sim", "task": doc, "tier": int(t.get("tier", 1)), "LWLSPI": [tr["evaluate"] for tr in p.trials[: int(t.trials)]],
                              "fit": [tr["fit"] for tr in p.trials[: int(t.trials)]],
                              "FQI": [graph.node("fqi_trial", {"task": doc, "fqi": fqi, "random_state": i},
                                                 {"data": data[i]}) for i in range(int(t.trials))],
-                             **_peer_nodes(spec, doc, data, int(t.peer_trials))}
+                             **horizon, **_peer_nodes(spec, doc, data, int(t.peer_trials))}
     g = spec.gym_lwlspi
     gcfg = _config.check(_config.compose([*map(str, g.overrides)]))[0][1]
     for t in spec.gym:
@@ -159,7 +165,7 @@ def write_data(spec, rows: dict, outcome: graph.Outcome, reports: Path, how: str
                 else:
                     res = read(e)
                     sec = read(e, TIMING).get("fit_seconds")
-                    if method not in ("LWLSPI", "FQI"):
+                    if method not in ("LWLSPI", *FQI_METHODS):
                         for c in read(e, CURVE):
                             curves.append({"task": label, "method": method, "trial": i, **c})
                 trials.append({"task": label, "method": method, "trial": i, "failed": res.pop("failed", None),
@@ -261,6 +267,8 @@ def _method_label(spec: dict, method: str) -> str:
         return "LWLSPI"
     if method == "FQI":
         return f"FQI (extra trees, γ {f['gamma']}, {f['n_iter']} it.)"
+    if method == "FQI-h":
+        return f"FQI-h (the same, γ of the LWLSPI fit per sample, {f['n_iter']} it.)"
     return f"d3rlpy {method.upper().replace('TD3+BC', 'TD3+BC')} ({p['n_steps'] // 1000}k steps)"
 
 
@@ -291,7 +299,13 @@ def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
          f"extra trees, K = all inputs, n_min = {f['min_samples_split']}, γ {f['gamma']} per step, "
          f"{f['n_iter']} iterations, {f['n_actions_per_dim']['1']} actions (1-D command) or "
          f"{f['n_actions_per_dim']['2']} per dimension (2-D: "
-         f"{f['n_actions_per_dim']['2'] ** 2} actions, for compute).",
+         f"{f['n_actions_per_dim']['2'] ** 2} actions, for compute)."
+         + (" **FQI-h** (the paper's tasks): the same FQI with the discount per sample of the task's LWLSPI "
+            "fit instead of γ per step: a γ per step is a horizon counted in samples, and the doors sample "
+            "so fast that Ernst's γ looks only a small fraction of a second ahead; FQI-h looks as far ahead "
+            "as LWLSPI does (its γ is set per second of time on the doors). One choice, made before it "
+            "was run, not tuned."
+            if f.get("horizon_matched") else ""),
          f"- **d3rlpy** ({', '.join(p['methods'])}): d3rlpy 2.8.1's reproduction-script hyper-parameters "
          "(baselines/peers.py), γ 0.99, untouched; "
          f"{p['n_steps']} gradient steps (the papers: 0.5-1M) because of the compute cap, scored every "
@@ -394,7 +408,7 @@ def plot(reports: Path, rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) 
     for ax, label in zip(list(axes.flat)[len(tasks):], curve_tasks, strict=False):
         key = _metrics(rows["tasks"][label]["kind"], label)[-1]
         for m in rows["tasks"][label]["methods"]:
-            if m in ("LWLSPI", "FQI"):
+            if m in ("LWLSPI", *FQI_METHODS):
                 v = _values(trials, label, m, key)
                 v = v[np.isfinite(v)]
                 if v.size:
