@@ -312,6 +312,18 @@ def _digests(folder):
             for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "timing.json"}
 
 
+def _timed_keys(doc) -> set[str]:
+    """Keys anywhere in a JSON document that hold a measured time (wall, CPU, solve, rollout)."""
+    import re
+
+    if isinstance(doc, dict):
+        return {k for k in doc if re.search(r"(_time_s|_seconds|^seconds)$", k)} | set().union(
+            *(_timed_keys(v) for v in doc.values()))
+    if isinstance(doc, list):
+        return set().union(*(_timed_keys(v) for v in doc))
+    return set()
+
+
 def test_tiny_beyond_writes_every_row_and_the_summaries(tiny_beyond):
     import json
 
@@ -324,9 +336,11 @@ def test_tiny_beyond_writes_every_row_and_the_summaries(tiny_beyond):
     assert "| global LSPI |" in md and "Pendulum-v1" in md
     limits = json.loads((tiny_beyond / "limits.json").read_text())["tasks"]
     assert set(limits) == {"door_pull", "door_pull+success"}
-    assert not any("wall_time_s" in str(v) for v in limits.values())  # times only in timing.json
     pend = json.loads((tiny_beyond / "best_pendulum_summary.json").read_text())
     doors = json.loads((tiny_beyond / "best_doors_summary.json").read_text())
+    # measured times live in timing.json only (rollout_time_s leaked into limits.json and the summaries)
+    for doc in (limits, pend, doors):
+        assert not _timed_keys(doc), _timed_keys(doc)
     assert pend["experiment"] == "best_pendulum" and len(pend["tasks"]) == 1 and "paper" in pend["tasks"][0]
     assert pend["tasks"][0]["limit"] is None  # no pendulum limit in this budget: said, not invented
     by_label = {t["label"]: t for t in doors["tasks"]}

@@ -17,7 +17,7 @@ from pipeline.graph import stage
 from pipeline.params import seed_from_doc
 
 RESULT = "result.json"
-_TIMES = ("wall_time_s", "solve_time_s")
+_TIMES = ("wall_time_s", "solve_time_s", "rollout_time_s")  # measured times: timing.json only
 
 
 def _write(out: Path, doc: dict) -> list[str]:
@@ -32,7 +32,7 @@ def _default(value):
 
 
 def _untimed(doc):
-    """The DP result without its wall times (they would make equal results differ in bytes)."""
+    """The DP result without its measured times (they would make equal results differ in bytes)."""
     if isinstance(doc, dict):
         return {k: _untimed(v) for k, v in doc.items() if k not in _TIMES}
     if isinstance(doc, list):
@@ -40,7 +40,7 @@ def _untimed(doc):
     return doc
 
 
-@stage("dp_limit", version=1, sources=("baselines.dp", "sims"))
+@stage("dp_limit", version=2, sources=("baselines.dp", "sims"))  # 2: rollout_time_s left out too
 def dp_limit(params: dict, inputs: dict, out: Path) -> list[str]:
     """The DP limit of one task (baselines.dp.limit_metrics(task, **arguments)).
 
