@@ -49,7 +49,10 @@ FQI_METHODS = ("FQI", "FQI-h")  # FQI-h: FQI with the per-sample discount of the
 
 
 def _fqi_params(spec) -> dict:
+    """FQI's own parameters (the keys of its nodes): the spec's fqi block without the planning
+    switch horizon_matched, so that switching FQI-h on or off leaves the FQI rows' keys alone."""
     f = OmegaConf.to_container(spec.fqi)
+    f.pop("horizon_matched", None)
     f["n_actions_per_dim"] = {str(k): int(v) for k, v in f["n_actions_per_dim"].items()}
     return f
 
