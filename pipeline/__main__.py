@@ -17,6 +17,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import NoReturn
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -246,10 +247,7 @@ def main(cfg: DictConfig) -> None:
         _to_log("interrupted")
         if full:
             raise
-        what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
-        print(f"{what} ({where}); the cache keeps every finished stage: run the same "
-              "command again to go on", file=sys.stderr)
-        sys.exit(128 + (signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT))
+        _stopped(e, where)
     except Exception as e:
         message = user_message(e)
         where = _record(hc.runtime.output_dir, cfg, e, "failed", started, bug=message is None)
@@ -281,6 +279,15 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM (a scheduler's time limit, `kill`): ends the run as Ctrl-C does, recorded as interrupted."""
 
 
+def _stopped(e: KeyboardInterrupt, where: str | None = None) -> NoReturn:
+    """The one line and the exit status (128 + the signal) of a run stopped by Ctrl-C or SIGTERM;
+    where: the run folder's record, when the stop came inside a job."""
+    term = isinstance(e, Terminated)
+    what = ("terminated (SIGTERM)" if term else "interrupted") + (f" ({where})" if where else "")
+    print(f"{what}: the cache keeps every finished stage; run the same command again to go on", file=sys.stderr)
+    sys.exit(128 + (signal.SIGTERM if term else signal.SIGINT))
+
+
 def _terminate(signum, frame) -> None:
     raise Terminated()
 
@@ -309,10 +316,7 @@ def cli() -> None:
     except KeyboardInterrupt as e:  # outside a job (a launcher waiting for its jobs): no run folder
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
-        term = isinstance(e, Terminated)
-        print(f"{'terminated (SIGTERM)' if term else 'interrupted'}: the cache keeps every finished "
-              "stage; run the same command again to go on", file=sys.stderr)
-        sys.exit(128 + (signal.SIGTERM if term else signal.SIGINT))
+        _stopped(e)
     failed = _failed_jobs(started)
     if failed:
         bugs = [f for f in failed if _is_bug(Path(f) / "error.json")]

@@ -311,7 +311,6 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
                "on_bounds_fraction_per_dim": diag["on_bounds_fraction_per_dim"],
                "gamma_sample": model["gamma_sample"], "data_path": p.data_path,
                "policy_path": str(entries["fit"].file(POLICY)), "warnings": info["warnings"]}
-    kind = p.kind
     counted = [first.counter, second.counter]
     by: dict[str, dict[str, int]] = {}
     for c in counted:
@@ -320,7 +319,7 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
             row_["computed"] += v["computed"]
             row_["cached"] += v["cached"]
     # the second run finds load and noise again: count them once
-    for s in ("load" + kind, "noise" + kind):
+    for s in ("load" + p.kind, "noise" + p.kind):
         if s in by:
             by[s]["cached"] -= 1
     return TaskResult(label, "from_dataset", summary, pl.DataFrame([row]), None, [entries],

@@ -444,7 +444,7 @@ def plot(reports: Path, rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) 
 # =============================================================================================
 
 
-def _signature(n: graph.Node, memo: dict | None = None) -> str:
+def _signature(n: graph.Node) -> str:
     """A node's identity without the code version: its stage, params and inputs' signatures."""
     from pipeline.cache import digest
 
