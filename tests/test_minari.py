@@ -144,6 +144,33 @@ def test_a_goal_conditioned_dict_dataset_imports_flattened(tmp_path):
         from_minari("goal/reach-v0", tmp_path / "bad.parquet", root=tmp_path / "m", observation_keys=["goal"])
 
 
+def test_a_space_with_a_discrete_leaf_is_refused_naming_it(tmp_path):
+    """Only Box leaves are imported: a Discrete one inside a Dict is one error naming the
+    dataset, the space and the leaf, and nothing is written."""
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    space = gym.spaces.Dict({"observation": gym.spaces.Box(-np.inf, np.inf, (2,), np.float64),
+                             "mode": gym.spaces.Discrete(3)})
+    buffer = EpisodeBuffer(id=0, observations={"observation": np.zeros((4, 2)), "mode": np.zeros(4, np.int64)},
+                           actions=np.zeros((3, 1)), rewards=np.zeros(3), terminations=np.zeros(3, bool),
+                           truncations=np.r_[False, False, True])
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "m")
+    try:
+        with pytest.warns(UserWarning):
+            minari.create_dataset_from_buffers("other/modes-v0", [buffer], data_format="arrow",
+                                               observation_space=space,
+                                               action_space=gym.spaces.Box(-1.0, 1.0, (1,), np.float64))
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+    out = tmp_path / "modes.parquet"
+    with pytest.raises(DatasetError, match=r"'other/modes-v0': its observation space mode is Discrete\(3\): "
+                                           r"only Box spaces.*fix: flatten or convert"):
+        from_minari("other/modes-v0", out, root=tmp_path / "m")
+    assert not out.exists()
+
+
 def test_missing_or_existing_names(tmp_path):
     src = _babble(tmp_path, n_episodes=1, n_steps=5)
     to_minari(src, "lwlspi/a-v0", root=tmp_path / "m")

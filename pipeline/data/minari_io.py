@@ -136,13 +136,6 @@ def to_minari(dataset_path: str | os.PathLike, dataset_id: str, *, root=None,
     return folder
 
 
-def _array(x) -> np.ndarray:
-    a = np.asarray(x)
-    if a.ndim == 1:
-        a = a[:, None]
-    return a
-
-
 def _leaves(space, path: str = "") -> list[tuple[str, object]]:
     """The Box leaves of a (nested) Dict or Tuple space, in the space's own order: (path, Box).
     Paths join Dict keys and Tuple places with dots ("achieved_goal", "arm.0")."""
@@ -155,7 +148,7 @@ def _leaves(space, path: str = "") -> list[tuple[str, object]]:
     elif isinstance(space, gym.spaces.Tuple):
         items = [(str(i), s) for i, s in enumerate(space.spaces)]
     else:
-        raise DatasetError(f"{path or 'the space'} is {space}; only Box spaces, and Dict or Tuple "
+        raise DatasetError(f"{path + ' ' if path else ''}is {space}: only Box spaces, and Dict or Tuple "
                            "spaces of them, are imported; fix: flatten or convert the dataset first")
     return [leaf for k, s in items for leaf in _leaves(s, f"{path}.{k}" if path else k)]
 
@@ -169,8 +162,12 @@ def _pick(value, path: str):
 
 def _flat_columns(space, keys, what: str, dataset_id: str) -> list[tuple[str, object]]:
     """The leaves read into the flat columns: all (in the space's order) or those of `keys`
-    (in the order given; a key names a leaf or a Dict/Tuple holding several)."""
-    leaves = _leaves(space)
+    (in the order given; a key names a leaf or a Dict/Tuple holding several). DatasetError
+    naming the dataset and the space when a leaf is not a Box."""
+    try:
+        leaves = _leaves(space)
+    except DatasetError as e:
+        raise DatasetError(f"{dataset_id!r}: its {what} space {e}") from None
     if keys is None:
         return leaves
     keys = [str(k).strip() for k in keys]
@@ -187,8 +184,6 @@ def _flat_columns(space, keys, what: str, dataset_id: str) -> list[tuple[str, ob
 def _flatten(value, leaves, rows: int) -> np.ndarray:
     """A Box, Dict or Tuple episode value as one float64 array (rows, width): each leaf
     flattened per row, concatenated in the order of `leaves`."""
-    if leaves == [("", leaves[0][1])]:
-        return _array(value).astype(np.float64, copy=False).reshape(rows, -1)
     return np.concatenate([np.asarray(_pick(value, p), dtype=np.float64).reshape(rows, -1)
                            for p, _ in leaves], axis=1)
 
@@ -217,15 +212,9 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
                                f"fix: pass one of {local or 'none (this root is empty)'} or "
                                "--root FOLDER (nothing is downloaded)") from None
         meta_text = mds.storage.metadata.get(META_KEY)
-        import gymnasium as gym
 
         obs_leaves = _flat_columns(mds.observation_space, observation_keys, "observation", dataset_id)
         act_leaves = _flat_columns(mds.action_space, None, "action", dataset_id)
-        for name, leaves in (("observation", obs_leaves), ("action", act_leaves)):
-            for p, space in leaves:
-                if not isinstance(space, gym.spaces.Box):
-                    raise DatasetError(f"{dataset_id!r}: its {name} space {p} is {space}; only Box "
-                                       "leaves are imported; fix: flatten the dataset first")
         cols: dict[str, list[np.ndarray]] = {k: [] for k in (
             "episode", "step", "time", "state", "observation", "action", "cost", "next_state",
             "next_observation", "terminated", "truncated")}
