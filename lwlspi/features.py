@@ -8,6 +8,8 @@ the ordering of the matrix Theta in eq. (22).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 __all__ = ["n_features", "quadratic_features", "local_derivatives", "theta_matrices"]
@@ -19,8 +21,13 @@ def n_features(n_obs: int, n_act: int) -> int:
     return (d + 1) * (d + 2) // 2
 
 
+@lru_cache(maxsize=64)
 def _pairs(d: int) -> tuple[np.ndarray, np.ndarray]:
-    return np.triu_indices(d + 1)
+    """The upper-triangle index pairs (i, j) of a (d+1, d+1) matrix, row by row (read-only,
+    computed once per d: numpy.triu_indices is Python-level work that holds the GIL)."""
+    i, j = np.triu_indices(d + 1)
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
 
 
 def quadratic_features(y, u) -> np.ndarray:
@@ -38,10 +45,15 @@ def quadratic_features(y, u) -> np.ndarray:
             f"quadratic_features expects y of shape (n, R) and u of shape (n, Q) with the same n, "
             f"got y {y.shape} and u {u.shape}"
         )
-    n = y.shape[0]
-    z = np.concatenate([y, u, np.ones((n, 1))], axis=1)
-    i, j = _pairs(z.shape[1] - 1)
-    return z[:, i] * z[:, j]
+    n, R, d = y.shape[0], y.shape[1], y.shape[1] + u.shape[1]
+    zt = np.empty((d + 1, n))  # z^T: each factor a contiguous row
+    zt[:R], zt[R:d], zt[d] = y.T, u.T, 1.0
+    out = np.empty(((d + 1) * (d + 2) // 2, n))
+    start = 0
+    for a in range(d + 1):  # row a of the upper triangle: z_a z_b for b = a..d, one product each
+        np.multiply(zt[a], zt[a:], out=out[start : start + d + 1 - a])
+        start += d + 1 - a
+    return out.T  # (n, M), column-major: the layout (and so the BLAS sums) of z[:, i] * z[:, j]
 
 
 def u_columns(n_obs: int, n_act: int) -> np.ndarray:

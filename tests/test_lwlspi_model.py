@@ -21,15 +21,20 @@ def fitted(data):
         return make_model().fit(*data)
 
 
-def test_quadratic_features_is_upper_triangle_of_outer_product():
+@pytest.mark.parametrize("R, Q", [(2, 1), (1, 1), (3, 2), (0, 1), (4, 0)])
+def test_quadratic_features_is_upper_triangle_of_outer_product(R, Q):
     rng = np.random.default_rng(0)
-    y, u = rng.normal(size=(4, 2)), rng.normal(size=(4, 1))
+    y, u = rng.normal(size=(7, R)), rng.normal(size=(7, Q))
     phi = quadratic_features(y, u)
-    assert phi.shape == (4, 10)
-    z = np.column_stack([y, u, np.ones(4)])
-    i, k = np.triu_indices(4)
+    d = R + Q
+    assert phi.shape == (7, (d + 1) * (d + 2) // 2)
+    z = np.column_stack([y, u, np.ones(7)])
+    i, k = np.triu_indices(d + 1)
     np.testing.assert_array_equal(phi, np.einsum("ni,nk->nik", z, z)[:, i, k])
     assert np.all(phi[:, -1] == 1.0)
+    # the layout of z[:, i] * z[:, k] (column-major): the BLAS sums over phi, and so every
+    # committed number, depend on it, not only on the values
+    assert phi.strides == (z[:, i] * z[:, k]).strides == (8, 8 * 7)
 
 
 def test_local_derivatives_match_finite_differences_of_each_local_model():
