@@ -82,17 +82,40 @@ def _number(cfg, key, *, low=None, high=None, low_open=False, high_open=False, i
     return int(value) if integer else float(value)
 
 
-def _dims(cfg: DictConfig) -> tuple[int | None, int | None, tuple | None]:
-    """(n_obs, n_act, (u_min, u_max)) of a simulated task's system; Nones for a user's file."""
-    if _get(cfg, "task.source") != "simulator":
-        return None, None, None
+def _mcap_keys(cfg: DictConfig) -> None:
+    """data.mcap holds import_mcap's keyword arguments: a misspelt one is refused here, not in the
+    load stage."""
+    mcap = _get(cfg, "data.mcap") if "mcap" in (_get(cfg, "data") or {}) else None
+    if not mcap:
+        return
+    import inspect
+
+    from pipeline.data.mcap_io import import_mcap
+
+    known = [n for n, p in inspect.signature(import_mcap).parameters.items()
+             if p.kind is inspect.Parameter.KEYWORD_ONLY]
+    unknown = sorted(set(mcap.keys()) - set(known))
+    if unknown:
+        raise ConfigError(f"data.mcap.{unknown[0]} is not an argument of the MCAP import; the arguments "
+                          f"are {', '.join(known)} (docs/datasets.md, MCAP)")
+
+
+def _system(cfg: DictConfig):
+    """The simulated task's system, built from task.params (ConfigError if they do not fit it)."""
     from pipeline.params import system_params
     from pipeline.stages import make_system
 
     try:
-        env = make_system(system_params(cfg))
+        return make_system(system_params(cfg))
     except (TypeError, ValueError, KeyError) as e:
         raise ConfigError(f"task.params could not build the {cfg.task.system} system: {e}") from None
+
+
+def _dims(cfg: DictConfig) -> tuple[int | None, int | None, tuple | None]:
+    """(n_obs, n_act, (u_min, u_max)) of a simulated task's system; Nones for a user's file."""
+    if _get(cfg, "task.source") != "simulator":
+        return None, None, None
+    env = _system(cfg)
     return int(env.n_obs), int(env.n_act), (env.u_min.tolist(), env.u_max.tolist())
 
 
@@ -104,6 +127,20 @@ def _stand_in(given, other, step: float):
     if other is None:
         return step
     return (np.asarray(other, dtype=float) + step).tolist()
+
+
+def _float_or_list(cfg: DictConfig, key: str, allow_none: bool) -> None:
+    """A value that must be a number or a list of numbers (null too where allowed)."""
+    from pipeline.params import plain
+
+    value = plain(_get(cfg, key))
+    if value is None and allow_none:
+        return
+    items = value if isinstance(value, list) else [value]
+    bad = [v for v in items if isinstance(v, bool) or not isinstance(v, int | float)]
+    if bad:
+        allowed = ("null, " if allow_none else "") + "a number or a list of numbers (one per dimension)"
+        raise ConfigError(f"{key} must be {allowed}, got {value!r}")
 
 
 def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = None,
@@ -122,6 +159,8 @@ def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = N
                           f"{', '.join(sorted(known))} (conf/model/lwlspi.yaml)")
     for name in SWITCHES + ("u_min", "u_max"):
         _get(cfg, f"model.{name}")  # resolves, or names the missing key
+    for name, allow_none in (("sigma2", False), ("u_min", True), ("u_max", True)):
+        _float_or_list(cfg, f"model.{name}", allow_none)
     if n_obs is None:
         n_obs, n_act, bounds = _dims(cfg)
     params = model_params(cfg, 1.0)
@@ -133,6 +172,14 @@ def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = N
     if bounds is None:  # bounds not known before the import (an .mcap)
         bounds = (_stand_in(params["u_min"], params["u_max"], -1.0),
                   _stand_in(params["u_max"], params["u_min"], 1.0))
+    if params["u_min"] is None and params["u_max"] is None:  # the bounds are the data's (or stand-ins)
+        lo, hi = np.broadcast_arrays(np.atleast_1d(bounds[0]), np.atleast_1d(bounds[1]))
+        empty = np.flatnonzero(~(lo < hi))
+        if empty.size:
+            i = int(empty[0])
+            raise ConfigError(f"the data's action bounds are empty in dimension {i} (every recorded "
+                              f"command is {lo[i]:g}; without metadata they are the data's min and max): "
+                              "set model.u_min and model.u_max")
     try:
         model = make_model(params, bounds, execution_params(cfg))
         assert isinstance(model, LWLSPI)
@@ -176,6 +223,10 @@ def validate(cfg: DictConfig) -> None:
         _number(cfg, "eval.duration", low=0, low_open=True, high=MAX_DURATION,
                 allowed=f"in (0, {MAX_DURATION:g}] (seconds)")
         _number(cfg, "eval.control_every", low=1, integer=True, allowed="an integer >= 1")
+        dt = float(_system(cfg).dt)
+        if round(float(_get(cfg, "eval.duration")) / dt) < 1:  # the rollout's n_steps (stages.evaluate)
+            raise ConfigError(f"eval.duration must be at least one sample period of the {cfg.task.system} "
+                              f"({dt:g} s), got {_get(cfg, 'eval.duration')!r}")
     else:
         path = _get(cfg, "data.path")
         if path is None:
@@ -191,6 +242,7 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(f"data.path must end in .parquet or .mcap, got {path!r}")
         _number(cfg, "eval.holdout_fraction", low=0, high=1, high_open=True,
                 allowed="in [0, 1) (share of episodes held out)")
+        _mcap_keys(cfg)
     _number(cfg, "noise.level", low=0, high=MAX_NOISE,
             allowed=f">= 0 (noise variance / data variance, at most {MAX_NOISE:g})")
     try:
@@ -236,6 +288,9 @@ def _shards_info(spec: str) -> tuple[int, int, tuple]:
     except DatasetError as e:
         raise ConfigError("data.path must be an existing .parquet or .mcap file, or a folder or glob of "
                           f"dataset shards: {' '.join(str(e).split())}") from None
+    if not int(meta.get("n_rows", 1)):
+        raise ConfigError(f"data.path {spec!r}: the shards hold no transitions: point at the shards "
+                          "that have them")
     b = meta["action_bounds"]
     return (int(meta["n_obs"]), int(meta["n_act"]),
             (np.asarray(b["low"], dtype=float).tolist(), np.asarray(b["high"], dtype=float).tolist()))
@@ -254,6 +309,9 @@ def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None]:
         try:
             if path.suffix.lower() == ".parquet":
                 ds = read_dataset(path)
+                if len(ds) == 0:
+                    raise ConfigError(f"data.path {str(path)!r} holds no transitions: point at the "
+                                      "file that has them")
                 low, high = ds.action_bounds
                 _DIMS[key] = (ds.n_obs, ds.n_act, (np.asarray(low, dtype=float).tolist(),
                                                    np.asarray(high, dtype=float).tolist()))
@@ -328,6 +386,14 @@ def check_paths(cfg: DictConfig) -> None:
                 st = None
             if st is not None and st.f_flag & os.ST_RDONLY:
                 raise ConfigError(f"{key} is on a read-only file system ({probe}): point it to a writable folder")
+            if probe != folder:  # a folder to be created: try one (os.access says yes to root, even in /proc)
+                import tempfile
+
+                try:
+                    os.rmdir(tempfile.mkdtemp(dir=probe, prefix=".lwlspi-probe-"))
+                except OSError as e:
+                    raise ConfigError(f"{key} cannot be created in {probe} ({e.strerror}): point it to a "
+                                      "folder you can write") from None
     try:
         for key in ("name", "experiment"):
             value = OmegaConf.select(cfg, key)

@@ -96,19 +96,26 @@ def generate(params: dict, inputs: dict, out: Path) -> list[str]:
     return [DATASET]
 
 
-@stage("load", version=1, sources=("pipeline.data.dataset", "pipeline.data.mcap_io"))
+@stage("load", version=2, sources=("pipeline.data.dataset", "pipeline.data.mcap_io"))
 def load(params: dict, inputs: dict, out: Path) -> list[str]:
-    """A user's file as a dataset: a .parquet is validated and copied; an .mcap is imported.
+    """A user's file as a dataset: a .parquet is validated and copied (a plain Parquet file is
+    written with the metadata its DatasetWarning named, once, in the config check); an .mcap is
+    imported.
 
     params : {"file_sha256", "suffix", "mcap": import_mcap's keyword arguments, "bounds"}
         and, outside the key, "path" (the file whose sha256 is in the key).
     """
-    from pipeline.data.dataset import read_dataset, write_dataset
+    from pipeline.data.dataset import DatasetWarning, read_dataset, write_dataset
 
     path, mcap_args, bounds = Path(params["path"]), params["mcap"], params["bounds"]
     if params["suffix"] == ".parquet":
-        read_dataset(path)  # validates (raises DatasetError naming the problem)
-        shutil.copyfile(path, out / DATASET)
+        with warnings.catch_warnings():  # what a plain file's defaults are was said before any stage ran
+            warnings.simplefilter("ignore", DatasetWarning)
+            ds = read_dataset(path)  # validates (raises DatasetError naming the problem)
+        if "plain_parquet" in ds.metadata.get("source", {}):
+            write_dataset(out / DATASET, ds.transitions(), ds.metadata)
+        else:
+            shutil.copyfile(path, out / DATASET)
         return [DATASET]
     from pipeline.data.mcap_io import import_mcap, read_mcap_metadata
 

@@ -69,7 +69,8 @@ def format_summary(s: dict) -> list[str]:
             f"{s['label']}: offline fit on {s['n_samples']} samples ({s['n_episodes']} episodes) of {s['data_path']}",
             f"  models K = {s['n_models']}, data support per model min {s['support_min']:.3g} / median {s['support_median']:.3g}",
             f"  held-out TD error (RMS, episodes {s['heldout_episodes']}): "
-            + ("n/a (one episode only)" if td is None else f"{td:.4g} (training episodes {s['td_rmse_train']:.4g})"),
+            + (f"n/a ({'one episode only' if s['n_episodes'] < 2 else 'eval.holdout_fraction=0: none held out'})"
+               if td is None else f"{td:.4g} (training episodes {s['td_rmse_train']:.4g})"),
             f"  policy on the action bounds at {100 * s['on_bounds_fraction']:.1f} % of the recorded y",
             f"  converged: {'yes' if s['converged'] else 'no'} after {s['n_iter']} iterations",
             f"  policy: {s['policy_path']}",

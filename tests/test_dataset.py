@@ -339,6 +339,36 @@ def test_missing_file(tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize(("steps", "found"), [
+    (lambda s: s[::-1].copy(), "step 38 follows step 39 within episode 0"),   # reversed
+    (lambda s: np.where(s == 7, 6, s), "step 6 follows step 6 within episode 0"),  # a repeat
+])
+def test_steps_must_increase_within_an_episode(tmp_path, good_file, steps, found):
+    def edit(t):
+        step = t.column("step").to_numpy().copy()
+        first = t.column("episode").to_numpy() == 0
+        step[first] = steps(step[first])
+        return _replace_column(t, "step", pa.array(step))
+
+    bad = _rewrite(good_file, tmp_path / "steps.parquet", edit_table=edit)
+    _expect(bad, "'step'", found, "sort the rows by (episode, step)")
+
+
+def test_steps_may_start_late_or_skip(tmp_path, good_file):
+    """A cropped or subsampled log: increasing steps, not from 0 or with gaps, are accepted."""
+    def edit(t):
+        return _replace_column(t, "step", pa.array(5 + 2 * t.column("step").to_numpy()))
+
+    ds = read_dataset(_rewrite(good_file, tmp_path / "gaps.parquet", edit_table=edit))
+    assert ds.transitions().step[0] == 5
+
+
+def test_an_empty_plain_file_says_it_has_no_rows(tmp_path, transitions):
+    path = _plain(tmp_path, transitions)
+    pl.read_parquet(path).head(0).write_parquet(path)
+    _expect(path, "holds no rows")
+
+
 def _plain(tmp_path, transitions, name="plain.parquet", drop=()):
     y, u, y_next = transitions.observation, transitions.action, transitions.next_observation
     frame = pl.DataFrame({

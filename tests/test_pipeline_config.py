@@ -1,7 +1,9 @@
 """Every config group option and experiment composes; invalid values stop the run before any work."""
 
 import re
+from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import run_pipeline
 from omegaconf import OmegaConf
@@ -93,6 +95,11 @@ INVALID = [
     ("+model.extra.damping=0.5", "model.extra is not a switch of LWLSPI"),
     ("model.damping=1.5", "model.damping must be in [0, 1)"),
     ("model.evaluation=global", "model.evaluation: Invalid value 'global'"),
+    ("model.sigma2=abc", "model.sigma2 must be a number or a list of numbers (one per dimension), got 'abc'"),
+    ("model.sigma2=[a,1]", "model.sigma2 must be a number or a list of numbers"),
+    ("model.u_min=[abc]", "model.u_min must be null, a number or a list of numbers"),
+    ("eval.duration=0.001", "eval.duration must be at least one sample period of the pendulum (0.025 s)"),
+    ("paths.out=/proc/lwlspi-test", "paths.out cannot be created in /proc"),
 ]
 
 
@@ -114,7 +121,7 @@ def test_invalid_value_is_rejected_in_validate(override, message):
 
 
 @pytest.mark.parametrize(("override", "message"), [INVALID[0], INVALID[2], INVALID[4], INVALID[6],
-                                                    INVALID[7], INVALID[8]])
+                                                    INVALID[7], INVALID[8], INVALID[-5], INVALID[-3]])
 def test_invalid_value_stops_the_cli_with_one_line(pipeline_out, override, message):
     proc = run_pipeline(pipeline_out, override, check=False)
     assert proc.returncode == 2
@@ -150,3 +157,58 @@ def test_one_blas_thread_is_set_before_numpy_is_imported():
     env["OMP_NUM_THREADS"] = "3"  # a user's own setting is kept
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split()[0] == "3"
+
+
+def _plain_log(path, n_episodes=4, n_steps=30, action=None):
+    """A plain Parquet log (polars, no metadata) of a damped point mass."""
+    import polars as pl
+
+    rng = np.random.default_rng(0)
+    n = n_episodes * n_steps
+    y = rng.uniform(-1, 1, (n, 2))
+    u = rng.uniform(-1, 1, (n, 1)) if action is None else np.full((n, 1), action)
+    pl.DataFrame({"episode": np.repeat(np.arange(n_episodes), n_steps),
+                  "step": np.tile(np.arange(n_steps), n_episodes),
+                  "time": np.tile(np.arange(n_steps) * 0.05, n_episodes),
+                  "observation": y.tolist(), "action": u.tolist(), "cost": (y**2).sum(1),
+                  "next_observation": (0.9 * y).tolist()}).write_parquet(path)
+    return path
+
+
+DATASET_SETTINGS = ["task=from_dataset", "model.sigma2=0.5", "model.w_min=0.1", "model.gamma=0.9"]
+
+
+def test_data_that_cannot_be_fitted_is_refused_before_any_stage(tmp_path):
+    import warnings
+
+    from pipeline.data.dataset import DatasetWarning, dataset_from_arrays, write_dataset
+
+    empty = write_dataset(tmp_path / "empty.parquet", dataset_from_arrays(
+        np.zeros((0, 2)), np.zeros((0, 1)), np.zeros((0, 2)), np.zeros(0)),
+        {"sample_period": 0.025, "action_bounds": {"low": [-1.0], "high": [1.0]}})
+    with pytest.raises(config.ConfigError, match="holds no transitions"):
+        config.check(config.compose(DATASET_SETTINGS + [f"data.path={empty}"]))
+    constant = _plain_log(tmp_path / "constant.parquet", action=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DatasetWarning)
+        with pytest.raises(config.ConfigError, match=r"action bounds are empty in dimension 0 .*"
+                                                     r"set model.u_min and model.u_max"):
+            config.check(config.compose(DATASET_SETTINGS + [f"data.path={constant}"]))
+        # the user's bounds make it usable
+        config.check(config.compose(DATASET_SETTINGS + [f"data.path={constant}", "model.u_min=[-2]",
+                                                        "model.u_max=[2]"]))
+
+
+def test_a_misspelt_mcap_argument_is_refused_before_any_stage(tmp_path):
+    sample = Path(__file__).resolve().parent.parent / "datasets" / "samples" / "pendulum_rollout.mcap"
+    with pytest.raises(config.ConfigError, match=r"data.mcap.observation_topc is not an argument of "
+                                                 r"the MCAP import; the arguments are observation, "):
+        config.check(config.compose(DATASET_SETTINGS + [f"data.path={sample}",
+                                                        "+data.mcap.observation_topc=/observation"]))
+
+
+def test_a_plain_parquet_file_warns_once_per_run(pipeline_out, tmp_path):
+    log = _plain_log(tmp_path / "log.parquet")
+    proc = run_pipeline(pipeline_out, *DATASET_SETTINGS, f"data.path={log}", "eval.holdout_fraction=0")
+    assert proc.stderr.count("DatasetWarning") == 1, proc.stderr
+    assert "n/a (eval.holdout_fraction=0: none held out)" in proc.stdout

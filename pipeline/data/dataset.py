@@ -516,6 +516,9 @@ def _plain_parquet(path: Path, table: pa.Table) -> tuple[pa.Table, dict[str, Any
                     "dataset_from_arrays, then write_dataset), or give the columns observation, action, "
                     "cost, next_observation (docs/datasets.md)")
     n = table.num_rows
+    if n == 0:
+        raise _fail(path, None, "holds no rows (no transitions)", "write the transitions into it, or "
+                    "point at the file that has them")
 
     def width(name: str) -> int:
         typ = table.schema.field(name).type
@@ -674,6 +677,15 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
         raise _fail(path, "episode", "an episode is split over several blocks of rows; the rows "
                     "of each episode must be contiguous and in step order",
                     "sort the rows by (episode, step)")
+    step = column_numpy(table, "step")
+    same = episode[1:] == episode[:-1]
+    back = np.flatnonzero(same & (np.diff(step) <= 0))
+    if back.size:
+        r = int(back[0]) + 1
+        raise _fail(path, "step", f"row {r}: step {int(step[r])} follows step {int(step[r - 1])} within "
+                    f"episode {int(episode[r])}; the steps of an episode must increase (the rows in "
+                    "step order, each episode under its own id)",
+                    "sort the rows by (episode, step), and give every episode its own 'episode' id")
     if len(meta["action_bounds"].get("low", [])) != widths["n_act"]:
         raise _fail(path, None, f"metadata action_bounds.low must have {widths['n_act']} entries",
                     _REGENERATE)
