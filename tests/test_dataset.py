@@ -354,6 +354,14 @@ def test_steps_must_increase_within_an_episode(tmp_path, good_file, steps, found
     _expect(bad, "'step'", found, "sort the rows by (episode, step)")
 
 
+def test_write_refuses_steps_that_go_back(tmp_path, transitions):
+    step = transitions.step.copy()
+    step[3] = step[2]
+    with pytest.raises(DatasetError, match="row 3: step 2 follows step 2 within episode 0"):
+        write_dataset(tmp_path / "back.parquet", transitions.replace(step=step), {"sample_period": DT})
+    assert not list(tmp_path.iterdir())
+
+
 def test_steps_may_start_late_or_skip(tmp_path, good_file):
     """A cropped or subsampled log: increasing steps, not from 0 or with gaps, are accepted."""
     def edit(t):

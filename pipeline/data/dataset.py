@@ -172,6 +172,13 @@ def _check_transitions(transitions: Transitions, where: str) -> tuple[int, int, 
             raise DatasetError(f"{where}: field {name!r} must have shape ({n}, width), found {a.shape}")
         if widths.setdefault(key, a.shape[1]) != a.shape[1]:
             raise DatasetError(f"{where}: field {name!r} has width {a.shape[1]}, expected {widths[key]}")
+    episode, step = np.asarray(transitions.episode), np.asarray(transitions.step)
+    back = np.flatnonzero((episode[1:] == episode[:-1]) & (np.diff(step) <= 0))
+    if back.size:
+        r = int(back[0]) + 1
+        raise DatasetError(f"{where}: row {r}: step {int(step[r])} follows step {int(step[r - 1])} within "
+                           f"episode {int(episode[r])}; fix: the steps of an episode must increase (sort "
+                           "the rows by (episode, step), each episode under its own id)")
     for name in ("time", "observation", "action", "cost", "next_observation", "state", "next_state"):
         a = np.asarray(getattr(transitions, name), dtype=np.float64)
         if not np.all(np.isfinite(a)):
