@@ -303,3 +303,156 @@ def test_other_message_encodings_are_named(tmp_path):
         w.finish()
     with pytest.raises(DatasetError, match=r"'/joints' has message encoding 'protobuf'.*out of scope"):
         import_mcap(path, observation="/joints:position", action="/joints:u", cost="/joints:c")
+
+
+# ---------------------------------------------------------------------------------------------
+# Input errors: the command line, bad values in a log, repeated clock times, the sample file
+# ---------------------------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _mcap_cli(args, cwd):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "pipeline.data.mcap_io", *map(str, args)], cwd=cwd,
+                          env=env, capture_output=True, text=True)
+
+
+def _one_error_line(result, *parts):
+    """Exit 2, one stderr line `error: ...; fix: ...` holding every part, no traceback."""
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.startswith("error: ") and result.stderr.count("\n") == 1, result.stderr
+    assert "Traceback" not in result.stderr and "; fix: " in result.stderr, result.stderr
+    for part in parts:
+        assert part in result.stderr, (part, result.stderr)
+
+
+def test_command_line_input_errors_are_one_line_and_write_nothing(tmp_path):
+    """A missing dataset was a DatasetError traceback (exit 1), a dataset that export refuses a
+    ValueError traceback: both are now `error: ...` and exit 2, with no MCAP file written."""
+    out = tmp_path / "x.mcap"
+    _one_error_line(_mcap_cli(["--dataset", tmp_path / "missing.parquet", "--out", out], tmp_path),
+                    f"{tmp_path / 'missing.parquet'}: no such dataset file")
+    t = rollout_to_transitions(_pendulum_like_rollout(n=1))
+    y_next = t.next_observation.copy()
+    y_next[5] += 1.0  # a dataset may hold it (a dropped log row), MCAP export cannot
+    broken = write_dataset(tmp_path / "broken.parquet", t.replace(next_observation=y_next),
+                           {"sample_period": DT, "action_bounds": {"low": [-5], "high": [5]}})
+    _one_error_line(_mcap_cli(["--dataset", broken, "--out", out], tmp_path),
+                    f"{broken}: episode 0: next_observation[5] differs from observation[6]", "split the episode")
+    (tmp_path / "folder.mcap").mkdir()
+    good = write_dataset(tmp_path / "good.parquet", t, {"sample_period": DT,
+                                                         "action_bounds": {"low": [-5], "high": [5]}})
+    _one_error_line(_mcap_cli(["--dataset", good, "--out", tmp_path / "folder.mcap"], tmp_path),
+                    "folder.mcap: cannot write the MCAP file")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.parquet", "folder.mcap", "good.parquet"]
+    assert list((tmp_path / "folder.mcap").iterdir()) == []
+    ok = _mcap_cli(["--dataset", good, "--out", out], tmp_path)
+    assert ok.returncode == 0 and ok.stdout.strip() == str(out) and out.is_file(), ok.stderr
+
+
+def test_export_of_a_broken_dataset_names_the_file(tmp_path):
+    from pipeline.data.dataset import DatasetError
+
+    t = rollout_to_transitions(_pendulum_like_rollout(n=2))
+    y_next = t.next_observation.copy()
+    y_next[70] += 1.0  # row 10 of episode 1
+    src = write_dataset(tmp_path / "d.parquet", t.replace(next_observation=y_next),
+                        {"sample_period": DT, "action_bounds": {"low": [-5], "high": [5]}})
+    with pytest.raises(DatasetError, match=r"d\.parquet: episode 1: next_observation\[10\] differs"):
+        export_dataset(src, tmp_path / "d.mcap")
+    assert not (tmp_path / "d.mcap").exists()
+
+
+@pytest.mark.parametrize("bad, what", [(float("nan"), "NaN or inf"), (None, "NaN or inf (or null)"),
+                                       (float("inf"), "NaN or inf"), (1e200, "beyond +-1e+150")])
+def test_a_bad_value_in_a_log_names_the_file_topic_field_and_time(tmp_path, bad, what):
+    """A NaN in a message reached write_dataset, whose error named a row of a file the user never
+    wrote: the import now names the log, the topic, the field and the first message's log time."""
+    ms = 1_000_000
+    t_read = [1000 * ms + k * 10 * ms for k in range(8)]
+    y = [(float(k), float(-k)) for k in range(8)]
+    y[3] = (bad, 0.0)
+    y[6] = (0.0, bad)  # a second bad message: counted, the first one named
+    path = _robot_log(tmp_path / "robot.mcap", list(zip(t_read, y, strict=True)),
+                      [(t, 1.0) for t in t_read], [(t, 0.5) for t in t_read])
+    from pipeline.data.mcap_io import McapImportError
+
+    with pytest.raises(McapImportError) as info:
+        import_mcap(path, observation="/arm/joints:data.pos", action="/arm/effort:effort", cost="/task/cost:c")
+    text = str(info.value)
+    for part in (str(path), "field 'data.pos' of topic '/arm/joints'", what, "in 2 of its 8 messages",
+                 "the first at log time 1.030000000 s", "fix: clean or drop those messages in the log"):
+        assert part in text, (part, text)
+    assert "write_dataset" not in text and "row" not in text
+
+
+def _repeated_time_log(tmp_path):
+    """Readings 0..5 at 0, 10, 20, 20, 40, 50 ms: reading 3 was logged at reading 2's time.
+    Each reading's command (100 + k, 2 ms later) and cost (k / 2) carry the reading's index."""
+    ms = 1_000_000
+    t_read = [0, 10 * ms, 20 * ms, 20 * ms, 40 * ms, 50 * ms]
+    return _robot_log(tmp_path / "dup.mcap", [(t, (float(k), 0.0)) for k, t in enumerate(t_read)],
+                      [(t + 2 * ms, 100.0 + k) for k, t in enumerate(t_read)],
+                      [(t, 0.5 * k) for k, t in enumerate(t_read)])
+
+
+KEYS = {"observation": "/arm/joints:data.pos", "action": "/arm/effort:effort", "cost": "/task/cost:c"}
+
+
+def test_repeated_clock_times_drop_that_reading_with_a_warning(tmp_path):
+    """A clock message at the time of the one before it has no time step of its own: it was
+    silently kept with the next reading's window (reading 3 paired with reading 2's command and
+    cost) or made a transition vanish. Now that reading and the transitions into and out of it
+    are dropped, the episode is split there, and a DatasetWarning says so."""
+    from pipeline.data.dataset import DatasetWarning
+
+    path = _repeated_time_log(tmp_path)
+    with pytest.warns(DatasetWarning) as caught:
+        tr = import_mcap(path, **KEYS)
+    assert len(caught) == 1
+    text = str(caught[0].message)
+    for part in (str(path), "1 of 6 messages on the clock topic '/arm/joints'", "same log time",
+                 "the first at 0.020000000 s", "(2 transitions)", "episode split", "Fix: "):
+        assert part in text, (part, text)
+    np.testing.assert_array_equal(tr.observation[:, 0], [0, 1, 4])
+    np.testing.assert_array_equal(tr.next_observation[:, 0], [1, 2, 5])
+    np.testing.assert_array_equal(tr.action[:, 0], [100, 101, 104])  # each reading's own command
+    np.testing.assert_array_equal(tr.cost, [0, 0.5, 2.0])
+    np.testing.assert_array_equal(tr.episode, [0, 0, 1])
+    np.testing.assert_array_equal(np.flatnonzero(tr.truncated), [1, 2])
+
+
+def test_repeated_clock_times_on_a_grid_warn(tmp_path):
+    from pipeline.data.dataset import DatasetWarning
+
+    with pytest.warns(DatasetWarning, match=r"1 of 6 messages on the clock topic '/arm/joints'.*"
+                                            r"the last message at a repeated time is the one read"):
+        import_mcap(_repeated_time_log(tmp_path), sample_period=0.01, **KEYS)
+
+
+def test_distinct_clock_times_give_no_warning(tmp_path):
+    import warnings
+
+    from pipeline.data.dataset import DatasetWarning
+
+    run = _pendulum_like_rollout()
+    path = export_rollout(tmp_path / "run.mcap", run, system_name="pendulum")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)
+        import_mcap(path)
+        import_mcap(path, sample_period=DT)
+
+
+def test_the_committed_sample_is_what_the_documented_command_writes(tmp_path):
+    """`python -m pipeline.data.mcap_io --sample OUT` must give the committed file byte for byte
+    (the header names the writing module: a rename made it drift once)."""
+    out = tmp_path / "sample.mcap"
+    result = _mcap_cli(["--sample", out], tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert out.read_bytes() == SAMPLE.read_bytes(), (
+        "the committed sample is stale; regenerate it: python -m pipeline.data.mcap_io --sample " + str(SAMPLE))

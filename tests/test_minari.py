@@ -198,3 +198,116 @@ def test_command_line_uses_the_given_root_and_never_home(tmp_path):
     bad = subprocess.run(run + ["from-minari", "nope-v0", "x.parquet", "--root", str(tmp_path / "r")],
                          cwd=work, env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no local Minari dataset" in bad.stderr
+
+
+def _cli(args, cwd):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.pop("MINARI_DATASETS_PATH", None)
+    return subprocess.run([sys.executable, "-m", "pipeline.data.dataset", *map(str, args)], cwd=cwd,
+                          env=env, capture_output=True, text=True)
+
+
+def _one_error_line(result, *parts):
+    """Exit 2, one stderr line `error: ...` holding every part, no traceback."""
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.startswith("error: ") and result.stderr.count("\n") == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    for part in parts:
+        assert part in result.stderr, (part, result.stderr)
+
+
+@pytest.mark.parametrize("name", ["bad_name", "lwlspi/pendulum", "pendulum-v", "a b-v0", "../up-v0", "x/-v0"])
+def test_an_id_without_a_version_is_refused_before_anything_is_written(tmp_path, name):
+    """Minari's parse_dataset_id needs NAME-vN: an id without the suffix was a TypeError
+    traceback that left a half-written NAME/data folder, which broke every later from-minari."""
+    src = _babble(tmp_path, n_episodes=1, n_steps=5)
+    root = tmp_path / "m"
+    with pytest.raises(DatasetError, match=r"not a Minari dataset id.*NAME-vN.*fix: pass e\.g\. pendulum/babble-v0"):
+        to_minari(src, name, root=root)
+    assert not root.exists()
+    with pytest.raises(DatasetError, match=r"not a Minari dataset id"):
+        from_minari(name, tmp_path / "back.parquet", root=root)
+    assert not root.exists() and not (tmp_path / "back.parquet").exists()
+
+
+def test_command_line_refuses_a_bad_id_in_one_line_and_leaves_the_root_usable(tmp_path):
+    src = _babble(tmp_path, n_episodes=1, n_steps=5)
+    root = tmp_path / "m"
+    _one_error_line(_cli(["to-minari", src, "bad_name", "--root", root], tmp_path),
+                    "'bad_name' is not a Minari dataset id", "pendulum/babble-v0")
+    assert not root.exists()
+    assert _cli(["to-minari", src, "lwlspi/ok-v0", "--root", root], tmp_path).returncode == 0
+    _one_error_line(_cli(["from-minari", "nope-v0", tmp_path / "x.parquet", "--root", root], tmp_path),
+                    "no local Minari dataset 'nope-v0'", "lwlspi/ok-v0")
+    assert not (tmp_path / "x.parquet").exists()
+    assert sorted(p.name for p in root.iterdir()) == ["lwlspi"]  # no scratch folder left
+
+
+def test_a_malformed_folder_in_the_root_is_named_not_a_traceback(tmp_path):
+    """A `bad_name/data` folder (as an older version's failed write left it) made Minari's
+    list_local_datasets raise a TypeError: from-minari now names the folder; a valid dataset
+    beside it still loads."""
+    src = _babble(tmp_path, n_episodes=1, n_steps=5)
+    root = tmp_path / "m"
+    to_minari(src, "lwlspi/ok-v0", root=root)
+    (root / "bad_name" / "data").mkdir(parents=True)
+    result = _cli(["from-minari", "nope-v0", tmp_path / "x.parquet", "--root", root], tmp_path)
+    _one_error_line(result, "no local Minari dataset 'nope-v0'", "lwlspi/ok-v0",
+                    f"remove {root.resolve() / 'bad_name'}")
+    assert not (tmp_path / "x.parquet").exists()
+    back = from_minari("lwlspi/ok-v0", tmp_path / "back.parquet", root=root)
+    assert back.read_bytes() == src.read_bytes()
+
+
+def test_a_damaged_dataset_folder_is_one_error(tmp_path):
+    root = tmp_path / "m"
+    (root / "empty-v0" / "data").mkdir(parents=True)
+    out = tmp_path / "x.parquet"
+    _one_error_line(_cli(["from-minari", "empty-v0", out, "--root", root], tmp_path),
+                    "not a readable Minari dataset", "to-minari --overwrite")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("fault", [OSError("No space left on device"), ValueError("bad data")])
+def test_a_failed_write_leaves_nothing_and_keeps_the_old_dataset(tmp_path, monkeypatch, fault):
+    """Minari writes into a hidden scratch folder that is renamed into place only when complete:
+    a failure at the end of Minari's write leaves no folder, and an --overwrite that fails keeps
+    the old dataset whole."""
+    import minari
+
+    src = _babble(tmp_path, n_episodes=2, n_steps=5)
+    root = tmp_path / "m"
+    real = minari.create_dataset_from_buffers
+
+    def failing(*args, **kwargs):
+        real(*args, **kwargs)  # the whole dataset is on disk, then the failure
+        raise fault
+
+    monkeypatch.setattr(minari, "create_dataset_from_buffers", failing)
+    with pytest.raises((OSError, DatasetError)) as info:
+        to_minari(src, "lwlspi/new-v0", root=root)
+    if isinstance(fault, ValueError):
+        assert isinstance(info.value, DatasetError) and "Minari refused it" in str(info.value)
+    assert list(root.iterdir()) == []
+    monkeypatch.setattr(minari, "create_dataset_from_buffers", real)
+    to_minari(src, "lwlspi/old-v0", root=root)
+    (tmp_path / "o").mkdir()
+    other = _babble(tmp_path / "o", n_episodes=1, n_steps=3)
+    monkeypatch.setattr(minari, "create_dataset_from_buffers", failing)
+    with pytest.raises((OSError, DatasetError)):
+        to_minari(other, "lwlspi/old-v0", root=root, overwrite=True)
+    assert sorted(p.name for p in root.iterdir()) == ["lwlspi"]
+    assert sorted(p.name for p in (root / "lwlspi").iterdir()) == ["namespace_metadata.json", "old-v0"]
+    back = from_minari("lwlspi/old-v0", tmp_path / "back.parquet", root=root)
+    assert back.read_bytes() == src.read_bytes()
+
+
+def test_overwrite_replaces_the_dataset_whole(tmp_path):
+    src = _babble(tmp_path, n_episodes=2, n_steps=5)
+    (tmp_path / "o").mkdir()
+    other = _babble(tmp_path / "o", n_episodes=1, n_steps=3)
+    root = tmp_path / "m"
+    to_minari(src, "old-v0", root=root)
+    to_minari(other, "old-v0", root=root, overwrite=True)
+    assert sorted(p.name for p in root.iterdir()) == ["old-v0"]
+    assert from_minari("old-v0", tmp_path / "back.parquet", root=root).read_bytes() == other.read_bytes()

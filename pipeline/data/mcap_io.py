@@ -37,6 +37,8 @@ import json
 import math
 import os
 import re
+import sys
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,7 +52,7 @@ from mcap.records import Schema as McapSchema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from pipeline.data.dataset import DatasetError
+from pipeline.data.dataset import VALUE_LIMIT, DatasetError, DatasetWarning
 from pipeline.io import atomic_write
 from sims.transitions import Rollout, Transitions
 
@@ -189,6 +191,10 @@ SCHEMAS = {
 # ---------------------------------------------------------------------------------------------
 
 
+class McapExportError(DatasetError):
+    """Transitions or a dataset cannot be written as MCAP; the message names the row and the fix."""
+
+
 def _stamp(ns: int) -> dict[str, int]:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
@@ -224,12 +230,13 @@ def _episode_slices(episode: np.ndarray) -> list[slice]:
 
 
 def _readings(now: np.ndarray, nxt: np.ndarray, name: str, e: int) -> np.ndarray:
-    """The reading sequence r_0..r_T of one episode; raises if next[t] != now[t+1]."""
+    """The reading sequence r_0..r_T of one episode; McapExportError if next[t] != now[t+1]."""
     if now.shape[0] > 1 and not np.array_equal(nxt[:-1], now[1:]):
         t = int(np.flatnonzero(np.any(nxt[:-1] != now[1:], axis=1))[0])
-        raise ValueError(f"episode {e}: next_{name}[{t}] differs from {name}[{t + 1}]; MCAP export "
-                         "writes one message per reading, so each episode must be one unbroken "
-                         "sequence (split the episode at that row to export it)")
+        raise McapExportError(f"episode {e}: next_{name}[{t}] differs from {name}[{t + 1}]; MCAP "
+                              "export writes one message per reading, so each episode must be one "
+                              "unbroken sequence; fix: split the episode after that row (a new "
+                              "episode index for the rows after it), then export")
     return np.concatenate([now, nxt[-1:]], axis=0)
 
 
@@ -352,14 +359,17 @@ def export_dataset(dataset, path: str | os.PathLike) -> Path:
     units = meta.get("units", {})
     system = meta.get("system", {})
     params = system.get("params", {}) if isinstance(system, dict) else {}
-    return write_mcap(
-        path, ds.transitions(), system_name=str(system.get("name", "unknown")),
-        dt=float(meta["sample_period"]), metadata=meta,
-        observation_names=[u["name"] for u in units.get("observation", [])] or None,
-        action_names=[u["name"] for u in units.get("action", [])] or None,
-        # pendulum length l; door handle radius (None means the free edge, the width)
-        link_length=float(params.get("l") or params.get("handle_radius") or params.get("width") or 1.0),
-    )
+    try:
+        return write_mcap(
+            path, ds.transitions(), system_name=str(system.get("name", "unknown")),
+            dt=float(meta["sample_period"]), metadata=meta,
+            observation_names=[u["name"] for u in units.get("observation", [])] or None,
+            action_names=[u["name"] for u in units.get("action", [])] or None,
+            # pendulum length l; door handle radius (None means the free edge, the width)
+            link_length=float(params.get("l") or params.get("handle_radius") or params.get("width") or 1.0),
+        )
+    except McapExportError as exc:
+        raise McapExportError(f"{ds.path}: {exc}") from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -747,6 +757,8 @@ def _collect(path, reading: _Reading, channels, sources: list[Source], timestamp
     """Reads the sources' topics once and extracts each source's times and values.
 
     A source in `optional` may be missing from some messages (present False, value NaN).
+    A value that is NaN, inf or beyond +-VALUE_LIMIT is a McapImportError naming the file,
+    the topic, the field and the log time of the first such message (see `_bad_values`).
     """
     topics = sorted({s.topic for s in sources})
     for t in topics:
@@ -759,6 +771,7 @@ def _collect(path, reading: _Reading, channels, sources: list[Source], timestamp
         by_topic.setdefault(s.topic, []).append(s)
     tokens = {s: parse_field(s.field) for s in sources if s.field is not None}
     rows: dict[Source, tuple[list, list, list]] = {s: ([], [], []) for s in sources}
+    bad: dict[Source, list] = {}  # [messages, first log time (ns), first bad value]
     counts = dict.fromkeys(topics, 0)
     for topic, message, decoded in reading.messages(topics, {channels[t]["message_encoding"] for t in topics}):
         counts[topic] += 1
@@ -786,8 +799,14 @@ def _collect(path, reading: _Reading, channels, sources: list[Source], timestamp
             except (TypeError, ValueError):
                 raise McapImportError(f"{path}: {s.label} holds {type(value).__name__} values, not "
                                       "numbers; fix: point the path at a number or a numeric array") from None
+            if not np.all(np.isfinite(vec) & (np.abs(vec) <= VALUE_LIMIT)):
+                first = vec[~(np.isfinite(vec) & (np.abs(vec) <= VALUE_LIMIT))][0]
+                bad.setdefault(s, [0, int(message.log_time), float(first)])[0] += 1
             values.append(vec)
             present.append(True)
+    if bad:
+        s, (count, log_time, value) = min(bad.items(), key=lambda item: item[1][1])
+        raise _bad_values(path, s, count, counts[s.topic], log_time, value)
     for t in topics:
         if counts[t] == 0:
             raise McapImportError(f"{path}: topic {t!r} has no messages; fix: map a topic with "
@@ -809,6 +828,41 @@ def _collect(path, reading: _Reading, channels, sources: list[Source], timestamp
         order = np.argsort(t, kind="stable")
         out[s] = _Series(s, t[order], np.stack(values)[order], np.asarray(present, bool)[order])
     return out
+
+
+def _bad_values(path, s: Source, count: int, total: int, log_time: int, value: float) -> McapImportError:
+    """The error for a source whose messages hold NaN, inf or huge values (the earliest one)."""
+    what = ("NaN or inf (or null)" if not math.isfinite(value) else
+            f"values beyond +-{VALUE_LIMIT:g} (which overflow float64 once squared)")
+    first = _seconds(log_time) + ("" if not math.isfinite(value) else f", value {value:g}")
+    return McapImportError(
+        f"{path}: field {s.field!r} of topic {s.topic!r} holds {what} in {count} of its {total} "
+        f"messages, the first at log time {first}; fix: clean or drop those messages in the log "
+        "(or map a field without them), then import again")
+
+
+def _seconds(ns: int) -> str:
+    """A time in ns as seconds with all nine decimals (log times are often epoch times)."""
+    sign = "-" if ns < 0 else ""
+    return f"{sign}{abs(ns) // 1_000_000_000}.{abs(ns) % 1_000_000_000:09d} s"
+
+
+def _repeated_times(t: np.ndarray, new: np.ndarray, tol: int) -> np.ndarray:
+    """Mask of the clock messages whose time is within `tol` of the message before it in
+    the same segment (t sorted, ns; `new` marks the first message of each segment)."""
+    return np.r_[False, np.diff(t) <= tol] & ~new
+
+
+def _warn_repeated(path, clock: Source, stamp: str, t: np.ndarray, repeated: np.ndarray,
+                   done: str) -> None:
+    """A DatasetWarning: how many clock messages repeat the time before them, and `done`
+    (what the import did with them)."""
+    what = {"log": "log time", "publish": "publish time"}.get(stamp, f"time stamp {stamp!r}")
+    warnings.warn(
+        f"{path}: {int(repeated.sum())} of {t.size} messages on the clock topic {clock.topic!r} have "
+        f"the same {what} as the message before them (the first at {_seconds(int(t[repeated][0]))}); "
+        f"{done}. Fix: import on the messages' own stamps (data.mcap.timestamp=header.stamp) if they "
+        "have them, or record the log with distinct times", DatasetWarning, stacklevel=3)
 
 
 def _path_failure(path, channels, s: Source, spec: str, exc: _PathError) -> McapImportError:
@@ -912,8 +966,13 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     is ``step * sample_period`` in grid mode; in event mode the clock's ``time_field`` when
     all messages have it, else the time since the start of the episode's segment. The last
     transition of each episode is truncated unless terminated; no hidden state is recorded.
-    Errors are `McapImportError` (a `DatasetError`) naming the file, the topic or field and
-    what exists there.
+    Clock messages at the time of the one before them (within `time_tolerance`) give a
+    `DatasetWarning` with their count: in event mode each such reading is dropped with the
+    transitions into and out of it (a transition needs a positive time step), splitting its
+    episode; in grid mode the last message at a time is the one read. Errors are
+    `McapImportError` (a `DatasetError`) naming the file, the topic or field and what exists
+    there; a NaN, inf or null value names the topic, the field and the log time of the first
+    message holding one.
     """
     if unknown:
         raise McapImportError(f"{path}: unknown MCAP import key(s) {sorted(unknown)}; fix: use only "
@@ -991,6 +1050,8 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     seg_start = t_clock[first]
     seg_end = t_clock[np.r_[first[1:] - 1, t_clock.size - 1]]
     seg_of = {s: np.searchsorted(seg_start, series[s].t, side="right") - 1 for s in series}
+    repeated = _repeated_times(t_clock, new, tol)  # clock messages at the time of the one before
+    clock_stamp = clock.timestamp or timestamp
 
     def align(s: Source) -> str:
         return s.alignment or alignment
@@ -1001,6 +1062,13 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
         at = t_clock
         n = np.flatnonzero(seg_r[1:] == seg_r[:-1])  # transition n: reading n -> n + 1
         ok = np.ones(n.size, bool)
+        if repeated.any():  # a reading at a repeated time has no time step of its own
+            stuck = repeated[n] | repeated[n + 1]
+            ok &= ~stuck
+            _warn_repeated(path, clock, clock_stamp, t_clock, repeated,
+                           "a transition needs a positive time step, so each of these readings was "
+                           f"dropped with the transitions into and out of it ({int(stuck.sum())} "
+                           "transitions) and its episode split there")
         obs_parts = []
         for s in obs_src:
             if s.topic == clock.topic and s.timestamp == clock.timestamp and s.offset == 0:
@@ -1063,6 +1131,10 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
         raise McapImportError(f"{path}: no time at which every source has a value; fix: check the "
                               "topics and their times (data.mcap.observation, action, cost)")
     at, seg_g = np.concatenate(grid_t), np.concatenate(grid_seg)
+    if repeated.any():
+        _warn_repeated(path, clock, clock_stamp, t_clock, repeated,
+                       "on the sample-period grid the last message at a repeated time is the one "
+                       "read at it, the others are ignored")
 
     def read(sources: list[Source]):
         vals, good = [], np.ones(at.size, bool)
@@ -1154,19 +1226,31 @@ def write_sample(path: str | os.PathLike) -> Path:
                                     "sensor": system.sensor})
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
+    """``lwlspi-mcap`` / ``python -m pipeline.data.mcap_io``: 0 on success; 2 and one line
+    ``error: <problem>; fix: <fix>`` on stderr for a bad input or output path (nothing written)."""
     parser = argparse.ArgumentParser(prog="python -m pipeline.data.mcap_io", description=__doc__.split("\n")[0])
     parser.add_argument("--sample", metavar="PATH", help="write the pendulum sample MCAP file")
     parser.add_argument("--dataset", metavar="PARQUET", help="export a dataset's episodes ...")
     parser.add_argument("--out", metavar="MCAP", help="... to this MCAP file")
     args = parser.parse_args(argv)
-    if args.sample:
-        print(write_sample(args.sample))
-    elif args.dataset and args.out:
-        print(export_dataset(args.dataset, args.out))
-    else:
+    if not (args.sample or (args.dataset and args.out)):
         parser.error("give --sample PATH, or --dataset PARQUET --out MCAP")
+    out = args.sample or args.out
+    try:
+        print(write_sample(out) if args.sample else export_dataset(args.dataset, out))
+    except DatasetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the output path: a missing permission, a folder in the way, a full disk
+        print(f"error: {out}: cannot write the MCAP file ({exc.strerror or exc}); fix: pass a "
+              "writable file path", file=sys.stderr)
+        return 2
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    # the importable module, not __main__, so errors and classes are the same everywhere
+    from pipeline.data import mcap_io
+
+    raise SystemExit(mcap_io.main())

@@ -23,6 +23,10 @@ The mapping (docs/datasets.md, "Minari"):
 An episode of ours whose readings do not chain (next_observation[t] != observation[t+1], e.g.
 after a dropped row of a log) becomes several Minari episodes, one per unbroken run, so
 nothing is lost; the ``episode`` info brings the original index back.
+
+A dataset id is ``NAME-vN`` or ``NAMESPACE/NAME-vN`` (checked before anything is written).
+`to_minari` writes into a hidden temporary folder inside the root and renames the finished
+dataset into place, so a failed write leaves nothing Minari would see.
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
+import shutil
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -40,6 +47,11 @@ from sims.transitions import Transitions
 
 META_KEY = "lwlspi_dataset"
 DEFAULT_ROOT = Path("datasets") / "minari"
+ID_EXAMPLE = "pendulum/babble-v0"
+# Minari's own grammar (minari.dataset.minari_dataset.DATASET_ID_RE), with the version
+# required: its parse_dataset_id fails with a TypeError on an id without one.
+_ID_RE = re.compile(r"(?:(?P<namespace>[-_\w][-_\w/]*[-_\w]+)/)?(?P<name>[-_\w]+?)-v(?P<version>\d+)")
+_NAMESPACE_FILE = "namespace_metadata.json"  # minari.namespace.NAMESPACE_METADATA_FILENAME
 
 
 def _minari():
@@ -67,6 +79,34 @@ def minari_root(root: str | os.PathLike | None):
             os.environ["MINARI_DATASETS_PATH"] = old
 
 
+def check_id(dataset_id: str) -> str:
+    """`dataset_id` if it is a Minari id ``NAME-vN`` or ``NAMESPACE/NAME-vN``, else DatasetError."""
+    if not isinstance(dataset_id, str) or not _ID_RE.fullmatch(dataset_id):
+        raise DatasetError(f"{dataset_id!r} is not a Minari dataset id, which is NAME-vN or "
+                           f"NAMESPACE/NAME-vN (letters, digits, _ and -); fix: pass e.g. {ID_EXAMPLE}")
+    return dataset_id
+
+
+def _local_ids(root: Path) -> tuple[list[str], list[Path]]:
+    """(ids, malformed): the dataset folders under `root` (those holding ``data``, as Minari
+    finds them; hidden folders skipped), split into valid ids and folders whose path is not
+    an id (Minari's list_local_datasets fails with a TypeError on those)."""
+    ids, malformed = [], []
+    if not root.is_dir():
+        return ids, malformed
+
+    def walk(folder: Path) -> None:
+        for child in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            if (child / "data").is_dir():
+                rel = child.relative_to(root).as_posix()
+                (ids.append(rel) if _ID_RE.fullmatch(rel) else malformed.append(child))
+            else:
+                walk(child)
+
+    walk(root)
+    return ids, malformed
+
+
 def _runs(tr: Transitions) -> list[slice]:
     """Row ranges that are one unbroken sequence of readings within one episode."""
     n = len(tr)
@@ -83,7 +123,13 @@ def _runs(tr: Transitions) -> list[slice]:
 
 def to_minari(dataset_path: str | os.PathLike, dataset_id: str, *, root=None,
               overwrite: bool = False, description: str | None = None):
-    """Write our dataset file as the local Minari dataset `dataset_id`; returns its folder."""
+    """Write our dataset file as the local Minari dataset `dataset_id`; returns its folder.
+
+    Minari writes into a hidden temporary root inside `root`; the finished dataset (and its
+    namespace's metadata file, if the namespace is new) is then renamed into place, and an
+    existing one (`overwrite`) replaced only then. A failure leaves no new file in `root`.
+    """
+    check_id(dataset_id)
     minari = _minari()
     import gymnasium as gym
     from minari.data_collector import EpisodeBuffer
@@ -112,15 +158,16 @@ def to_minari(dataset_path: str | os.PathLike, dataset_id: str, *, root=None,
     obs_space = gym.spaces.Box(-np.inf, np.inf, shape=(ds.n_obs,), dtype=np.float64)
     act_space = gym.spaces.Box(low, high, shape=(ds.n_act,), dtype=np.float64)
     system = ds.metadata.get("system", {})
-    with minari_root(root) as where:
-        folder = where / dataset_id
-        if folder.exists():
-            if not overwrite:
-                raise DatasetError(f"{folder}: the Minari dataset {dataset_id!r} exists; fix: pass "
-                                   "--overwrite, or another NAME")
-            minari.delete_dataset(dataset_id)
-        with warnings.catch_warnings():  # Minari's advice on author/code links/env specs
-            warnings.simplefilter("ignore", UserWarning)
+    where = Path(root if root is not None else DEFAULT_ROOT).resolve()
+    folder = where / dataset_id
+    if folder.exists() and not overwrite:
+        raise DatasetError(f"{folder}: the Minari dataset {dataset_id!r} exists; fix: pass "
+                           "--overwrite, or another NAME")
+    where.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(dir=where, prefix=".to-minari-"))  # hidden: Minari skips it
+    try:
+        with minari_root(scratch), warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # Minari's advice on author/code links/env specs
             try:
                 created = minari.create_dataset_from_buffers(
                     dataset_id, buffers, observation_space=obs_space, action_space=act_space,
@@ -130,10 +177,33 @@ def to_minari(dataset_path: str | os.PathLike, dataset_id: str, *, root=None,
                         f"{system.get('name') if isinstance(system, dict) else system}, rewards = -cost"),
                     data_format="arrow")
             except ValueError as exc:
-                raise DatasetError(f"{dataset_id!r}: Minari refused the dataset id or data ({exc}); "
-                                   "fix: use a NAME like lwlspi/pendulum-v0") from None
-        created.storage.update_metadata({META_KEY: json.dumps(ds.metadata, sort_keys=True)})
+                raise DatasetError(f"{dataset_path}: Minari refused it as {dataset_id!r} ({exc}); fix: "
+                                   "check the file (python -m pipeline.data.dataset check FILE)") from None
+            created.storage.update_metadata({META_KEY: json.dumps(ds.metadata, sort_keys=True)})
+        _move_into_place(scratch, where, dataset_id)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     return folder
+
+
+def _move_into_place(scratch: Path, root: Path, dataset_id: str) -> None:
+    """Rename the dataset `dataset_id` written under `scratch` to `root`, replacing an old one
+    only once the new one is in place (the old one is moved into `scratch`, then removed)."""
+    namespace = _ID_RE.fullmatch(dataset_id)["namespace"]
+    if namespace is not None:
+        (root / namespace).mkdir(parents=True, exist_ok=True)
+        made = scratch / namespace / _NAMESPACE_FILE
+        if made.is_file() and not (root / namespace / _NAMESPACE_FILE).exists():
+            os.replace(made, root / namespace / _NAMESPACE_FILE)
+    new, target, old = scratch / dataset_id, root / dataset_id, scratch / ".replaced"
+    if target.exists():
+        os.replace(target, old)
+    try:
+        os.replace(new, target)
+    except OSError:
+        if old.exists():
+            os.replace(old, target)
+        raise
 
 
 def _leaves(space, path: str = "") -> list[tuple[str, object]]:
@@ -202,15 +272,18 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
     leaf. observation_keys : the Dict keys (or dotted paths) to keep, in this order
     (default: all).
     """
+    check_id(dataset_id)
     minari = _minari()
-    with minari_root(root) as where:
+    where = Path(root if root is not None else DEFAULT_ROOT).resolve()
+    if not (where / dataset_id / "data").is_dir():
+        raise _not_found(where, dataset_id)
+    with minari_root(where):
         try:
             mds = minari.load_dataset(dataset_id)
-        except (FileNotFoundError, ValueError) as exc:
-            local = sorted(minari.list_local_datasets())
-            raise DatasetError(f"{where / dataset_id}: no local Minari dataset {dataset_id!r} ({exc}); "
-                               f"fix: pass one of {local or 'none (this root is empty)'} or "
-                               "--root FOLDER (nothing is downloaded)") from None
+        except (OSError, ValueError, KeyError) as exc:  # JSONDecodeError is a ValueError
+            raise DatasetError(f"{where / dataset_id}: not a readable Minari dataset ({type(exc).__name__}: "
+                               f"{exc}); fix: write it again (to-minari --overwrite), or remove the "
+                               "folder") from None
         meta_text = mds.storage.metadata.get(META_KEY)
 
         obs_leaves = _flat_columns(mds.observation_space, observation_keys, "observation", dataset_id)
@@ -261,6 +334,18 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
     return write_dataset(out_path, tr, metadata)
 
 
+def _not_found(where: Path, dataset_id: str) -> DatasetError:
+    """The error for a missing dataset: the ids the root holds, and any folder in it that
+    Minari would choke on (a dataset folder whose path is not an id)."""
+    ids, malformed = _local_ids(where)
+    text = (f"{where / dataset_id}: no local Minari dataset {dataset_id!r}; fix: pass one of "
+            f"{ids or 'none (this root holds no dataset)'} or --root FOLDER (nothing is downloaded)")
+    if malformed:
+        text += (f"; also remove {', '.join(str(p) for p in malformed)}: a dataset folder whose "
+                 "path is not an id NAME-vN, which Minari cannot list")
+    return DatasetError(text)
+
+
 def _column_sources(leaves) -> list[dict]:
     """Which flat columns each leaf became: [{"key": path, "columns": [a, b]}] (b exclusive)."""
     out, a = [], 0
@@ -303,4 +388,4 @@ def add_commands(sub) -> None:
     p.set_defaults(run=main_from)
 
 
-__all__ = ["DEFAULT_ROOT", "META_KEY", "add_commands", "from_minari", "minari_root", "to_minari"]
+__all__ = ["DEFAULT_ROOT", "META_KEY", "add_commands", "check_id", "from_minari", "minari_root", "to_minari"]
