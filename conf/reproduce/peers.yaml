@@ -28,7 +28,7 @@ fqi:
   min_samples_split: 2
   max_features: 1.0
   n_jobs: 1
-  horizon_matched: true        # false: leave out FQI-h on the paper's tasks, FQI with the LWLSPI fit's discount per sample (23 fits more)
+  horizon_matched: true        # FQI-h on the paper's tasks: FQI with the LWLSPI fit's discount per sample (23 fits; false leaves them out)
 # d3rlpy (baselines.peers, reproduction-script hyper-parameters); run in .venv-peers
 peers:
   methods: [td3+bc, iql]      # CQL does not fit the cap (docs/baselines.md)
