@@ -32,14 +32,17 @@ __all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows"]
 
 _CHUNK_ELEMENTS = 1 << 19  # K x rows of one chunk's weight matrix: 4 MB
 _BLOCK_ELEMENTS = 1 << 16  # K x rows of the blocks the weights are computed in: 0.5 MB, in cache
+# With threads, larger blocks: a quarter of the numpy calls, so less time holding the GIL (the
+# threads' limit; measured faster on 2 workers, slower on 1)
+_BLOCK_ELEMENTS_THREADS = 1 << 18
 
 
-def _blocked(weights, y, centres, inv_sigma2) -> np.ndarray:
+def _blocked(weights, y, centres, inv_sigma2, elements=_BLOCK_ELEMENTS) -> np.ndarray:
     """weights(y, centres, inv_sigma2) (n, K) computed in blocks of rows that stay in cache.
 
     The weights of a row do not depend on the other rows, so the result is bit-identical."""
     n, K = y.shape[0], centres.shape[0]
-    step = max(64, _BLOCK_ELEMENTS // max(K, 1))
+    step = max(64, elements // max(K, 1))
     if n <= step:
         return weights(y, centres, inv_sigma2)
     out = np.empty((n, K))
@@ -88,8 +91,9 @@ class ChunkKernel:
     ``Transitions`` of some rows; u : the commands at its successors (n, Q).
     """
 
-    def __init__(self, model, centres, n_obs, n_act):
+    def __init__(self, model, centres, n_obs, n_act, threads=False):
         self.model, self.centres = model, centres
+        self.block = _BLOCK_ELEMENTS_THREADS if threads else _BLOCK_ELEMENTS
         self.inv_sigma2 = 1.0 / model.sigma2_
         self.Q, self.M = n_act, n_features(n_obs, n_act)
         self.u_cols = u_columns(n_obs, n_act)
@@ -101,7 +105,8 @@ class ChunkKernel:
         cache = c.cache
         if cache is not None and at in cache:
             return cache[at]
-        w = _blocked(normalised_weights, c.y if at == "y" else c.y_next, self.centres, self.inv_sigma2)
+        w = _blocked(normalised_weights, c.y if at == "y" else c.y_next, self.centres, self.inv_sigma2,
+                     self.block)
         if cache is not None:
             cache[at] = w
         return w
@@ -111,7 +116,7 @@ class ChunkKernel:
         if self.model.normalise_weights:
             w = self.hat_w(c, "y")
         else:
-            w = _blocked(raw_activation, c.y, self.centres, self.inv_sigma2)
+            w = _blocked(raw_activation, c.y, self.centres, self.inv_sigma2, self.block)
         return (w * c.s[:, None]).T  # a transposed view: BLAS takes it as it is, no copy
 
     def initial(self, c):
@@ -203,7 +208,7 @@ class ChunkedLSTD:
 
     def __init__(self, model, data, centres, rows, n_jobs=1, cache_bytes=0):
         self.model, self.data, self.centres = model, data, centres
-        self.kernel = ChunkKernel(model, centres, data.n_obs, data.n_act)
+        self.kernel = ChunkKernel(model, centres, data.n_obs, data.n_act, threads=n_jobs != 1)
         self.Q, self.M = data.n_act, data.M
         K = centres.shape[0]
         self.theta_shape = (K, self.M)

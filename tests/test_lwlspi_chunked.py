@@ -215,3 +215,19 @@ def test_weights_kept_between_passes_change_nothing(data, n_jobs):
             m.fit(*data[:4], terminal=data[4], sample_weight=data[5])
     assert kept.theta_.tobytes() == some.theta_.tobytes() == none.theta_.tobytes()
     assert [h["td_rms"] for h in kept.history_] == [h["td_rms"] for h in none.history_]
+
+
+@pytest.mark.parametrize("weights", ["normalised_weights", "raw_activation"])
+def test_weight_blocks_of_any_size_give_the_same_bytes(weights):
+    """The threads compute the weights in larger blocks than one worker does (fewer numpy calls,
+    less GIL time): every block size must give the same arrays."""
+    import lwlspi.weights as w
+    from lwlspi.chunked import _blocked
+
+    rng = np.random.default_rng(4)
+    y, centres = rng.normal(size=(5000, 3)), rng.normal(size=(37, 3))
+    inv = 1.0 / np.array([0.2, 0.5, 0.1])
+    f = getattr(w, weights)
+    whole = f(y, centres, inv)
+    for elements in (1 << 10, 1 << 16, 1 << 18, 1 << 30):
+        np.testing.assert_array_equal(_blocked(f, y, centres, inv, elements), whole)
