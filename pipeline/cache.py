@@ -442,14 +442,13 @@ def _human(n: float) -> str:
 
 
 def _parse_size(text: str) -> int:
-    units = {"": 1, "B": 1, "K": 1024, "KB": 1000, "KIB": 1024, "M": 1024**2, "MB": 1000**2, "MIB": 1024**2,
-             "G": 1024**3, "GB": 1000**3, "GIB": 1024**3}
-    t = text.strip().upper().replace(" ", "")
-    num = t.rstrip("KMGIB")
-    unit = t[len(num):]
-    if not num or unit not in units:
-        raise ValueError(f"--max-size must be a size such as 500MB or 2GiB, got {text!r}")
-    return int(float(num) * units[unit])
+    """--max-size: a size > 0 ('500MB', '2GiB', '10**9' bytes), by lwlspi's own parser."""
+    from lwlspi.chunked import parse_bytes
+
+    try:
+        return parse_bytes(text if not str(text).strip().isdigit() else int(text))
+    except ValueError:
+        raise ValueError(f"--max-size must be a size > 0 such as 500MB or 2GiB, got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -469,6 +468,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dry-run", action="store_true", help="prune: list what would go, remove nothing")
     a = ap.parse_args(argv)
     root = (a.cache or (a.out or default_out()) / ".cache").expanduser().resolve()
+    if root.exists() and not root.is_dir():
+        ap.error(f"--cache {root} is a file, not a cache folder")
+    if a.cache is not None and not root.exists():
+        ap.error(f"--cache {root} does not exist: check the path (a pipeline run creates it)")
+    if a.older_than is not None and not (math.isfinite(a.older_than) and a.older_than >= 0):
+        ap.error(f"--older-than must be a number of days >= 0, got {a.older_than}")
     if a.verb == "profile":
         rows = profile(root)
         total = sum(r["cpu_s"] for r in rows.values())

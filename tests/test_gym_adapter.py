@@ -118,3 +118,44 @@ def test_missing_gymnasium_gives_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium", None)
     with pytest.raises(ImportError, match=r"pip install 'lwlspi\[gym\]'"):
         babble_env("Pendulum-v1", np.random.default_rng(0), n_episodes=1)
+
+
+class _Endless(gym.Env):
+    """No time limit, never terminates; unbounded commands unless given a range."""
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float64)
+
+    def __init__(self, high=np.inf):
+        self.action_space = gym.spaces.Box(-high, high, (1,), np.float64)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2), {}
+
+    def step(self, action):
+        return np.zeros(2), 0.0, False, False, {}
+
+
+def test_an_env_without_a_time_limit_needs_a_step_cap():
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="has no time limit .*fix: pass n_steps"):
+        babble_env(_Endless(1.0), rng, 1)
+    with pytest.raises(ValueError, match="has no time limit .*fix: pass max_steps"):
+        run_policy(_Endless(1.0), lambda y: np.zeros((1, 1)), 1, 0)
+    assert len(babble_env(_Endless(1.0), rng, 2, n_steps=5)) == 10  # capped, it runs
+    assert run_policy(_Endless(1.0), lambda y: np.zeros((1, 1)), 2, 0, max_steps=4)["lengths"].tolist() == [4, 4]
+
+
+@pytest.mark.parametrize("bad", [{"n_episodes": 0}, {"n_episodes": True}, {"max_steps": 0}, {"max_steps": -3}])
+def test_run_policy_refuses_counts_that_are_not_positive_integers(bad):
+    kw = {"n_episodes": 1, "max_steps": 5, **bad}
+    with pytest.raises(ValueError, match="must be a positive integer"):
+        run_policy(_Endless(1.0), lambda y: np.zeros((1, 1)), kw["n_episodes"], 0, max_steps=kw["max_steps"])
+
+
+def test_unbounded_commands_get_advice_that_works():
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="TransformAction") as info:
+        babble_env(_Endless(), rng, 1, n_steps=3)
+    assert "ClipAction" not in str(info.value)
+    fixed = gym.wrappers.TransformAction(_Endless(), lambda u: u, gym.spaces.Box(-2.0, 2.0, (1,), np.float64))
+    assert np.abs(babble_env(fixed, rng, 1, n_steps=50).action).max() <= 2.0

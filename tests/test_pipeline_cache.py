@@ -184,3 +184,31 @@ def test_dry_run_counts_what_would_run_then_what_is_cached(tmp_path):
     after = _dry_run(out, *own)  # two episodes: one held out, so fit (all) and fit (training)
     assert after == {"diagnose": ("1", "0"), "fit": ("2", "0"), "load": ("1", "0"), "noise": ("1", "0"),
                      "total": ("5", "0")}, after
+
+
+def _cache_cli(*args):
+    return subprocess.run([sys.executable, "-m", "pipeline.cache", *args], capture_output=True,
+                          text=True, cwd=PROJECT_ROOT, env=pipeline_env(), timeout=60)
+
+
+def test_cache_cli_prunes_by_age_and_size_and_refuses_what_would_wipe_it(tmp_path):
+    root = tmp_path / "cache"
+    c = Cache(root)
+    for i in range(3):
+        c.get_or_compute("stage", f"{i:064x}", _write({"f": b"x" * 1000}))
+    old = root / "stage" / f"{0:064x}"
+    os.utime(old, (time.time() - 10 * 86400,) * 2)
+    for bad, needle in ((["--older-than", "-3"], "--older-than must be a number of days >= 0"),
+                        (["--older-than", "nan"], "--older-than must be a number of days >= 0"),
+                        (["--max-size", "-1"], "--max-size must be a size > 0"),
+                        (["--max-size", "inf"], "--max-size must be a size > 0"),
+                        (["--max-size", "2XB"], "--max-size must be a size > 0 such as 500MB")):
+        proc = _cache_cli("prune", "--cache", str(root), *bad)
+        assert proc.returncode == 2 and needle in proc.stderr and "Traceback" not in proc.stderr
+    assert len(list((root / "stage").glob("0*"))) == 3  # nothing removed by a refused call
+    for where, needle in ((tmp_path / "missing", "does not exist"), (old / MANIFEST, "is a file")):
+        proc = _cache_cli("du", "--cache", str(where))
+        assert proc.returncode == 2 and needle in proc.stderr
+    proc = _cache_cli("prune", "--cache", str(root), "--older-than", "5")
+    assert proc.returncode == 0 and "removed 1 folder(s)" in proc.stdout
+    assert not old.exists() and len(list((root / "stage").glob("0*"))) == 2

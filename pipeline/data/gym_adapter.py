@@ -49,8 +49,10 @@ def _box_bounds(env) -> tuple[np.ndarray, np.ndarray]:
     low = np.asarray(space.low, dtype=np.float64).reshape(-1)
     high = np.asarray(space.high, dtype=np.float64).reshape(-1)
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
-        raise ValueError(f"uniform babbling needs finite action bounds, got low={low}, high={high}; "
-                         "fix: wrap the environment with gymnasium.wrappers.ClipAction or RescaleAction")
+        raise ValueError(f"the Gymnasium adapter needs finite action bounds (babbling draws the commands "
+                         f"from them, a policy is clipped to them), got low={low}, high={high}; fix: give "
+                         "the range the commands may take, e.g. gymnasium.wrappers.TransformAction(env, "
+                         "lambda u: u, gymnasium.spaces.Box(LOW, HIGH, shape, numpy.float64))")
     return low, high
 
 
@@ -89,6 +91,39 @@ def env_metadata(env, seed: int | None = None, **extra: Any) -> dict[str, Any]:
     }
 
 
+def _counts(**values) -> None:
+    """Each value a positive integer (not a bool), or None where its name ends in '_'."""
+    for name, value in values.items():
+        optional = name.endswith("_")
+        if value is None and optional:
+            continue
+        if value is None or isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise ValueError(f"{name.rstrip('_')} must be a positive integer{' or None' if optional else ''}, "
+                             f"got {value!r}")
+
+
+def _has_time_limit(env) -> bool:
+    """Whether the environment ends its episodes itself after a number of steps (a TimeLimit)."""
+    spec = getattr(env, "spec", None)
+    if spec is not None and spec.max_episode_steps:
+        return True
+    e = env
+    while e is not None:
+        if type(e).__name__ == "TimeLimit":
+            return True
+        e = getattr(e, "env", None)
+    return False
+
+
+def _episode_cap(env, n, name: str):
+    """`n`, or None when the environment has a time limit; otherwise an episode might never end."""
+    if n is None and not _has_time_limit(env):
+        raise ValueError(f"{name}=None runs each episode until the environment ends it, but "
+                         f"{env} has no time limit (no TimeLimit wrapper, no spec.max_episode_steps), "
+                         f"so an episode might never end; fix: pass {name}")
+    return n
+
+
 def babble_env(env, rng: np.random.Generator, n_episodes: int, n_steps: int | None = None,
                hold: int = 1) -> Transitions:
     """Motor babbling in a Gymnasium environment: uniform random commands, held `hold` steps.
@@ -104,12 +139,8 @@ def babble_env(env, rng: np.random.Generator, n_episodes: int, n_steps: int | No
     """
     env = _make(env)
     low, high = _box_bounds(env)
-    for name, value, allow_none in (("n_episodes", n_episodes, False), ("n_steps", n_steps, True),
-                                    ("hold", hold, False)):
-        if value is None and allow_none:
-            continue
-        if value is None or int(value) != value or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    _counts(n_episodes=n_episodes, n_steps_=n_steps, hold=hold)
+    n_steps = _episode_cap(env, n_steps, "n_steps")
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     dt = sample_period(env)
@@ -161,6 +192,8 @@ def run_policy(env, policy: Callable[[np.ndarray], np.ndarray], n_episodes: int,
     """
     env = _make(env)
     low, high = _box_bounds(env)
+    _counts(n_episodes=n_episodes, max_steps_=max_steps)
+    max_steps = _episode_cap(env, max_steps, "max_steps")
     shape = env.action_space.shape
     returns, lengths, ended = [], [], []
     for i in range(int(n_episodes)):
