@@ -63,16 +63,23 @@ def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
     """(per-trial rows, per-job summary rows) of a sweep's finished jobs, also written there."""
     folder = Path(folder)
     jobs = sweep_jobs(folder)
-    trials, summaries, params, unfinished = [], [], [], []
+    trials, summaries, params, unfinished, damaged = [], [], [], [], []
     for job in jobs:
         job_id = job.relative_to(folder).as_posix()
         if not ((job / P.RUN_SUMMARY).is_file() and (job / P.RUN_METRICS).is_file()):
             unfinished.append(job_id)
             continue
-        summary = json.loads((job / P.RUN_SUMMARY).read_text())
+        try:
+            summary = json.loads((job / P.RUN_SUMMARY).read_text())
+            metrics = pl.read_parquet(job / P.RUN_METRICS)
+            entries = list(summary["tasks"])
+        except (OSError, ValueError, KeyError, TypeError, pl.exceptions.PolarsError) as e:
+            # a damaged file (truncated, edited, half-copied): left out, with a warning
+            damaged.append(f"{job_id} ({type(e).__name__})")
+            continue
         params.append({"job": job_id, **parse_overrides(summary.get("overrides", []))})
-        trials.append(pl.read_parquet(job / P.RUN_METRICS).with_columns(pl.lit(job_id).alias("job")))
-        for entry in summary["tasks"]:
+        trials.append(metrics.with_columns(pl.lit(job_id).alias("job")))
+        for entry in entries:
             row = {"job": job_id}
             row.update({k: v for k, v in entry.items() if not isinstance(v, (dict, list))})
             summaries.append(row)
@@ -82,6 +89,9 @@ def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
     if unfinished:
         log.warning(f"aggregate: {len(unfinished)} job(s) of {folder} failed or did not finish, left out: "
                     f"{', '.join(unfinished)}")
+    if damaged:
+        log.warning(f"aggregate: {len(damaged)} job(s) of {folder} have an unreadable {P.RUN_SUMMARY} or "
+                    f"{P.RUN_METRICS}, left out: {', '.join(damaged)}; fix: run those jobs again")
     by_job = param_frame(params)
     per_trial = pl.concat(trials, how="diagonal_relaxed")
     per_job = pl.DataFrame(summaries, infer_schema_length=None)

@@ -66,6 +66,17 @@ def test_only_job_folders_are_read_and_failed_jobs_are_left_out(sweep, caplog):
     assert "1 job(s)" in caplog.text and "failed or did not finish" in caplog.text
 
 
+@pytest.mark.parametrize("damage", ["summary", "metrics"])
+def test_a_job_with_a_damaged_file_is_left_out_with_a_warning(sweep, caplog, damage):
+    if damage == "summary":
+        (sweep / "1" / "summary.json").write_text("{bad")
+    else:
+        (sweep / "1" / "metrics.parquet").write_bytes(b"")
+    _, per_job = aggregate(sweep)
+    assert per_job["job"].to_list() == ["0", "2"]
+    assert "1 job(s)" in caplog.text and "unreadable" in caplog.text and "run those jobs again" in caplog.text
+
+
 @pytest.mark.parametrize("which", ["paths.out", "multirun", "a job", "outputs", "missing"])
 def test_a_folder_that_is_not_a_sweep_is_refused(swept, which):
     (folder,) = swept.glob("multirun/*/*")
