@@ -13,6 +13,7 @@ See docs/pipeline.md.
 
 import itertools
 import os
+import re
 import signal
 import sys
 import time
@@ -76,10 +77,16 @@ def precheck(argv: list[str]) -> list:
             for v in value.split(","):
                 if v not in groups[key]:
                     _fail(f"{key} must be one of {', '.join(groups[key])}, got {v!r}")
+        if eq and key == "hydra.launcher.n_jobs" and not re.fullmatch(r"-?[1-9][0-9]*", value.strip()):
+            _fail(f"hydra.launcher.n_jobs must be a whole number of parallel jobs, >= 1 (or -1: one per "
+                  f"core), got {value!r}")
     try:
         todo = jobs(overrides)
     except OverrideParseException as e:
         _fail(_parse_error(overrides, e))
+    if not todo:
+        _fail("the sweep has no jobs: a sweep override gives no values (e.g. range(0,0)); give it at "
+              "least one value")
     cfgs = []
     for job in todo:
         try:

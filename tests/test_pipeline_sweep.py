@@ -51,3 +51,14 @@ def test_launchers_give_the_same_bytes_and_the_run_table_compares(pipeline_out, 
     assert runs_main(["compare", *runs["run_id"].to_list(), "--out", str(pipeline_out)]) == 0
     assert runs_main(["--out", str(pipeline_out), "--where", "cost_mean > -1000"]) == 0
     assert "noise.level" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["seed=range(0,0)"], "the sweep has no jobs"),
+    (["launcher=joblib", "hydra.launcher.n_jobs=0", "seed=0,1"], "hydra.launcher.n_jobs must be a whole number"),
+    (["launcher=joblib", "hydra.launcher.n_jobs=abc", "seed=0,1"], "hydra.launcher.n_jobs must be a whole number"),
+])
+def test_a_sweep_that_cannot_run_stops_before_any_folder(pipeline_out, overrides, message):
+    proc = run_pipeline(pipeline_out, *PIPELINE_TINY, *overrides, multirun=True, check=False)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert not any(pipeline_out.iterdir())  # no multirun folder, nothing else
