@@ -891,6 +891,12 @@ def main(argv=None) -> int:
     parser.add_argument("--sweep", default=None, help="only the runs of this sweep (a sweep_id or its folder)")
     args = parser.parse_args(argv)
     out = Path(args.out or default_out()).expanduser().resolve()
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {out} is a file: give the folder the runs were written under (paths.out)")
+    if args.last is not None and args.last < 0:
+        parser.error(f"--last must be >= 0 (0: every run), got {args.last}")
+    if args.command == "list" and args.args:
+        parser.error(f"list takes no run ids, got {' '.join(args.args)}: use show RUN or compare RUN RUN")
     try:
         return _command(parser, args, out)
     except RunTableError as e:
@@ -950,6 +956,13 @@ def _command(parser, args, out: Path) -> int:
     except Exception as e:  # noqa: BLE001 - a user's bad --where expression
         print(f"error: --where: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
+    if frame.is_empty():  # said on stderr: stdout may be a csv or json that a script reads
+        filters = [f"--{k} {v!r}" for k, v in (("task", args.task), ("where", args.where),
+                                                  ("sweep", args.sweep)) if v]
+        print(f"no run matches {' '.join(filters) or 'the selection'} ({len(read_runs(out))} recorded)",
+              file=sys.stderr)
+        if args.format == "table":
+            return 0
     if args.best:
         frame = best(frame, args.best, maximise=args.max)
     if args.sort:

@@ -479,3 +479,16 @@ def test_the_documented_best_of_sweep_example_runs(tmp_path):
     best_row = runs.sort("cost_mean").row(0, named=True)
     assert best_row["run_id"] in done.stdout and (tmp_path / "cost_vs_noise.png").stat().st_size > 1000
 
+
+
+def test_list_says_when_nothing_matches_and_refuses_what_it_cannot_mean(recorded, tmp_path, capsys):
+    assert R.main(["--out", str(recorded), "--task", "nosuch"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == "" and "no run matches --task 'nosuch' (3 recorded)" in captured.err
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for argv, needle in ((["--last", "-5"], "--last must be >= 0"), (["list", "extra"], "list takes no run ids"),
+                         (["--out", str(afile)], "is a file")):
+        with pytest.raises(SystemExit) as info:
+            R.main(argv if argv[0] == "--out" else ["--out", str(recorded), *argv])
+        assert info.value.code == 2 and needle in capsys.readouterr().err
