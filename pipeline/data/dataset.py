@@ -155,6 +155,15 @@ def system_units(system: Any) -> dict[str, Any] | None:
             "cost": {"name": "j", "unit": ""}}
 
 
+def _step_back(episode: np.ndarray, step: np.ndarray) -> str | None:
+    """The first row whose step does not increase within its episode, said as a phrase; None if none."""
+    back = np.flatnonzero((episode[1:] == episode[:-1]) & (np.diff(step) <= 0))
+    if not back.size:
+        return None
+    r = int(back[0]) + 1
+    return f"row {r}: step {int(step[r])} follows step {int(step[r - 1])} within episode {int(episode[r])}"
+
+
 def _check_transitions(transitions: Transitions, where: str) -> tuple[int, int, int]:
     """Shapes of a Transitions; raises DatasetError naming the field and what was found."""
     if not isinstance(transitions, Transitions):
@@ -172,12 +181,9 @@ def _check_transitions(transitions: Transitions, where: str) -> tuple[int, int, 
             raise DatasetError(f"{where}: field {name!r} must have shape ({n}, width), found {a.shape}")
         if widths.setdefault(key, a.shape[1]) != a.shape[1]:
             raise DatasetError(f"{where}: field {name!r} has width {a.shape[1]}, expected {widths[key]}")
-    episode, step = np.asarray(transitions.episode), np.asarray(transitions.step)
-    back = np.flatnonzero((episode[1:] == episode[:-1]) & (np.diff(step) <= 0))
-    if back.size:
-        r = int(back[0]) + 1
-        raise DatasetError(f"{where}: row {r}: step {int(step[r])} follows step {int(step[r - 1])} within "
-                           f"episode {int(episode[r])}; fix: the steps of an episode must increase (sort "
+    back = _step_back(np.asarray(transitions.episode), np.asarray(transitions.step))
+    if back:
+        raise DatasetError(f"{where}: {back}; fix: the steps of an episode must increase (sort "
                            "the rows by (episode, step), each episode under its own id)")
     for name in ("time", "observation", "action", "cost", "next_observation", "state", "next_state"):
         a = np.asarray(getattr(transitions, name), dtype=np.float64)
@@ -684,13 +690,9 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
         raise _fail(path, "episode", "an episode is split over several blocks of rows; the rows "
                     "of each episode must be contiguous and in step order",
                     "sort the rows by (episode, step)")
-    step = column_numpy(table, "step")
-    same = episode[1:] == episode[:-1]
-    back = np.flatnonzero(same & (np.diff(step) <= 0))
-    if back.size:
-        r = int(back[0]) + 1
-        raise _fail(path, "step", f"row {r}: step {int(step[r])} follows step {int(step[r - 1])} within "
-                    f"episode {int(episode[r])}; the steps of an episode must increase (the rows in "
+    back = _step_back(episode, column_numpy(table, "step"))
+    if back:
+        raise _fail(path, "step", f"{back}; the steps of an episode must increase (the rows in "
                     "step order, each episode under its own id)",
                     "sort the rows by (episode, step), and give every episode its own 'episode' id")
     if len(meta["action_bounds"].get("low", [])) != widths["n_act"]:
