@@ -442,11 +442,11 @@ def _human(n: float) -> str:
 
 
 def _parse_size(text: str) -> int:
-    """--max-size: a size > 0 ('500MB', '2GiB', '10**9' bytes), by lwlspi's own parser."""
+    """--max-size: a size > 0 ('500MB', '2GiB', or bytes), by lwlspi's own parser."""
     from lwlspi.chunked import parse_bytes
 
     try:
-        return parse_bytes(text if not str(text).strip().isdigit() else int(text))
+        return parse_bytes(text)
     except ValueError:
         raise ValueError(f"--max-size must be a size > 0 such as 500MB or 2GiB, got {text!r}") from None
 
