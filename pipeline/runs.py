@@ -948,6 +948,7 @@ def _command(parser, args, out: Path) -> int:
         print(f"mlflow: {counts['exported']} run(s) exported, {counts['skipped']} already there; "
               f"store {counts['uri']}")
         return 0
+    recorded = len(frame)
     if args.sweep:
         _, frame = _sweep_rows(frame, args.sweep, out)
     last = args.last if args.last is not None else (0 if args.sort or args.best or args.sweep else 20)
@@ -959,7 +960,7 @@ def _command(parser, args, out: Path) -> int:
     if frame.is_empty():  # said on stderr: stdout may be a csv or json that a script reads
         filters = [f"--{k} {v!r}" for k, v in (("task", args.task), ("where", args.where),
                                                   ("sweep", args.sweep)) if v]
-        print(f"no run matches {' '.join(filters) or 'the selection'} ({len(read_runs(out))} recorded)",
+        print(f"no run matches {' '.join(filters) or 'the selection'} ({recorded} recorded)",
               file=sys.stderr)
         if args.format == "table":
             return 0
