@@ -85,7 +85,7 @@ def _number(cfg, key, *, low=None, high=None, low_open=False, high_open=False, i
 def _mcap_keys(cfg: DictConfig) -> None:
     """data.mcap holds import_mcap's keyword arguments: a misspelt one is refused here, not in the
     load stage."""
-    mcap = _get(cfg, "data.mcap") if "mcap" in (_get(cfg, "data") or {}) else None
+    mcap = OmegaConf.select(cfg, "data.mcap")
     if not mcap:
         return
     import inspect
@@ -111,12 +111,16 @@ def _system(cfg: DictConfig):
         raise ConfigError(f"task.params could not build the {cfg.task.system} system: {e}") from None
 
 
+def _system_dims(env) -> tuple[int, int, tuple]:
+    """(n_obs, n_act, (u_min, u_max)) of a system."""
+    return int(env.n_obs), int(env.n_act), (env.u_min.tolist(), env.u_max.tolist())
+
+
 def _dims(cfg: DictConfig) -> tuple[int | None, int | None, tuple | None]:
     """(n_obs, n_act, (u_min, u_max)) of a simulated task's system; Nones for a user's file."""
     if _get(cfg, "task.source") != "simulator":
         return None, None, None
-    env = _system(cfg)
-    return int(env.n_obs), int(env.n_act), (env.u_min.tolist(), env.u_max.tolist())
+    return _system_dims(_system(cfg))
 
 
 def _stand_in(given, other, step: float):
@@ -220,13 +224,13 @@ def validate(cfg: DictConfig) -> None:
             key = "data.n_samples" if n_samples is not None else "data.n_episodes x data.n_steps"
             raise ConfigError(f"{key} asks for {total:g} samples per trial, above the limit of "
                               f"{MAX_SAMPLES:g} (memory): use fewer samples")
-        _number(cfg, "eval.duration", low=0, low_open=True, high=MAX_DURATION,
-                allowed=f"in (0, {MAX_DURATION:g}] (seconds)")
+        duration = _number(cfg, "eval.duration", low=0, low_open=True, high=MAX_DURATION,
+                           allowed=f"in (0, {MAX_DURATION:g}] (seconds)")
         _number(cfg, "eval.control_every", low=1, integer=True, allowed="an integer >= 1")
-        dt = float(_system(cfg).dt)
-        if round(float(_get(cfg, "eval.duration")) / dt) < 1:  # the rollout's n_steps (stages.evaluate)
+        system = _system(cfg)
+        if round(duration / float(system.dt)) < 1:  # the rollout's n_steps (stages.evaluate)
             raise ConfigError(f"eval.duration must be at least one sample period of the {cfg.task.system} "
-                              f"({dt:g} s), got {_get(cfg, 'eval.duration')!r}")
+                              f"({float(system.dt):g} s), got {_get(cfg, 'eval.duration')!r}")
     else:
         path = _get(cfg, "data.path")
         if path is None:
@@ -259,7 +263,7 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError("model.initial_policy must be null (pi_0(y) = 0); "
                           "another initial policy needs the Python API (lwlspi.LWLSPI)")
     info = _data_info(Path(str(_get(cfg, "data.path"))).expanduser().resolve()) if source == "dataset" \
-        else (None, None, None)  # the data read only once the settings are complete
+        else _system_dims(system)  # the data read only once the settings are complete
     check_model(cfg, *info)
     _booleans(cfg)
     _no_effect(cfg, source)
