@@ -34,6 +34,7 @@ import io as _stdio
 import json
 import math
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -534,10 +535,29 @@ def select(frame: pl.DataFrame, task: str | None = None, where: str | None = Non
     if task:
         frame = frame.filter((pl.col("task") == task) | (pl.col("label") == task))
     if where:
-        frame = frame.filter(pl.sql_expr(where))
+        frame = frame.filter(pl.sql_expr(quote_dotted(frame, where)))
     if last:
         frame = frame.tail(last)
     return frame
+
+
+_SQL_PART = re.compile(r"""('(?:[^']|'')*'|"(?:[^"]|"")*")|([A-Za-z_]\w*(?:\.[A-Za-z_]\w*)+)""")
+
+
+def quote_dotted(frame: pl.DataFrame, where: str) -> str:
+    """A --where condition with its dotted column names quoted, as SQL needs them: the
+    condition ``model.gamma > 0.9`` reads ``"param.model.gamma" > 0.9`` (a name without its
+    ``param.`` prefix is found as ``--sort`` finds it). Quoted text and names that are no
+    column are refused by name."""
+    def quoted(m):
+        if m.group(1) is not None:
+            return m.group(1)
+        name = m.group(2)
+        for c in (name, PARAM + name):
+            if c in frame.columns:
+                return '"' + c.replace('"', '""') + '"'
+        raise UsageError(f"--where: no column {name!r} in the run table; columns: {', '.join(frame.columns)}")
+    return _SQL_PART.sub(quoted, where)
 
 
 def best(frame: pl.DataFrame, metric: str, maximise: bool = False) -> pl.DataFrame:
@@ -588,12 +608,18 @@ def _flatten(doc, prefix="") -> dict:
     return out
 
 
-def compare(frame: pl.DataFrame, run_ids: list[str]) -> tuple[pl.DataFrame, pl.DataFrame]:
-    """(metrics, config differences) of some runs, one column per run (and task label)."""
-    rows = frame.filter(pl.col("run_id").is_in(run_ids))
-    missing = set(run_ids) - set(rows["run_id"].to_list()) if not rows.is_empty() else set(run_ids)
+def compare(frame: pl.DataFrame, runs: list[str], out: Path | None = None) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """(metrics, config differences) of some runs, one column per run (and task label), in
+    the order given. A run is a run_id or its folder (as ``show`` takes it)."""
+    out = Path(out or default_out())
+    ids = [_run_id_of(frame, r, out) for r in runs]
+    missing = [r for r, i in zip(runs, ids, strict=True) if i is None]
     if missing:
-        raise UsageError(f"unknown run id(s): {', '.join(sorted(missing))} (see python -m pipeline.runs)")
+        raise UsageError(f"unknown run id(s): {', '.join(missing)} (see python -m pipeline.runs)")
+    rank = {i: n for n, i in enumerate(dict.fromkeys(ids))}
+    rows = (frame.filter(pl.col("run_id").is_in(list(rank)))
+            .with_columns(pl.col("run_id").replace_strict(rank, return_dtype=pl.Int64).alias("_order"))
+            .sort("_order", maintain_order=True).drop("_order"))
     metric_cols = [c for c in ("time", "status", *METRICS, "error") if c in rows.columns]
     metrics = {"field": metric_cols}
     configs = {}
@@ -721,6 +747,18 @@ def _run_folder(frame: pl.DataFrame, run: str, out: Path) -> Path:
         if len(hit):
             return Path(hit["run_dir"][0])
     raise UsageError(f"no run {run!r}: give a run_id of `python -m pipeline.runs` or a run folder")
+
+
+def _run_id_of(frame: pl.DataFrame, run: str, out: Path) -> str | None:
+    """The run_id of a run given by its run_id or its folder; None if the table has no such run."""
+    if run in set(frame["run_id"].to_list()):
+        return run
+    for candidate in (Path(run).expanduser(), out / run):
+        if candidate.is_dir():
+            hit = frame.filter(pl.col("run_dir") == str(candidate.resolve()))
+            if len(hit):
+                return hit["run_id"][0]
+    return None
 
 
 def policy_files(run_dir: Path) -> dict[str, list[Path]]:
@@ -893,6 +931,8 @@ def main(argv=None) -> int:
     out = Path(args.out or default_out()).expanduser().resolve()
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out} is a file: give the folder the runs were written under (paths.out)")
+    if args.command == "rebuild" and not out.is_dir():  # a typo would leave an empty runs/ behind
+        parser.error(f"--out {out} does not exist: give the folder the runs were written under (paths.out)")
     if args.last is not None and args.last < 0:
         parser.error(f"--last must be >= 0 (0: every run), got {args.last}")
     if args.command == "list" and args.args:
@@ -931,7 +971,7 @@ def _command(parser, args, out: Path) -> int:
     if args.command == "compare":
         if len(args.args) < 2:
             parser.error("compare needs at least two run ids")
-        metrics, diff = compare(frame, args.args)
+        metrics, diff = compare(frame, args.args, out)
         print(render(metrics), end="")
         print("config keys that differ:" if not diff.is_empty() else "configs are identical (apart from paths)")
         if not diff.is_empty():

@@ -492,3 +492,36 @@ def test_list_says_when_nothing_matches_and_refuses_what_it_cannot_mean(recorded
         with pytest.raises(SystemExit) as info:
             R.main(argv if argv[0] == "--out" else ["--out", str(recorded), *argv])
         assert info.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_where_takes_dotted_parameter_names_as_sort_does(recorded, capsys):
+    """--where quotes a dotted name for SQL and finds it with or without its param. prefix;
+    quoted text is left alone, and a dotted name that is no column is refused by name."""
+    frame = R.read_runs(recorded)
+    level = R.column(frame, "noise.level")
+    want = frame.filter(pl.col(level) > 0.05)["run_id"].to_list()
+    assert len(want) == 1  # the sweep's noise.level=0.1 job
+    for where in ("noise.level > 0.05", "param.noise.level > 0.05", '"param.noise.level" > 0.05'):
+        assert R.select(frame, where=where)["run_id"].to_list() == want, where
+    assert R.select(frame, where="noise.level > 0.05 AND label <> 'a.b'")["run_id"].to_list() == want
+    assert R.main(["--out", str(recorded), "--where", "nosuch.key > 1"]) == 2
+    assert "no column 'nosuch.key' in the run table" in capsys.readouterr().err
+
+
+def test_compare_takes_ids_or_folders_in_the_order_given(recorded, capsys):
+    frame = R.read_runs(recorded)
+    a, b = frame["run_id"].to_list()[:2]
+    metrics, _ = R.compare(frame, [b, str(recorded / a)], recorded)
+    assert [c.split(" [")[0] for c in metrics.columns[1:]] == [b, a]
+    metrics, _ = R.compare(frame, [a, b], recorded)
+    assert [c.split(" [")[0] for c in metrics.columns[1:]] == [a, b]
+    assert R.main(["--out", str(recorded), "compare", a, "no/such/run"]) == 2
+    assert "unknown run id(s): no/such/run" in capsys.readouterr().err
+
+
+def test_rebuild_refuses_an_out_that_does_not_exist(tmp_path, capsys):
+    missing = tmp_path / "typo"
+    with pytest.raises(SystemExit) as info:
+        R.main(["rebuild", "--out", str(missing)])
+    assert info.value.code == 2 and "does not exist" in capsys.readouterr().err
+    assert not missing.exists()  # nothing created for a typo
