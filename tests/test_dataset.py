@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 
 import numpy as np
 import polars as pl
@@ -14,6 +15,7 @@ import pytest
 from pipeline.data.dataset import (
     METADATA_KEY,
     DatasetError,
+    DatasetWarning,
     dataset_from_arrays,
     frame_to_transitions,
     load,
@@ -514,3 +516,49 @@ def test_generated_files_carry_names_and_units(tmp_path, system, obs, act, state
     # the caller's units win; an unknown system keeps the neutral names
     mine = read_dataset(write_dataset(tmp_path / "e.parquet", tr, {**meta, "system": "robot"}))
     assert mine.metadata["units"]["observation"][0] == {"name": "y0", "unit": ""}
+
+
+def test_dataset_from_arrays_refuses_ids_a_cast_would_change():
+    """0.2 and 0.7 would both become episode 0, 2**63 + 1 would wrap around: refused, naming
+    the fix; integral floats and any integer dtype are taken as they are."""
+    rng = np.random.default_rng(2)
+    y, u, j = rng.normal(size=(40, 2)), rng.normal(size=(40, 1)), rng.normal(size=40)
+    for bad, needle in ((np.repeat([0.2, 0.7, 1.5, 1.9], 10), "must hold integers, got dtype float64"),
+                        (np.repeat(np.array(["e0", "e1"]), 20), "must hold integers, got dtype <U2"),
+                        (np.repeat(np.array([2**63 + 1, 5], dtype=np.uint64), 20), "beyond int64"),
+                        (np.repeat([np.nan, 1.0], 20), "must hold integers")):
+        with pytest.raises(DatasetError, match=needle) as info:
+            dataset_from_arrays(y, u, y, j, episode=bad, dt=0.1)
+        assert "np.unique(labels, return_inverse=True)" in str(info.value)
+    for ok in (np.repeat([3.0, 1.0], 20), np.repeat(np.array([7, 9], dtype=np.uint8), 20)):
+        t = dataset_from_arrays(y, u, y, j, episode=ok, dt=0.1)
+        np.testing.assert_array_equal(t.episode, ok.astype(np.int64))
+        np.testing.assert_array_equal(t.step, np.tile(np.arange(20), 2))
+    with pytest.raises(DatasetError, match="step must hold integers"):
+        dataset_from_arrays(y, u, y, j, step=np.arange(40) + 0.5, dt=0.1)
+
+
+def test_dataset_from_arrays_reads_one_dimension_as_a_column_and_checks_dt():
+    rng = np.random.default_rng(3)
+    y, u, j = rng.normal(size=30), rng.normal(size=30), rng.normal(size=30)
+    t = dataset_from_arrays(y, u, y + 1.0, j, dt=0.1)
+    assert t.observation.shape == (30, 1) and t.action.shape == (30, 1)
+    np.testing.assert_array_equal(t.next_observation[:, 0], y + 1.0)
+    for dt in (0.0, -0.01, float("nan"), float("inf")):
+        with pytest.raises(DatasetError, match="dt must be a positive number of seconds"):
+            dataset_from_arrays(y, u, y, j, dt=dt)
+
+
+def test_a_time_column_that_disagrees_with_sample_period_is_warned_about(tmp_path):
+    """The learner discounts by the metadata's sample_period; a time column stepping otherwise
+    (dataset_from_arrays' default dt=1.0 with a 50 ms log) is said at write, not silently kept."""
+    rng = np.random.default_rng(4)
+    y, u, j = rng.normal(size=(30, 2)), rng.normal(size=(30, 1)), rng.normal(size=30)
+    meta = {"sample_period": 0.05, "action_bounds": {"low": [-1.0], "high": [1.0]}}
+    with pytest.warns(DatasetWarning, match="steps by 1 s per sample but the metadata's sample_period is 0.05 s"):
+        write_dataset(tmp_path / "a.parquet", dataset_from_arrays(y, u, y, j), meta)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        write_dataset(tmp_path / "b.parquet", dataset_from_arrays(y, u, y, j, dt=0.05), meta)
+        skipped = dataset_from_arrays(y, u, y, j, step=np.arange(30) * 3, dt=0.05)  # subsampled: no
+        write_dataset(tmp_path / "c.parquet", skipped, meta)                       # consecutive steps

@@ -227,6 +227,26 @@ def _arrow_table(transitions: Transitions, meta: dict[str, Any]) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
+def _check_time_step(transitions: Transitions, sample_period) -> None:
+    """Warn when the time column's step (median over consecutive steps) is not sample_period:
+    the learner's discount is taken from sample_period, the time column is only recorded."""
+    episode, step = np.asarray(transitions.episode), np.asarray(transitions.step)
+    time = np.asarray(transitions.time, dtype=np.float64)
+    next_step = (episode[1:] == episode[:-1]) & (np.diff(step) == 1)
+    try:
+        period = float(sample_period)
+    except (TypeError, ValueError):
+        return  # refused with its own message when the file is read
+    if not next_step.any() or not (np.isfinite(period) and period > 0):
+        return
+    dt = float(np.median(np.diff(time)[next_step]))
+    if not abs(dt - period) <= 1e-3 * period:
+        warnings.warn(f"write_dataset: the time column steps by {dt:g} s per sample but the metadata's "
+                      f"sample_period is {period:g} s; the learner discounts by sample_period, so "
+                      "check it (dataset_from_arrays: pass dt=sample_period, or time=...)",
+                      DatasetWarning, stacklevel=3)
+
+
 def build_metadata(transitions: Transitions, metadata: Mapping[str, Any] | None) -> dict[str, Any]:
     """The full metadata document written with `transitions`.
 
@@ -244,6 +264,7 @@ def build_metadata(transitions: Transitions, metadata: Mapping[str, Any] | None)
         raise DatasetError("write_dataset: metadata needs 'sample_period' (seconds per sample); "
                            "fix: pass metadata={'sample_period': system.dt, ...}")
     meta.setdefault("control_period", meta["sample_period"])
+    _check_time_step(transitions, meta["sample_period"])
     bounds = meta.get("action_bounds")
     if bounds is None:
         raise DatasetError("write_dataset: metadata needs 'action_bounds' = {'low': [...], 'high': [...]} "
@@ -306,23 +327,46 @@ def write_dataset(path: str | os.PathLike, transitions: Transitions,
     return atomic_write(path, write)
 
 
+def _integer_ids(name: str, values) -> np.ndarray:
+    """Episode ids or steps as int64; a non-integral, non-numeric or out-of-range id is refused
+    (a cast would truncate 0.2 and 0.7 into one episode, or wrap 2**63 + 1 around)."""
+    a = np.asarray(values)
+    fix = (f"fix: pass integer {'episode ids' if name == 'episode' else name + 's'} (labels of "
+           "another type: np.unique(labels, return_inverse=True)[1] numbers them)")
+    if a.dtype.kind not in "iub" and not (a.dtype.kind == "f" and np.all(np.isfinite(a))
+                                          and np.all(a == np.round(a))):
+        raise DatasetError(f"dataset_from_arrays: {name} must hold integers, got dtype {a.dtype} "
+                           f"(e.g. {a.reshape(-1)[:3].tolist()}); {fix}")
+    if a.size and (np.max(a) > np.iinfo(np.int64).max if a.dtype.kind in "uf" else False):
+        raise DatasetError(f"dataset_from_arrays: {name} {np.max(a)} is beyond int64; {fix}")
+    if a.dtype.kind == "f" and a.size and np.min(a) < np.iinfo(np.int64).min:
+        raise DatasetError(f"dataset_from_arrays: {name} {np.min(a)} is beyond int64; {fix}")
+    return a.astype(np.int64)
+
+
 def dataset_from_arrays(y, u, y_next, j, *, terminal=None, truncated=None, episode=None,
                         step=None, time=None, dt: float = 1.0, state=None,
                         next_state=None) -> Transitions:
     """Transitions from a user's own arrays, ready for `write_dataset`.
 
-    y, y_next : array_like of shape (N, R)
-    u : array_like of shape (N, Q)
+    y, y_next : array_like of shape (N, R); shape (N,) is N observations of one dimension
+    u : array_like of shape (N, Q); shape (N,) likewise
     j : array_like of shape (N,)
     terminal : array_like of shape (N,), bool; default all False
-    episode : array_like of shape (N,), int; default one episode (all 0)
+    episode : array_like of shape (N,), integers (integral floats are accepted; other values
+        are refused); default one episode (all 0)
     step : default the sample index within each episode
     truncated : default True at the last row of each episode that is not terminal
-    time : default ``step * dt``
+    time : default ``step * dt``; dt in seconds, > 0 (write_dataset warns when the time
+        column's step disagrees with the metadata's sample_period)
     state, next_state : array_like of shape (N, P); default none recorded (P = 0)
     """
-    y = np.atleast_2d(np.asarray(y, dtype=np.float64))
+    y = np.asarray(y, dtype=np.float64)
+    y = y[:, None] if y.ndim == 1 else y  # (N,): N observations of one dimension, as for u
     n = y.shape[0]
+    if not (np.isfinite(dt) and dt > 0):
+        raise DatasetError(f"dataset_from_arrays: dt must be a positive number of seconds, got {dt!r}; "
+                           "fix: pass the sample period, e.g. dt=0.05")
 
     def _vec(name, a, width=None):
         a = np.asarray(a, dtype=np.float64)
@@ -338,14 +382,14 @@ def dataset_from_arrays(y, u, y_next, j, *, terminal=None, truncated=None, episo
     j = np.asarray(j, dtype=np.float64).reshape(-1)
     if j.shape != (n,):
         raise DatasetError(f"dataset_from_arrays: j must have shape ({n},), found {j.shape}")
-    episode = np.zeros(n, np.int64) if episode is None else np.asarray(episode, dtype=np.int64)
+    episode = np.zeros(n, np.int64) if episode is None else _integer_ids("episode", episode)
     if episode.shape != (n,):
         raise DatasetError(f"dataset_from_arrays: episode must have shape ({n},), found {episode.shape}")
     starts = np.r_[True, episode[1:] != episode[:-1]] if n else np.zeros(0, bool)
     if step is None:
         first = np.maximum.accumulate(np.where(starts, np.arange(n), 0)) if n else starts
         step = np.arange(n) - first
-    step = np.asarray(step, dtype=np.int64)
+    step = _integer_ids("step", step)
     terminal = np.zeros(n, bool) if terminal is None else np.asarray(terminal, dtype=bool)
     if truncated is None:
         last = np.r_[episode[1:] != episode[:-1], True] if n else np.zeros(0, bool)
