@@ -26,7 +26,7 @@ from omegaconf import DictConfig
 
 from pipeline import config as _config
 from pipeline import graph
-from pipeline.cache import Cache, Entry, file_sha256
+from pipeline.cache import Cache, Entry, digest, file_sha256
 from pipeline.params import (
     data_params,
     eval_params,
@@ -310,6 +310,8 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
                "on_bounds_fraction": diag["on_bounds_fraction"],
                "on_bounds_fraction_per_dim": diag["on_bounds_fraction_per_dim"],
                "gamma_sample": model["gamma_sample"], "data_path": p.data_path,
+               "data_sha256": p.loaded.params.get("file_sha256") or digest(p.loaded.params["shards_sha256"]),
+               "n_models_mean": info["n_models"],  # the run table's column (one fit: its K)
                "policy_path": str(entries["fit"].file(POLICY)), "warnings": info["warnings"]}
     counted = [first.counter, second.counter]
     by: dict[str, dict[str, int]] = {}

@@ -57,11 +57,15 @@ def git_revision() -> dict:
         return {"revision": None, "dirty": None}
 
 
-def config_hash(cfg: DictConfig) -> str:
-    """Hash of the resolved config without paths and labels: equal hashes, equal results."""
+def config_hash(cfg: DictConfig, data_sha256: str | None = None) -> str:
+    """Hash of the resolved config without paths and labels, and of the data's content for a
+    task on a user's file (data_sha256: data.path names a file that can change): equal
+    hashes, equal results."""
     doc = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     for key in ("paths", "name", "hydra"):
         doc.pop(key, None)
+    if data_sha256 is not None:
+        doc["data_sha256"] = data_sha256
     return digest(doc)
 
 
@@ -89,7 +93,8 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
     per_it = results.per_iteration
     if per_it is not None:
         write_parquet(run_dir / P.RUN_PER_ITERATION, per_it)
-    hashes = {label: config_hash(one) for label, one in pairs}
+    data = {res.label: res.summary.get("data_sha256") for res in results.tasks}
+    hashes = {label: config_hash(one, data.get(label)) for label, one in pairs}
     git = git_revision()
     provenance = {
         "run_id": run_id, "time": started, "run_dir": str(run_dir), "argv": sys.argv,

@@ -110,6 +110,31 @@ def test_from_dataset_on_a_generated_file(pipeline_out, capsys):
     assert Path(e["policy_path"]).is_file() and "held-out TD error" in proc.stdout
 
 
+def test_from_dataset_rows_carry_k_and_a_hash_of_the_data(pipeline_out):
+    """The same command on a file whose content changed gives another config_hash (equal
+    hashes, equal results), the unchanged file the same one; n_models_mean is the fit's K."""
+    from pipeline.data.dataset import read_dataset, write_dataset
+
+    run_experiment(_cfg(pipeline_out, "trials=1", "data.n_episodes=5"))
+    (generated,) = (pipeline_out / "datasets" / "pendulum").glob("*.parquet")
+    mine = pipeline_out / "mine.parquet"
+    ds = read_dataset(generated)
+    write_dataset(mine, ds.transitions(), ds.metadata)
+    fit = ["task=from_dataset", f"data.path={mine}", "model.sigma2=0.125", "model.w_min=0.03",
+           "model.gamma=0.85", "model.max_iter=2"]
+    run_pipeline(pipeline_out, *fit)
+    run_pipeline(pipeline_out, *fit)
+    tr = ds.transitions()
+    write_dataset(mine, type(tr)(**{f: getattr(tr, f)[:800] for f in tr.__dataclass_fields__}), ds.metadata)
+    run_pipeline(pipeline_out, *fit)
+    rows = select(read_runs(pipeline_out), task="from_dataset")
+    first, again, changed = rows["config_hash"].to_list()
+    assert first == again and changed != first
+    summaries = [json.loads((Path(d) / "summary.json").read_text())["tasks"][0] for d in rows["run_dir"]]
+    assert rows["n_models_mean"].to_list() == [s["n_models"] for s in summaries]
+    assert all(k > 0 for k in rows["n_models_mean"].to_list())
+
+
 def test_from_dataset_reads_an_mcap_log(pipeline_out):
     from pipeline.paths import PROJECT_ROOT
 
