@@ -7,6 +7,7 @@ import numbers
 import os
 import time
 import warnings
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -46,18 +47,19 @@ class DataWeightWarning(UserWarning):
 # ---------------------------------------------------------------------------------------
 
 
-def _as_float_array(name, value, ndim, fix="", limit=None):
+def _as_float_array(name, value, ndim, fix="", limit=None, empty_ok=False):
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be numeric, got {value!r}{fix}") from exc
     if arr.ndim != ndim:
         shape = "(n_samples,)" if ndim == 1 else "(n_samples, n_dims)"
-        hint = " (use x.reshape(-1, 1) for a single dimension)" if ndim == 2 and arr.ndim == 1 else ""
+        hint = (" (use x.reshape(1, -1) for one sample, x.reshape(-1, 1) for samples of a single "
+                "dimension)" if ndim == 2 and arr.ndim == 1 else "")
         raise DimensionError(
             f"{name} must be a {ndim}-d array of shape {shape}, got shape {arr.shape}{hint}"
         )
-    if arr.size == 0:
+    if arr.size == 0 and not empty_ok:
         raise ValueError(f"{name} is empty (shape {arr.shape}): fit needs at least one transition")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
@@ -424,7 +426,7 @@ class LWLSPI:
         return y, u, y_next, j, terminal, sample_weight
 
     def _check_obs(self, name, y):
-        y = _as_float_array(name, y, 2)
+        y = _as_float_array(name, y, 2, empty_ok=True)  # no rows: an empty answer
         if y.shape[1] != self.n_obs_:
             raise DimensionError(
                 f"{name} must have {self.n_obs_} columns (the observation size seen in fit), got "
@@ -766,7 +768,7 @@ class LWLSPI:
         """(12) tilde Q(y, u) = sum_k hat w_k(y) theta_k . phi(y, u): (n, R), (n, Q) -> (n,)."""
         _check_fitted(self)
         y = self._scaled(self._check_obs("y", y))
-        u = _as_float_array("u", u, 2)
+        u = _as_float_array("u", u, 2, empty_ok=True)
         if u.shape != (y.shape[0], self.n_act_):
             raise DimensionError(f"u must have shape ({y.shape[0]}, {self.n_act_}), got {u.shape}")
         Wt = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
@@ -850,10 +852,25 @@ class LWLSPI:
     @classmethod
     def load(cls, path) -> LWLSPI:
         """Read a model written by ``save``. The loaded model predicts bit for bit the same."""
-        with np.load(path, allow_pickle=False) as data:
-            header = json.loads(str(data["header"]))
-            if header.get("format") != _FORMAT:
-                raise ValueError(f"{path} is not an LWLSPI model file (format {header.get('format')!r})")
+        not_ours = f"{path} is not an LWLSPI model file (one written by LWLSPI.save)"
+        try:
+            data = np.load(path, allow_pickle=False)
+        except (FileNotFoundError, IsADirectoryError, PermissionError):
+            raise
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:  # ValueError: numpy's
+            raise ValueError(f"{not_ours}: numpy cannot read it as .npz") from exc  # "pickled data"
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError(f"{not_ours}: it holds one array, not a model's .npz")
+        with data:
+            if "header" not in data.files:
+                raise ValueError(f"{not_ours}: it has no 'header' entry")
+            try:
+                header = json.loads(str(data["header"]))
+            except (ValueError, zipfile.BadZipFile) as exc:
+                raise ValueError(f"{not_ours}: its header cannot be read ({exc})") from exc
+            if not isinstance(header, dict) or header.get("format") != _FORMAT:
+                found = header.get("format") if isinstance(header, dict) else type(header).__name__
+                raise ValueError(f"{not_ours}: format {found!r}")
             arrays = {k: data[k] for k in data.files if k != "header"}
         model = cls(**header["params"], initial_policy=None)
         model.n_obs_, model.n_act_ = header["n_obs"], header["n_act"]

@@ -129,3 +129,35 @@ def test_load_rejects_foreign_files(tmp_path):
     np.savez(path, header=np.str_('{"format": "something-else"}'))
     with pytest.raises(ValueError, match="not an LWLSPI model file"):
         LWLSPI.load(path)
+
+
+def test_a_file_that_is_no_model_is_named_as_such(tmp_path):
+    """Garbage bytes, one .npy array, another .npz, a foreign header: one ValueError saying the
+    file is not a model LWLSPI.save wrote (never numpy's advice to allow pickles)."""
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"not a zip file at all")
+    one = tmp_path / "one.npy"
+    np.save(one, np.arange(3))
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.arange(3))
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, header=np.array('{"format": "something-else"}'))
+    for path, reason in ((garbage, "numpy cannot read it as .npz"), (one, "holds one array"),
+                         (other, "no 'header' entry"), (foreign, "format 'something-else'")):
+        with pytest.raises(ValueError) as info:
+            LWLSPI.load(path)
+        msg = str(info.value)
+        assert msg.startswith(f"{path} is not an LWLSPI model file") and reason in msg, msg
+        assert "pickle" not in msg
+    with pytest.raises(FileNotFoundError):
+        LWLSPI.load(tmp_path / "missing.npz")
+
+
+def test_policy_of_no_rows_is_empty_and_one_sample_gets_the_right_hint():
+    m = model().fit(*data())
+    assert m.policy(np.zeros((0, 2))).shape == (0, 1)
+    assert m.q_value(np.zeros((0, 2)), np.zeros((0, 1))).shape == (0,)
+    with pytest.raises(DimensionError, match=r"x.reshape\(1, -1\) for one sample"):
+        m.policy(np.array([0.1, -0.2]))
+    with pytest.raises(ValueError, match="fit needs at least one transition"):
+        model().fit(np.zeros((0, 2)), np.zeros((0, 1)), np.zeros((0, 2)), np.zeros(0))
