@@ -88,6 +88,10 @@ def _mcap_keys(cfg: DictConfig) -> None:
     mcap = OmegaConf.select(cfg, "data.mcap")
     if not mcap:
         return
+    path = str(OmegaConf.select(cfg, "data.path"))
+    if not path.lower().endswith(".mcap"):
+        raise ConfigError(f"data.mcap.{next(iter(mcap.keys()))} has no effect on data.path={path} (the "
+                          "data.mcap keys are read only for an .mcap log): remove it")
     import inspect
 
     from pipeline.data.mcap_io import import_mcap
@@ -344,7 +348,19 @@ _ONLY = {"dataset": {"eval.holdout_fraction": 0.2, "data.path": None},
                        "eval.per_iteration": False}}
 
 
+# Keys of the simulated tasks whose value is the task's own (task=from_dataset: null, none read)
+_TASK_OWN = ("data.n_episodes", "data.n_steps", "data.hold", "eval.duration")
+
+
 def _no_effect(cfg: DictConfig, source: str) -> None:
+    if source == "dataset":
+        for key in _TASK_OWN:
+            value, own = OmegaConf.select(cfg, key), OmegaConf.select(cfg, "task." + key)
+            if value != own:
+                why = ("every episode of data.path is used" if key.startswith("data.") else
+                       "there is no simulator to run the policy on")
+                raise ConfigError(f"{key} has no effect on task={_get(cfg, 'task.name')} (it is read "
+                                  f"by the simulated tasks; {why}), got {value!r}: remove it")
     for kind, keys in _ONLY.items():
         if kind == source:
             continue

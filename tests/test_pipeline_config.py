@@ -212,3 +212,22 @@ def test_a_plain_parquet_file_warns_once_per_run(pipeline_out, tmp_path):
     proc = run_pipeline(pipeline_out, *DATASET_SETTINGS, f"data.path={log}", "eval.holdout_fraction=0")
     assert proc.stderr.count("DatasetWarning") == 1, proc.stderr
     assert "n/a (eval.holdout_fraction=0: none held out)" in proc.stdout
+
+
+@pytest.mark.parametrize("override, needle", [
+    ("eval.duration=3", "eval.duration has no effect on task=from_dataset"),
+    ("data.n_episodes=3", "data.n_episodes has no effect on task=from_dataset"),
+    ("data.n_steps=100", "data.n_steps has no effect on task=from_dataset"),
+    ("data.hold=4", "data.hold has no effect on task=from_dataset"),
+    ("+data.mcap.sample_period=0.1", "data.mcap.sample_period has no effect on data.path="),
+])
+def test_simulator_and_mcap_keys_on_a_parquet_file_are_refused(tmp_path, override, needle):
+    """Keys a task on a user's .parquet never reads would be ignored silently: refused by name."""
+    import warnings
+
+    log = _plain_log(tmp_path / "log.parquet")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        config.check(config.compose(DATASET_SETTINGS + [f"data.path={log}"]))  # without it: fine
+        with pytest.raises(config.ConfigError, match=re.escape(needle)):
+            config.check(config.compose(DATASET_SETTINGS + [f"data.path={log}", override]))
