@@ -21,11 +21,13 @@ Not imported by ``import lwlspi``: the core needs only numpy and scipy.
 
 from __future__ import annotations
 
+import numbers
 import operator
 from types import SimpleNamespace
 
 import numpy as np
 
+from ._errors import DimensionError
 from .chunked import ChunkedLSTD, ChunkKernel
 from .features import n_features
 from .model import LWLSPI, Transitions, holdout_rows
@@ -41,6 +43,16 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
     ``n_workers`` processes with one thread each, started and closed here. client : an open
     ``distributed.Client`` to use instead (left open).
     """
+    if model.mirror is not None:  # as fit_chunks: the shards are not mirrored here
+        raise ValueError("mirror is not available in fit_dask: mirror the shards (see "
+                         "lwlspi.symmetry.mirror_transitions), or use fit")
+    shards = list(shards)
+    if not shards:
+        raise ValueError("fit_dask got no shards: pass a list of chunks or of callables returning one")
+    if client is None and address is None and not (
+            isinstance(n_workers, numbers.Integral) and not isinstance(n_workers, bool) and n_workers >= 1):
+        raise ValueError(f"n_workers must be an integer >= 1 (worker processes of the LocalCluster), "
+                         f"got {n_workers!r}: use e.g. n_workers=2")
     from distributed import Client, LocalCluster
 
     cluster = None
@@ -53,7 +65,7 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
     else:
         own = None
     try:
-        return _fit(model, list(shards), own or client)
+        return _fit(model, shards, own or client)
     finally:
         if own is not None:
             own.close()
@@ -64,21 +76,33 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
 # ---- functions run on the workers ----------------------------------------------------------
 
 
-def _load(shard, model):
-    chunk = shard() if callable(shard) else shard
-    chunk = tuple(chunk) + (None,) * (6 - len(tuple(chunk)))
-    return model._validate_data(*chunk, require_positive=False)
+def _load(shard, model, i):
+    chunk = tuple(shard() if callable(shard) else shard)
+    if not 4 <= len(chunk) <= 6:
+        raise DimensionError(f"shard {i}: expected (y, u, y_next, j[, terminal[, sample_weight]]), "
+                             f"got {len(chunk)} items")
+    chunk = chunk + (None,) * (6 - len(chunk))
+    try:
+        return model._validate_data(*chunk, require_positive=False)
+    except ValueError as exc:  # as fit_chunks names the chunk
+        raise type(exc)(f"shard {i}: {exc}") from exc
 
 
 def _scan(raw):
+    """Rows, (R, Q), sum and count of the rows of positive weight, and for unequal weights
+    (as in _Stream.scan) the weighted sum, the sum of weights and the smallest and largest."""
     y, u, _, _, _, s = raw
     pos = s > 0
-    return y.shape[0], (y.shape[1], u.shape[1]), y[pos].sum(axis=0), int(pos.sum())
+    sp = s[pos]
+    weighted = (sp @ y[pos], sp.sum(), sp.min(), sp.max()) if pos.any() else (0.0, 0.0, np.inf, -np.inf)
+    return y.shape[0], (y.shape[1], u.shape[1]), y[pos].sum(axis=0), int(pos.sum()), weighted
 
 
-def _square_deviations(raw, mean):
+def _square_deviations(raw, mean, equal):
     y, s = raw[0], raw[5]
-    return ((y[s > 0] - mean) ** 2).sum(axis=0)
+    pos = s > 0
+    dev = (y[pos] - mean) ** 2
+    return dev.sum(axis=0) if equal else s[pos] @ dev
 
 
 def _prepare(raw, model, a, meta):
@@ -152,13 +176,11 @@ class DaskLSTD(ChunkedLSTD):
 
 
 def _fit(model, shards, client):
-    if not shards:
-        raise ValueError("fit_dask got no shards: pass a list of chunks or of callables returning one")
     data = [client.scatter(s) if not callable(s) else s for s in shards]
-    raw = [client.submit(_load, s, model, pure=False) for s in data]
+    raw = [client.submit(_load, s, model, i, pure=False) for i, s in enumerate(data)]
     scans = client.gather([client.submit(_scan, r, pure=False) for r in raw])
     dims = scans[0][1]
-    for i, (_, d, _, _) in enumerate(scans):
+    for i, (_, d, _, _, _) in enumerate(scans):
         if d != dims:
             raise ValueError(f"shard {i}: y and u must have {dims[0]} and {dims[1]} columns as in "
                              f"shard 0, got {d[0]} and {d[1]}")
@@ -170,10 +192,13 @@ def _fit(model, shards, client):
     if wsum == 0:
         raise ValueError("sample_weight must have at least one positive entry over all shards")
     shift, scale = np.zeros(dims[0]), np.ones(dims[0])
-    if model.obs_scale == "std":
-        shift = sum(s[2] for s in scans) / wsum
-        dev = client.gather([client.submit(_square_deviations, r, shift, pure=False) for r in raw])
-        sd = np.sqrt(sum(dev) / wsum)
+    if model.obs_scale == "std":  # as lwlspi.model._Stream.scan, in shard order
+        weighted = [s[4] for s in scans]
+        equal = min(w[2] for w in weighted) == max(w[3] for w in weighted)
+        ssum = sum(w[1] for w in weighted)
+        shift = sum(s[2] for s in scans) / wsum if equal else sum(w[0] for w in weighted) / ssum
+        dev = client.gather([client.submit(_square_deviations, r, shift, equal, pure=False) for r in raw])
+        sd = np.sqrt(sum(dev) / (wsum if equal else ssum))
         scale = np.where(sd > 0, sd, 1.0)
     meta = SimpleNamespace(N=int(starts[-1]), n_obs=dims[0], n_act=dims[1], M=n_features(*dims),
                            sigma2=sigma2, u_min=u_min, u_max=u_max, obs_shift=shift, obs_scale=scale)

@@ -1001,6 +1001,7 @@ class _Stream:
         """First pass: sizes, parameters, standardisation and the held-out share."""
         model = self.model
         n, dims, tot, tot2, wsum, n_held, n_pos = 0, None, 0.0, 0.0, 0, 0, 0
+        wtot, ssum, s_lo, s_hi = 0.0, 0.0, np.inf, -np.inf  # weighted sums, for unequal weights
         for a, (y, u, _, _, _, s) in self._raw():
             if dims is None:
                 dims = (y.shape[1], u.shape[1])
@@ -1012,6 +1013,9 @@ class _Stream:
             pos = s > 0
             tot = tot + y[pos].sum(axis=0)
             wsum += int(pos.sum())
+            if pos.any():
+                wtot, ssum = wtot + s[pos] @ y[pos], ssum + s[pos].sum()
+                s_lo, s_hi = min(s_lo, s[pos].min()), max(s_hi, s[pos].max())
             if model.select_iterate == "heldout":
                 n_held += int((holdout_rows(a, a + y.shape[0], model.holdout_fraction) & pos).sum())
                 n_pos += int(pos.sum())
@@ -1024,11 +1028,14 @@ class _Stream:
         self.M = n_features(*dims)
         self.sigma2, self.u_min, self.u_max = model._validate_params(*dims)
         self.obs_shift, self.obs_scale = np.zeros(dims[0]), np.ones(dims[0])
-        if model.obs_scale == "std":
-            mean = tot / wsum
+        if model.obs_scale == "std":  # as _standardisation: weighted unless the weights are equal
+            equal = s_lo == s_hi
+            mean = tot / wsum if equal else wtot / ssum
             for _, (y, _, _, _, _, s) in self._raw():
-                tot2 = tot2 + ((y[s > 0] - mean) ** 2).sum(axis=0)
-            sd = np.sqrt(tot2 / wsum)
+                pos = s > 0
+                dev = (y[pos] - mean) ** 2
+                tot2 = tot2 + (dev.sum(axis=0) if equal else s[pos] @ dev)
+            sd = np.sqrt(tot2 / (wsum if equal else ssum))
             self.obs_shift, self.obs_scale = mean, np.where(sd > 0, sd, 1.0)
         if model.select_iterate == "heldout" and (n_held == 0 or n_held == n_pos):
             raise ValueError(
@@ -1159,10 +1166,16 @@ def _jsonable(v):
 
 
 def _standardisation(y, s) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and s.d. of every column of y over the samples with positive weight (s.d. 0 -> 1)."""
-    yy = y[s > 0]
-    shift = yy.mean(axis=0)
-    scale = yy.std(axis=0)
+    """Mean and s.d. of every column of y weighted by s (s.d. 0 -> 1): an integer weight counts
+    as that many copies of its row. Equal positive weights (the usual case: all 1, or 0/1)
+    take the plain mean and s.d. of the rows with positive weight."""
+    pos = s > 0
+    yy, w = y[pos], s[pos]
+    if w.min() == w.max():
+        shift, scale = yy.mean(axis=0), yy.std(axis=0)
+    else:
+        shift = (w @ yy) / w.sum()
+        scale = np.sqrt((w @ (yy - shift) ** 2) / w.sum())
     return shift, np.where(scale > 0, scale, 1.0)
 
 

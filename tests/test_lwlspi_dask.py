@@ -69,3 +69,44 @@ def test_the_core_does_not_import_dask():
     code = "import lwlspi, sys; print(any(m.split('.')[0] in ('dask', 'distributed') for m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_bad_arguments_are_refused_before_a_cluster_starts(monkeypatch):
+    """mirror (not applied on shards), n_workers < 1 (a cluster without workers waits forever)
+    and no shards: refused at once; LocalCluster is never called."""
+    import distributed
+
+    def no_cluster(*a, **k):
+        raise AssertionError("a LocalCluster was started")
+
+    monkeypatch.setattr(distributed, "LocalCluster", no_cluster)
+    for model, shards, kw, needle in (
+            (make_model(mirror=([1, -1], [-1])), shards_of(2), {}, "mirror is not available in fit_dask"),
+            (make_model(), shards_of(2), {"n_workers": 0}, "n_workers must be an integer >= 1"),
+            (make_model(), shards_of(2), {"n_workers": -1}, "n_workers must be an integer >= 1"),
+            (make_model(), shards_of(2), {"n_workers": True}, "n_workers must be an integer >= 1"),
+            (make_model(), [], {}, "fit_dask got no shards")):
+        with pytest.raises(ValueError, match=needle):
+            fit_dask(model, shards, **kw)
+
+
+def test_a_bad_shard_is_named(client):
+    shards = shards_of()
+    y, u, yn, j, terminal, s = shards[1]
+    y = y.copy()
+    y[4, 0] = np.nan
+    shards[1] = (y, u, yn, j, terminal, s)
+    with pytest.raises(ValueError, match=r"^shard 1: y contains NaN"):
+        fit_dask(make_model(max_iter=2), shards, client=client)
+
+
+def test_unequal_weights_standardise_as_fit_chunks(client):
+    shards = [(y, u, yn, j, t, 1.0 + (np.arange(len(y)) % 3)) for y, u, yn, j, t, _ in shards_of()]
+    kw = dict(obs_scale="std", max_iter=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = make_model(max_memory=None, **kw).fit_chunks(shards)
+        got = fit_dask(make_model(**kw), shards, client=client)
+    assert got.obs_shift_.tobytes() == ref.obs_shift_.tobytes()
+    assert got.obs_scale_.tobytes() == ref.obs_scale_.tobytes()
+    assert got.theta_.tobytes() == ref.theta_.tobytes()

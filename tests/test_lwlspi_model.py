@@ -74,7 +74,9 @@ def test_policy_minimises_q_value_over_the_box(fitted, data):
     assert np.all(q_pol <= q_grid.min(axis=1) + 1e-9 * (1 + np.abs(q_grid).max()))
 
 
-def test_integer_sample_weights_equal_duplicated_rows(data):
+@pytest.mark.parametrize("kw", [{}, {"obs_scale": "std"}, {"obs_scale": "std", "max_memory": 20_000}])
+def test_integer_sample_weights_equal_duplicated_rows(data, kw):
+    """Also under obs_scale='std' (the mean and s.d. are weighted), in memory and chunked."""
     y, u, yn, j = data
     rng = np.random.default_rng(4)
     counts = rng.integers(0, 4, size=y.shape[0])
@@ -82,11 +84,18 @@ def test_integer_sample_weights_equal_duplicated_rows(data):
     rep = np.repeat(np.arange(y.shape[0]), counts)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DataWeightWarning)
-        a = make_model(max_iter=3).fit(y, u, yn, j, sample_weight=counts.astype(float))
-        b = make_model(max_iter=3).fit(y[rep], u[rep], yn[rep], j[rep])
-    np.testing.assert_array_equal(a.centres_, b.centres_)
+        a = make_model(max_iter=3, **kw).fit(y, u, yn, j, sample_weight=counts.astype(float))
+        b = make_model(max_iter=3, **kw).fit(y[rep], u[rep], yn[rep], j[rep])
+        c = make_model(max_iter=3, **kw).fit_chunks([(y[:200], u[:200], yn[:200], j[:200], None, counts[:200]),
+                                                     (y[200:], u[200:], yn[200:], j[200:], None, counts[200:])])
+    np.testing.assert_allclose(a.obs_shift_, b.obs_shift_, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(a.obs_scale_, b.obs_scale_, rtol=1e-12)
+    np.testing.assert_allclose(c.obs_shift_, b.obs_shift_, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(c.obs_scale_, b.obs_scale_, rtol=1e-12)
+    np.testing.assert_allclose(a.centres_, b.centres_, rtol=1e-12, atol=1e-12)
     scale = np.abs(b.theta_).max()
-    np.testing.assert_allclose(a.theta_, b.theta_, rtol=1e-7, atol=1e-9 * scale)
+    for m in (a, c):
+        np.testing.assert_allclose(m.theta_, b.theta_, rtol=1e-7, atol=1e-9 * scale)
 
 
 def test_fitting_twice_gives_identical_theta(data, fitted):
