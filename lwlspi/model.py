@@ -47,7 +47,9 @@ class DataWeightWarning(UserWarning):
 # ---------------------------------------------------------------------------------------
 
 
-def _as_float_array(name, value, ndim, fix="", limit=None, empty_ok=False):
+def _as_float_array(name, value, ndim, fix="", limit=None, empty_ok=False, finite_ok=False):
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be real numbers, got complex values{fix or ': pass the real part (x.real) if that is what you mean'}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -61,7 +63,7 @@ def _as_float_array(name, value, ndim, fix="", limit=None, empty_ok=False):
         )
     if arr.size == 0 and not empty_ok:
         raise ValueError(f"{name} is empty (shape {arr.shape}): fit needs at least one transition")
-    if not np.all(np.isfinite(arr)):
+    if not finite_ok and not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise DataValueError(
             f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)}, i.e. row "
@@ -293,9 +295,21 @@ class LWLSPI:
     # a default fit writes the same bytes as before they existed
     _SAVED_ONLY_IF_SET = ("mirror",)
 
-    def get_params(self) -> dict:
-        """The constructor arguments, as given."""
+    def get_params(self, deep: bool = True) -> dict:
+        """The constructor arguments, as given (``deep`` is accepted as scikit-learn passes it:
+        no argument is itself an estimator)."""
         return {name: getattr(self, name) for name in self._PARAMS}
+
+    def set_params(self, **params) -> LWLSPI:
+        """Set constructor arguments by name, as scikit-learn's ``clone`` and searches do; the
+        values are checked by the next ``fit`` (or ``check_params``). Returns self."""
+        unknown = sorted(set(params) - set(self._PARAMS))
+        if unknown:
+            raise ValueError(f"{unknown[0]!r} is not an LWLSPI parameter; the parameters are "
+                             f"{', '.join(self._PARAMS)}")
+        for name, value in params.items():
+            setattr(self, name, value)
+        return self
 
     def check_params(self, n_obs: int, n_act: int) -> LWLSPI:
         """Validate the hyper-parameters for data with n_obs observation and n_act action
@@ -304,6 +318,9 @@ class LWLSPI:
         For callers that want to refuse a bad setting before they collect or load any data.
         Returns self.
         """
+        for name, v in (("n_obs", n_obs), ("n_act", n_act)):
+            if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"{name} must be an integer >= 1 (a number of dimensions), got {v!r}")
         self._validate_params(int(n_obs), int(n_act))
         return self
 
@@ -492,10 +509,7 @@ class LWLSPI:
     def _allocate_stream(self, data) -> np.ndarray:
         """Sec. IV-A over a stream: the one pass in order, carrying the centres from chunk to chunk."""
         if self.centres is not None:
-            centres = _as_float_array("centres", self.centres, 2).copy()
-            if centres.shape[1] != data.n_obs:
-                raise DimensionError(f"centres must have shape (K, {data.n_obs}), got {centres.shape}")
-            return centres
+            return self._given_centres(data.n_obs)
         centres = np.empty((0, data.n_obs))
         for _, _, c in data.chunks(data.N):
             centres = allocate_centres(c.y[c.s > 0], 1.0 / data.sigma2, self.w_min, centres=centres)
@@ -526,14 +540,22 @@ class LWLSPI:
                      heldout=heldout, sigma2=sigma2, u_min=u_min, u_max=u_max,
                      obs_shift=shift, obs_scale=scale)
 
+    def _given_centres(self, R) -> np.ndarray:
+        """The centres given to the constructor, checked: (K, R), K >= 1, finite."""
+        fix = ": pass centres=None to allocate them from the data, or an array of shape (K, R)"
+        centres = _as_float_array("centres", self.centres, 2, fix=fix, empty_ok=True, finite_ok=True).copy()
+        if centres.shape[0] == 0 or centres.shape[1] != R:
+            raise DimensionError(f"centres must have shape (K, {R}) with K >= 1, got {centres.shape}{fix}")
+        if not np.all(np.isfinite(centres)):
+            raise ValueError(f"centres contains NaN or inf (first in row "
+                             f"{int(np.argwhere(~np.isfinite(centres))[0, 0])}){fix}")
+        return centres
+
     def _allocate(self, data) -> np.ndarray:
         """Sec. IV-A: the centres, one pass over the data with positive weight, in order (K, R)."""
         R = data.y.shape[1]
         if self.centres is not None:
-            centres = _as_float_array("centres", self.centres, 2).copy()
-            if centres.shape[1] != R:
-                raise DimensionError(f"centres must have shape (K, {R}), got {centres.shape}")
-            return centres
+            return self._given_centres(R)
         return allocate_centres(data.y[data.s > 0], 1.0 / data.sigma2, self.w_min)
 
     def _set_model(self, data, centres) -> None:
@@ -872,6 +894,7 @@ class LWLSPI:
                 found = header.get("format") if isinstance(header, dict) else type(header).__name__
                 raise ValueError(f"{not_ours}: format {found!r}")
             arrays = {k: data[k] for k in data.files if k != "header"}
+        _check_saved(header, arrays, f"{path} is a damaged LWLSPI model file")
         model = cls(**header["params"], initial_policy=None)
         model.n_obs_, model.n_act_ = header["n_obs"], header["n_act"]
         model.centres_ = arrays["centres"]
@@ -983,19 +1006,32 @@ class _Stream:
         """(offset, validated chunk arrays) for every chunk of the source, in order."""
         a = 0
         for i, chunk in enumerate(self.source() if callable(self.source) else self.source):
-            chunk = tuple(chunk)
+            chunk = tuple(chunk() if callable(chunk) else chunk)  # a loader, as fit_dask takes
             if not 4 <= len(chunk) <= 6:
                 raise DimensionError(
                     f"chunk {i}: expected (y, u, y_next, j[, terminal[, sample_weight]]), got "
                     f"{len(chunk)} items"
                 )
             chunk = chunk + (None,) * (6 - len(chunk))
+            if np.shape(chunk[0])[:1] == (0,):  # chunks may have any length, 0 included
+                continue
             try:
                 y, u, y_next, j, terminal, s = self.model._validate_data(*chunk, require_positive=False)
             except ValueError as exc:
                 raise type(exc)(f"chunk {i} (rows from {a}): {exc}") from exc
+            if a + y.shape[0] > getattr(self, "N", np.inf):
+                self._changed(f"more than {self.N}")
             yield a, (y, u, y_next, j, terminal, s)
             a += y.shape[0]
+        if getattr(self, "N", a) != a:  # a later pass: the rows counted by scan
+            self._changed(a)
+
+    def _changed(self, rows):
+        raise ValueError(
+            f"the source gave {rows} rows on this pass and {self.N} on the first: fit_chunks reads "
+            "it once per pass, so it must give the same chunks every time (a list of chunks, or a "
+            "function that re-reads the same files)"
+        )
 
     def scan(self):
         """First pass: sizes, parameters, standardisation and the held-out share."""
@@ -1153,6 +1189,35 @@ class _InMemoryLSTD:
 # ---------------------------------------------------------------------------------------
 # small numpy helpers
 # ---------------------------------------------------------------------------------------
+
+
+_SAVED_HEADER = ("params", "n_obs", "n_act", "n_iter", "converged", "cycle", "initial_policy",
+                 "history_cycle", "history_n_rank_deficient")
+
+
+def _check_saved(header, arrays, damaged) -> None:
+    """What ``load`` reads from a model file is there and of consistent shapes (ValueError)."""
+    missing = [k for k in _SAVED_HEADER if k not in header]
+    missing += [k for k in ("centres", "theta", "sigma2", "u_min", "u_max", "history_theta",
+                            "history_relative_change", "history_td_rms") if k not in arrays]
+    if missing:
+        raise ValueError(f"{damaged}: it has no {missing[0]!r}; save the model again")
+    R, Q, n = header["n_obs"], header["n_act"], header["n_iter"]
+    if not all(isinstance(v, int) and v >= 1 for v in (R, Q, n)):
+        raise ValueError(f"{damaged}: n_obs, n_act and n_iter must be integers >= 1, got {R!r}, {Q!r}, {n!r}")
+    K = arrays["centres"].shape[0] if arrays["centres"].ndim == 2 else -1
+    want = {"centres": (K, R), "theta": (K, n_features(R, Q)), "sigma2": (R,), "u_min": (Q,),
+            "u_max": (Q,), "history_theta": (n, K, n_features(R, Q)),
+            "history_relative_change": (n,), "history_td_rms": (n,), "obs_shift": (R,), "obs_scale": (R,)}
+    for k, shape in want.items():
+        if k in arrays and arrays[k].shape != shape:
+            raise ValueError(f"{damaged}: {k!r} has shape {arrays[k].shape}, expected {shape} "
+                             f"(n_obs={R}, n_act={Q}, n_iter={n})")
+    if (header["params"] or {}).get("obs_scale") == "std" and not {"obs_shift", "obs_scale"} <= set(arrays):
+        raise ValueError(f"{damaged}: a model fitted with obs_scale='std' needs 'obs_shift' and "
+                         "'obs_scale'; save the model again")
+    if len(header["history_cycle"]) != n or len(header["history_n_rank_deficient"]) != n:
+        raise ValueError(f"{damaged}: its history does not have n_iter={n} entries")
 
 
 def _jsonable(v):

@@ -1,5 +1,7 @@
 """Every bad input gets an error that names the argument, the value and the fix."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -161,3 +163,83 @@ def test_policy_of_no_rows_is_empty_and_one_sample_gets_the_right_hint():
         m.policy(np.array([0.1, -0.2]))
     with pytest.raises(ValueError, match="fit needs at least one transition"):
         model().fit(np.zeros((0, 2)), np.zeros((0, 1)), np.zeros((0, 2)), np.zeros(0))
+
+
+def test_a_damaged_model_file_is_refused_at_load(tmp_path):
+    """A missing entry, an array of the wrong shape, a 'std' model without its scaling: refused
+    by load (not a matmul error in policy, not a silent identity scaling)."""
+    good = tmp_path / "good.npz"
+    model(obs_scale="std").fit(*data()).save(good)
+    with np.load(good) as f:
+        entries = {k: f[k] for k in f.files}
+    cases = {"history_td_rms": "it has no 'history_td_rms'", "theta": "'theta' has shape",
+             "obs_shift": "needs 'obs_shift' and 'obs_scale'"}
+    for key, needle in cases.items():
+        damaged = dict(entries)
+        if key == "theta":
+            damaged["theta"] = entries["theta"][:-1]
+        else:
+            damaged.pop(key)
+        path = tmp_path / f"no_{key}.npz"
+        np.savez(path, **damaged)
+        with pytest.raises(ValueError, match=re.escape(needle)) as info:
+            LWLSPI.load(path)
+        assert str(info.value).startswith(f"{path} is a damaged LWLSPI model file")
+    np.testing.assert_array_equal(LWLSPI.load(good).policy(data()[0]), LWLSPI.load(good).policy(data()[0]))
+
+
+def test_a_source_that_changes_between_passes_is_refused():
+    y, u, yn, j = data(600)
+    chunks = [(y[a:a + 100], u[a:a + 100], yn[a:a + 100], j[a:a + 100]) for a in range(0, 600, 100)]
+    for later in (chunks[:-2], chunks + chunks[:1]):
+        calls = []
+
+        def source(later=later, calls=calls):
+            calls.append(1)
+            return iter(chunks if len(calls) == 1 else later)
+
+        with pytest.raises(ValueError, match="the source gave .* rows on this pass and 600 on the first"):
+            model().fit_chunks(source)
+
+
+def test_scikit_learn_can_clone_and_set_params():
+    from sklearn.base import clone
+
+    m = model(gamma=0.7, mirror=([1, -1], [-1]))
+    c = clone(m)
+    assert c is not m and c.get_params() == m.get_params() and c.get_params(deep=False) == m.get_params()
+    assert c.set_params(gamma=0.5, max_iter=3) is c and (c.gamma, c.max_iter, m.gamma) == (0.5, 3, 0.7)
+    with pytest.raises(ValueError, match="'gama' is not an LWLSPI parameter"):
+        c.set_params(gama=0.5)
+    with pytest.raises(ValueError, match=r"gamma must be in \[0, 1\)"):
+        c.set_params(gamma=2.0).fit(*data())
+
+
+def test_given_centres_dimensions_and_complex_values_are_checked():
+    y, u, yn, j = data()
+    for centres, needle in ((np.zeros((0, 2)), r"centres must have shape \(K, 2\) with K >= 1, got \(0, 2\)"),
+                            (np.zeros((3, 1)), r"centres must have shape \(K, 2\) with K >= 1, got \(3, 1\)"),
+                            (np.array([[0.0, np.nan]]), "centres contains NaN or inf")):
+        for fit in ("fit", "fit_chunks"):
+            m = model(centres=centres)
+            with pytest.raises(ValueError, match=needle):
+                m.fit(y, u, yn, j) if fit == "fit" else m.fit_chunks([(y, u, yn, j)])
+    for n_obs, n_act in ((-1, 1), (0, 1), (2, 0), (2.5, 1), (True, 1)):
+        with pytest.raises(ValueError, match=r"must be an integer >= 1 \(a number of dimensions\)"):
+            model().check_params(n_obs, n_act)
+    with pytest.raises(ValueError, match="y must be real numbers, got complex values"):
+        model().fit(y + 1j, u, yn, j)
+
+
+def test_fit_chunks_takes_empty_chunks_and_loaders():
+    """Chunks may have any length, 0 included, and may be callables returning one (as fit_dask
+    takes them): the same fit as the list of arrays."""
+    import functools
+
+    y, u, yn, j = data(300)
+    parts = [(y[a:a + 100], u[a:a + 100], yn[a:a + 100], j[a:a + 100]) for a in range(0, 300, 100)]
+    empty = (y[:0], u[:0], yn[:0], j[:0])
+    ref = model(max_memory=None).fit_chunks(parts)
+    got = model(max_memory=None).fit_chunks([empty, parts[0], functools.partial(lambda p: p, parts[1]),
+                                             empty, parts[2]])
+    assert got.theta_.tobytes() == ref.theta_.tobytes()
