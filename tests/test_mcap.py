@@ -456,3 +456,104 @@ def test_the_committed_sample_is_what_the_documented_command_writes(tmp_path):
     assert result.returncode == 0, result.stderr
     assert out.read_bytes() == SAMPLE.read_bytes(), (
         "the committed sample is stale; regenerate it: python -m pipeline.data.mcap_io --sample " + str(SAMPLE))
+
+
+# ---------------------------------------------------------------------------------------------
+# The time column taken from a message field; the log's own episode ids
+# ---------------------------------------------------------------------------------------------
+
+
+def _clock_log(path, fields, labels=None, terminal_at=()):
+    """Readings k = 0, 1, ... every 20 ms from 1 s on /s ({q: k} and `fields(k)`, plus
+    {episode: labels[k]} if given), a command on /u and a cost on /c ({c, terminated}) 1 us
+    after each reading."""
+    ms = 1_000_000
+    n = len(labels) if labels is not None else 50
+    with open(path, "wb") as stream:
+        w = Writer(stream)
+        w.start()
+        sid = w.register_schema("robot", "jsonschema", b'{"type": "object"}')
+        chans = {t: w.register_channel(t, "json", sid) for t in ("/s", "/u", "/c")}
+        for k in range(n):
+            t = 1000 * ms + k * 20 * ms
+            reading = {"q": float(k), **fields(k)}
+            if labels is not None:
+                reading["episode"] = labels[k]
+            for topic, msg, at in (("/s", reading, t), ("/u", {"u": float(k % 3)}, t + 1000),
+                                   ("/c", {"c": 0.5 * k, "terminated": k in terminal_at}, t + 1000)):
+                w.add_message(chans[topic], log_time=at, publish_time=at, sequence=k,
+                              data=json.dumps(msg).encode())
+        w.finish()
+    return path
+
+
+CLOCK = {"observation": "/s:q", "action": "/u:u", "cost": "/c:c"}
+
+
+def test_a_time_field_that_is_not_seconds_is_refused_naming_both_spacings(tmp_path):
+    """Readings 20 ms apart in log time whose own 'time' field is in ms since the epoch became
+    the time column as they were: a sample period of 20 s, silently (and a wrong discount).
+    The field is now checked against the clock's log times; a field in seconds still counts."""
+    from pipeline.data.mcap_io import McapImportError
+
+    path = _clock_log(tmp_path / "ms.mcap", lambda k: {"time": 1.7e12 + 20.0 * k})
+    with pytest.raises(McapImportError) as info:
+        import_mcap(path, **CLOCK)
+    text = str(info.value)
+    for part in (str(path), "field 'time' of the clock topic '/s'", "advances 20 s per message",
+                 "log times advance 0.02 s", "a factor 1000 apart", "fix: ",
+                 "data.mcap.time_field=null", "data.mcap.timestamp=header.stamp"):
+        assert part in text, (part, text)
+    assert "\n" not in text
+    tr = import_mcap(path, time_field=None, **CLOCK)  # the time from the log times
+    np.testing.assert_allclose(tr.time[:3], [0.0, 0.02, 0.04], rtol=0, atol=1e-12)
+    seconds = _clock_log(tmp_path / "s.mcap", lambda k: {"time": 1.7e9 + 0.021 * k})
+    np.testing.assert_array_equal(import_mcap(seconds, **CLOCK).time[:2], [1.7e9, 1.7e9 + 0.021])
+
+
+def test_episode_ids_survive_an_export_and_import(tmp_path):
+    """A dataset whose episodes are 100, 5, 7 came back from MCAP as 0, 1, 2: the held-out
+    split, drawn by id, changed. Ids carried by the log are now kept."""
+    t = rollout_to_transitions(_pendulum_like_rollout(n=3, T=10))
+    t = t.replace(episode=np.repeat(np.array([100, 5, 7], np.int64), 10))
+    src = write_dataset(tmp_path / "d.parquet", t, {"sample_period": DT,
+                                                      "action_bounds": {"low": [-5], "high": [5]}})
+    out = tmp_path / "d.mcap"
+    result = _mcap_cli(["--dataset", src, "--out", out], tmp_path)
+    assert result.returncode == 0, result.stderr
+    for sample_period in (None, DT):
+        back = import_mcap(out, sample_period=sample_period)
+        np.testing.assert_array_equal(back.episode, t.episode)
+    _assert_same(read_dataset(src).transitions(), import_mcap(out))
+
+
+def test_a_split_episode_keeps_its_id_for_the_first_part_only(tmp_path):
+    """Ids 3 (readings 0-4) and 8 (5-7); transition 1 -> 2 is terminal, so the import splits
+    episode 3: its first part keeps 3, the rest is numbered after the largest id, with a warning."""
+    from pipeline.data.dataset import DatasetWarning
+
+    path = _clock_log(tmp_path / "ids.mcap", lambda k: {}, labels=[3, 3, 3, 3, 3, 8, 8, 8],
+                      terminal_at=(1,))
+    with pytest.warns(DatasetWarning) as caught:
+        tr = import_mcap(path, **CLOCK)
+    assert len(caught) == 1
+    text = str(caught[0].message)
+    for part in (str(path), "1 of the 3 imported episodes", "field 'episode' of topic '/s'",
+                 "numbered from 9 on", "at 1.040000000 s", "later part of episode 3"):
+        assert part in text, (part, text)
+    np.testing.assert_array_equal(tr.episode, [3, 3, 9, 9, 8, 8])
+    np.testing.assert_array_equal(tr.step, [0, 1, 0, 1, 0, 1])
+    np.testing.assert_array_equal(tr.observation[:, 0], [0, 1, 2, 3, 5, 6])
+    assert tr.terminated.tolist() == [False, True, False, False, False, False]
+
+
+def test_episode_labels_that_are_not_integers_are_numbered_in_log_order(tmp_path):
+    import warnings
+
+    from pipeline.data.dataset import DatasetWarning
+
+    path = _clock_log(tmp_path / "f.mcap", lambda k: {}, labels=[0.5] * 4 + [0.25] * 4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)
+        tr = import_mcap(path, **CLOCK)
+    np.testing.assert_array_equal(tr.episode, [0, 0, 0, 1, 1, 1])

@@ -142,6 +142,10 @@ def test_a_goal_conditioned_dict_dataset_imports_flattened(tmp_path):
                                   np.c_[obs[0]["desired_goal"][:-1], obs[0]["observation"][:-1]])
     with pytest.raises(DatasetError, match=r"no observation key 'goal'; its observation keys are"):
         from_minari("goal/reach-v0", tmp_path / "bad.parquet", root=tmp_path / "m", observation_keys=["goal"])
+    with pytest.raises(DatasetError, match=r"no observation key given; its observation keys are "
+                                           + ", ".join(order)):
+        from_minari("goal/reach-v0", tmp_path / "bad.parquet", root=tmp_path / "m", observation_keys=[" "])
+    assert not (tmp_path / "bad.parquet").exists()
 
 
 def test_a_space_with_a_discrete_leaf_is_refused_naming_it(tmp_path):
@@ -311,3 +315,70 @@ def test_overwrite_replaces_the_dataset_whole(tmp_path):
     to_minari(other, "old-v0", root=root, overwrite=True)
     assert sorted(p.name for p in root.iterdir()) == ["old-v0"]
     assert from_minari("old-v0", tmp_path / "back.parquet", root=root).read_bytes() == other.read_bytes()
+
+
+def _foreign_box(root, dataset_id="other/box-v0"):
+    """A Minari dataset of our own making with Box spaces (obs 3, action 2), 2 episodes of 5."""
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    rng = np.random.default_rng(0)
+    buffers = [EpisodeBuffer(id=i, observations=rng.normal(size=(6, 3)), actions=rng.uniform(-1, 1, (5, 2)),
+                             rewards=rng.normal(size=5), terminations=np.zeros(5, bool),
+                             truncations=np.r_[False, False, False, False, True]) for i in range(2)]
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        with pytest.warns(UserWarning):
+            minari.create_dataset_from_buffers(
+                dataset_id, buffers, data_format="arrow",
+                observation_space=gym.spaces.Box(-np.inf, np.inf, (3,), np.float64),
+                action_space=gym.spaces.Box(-1.0, 1.0, (2,), np.float64))
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+    return dataset_id
+
+
+@pytest.mark.parametrize("period", [0, -1.0, float("nan"), float("inf"), "fast"])
+def test_a_sample_period_that_is_not_positive_is_refused_before_anything_is_written(tmp_path, period):
+    """--sample-period 0 or -1 wrote a file that check and read_dataset refuse (exit 0); nan and
+    inf failed with a message about the 'time' field and a numpy RuntimeWarning."""
+    import warnings
+
+    name, out = _foreign_box(tmp_path / "m"), tmp_path / "x.parquet"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(DatasetError, match=r"^--sample-period must be a positive number of seconds "
+                                               r"per step, got .*; fix: pass the dataset's step"):
+            from_minari(name, out, root=tmp_path / "m", sample_period=period)
+    assert not out.exists()
+    if period == 0:
+        _one_error_line(_cli(["from-minari", name, out, "--root", tmp_path / "m", "--sample-period", "0"],
+                             tmp_path), "--sample-period must be a positive number", "got 0.0")
+        assert not out.exists()
+
+
+def test_an_output_that_is_a_folder_is_one_error_and_leaves_nothing(tmp_path):
+    """OUT an existing folder: the final rename raised IsADirectoryError, a traceback with exit 1."""
+    name, folder = _foreign_box(tmp_path / "m"), tmp_path / "out"
+    folder.mkdir()
+    _one_error_line(_cli(["from-minari", name, folder, "--root", tmp_path / "m"], tmp_path),
+                    f"{folder}: is a folder, not a dataset file; fix: pass a file path")
+    assert list(folder.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["m", "out"]
+    (tmp_path / "afile").write_text("")  # a file where the output's folder should be
+    with pytest.raises(DatasetError, match=r"afile/x\.parquet: cannot write the dataset file .*fix: pass a "
+                                           r"writable file path"):
+        from_minari(name, tmp_path / "afile" / "x.parquet", root=tmp_path / "m")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "m", "out"]
+
+
+def test_observation_keys_on_a_box_space_say_it_has_none(tmp_path):
+    """--observation-keys on a plain Box space said "its observation keys are ; fix: pass some of those"."""
+    name, out = _foreign_box(tmp_path / "m"), tmp_path / "x.parquet"
+    with pytest.raises(DatasetError) as info:
+        from_minari(name, out, root=tmp_path / "m", observation_keys=["observation"])
+    assert str(info.value) == (
+        "'other/box-v0': its observations are a single array (a Box space of shape (3,)), not a dict, "
+        "so there are no observation keys; fix: leave out --observation-keys, which applies only to "
+        "Dict (or Tuple) observation spaces")
+    assert not out.exists()

@@ -853,6 +853,36 @@ def _repeated_times(t: np.ndarray, new: np.ndarray, tol: int) -> np.ndarray:
     return np.r_[False, np.diff(t) <= tol] & ~new
 
 
+TIME_FIELD_RATIO = 2.0  # how far the time field's steps may stray from the clock's (median ratio)
+
+
+def _check_time_field(path, field: Source, stamp: str, time: np.ndarray, t: np.ndarray,
+                      new: np.ndarray, tol: int) -> None:
+    """McapImportError unless the clock's time field (the time column, read as seconds)
+    advances like the clock's own times: the median ratio of their steps between consecutive
+    messages of a segment (where the clock advances by more than `tol`) must lie within
+    [1 / TIME_FIELD_RATIO, TIME_FIELD_RATIO]. A field in ms (or of another clock) would
+    otherwise give a sample period 1000 times too long, and a wrong discount, silently."""
+    step = np.diff(t)
+    within = ~new[1:] & (step > tol)
+    if not within.any():
+        return  # the clock does not advance within a segment: nothing to compare with
+    d_clock = step[within] / 1e9
+    d_field = np.diff(time)[within]
+    ratio = float(np.median(d_field / d_clock))
+    if 1.0 / TIME_FIELD_RATIO <= ratio <= TIME_FIELD_RATIO:
+        return
+    what = {"log": "log times", "publish": "publish times"}.get(stamp, f"time stamps {stamp!r}")
+    raise McapImportError(
+        f"{path}: field {field.field!r} of the clock topic {field.topic!r}, the time column (read as "
+        f"seconds), advances {float(np.median(d_field)):.6g} s per message (median) while the "
+        f"messages' {what} advance {float(np.median(d_clock)):.6g} s, a factor {ratio:.4g} apart, so "
+        f"the sample period would be wrong; fix: if {field.field!r} is not seconds since the "
+        f"episode start (e.g. ms), take the time from the {what} with data.mcap.time_field=null "
+        f"(or convert the field to seconds in the log); if it is seconds and the {what} are off, "
+        "import on the messages' own stamps (data.mcap.timestamp=header.stamp, or a field in seconds)")
+
+
 def _warn_repeated(path, clock: Source, stamp: str, t: np.ndarray, repeated: np.ndarray,
                    done: str) -> None:
     """A DatasetWarning: how many clock messages repeat the time before them, and `done`
@@ -953,7 +983,10 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     episode : None, ``"TOPIC"`` (each message on it starts an episode) or ``"TOPIC:FIELD"``
         (an episode starts where the value changes). None: the clock messages'
         ``episode_field`` when all have it, else a pause of the clock longer than
-        `episode_gap` (default 5 x its median message period).
+        `episode_gap` (default 5 x its median message period). Episodes keep the ids a
+        field gives them (integers within +-2**53; see `_episode_ids` for an episode the
+        import splits); episodes from a topic, pauses or labels that are not integers are
+        numbered 0, 1, ... in log order.
     terminated : None or one flag source; transition n is terminal when the flag, read at
         t_n+1, is true and was false at t_n; rows that start while it is true are dropped.
         None: the ``terminated_field`` of the transition's cost message, when present.
@@ -964,7 +997,9 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     A new episode also starts after a terminal transition and where a transition had to be
     dropped (a missing value), so each episode is one unbroken sequence of readings. `time`
     is ``step * sample_period`` in grid mode; in event mode the clock's ``time_field`` when
-    all messages have it, else the time since the start of the episode's segment. The last
+    all messages have it (in seconds: a McapImportError if its median step is not within a
+    factor 2 of the clock's own times', see `_check_time_field`), else the time since the
+    start of the episode's segment. The last
     transition of each episode is truncated unless terminated; no hidden state is recorded.
     Clock messages at the time of the one before them (within `time_tolerance`) give a
     `DatasetWarning` with their count: in event mode each such reading is dropped with the
@@ -1031,6 +1066,7 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     if t_clock.size < 2:
         raise McapImportError(f"{path}: topic {clock.topic!r} has {t_clock.size} message(s), too few "
                               "for one transition; fix: map the observation topic of a longer log")
+    ids = None  # (the label of each segment, where it comes from) when the log numbers its episodes
     if ep_src is not None:
         e = series[ep_src]
         i = np.searchsorted(e.t, t_clock + tol, side="right") - 1
@@ -1039,14 +1075,19 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
         else:
             label = np.where(i[:, None] >= 0, e.values[np.clip(i, 0, None)], -np.inf)
         new = np.r_[True, np.any(label[1:] != label[:-1], axis=1)]
+        if ep_src.field is not None:
+            ids = (label, f"field {ep_src.field!r} of topic {ep_src.topic!r}")
     elif "episode" in legacy:
         label = series[legacy["episode"]].values
         new = np.r_[True, np.any(label[1:] != label[:-1], axis=1)]
+        ids = (label, f"field {episode_field!r} of topic {clock.topic!r}")
     else:
         dt = np.diff(t_clock) / 1e9
         gap = gap_s if gap_s is not None else 5.0 * float(np.median(dt))
         new = np.r_[True, dt > gap]
     first = np.flatnonzero(new)
+    if ids is not None:  # one id per segment: a scalar label, else none
+        ids = (ids[0][first, 0] if ids[0].shape[1] == 1 else np.full(first.size, np.nan), ids[1])
     seg_start = t_clock[first]
     seg_end = t_clock[np.r_[first[1:] - 1, t_clock.size - 1]]
     seg_of = {s: np.searchsorted(seg_start, series[s].t, side="right") - 1 for s in series}
@@ -1101,10 +1142,12 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
             terminated = np.zeros(n.size, bool)
         if "time" in legacy:
             time_all = series[legacy["time"]].values[:, 0]
+            _check_time_field(path, legacy["time"], clock_stamp, time_all, t_clock, new, tol)
         else:
             time_all = (at - seg_start[seg_r]) / 1e9
         y, y_next, u = y_all[n], y_all[n + 1], np.concatenate(acts, axis=1)
-        return _finish(path, n, seg, ok, y, u, j, y_next, terminated, time=time_all[n], dt=None)
+        return _finish(path, n, seg, ok, y, u, j, y_next, terminated, time=time_all[n], dt=None,
+                       ids=ids, at=at[n])
 
     # ---- grid mode: every source read at t_0 + k * sample_period of each segment
     dt_ns = sample_period * 1e9
@@ -1160,12 +1203,16 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     else:
         terminated = np.zeros(n.size, bool)
     return _finish(path, n, seg_g[n], ok, y_all[n], u_all[n], j_all[n].sum(axis=1), y_all[n + 1],
-                   terminated, time=None, dt=sample_period)
+                   terminated, time=None, dt=sample_period, ids=ids, at=at[n])
 
 
-def _finish(path, n, seg, ok, y, u, j, y_next, terminated, *, time, dt) -> Transitions:
+def _finish(path, n, seg, ok, y, u, j, y_next, terminated, *, time, dt, ids=None,
+            at=None) -> Transitions:
     """Keeps the rows `ok`; a new episode starts at a new segment, after a dropped row and
-    after a terminal one. Steps count within the episode; time = step * dt if dt is given."""
+    after a terminal one. Steps count within the episode; time = step * dt if dt is given.
+    Episodes are numbered 0, 1, ... in log order, or by the log's own ids when `ids` (the
+    label of each segment, where it comes from) holds them (see `_episode_ids`; `at`: the
+    time of each row, ns)."""
     if not ok.any():
         raise McapImportError(f"{path}: no transition has an observation, a command and a cost "
                               "(each needs a message in the same episode); fix: check the topics, "
@@ -1174,6 +1221,8 @@ def _finish(path, n, seg, ok, y, u, j, y_next, terminated, *, time, dt) -> Trans
     n, seg, terminated = n[keep], seg[keep], np.asarray(terminated, bool)[keep]
     starts = np.r_[True, (seg[1:] != seg[:-1]) | (n[1:] != n[:-1] + 1) | terminated[:-1]]
     episode = np.cumsum(starts) - 1
+    if ids is not None:
+        episode = _episode_ids(path, episode, seg[starts], ids, np.asarray(at)[keep][starts])
     first = np.maximum.accumulate(np.where(starts, np.arange(n.size), 0))
     step = np.arange(n.size) - first
     last = np.r_[starts[1:], True]
@@ -1185,6 +1234,57 @@ def _finish(path, n, seg, ok, y, u, j, y_next, terminated, *, time, dt) -> Trans
         next_state=width.copy(), next_observation=y_next[keep], terminated=terminated,
         truncated=last & ~terminated,
     )
+
+
+ID_LIMIT = 2**53  # fields are read as float64, which holds every integer up to this exactly
+
+
+def _episode_ids(path, number: np.ndarray, ep_seg: np.ndarray, ids, t_first: np.ndarray) -> np.ndarray:
+    """The episode of each row by the log's own ids (an episode field or TOPIC:FIELD).
+
+    number : the episode of each row numbered 0, 1, ...; ep_seg : the segment of each episode;
+    ids : (the label of each segment, where it comes from); t_first : the time (ns) of each
+    episode's first row. An episode that is a segment of the log, or the first part of one,
+    keeps the segment's label when that is an integer within +-ID_LIMIT not kept by an
+    earlier segment. Every other episode (a later part of a segment the import split, a
+    segment without such an id) is numbered from the largest id kept + 1 on, in log order,
+    with a DatasetWarning. When no segment has such an id (labels that are not integers),
+    the numbering 0, 1, ... stays.
+    """
+    label, what = ids
+    lab = label[ep_seg]
+    integral = np.isfinite(lab) & (np.abs(lab) <= ID_LIMIT)
+    integral[integral] = lab[integral] == np.round(lab[integral])
+    first_part = np.r_[True, ep_seg[1:] != ep_seg[:-1]]
+    out = np.zeros(ep_seg.size, np.int64)
+    kept = np.zeros(ep_seg.size, bool)
+    used: set[int] = set()
+    for k in np.flatnonzero(integral & first_part):
+        if int(lab[k]) not in used:
+            used.add(int(lab[k]))
+            out[k], kept[k] = int(lab[k]), True
+    if not used:
+        return number
+    fresh = np.flatnonzero(~kept)
+    if fresh.size:
+        start = max(used) + 1
+        out[fresh] = start + np.arange(fresh.size)
+        k = int(fresh[0])
+        if math.isinf(lab[k]) and lab[k] < 0:
+            why = "starts before the first message of the episode topic"
+        elif not integral[k]:
+            why = f"has the label {lab[k]:g}, not an integer within +-2**53"
+        elif not first_part[k]:
+            why = (f"is a later part of episode {int(lab[k])}, which the import split (after a dropped "
+                   "or a terminal transition, or at a repeated time)")
+        else:
+            why = f"has the id {int(lab[k])} of an earlier episode"
+        warnings.warn(
+            f"{path}: {fresh.size} of the {ep_seg.size} imported episodes cannot keep their id from "
+            f"the {what} and are numbered from {start} on, in log order (the first, at "
+            f"{_seconds(int(t_first[k]))}, {why}); the others keep their ids",
+            DatasetWarning, stacklevel=4)
+    return out[number]
 
 
 # ---------------------------------------------------------------------------------------------

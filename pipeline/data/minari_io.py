@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import re
 import shutil
@@ -240,7 +241,16 @@ def _flat_columns(space, keys, what: str, dataset_id: str) -> list[tuple[str, ob
         raise DatasetError(f"{dataset_id!r}: its {what} space {e}") from None
     if keys is None:
         return leaves
-    keys = [str(k).strip() for k in keys]
+    if leaves and leaves[0][0] == "":  # a Box space: one array, no keys to choose from
+        raise DatasetError(f"{dataset_id!r}: its {what}s are a single array (a Box space of shape "
+                           f"{leaves[0][1].shape}), not a dict, so there are no {what} keys; fix: "
+                           f"leave out --{what}-keys, which applies only to Dict (or Tuple) "
+                           f"{what} spaces")
+    keys = [str(k).strip() for k in keys if str(k).strip()]
+    if not keys:
+        raise DatasetError(f"{dataset_id!r}: no {what} key given; its {what} keys are "
+                           f"{', '.join(p for p, _ in leaves)}; fix: pass some of those, or leave "
+                           f"out --{what}-keys to keep all")
     chosen = []
     for k in keys:
         hit = [leaf for leaf in leaves if leaf[0] == k or leaf[0].startswith(k + ".")]
@@ -270,9 +280,22 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
     flattened, its leaves concatenated in the space's order, and the metadata's
     ``source.observation_columns`` / ``action_columns`` say which columns came from which
     leaf. observation_keys : the Dict keys (or dotted paths) to keep, in this order
-    (default: all).
+    (default: all). A `sample_period` that is not a positive number, an `out_path` that is a
+    folder and keys for a Box space are DatasetErrors raised before anything is written.
     """
     check_id(dataset_id)
+    if sample_period is not None:
+        try:
+            positive = math.isfinite(float(sample_period)) and float(sample_period) > 0
+        except (TypeError, ValueError):
+            positive = False
+        if not positive:
+            raise DatasetError(f"--sample-period must be a positive number of seconds per step, got "
+                               f"{sample_period!r}; fix: pass the dataset's step, e.g. --sample-period 0.05")
+    out_path = Path(out_path)
+    if out_path.is_dir():
+        raise DatasetError(f"{out_path}: is a folder, not a dataset file; fix: pass a file path, e.g. "
+                           f"{out_path / 'dataset.parquet'}")
     minari = _minari()
     where = Path(root if root is not None else DEFAULT_ROOT).resolve()
     if not (where / dataset_id / "data").is_dir():
@@ -331,7 +354,11 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
                         "source": {"minari": dataset_id, "env_spec": str(getattr(spec, "env_spec", None)),
                                    "observation_columns": _column_sources(obs_leaves),
                                    "action_columns": _column_sources(act_leaves)}}
-    return write_dataset(out_path, tr, metadata)
+    try:
+        return write_dataset(out_path, tr, metadata)
+    except OSError as exc:  # the output path: a missing permission, a folder in the way, a full disk
+        raise DatasetError(f"{out_path}: cannot write the dataset file ({exc.strerror or exc}); fix: "
+                           "pass a writable file path") from None
 
 
 def _not_found(where: Path, dataset_id: str) -> DatasetError:
