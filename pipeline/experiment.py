@@ -309,7 +309,8 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
                "heldout_episodes": diag["heldout_episodes"],
                "on_bounds_fraction": diag["on_bounds_fraction"],
                "on_bounds_fraction_per_dim": diag["on_bounds_fraction_per_dim"],
-               "gamma_sample": model["gamma_sample"], "data_path": p.data_path,
+               "gamma_sample": model["gamma_sample"], "sample_period": float(model["dt"]),
+               "data_path": p.data_path,
                "data_sha256": p.loaded.params.get("file_sha256") or digest(p.loaded.params["shards_sha256"]),
                "n_models_mean": info["n_models"],  # the run table's column (one fit: its K)
                "policy_path": str(entries["fit"].file(POLICY)), "warnings": info["warnings"]}

@@ -65,10 +65,14 @@ def format_summary(s: dict) -> list[str]:
     """The printed lines of one summary entry."""
     if s["task"] == "from_dataset":
         td = s["td_rmse_heldout"]
+        held = s["heldout_episodes"]
+        held = (f"{held[:10]}"[:-1] + f", ... ({len(held)} episodes)]") if len(held) > 10 else f"{held}"
+        period = s.get("sample_period")
         return [
             f"{s['label']}: offline fit on {s['n_samples']} samples ({s['n_episodes']} episodes) of {s['data_path']}",
+            *([f"  sample period {period:g} s, discount per sample {s['gamma_sample']:.6g}"] if period else []),
             f"  models K = {s['n_models']}, data support per model min {s['support_min']:.3g} / median {s['support_median']:.3g}",
-            f"  held-out TD error (RMS, episodes {s['heldout_episodes']}): "
+            f"  held-out TD error (RMS, episodes {held}): "
             + (f"n/a ({'one episode only' if s['n_episodes'] < 2 else 'eval.holdout_fraction=0: none held out'})"
                if td is None else f"{td:.4g} (training episodes {s['td_rmse_train']:.4g})"),
             f"  policy on the action bounds at {100 * s['on_bounds_fraction']:.1f} % of the recorded y",

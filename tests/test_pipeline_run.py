@@ -108,6 +108,20 @@ def test_from_dataset_on_a_generated_file(pipeline_out, capsys):
     assert e["n_models"] > 0 and 0 < e["support_min"] <= e["support_median"]
     assert 0 <= e["on_bounds_fraction"] <= 1 and e["converged"] in (0, 1)
     assert Path(e["policy_path"]).is_file() and "held-out TD error" in proc.stdout
+    assert f"sample period 0.025 s, discount per sample {e['gamma_sample']:.6g}" in proc.stdout
+
+
+def test_a_long_list_of_held_out_episodes_is_cut_in_the_printed_summary():
+    from pipeline.summary import format_summary
+
+    s = {"task": "from_dataset", "label": "x", "n_samples": 9000, "n_episodes": 3000, "data_path": "f",
+         "sample_period": 0.05, "gamma_sample": 0.9, "n_models": 3, "support_min": 1.0,
+         "support_median": 2.0, "td_rmse_heldout": 0.1, "td_rmse_train": 0.2,
+         "heldout_episodes": list(range(600)), "on_bounds_fraction": 0.1, "converged": 1, "n_iter": 3,
+         "policy_path": "p"}
+    lines = format_summary(s)
+    assert "episodes [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, ... (600 episodes)]" in lines[3]
+    assert max(len(line) for line in lines) < 200
 
 
 def test_from_dataset_rows_carry_k_and_a_hash_of_the_data(pipeline_out):
