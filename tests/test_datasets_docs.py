@@ -28,12 +28,12 @@ def examples() -> dict[str, list[tuple[str, str]]]:
 
 def test_the_doc_has_the_examples():
     found = examples()
-    assert {"generated", "ros2", "minari"} <= set(found), sorted(found)
+    assert {"generated", "ros2", "minari", "gym"} <= set(found), sorted(found)
     # every marker is followed by a block that the pattern picked up
     assert DOC.read_text().count("<!-- example:") == sum(len(v) for v in found.values())
 
 
-@pytest.mark.parametrize("name", ["generated", "ros2", "minari"])
+@pytest.mark.parametrize("name", ["generated", "ros2", "minari", "gym"])
 def test_example_runs(tmp_path, name):
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
            "HOME": str(tmp_path / "home"), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}

@@ -70,8 +70,10 @@ def sample_period(env) -> float:
     return 1.0 / float(fps) if fps else 1.0
 
 
-def env_metadata(env, seed: int | None = None, **extra: Any) -> dict[str, Any]:
-    """Dataset metadata (`pipeline.data.dataset.write_dataset`) for babbling data from `env`."""
+def env_metadata(env, seed: int | None = None, hold: int = 1, **extra: Any) -> dict[str, Any]:
+    """Dataset metadata (`pipeline.data.dataset.write_dataset`) for babbling data from `env`;
+    hold : the babbling's hold (`babble_env`), so that control_period = hold x sample_period."""
+    _counts(hold=hold)
     env = _make(env)
     low, high = _box_bounds(env)
     spec = getattr(env, "spec", None)
@@ -82,7 +84,7 @@ def env_metadata(env, seed: int | None = None, **extra: Any) -> dict[str, Any]:
         "system": {"name": f"gymnasium:{name}", "params": {k: v for k, v in kwargs.items()
                                                           if isinstance(v, (bool, int, float, str))}},
         "sample_period": dt,
-        "control_period": dt,
+        "control_period": hold * dt,
         "action_bounds": {"low": low.tolist(), "high": high.tolist()},
         "units": {"cost": {"name": "-reward", "unit": ""}},
         "seed": seed,
