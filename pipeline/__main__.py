@@ -236,9 +236,11 @@ def main(cfg: DictConfig) -> None:
     import time
     import traceback
 
-    from pipeline.errors import REPORT, user_message
+    from pipeline.errors import REPORT, one_line_warnings, user_message
     from pipeline.experiment import run_experiment
     from pipeline.summary import format_summary
+
+    one_line_warnings()  # (also in a launcher's job process)
 
     try:
         _config.check(cfg)
@@ -301,6 +303,9 @@ def _terminate(signum, frame) -> None:
 
 def cli() -> None:
     """The console script `lwlspi-pipeline` (= python -m pipeline)."""
+    from pipeline.errors import one_line_warnings
+
+    one_line_warnings()
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # (a launcher's own handler is kept)
         signal.signal(signal.SIGTERM, _terminate)
     argv = sys.argv[1:]

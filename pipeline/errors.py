@@ -45,6 +45,27 @@ def _user_types() -> tuple[type, ...]:
     return tuple(types)
 
 
+_OURS = ("pipeline", "lwlspi", "sims", "baselines")
+
+
+def one_line_warnings() -> None:
+    """On the command line, a warning of ours prints as one line ``Category: message`` (no
+    file:line, no source line); other packages' warnings keep Python's format."""
+    import warnings
+
+    if getattr(warnings.formatwarning, "_lwlspi", False):
+        return
+    default = warnings.formatwarning
+
+    def fmt(message, category, filename, lineno, line=None):
+        if category.__module__.split(".")[0] in _OURS:
+            return f"{category.__name__}: {message}\n"
+        return default(message, category, filename, lineno, line)
+
+    fmt._lwlspi = True
+    warnings.formatwarning = fmt
+
+
 def user_message(error: BaseException) -> str | None:
     """The one line for an error of the user's, or None for a bug."""
     if isinstance(error, OSError) and error.errno in ENVIRONMENT_ERRNOS:

@@ -434,8 +434,21 @@ def test_plain_parquet_is_still_validated(tmp_path, transitions):
     frame = pl.read_parquet(_plain(tmp_path, transitions, name="p2.parquet"))
     bad = tmp_path / "ragged_plain.parquet"
     frame.with_columns(pl.Series("observation", rows)).write_parquet(bad)
-    with pytest.warns(UserWarning):
+    with warnings.catch_warnings():  # a refused file gets its error alone, no "assumed ..." warning
+        warnings.simplefilter("error")
         _expect(bad, "'observation'", "row 4")
+
+
+def test_the_command_line_prints_a_warning_of_ours_as_one_line(tmp_path, transitions):
+    import subprocess
+    import sys
+
+    path = _plain(tmp_path, transitions)
+    done = subprocess.run([sys.executable, "-m", "pipeline.data.dataset", "check", str(path)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"DatasetWarning: {path}: a plain Parquet file"), lines
 
 
 @pytest.mark.parametrize("edit, needles", [

@@ -628,7 +628,8 @@ def _plain_parquet(path: Path, table: pa.Table) -> tuple[pa.Table, dict[str, Any
         else:
             assumed.append("sample_period = 1 s (the 'time' column does not advance)")
     else:
-        assumed.append("sample_period = 1 s (no 'time' column)")
+        assumed.append("sample_period = 1 s (no 'time' column)" if "time" not in present else
+                       "sample_period = 1 s (the 'time' column is not numbers of seconds)")
         if "time" not in present:
             table = table.append_column("time", pa.array(step * sample_period, type=pa.float64()))
     if "terminated" not in present:
@@ -639,7 +640,7 @@ def _plain_parquet(path: Path, table: pa.Table) -> tuple[pa.Table, dict[str, Any
             table.schema.field("terminated").type) else np.zeros(n, bool)
         last = np.r_[starts[1:], True] if n else np.zeros(0, bool)
         table = table.append_column("truncated", pa.array(last & ~terminated))
-        assumed.append("each episode's last row truncated")
+        assumed.append("each episode's last row truncated (unless terminated)")
     low = high = [0.0] * max(n_act, 0)
     try:
         u = column_numpy(table, "action")
@@ -650,7 +651,7 @@ def _plain_parquet(path: Path, table: pa.Table) -> tuple[pa.Table, dict[str, Any
     assumed.append(f"action bounds = the data's min {low} and max {high}")
     n_episodes = int(np.unique(episode).size) if n else 0
     if "episode" in present:
-        assumed.append(f"{n_episodes} episodes (from the 'episode' column)")
+        assumed.append(f"{n_episodes} episode{'' if n_episodes == 1 else 's'} (from the 'episode' column)")
     order = [name for name, *_ in _COLUMNS if name in table.column_names]
     table = table.select(order + [c for c in table.column_names if c not in order])
     meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "system": {"name": "unknown", "params": {}},
@@ -662,10 +663,15 @@ def _plain_parquet(path: Path, table: pa.Table) -> tuple[pa.Table, dict[str, Any
             "seed": None, "n_rows": n, "n_episodes": n_episodes,
             "diagnostic_columns": [c for c in DIAGNOSTIC_COLUMNS if c in present],
             "source": {"plain_parquet": path.name, "assumed": assumed}}
-    warnings.warn(f"{path}: a plain Parquet file without '{METADATA_KEY.decode()}' metadata; assumed "
-                  + "; ".join(assumed) + ". Fix: write it with pipeline.data.dataset.write_dataset to "
-                  "record the real values", DatasetWarning, stacklevel=3)
     return table, meta
+
+
+def _warn_plain(path: Path, meta: dict[str, Any]) -> None:
+    """The DatasetWarning of a plain Parquet file (once it is valid): what was assumed."""
+    warnings.warn(f"{path}: a plain Parquet file without '{METADATA_KEY.decode()}' metadata; assumed "
+                  + "; ".join(meta["source"]["assumed"]) + ". Fix: write it with "
+                  "pipeline.data.dataset.write_dataset to record the real values", DatasetWarning,
+                  stacklevel=3)
 
 
 def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
@@ -769,6 +775,8 @@ def read_dataset(path: str | os.PathLike) -> Dataset:
     if "n_rows" in meta and int(meta["n_rows"]) != table.num_rows:
         raise _fail(path, None, f"holds {table.num_rows} rows but its metadata says {meta['n_rows']}",
                     _REGENERATE)
+    if plain:  # said only for a file that is read: a refused one gets its error alone
+        _warn_plain(path, meta)
     return Dataset(path=path, frame=pl.from_arrow(table), metadata=meta, _table=table)
 
 
@@ -816,6 +824,9 @@ def main(argv: list[str] | None = None) -> int:
     # the importable module, not __main__, so errors and classes are the same everywhere
     from pipeline.data import dataset as this
     from pipeline.data import minari_io
+    from pipeline.errors import one_line_warnings
+
+    one_line_warnings()
 
     parser = argparse.ArgumentParser(prog="python -m pipeline.data.dataset",
                                      description="Check a dataset file, or convert it to and from Minari.")

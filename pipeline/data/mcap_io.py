@@ -1329,6 +1329,9 @@ def write_sample(path: str | os.PathLike) -> Path:
 def main(argv: list[str] | None = None) -> int:
     """``lwlspi-mcap`` / ``python -m pipeline.data.mcap_io``: 0 on success; 2 and one line
     ``error: <problem>; fix: <fix>`` on stderr for a bad input or output path (nothing written)."""
+    from pipeline.errors import one_line_warnings
+
+    one_line_warnings()
     parser = argparse.ArgumentParser(prog="python -m pipeline.data.mcap_io", description=__doc__.split("\n")[0])
     parser.add_argument("--sample", metavar="PATH", help="write the pendulum sample MCAP file")
     parser.add_argument("--dataset", metavar="PARQUET", help="export a dataset's episodes ...")
