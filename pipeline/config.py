@@ -304,6 +304,20 @@ def _shards_info(spec: str) -> tuple[int, int, tuple]:
             (np.asarray(b["low"], dtype=float).tolist(), np.asarray(b["high"], dtype=float).tolist()))
 
 
+def _fittable(path: Path, ds) -> None:
+    """The learner's arrays within what LWLSPI takes (lwlspi.model.MAX_ABS_VALUE: beyond it the
+    quadratic features' sums overflow), said before any stage; the file format allows more."""
+    from lwlspi.model import MAX_ABS_VALUE
+
+    for name, a in zip(("observation", "action", "next_observation", "cost"), ds.arrays()[:4], strict=True):
+        big = np.flatnonzero(np.abs(a.reshape(a.shape[0], -1)).max(axis=1) > MAX_ABS_VALUE)
+        if big.size:
+            raise ConfigError(f"data.path {str(path)!r}: column {name!r} holds values beyond +-{MAX_ABS_VALUE:g} "
+                              f"(first at row {int(big[0])}, {big.size} rows), which LWLSPI cannot fit (its "
+                              "quadratic features' sums overflow float64): rescale that signal (other units) "
+                              "or drop those rows")
+
+
 def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None]:
     """`data_dims` and the file's action bounds (None for an .mcap: known after the import)."""
     from pipeline.data import shards
@@ -320,6 +334,7 @@ def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None]:
                 if len(ds) == 0:
                     raise ConfigError(f"data.path {str(path)!r} holds no transitions: point at the "
                                       "file that has them")
+                _fittable(path, ds)
                 low, high = ds.action_bounds
                 _DIMS[key] = (ds.n_obs, ds.n_act, (np.asarray(low, dtype=float).tolist(),
                                                    np.asarray(high, dtype=float).tolist()))

@@ -231,3 +231,19 @@ def test_simulator_and_mcap_keys_on_a_parquet_file_are_refused(tmp_path, overrid
         config.check(config.compose(DATASET_SETTINGS + [f"data.path={log}"]))  # without it: fine
         with pytest.raises(config.ConfigError, match=re.escape(needle)):
             config.check(config.compose(DATASET_SETTINGS + [f"data.path={log}", override]))
+
+
+def test_values_lwlspi_cannot_fit_are_refused_before_any_stage(tmp_path):
+    """The file format takes values up to 1e150, LWLSPI up to 1e50: the gap is said up front."""
+    import warnings
+
+    import polars as pl
+
+    log = _plain_log(tmp_path / "log.parquet")
+    frame = pl.read_parquet(log)
+    big = tmp_path / "big.parquet"
+    frame.with_columns(pl.col("cost") * 1e60).write_parquet(big)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(config.ConfigError, match=r"column 'cost' holds values beyond \+-1e\+50"):
+            config.check(config.compose(DATASET_SETTINGS + [f"data.path={big}"]))
