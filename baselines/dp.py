@@ -159,6 +159,29 @@ def _interpolation_matrix(axes: tuple[Axis, ...], X: np.ndarray) -> sp.csr_matri
     )
 
 
+ACTION_SLACK = 1e-9  # relative to the box width: rounding, not a wider command
+
+
+def _check_actions_in_box(U: np.ndarray, system) -> None:
+    """Refuse an action set outside the system's [u_min, u_max] (the rollout applies the
+    commands as given, so a wider set would buy a better-than-possible "limit")."""
+    if not np.all(np.isfinite(U)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(U), axis=1))[0])
+        raise ValueError(f"actions must be finite, got {U[row]} in row {row}")
+    Q = U.shape[1]
+    lo = np.broadcast_to(np.asarray(system.u_min, dtype=float), (Q,))
+    hi = np.broadcast_to(np.asarray(getattr(system, "u_max", np.inf), dtype=float), (Q,))
+    slack = ACTION_SLACK * np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+    outside = (U < lo - slack) | (U > hi + slack)
+    if np.any(outside):
+        row = int(np.flatnonzero(outside.any(axis=1))[0])
+        raise ValueError(
+            f"actions must lie inside the system's command box, u_min = {lo} to u_max = {hi} "
+            f"(the rollout applies them as given: a wider set gives a better-than-possible "
+            f"limit), got actions from {U.min(axis=0)} to {U.max(axis=0)} (first outside: row "
+            f"{row}, {U[row]}); fix: box_actions(system.u_min, system.u_max, n)")
+
+
 def box_actions(u_min, u_max, n: int) -> np.ndarray:
     """A full grid of n values per action dimension over the box, corners included.
 
@@ -187,7 +210,9 @@ class FiniteHorizonDP:
         optionally ``observe(x)`` (the ``sims`` contract).
     horizon : int, the number of sample periods T (pendulum 400, door 600).
     axes : sequence of ``Axis``, one per state dimension, in state order.
-    actions : ndarray of shape (A, Q), the finite action set.
+    actions : ndarray of shape (A, Q), the finite action set, inside the system's
+        ``[u_min, u_max]`` (up to a relative 1e-9 of the box for rounding; ValueError
+        otherwise: the rollout applies the commands as given).
     discount : float in (0, 1], gamma per sample period (1 = the metric itself).
     hold : int, sample periods per decision (the command is held); must divide T.
     terminal_cost : optional callable x (n, P) -> (n,), V_T (default 0). Not part of
@@ -232,6 +257,7 @@ class FiniteHorizonDP:
         Q = len(np.atleast_1d(self.system.u_min))
         if U.ndim != 2 or U.shape[1] != Q or U.shape[0] < 1:
             raise ValueError(f"actions must have shape (A, {Q}), found {np.shape(self.actions)}")
+        _check_actions_in_box(U, self.system)
         return T, h, float(self.discount), axes, U
 
     # -- model over h held samples ------------------------------------------
@@ -317,7 +343,14 @@ class FiniteHorizonDP:
         if T > self.horizon:
             raise ValueError(f"n_steps must be <= horizon={self.horizon}, got {T}")
         x = np.atleast_2d(np.asarray(x0, dtype=float))
-        n, P = x.shape
+        P = int(self.system.n_state)
+        if x.ndim != 2 or x.shape[1] != P:
+            raise ValueError(f"x0 must have shape (n, {P}) (or ({P},) for one run), got {np.shape(x0)}")
+        if not np.all(np.isfinite(x)):
+            run = int(np.flatnonzero(~np.all(np.isfinite(x), axis=1))[0])
+            raise ValueError(f"x0 must be finite: run {run} starts at {x[run]}; fix: pass finite start "
+                             f"states (a NaN start would give an all-NaN run and a NaN cost)")
+        n = x.shape[0]
         states = np.empty((n, T + 1, P))
         actions = np.empty((n, T, self._U.shape[1]))
         costs = np.empty((n, T))

@@ -53,9 +53,23 @@ import time
 
 import numpy as np
 
+from baselines._checks import (
+    as_float,
+    broadcast_bounds,
+    check_finite,
+    check_observations,
+    check_terminal,
+    check_transitions,
+)
 from lwlspi import DimensionError, NotFittedError
+from lwlspi.estimator import Params
 
 __all__ = ["FQI", "action_grid"]
+
+# scikit-learn's trees split on float32: a larger |y|, |u| would become inf
+_F32_MAX = float(np.finfo(np.float32).max)
+_F32_WHY = ("FQI's trees split on float32, which cannot hold it; rescale that column (other units) "
+            "or remove those samples")
 
 
 def _extra_trees():
@@ -79,7 +93,7 @@ def action_grid(u_min, u_max, n_actions) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, u_min.shape[0])
 
 
-class FQI:
+class FQI(Params):
     """Fitted Q Iteration with Extra-Trees and a discretised command.
 
     Parameters
@@ -101,11 +115,12 @@ class FQI:
     tol : float > 0 or None
         Stop early when max_n |Q_k - Q_{k-1}| on the data is below tol (see the module
         docstring); None runs all ``n_iter`` iterations and leaves ``converged_`` False.
-    n_jobs : int or None
-        Threads for the forest fit and the prediction (joblib's convention; None is 1).
-        Results do not depend on it.
-    random_state : int or None
-        Seed of the per-iteration seeds; None draws fresh entropy (not reproducible).
+    n_jobs : int != 0 or None
+        Threads for the forest fit and the prediction (joblib's convention: None is 1, -1
+        every core). Results do not depend on it.
+    random_state : int >= 0 or None
+        Seed of the per-iteration seeds; None draws fresh entropy (not reproducible). A
+        numpy Generator is refused: pass ``int(rng.integers(2**32))``.
     """
 
     def __init__(self, gamma=0.95, u_min=-1.0, u_max=1.0, n_actions=11, n_iter=50,
@@ -125,7 +140,7 @@ class FQI:
 
     # -- validation --------------------------------------------------------------------
 
-    def _validate(self, Q):
+    def _validate(self, Q, R=None):
         g = self.gamma
         if not (isinstance(g, numbers.Real) and not isinstance(g, bool) and 0 <= g < 1):
             raise ValueError(f"gamma must be in [0, 1), got {g!r}")
@@ -135,13 +150,30 @@ class FQI:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
         if self.tol is not None and not (isinstance(self.tol, numbers.Real) and self.tol > 0):
             raise ValueError(f"tol must be a number > 0 or None, got {self.tol!r}")
+        mf = self.max_features
+        is_real = isinstance(mf, numbers.Real) and not isinstance(mf, bool)
+        is_int = is_real and isinstance(mf, numbers.Integral)
+        if not (mf is None or (isinstance(mf, str) and mf in ("sqrt", "log2"))
+                or (is_int and mf >= 1 and (R is None or mf <= R + Q))
+                or (is_real and not is_int and 0 < mf <= 1)):
+            inputs = "the number of inputs" if R is None else f"R + Q = {R + Q} inputs"
+            raise ValueError(f"max_features must be a float in (0, 1] (a fraction of the inputs), an "
+                             f"integer in [1, {inputs}], 'sqrt' or 'log2', got {mf!r}")
+        nj = self.n_jobs
+        if not (nj is None or (isinstance(nj, numbers.Integral) and not isinstance(nj, bool) and nj != 0)):
+            raise ValueError(f"n_jobs must be None, a positive number of threads or a negative integer "
+                             f"(joblib's convention: -1 is every core), got {nj!r}; fix: n_jobs=1 or None")
+        rs = self.random_state
+        if not (rs is None or (isinstance(rs, numbers.Integral) and not isinstance(rs, bool) and rs >= 0)):
+            raise ValueError(f"random_state must be an integer >= 0 or None, got {rs!r}; fix: pass a seed "
+                             f"such as random_state=0 (from a numpy Generator rng: "
+                             f"random_state=int(rng.integers(2**32)))")
         n_a = np.asarray(self.n_actions)
         if n_a.ndim > 1 or (n_a.ndim == 1 and n_a.shape[0] != Q) or not np.issubdtype(n_a.dtype, np.integer) \
                 or np.any(n_a < 2):
             raise ValueError(f"n_actions must be one integer >= 2 or {Q} integers >= 2 (both bounds "
                              f"are on the grid), got {self.n_actions!r}")
-        u_min = np.broadcast_to(np.asarray(self.u_min, dtype=float), (Q,)).copy()
-        u_max = np.broadcast_to(np.asarray(self.u_max, dtype=float), (Q,)).copy()
+        u_min, u_max = broadcast_bounds(self.u_min, self.u_max, Q)
         if not (np.all(np.isfinite(u_min)) and np.all(np.isfinite(u_max)) and np.all(u_min < u_max)):
             raise ValueError(f"u_min must be < u_max and both finite, got {u_min} and {u_max}")
         return u_min, u_max
@@ -149,20 +181,13 @@ class FQI:
     _PARAMS = ("gamma", "u_min", "u_max", "n_actions", "n_iter", "n_estimators",
                "min_samples_split", "max_features", "tol", "n_jobs", "random_state")
 
-    def get_params(self) -> dict:
-        """The constructor arguments, as given."""
-        return {name: getattr(self, name) for name in self._PARAMS}
-
-    def __repr__(self) -> str:
-        return f"FQI({', '.join(f'{k}={v!r}' for k, v in self.get_params().items())})"
-
     def check_params(self, n_obs: int, n_act: int) -> FQI:
         """Validate the hyper-parameters for data with n_obs observation and n_act action
         dimensions, as `fit` does first (ValueError naming the bad value); returns self.
 
         Also checks that scikit-learn can be imported, so a caller can refuse early.
         """
-        self._validate(int(n_act))
+        self._validate(int(n_act), int(n_obs))
         _extra_trees()
         return self
 
@@ -194,23 +219,25 @@ class FQI:
     def fit(self, y, u, y_next, j, terminal=None):
         """FQI on transitions. y (N, R), u (N, Q), y_next (N, R), j (N,), terminal (N,) bool.
 
-        A terminal transition's target is its cost j_n alone (no bootstrap). Returns self;
+        A terminal transition's target is its cost j_n alone (no bootstrap); terminal is a flag,
+        bool or 0/1 (anything else is refused). Raises before any work: DimensionError for a
+        shape, ValueError for no transitions, DataValueError for a NaN or inf in y, u, y_next
+        or j, or a |y|, |u| beyond float32 (what the trees split on). Returns self;
         estimator_ (the last forest), action_grid_ (|A|, Q), n_iter_, converged_, history_
         (per iteration: iteration, seconds, q_change_max, q_change_rms, the change of Q on
         the data against the previous iteration; iteration 1 is compared with Q_0 = 0).
         """
-        y, u, y_next = (np.asarray(a, dtype=float) for a in (y, u, y_next))
-        j = np.asarray(j, dtype=float)
+        y, u, y_next, j = (as_float(n, a) for n, a in (("y", y), ("u", u), ("y_next", y_next), ("j", j)))
         if y.ndim != 2 or u.ndim != 2 or y_next.shape != y.shape or u.shape[0] != y.shape[0] \
                 or j.shape != (y.shape[0],):
             raise DimensionError(f"expected y (N, R), u (N, Q), y_next (N, R), j (N,), got {y.shape}, "
                                  f"{u.shape}, {y_next.shape}, {j.shape}")
         N, R = y.shape
         Q = u.shape[1]
+        check_transitions(y, u, y_next, j, _F32_MAX, _F32_WHY)
+        check_terminal(terminal, N)
         live = np.ones(N) if terminal is None else ~np.asarray(terminal, dtype=bool)
-        if live.shape != (N,):
-            raise DimensionError(f"terminal must have shape ({N},), got {np.shape(terminal)}")
-        self.u_min_, self.u_max_ = self._validate(Q)
+        self.u_min_, self.u_max_ = self._validate(Q, R)
         self.n_obs_, self.n_act_ = R, Q
         A = action_grid(self.u_min_, self.u_max_, self.n_actions)
         self.action_grid_ = A
@@ -253,10 +280,7 @@ class FQI:
     def _check(self, y):
         if not hasattr(self, "estimator_"):
             raise NotFittedError("This FQI instance is not fitted yet: call fit(y, u, y_next, j)")
-        y = np.asarray(y, dtype=float)
-        if y.ndim != 2 or y.shape[1] != self.n_obs_:
-            raise DimensionError(f"y must have shape (n, {self.n_obs_}), got {y.shape}")
-        return y
+        return check_observations("y", y, self.n_obs_, _F32_MAX, _F32_WHY)
 
     def q_grid(self, y) -> np.ndarray:
         """Q(y_i, a) for every grid action: (n, R) -> (n, |A|), columns as action_grid_."""
@@ -268,7 +292,8 @@ class FQI:
     def policy(self, y) -> np.ndarray:
         """The greedy policy argmin_{a in A} Q(y, a): (n, R) -> (n, Q), rows of action_grid_.
 
-        Ties go to the first grid row (numpy.argmin).
+        Ties go to the first grid row (numpy.argmin). A NaN or inf in y is refused
+        (DataValueError): the trees would route it to some leaf and answer a grid action.
         """
         q = self.q_grid(y)
         return self.action_grid_[np.argmin(q, axis=1)]
@@ -276,8 +301,9 @@ class FQI:
     def q_value(self, y, u) -> np.ndarray:
         """Q(y, u) at any command (not only grid actions): (n, R), (n, Q) -> (n,)."""
         y = self._check(y)
-        u = np.asarray(u, dtype=float)
+        u = as_float("u", u)
         if u.ndim != 2 or u.shape != (y.shape[0], self.n_act_):
             raise DimensionError(f"u must have shape ({y.shape[0]}, {self.n_act_}), got {u.shape}")
+        check_finite("u", u, "Q is defined at finite commands only", _F32_MAX, _F32_WHY)
         X = np.ascontiguousarray(np.concatenate([y, u], axis=1), dtype=np.float32)
         return self._predict(self.estimator_, X)

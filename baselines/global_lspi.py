@@ -20,8 +20,14 @@ Grid: ``n_centres`` per observation dimension (an int or one per dimension), pla
 ``numpy.linspace`` between the smallest and largest value of that dimension over y and
 y_next; widths sigma_r = ``width`` x the grid spacing of dimension r. Grid points whose
 total normalised weight over the data is below ``min_support`` are dropped (a regular
-grid over a 3-d range has many empty cells). Nothing is fitted to the data beyond this
-layout (no k-means, no adaptation).
+grid over a 3-d range has many empty cells); a ``min_support`` that would drop every grid
+point is refused (ValueError: no RBF feature would be left, and the policy would be
+constant). Nothing is fitted to the data beyond this layout (no k-means, no adaptation).
+
+Bad input is refused before any work: a NaN or inf in y, u, y_next or j (DataValueError,
+naming the array and the row: one NaN would make the grid range NaN), terminal flags other
+than bool or 0/1, no transitions, and a NaN or inf observation for ``policy`` and
+``q_value`` (whose answer would not be inside the box).
 """
 
 from __future__ import annotations
@@ -31,7 +37,16 @@ import time
 
 import numpy as np
 
+from baselines._checks import (
+    as_float,
+    broadcast_bounds,
+    check_finite,
+    check_observations,
+    check_terminal,
+    check_transitions,
+)
 from lwlspi import DimensionError, NotFittedError
+from lwlspi.estimator import Params
 from lwlspi.improvement import box_minimise, clip_minimise
 from lwlspi.weights import normalised_weights
 
@@ -71,7 +86,7 @@ def _kron_rows(G, U) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 
 
-class GlobalLSPI:
+class GlobalLSPI(Params):
     """LSPI with one global model psi(y, u) = g(y) (x) q(u), quadratic in u.
 
     Parameters
@@ -87,7 +102,8 @@ class GlobalLSPI:
     poly_degree : {0, 1, 2}
         Monomials of y appended to the RBF block (with no RBF block, a constant is used).
     min_support : float >= 0
-        Grid points with a total normalised weight over the data below this are dropped.
+        Grid points with a total normalised weight over the data below this are dropped (at
+        least one must stay: ValueError otherwise).
     max_iter, tol : policy-iteration limit and relative-change tolerance (as LWLSPI).
     ridge : float >= 0
         Relative ridge: ridge * diag(Psi^T Psi) is added to A.
@@ -132,16 +148,30 @@ class GlobalLSPI:
             raise ValueError(f"poly_degree must be 0, 1 or 2, got {self.poly_degree!r}")
         if self.policy_improvement not in ("box", "clip"):
             raise ValueError(f"policy_improvement must be 'box' or 'clip', got {self.policy_improvement!r}")
-        n_c = np.broadcast_to(np.asarray(self.n_centres), (R,))
+        n_given = np.asarray(self.n_centres)
+        if n_given.dtype.kind not in "iuf" or n_given.ndim > 1 \
+                or (n_given.ndim == 1 and n_given.shape[0] not in (1, R)):
+            count = f" ({n_given.shape[0]} values for R = {R})" if n_given.ndim == 1 else ""
+            raise ValueError(f"n_centres must be one integer >= 0 or {R} integers >= 1 (one per "
+                             f"observation dimension of y), got {self.n_centres!r}{count}")
+        n_c = np.broadcast_to(n_given, (R,))
         if not np.all((n_c == np.round(n_c)) & (n_c >= 0)) or (np.any(n_c == 0) and np.any(n_c > 0)):
             raise ValueError(f"n_centres must be one integer >= 0 or {R} integers >= 1, got {self.n_centres!r}")
         if np.all(n_c == 0) and self.poly_degree == 0:
             raise ValueError("n_centres=0 needs poly_degree 1 or 2 (otherwise there is no feature of y)")
-        u_min = np.broadcast_to(np.asarray(self.u_min, dtype=float), (Q,)).copy()
-        u_max = np.broadcast_to(np.asarray(self.u_max, dtype=float), (Q,)).copy()
-        if np.any(u_min >= u_max):
-            raise ValueError(f"u_min must be < u_max, got {u_min} and {u_max}")
+        u_min, u_max = broadcast_bounds(self.u_min, self.u_max, Q)
+        if np.any(u_min >= u_max) or np.any(np.isnan(u_min)) or np.any(np.isnan(u_max)):
+            raise ValueError(f"u_min must be < u_max (and not NaN), got {u_min} and {u_max}")
         return n_c.astype(int), u_min, u_max
+
+    _PARAMS = ("gamma", "u_min", "u_max", "n_centres", "width", "poly_degree", "min_support",
+               "max_iter", "tol", "ridge", "policy_improvement")
+
+    def check_params(self, n_obs: int, n_act: int) -> GlobalLSPI:
+        """Validate the hyper-parameters for data with n_obs observation and n_act action
+        dimensions, as `fit` does first (ValueError naming the bad value); returns self."""
+        self._validate(int(n_obs), int(n_act))
+        return self
 
     # -- features ----------------------------------------------------------------------
 
@@ -167,19 +197,21 @@ class GlobalLSPI:
     # -- fit ---------------------------------------------------------------------------
 
     def fit(self, y, u, y_next, j, terminal=None):
-        """LSPI on transitions. y (N, R), u (N, Q), y_next (N, R), j (N,), terminal (N,) bool.
+        """LSPI on transitions. y (N, R), u (N, Q), y_next (N, R), j (N,), terminal (N,) bool
+        (or 0/1), all finite (DataValueError naming the array and the row otherwise).
 
         Returns self; theta_ (F_y, F_u), n_iter_, converged_, history_ (per iteration:
         theta, relative_change, td_rms, seconds).
         """
-        y, u, y_next = (np.asarray(a, dtype=float) for a in (y, u, y_next))
-        j = np.asarray(j, dtype=float)
+        y, u, y_next, j = (as_float(n, a) for n, a in (("y", y), ("u", u), ("y_next", y_next), ("j", j)))
         if y.ndim != 2 or u.ndim != 2 or y_next.shape != y.shape or u.shape[0] != y.shape[0] \
                 or j.shape != (y.shape[0],):
             raise DimensionError(f"expected y (N, R), u (N, Q), y_next (N, R), j (N,), got {y.shape}, "
                                  f"{u.shape}, {y_next.shape}, {j.shape}")
         N, R = y.shape
         Q = u.shape[1]
+        check_transitions(y, u, y_next, j)  # one NaN would make the grid range, and every centre, NaN
+        check_terminal(terminal, N)
         live = np.ones(N) if terminal is None else (~np.asarray(terminal, dtype=bool)).astype(float)
         n_c, self.u_min_, self.u_max_ = self._validate(R, Q)
         self.n_obs_, self.n_act_ = R, Q
@@ -188,6 +220,12 @@ class GlobalLSPI:
         if n_c[0] > 0:
             centres, inv_sigma2 = self._layout(np.concatenate([y, y_next]), n_c)
             support = normalised_weights(y, centres, inv_sigma2).sum(axis=0)
+            if not np.any(support >= self.min_support):
+                raise ValueError(
+                    f"min_support={self.min_support!r} drops every one of the {centres.shape[0]} grid points "
+                    f"(the largest total normalised weight of a grid point over the {N} samples is "
+                    f"{support.max():.4g}), which would leave no RBF feature and a constant policy: lower "
+                    f"min_support below that, or use fewer n_centres")
             centres = centres[support >= self.min_support]
         else:
             centres, inv_sigma2 = np.zeros((0, R)), np.ones(R)
@@ -248,13 +286,11 @@ class GlobalLSPI:
     def _check(self, y):
         if not hasattr(self, "theta_"):
             raise NotFittedError("This GlobalLSPI instance is not fitted yet: call fit(y, u, y_next, j)")
-        y = np.asarray(y, dtype=float)
-        if y.ndim != 2 or y.shape[1] != self.n_obs_:
-            raise DimensionError(f"y must have shape (n, {self.n_obs_}), got {y.shape}")
-        return y
+        return check_observations("y", y, self.n_obs_)
 
     def policy(self, y) -> np.ndarray:
-        """The learnt policy: (n, R) -> (n, Q), inside [u_min, u_max]."""
+        """The learnt policy: (n, R) -> (n, Q), inside [u_min, u_max] (y finite: DataValueError
+        for a NaN or inf)."""
         y = self._check(y)
         return self._greedy(self.theta_, self.features_y(y))
 
@@ -268,7 +304,11 @@ class GlobalLSPI:
     def q_value(self, y, u) -> np.ndarray:
         """(5) Q(y, u) = theta . psi(y, u): (n, R), (n, Q) -> (n,)."""
         y = self._check(y)
-        return _kron_rows(self.features_y(y), u_quadratic(np.asarray(u, dtype=float))) @ self.theta_.ravel()
+        u = as_float("u", u)
+        if u.ndim != 2 or u.shape != (y.shape[0], self.n_act_):
+            raise DimensionError(f"u must have shape ({y.shape[0]}, {self.n_act_}), got {u.shape}")
+        check_finite("u", u, "Q is defined at finite commands only")
+        return _kron_rows(self.features_y(y), u_quadratic(u)) @ self.theta_.ravel()
 
 
 def _solve_scaled(A, b, scale, ridge) -> np.ndarray:

@@ -22,6 +22,7 @@ from ._errors import (
     NotFittedError,
 )
 from .chunked import ChunkedLSTD, chunk_rows, in_memory_bytes, parse_bytes
+from .estimator import Params
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, accumulate_einsum, solve_models, td_bad_rows, td_errors
@@ -115,7 +116,7 @@ def _check_fitted(model):
 # ---------------------------------------------------------------------------------------
 
 
-class LWLSPI:
+class LWLSPI(Params):
     """Locally Weighted Least Squares Policy Iteration.
 
     Parameters
@@ -294,22 +295,7 @@ class LWLSPI:
     # switches added after models were saved: left out of the file at their default (None), so
     # a default fit writes the same bytes as before they existed
     _SAVED_ONLY_IF_SET = ("mirror",)
-
-    def get_params(self, deep: bool = True) -> dict:
-        """The constructor arguments, as given (``deep`` is accepted as scikit-learn passes it:
-        no argument is itself an estimator)."""
-        return {name: getattr(self, name) for name in self._PARAMS}
-
-    def set_params(self, **params) -> LWLSPI:
-        """Set constructor arguments by name, as scikit-learn's ``clone`` and searches do; the
-        values are checked by the next ``fit`` (or ``check_params``). Returns self."""
-        unknown = sorted(set(params) - set(self._PARAMS))
-        if unknown:
-            raise ValueError(f"{unknown[0]!r} is not an LWLSPI parameter; the parameters are "
-                             f"{', '.join(self._PARAMS)}")
-        for name, value in params.items():
-            setattr(self, name, value)
-        return self
+    _REPR_SKIP = ("centres",)  # an array
 
     def check_params(self, n_obs: int, n_act: int) -> LWLSPI:
         """Validate the hyper-parameters for data with n_obs observation and n_act action
@@ -323,10 +309,6 @@ class LWLSPI:
                 raise ValueError(f"{name} must be an integer >= 1 (a number of dimensions), got {v!r}")
         self._validate_params(int(n_obs), int(n_act))
         return self
-
-    def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items() if k != "centres")
-        return f"LWLSPI({args})"
 
     # -- validation --------------------------------------------------------------------
 

@@ -47,8 +47,34 @@ def door_metrics(rollout: Rollout) -> dict[str, np.ndarray]:
     }
 
 
+def _check_rollout(system, rollout: Rollout) -> None:
+    """Refuse a rollout that was not recorded on `system`: its state and command widths, and
+    the shapes of state (n, T+1, P), action (n, T, Q) and cost (n, T), must agree."""
+    state, action, cost = (np.shape(a) for a in (rollout.state, rollout.action, rollout.cost))
+    P, Q = system.n_state, system.n_act
+    if len(state) != 3 or state[2] != P or len(action) != 3 or action[2] != Q:
+        raise ValueError(
+            f"rollout does not belong to {system.name}: its state has shape {state} and its action "
+            f"{action}, but {system.name} has P = {P} state and Q = {Q} command dimensions (shapes "
+            f"(n, T+1, {P}) and (n, T, {Q})); fix: score the rollout with the system it was run on"
+        )
+    n, T = state[0], state[1] - 1
+    if action[:2] != (n, T) or cost != (n, T):
+        raise ValueError(
+            f"rollout arrays disagree: state {state} is (n, T+1, P) with n = {n}, T = {T}, so action "
+            f"must be ({n}, {T}, {Q}) and cost ({n}, {T}), got {action} and {cost}"
+        )
+
+
 def metrics(system, rollout: Rollout) -> dict[str, np.ndarray]:
-    """Per-run metrics of `rollout` on `system` (a Pendulum or a Door); see module docstring."""
+    """Per-run metrics of `rollout` on `system` (a Pendulum or a Door); see module docstring.
+
+    Raises ValueError if the rollout's state or command width is not the system's (a
+    rollout scored on another system: a pendulum run read as a door), or if its state,
+    action and cost shapes disagree.
+    """
+    if isinstance(system, (Pendulum, Door)):
+        _check_rollout(system, rollout)
     if isinstance(system, Pendulum):
         return pendulum_metrics(rollout, system.params.t_up_angle)
     if isinstance(system, Door):

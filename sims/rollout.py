@@ -24,9 +24,13 @@ def _query(policy: Callable, y: np.ndarray, n_act: int, u_min: np.ndarray, u_max
             f"policy must return commands of shape ({n}, {n_act}) for observations of shape "
             f"{y.shape}, got {u.shape} at sample {t}"
         )
-    if not math.isfinite(float(u.sum())):  # one reduction; NaN and inf propagate
-        bad = int(np.flatnonzero(~np.all(np.isfinite(u), axis=1))[0])
-        raise PolicyError(f"policy returned a non-finite command {u[bad]} for run {bad} at sample {t}")
+    with np.errstate(over="ignore"):
+        total = float(u.sum())
+    if not math.isfinite(total):  # one reduction; NaN and inf propagate
+        rows = np.flatnonzero(~np.all(np.isfinite(u), axis=1))
+        if rows.size:  # else finite commands whose sum overflowed: clipped below
+            bad = int(rows[0])
+            raise PolicyError(f"policy returned a non-finite command {u[bad]} for run {bad} at sample {t}")
     return np.minimum(np.maximum(u, u_min), u_max)
 
 
@@ -40,13 +44,18 @@ def rollout(system, policy: Callable, x0: np.ndarray, n_steps: int, control_ever
     x0 : ndarray of shape (n, P) (or (P,) for a single run)
     Returns a Rollout with state (n, T+1, P), observation (n, T+1, R), action (n, T, Q),
     cost (n, T) where cost[:, t] = j(x_t, u_t), and dt.
-    Raises PolicyError if the policy returns a wrong shape or a NaN/inf command.
+    Raises ValueError for a start state that is not finite, PolicyError if the policy
+    returns a wrong shape or a NaN/inf command.
     """
     x = np.asarray(x0, dtype=np.float64)
     if x.ndim == 1:
         x = x[None, :]
     if x.ndim != 2 or x.shape[1] != system.n_state:
         raise ValueError(f"x0 must have shape (n, {system.n_state}), got {np.shape(x0)}")
+    if not np.all(np.isfinite(x)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(x), axis=1))[0])
+        raise ValueError(f"x0 must be finite: run {bad} starts at {x[bad]}; fix: pass finite start "
+                         f"states (a NaN start gives an all-NaN run, a NaN cost and t_up 0)")
     for name, value in (("n_steps", n_steps), ("control_every", control_every)):
         if int(value) != value or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value}")

@@ -172,3 +172,31 @@ def test_validation_errors_name_the_bad_value(pendulum):
         FiniteHorizonDP(pendulum, 10, axes, box_actions(-5, 5, 3), hold=3).solve()
     with pytest.raises(NotSolvedError):
         FiniteHorizonDP(pendulum, 10, axes, box_actions(-5, 5, 3)).value(np.zeros((1, 2)))
+
+
+@pytest.mark.parametrize(("actions", "message"), [
+    (box_actions(-50.0, 50.0, 11), r"command box, u_min = \[-5.\] to u_max = \[5.\] .* got actions "
+                                   r"from \[-50.\] to \[50.\]"),
+    (np.array([[0.0], [5.5]]), r"first outside: row 1, \[5.5\]"),
+    (np.array([[0.0], [np.nan]]), r"actions must be finite, got \[nan\] in row 1"),
+])
+def test_actions_outside_the_system_box_are_refused(pendulum, actions, message):
+    # the rollout applies the commands as given: +-50 N m on the +-5 N m pendulum gave a
+    # better-than-possible "limit"
+    axes = [Axis.angle(11), Axis.linear(-8, 8, 11)]
+    with pytest.raises(ValueError, match=message):
+        FiniteHorizonDP(pendulum, 10, axes, actions).solve()
+
+
+def test_actions_on_the_bounds_up_to_rounding_are_accepted(pendulum):
+    axes = [Axis.angle(11), Axis.linear(-8, 8, 11)]
+    rounded = box_actions(-5.0, 5.0, 3) * (1 + 1e-12)
+    dp = FiniteHorizonDP(pendulum, 4, axes, rounded).solve()
+    assert dp.n_actions_ == 3
+
+
+def test_rollout_refuses_a_non_finite_or_misshapen_start(pend_dp):
+    with pytest.raises(ValueError, match=r"x0 must be finite: run 1 starts at \[nan  0.\]"):
+        pend_dp.rollout(np.array([[0.0, 0.0], [np.nan, 0.0]]), n_steps=2)
+    with pytest.raises(ValueError, match=r"x0 must have shape \(n, 2\)"):
+        pend_dp.rollout(np.zeros((1, 3)), n_steps=2)

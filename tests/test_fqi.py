@@ -13,7 +13,7 @@ import pytest
 from sklearn.ensemble import ExtraTreesRegressor
 
 from baselines.fqi import FQI, action_grid
-from lwlspi import DimensionError, NotFittedError
+from lwlspi import DataValueError, DimensionError, NotFittedError
 
 # ---------------------------------------------------------------------------------------
 # problems with a known Q
@@ -226,3 +226,90 @@ def test_unfitted_and_shape_errors():
         model.policy(np.zeros((1, 3)))
     with pytest.raises(DimensionError, match="u must have shape"):
         model.q_value(y, u[:, :0])
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    ({"n_jobs": 0}, r"n_jobs must be None, a positive number of threads .* got 0; fix: n_jobs=1"),
+    ({"n_jobs": 1.5}, "n_jobs must be None"),
+    ({"random_state": np.random.default_rng(0)}, r"random_state must be an integer >= 0 or None, got "
+                                                 r"Generator.*random_state=int\(rng.integers"),
+    ({"random_state": -1}, "random_state must be an integer >= 0"),
+    ({"max_features": 0.0}, r"max_features must be a float in \(0, 1\]"),
+    ({"max_features": 4}, r"max_features .* integer in \[1, R \+ Q = 3 inputs\]"),
+    ({"max_features": "all"}, "max_features must be"),
+    ({"u_min": [-1.0, -1.0]}, r"u_min must be one number or 1 numbers .* shape \(2,\)"),
+])
+def test_bad_hyper_parameters_are_named_before_any_fit(kw, message):
+    # these reached joblib, scikit-learn or numpy's SeedSequence, whose messages name none of them
+    y, u, y_next, j = random_batch(0, n=20)
+    with pytest.raises(ValueError, match=message):
+        FQI(**kw).fit(y, u, y_next, j)
+    with pytest.raises(ValueError, match=message):
+        FQI(**kw).check_params(2, 1)
+
+
+@pytest.mark.parametrize("kw", [{"n_jobs": -1}, {"n_jobs": None}, {"random_state": np.int64(3)},
+                                {"max_features": 3}, {"max_features": "sqrt"}, {"max_features": None}])
+def test_documented_hyper_parameters_are_accepted(kw):
+    FQI(**kw).check_params(2, 1)
+
+
+@pytest.mark.parametrize(("arg", "index", "value", "message"), [
+    (0, (3, 0), np.nan, r"y contains NaN or inf \(first at row 3, column 0"),
+    (2, (7, 1), np.nan, r"y_next contains NaN or inf \(first at row 7, column 1"),
+    (1, (5, 0), np.inf, r"u contains NaN or inf \(first at row 5"),
+    (3, 9, np.nan, r"j contains NaN or inf \(first at row 9"),
+    (0, (2, 1), 1e39, r"y has a value beyond \+-3.40282e\+38 .* trees split on float32"),
+])
+def test_a_non_finite_sample_is_refused(arg, index, value, message):
+    # the trees routed a NaN in y or y_next to a leaf: a finite Q and policy, silently
+    data = list(random_batch(0, n=40))
+    data[arg] = np.array(data[arg], dtype=float)
+    data[arg][index] = value
+    with pytest.raises(DataValueError, match=message):
+        FQI(n_iter=1).fit(*data)
+
+
+def test_no_transitions_and_fractional_terminal_flags_are_refused():
+    y, u, y_next, j = random_batch(0, n=20)
+    with pytest.raises(ValueError, match="fit needs at least one transition"):
+        FQI().fit(y[:0], u[:0], y_next[:0], j[:0])
+    for flag in (0.5, 2.0):  # gamma (1 - terminal) would be a weight, not a cut
+        with pytest.raises(ValueError, match=rf"terminal must be boolean \(or 0/1\), got {flag} at row 0"):
+            FQI().fit(y, u, y_next, j, np.full(len(j), flag))
+
+
+def test_zero_one_terminal_flags_are_the_bool_flags_bit_for_bit():
+    y, u, y_next, j = random_batch(3, n=60)
+    flags = np.arange(60) % 7 == 0
+    kw = dict(gamma=0.9, u_min=-2, u_max=2, n_actions=3, n_iter=3, n_estimators=5, random_state=1)
+    q = [FQI(**kw).fit(y, u, y_next, j, t).q_value(y, u).tobytes()
+         for t in (flags, flags.astype(int), flags.astype(float))]
+    assert q[0] == q[1] == q[2]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_observation_or_command_is_refused(bad):
+    y, u, y_next, j = random_batch(0, n=40)
+    model = FQI(u_min=-2, u_max=2, n_iter=1, n_estimators=3, random_state=0).fit(y, u, y_next, j)
+    y_bad = np.array([[bad, 0.0]])
+    with pytest.raises(DataValueError, match=r"y contains NaN or inf \(first at row 0, column 0"):
+        model.policy(y_bad)  # answered the grid action 0 before
+    with pytest.raises(DataValueError, match="y contains NaN or inf"):
+        model.q_grid(y_bad)
+    with pytest.raises(DataValueError, match="u contains NaN or inf"):
+        model.q_value(y[:1], np.full((1, 1), bad))
+
+
+def test_the_baselines_follow_scikit_learns_parameter_conventions():
+    from sklearn.base import clone
+
+    from baselines.global_lspi import GlobalLSPI
+
+    for m in (FQI(gamma=0.9, n_iter=3), GlobalLSPI(gamma=0.9, n_centres=4)):
+        c = clone(m)
+        assert c is not m and c.get_params(deep=False) == m.get_params()
+        assert c.set_params(gamma=0.5) is c and c.gamma == 0.5 and m.gamma == 0.9
+        assert repr(c).startswith(f"{type(m).__name__}(gamma=0.5")
+        with pytest.raises(ValueError, match=f"'gama' is not a parameter of {type(m).__name__}"):
+            c.set_params(gama=0.5)

@@ -209,7 +209,7 @@ def test_scikit_learn_can_clone_and_set_params():
     c = clone(m)
     assert c is not m and c.get_params() == m.get_params() and c.get_params(deep=False) == m.get_params()
     assert c.set_params(gamma=0.5, max_iter=3) is c and (c.gamma, c.max_iter, m.gamma) == (0.5, 3, 0.7)
-    with pytest.raises(ValueError, match="'gama' is not an LWLSPI parameter"):
+    with pytest.raises(ValueError, match="'gama' is not a parameter of LWLSPI"):
         c.set_params(gama=0.5)
     with pytest.raises(ValueError, match=r"gamma must be in \[0, 1\)"):
         c.set_params(gamma=2.0).fit(*data())

@@ -71,6 +71,13 @@ def test_bad_policy_output_is_rejected(policy, message):
         sims.rollout(p, policy, p.test_starts(), 5)
 
 
+def test_huge_finite_commands_are_clipped_not_called_non_finite():
+    # their sum overflows to inf; no command is non-finite
+    p = Pendulum()
+    ro = sims.rollout(p, lambda y: np.full((len(y), 1), 1e308), p.test_starts()[:3], 2)
+    np.testing.assert_array_equal(ro.action, 5.0)
+
+
 def test_nan_midway_names_the_sample_and_run():
     def policy(y):
         u = np.zeros((len(y), 2))
@@ -86,18 +93,21 @@ def test_nan_midway_names_the_sample_and_run():
 def test_bad_start_states():
     with pytest.raises(ValueError, match="x0"):
         sims.rollout(Pendulum(), lambda y: y[:, :1], np.zeros((2, 3)), 5)
+    for bad in (np.nan, np.inf):  # gave an all-NaN run, a NaN cost and t_up 0, silently
+        with pytest.raises(ValueError, match=r"x0 must be finite: run 1 starts at \["):
+            sims.rollout(Pendulum(), lambda y: y[:, :1], np.array([[0.0, 0.0], [bad, 0.0]]), 5)
     with pytest.raises(ValueError, match="control_every"):
         sims.rollout(Pendulum(), lambda y: y[:, :1], np.zeros((2, 2)), 5, control_every=0)
 
 
 # ----------------------------------------------------------------- metrics
-def _rollout(q, v, cost, dt):
+def _rollout(q, v, cost, dt, n_act=1):
     q, v = np.atleast_2d(q).astype(float), np.atleast_2d(v).astype(float)
     n, T1 = q.shape
     return Rollout(
         state=np.stack((q, v), axis=-1),
         observation=np.zeros((n, T1, 2)),
-        action=np.zeros((n, T1 - 1, 1)),
+        action=np.zeros((n, T1 - 1, n_act)),
         cost=np.asarray(cost, dtype=float).reshape(n, T1 - 1),
         dt=dt,
     )
@@ -135,7 +145,7 @@ def test_door_metrics_on_hand_built_trajectories():
     )
     v = np.zeros_like(q)
     v[2, -1], v[3, -1] = 0.1, -0.049
-    ro = _rollout(q, v, np.arange(16.0).reshape(4, 4), dt)
+    ro = _rollout(q, v, np.arange(16.0).reshape(4, 4), dt, n_act=2)
     m = sims.metrics(Door("swing"), ro)
     np.testing.assert_array_equal(m["success"], [True, False, False, True])
     np.testing.assert_allclose(m["open_time"], [0.2, np.nan, 0.2, 0.3])
@@ -155,3 +165,27 @@ def test_metrics_of_real_runs_agree_with_the_definitions():
 def test_metrics_reject_unknown_systems():
     with pytest.raises(TypeError, match="Pendulum and Door"):
         sims.metrics(object(), _rollout([[0.0, 0.0]], [[0.0, 0.0]], [[0.0]], 0.1))
+
+
+def test_metrics_refuse_a_rollout_of_another_system():
+    # a pendulum run (P = 2, Q = 1) scored as the push door (P = 2, Q = 2) gave door metrics
+    pend = Pendulum()
+    ro = sims.rollout(pend, lambda y: np.zeros((len(y), 1)), pend.test_starts(), 4)
+    with pytest.raises(ValueError, match=r"rollout does not belong to door_push: .* action \(10, 4, 1\), "
+                                         r"but door_push has P = 2 state and Q = 2 command"):
+        sims.metrics(sims.make_system("door_push"), ro)
+    door = sims.make_system("door_push")
+    ro = sims.rollout(door, lambda y: np.zeros((len(y), 2)), door.test_starts(), 4)
+    with pytest.raises(ValueError, match="rollout does not belong to pendulum"):
+        sims.metrics(pend, ro)
+    with pytest.raises(ValueError, match=r"door_push_obstacle has P = 3 state"):
+        sims.metrics(sims.make_system("door_push_obstacle"), ro)
+    assert set(sims.metrics(door, ro)) == {"cost", "success", "open_time"}
+
+
+def test_metrics_refuse_rollout_arrays_that_disagree():
+    ro = _rollout([[0.0, 0.1, 0.2]], np.zeros((1, 3)), [[1.0, 2.0]], 0.1)
+    short = Rollout(state=ro.state, observation=ro.observation, action=ro.action, cost=ro.cost[:, :1],
+                    dt=ro.dt)
+    with pytest.raises(ValueError, match=r"cost \(1, 2\), got \(1, 2, 1\) and \(1, 1\)"):
+        sims.metrics(Pendulum(), short)

@@ -51,7 +51,7 @@ def dp_limit(params: dict, inputs: dict, out: Path) -> list[str]:
     return _write(out, _untimed(limit_metrics(params["task"], **params["arguments"])))
 
 
-@stage("global_lspi", version=1, sources=("baselines.global_lspi", "lwlspi", "sims"))
+@stage("global_lspi", version=1, sources=("baselines.global_lspi", "baselines._checks", "lwlspi", "sims"))
 def global_lspi(params: dict, inputs: dict, out: Path) -> list[str]:
     """Global LSPI (RBF(y) x quadratic(u) features) on one trial's babbling data, evaluated from
     the pendulum's test starts.

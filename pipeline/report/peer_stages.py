@@ -168,7 +168,7 @@ def gym_lwlspi(params: dict, inputs: dict, out: Path) -> list[str]:
 # =============================================================================================
 
 
-@stage("fqi_trial", version=1, sources=("baselines.fqi", "sims", "pipeline.data.gym_adapter",
+@stage("fqi_trial", version=1, sources=("baselines.fqi", "baselines._checks", "sims", "pipeline.data.gym_adapter",
                                         "pipeline.stages"))
 def fqi_trial(params: dict, inputs: dict, out: Path) -> list[str]:
     """FQI with extra trees on one batch, scored like LWLSPI.
