@@ -25,8 +25,9 @@ def installed(tmp_path_factory):
     # such as the editable install of this checkout, are not processed there)
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     wheel = next(wheels.glob("lwlspi-*.whl"))
+    clean = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # else pip may see a checkout's
     subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
-                   check=True, capture_output=True, timeout=300)
+                   check=True, capture_output=True, timeout=300, env=clean)  # egg-info as installed
     work = root / "work"
     work.mkdir()
     return venv, site, work
