@@ -8,6 +8,7 @@ point prints (no traceback) before exiting with status 2.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -457,6 +458,27 @@ def load_task(name: str) -> DictConfig:
     return OmegaConf.load(CONF_DIR / "task" / f"{name}.yaml")
 
 
+# The keys set on the command line of each config composed by `compose` (by id, dropped with the
+# config); under a Hydra app they are Hydra's task overrides.
+_CLI_KEYS: dict[int, frozenset[str]] = {}
+
+
+def _override_keys(overrides) -> frozenset[str]:
+    """The dotted keys of overrides such as 'model.gamma=0.5', '+data.mcap.x=1', '~key'."""
+    return frozenset(str(o).split("=", 1)[0].lstrip("+~") for o in overrides)
+
+
+def command_line_keys(cfg: DictConfig) -> frozenset[str]:
+    """The keys the user set on the command line (or in `compose`'s overrides) for cfg."""
+    if id(cfg) in _CLI_KEYS:
+        return _CLI_KEYS[id(cfg)]
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        return _override_keys(HydraConfig.get().overrides.task)
+    return frozenset()
+
+
 def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     """The (label, single-task config) pairs of a run, in order.
 
@@ -464,9 +486,11 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     a ``tasks`` list (e.g. +experiment=table1) each entry ``{task, label, overrides}`` gives a
     copy whose ``task`` node is loaded from conf/task/<task>.yaml and whose dotted
     ``overrides`` (``["data.n_episodes=35"]``) are merged on top. Values the user set on the
-    command line (e.g. model.gamma=0.5) apply to every entry; the ``${task.*}`` defaults of
-    the data/model/eval groups re-resolve per task.
+    command line (e.g. model.gamma=0.5) apply to every entry and win over an entry's own
+    override of the same key; the ``${task.*}`` defaults of the data/model/eval groups
+    re-resolve per task.
     """
+    cli = command_line_keys(cfg)
     base = _plain(cfg)
     entries = base.get("tasks")
     if entries is None:
@@ -489,7 +513,8 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
         for text in overrides:
             if "=" not in str(text):
                 raise ConfigError(f"tasks[{i}].overrides: expected 'key=value', got {text!r}")
-        one = OmegaConf.merge(one, OmegaConf.from_dotlist([str(t) for t in overrides]))
+        own = [str(t) for t in overrides if _override_keys([t]) - cli]  # the command line wins
+        one = OmegaConf.merge(one, OmegaConf.from_dotlist(own))
         label = str(entry.get("label") or entry.task)
         try:
             from pipeline.paths import safe_name
@@ -531,9 +556,13 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
 
     try:
         if GlobalHydra.instance().is_initialized():
-            return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-            return _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+            cfg = _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+        else:
+            with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+                cfg = _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+        _CLI_KEYS[id(cfg)] = _override_keys(overrides)
+        weakref.finalize(cfg, _CLI_KEYS.pop, id(cfg), None)
+        return cfg
     except (HydraException, OmegaConfBaseException) as e:
         raise ConfigError(composition_error(e)) from None
     except yaml.YAMLError as e:  # a config file (an experiment of one's own) that is not YAML

@@ -247,3 +247,29 @@ def test_values_lwlspi_cannot_fit_are_refused_before_any_stage(tmp_path):
         warnings.simplefilter("ignore")
         with pytest.raises(config.ConfigError, match=r"column 'cost' holds values beyond \+-1e\+50"):
             config.check(config.compose(DATASET_SETTINGS + [f"data.path={big}"]))
+
+
+def test_the_command_line_wins_over_an_experiment_entry_s_own_override():
+    """docs/pipeline.md: a value given on the command line always wins, for every task of a
+    multi-task run, also over a task entry's own override of that key."""
+    for overrides, want in ((["+experiment=sens_doors_iter1"], [1] * 5),
+                            (["+experiment=sens_doors_iter1", "model.max_iter=5"], [5] * 5)):
+        pairs = config.expand_tasks(config.compose(overrides))
+        assert [one.model.max_iter for _, one in pairs] == want
+    pairs = config.expand_tasks(config.compose(["+experiment=best_doors", "data.n_episodes=2"]))
+    assert {label: one.data.n_episodes for label, one in pairs}["door_swing_extra"] == 2
+    pairs = config.expand_tasks(config.compose(["+experiment=best_doors"]))
+    assert {label: one.data.n_episodes for label, one in pairs}["door_swing_extra"] == 35
+
+
+def test_the_command_line_wins_in_a_real_run_too(tmp_path):
+    """The same under the Hydra app (the keys are Hydra's task overrides): the fits ran with
+    the command line's max_iter, as the run records say."""
+    import polars as pl
+    from conftest import run_pipeline
+
+    out = tmp_path / "out"
+    proc = run_pipeline(out, "+experiment=sens_doors_iter1", "model.max_iter=2", "trials=1",
+                        "data.n_episodes=2", "data.n_steps=60", "eval.duration=0.1")
+    summary = Path(proc.stdout.strip().splitlines()[-1].removeprefix("summary: "))
+    assert pl.read_parquet(summary.parent / "metrics.parquet")["n_iter"].to_list() == [2] * 5
