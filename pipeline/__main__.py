@@ -308,6 +308,15 @@ def cli() -> None:
     one_line_warnings()
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # (a launcher's own handler is kept)
         signal.signal(signal.SIGTERM, _terminate)
+    try:
+        _cli()
+    except KeyboardInterrupt as e:  # outside a job (the precheck, a launcher waiting for its
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":  # jobs): no run folder
+            raise
+        _stopped(e)
+
+
+def _cli() -> None:
     argv = sys.argv[1:]
     multirun = [a for a in argv if a in ("-m", "--multirun")]
     if multirun:  # Hydra's parser takes it only before the overrides: put it there
@@ -323,12 +332,7 @@ def cli() -> None:
 
         SweepCallback.folder = None
         sys.argv.append("+hydra.callbacks.lwlspi_sweep._target_=pipeline.errors.SweepCallback")
-    try:
-        main()
-    except KeyboardInterrupt as e:  # outside a job (a launcher waiting for its jobs): no run folder
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        _stopped(e)
+    main()
     failed = _failed_jobs(started)
     if failed:
         bugs = [f for f in failed if _is_bug(Path(f) / "error.json")]
