@@ -813,10 +813,12 @@ class LWLSPI(Params):
         """Write the fitted model to one .npz file (plain arrays and a JSON header; no pickle).
 
         The same fit gives the same bytes: the per-iteration wall times in ``history_`` are
-        not saved (they are NaN after ``load``); everything that predicts is, bit for bit.
+        not saved (they are NaN after ``load``), nor is ``n_jobs`` (how many threads fitted,
+        not what: every n_jobs gives the same fit; 1 after ``load``); everything that
+        predicts is, bit for bit.
         """
         _check_fitted(self)
-        params = {k: _jsonable(v) for k, v in self.get_params().items() if k != "initial_policy"
+        params = {k: _jsonable(v) for k, v in self.get_params().items() if k not in ("initial_policy", "n_jobs")
                   and not (k in self._SAVED_ONLY_IF_SET and v is None)}
         if self.initial_policy is not None or self._initial_policy_lost:
             initial = "callable"

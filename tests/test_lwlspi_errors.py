@@ -243,3 +243,11 @@ def test_fit_chunks_takes_empty_chunks_and_loaders():
     got = model(max_memory=None).fit_chunks([empty, parts[0], functools.partial(lambda p: p, parts[1]),
                                              empty, parts[2]])
     assert got.theta_.tobytes() == ref.theta_.tobytes()
+
+
+def test_the_saved_bytes_do_not_depend_on_n_jobs(tmp_path):
+    y, u, yn, j = data(400)
+    for n_jobs in (1, 2):
+        model(n_jobs=n_jobs, max_memory=20_000).fit(y, u, yn, j).save(tmp_path / f"m{n_jobs}.npz")
+    assert (tmp_path / "m1.npz").read_bytes() == (tmp_path / "m2.npz").read_bytes()
+    assert LWLSPI.load(tmp_path / "m2.npz").n_jobs == 1
