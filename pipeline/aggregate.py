@@ -12,8 +12,11 @@ table: `pipeline.runs.param_frame`), and writes
     <folder>/aggregate.parquet          one row per (job, task label, trial)
     <folder>/aggregate_summary.parquet  one row per (job, task label): the summary entry
 
-Jobs that failed or did not finish are left out and counted. It runs by itself at the end
-of every multirun (`AggregateCallback`, conf/config.yaml).
+Jobs that failed or did not finish are left out and counted; damaged jobs (an unreadable
+summary.json or metrics.parquet) and folders with run records but no ``.hydra/`` are left out
+with a warning naming them. The ``policy`` and ``evaluation`` columns are relative to each
+job's folder. It runs by itself at the end of every multirun (`AggregateCallback`,
+conf/config.yaml).
 """
 
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
@@ -59,10 +62,39 @@ def sweep_jobs(folder: str | Path) -> list[Path]:
     return sorted(jobs, key=lambda j: _job_order(j.relative_to(folder).as_posix()))
 
 
+_RUN_RECORDS = (P.RUN_SUMMARY, P.RUN_METRICS, P.RUN_PROVENANCE, P.RUN_ERROR)
+
+
+def folders_without_hydra(folder: str | Path, jobs: list[Path] | None = None) -> list[Path]:
+    """Folders below a sweep folder that hold run records (summary.json, metrics.parquet,
+    provenance.json, error.json) but no Hydra ``.hydra/`` (a job whose .hydra/ was deleted, a
+    run folder copied in by hand), outside the job folders `jobs`: not read, only named."""
+    folder = Path(folder)
+    known = set(sweep_jobs(folder) if jobs is None else jobs)
+    found = set()
+    for name in _RUN_RECORDS:
+        for hit in folder.rglob(name):
+            parent = hit.parent
+            if parent == folder or parent in known or any(p in known for p in parent.parents):
+                continue
+            if any(part.startswith(".") for part in parent.relative_to(folder).parts):  # .submitit/, ...
+                continue
+            found.add(parent)
+    return sorted(found, key=lambda j: _job_order(j.relative_to(folder).as_posix()))
+
+
 def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
-    """(per-trial rows, per-job summary rows) of a sweep's finished jobs, also written there."""
+    """(per-trial rows, per-job summary rows) of a sweep's finished jobs, also written there.
+    A job's ``policy`` and ``evaluation`` columns stay relative to its own folder
+    (``<folder>/<job>/policies/...``)."""
     folder = Path(folder)
     jobs = sweep_jobs(folder)
+    orphans = folders_without_hydra(folder, jobs)
+    if orphans:
+        names = ", ".join(o.relative_to(folder).as_posix() for o in orphans)
+        log.warning(f"aggregate: {len(orphans)} folder(s) of {folder} hold run records but no .hydra/ "
+                    f"(Hydra's record of a job), left out: {names}; fix: run those jobs again (or put "
+                    f"their .hydra/ back)")
     trials, summaries, params, unfinished, damaged = [], [], [], [], []
     for job in jobs:
         job_id = job.relative_to(folder).as_posix()

@@ -7,13 +7,21 @@ A run folder holds
     per_iteration.parquet  one row per (task label, trial, iteration), with eval.per_iteration
     provenance.json        run id, time, git revision, package versions, overrides, cache keys
     summary.json           one entry per task run (printed at the end)
-    policies/<label>.npz   task=from_dataset: the fitted policy
+    policies/<label>/trial<i>.npz   each trial's policy (task=from_dataset: policies/<label>.npz)
+    rollouts/<label>/trial<i>/      each trial's evaluation rollouts
+    error.json             a run that failed or was interrupted (then no summary and no metrics)
+
+metrics.parquet's ``policy`` and ``evaluation`` columns are relative to the run folder
+(``policies/pendulum/trial0.npz``), so the file is the same bytes for the same config and a
+moved or copied folder still finds them (`resolve_output`).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -57,16 +65,108 @@ def git_revision() -> dict:
         return {"revision": None, "dirty": None}
 
 
+def _same_numbers(value):
+    """`value` with every number that a float holds exactly as a float (``0`` as ``0.0``,
+    ``1`` as ``1.0``; booleans stay booleans, ints beyond 2**53 stay ints), recursively: a
+    value typed ``noise.level=0`` or ``0.0`` hashes the same, as the stages' keys do."""
+    if isinstance(value, dict):
+        return {k: _same_numbers(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_same_numbers(v) for v in value]
+    if isinstance(value, int) and not isinstance(value, bool):
+        try:
+            as_float = float(value)
+        except OverflowError:
+            return value
+        return as_float if math.isfinite(as_float) and int(as_float) == value else value
+    return value
+
+
 def config_hash(cfg: DictConfig, data_sha256: str | None = None) -> str:
     """Hash of the resolved config without paths and labels, and of the data's content for a
     task on a user's file (data_sha256: data.path names a file that can change): equal
-    hashes, equal results."""
+    hashes, equal results. Numbers are compared by value (``eval.duration=1`` and ``1.0``
+    hash alike)."""
     doc = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     for key in ("paths", "name", "hydra"):
         doc.pop(key, None)
+    doc = _same_numbers(doc)
     if data_sha256 is not None:
         doc["data_sha256"] = data_sha256
     return digest(doc)
+
+
+# What a run writes into its folder (and nothing else there is the pipeline's): removed before
+# a run writes its records, so a folder written twice (the same hydra.run.dir) holds one outcome.
+RUN_FILES = (P.RUN_CONFIG, P.RUN_METRICS, P.RUN_PER_ITERATION, P.RUN_PROVENANCE, P.RUN_SUMMARY, P.RUN_ERROR)
+RUN_FOLDERS = (P.RUN_POLICY_DIR, P.RUN_ROLLOUT_DIR)
+OUTPUT_COLUMNS = ("policy", "evaluation")  # metrics.parquet's paths, relative to the run folder
+
+# Run folders whose records this process is writing (write_run started and did not finish):
+# a failure recorded there keeps this run's provenance.json and config.yaml, not an earlier run's.
+_WRITING: set[Path] = set()
+
+
+def clear_outputs(run_dir: Path, keep: tuple[str, ...] = ()) -> None:
+    """Remove what an earlier run left in `run_dir`: the files of `RUN_FILES` and the folders
+    of `RUN_FOLDERS` (but those in `keep`); Hydra's .hydra/, pipeline.log and anything else
+    stay."""
+    for name in RUN_FILES:
+        if name not in keep:
+            (run_dir / name).unlink(missing_ok=True)
+    for name in RUN_FOLDERS:
+        folder = run_dir / name
+        if name in keep:
+            continue
+        if folder.is_symlink() or folder.is_file():
+            folder.unlink()
+        elif folder.is_dir():
+            shutil.rmtree(folder)
+
+
+def stored_path(path: str | None, run_dir: Path) -> str | None:
+    """A path of a run's output as metrics.parquet stores it: relative to the run folder
+    (posix) when it is inside it, else as given."""
+    if path is None:
+        return None
+    try:
+        return Path(path).relative_to(run_dir).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def stored_frame(frame: pl.DataFrame, run_dir: Path) -> pl.DataFrame:
+    """`frame` with its `OUTPUT_COLUMNS` relative to the run folder (`stored_path`)."""
+    columns = [pl.Series(name, [stored_path(v, run_dir) for v in frame[name].to_list()], dtype=pl.Utf8)
+               for name in OUTPUT_COLUMNS if name in frame.columns]
+    return frame.with_columns(columns) if columns else frame
+
+
+def resolve_output(run_dir: str | os.PathLike, path: str | None,
+                   recorded_dir: str | os.PathLike | None = None) -> Path | None:
+    """Where a path that a run's records hold (metrics.parquet's ``policy`` / ``evaluation``, the
+    summary's ``policy_path``) is now, the run folder being `run_dir`: a relative path is taken
+    from the run folder. An absolute one (records written before the paths became relative,
+    or the summary's) is looked up in the run folder first when it pointed into it (into
+    `recorded_dir`, the summary's ``run_dir``, or into a ``policies/`` or ``rollouts/`` folder),
+    so a moved or copied run folder finds its own files; else it is returned as written.
+    None for no path."""
+    if path is None or str(path) == "":
+        return None
+    run_dir, p = Path(run_dir), Path(path)
+    if not p.is_absolute():
+        return run_dir / p
+    tails = []
+    if recorded_dir:
+        try:
+            tails.append(p.relative_to(recorded_dir))
+        except ValueError:
+            pass
+    tails += [Path(*p.parts[i:]) for i in range(len(p.parts) - 1, 0, -1) if p.parts[i] in RUN_FOLDERS]
+    for tail in tails:
+        if (run_dir / tail).exists():
+            return run_dir / tail
+    return p
 
 
 def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[str],
@@ -78,7 +178,8 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
 
     run_dir = Path(results.run_dir).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / P.RUN_ERROR).unlink(missing_ok=True)  # a run folder has one outcome: this one
+    clear_outputs(run_dir)  # a run folder has one outcome: this one (no earlier policies, metrics, error)
+    _WRITING.add(run_dir)
     try:
         run_id = run_dir.relative_to(paths.out).as_posix()
     except ValueError:
@@ -88,7 +189,7 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
     write_text(run_dir / P.RUN_CONFIG, to_yaml(cfg))
     for res in results.tasks:
         keep_outputs(run_dir, res)
-    trials = results.trials
+    trials = stored_frame(results.trials, run_dir)  # the same bytes wherever the folder is
     write_parquet(run_dir / P.RUN_METRICS, trials)
     per_it = results.per_iteration
     if per_it is not None:
@@ -119,6 +220,7 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
             report = paths.report_dir(str(name))
             write_json(report / P.RUN_SUMMARY, summary, sort_keys=False)
             write_parquet(report / P.RUN_METRICS, trials)
+    _WRITING.discard(run_dir)
     return run_dir / P.RUN_SUMMARY
 
 
@@ -127,7 +229,8 @@ def keep_outputs(run_dir: Path, res) -> None:
     nothing a run reports: each trial's policy (policies/<label>/trial<i>.npz; a task on a
     user's file: policies/<label>.npz) and evaluation rollouts (rollouts/<label>/trial<i>/).
     The `policy` and `evaluation` columns of the task's trials, and a file task's
-    ``policy_path``, point there."""
+    ``policy_path``, point there (absolute; metrics.parquet stores them relative to the run
+    folder: `stored_frame`)."""
     from pipeline.stages import POLICY, ROLLOUT_FILES
 
     label = P.safe_name(res.label, "task label")
@@ -218,8 +321,12 @@ def record_failure(run_dir: str | os.PathLike, paths: P.Paths, cfg_or_overrides=
         doc["run_id"] = run_dir.relative_to(paths.out).as_posix()
     except ValueError:
         doc["run_id"] = run_dir.as_posix()
-    for name in (P.RUN_SUMMARY, P.RUN_METRICS, P.RUN_PER_ITERATION):  # one outcome per folder,
-        (run_dir / name).unlink(missing_ok=True)                     # and no metrics for a failure
+    # one outcome per folder, and no metrics or policies for a failure; this run's provenance and
+    # config stay if it got as far as writing them, an earlier run's go
+    ours = run_dir in _WRITING
+    _WRITING.discard(run_dir)
+    if run_dir.is_dir():
+        clear_outputs(run_dir, keep=(P.RUN_PROVENANCE, P.RUN_CONFIG) if ours else ())
     target = write_json(run_dir / P.RUN_ERROR, doc, sort_keys=False)
     provenance = None
     if (run_dir / P.RUN_PROVENANCE).is_file():

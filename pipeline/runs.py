@@ -37,6 +37,7 @@ import os
 import re
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -451,6 +452,35 @@ def _write(paths: P.Paths, frame: pl.DataFrame) -> None:
                             f"rebuild --out {paths.out}` to add the missing rows from the run folders") from e
 
 
+def _table_error(e: OSError, paths: P.Paths, what: str) -> RunTableError:
+    """A RunTableError (errno kept) for an OSError while `what` (e.g. "lock"), naming the errno
+    and the fix."""
+    code = _errno.errorcode.get(e.errno, "") if e.errno else ""
+    where = e.filename or paths.runs
+    fix = {"ENOSPC": "free space", "EDQUOT": "free space",
+           "EROFS": f"remount {paths.out} read-write (or copy it elsewhere and give --out the copy)"
+           }.get(code, f"make {paths.runs} writable")
+    return RunTableError(e.errno, f"could not {what} the run table ({where}): {e.strerror or e} "
+                         f"({code or type(e).__name__}); the old table is unchanged. Fix: {fix}, then run "
+                         f"`python -m pipeline.runs rebuild --out {paths.out}`")
+
+
+@contextmanager
+def _table_lock(paths: P.Paths):
+    """The run table's fcntl lock (runs/.runs.lock); a folder that cannot hold it (read-only,
+    full, not permitted) is a RunTableError, not a traceback."""
+    try:
+        paths.runs.mkdir(parents=True, exist_ok=True)
+        lock = file_lock(paths.run_table_lock)
+        lock.__enter__()
+    except OSError as e:
+        raise _table_error(e, paths, "lock") from e
+    try:
+        yield
+    finally:
+        lock.__exit__(None, None, None)
+
+
 def scan(out: str | Path) -> pl.DataFrame:
     """The table as the run folders under `out` give it (no file read or written)."""
     rows = [r for folder in run_folders(out) for r in rows_from_run_folder(folder, out)]
@@ -458,7 +488,10 @@ def scan(out: str | Path) -> pl.DataFrame:
 
 
 def _rebuild_locked(paths: P.Paths, kind: str | None) -> tuple[pl.DataFrame, Path | None]:
-    moved = _move_aside(paths.run_table, kind) if kind and paths.run_table.exists() else None
+    try:
+        moved = _move_aside(paths.run_table, kind) if kind and paths.run_table.exists() else None
+    except OSError as e:
+        raise _table_error(e, paths, "move aside") from e
     frame = scan(paths.out)
     _write(paths, frame)
     return frame, moved
@@ -481,9 +514,8 @@ def append_runs(paths: P.Paths, rows: list[dict]) -> None:
     """Add (or replace: same run_id) the rows of a run to the run table, atomically and under a lock."""
     if not rows:
         return
-    paths.runs.mkdir(parents=True, exist_ok=True)
     new = to_frame(rows)
-    with file_lock(paths.run_table_lock):
+    with _table_lock(paths):
         old = _open_locked(paths)
         _write(paths, merge(old, new))
 
@@ -492,8 +524,7 @@ def rebuild(out: str | Path | None = None) -> tuple[pl.DataFrame, Path | None]:
     """Rebuild the table from the run folders; the old table (if any) is kept beside it as
     ``runs.parquet.bak-<UTC time>`` (``.corrupt-<UTC time>`` if damaged). Returns (table, old)."""
     paths = P.Paths.under(out or default_out())
-    paths.runs.mkdir(parents=True, exist_ok=True)
-    with file_lock(paths.run_table_lock):
+    with _table_lock(paths):
         kind = None
         if paths.run_table.exists():
             kind = "bak" if _load(paths.run_table) is not None else "corrupt"
@@ -509,7 +540,7 @@ def read_runs(out: str | Path | None = None) -> pl.DataFrame:
     frame = _load(paths.run_table)
     if frame is not None:
         return frame
-    with file_lock(paths.run_table_lock):
+    with _table_lock(paths):
         return _open_locked(paths)
 
 
@@ -627,7 +658,8 @@ def compare(frame: pl.DataFrame, runs: list[str], out: Path | None = None) -> tu
         name = f"{r['run_id']} [{r['label']}]"
         metrics[name] = [None if r[c] is None else f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c])
                          for c in metric_cols]
-        cfg_path = Path(r["run_dir"]) / P.RUN_CONFIG
+        folder = row_folder(r, out)
+        cfg_path = (folder or Path(r["run_dir"] or "")) / P.RUN_CONFIG
         configs[name] = _flatten(yaml.safe_load(cfg_path.read_text())) if cfg_path.exists() else {}
     keys = sorted(set().union(*[set(c) for c in configs.values()])) if configs else []
     differing = [k for k in keys if not k.startswith("paths.")
@@ -738,6 +770,21 @@ def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,
 # =============================================================================================
 
 
+def row_folder(row: dict, out: str | Path) -> Path | None:
+    """The run folder of a run-table row where it is now: ``<out>/<run_id>`` (a paths.out
+    that was moved or copied keeps its run_ids), else the recorded ``run_dir``; None if
+    neither is a folder (the run folder was deleted)."""
+    run_id, recorded = row.get("run_id"), row.get("run_dir")
+    candidates = []
+    if run_id and not Path(run_id).is_absolute():
+        candidates.append(Path(out) / run_id)
+    if recorded:
+        candidates.append(Path(recorded))
+    if run_id and Path(run_id).is_absolute():
+        candidates.append(Path(run_id))
+    return next((c for c in candidates if c.is_dir()), None)
+
+
 def _run_folder(frame: pl.DataFrame, run: str, out: Path) -> Path:
     for candidate in (Path(run).expanduser(), out / run):
         if (candidate / P.RUN_SUMMARY).is_file() or (candidate / P.RUN_ERROR).is_file():
@@ -745,7 +792,12 @@ def _run_folder(frame: pl.DataFrame, run: str, out: Path) -> Path:
     if not frame.is_empty():
         hit = frame.filter(pl.col("run_id") == run.rstrip("/"))
         if len(hit):
-            return Path(hit["run_dir"][0])
+            folder = row_folder(hit.row(0, named=True), out)
+            if folder is None:
+                raise UsageError(f"run {run!r} is in the run table but its folder is gone (neither {out / run} "
+                                 f"nor the recorded {hit['run_dir'][0]}): put it back, or `python -m pipeline.runs "
+                                 f"rebuild --out {out}` drops it from the table")
+            return folder
     raise UsageError(f"no run {run!r}: give a run_id of `python -m pipeline.runs` or a run folder")
 
 
@@ -755,34 +807,53 @@ def _run_id_of(frame: pl.DataFrame, run: str, out: Path) -> str | None:
         return run
     for candidate in (Path(run).expanduser(), out / run):
         if candidate.is_dir():
-            hit = frame.filter(pl.col("run_dir") == str(candidate.resolve()))
+            hit = frame.filter((pl.col("run_dir") == str(candidate.resolve()))
+                               | (pl.col("run_id") == _run_id(candidate, out)))
             if len(hit):
                 return hit["run_id"][0]
     return None
 
 
+def _trial_order(path: Path):
+    digits = re.sub(r"\D", "", path.stem)
+    return (int(digits) if digits else -1, path.name)
+
+
 def policy_files(run_dir: Path) -> dict[str, list[Path]]:
-    """{task label: its policy .npz files} of a run: metrics.parquet's `policy` column, the
-    summary's `policy_path` and ``policies/*.npz``, those that exist."""
+    """{task label: its policy .npz files} of a run: metrics.parquet's `policy` column (relative
+    to the run folder), the summary's `policy_path`, ``policies/*.npz`` and
+    ``policies/<label>/trial*.npz``, those that exist. Paths recorded absolute that pointed
+    into the run folder are found in it wherever it is now (`records.resolve_output`)."""
+    from pipeline.records import resolve_output
+
+    run_dir = Path(run_dir)
     found: dict[str, list[Path]] = {}
+    summary = _read_json(run_dir / P.RUN_SUMMARY) or {}
+    recorded = summary.get("run_dir") if isinstance(summary, dict) else None
 
     def add(label, path):
-        if path and Path(path).is_file() and Path(path) not in found.setdefault(label, []):
-            found[label].append(Path(path))
+        path = resolve_output(run_dir, path, recorded) if isinstance(path, (str, Path)) else None
+        if path is not None and path.is_file() and path not in found.setdefault(label, []):
+            found[label].append(path)
 
     metrics = run_dir / P.RUN_METRICS
     if metrics.is_file():
-        frame = pl.read_parquet(metrics)
+        try:
+            frame = pl.read_parquet(metrics)
+        except (pl.exceptions.PolarsError, OSError, ValueError):  # damaged: the folders below still say
+            frame = pl.DataFrame()
         if "policy" in frame.columns:
             labels = frame["label"] if "label" in frame.columns else pl.Series([None] * len(frame))
             for label, path in zip(labels.to_list(), frame["policy"].to_list(), strict=True):
                 add(label, path)
-    summary = _read_json(run_dir / P.RUN_SUMMARY) or {}
-    for entry in summary.get("tasks") or []:
+    for entry in (summary.get("tasks") if isinstance(summary, dict) else None) or []:
         add(entry.get("label"), entry.get("policy_path"))
     for path in sorted((run_dir / P.RUN_POLICY_DIR).glob("*.npz")):
         add(path.stem, path)
-    return found
+    for folder in sorted(p for p in (run_dir / P.RUN_POLICY_DIR).glob("*") if p.is_dir()):
+        for path in sorted(folder.glob("trial*.npz"), key=_trial_order):
+            add(folder.name, path)
+    return {label: paths for label, paths in found.items() if paths}
 
 
 def show(run_dir: Path) -> str:
@@ -838,7 +909,9 @@ def export_mlflow(frame: pl.DataFrame, out: str | Path, sweep: str | None = None
     task, config_hash, ...), metrics (the numeric columns), the run's status, and as
     artifacts its summary.json, metrics.parquet and policy .npz files. One MLflow experiment
     per sweep (named by sweep_id), "runs" for single runs. A row already exported (tag
-    ``lwlspi.row``) is skipped. Returns {"exported": n, "skipped": n, "uri": ...}."""
+    ``lwlspi.row``) is skipped. The run folder is ``<out>/<run_id>`` (or the recorded run_dir):
+    a row whose folder is gone is left out with a warning, not exported. Returns
+    {"exported": n, "skipped": n, "missing": n, "uri": ...}."""
     try:
         from mlflow.entities import Metric, Param, RunTag
         from mlflow.tracking import MlflowClient
@@ -855,10 +928,18 @@ def export_mlflow(frame: pl.DataFrame, out: str | Path, sweep: str | None = None
     client = MlflowClient(tracking_uri=mlflow_uri(out), registry_uri=mlflow_uri(out))
     if sweep is not None:
         _, frame = _sweep_rows(frame, sweep, out)
-    counts = {"exported": 0, "skipped": 0, "uri": mlflow_uri(out)}
+    counts = {"exported": 0, "skipped": 0, "missing": 0, "uri": mlflow_uri(out)}
     experiments: dict[str, str] = {}
     started = time.monotonic()
     for i, row in enumerate(frame.iter_rows(named=True)):
+        run_dir = row_folder(row, out)
+        if run_dir is None:  # not exported: a later export, once the folder is back, adds it
+            counts["missing"] += 1
+            print(f"warning: mlflow: {row['run_id']} [{row['label']}] left out: its run folder is gone "
+                  f"(neither {out / row['run_id']} nor the recorded {row['run_dir']}); put it back and export "
+                  f"again, or `python -m pipeline.runs rebuild --out {out}` drops it from the table",
+                  file=sys.stderr)
+            continue
         name = row["sweep_id"] or "runs"
         if name not in experiments:
             found = client.get_experiment_by_name(name)
@@ -884,11 +965,10 @@ def export_mlflow(frame: pl.DataFrame, out: str | Path, sweep: str | None = None
                    if row.get(c) is not None and not (isinstance(row[c], float) and math.isnan(row[c]))]
         client.log_batch(rid, metrics=metrics, params=[Param(k, _text(v)[:6000]) for k, v in params.items()],
                          tags=[RunTag("overrides", row["overrides"] or "")])
-        run_dir = Path(row["run_dir"])
         for f in (P.RUN_SUMMARY, P.RUN_METRICS, P.RUN_ERROR):
             if (run_dir / f).is_file():
                 client.log_artifact(rid, str(run_dir / f))
-        for path in policy_files(run_dir).get(row["label"], []) if run_dir.is_dir() else []:
+        for path in policy_files(run_dir).get(row["label"], []):
             client.log_artifact(rid, str(path), artifact_path="policies")
         end = start + row["duration_s"] if start and row["duration_s"] is not None else None
         client.set_terminated(rid, status={"ok": "FINISHED", "failed": "FAILED"}.get(row["status"], "KILLED"),
@@ -938,7 +1018,14 @@ def main(argv=None) -> int:
     if args.command == "list" and args.args:
         parser.error(f"list takes no run ids, got {' '.join(args.args)}: use show RUN or compare RUN RUN")
     try:
-        return _command(parser, args, out)
+        code = _command(parser, args, out)
+        sys.stdout.flush()  # here, so a closed pipe is caught below and not at exit
+        return code
+    except BrokenPipeError:  # `python -m pipeline.runs | head`: the reader has what it wanted
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # nothing left to flush at exit
+        os.close(devnull)
+        return 0
     except RunTableError as e:
         print(f"error: {e.strerror}", file=sys.stderr)
         return 2
@@ -985,7 +1072,8 @@ def _command(parser, args, out: Path) -> int:
         return 0
     if args.command == "export-mlflow":
         counts = export_mlflow(frame, out, args.sweep)
-        print(f"mlflow: {counts['exported']} run(s) exported, {counts['skipped']} already there; "
+        missing = f", {counts['missing']} left out (run folder gone)" if counts["missing"] else ""
+        print(f"mlflow: {counts['exported']} run(s) exported, {counts['skipped']} already there{missing}; "
               f"store {counts['uri']}")
         return 0
     recorded = len(frame)

@@ -103,3 +103,19 @@ def test_the_command_line_prints_the_swept_key(sweep):
     proc = _cli(sweep)
     assert proc.returncode == 0, proc.stderr
     assert "noise.level" in proc.stdout and proc.stdout.splitlines()[-1] == str(sweep / "aggregate.parquet")
+
+
+def test_a_job_folder_without_its_hydra_record_is_named_in_a_warning(sweep, caplog):
+    """A job whose .hydra/ was deleted (and a run folder copied in by hand) is left out with a
+    warning that names it, as a damaged job is. Before: dropped without a word."""
+    shutil.rmtree(sweep / "2" / ".hydra")
+    stray = sweep / "extra" / "copied"
+    shutil.copytree(sweep / "0", stray)
+    shutil.rmtree(stray / ".hydra")
+    _, per_job = aggregate(sweep)
+    assert per_job["job"].to_list() == ["0", "1"]
+    (line,) = [r.getMessage() for r in caplog.records if "no .hydra/" in r.getMessage()]
+    assert "2 folder(s)" in line and line.endswith("left out: 2, extra/copied; fix: run those jobs again "
+                                                   "(or put their .hydra/ back)")
+    proc = _cli(sweep)
+    assert proc.returncode == 0 and "no .hydra/" in proc.stderr and "left out: 2, extra/copied" in proc.stderr

@@ -1,5 +1,6 @@
 """Names taken from the config become one file or folder name under paths.out, never a path."""
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -47,3 +48,35 @@ def test_every_default_folder_is_under_paths_out(tmp_path):
     paths = Paths.under(tmp_path)
     for folder in (paths.cache, paths.datasets, paths.reports, paths.runs, paths.run_table.parent):
         assert tmp_path.resolve() in folder.parents
+
+
+def test_clearing_a_run_folder_removes_only_the_pipelines_own_outputs(tmp_path):
+    """Before a run writes into a folder an earlier run used, records.clear_outputs removes the
+    pipeline's files and folders there and nothing else: not Hydra's .hydra/, not the log, not a
+    user's file, and never what a symlinked policies/ points to."""
+    run = tmp_path / "run"
+    (run / "rollouts" / "a" / "trial0").mkdir(parents=True)
+    (run / ".hydra").mkdir()
+    kept = tmp_path / "elsewhere"
+    kept.mkdir()
+    (kept / "precious.npz").write_bytes(b"x")
+    (run / "policies").symlink_to(kept, target_is_directory=True)
+    for name in (*records.RUN_FILES, "pipeline.log", "notes.txt", "policies.txt"):
+        (run / name).write_text("x")
+    records.clear_outputs(run)
+    assert sorted(p.name for p in run.iterdir()) == [".hydra", "notes.txt", "pipeline.log", "policies.txt"]
+    assert (kept / "precious.npz").read_bytes() == b"x"
+
+
+def test_metrics_paths_are_stored_relative_to_the_run_folder_and_found_from_it(tmp_path):
+    run, moved = tmp_path / "a" / "run", tmp_path / "b" / "run"
+    assert records.stored_path(str(run / "policies" / "p" / "trial0.npz"), run) == "policies/p/trial0.npz"
+    assert records.stored_path("/elsewhere/x.npz", run) == "/elsewhere/x.npz" and records.stored_path(None, run) is None
+    (moved / "policies" / "policies").mkdir(parents=True)
+    (moved / "policies" / "policies" / "trial0.npz").write_bytes(b"x")
+    assert records.resolve_output(moved, "policies/policies/trial0.npz") == moved / "policies/policies/trial0.npz"
+    old = str(run / "policies" / "policies" / "trial0.npz")  # absolute, into the folder before it moved
+    assert records.resolve_output(moved, old, run) == moved / "policies" / "policies" / "trial0.npz"
+    assert records.resolve_output(moved, old) == moved / "policies" / "policies" / "trial0.npz"
+    assert records.resolve_output(moved, "/elsewhere/x.npz") == Path("/elsewhere/x.npz")
+    assert records.resolve_output(moved, None) is None

@@ -89,6 +89,41 @@ def test_rows_of_a_run_and_a_sweep(recorded):
     assert runs["trials"].to_list() == [2, 2, 2] and runs["cost_mean"].null_count() == 0
 
 
+def test_the_same_config_gives_the_same_metrics_bytes_and_config_hash(recorded):
+    """The single run (noise.level left at its default 0.0) and the sweep's noise.level=0 job
+    are one config: metrics.parquet is the same bytes (its policy and evaluation columns are
+    relative to the run folder, not absolute paths with a time stamp) and config_hash is equal
+    (0 and 0.0 hash alike). Before: the paths differed and so did the hashes."""
+    runs = R.read_runs(recorded)
+    single = runs.filter(pl.col("sweep_id").is_null()).row(0, named=True)
+    zero = runs.filter(pl.col("param.noise.level") == 0.0).row(0, named=True)
+    tenth = runs.filter(pl.col("param.noise.level") == 0.1).row(0, named=True)
+    a, b = (recorded / r["run_id"] / "metrics.parquet" for r in (single, zero))
+    assert a.read_bytes() == b.read_bytes()
+    metrics = pl.read_parquet(a)
+    assert metrics["policy"].to_list() == ["policies/pendulum/trial0.npz", "policies/pendulum/trial1.npz"]
+    assert metrics["evaluation"].to_list() == ["rollouts/pendulum/trial0", "rollouts/pendulum/trial1"]
+    assert all((recorded / single["run_id"] / p).exists() for p in metrics["policy"].to_list()
+               + metrics["evaluation"].to_list())
+    assert (recorded / "reports" / "latest" / "pendulum" / "metrics.parquet").read_bytes() == a.read_bytes()
+    assert single["config_hash"] == zero["config_hash"] != tenth["config_hash"]
+
+
+def test_config_hash_compares_numbers_by_value():
+    """eval.duration=1 and 1.0, noise.level=0 and the default 0.0: one hash (the stages' cache
+    keys are the same); another value, another hash. Booleans are not numbers, and ints a
+    float cannot hold stay apart."""
+    def h(*overrides):
+        return records.config_hash(config.compose(["trials=2", *overrides]))
+    assert h("eval.duration=1") == h("eval.duration=1.0") and h("eval.duration=10") == h()  # default 10.0
+    assert h("noise.level=0") == h("noise.level=0.0") == h()
+    assert h("noise.level=0.1") != h() and h("eval.duration=1.5") != h("eval.duration=1")
+    assert records._same_numbers({"a": True, "b": [1, 2.5], "c": {"d": 0}}) == {"a": True, "b": [1.0, 2.5],
+                                                                                 "c": {"d": 0.0}}
+    big = 2**60 + 1
+    assert records._same_numbers(big) == big and records._same_numbers(big) != records._same_numbers(big - 1)
+
+
 def test_a_rebuild_from_the_run_folders_gives_the_same_table(out):
     table = Paths.under(out).run_table
     before = pl.read_parquet(table)
@@ -308,6 +343,91 @@ def test_files_are_written_with_the_umask(tmp_path):
         assert target.stat().st_mode & 0o777 == 0o666 & ~mask
 
 
+def _plant_earlier_outputs(run_dir: Path, source: Path) -> None:
+    """What an earlier run of another task left in `run_dir` (a from_dataset policy, another
+    label's rollouts, per-iteration rows), next to files that are not the pipeline's."""
+    (run_dir / "policies").mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(next(source.rglob("trial0.npz")), run_dir / "policies" / "from_dataset.npz")
+    (run_dir / "rollouts" / "door_pull" / "trial0").mkdir(parents=True, exist_ok=True)
+    (run_dir / "rollouts" / "door_pull" / "trial0" / "starts.parquet").write_bytes(b"old")
+    (run_dir / "per_iteration.parquet").write_bytes(b"old")
+    (run_dir / "error.json").write_text('{"status": "failed"}')
+    (run_dir / ".hydra").mkdir(exist_ok=True)
+    (run_dir / ".hydra" / "overrides.yaml").write_text("[]\n")
+    (run_dir / "pipeline.log").write_text("earlier log\n")
+    (run_dir / "notes.txt").write_text("mine\n")
+
+
+def test_a_run_folder_written_twice_keeps_only_the_later_outcome(out):
+    """A run into a folder an earlier run used (the same hydra.run.dir) removes the earlier
+    run's outputs first (policies/, rollouts/, metrics, summary, error.json), and a failure
+    recorded there removes them too, provenance and config included: only the later outcome
+    is left. Hydra's .hydra/, pipeline.log and files that are not the pipeline's stay. Before:
+    a pendulum run listed the earlier policies/from_dataset.npz, a failure kept policies/."""
+    run_dir = out / "outputs" / "later" / "same"
+    _plant_earlier_outputs(run_dir, out / "outputs")
+    _new_run(out, "same")
+    assert not (run_dir / "policies" / "from_dataset.npz").exists() and not (run_dir / "error.json").exists()
+    assert not (run_dir / "rollouts" / "door_pull").exists() and not (run_dir / "per_iteration.parquet").exists()
+    assert sorted(p.name for p in (run_dir / "policies").iterdir()) == ["pendulum"]
+    assert list(R.policy_files(run_dir)) == ["pendulum"]
+    assert (run_dir / "notes.txt").read_text() == "mine\n" and (run_dir / "pipeline.log").is_file()
+    assert (run_dir / ".hydra" / "overrides.yaml").is_file()
+    # a failure into it: no policies, rollouts, metrics, summary, nor the earlier provenance and config
+    records.record_failure(run_dir, Paths.under(out), ["seed=1"], OSError(errno.ENOSPC, "No space left on device"))
+    left = sorted(p.name for p in run_dir.iterdir())
+    assert left == [".hydra", "error.json", "notes.txt", "pipeline.log"], left
+    (row,) = R.read_runs(out).filter(pl.col("run_id") == "outputs/later/same").iter_rows(named=True)
+    assert row["status"] == "failed" and row["overrides"] == "seed=1"
+    assert R.policy_files(run_dir) == {} and "status: failed" in R.show(run_dir)
+
+
+def test_a_failure_while_the_records_are_written_keeps_this_runs_provenance(out, monkeypatch):
+    """A run that fails after writing its provenance.json and config.yaml (a full disk at
+    summary.json) keeps those two, its own, and loses its policies and metrics."""
+    run_dir = out / "outputs" / "later" / "half"
+    _plant_earlier_outputs(run_dir, out / "outputs")
+    real = records.write_json
+
+    def full_at_summary(path, *args, **kwargs):
+        if Path(path).name == "summary.json":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(records, "write_json", full_at_summary)
+    overrides = [f"paths.out={out}", *TINY]
+    cfg = config.compose(overrides)
+    with pytest.raises(OSError, match="No space"):
+        run_experiment(cfg, run_dir=run_dir, overrides=overrides)
+    written = json.loads((run_dir / "provenance.json").read_text())["time"]
+    monkeypatch.setattr(records, "write_json", real)
+    records.record_failure(run_dir, Paths.under(out), cfg, OSError(errno.ENOSPC, "No space left on device"))
+    left = sorted(p.name for p in run_dir.iterdir())
+    assert left == [".hydra", "config.yaml", "error.json", "notes.txt", "pipeline.log", "provenance.json"], left
+    assert json.loads((run_dir / "provenance.json").read_text())["time"] == written
+
+
+def test_a_read_only_paths_out_is_one_line_not_a_traceback(out, monkeypatch, capsys):
+    """`rebuild` (and any writer) on a read-only paths.out cannot even open runs/.runs.lock:
+    RunTableError naming EROFS and the fix, exit status 2. Before: an OSError traceback, exit 1."""
+    table = Paths.under(out).run_table
+    good = table.read_bytes()
+
+    def read_only(path):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+
+    monkeypatch.setattr(R, "file_lock", read_only)
+    assert R.main(["rebuild", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: could not lock the run table") and "(EROFS)" in err
+    assert "remount" in err and "rebuild --out" in err and "Traceback" not in err
+    summary = {"run_id": "outputs/x", "overrides": [], "tasks": [{"label": "x", "task": "pendulum"}]}
+    with pytest.raises(R.RunTableError, match="EROFS") as caught:
+        R.append_runs(Paths.under(out), R.table_rows(summary, None, out / "outputs" / "x", out))
+    assert caught.value.errno == errno.EROFS
+    assert table.read_bytes() == good and not list(table.parent.glob("runs.parquet.*"))
+
+
 # =============================================================================================
 # The command line: sort, best, columns, formats, plot, show
 # =============================================================================================
@@ -408,7 +528,8 @@ def test_show_prints_a_snippet_that_loads_the_policy(recorded):
     snippet = "\n".join(ln.strip() for ln in lines[lines.index("use it:") + 1:])
     assert snippet.startswith("from lwlspi import LWLSPI\nm = LWLSPI.load(") and "m.policy(y)" in snippet
     metrics = pl.read_parquet(recorded / run_id / "metrics.parquet")
-    path = metrics["policy"][0]
+    assert metrics["policy"][0] == "policies/pendulum/trial0.npz"  # relative to the run folder
+    path = str(recorded / run_id / metrics["policy"][0])
     assert f"pendulum: {path}" in proc.stdout and Path(path).is_file()
     y = np.array([[0.1, -0.2], [3.0, 0.5]])
     scope = {"y": y}
@@ -458,6 +579,67 @@ def test_export_to_mlflow_reads_back_with_mlflows_client(out, monkeypatch, tmp_p
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.splitlines()[-1].startswith("mlflow: 0 run(s) exported, 4 already there")
     assert R.export_mlflow(runs, out, sweep=_sweep(out), log=lambda line: None)["skipped"] == 2
+
+
+def test_a_moved_paths_out_finds_its_files_and_exports_them(out, tmp_path, capsys):
+    """`mv paths.out elsewhere`: show lists and loads RUN/policies/... from the run folder where
+    it is now, before and after `rebuild`, also for records that hold absolute paths into the
+    old place (as written before the paths became relative); export-mlflow logs the moved runs
+    with their files and leaves out, with a warning, a run whose folder was deleted. Before:
+    "no policy file found", runs exported FINISHED without artifacts, a deleted one too."""
+    from mlflow.tracking import MlflowClient
+
+    runs = R.read_runs(out)
+    single = runs.filter(pl.col("sweep_id").is_null())["run_id"][0]
+    job0, job1 = sorted(runs.filter(pl.col("sweep_id").is_not_null())["run_id"].to_list())
+    metrics_file = out / single / "metrics.parquet"
+    old = pl.read_parquet(metrics_file)
+    old.with_columns(pl.concat_str([pl.lit(f"{out / single}/"), pl.col(c)]).alias(c)
+                     for c in ("policy", "evaluation")).write_parquet(metrics_file)
+    moved = tmp_path / "moved"
+    out.rename(moved)
+    shutil.rmtree(moved / job1)
+
+    def shows(run_id):
+        proc = _cli(moved, "show", run_id)
+        assert proc.returncode == 0, proc.stderr
+        for i in (0, 1):
+            assert f"pendulum: {moved / run_id / 'policies' / 'pendulum' / f'trial{i}.npz'}" in proc.stdout
+        assert "loaded trial0.npz" in proc.stdout and str(out) not in proc.stdout
+
+    for run_id in (single, job0):
+        shows(run_id)
+    gone = _cli(moved, "show", job1)
+    assert gone.returncode == 2 and gone.stderr.count("\n") == 1 and "folder is gone" in gone.stderr
+    counts = R.export_mlflow(R.read_runs(moved), moved, log=lambda line: None)
+    assert counts["exported"] == 2 and counts["missing"] == 1
+    err = capsys.readouterr().err
+    assert f"warning: mlflow: {job1} [pendulum] left out: its run folder is gone" in err
+    client = MlflowClient(tracking_uri=R.mlflow_uri(moved))
+    found = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert sorted(r.data.tags["run_id"] for r in found) == sorted([single, job0])
+    for run in found:
+        assert run.info.status == "FINISHED"
+        assert {a.path for a in client.list_artifacts(run.info.run_id)} >= {"summary.json", "metrics.parquet",
+                                                                           "policies"}
+        assert [Path(a.path).name for a in client.list_artifacts(run.info.run_id, "policies")] == [
+            "trial0.npz", "trial1.npz"]
+    assert _cli(moved, "rebuild").returncode == 0
+    for run_id in (single, job0):
+        shows(run_id)
+    assert sorted(R.read_runs(moved)["run_dir"].to_list()) == sorted([str(moved / single), str(moved / job0)])
+
+
+def test_a_closed_pipe_ends_the_listing_quietly(recorded):
+    """`python -m pipeline.runs | head`: the reader closes the pipe early; no BrokenPipeError
+    traceback, exit status 0."""
+    for args in (["--format", "csv"], ["--all-columns"], ["show", _sweep(recorded) + "/0"]):
+        proc = subprocess.Popen([sys.executable, "-m", "pipeline.runs", *args, "--out", str(recorded)],
+                                cwd=PROJECT_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=pipeline_env())
+        proc.stdout.close()  # closed before the first write
+        err = proc.stderr.read().decode()
+        assert proc.wait(timeout=120) == 0, err
+        assert "Traceback" not in err and "BrokenPipe" not in err, err
 
 
 # =============================================================================================
