@@ -155,12 +155,15 @@ class AggregateCallback(Callback):
 def _print(per_job: pl.DataFrame) -> None:
     """The headline columns of a sweep: job, label, the swept keys, the metrics."""
     show = [c for c in ("job", "label", "trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
-                        "success_rate") if c in per_job.columns]
+                        "success_rate", "td_rmse_heldout") if c in per_job.columns
+            and per_job[c].null_count() < len(per_job)]  # (a task on a user's file has no cost)
     varying = [c for c in per_job.columns if "." in c and not c.startswith("paths.")
-               and per_job[c].n_unique() > 1]  # the swept keys
+               and per_job[c].n_unique() > 1]  # the swept keys, as typed (1e-06, not 0.000)
+    table = per_job.with_columns(pl.col(c).map_elements(lambda v: f"{v:g}", return_dtype=pl.Utf8)
+                                 for c in varying if per_job[c].dtype.is_float())
     with pl.Config(tbl_rows=100, tbl_cols=20, float_precision=3, tbl_hide_dataframe_shape=True,
                    tbl_width_chars=160, tbl_hide_column_data_types=True):
-        print(per_job.select(list(dict.fromkeys(show[:2] + varying + show[2:]))))
+        print(table.select(list(dict.fromkeys(show[:2] + varying + show[2:]))))
 
 
 def main(argv=None) -> int:

@@ -119,3 +119,18 @@ def test_a_job_folder_without_its_hydra_record_is_named_in_a_warning(sweep, capl
                                                    "(or put their .hydra/ back)")
     proc = _cli(sweep)
     assert proc.returncode == 0 and "no .hydra/" in proc.stderr and "left out: 2, extra/copied" in proc.stderr
+
+
+def test_the_printed_sweep_table_shows_swept_values_as_typed(capsys):
+    """fig4_noise's 1e-06 and 1e-05 printed as 0.000 with three decimals; a task on a user's
+    file has no cost: its columns are left out and the held-out TD error shown."""
+    import polars as pl
+
+    from pipeline.aggregate import _print
+
+    _print(pl.DataFrame({"job": [0, 1, 2], "label": ["x"] * 3, "noise.level": [1e-6, 1e-5, 0.1],
+                         "trials": [1, 1, 1], "cost_mean": [None, None, None],
+                         "td_rmse_heldout": [0.1, 0.2, 0.3]}, schema_overrides={"cost_mean": pl.Float64}))
+    out = capsys.readouterr().out
+    assert "1e-06" in out and "1e-05" in out and "0.000" not in out
+    assert "cost_mean" not in out and "td_rmse_heldout" in out
