@@ -10,13 +10,21 @@ The rules, and how they are kept:
 - *Atomic.* A stage writes into a fresh temporary folder ``<stage>/.tmp/<key>.<pid>.<rand>``;
   the manifest is written last, then the folder is renamed to its final name. A stage killed
   midway leaves only a temporary folder, which is never read and is removed by the next
-  writer of that key.
+  writer of that key, or by `prune` (whenever no writer of that key is at work).
 - *Trusted only when whole.* An entry is used only when its manifest parses and every file
   it lists has the recorded size and sha256. Anything else (a missing manifest, a truncated
   file, a flipped byte) is moved aside and recomputed.
 - *Concurrent jobs.* The writer of a key holds an exclusive ``fcntl.flock`` on
   ``<stage>/.locks/<key>.lock``. A second job needing the same key waits for the lock, then
   finds the entry complete and uses it: both get the same bytes, computed once.
+- *Pinned while used.* A process registers every entry it looks up or writes in its own file
+  ``<cache>/.readers/<host>.<pid>.<rand>`` (one ``stage/key`` line each), which it holds
+  ``flock``-ed for as long as a `Cache` or an `Entry` of that cache lives in it (the kernel
+  drops the lock when the process dies). It registers an entry while it holds the entry's
+  lock shared and has just verified it; `prune` removes an entry only while it holds the
+  entry's lock exclusive (taken without waiting: a writer at work means "in use") and no live
+  registration names it. So an entry a running job is using never disappears under it, and
+  an entry removed before a job looks it up is simply missing there: recomputed.
 """
 
 from __future__ import annotations
@@ -29,10 +37,13 @@ import logging
 import math
 import os
 import shutil
+import socket
+import threading
 import time
 import uuid
+import weakref
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata as _metadata
 from pathlib import Path
 from typing import Any
@@ -40,6 +51,7 @@ from typing import Any
 from pipeline.io import fsync_dir
 
 MANIFEST = "manifest.json"
+READERS = ".readers"  # <cache>/.readers/<host>.<pid>.<rand>: the entries a live process uses
 _HASH_CHUNK = 1 << 20
 
 # For tests of a killed stage: when this variable names a stage, its writer pauses after the
@@ -162,6 +174,8 @@ class Entry:
     key: str
     path: Path
     computed: bool
+    # this process's registration of the entry (see _Pins): prune keeps it while the Entry lives
+    pins: Any = field(default=None, compare=False, repr=False)
 
     def file(self, name: str) -> Path:
         """The path of one of the entry's files; KeyError if the stage did not write it."""
@@ -225,11 +239,97 @@ def file_lock(path: Path):
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
+@contextlib.contextmanager
+def _shared_lock(path: Path):
+    """A shared fcntl lock on an entry's lock file while it is verified and registered (waits
+    for a writer or a prune of that key). Where the lock file cannot be opened (a read-only
+    cache, a damaged .locks) nothing can write or prune the entry either: no lock."""
+    try:
+        path.parent.mkdir(exist_ok=True)
+        f = open(path, "a+")
+    except OSError:
+        yield
+        return
+    with f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+class _Pins:
+    """The entries of one cache that this process uses, registered in its own file
+    ``<cache>/.readers/<host>.<pid>.<rand>`` (one ``stage/key`` line each), which it holds
+    flock-ed exclusive until this object is garbage (every `Cache` and `Entry` of the cache in
+    this process gone) or the process dies. `prune` spares every entry a locked file names."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.path: Path | None = None
+        self._file = None
+        self._pid = None
+        self._keys: set[tuple[str, str]] = set()
+        self._mutex = threading.Lock()
+
+    def add(self, stage: str, key: str) -> None:
+        """Register an entry (call with its lock held, after verifying it). On a cache where the
+        file cannot be written (read-only) nothing is registered: nothing can prune it either."""
+        with self._mutex:
+            if self._pid != os.getpid():  # first use, or a forked child: a file of its own
+                self._file, self._pid, self._keys = None, os.getpid(), set()
+            if (stage, key) in self._keys:
+                return
+            try:
+                if self._file is None:
+                    folder = self.root / READERS
+                    folder.mkdir(exist_ok=True)
+                    path = folder / f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
+                    f = open(path, "a")  # prune leaves an unlocked file younger than a minute
+                    fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+                    self._file, self.path = f, path
+                self._file.write(f"{stage}/{key}\n")
+                self._file.flush()
+                self._keys.add((stage, key))
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            if self._file is not None and self._pid == os.getpid():
+                self.path.unlink(missing_ok=True)
+                self._file.close()
+            self._file = None
+
+    __del__ = close
+
+    def __reduce__(self):  # a registration does not travel to another process
+        return (_no_pins, ())
+
+
+def _no_pins() -> None:
+    return None
+
+
+_PINS: weakref.WeakValueDictionary[str, _Pins] = weakref.WeakValueDictionary()
+_PINS_MUTEX = threading.Lock()
+
+
+def _pins_for(root: Path) -> _Pins:
+    with _PINS_MUTEX:
+        name = os.path.realpath(root)
+        pins = _PINS.get(name)
+        if pins is None:
+            pins = _PINS[name] = _Pins(Path(name))
+        return pins
+
+
 class Cache:
     """The stage cache rooted at one folder (``paths.cache``)."""
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
+        self._pins = _pins_for(self.root)
         # entries verified in this process, with the (name, size, mtime) of their files: a
         # later lookup re-hashes only an entry whose files changed on disk since
         self._trusted: dict[tuple[str, str], tuple[Entry, tuple]] = {}
@@ -272,15 +372,29 @@ class Cache:
     def entry_path(self, stage: str, key: str) -> Path:
         return self.root / stage / key
 
+    def _lock_path(self, stage: str, key: str) -> Path:
+        return self.root / stage / ".locks" / f"{key}.lock"
+
     def lookup(self, stage: str, key: str) -> Entry | None:
-        """The entry if it is present and whole, else None (nothing is written)."""
+        """The entry if it is present and whole, else None. Nothing is written but, for an entry
+        found, its lock file and this process's registration of it (`prune` then keeps it)."""
         path = self.entry_path(stage, key)
         known = self._trusted.get((stage, key))
         if known is not None and known[1] == self._stats(path):
             return known[0]
+        if not path.is_dir():
+            self._trusted.pop((stage, key), None)
+            return None
+        with _shared_lock(self._lock_path(stage, key)):  # no prune between verify and register
+            return self._lookup_locked(stage, key)
+
+    def _lookup_locked(self, stage: str, key: str) -> Entry | None:
+        """`lookup` with the key's lock held (shared or exclusive) by the caller."""
+        path = self.entry_path(stage, key)
         if path.is_dir() and verify(path, key):
+            self._pins.add(stage, key)
             self._touch(path)
-            entry = Entry(stage, key, path, computed=False)
+            entry = Entry(stage, key, path, computed=False, pins=self._pins)
             self._trusted[(stage, key)] = (entry, self._stats(path))
             return entry
         self._trusted.pop((stage, key), None)
@@ -304,7 +418,7 @@ class Cache:
             logging.getLogger("pipeline").warning(f"cache: {lock} was a folder, not a lock file; removed")
             _remove(lock)
         with file_lock(lock):
-            hit = self.lookup(stage, key)  # another job may have finished it while we waited
+            hit = self._lookup_locked(stage, key)  # another job may have finished it while we waited
             if hit is not None:
                 return hit
             final = self.entry_path(stage, key)
@@ -339,6 +453,7 @@ class Cache:
                     os.fsync(f.fileno())
                 os.rename(tmp, final)
                 fsync_dir(final.parent)
+                self._pins.add(stage, key)
                 # what computing it cost, beside the entry (for `profile`; an entry's own bytes
                 # do not depend on who computed it, or how fast)
                 with contextlib.suppress(OSError):
@@ -347,26 +462,66 @@ class Cache:
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise
-        self._trusted[(stage, key)] = (Entry(stage, key, final, computed=False), self._stats(final))
-        return Entry(stage, key, final, computed=True)
+        self._trusted[(stage, key)] = (Entry(stage, key, final, computed=False, pins=self._pins),
+                                       self._stats(final))
+        return Entry(stage, key, final, computed=True, pins=self._pins)
 
 
 # ---------------------------------------------------------------------------------------------
 # Size and pruning (python -m pipeline.cache du | prune)
 # ---------------------------------------------------------------------------------------------
 
+# A launcher's plan folder (.graph/<time>: its waves' plans and logs) goes only when nothing in
+# it changed for this many days (or --older-than, if more): nothing tells whether the run that
+# owns it is still waiting on a wave, and its workers read the plan from there.
+GRAPH_SAFE_DAYS = 7.0
+# An unlocked registration file younger than this may be one being created (it is locked right
+# after): kept. Older unlocked ones were left by dead processes: removed.
+_READER_GRACE_S = 60.0
+_PRUNE_BATCH = 256  # entries locked at once by prune
+
+
+class PruneError(OSError):
+    """prune could not remove something (a read-only cache, another user's files). `removed`
+    lists what it removed before; an entry goes by one rename, so none is left half-deleted."""
+
+    removed: list[Path]
+
+
+def _listdir(folder: Path) -> list[Path]:
+    try:
+        return sorted(folder.iterdir())
+    except OSError:  # missing, a file, vanished meanwhile
+        return []
+
 
 def _entries(root: Path):
     """(stage, entry folder) of every whole-looking entry (a folder with a manifest)."""
-    if not root.is_dir():
-        return
-    for stage_dir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        for entry in sorted(p for p in stage_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+    for stage_dir in (p for p in _listdir(root) if p.is_dir() and not p.name.startswith(".")):
+        for entry in (p for p in _listdir(stage_dir) if p.is_dir() and not p.name.startswith(".")):
             yield stage_dir.name, entry
 
 
+def _mtime(path: Path) -> float | None:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return None
+
+
 def _size(path: Path) -> int:
-    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+    total = 0
+    for f in path.rglob("*"):
+        with contextlib.suppress(OSError):  # removed meanwhile (a writer replacing a bad entry)
+            if f.is_file():
+                total += f.stat().st_size
+    return total
+
+
+def _newest(path: Path) -> float | None:
+    """The latest mtime of a folder and of everything in it."""
+    times = [t for t in (_mtime(p) for p in [path, *path.rglob("*")]) if t is not None]
+    return max(times, default=None)
 
 
 def usage(root: str | os.PathLike) -> dict[str, dict[str, int]]:
@@ -374,62 +529,223 @@ def usage(root: str | os.PathLike) -> dict[str, dict[str, int]]:
     out: dict[str, dict[str, int]] = {}
     now = time.time()
     for stage, entry in _entries(Path(root)):
+        mtime = _mtime(entry)
+        if mtime is None:  # removed meanwhile
+            continue
         row = out.setdefault(stage, {"entries": 0, "bytes": 0, "oldest_days": 0})
         row["entries"] += 1
         row["bytes"] += _size(entry)
-        row["oldest_days"] = max(row["oldest_days"], int((now - entry.stat().st_mtime) // 86400))
+        row["oldest_days"] = max(row["oldest_days"], int((now - mtime) // 86400))
     return out
 
 
+def _try_lock(held: contextlib.ExitStack, path: Path, dry_run: bool) -> bool:
+    """Take the exclusive lock `path` without waiting, kept until `held` closes. False when
+    someone holds it: a writer of that key at work, or a job verifying the entry to use it."""
+    fd = None
+    try:
+        path.parent.mkdir(exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        with contextlib.suppress(OSError):  # a read-only cache: an existing lock file still locks
+            fd = os.open(path, os.O_RDONLY)
+        if fd is None:
+            if dry_run:  # no lock file and none can be made: no writer can hold it either
+                return True
+            raise e
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return False
+    except OSError:
+        os.close(fd)
+        raise
+    held.callback(os.close, fd)
+    return True
+
+
+def _pinned(root: Path, stale: list[Path] | None = None) -> set[tuple[str, str]]:
+    """(stage, key) of every entry a live process has registered (see _Pins); the registration
+    files of dead processes (unlocked, older than a minute) go to `stale`."""
+    pinned: set[tuple[str, str]] = set()
+    for path in _listdir(root / READERS):
+        try:
+            f = open(path)
+        except OSError:
+            continue
+        with f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except OSError:  # locked by its (live) process; or unknown: count it as live
+                for line in f.read().splitlines():
+                    stage, _, key = line.partition("/")
+                    pinned.add((stage, key))
+                continue
+            age = time.time() - (_mtime(path) or time.time())
+            if stale is not None and age > _READER_GRACE_S:
+                stale.append(path)
+    return pinned
+
+
+def _set_aside(entry: Path) -> Path | None:
+    """Move an entry out of its place in one rename (into its stage's .tmp), and drop its
+    profile record; the moved folder (or None if the entry was gone already)."""
+    tmp_root = entry.parent / ".tmp"
+    tmp_root.mkdir(exist_ok=True)
+    aside = tmp_root / f"{entry.name}.pruned.{uuid.uuid4().hex[:8]}"
+    try:
+        os.rename(entry, aside)
+    except FileNotFoundError:  # another prune, or a writer replacing a bad entry, was first
+        return None
+    (entry.parent / ".profile" / f"{entry.name}.json").unlink(missing_ok=True)
+    return aside
+
+
+def _rmtree(path: Path) -> None:
+    """Remove a leftover folder (or file); OSError if it cannot be (not if it is gone)."""
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+    except FileNotFoundError:
+        pass
+
+
 def prune(root: str | os.PathLike, older_than_days: float | None = None,
-          max_bytes: int | None = None, dry_run: bool = False) -> list[Path]:
+          max_bytes: int | None = None, dry_run: bool = False,
+          in_use: list[Path] | None = None) -> list[Path]:
     """Remove entries not used for `older_than_days`, then the least recently used ones until the
     cache holds at most `max_bytes`; also leftovers of killed writers and old plan folders.
+    Returns the removed folders (with `dry_run`: those it would remove, nothing is touched).
 
     "Used" = looked up or written (each use sets the entry folder's mtime). Removing an entry
-    is always safe: the next run that needs it computes it again, with the same bytes.
-    Returns the removed folders.
+    is safe: the next run that needs it computes it again, with the same bytes. It never
+    breaks a running job:
+
+    - an entry is removed only while prune holds its lock (``<stage>/.locks/<key>.lock``),
+      taken without waiting; a writer of that key at work or a job verifying it holds that
+      lock, so the entry is skipped (appended to `in_use`) instead;
+    - and only when no live process has registered it in ``<cache>/.readers/`` (every process
+      registers, under that lock, each entry it looks up or writes, and keeps the registration
+      while it holds a `Cache` or an `Entry` of that cache): skipped too, into `in_use`.
+      Skipped entries still count towards `max_bytes`: the next older ones go in their place;
+    - an entry goes by one rename out of its place (then its files are deleted), so a job
+      finds it whole or missing, never half-deleted; missing, it is recomputed;
+    - a writer's temporary folder ``<stage>/.tmp/<key>.*`` is removed, whatever its age, when
+      the key's lock is free: a live writer holds it from creating that folder until it
+      renames it into place, so a free lock means the folder was left by a killed writer;
+    - a launcher's plan folder ``.graph/<time>`` goes only when nothing in it changed for
+      `older_than_days` and at least GRAPH_SAFE_DAYS (7 days): a run may still be waiting
+      on its wave;
+    - registration files of dead processes (unlocked, older than a minute) are removed.
+
+    Raises PruneError (an OSError) when something cannot be removed, e.g. on a read-only
+    cache; its `removed` lists what went before.
     """
     root = Path(root)
+    removed: list[Path] = []
+    in_use = [] if in_use is None else in_use
+    if not root.is_dir():
+        return removed
     now = time.time()
-    entries = sorted(((e.stat().st_mtime, stage, e) for stage, e in _entries(root)), key=lambda t: t[0])
-    doomed = [e for mtime, _, e in entries
-              if older_than_days is not None and now - mtime > older_than_days * 86400]
-    if max_bytes is not None:
-        sizes = {e: _size(e) for _, _, e in entries}
-        total = sum(sizes[e] for _, _, e in entries if e not in doomed)
-        for _, _, e in entries:
-            if total <= max_bytes:
+    entries = sorted(((m, stage, e) for stage, e in _entries(root) if (m := _mtime(e)) is not None),
+                     key=lambda t: t[0])
+    sizes = {e: _size(e) for _, _, e in entries} if max_bytes is not None else {}
+    total = sum(sizes.values())
+
+    def wanted(mtime: float) -> bool:
+        return ((older_than_days is not None and now - mtime > older_than_days * 86400)
+                or (max_bytes is not None and total > max_bytes))
+
+    stale: list[Path] = []
+    try:
+        for start in range(0, len(entries), _PRUNE_BATCH):
+            batch = entries[start:start + _PRUNE_BATCH]
+            if not wanted(batch[0][0]):  # oldest first, and the total only shrinks: done
                 break
-            if e not in doomed:
-                doomed.append(e)
-                total -= sizes[e]
-    if root.is_dir():  # leftovers: temporary folders of killed writers, old plan folders
-        cutoff = (older_than_days if older_than_days is not None else 1.0) * 86400
-        for p in [*root.glob("*/.tmp/*"), *root.glob(".graph/*")]:
-            if now - p.stat().st_mtime > cutoff:
-                doomed.append(p)
+            asides = []
+            with contextlib.ExitStack() as held:
+                free = [_try_lock(held, root / stage / ".locks" / f"{e.name}.lock", dry_run)
+                        for _, stage, e in batch]
+                pinned = _pinned(root, stale)  # read with the locks held: a registration needs one
+                for (mtime, stage, e), is_free in zip(batch, free, strict=True):
+                    if not wanted(mtime):
+                        break
+                    if not is_free or (stage, e.name) in pinned:
+                        in_use.append(e)
+                        continue
+                    if not dry_run:
+                        aside = _set_aside(e)
+                        if aside is None:
+                            continue
+                        asides.append(aside)
+                    removed.append(e)
+                    total -= sizes.get(e, 0)
+            for aside in asides:  # out of place already: deleted without holding the locks
+                shutil.rmtree(aside, ignore_errors=True)
+        for stage_dir in (p for p in _listdir(root) if p.is_dir() and not p.name.startswith(".")):
+            by_key: dict[str, list[Path]] = {}
+            for t in _listdir(stage_dir / ".tmp"):
+                by_key.setdefault(t.name.split(".")[0], []).append(t)
+            for key, leftovers in by_key.items():
+                with contextlib.ExitStack() as held:
+                    if not _try_lock(held, stage_dir / ".locks" / f"{key}.lock", dry_run):
+                        continue  # a writer of that key is at work: its folder is live
+                    for t in leftovers:
+                        if not dry_run:
+                            _rmtree(t)
+                        removed.append(t)
+        graph_days = max(older_than_days if older_than_days is not None else 0.0, GRAPH_SAFE_DAYS)
+        for g in _listdir(root / ".graph"):
+            newest = _newest(g)
+            if newest is not None and now - newest > graph_days * 86400:
+                if not dry_run:
+                    _rmtree(g)
+                removed.append(g)
+    except OSError as e:
+        err = PruneError(e.errno, e.strerror, e.filename)
+        err.removed = removed
+        raise err from e
     if not dry_run:
-        for p in doomed:
-            shutil.rmtree(p, ignore_errors=True)
-            (p.parent / ".profile" / f"{p.name}.json").unlink(missing_ok=True)
-    return doomed
+        for path in stale:
+            with contextlib.suppress(OSError):
+                path.unlink()
+    return removed
+
+
+def _read_profile(path: Path) -> dict[str, float]:
+    """A profile record {"cpu_s": s, "wall_s": s}; {} when it is missing, not JSON, or not of
+    that shape (a list, a string where a number goes, a negative or non-finite number)."""
+    try:
+        spent = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(spent, dict):
+        return {}
+    out = {}
+    for name in ("cpu_s", "wall_s"):
+        value = spent.get(name, 0.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or value < 0:
+            return {}
+        out[name] = float(value)
+    return out
 
 
 def profile(root: str | os.PathLike) -> dict[str, dict[str, float]]:
     """Per stage: entries, and the CPU and wall seconds their computation took (sum, mean, max),
-    from ``<stage>/.profile/<key>.json`` (written beside each entry by its writer)."""
+    from ``<stage>/.profile/<key>.json`` (written beside each entry by its writer; a missing or
+    unreadable record counts as 0 s)."""
     out: dict[str, dict[str, float]] = {}
     for stage, entry in _entries(Path(root)):
-        try:
-            spent = json.loads((entry.parent / ".profile" / f"{entry.name}.json").read_text())
-        except (OSError, ValueError):
-            spent = {}
+        spent = _read_profile(entry.parent / ".profile" / f"{entry.name}.json")
         row = out.setdefault(stage, {"entries": 0, "cpu_s": 0.0, "wall_s": 0.0, "max_cpu_s": 0.0})
         row["entries"] += 1
-        row["cpu_s"] += float(spent.get("cpu_s", 0.0))
-        row["wall_s"] += float(spent.get("wall_s", 0.0))
-        row["max_cpu_s"] = max(row["max_cpu_s"], float(spent.get("cpu_s", 0.0)))
+        row["cpu_s"] += spent.get("cpu_s", 0.0)
+        row["wall_s"] += spent.get("wall_s", 0.0)
+        row["max_cpu_s"] = max(row["max_cpu_s"], spent.get("cpu_s", 0.0))
     return dict(sorted(out.items(), key=lambda kv: -kv[1]["cpu_s"]))
 
 
@@ -497,13 +813,32 @@ def main(argv: list[str] | None = None) -> int:
         max_bytes = None if a.max_size is None else _parse_size(a.max_size)
     except ValueError as e:
         ap.error(str(e))
-    gone = prune(root, a.older_than, max_bytes, dry_run=a.dry_run)
+    in_use: list[Path] = []
+    try:
+        gone = prune(root, a.older_than, max_bytes, dry_run=a.dry_run, in_use=in_use)
+    except PruneError as e:
+        ap.exit(2, f"{ap.prog}: error: {_prune_error(root, e)}\n")
     size = sum(_size(p) for p in gone) if a.dry_run else None
     verb = "would remove" if a.dry_run else "removed"
     print(f"{verb} {len(gone)} folder(s)" + (f" ({_human(size)})" if size is not None else "") + f" from {root}")
     for p in gone if a.dry_run else []:
         print(f"  {p}")
+    if in_use:
+        print(f"kept {len(in_use)} entr{'y' if len(in_use) == 1 else 'ies'} in use by a running job")
     return 0
+
+
+def _prune_error(root: Path, e: PruneError) -> str:
+    """One line: what failed, where, and the fix."""
+    import errno
+
+    name = errno.errorcode.get(e.errno, str(e.errno))
+    fix = {errno.EROFS: "the file system is read-only: remount it read-write, or prune where the cache is writable",
+           errno.EACCES: "no permission: prune as the cache's owner, or give yourself write access",
+           errno.EPERM: "no permission: prune as the cache's owner, or give yourself write access",
+           errno.ENOSPC: "the disk is full: free some space first"}.get(e.errno, "check that folder and its file system")
+    done = (f"{len(e.removed)} folder(s) removed before it" if e.removed else "nothing was removed")
+    return f"cannot prune {root}: {e.strerror} ({name}) at {e.filename}; {fix} ({done}, none half-deleted)"
 
 
 if __name__ == "__main__":

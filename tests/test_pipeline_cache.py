@@ -14,7 +14,7 @@ import pytest
 from conftest import PIPELINE_TINY, PROJECT_ROOT, pipeline_env, run_pipeline
 from helpers import cache_entries
 
-from pipeline.cache import MANIFEST, Cache, digest, verify
+from pipeline.cache import MANIFEST, Cache, digest, file_lock, prune, verify
 
 
 def _write(names_and_bytes):
@@ -210,5 +210,191 @@ def test_cache_cli_prunes_by_age_and_size_and_refuses_what_would_wipe_it(tmp_pat
         proc = _cache_cli("du", "--cache", str(where))
         assert proc.returncode == 2 and needle in proc.stderr
     proc = _cache_cli("prune", "--cache", str(root), "--older-than", "5")
+    # this process holds its entries (a live Cache): kept, as for a running job
+    assert proc.returncode == 0 and "removed 0 folder(s)" in proc.stdout and "kept 1 entry in use" in proc.stdout
+    del c
+    proc = _cache_cli("prune", "--cache", str(root), "--older-than", "5")
     assert proc.returncode == 0 and "removed 1 folder(s)" in proc.stdout
     assert not old.exists() and len(list((root / "stage").glob("0*"))) == 2
+
+
+def _entries_of(root, count, stage="stage"):
+    """`count` entries of one stage, written by a Cache that is gone (so nothing holds them)."""
+    keys = [f"{i:064x}" for i in range(count)]
+    c = Cache(root)
+    for k in keys:
+        c.get_or_compute(stage, k, _write({"f": b"x" * 100}))
+    del c
+    return keys
+
+
+def test_prune_keeps_what_a_writer_holds_and_removes_what_a_dead_writer_left(tmp_path):
+    """prune --older-than 0 beside a running job removed the live writer's .tmp folder
+    (FileNotFoundError on its policy.npz) and entries being verified; and a SIGKILLed writer's
+    .tmp folder stayed for a day (or forever, under --max-size alone)."""
+    root = tmp_path / "cache"
+    busy, other = _entries_of(root, 2)
+    stage = root / "stage"
+    live_key, dead_key = "a" * 64, "b" * 64
+    live_tmp = stage / ".tmp" / f"{live_key}.{os.getpid()}.0123abcd"  # a writer at work ...
+    live_tmp.mkdir()
+    (live_tmp / "policy.npz").write_bytes(b"half")
+    dead_tmp = stage / ".tmp" / f"{dead_key}.999999.deadbeef"  # ... and one SIGKILLed: lock free
+    dead_tmp.mkdir()
+    with file_lock(stage / ".locks" / f"{live_key}.lock"), file_lock(stage / ".locks" / f"{busy}.lock"):
+        assert prune(root, max_bytes=1 << 30) == [dead_tmp]  # whatever its age
+        assert live_tmp.is_dir()
+        assert prune(root, older_than_days=0) == [stage / other]
+        assert live_tmp.is_dir() and (live_tmp / "policy.npz").read_bytes() == b"half"
+        assert verify(stage / busy, busy) and not (stage / other).exists()
+        assert sorted((stage / ".tmp").iterdir()) == [live_tmp]  # nothing set aside left behind
+        kept: list[Path] = []
+        assert prune(root, older_than_days=0, in_use=kept) == [] and kept == [stage / busy]
+    # the locks released: the writer's folder is a leftover now, and the entry goes
+    assert sorted(prune(root, older_than_days=0)) == sorted([stage / busy, live_tmp])
+    # a launcher's plan folder may belong to a run still waiting on its wave: kept for a week
+    plans = {}
+    for days in (2, 8):
+        plans[days] = root / ".graph" / f"run-{days}d" / "wave0"
+        plans[days].mkdir(parents=True)
+        (plans[days] / "plan.json").write_text("{}")
+        for q in (plans[days] / "plan.json", plans[days], plans[days].parent):
+            os.utime(q, (time.time() - days * 86400,) * 2)
+    assert prune(root, older_than_days=0) == [plans[8].parent] and (plans[2] / "plan.json").is_file()
+
+
+_READER = """import sys
+from pipeline.cache import Cache
+def compute(d):
+    (d / "f").write_bytes(b"r")
+entry = Cache(sys.argv[1]).get_or_compute("stage", "d" * 64, compute)
+print("ready", flush=True)
+sys.stdin.readline()
+"""
+
+
+def test_prune_keeps_the_entries_a_live_process_uses(tmp_path):
+    """A running job's entries (looked up or computed; held through its Cache or an Entry) are
+    not removed under it; once it is gone they are, and a later lookup finds them missing and
+    recomputes them."""
+    root = tmp_path / "cache"
+    looked, unused = _entries_of(root, 2)
+    stage = root / "stage"
+    job = Cache(root)
+    entry = job.lookup("stage", looked)
+    new = job.get_or_compute("stage", "c" * 64, _write({"f": b"new"}))
+    assert prune(root, older_than_days=0) == [stage / unused]
+    assert entry.file("f").read_bytes() == b"x" * 100 and new.file("f").read_bytes() == b"new"
+    kept: list[Path] = []
+    del job, new
+    assert prune(root, older_than_days=0, in_use=kept) == []  # the Entry still holds the registration
+    assert sorted(kept) == [stage / looked, stage / ("c" * 64)]
+    del entry
+    assert sorted(prune(root, older_than_days=0)) == [stage / looked, stage / ("c" * 64)]
+    again = Cache(root).get_or_compute("stage", looked, _write({"f": b"x" * 100}))
+    assert again.computed and again.file("f").read_bytes() == b"x" * 100
+    del again
+    # another process: a live one's registration is honoured, a dead one's is not
+    reader = subprocess.Popen([sys.executable, "-c", _READER, str(root)], cwd=PROJECT_ROOT, env=pipeline_env(),
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout.readline().strip() == "ready"
+        assert prune(root, older_than_days=0) == [stage / looked]
+        assert verify(stage / ("d" * 64), "d" * 64)
+    finally:
+        reader.communicate("\n", timeout=60)
+    (dead, young) = (root / ".readers" / "host.1.dead", root / ".readers" / "host.2.young")
+    for f in (dead, young):
+        f.write_text(f"stage/{'d' * 64}\n")  # unlocked: their processes are gone
+    os.utime(dead, (time.time() - 3600,) * 2)
+    assert prune(root, older_than_days=0) == [stage / ("d" * 64)]
+    assert not dead.exists() and young.exists()  # the young one may be being created: kept
+
+
+def test_prune_beside_a_running_pipeline_keeps_its_entries_and_writer(tmp_path):
+    """The probe's case, made deterministic: a run paused inside its first fit writer (its data
+    entries in use, its .tmp folder live) while `prune --older-than 0` runs on the same paths.out."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", f"paths.out={out}", *PIPELINE_TINY],
+                            cwd=PROJECT_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=pipeline_env(LWLSPI_CACHE_PAUSE_STAGE="fit"))
+    marker = out / ".cache" / ".paused-fit"
+    try:
+        deadline = time.time() + 120
+        while not marker.exists():
+            assert proc.poll() is None and time.time() < deadline, "the run never reached the fit stage"
+            time.sleep(0.05)
+        before = cache_entries(out)
+        (writer,) = (out / ".cache" / "fit" / ".tmp").iterdir()
+        pruned = _cache_cli("prune", "--out", str(out), "--older-than", "0")
+        assert pruned.returncode == 0 and "removed 0 folder(s)" in pruned.stdout, pruned.stdout + pruned.stderr
+        assert "in use by a running job" in pruned.stdout
+        assert cache_entries(out) == before and sorted(writer.iterdir())  # nothing taken from the run
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    pruned = _cache_cli("prune", "--out", str(out), "--older-than", "0")
+    assert pruned.returncode == 0 and "kept" not in pruned.stdout
+    assert not writer.exists() and cache_entries(out) == {}  # the killed run's leftovers go
+
+
+def _read_only(monkeypatch, cache_root: Path):
+    """Every change under `cache_root` fails as on a read-only mount (root ignores chmod)."""
+    import errno
+
+    def refuse(path):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+
+    def inside(path):
+        return str(os.path.abspath(path)).startswith(str(cache_root)) if isinstance(path, (str, Path)) else True
+
+    real_open, real = os.open, {n: getattr(os, n) for n in ("unlink", "rmdir", "mkdir", "rename", "utime")}
+    for name, fn in real.items():
+        def fake(path, *a, _fn=fn, **kw):
+            if "dir_fd" in kw or inside(path):
+                refuse(path)
+            return _fn(path, *a, **kw)
+        monkeypatch.setattr(os, name, fake)
+
+    def fake_open(path, flags, *a, **kw):
+        if flags & (os.O_WRONLY | os.O_RDWR | os.O_CREAT) and inside(path):
+            refuse(path)
+        return real_open(path, flags, *a, **kw)
+    monkeypatch.setattr(os, "open", fake_open)
+
+
+def test_prune_on_a_read_only_cache_is_one_line_and_removes_nothing(tmp_path, monkeypatch, capsys):
+    """On a read-only paths.out, prune --older-than 0 gave an OSError traceback (its unlink of
+    .profile/<key>.json), exit 1."""
+    from pipeline.cache import main
+
+    root = tmp_path / "cache"
+    keys = _entries_of(root, 2)
+    (root / "stage" / ".profile" / f"{keys[0]}.json").write_text('{"cpu_s": 1.0, "wall_s": 1.0}')
+    before = sorted(p.relative_to(root) for p in root.rglob("*"))
+    _read_only(monkeypatch, root)
+    with pytest.raises(SystemExit) as stop:
+        main(["prune", "--cache", str(root), "--older-than", "0"])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "(EROFS)" in err and str(root / "stage") in err and "remount it read-write" in err, err
+    assert "nothing was removed" in err
+    monkeypatch.undo()
+    assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
+    assert all(verify(root / "stage" / k, k) for k in keys)
+    main(["prune", "--cache", str(root), "--older-than", "0", "--dry-run"])  # a dry run reads only
+
+
+@pytest.mark.parametrize("record", ["[1, 2]", '{"cpu_s": "x"}', '{"cpu_s": null, "wall_s": 1}', '"text"',
+                                    '{"cpu_s": true}', '{"cpu_s": -1}', "{not json"])
+def test_profile_reads_a_record_of_the_wrong_shape_as_missing(tmp_path, record):
+    """cache profile crashed (AttributeError, ValueError) on a .profile record that is JSON but
+    not {"cpu_s": s, "wall_s": s}; invalid JSON was already read as "no record"."""
+    root = tmp_path / "cache"
+    good, bad = _entries_of(root, 2, stage="fit")
+    (root / "fit" / ".profile" / f"{good}.json").write_text('{"cpu_s": 2.5, "wall_s": 3.0}')
+    (root / "fit" / ".profile" / f"{bad}.json").write_text(record)
+    proc = _cache_cli("profile", "--cache", str(root))
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    (row,) = [line.split() for line in proc.stdout.splitlines() if line.startswith("fit ")]
+    assert row[1:4] == ["2", "2.5", "100.0%"] and row[-1] == "3.0", proc.stdout
