@@ -165,8 +165,9 @@ def test_a_model_file_from_before_the_new_switches_loads(tmp_path, data):
     with np.load(tmp_path / "new.npz") as f:
         arrays = {k: f[k] for k in f.files}
     header = json.loads(str(arrays["header"]))
-    for key in ("on_divergence", "max_memory", "n_jobs"):
+    for key in ("on_divergence", "max_memory"):  # (n_jobs is never saved)
         del header["params"][key]
+    assert "n_jobs" not in header["params"]
     del header["history_diverged"]
     arrays["header"] = np.str_(json.dumps(header))
     np.savez(tmp_path / "old.npz", **arrays)
