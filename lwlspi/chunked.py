@@ -18,8 +18,10 @@ weight evaluations per chunk: at y and at ybar). The first iteration has a pass 
 from __future__ import annotations
 
 import re
+import sys
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import replace
 
 import numpy as np
@@ -35,6 +37,24 @@ _BLOCK_ELEMENTS = 1 << 16  # K x rows of the blocks the weights are computed in:
 # With threads, larger blocks: a quarter of the numpy calls, so less time holding the GIL (the
 # threads' limit; measured faster on 2 workers, slower on 1)
 _BLOCK_ELEMENTS_THREADS = 1 << 18
+
+
+# The interpreter's switch interval while chunks run on threads (Python's default is 5 ms): a
+# thread back from a numpy call waits at most this long for the GIL held by another thread's
+# Python code. Measured on 2 cores, 2e6 samples, 45 models: 2 threads 12 % faster per
+# iteration than at 5 ms (benchmarks/bench_scale.py); 1 thread does not switch.
+_THREAD_SWITCH_S = 2e-4
+
+
+@contextmanager
+def _switch_interval(seconds):
+    """sys.setswitchinterval(min(current, seconds)) for the block, then the old value again."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(min(old, seconds))
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old)
 
 
 def _blocked(weights, y, centres, inv_sigma2, elements=_BLOCK_ELEMENTS) -> np.ndarray:
@@ -243,7 +263,8 @@ class ChunkedLSTD:
             return
         from threadpoolctl import threadpool_limits
 
-        with threadpool_limits(limits=1), ThreadPoolExecutor(self.n_jobs) as pool:
+        with threadpool_limits(limits=1), _switch_interval(_THREAD_SWITCH_S), \
+                ThreadPoolExecutor(self.n_jobs) as pool:
             pending = deque()
             for a, e, c in chunks:
                 pending.append((a, e, pool.submit(fn, *args(a, e, c))))

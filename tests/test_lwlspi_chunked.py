@@ -231,3 +231,31 @@ def test_weight_blocks_of_any_size_give_the_same_bytes(weights):
     whole = f(y, centres, inv)
     for elements in (1 << 10, 1 << 16, 1 << 18, 1 << 30):
         np.testing.assert_array_equal(_blocked(f, y, centres, inv, elements), whole)
+
+
+def test_threads_shorten_the_switch_interval_only_while_they_run(data, monkeypatch):
+    """With n_jobs > 1 the chunks run under a 0.2 ms switch interval (a thread back from numpy
+    waits less for the GIL); the interpreter's own value is back after the fit, also after an
+    error, and one worker never changes it."""
+    import sys
+
+    import lwlspi.chunked as ch
+
+    seen = []
+    kernel_improve = ch.ChunkKernel.improve
+
+    def spy(self, *a, **k):
+        seen.append(sys.getswitchinterval())
+        return kernel_improve(self, *a, **k)
+
+    monkeypatch.setattr(ch.ChunkKernel, "improve", spy)
+    before = sys.getswitchinterval()
+    fit(data, rows=64, max_memory="1GB", n_jobs=2, max_iter=3)
+    assert seen and max(seen) <= ch._THREAD_SWITCH_S and sys.getswitchinterval() == before
+    seen.clear()
+    fit(data, rows=64, max_memory="1GB", n_jobs=1, max_iter=3)
+    assert seen and set(seen) == {before}
+    monkeypatch.setattr(ch.ChunkKernel, "improve", lambda *a, **k: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        fit(data, rows=64, max_memory="1GB", n_jobs=2, max_iter=3)
+    assert sys.getswitchinterval() == before
