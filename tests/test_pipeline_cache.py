@@ -93,17 +93,26 @@ def test_concurrent_threads_compute_once(tmp_path):
     assert {(e.path / "a").read_bytes() for e in results} == {b"same"}
 
 
+def _paused_at_fit(out: Path) -> subprocess.Popen:
+    """A tiny run on paths.out `out`, started in a subprocess and waiting inside its first fit
+    writer (LWLSPI_CACHE_PAUSE_STAGE): its files written, not its manifest. The caller kills it."""
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", f"paths.out={out}", *PIPELINE_TINY],
+                            cwd=PROJECT_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=pipeline_env(LWLSPI_CACHE_PAUSE_STAGE="fit"))
+    marker = out / ".cache" / ".paused-fit"
+    deadline = time.time() + 120
+    while not marker.exists():
+        if proc.poll() is not None or time.time() >= deadline:
+            proc.kill()
+            raise AssertionError("the run never reached the fit stage")
+        time.sleep(0.05)
+    return proc
+
+
 def test_stage_killed_midway_then_rerun_to_the_same_bytes(tmp_path):
     killed, clean = tmp_path / "killed", tmp_path / "clean"
-    cmd = [sys.executable, "-m", "pipeline", f"paths.out={killed}", *PIPELINE_TINY]
-    proc = subprocess.Popen(cmd, cwd=PROJECT_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env=pipeline_env(LWLSPI_CACHE_PAUSE_STAGE="fit"))
-    marker = killed / ".cache" / ".paused-fit"
+    proc = _paused_at_fit(killed)
     try:
-        deadline = time.time() + 120
-        while not marker.exists():
-            assert proc.poll() is None and time.time() < deadline, "the run never reached the fit stage"
-            time.sleep(0.05)
         os.kill(proc.pid, signal.SIGKILL)  # the fit stage has written its files, not its manifest
         proc.wait(timeout=30)
     finally:
@@ -315,15 +324,8 @@ def test_prune_beside_a_running_pipeline_keeps_its_entries_and_writer(tmp_path):
     """The probe's case, made deterministic: a run paused inside its first fit writer (its data
     entries in use, its .tmp folder live) while `prune --older-than 0` runs on the same paths.out."""
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline", f"paths.out={out}", *PIPELINE_TINY],
-                            cwd=PROJECT_ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env=pipeline_env(LWLSPI_CACHE_PAUSE_STAGE="fit"))
-    marker = out / ".cache" / ".paused-fit"
+    proc = _paused_at_fit(out)
     try:
-        deadline = time.time() + 120
-        while not marker.exists():
-            assert proc.poll() is None and time.time() < deadline, "the run never reached the fit stage"
-            time.sleep(0.05)
         before = cache_entries(out)
         (writer,) = (out / ".cache" / "fit" / ".tmp").iterdir()
         pruned = _cache_cli("prune", "--out", str(out), "--older-than", "0")
