@@ -732,6 +732,10 @@ def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,
     sweep_key, rows = _sweep_rows(frame, sweep, out)
     rows = rows.filter(pl.col("status") == "ok")
     xc, yc = column(rows, x), column(rows, y)
+    swept = [c.removeprefix(PARAM) for c in rows.columns if c.startswith(PARAM) and rows[c].n_unique() > 1]
+    if len(rows) > 1 and rows[xc].n_unique() < 2:
+        raise UsageError(f"--x {x}: it has one value in sweep {sweep_key}, so there is nothing to draw against "
+                         f"it; the swept keys are {', '.join(swept) or 'none'}")
     sd = yc[:-len("_mean")] + "_sd" if yc.endswith("_mean") else f"{yc}_sd"
     sd = sd if sd in rows.columns and rows[sd].null_count() < len(rows) else None
     if rows[xc].dtype not in _NUMERIC:  # names (task=a,b): one category each, in sorted order

@@ -503,6 +503,9 @@ def test_plot_of_a_sweep(recorded, tmp_path):
     assert R.read_runs(recorded)["cost_sd"].min() > 0
     bad = _cli(recorded, "plot", "multirun/nope", "--x", "noise.level")
     assert bad.returncode == 2 and "no sweep 'multirun/nope'" in bad.stderr
+    flat = _cli(recorded, "plot", sweep, "--x", "trials")  # a key the sweep did not vary
+    assert flat.returncode == 2 and "--x trials: it has one value in sweep" in flat.stderr
+    assert "the swept keys are noise.level" in flat.stderr
 
 
 def test_plot_of_a_sweep_over_names_and_two_keys(tmp_path):
