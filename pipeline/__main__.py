@@ -81,6 +81,8 @@ def precheck(argv: list[str]) -> list:
             _fail(f"hydra.launcher.n_jobs must be a whole number of parallel jobs, >= 1 (or -1: one per "
                   f"core), got {value!r}")
     try:
+        if any(a in ("-m", "--multirun") for a in argv):  # an experiment's own sweep, as Hydra runs it
+            overrides = overrides + _sweeper_overrides(overrides)
         todo = jobs(overrides)
     except OverrideParseException as e:
         _fail(_parse_error(overrides, e))
@@ -97,6 +99,28 @@ def precheck(argv: list[str]) -> list:
             _fail(str(e))
         cfgs.append(cfg)
     return cfgs
+
+
+def _sweeper_overrides(overrides: list[str]) -> list[str]:
+    """The sweep a config file gives (``hydra.sweeper.params``, e.g. +experiment=fig4_noise), as
+    overrides: Hydra's basic sweeper adds them to a multirun, the command line winning for the
+    same key. [] when the config does not compose (its error is said by the checks after)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    first = next(iter(jobs(overrides)), [])  # (no job at all: said by the precheck after)
+    try:
+        if GlobalHydra.instance().is_initialized():
+            cfg = compose(config_name=_config.CONFIG_NAME, overrides=first, return_hydra_config=True)
+        else:
+            with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+                cfg = compose(config_name=_config.CONFIG_NAME, overrides=first, return_hydra_config=True)
+    except Exception:  # noqa: BLE001 - reported by the checks of each job
+        return []
+    params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
+    given = {a.lstrip("+~").partition("=")[0] for a in overrides}
+    return [f"{k}={v}" for k, v in params.items() if str(k) not in given]
 
 
 def _parse_error(overrides: list[str], error: Exception) -> str:

@@ -62,3 +62,16 @@ def test_a_sweep_that_cannot_run_stops_before_any_folder(pipeline_out, overrides
     proc = run_pipeline(pipeline_out, *PIPELINE_TINY, *overrides, multirun=True, check=False)
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
     assert not any(pipeline_out.iterdir())  # no multirun folder, nothing else
+
+
+@pytest.mark.parametrize(("overrides", "n_jobs"), [
+    (["+experiment=fig4_noise"], 6),                       # the experiment file's own sweep
+    (["+experiment=fig4_noise", "noise.level=0,0.1"], 2),  # the command line wins for its key
+    (["+experiment=fig4_data"], 5),
+])
+def test_a_sweep_from_an_experiment_file_is_checked_and_dry_run_as_hydra_runs_it(pipeline_out, overrides, n_jobs):
+    """hydra.sweeper.params of an experiment are jobs of the multirun: --dry-run (and so the
+    precheck, which composes and checks every job) counts them all, not one."""
+    proc = run_pipeline(pipeline_out, *overrides, "--dry-run", multirun=True)
+    assert f"({n_jobs} job(s); nothing was run)" in proc.stdout
+    assert not any(pipeline_out.iterdir())
