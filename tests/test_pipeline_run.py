@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
-from conftest import PIPELINE_TINY, run_pipeline
+from conftest import PIPELINE_TINY, PROJECT_ROOT, run_pipeline
 from helpers import cache_digests
 
 from pipeline import config, run_experiment
@@ -35,7 +35,8 @@ def test_tiny_end_to_end_cli(pipeline_out):
     metrics = pl.read_parquet(run_dir / "metrics.parquet")
     assert metrics["trial"].to_list() == [0, 1]
     prov = json.loads((run_dir / "provenance.json").read_text())
-    assert prov["git"]["revision"] and prov["versions"]["numpy"] == np.__version__
+    in_git = (PROJECT_ROOT / ".git").exists()  # (a tarball or sdist has no revision to record)
+    assert bool(prov["git"]["revision"]) == in_git and prov["versions"]["numpy"] == np.__version__
     assert len(prov["tasks"]["pendulum"]["cache_keys"]) == 2
     assert (run_dir / "config.yaml").is_file()
     # paths.out holds every output
