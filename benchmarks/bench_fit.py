@@ -76,6 +76,9 @@ def iteration_ms(data, n_iter=10, sigma2=SIGMA2, **kw):
 
 
 def main():
+    if {"-h", "--help"} & set(sys.argv[1:]):  # the usage, not a benchmark run
+        print(__doc__)
+        return
     warnings.simplefilter("ignore")
     blas = [(i["internal_api"], i["num_threads"]) for i in threadpool_info()]
     print(f"BLAS thread pools (threadpoolctl): {blas}")

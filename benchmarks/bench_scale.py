@@ -214,6 +214,9 @@ def report(rows, summ):
 
 
 def main():
+    if {"-h", "--help"} & set(sys.argv[1:]):  # the usage, not a benchmark run
+        print(__doc__)
+        return
     if "--replot" in sys.argv:  # the report and plot again from reports/bench/scale.json
         saved = json.loads((OUT / "scale.json").read_text())
         report(saved["rows"], summary(saved["rows"]))

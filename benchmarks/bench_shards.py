@@ -68,6 +68,9 @@ def write_shards(folder: Path) -> float:
 
 
 def main() -> int:
+    if {"-h", "--help"} & set(sys.argv[1:]):  # the usage, not a benchmark run
+        print(__doc__)
+        return 0
     from pipeline.cache import profile
     from pipeline.io import atomic_write
 

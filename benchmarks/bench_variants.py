@@ -55,6 +55,9 @@ def iteration_ms(data, n_iter, **kw):
 
 
 def main():
+    if {"-h", "--help"} & set(sys.argv[1:]):  # the usage, not a benchmark run
+        print(__doc__)
+        return
     warnings.simplefilter("ignore")
     data = pendulum_babbling(np.random.default_rng(0), 8000)
     n_iter = 10 if QUICK else 40
