@@ -106,3 +106,18 @@ def test_available_renders_every_row_and_marks_the_missing(tmp_path):
     assert set(trials["failed"].to_list()) == {peers.NOT_RUN}
     assert "not run" in (reports / "peers.md").read_text()
     assert not (tmp_path / ".cache").exists() or not any((tmp_path / ".cache").glob("*/*"))
+
+
+def test_a_missing_simulator_is_one_line_naming_the_interpreter(tmp_path, monkeypatch, capsys):
+    """Under .venv-peers (no MuJoCo) gymnasium raises DependencyNotInstalled for the MuJoCo tasks:
+    one line and exit 2, naming the fix, not gymnasium's traceback."""
+    from gymnasium.error import DependencyNotInstalled
+
+    def no_mujoco(*a, **k):
+        raise DependencyNotInstalled("MuJoCo is not installed, run `pip install \"gymnasium[mujoco]\"`")
+
+    monkeypatch.setattr(peers, "peers", no_mujoco)
+    assert peers.main(["--out", str(tmp_path), "--available"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: MuJoCo is not installed") and "the main .venv" in err
+    assert len(err.strip().splitlines()) == 1

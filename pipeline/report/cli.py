@@ -83,6 +83,13 @@ def run_report(args: argparse.Namespace, compute: Callable[[graph.Launcher | Non
     except (_config.ConfigError, graph.LaunchError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:  # gymnasium's DependencyNotInstalled: a task's simulator is missing here
+        if type(e).__name__ != "DependencyNotInstalled":
+            raise
+        print(f"error: {str(e).splitlines()[0]}; fix: run it with the interpreter that has the Gymnasium "
+              "tasks' extra (the main .venv, as make reproduce-peers does), or pip install 'lwlspi[gym-tasks]'",
+              file=sys.stderr)
+        return 2
     print(done.format(reports=reports, seconds=f"{time.perf_counter() - t0:.0f}"))
     return 0
 
