@@ -26,13 +26,17 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import json  # noqa: E402
 import resource  # noqa: E402
 import shutil  # noqa: E402
+import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+# isort: off
+import pipeline  # noqa: E402, F401  (before numpy: it pins the numerical kernels, as make does)
 import numpy as np  # noqa: E402
+# isort: on
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "reports" / "bench" / "shards.json"
@@ -74,6 +78,7 @@ def main() -> int:
     from pipeline.cache import profile
     from pipeline.io import atomic_write
 
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a kill still removes the shards below
     tmp = Path(tempfile.mkdtemp(prefix="bench-shards-"))
     try:
         data, out = tmp / "logs", tmp / "out"
