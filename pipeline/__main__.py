@@ -338,6 +338,15 @@ def cli() -> None:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":  # jobs): no run folder
             raise
         _stopped(e)
+    except Exception as e:  # submitit's UncompletedJobError: a job that ended without a result
+        if type(e).__name__ != "UncompletedJobError" or os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        text = str(e).strip()
+        if "state: INTERRUPTED" in text or "state: CANCELLED" in text:
+            _stopped(KeyboardInterrupt())  # Ctrl-C (or scancel) reached the jobs first
+        _fail(f"a job of the sweep ended without a result ({text.splitlines()[0] if text else type(e).__name__}); "
+              "the finished stages are cached, so the same command again goes on; fix: for a time or "
+              "memory limit raise hydra.launcher.timeout_min or mem_gb (the job's log is named above)")
 
 
 def _cli() -> None:

@@ -749,3 +749,22 @@ def test_one_run_folder_written_twice_keeps_one_outcome(monkeypatch, capsys, out
         cli(monkeypatch, capsys, f"paths.out={out}", *TINY, same, "seed=1")
     failed_run(out)
     assert Paths.under(out).run_table.is_file()
+
+
+@pytest.mark.parametrize("state, code, said", [
+    ("INTERRUPTED", 130, "interrupted: the cache keeps every finished stage"),
+    ("TIMEOUT", 2, "a job of the sweep ended without a result (Job 7 (task: 0) with path"),
+])
+def test_a_submitit_job_without_a_result_is_one_line(monkeypatch, capsys, state, code, said):
+    """submitit raises UncompletedJobError after Ctrl-C reached the jobs (INTERRUPTED) or when a
+    job hit a limit (TIMEOUT): the stopped line with 130, or one error line with 2, never its
+    traceback."""
+    UncompletedJobError = type("UncompletedJobError", (RuntimeError,), {})
+
+    def launch():
+        raise UncompletedJobError(f"Job 7 (task: 0) with path /x/7_0_log.out\nhas not produced any "
+                                  f"output (state: {state})")
+
+    monkeypatch.setattr(entry, "_cli", launch)
+    got, _, err = cli(monkeypatch, capsys)
+    assert got == code and said in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
