@@ -37,6 +37,7 @@ import os
 import re
 import sys
 import time
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -471,6 +472,11 @@ def _table_lock(paths: P.Paths):
     full, not permitted) is a RunTableError, not a traceback."""
     try:
         paths.runs.mkdir(parents=True, exist_ok=True)
+        bad = paths.run_table_lock
+        if bad.is_dir() and not bad.is_symlink():  # a folder where the lock file goes: set aside
+            moved = _move_aside(bad, "damaged")
+            warnings.warn(f"{bad} was a folder, not the run table's lock file: moved aside as "
+                          f"{moved.name}", RuntimeWarning, stacklevel=3)
         lock = file_lock(paths.run_table_lock)
         lock.__enter__()
     except OSError as e:

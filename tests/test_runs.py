@@ -710,3 +710,15 @@ def test_rebuild_refuses_an_out_that_does_not_exist(tmp_path, capsys):
         R.main(["rebuild", "--out", str(missing)])
     assert info.value.code == 2 and "does not exist" in capsys.readouterr().err
     assert not missing.exists()  # nothing created for a typo
+
+
+def test_a_folder_where_the_lock_file_goes_is_set_aside(out):
+    """runs/.runs.lock replaced by a folder made every run fail at its very end (EISDIR): it is
+    moved aside with a warning, as the cache's locks are healed, and the table is written."""
+    lock = Paths.under(out).run_table_lock
+    lock.unlink(missing_ok=True)
+    (lock / "inside").mkdir(parents=True)
+    with pytest.warns(RuntimeWarning, match="was a folder, not the run table's lock file"):
+        frame, _ = R.rebuild(out)
+    assert lock.is_file() and len(frame) == len(R.read_runs(out)) > 0
+    assert [p.name.split("-")[0] for p in lock.parent.glob(".runs.lock.damaged-*")] == [".runs.lock.damaged"]
