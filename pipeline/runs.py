@@ -95,6 +95,10 @@ _SHOW = ["run_id", "time", "status", "label", "trials", "cost_mean", "cost_sd", 
          "success_rate", "open_time_mean", "converged"]
 
 
+class RunTableWarning(UserWarning):
+    """Something about the run table the user should know, that does not stop the command."""
+
+
 class RunTableError(OSError):
     """The run table could not be written (errno kept: ENOSPC, EROFS, ...)."""
 
@@ -476,7 +480,7 @@ def _table_lock(paths: P.Paths):
         if bad.is_dir() and not bad.is_symlink():  # a folder where the lock file goes: set aside
             moved = _move_aside(bad, "damaged")
             warnings.warn(f"{bad} was a folder, not the run table's lock file: moved aside as "
-                          f"{moved.name}", RuntimeWarning, stacklevel=3)
+                          f"{moved.name}", RunTableWarning, stacklevel=3)
         lock = file_lock(paths.run_table_lock)
         lock.__enter__()
     except OSError as e:
@@ -592,6 +596,10 @@ def quote_dotted(frame: pl.DataFrame, where: str) -> str:
         name = m.group(2)
         for c in (name, PARAM + name):
             if c in frame.columns:
+                if frame[c].dtype == pl.Utf8 and c.startswith(PARAM):
+                    warnings.warn(f"--where: {c} holds text in this table (a run gave it a list or a "
+                                  "string), so it compares as text, not as a number", RunTableWarning,
+                                  stacklevel=4)
                 return '"' + c.replace('"', '""') + '"'
         raise UsageError(f"--where: no column {name!r} in the run table; columns: {', '.join(frame.columns)}")
     return _SQL_PART.sub(quoted, where)
@@ -1018,6 +1026,9 @@ def main(argv=None) -> int:
                         help="plot: the output file (FILE.png and FILE.pdf; default: in the sweep folder)")
     parser.add_argument("--sweep", default=None, help="only the runs of this sweep (a sweep_id or its folder)")
     args = parser.parse_args(argv)
+    from pipeline.errors import one_line_warnings
+
+    one_line_warnings()
     out = Path(args.out or default_out()).expanduser().resolve()
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out} is a file: give the folder the runs were written under (paths.out)")

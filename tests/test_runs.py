@@ -718,7 +718,15 @@ def test_a_folder_where_the_lock_file_goes_is_set_aside(out):
     lock = Paths.under(out).run_table_lock
     lock.unlink(missing_ok=True)
     (lock / "inside").mkdir(parents=True)
-    with pytest.warns(RuntimeWarning, match="was a folder, not the run table's lock file"):
+    with pytest.warns(R.RunTableWarning, match="was a folder, not the run table's lock file"):
         frame, _ = R.rebuild(out)
     assert lock.is_file() and len(frame) == len(R.read_runs(out)) > 0
     assert [p.name.split("-")[0] for p in lock.parent.glob(".runs.lock.damaged-*")] == [".runs.lock.damaged"]
+
+
+def test_where_on_a_text_parameter_says_it_compares_as_text():
+    """A list-valued sigma2 in one run makes param.model.sigma2 a text column: "> 0.1" then
+    compares strings. Said, not silent."""
+    frame = pl.DataFrame({"run_id": ["a", "b"], "param.model.sigma2": ["0.05", "[0.1, 0.2]"]})
+    with pytest.warns(R.RunTableWarning, match="param.model.sigma2 holds text in this table"):
+        R.select(frame, where="model.sigma2 > '0.1'")
