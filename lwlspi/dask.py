@@ -27,10 +27,17 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ._errors import DimensionError
 from .chunked import ChunkedLSTD, ChunkKernel
 from .features import n_features
-from .model import LWLSPI, Transitions, holdout_rows
+from .model import (
+    LWLSPI,
+    Transitions,
+    chunk_moments,
+    chunk_square_deviations,
+    holdout_rows,
+    read_chunk,
+    streamed_mean,
+)
 from .weights import allocate_centres
 
 __all__ = ["fit_dask"]
@@ -77,32 +84,17 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
 
 
 def _load(shard, model, i):
-    chunk = tuple(shard() if callable(shard) else shard)
-    if not 4 <= len(chunk) <= 6:
-        raise DimensionError(f"shard {i}: expected (y, u, y_next, j[, terminal[, sample_weight]]), "
-                             f"got {len(chunk)} items")
-    chunk = chunk + (None,) * (6 - len(chunk))
-    try:
-        return model._validate_data(*chunk, require_positive=False)
-    except ValueError as exc:  # as fit_chunks names the chunk
-        raise type(exc)(f"shard {i}: {exc}") from exc
+    return read_chunk(model, shard, f"shard {i}", f"shard {i}")
 
 
 def _scan(raw):
-    """Rows, (R, Q), sum and count of the rows of positive weight, and for unequal weights
-    (as in _Stream.scan) the weighted sum, the sum of weights and the smallest and largest."""
+    """Rows, (R, Q) and the shard's `chunk_moments` (as _Stream.scan takes them per chunk)."""
     y, u, _, _, _, s = raw
-    pos = s > 0
-    sp = s[pos]
-    weighted = (sp @ y[pos], sp.sum(), sp.min(), sp.max()) if pos.any() else (0.0, 0.0, np.inf, -np.inf)
-    return y.shape[0], (y.shape[1], u.shape[1]), y[pos].sum(axis=0), int(pos.sum()), weighted
+    return y.shape[0], (y.shape[1], u.shape[1]), chunk_moments(y, s)
 
 
 def _square_deviations(raw, mean, equal):
-    y, s = raw[0], raw[5]
-    pos = s > 0
-    dev = (y[pos] - mean) ** 2
-    return dev.sum(axis=0) if equal else s[pos] @ dev
+    return chunk_square_deviations(raw[0], raw[5], mean, equal)
 
 
 def _prepare(raw, model, a, meta):
@@ -180,7 +172,7 @@ def _fit(model, shards, client):
     raw = [client.submit(_load, s, model, i, pure=False) for i, s in enumerate(data)]
     scans = client.gather([client.submit(_scan, r, pure=False) for r in raw])
     dims = scans[0][1]
-    for i, (_, d, _, _, _) in enumerate(scans):
+    for i, (_, d, _) in enumerate(scans):
         if d != dims:
             raise ValueError(f"shard {i}: y and u must have {dims[0]} and {dims[1]} columns as in "
                              f"shard 0, got {d[0]} and {d[1]}")
@@ -188,17 +180,13 @@ def _fit(model, shards, client):
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
     offsets = list(zip(starts[:-1].tolist(), starts[1:].tolist(), strict=True))
     sigma2, u_min, u_max = model._validate_params(*dims)
-    wsum = sum(s[3] for s in scans)
-    if wsum == 0:
+    if sum(s[2][1] for s in scans) == 0:
         raise ValueError("sample_weight must have at least one positive entry over all shards")
     shift, scale = np.zeros(dims[0]), np.ones(dims[0])
     if model.obs_scale == "std":  # as lwlspi.model._Stream.scan, in shard order
-        weighted = [s[4] for s in scans]
-        equal = min(w[2] for w in weighted) == max(w[3] for w in weighted)
-        ssum = sum(w[1] for w in weighted)
-        shift = sum(s[2] for s in scans) / wsum if equal else sum(w[0] for w in weighted) / ssum
+        shift, equal, divisor = streamed_mean([s[2] for s in scans])
         dev = client.gather([client.submit(_square_deviations, r, shift, equal, pure=False) for r in raw])
-        sd = np.sqrt(sum(dev) / (wsum if equal else ssum))
+        sd = np.sqrt(sum(dev) / divisor)
         scale = np.where(sd > 0, sd, 1.0)
     meta = SimpleNamespace(N=int(starts[-1]), n_obs=dims[0], n_act=dims[1], M=n_features(*dims),
                            sigma2=sigma2, u_min=u_min, u_max=u_max, obs_shift=shift, obs_scale=scale)

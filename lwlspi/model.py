@@ -968,6 +968,54 @@ class Transitions:
             yield a, e, self.rows(a, e)
 
 
+def read_chunk(model, chunk, name, where, skip_empty=False):
+    """One chunk of a stream (fit_chunks) or one shard (fit_dask) validated as ``fit`` takes its
+    arrays: (y, u, y_next, j[, terminal[, sample_weight]]), or a callable that returns them.
+    Errors are prefixed with `where` (the count of items with `name`); with `skip_empty`, a
+    chunk of no rows gives None. Returns (y, u, y_next, j, terminal, sample_weight)."""
+    chunk = tuple(chunk() if callable(chunk) else chunk)
+    if not 4 <= len(chunk) <= 6:
+        raise DimensionError(f"{name}: expected (y, u, y_next, j[, terminal[, sample_weight]]), got "
+                             f"{len(chunk)} items")
+    chunk = chunk + (None,) * (6 - len(chunk))
+    if skip_empty and np.shape(chunk[0])[:1] == (0,):
+        return None
+    try:
+        return model._validate_data(*chunk, require_positive=False)
+    except ValueError as exc:
+        raise type(exc)(f"{where}: {exc}") from exc
+
+
+def chunk_moments(y, s) -> tuple:
+    """One chunk's part of obs_scale="std" (first pass): the sum and the count of its rows of
+    positive weight, their weighted sum, and the sum, smallest and largest of their weights."""
+    pos = s > 0
+    if not pos.any():
+        return 0.0, 0, 0.0, 0.0, np.inf, -np.inf
+    sp = s[pos]
+    return y[pos].sum(axis=0), int(pos.sum()), sp @ y[pos], sp.sum(), sp.min(), sp.max()
+
+
+def streamed_mean(parts) -> tuple[np.ndarray, bool, float]:
+    """The mean of the chunks' `chunk_moments`, added in chunk order, as _standardisation takes
+    it: weighted unless every positive weight is equal (then the plain mean of those rows).
+    Returns (mean, equal, the divisor of the second pass's sum)."""
+    equal = min(p[4] for p in parts) == max(p[5] for p in parts)
+    if equal:
+        count = sum(p[1] for p in parts)
+        return sum(p[0] for p in parts) / count, True, count
+    ssum = sum(p[3] for p in parts)
+    return sum(p[2] for p in parts) / ssum, False, ssum
+
+
+def chunk_square_deviations(y, s, mean, equal) -> np.ndarray:
+    """One chunk's part of obs_scale="std" (second pass): its (weighted unless `equal`) sum of
+    squared deviations from `mean` over the rows of positive weight."""
+    pos = s > 0
+    dev = (y[pos] - mean) ** 2
+    return dev.sum(axis=0) if equal else s[pos] @ dev
+
+
 class _Stream:
     """Transitions from a re-iterable source of chunks, validated and scaled as they are read.
 
@@ -990,19 +1038,11 @@ class _Stream:
         """(offset, validated chunk arrays) for every chunk of the source, in order."""
         a = 0
         for i, chunk in enumerate(self.source() if callable(self.source) else self.source):
-            chunk = tuple(chunk() if callable(chunk) else chunk)  # a loader, as fit_dask takes
-            if not 4 <= len(chunk) <= 6:
-                raise DimensionError(
-                    f"chunk {i}: expected (y, u, y_next, j[, terminal[, sample_weight]]), got "
-                    f"{len(chunk)} items"
-                )
-            chunk = chunk + (None,) * (6 - len(chunk))
-            if np.shape(chunk[0])[:1] == (0,):  # chunks may have any length, 0 included
+            arrays = read_chunk(self.model, chunk, f"chunk {i}", f"chunk {i} (rows from {a})",
+                                skip_empty=True)  # chunks may have any length, 0 included
+            if arrays is None:
                 continue
-            try:
-                y, u, y_next, j, terminal, s = self.model._validate_data(*chunk, require_positive=False)
-            except ValueError as exc:
-                raise type(exc)(f"chunk {i} (rows from {a}): {exc}") from exc
+            y, u, y_next, j, terminal, s = arrays
             if a + y.shape[0] > getattr(self, "N", np.inf):
                 self._changed(f"more than {self.N}")
             yield a, (y, u, y_next, j, terminal, s)
@@ -1020,8 +1060,7 @@ class _Stream:
     def scan(self):
         """First pass: sizes, parameters, standardisation and the held-out share."""
         model = self.model
-        n, dims, tot, tot2, wsum, n_held, n_pos = 0, None, 0.0, 0.0, 0, 0, 0
-        wtot, ssum, s_lo, s_hi = 0.0, 0.0, np.inf, -np.inf  # weighted sums, for unequal weights
+        n, dims, parts, n_held, n_pos = 0, None, [], 0, 0
         for a, (y, u, _, _, _, s) in self._raw():
             if dims is None:
                 dims = (y.shape[1], u.shape[1])
@@ -1030,32 +1069,24 @@ class _Stream:
                     f"chunk at rows from {a}: y and u must have {dims[0]} and {dims[1]} columns as "
                     f"in the first chunk, got {y.shape[1]} and {u.shape[1]}"
                 )
-            pos = s > 0
-            tot = tot + y[pos].sum(axis=0)
-            wsum += int(pos.sum())
-            if pos.any():
-                wtot, ssum = wtot + s[pos] @ y[pos], ssum + s[pos].sum()
-                s_lo, s_hi = min(s_lo, s[pos].min()), max(s_hi, s[pos].max())
+            parts.append(chunk_moments(y, s))
             if model.select_iterate == "heldout":
+                pos = s > 0
                 n_held += int((holdout_rows(a, a + y.shape[0], model.holdout_fraction) & pos).sum())
                 n_pos += int(pos.sum())
             n += y.shape[0]
         if dims is None:
             raise ValueError("the source gave no chunks: fit needs at least one transition")
-        if wsum == 0:
+        if sum(p[1] for p in parts) == 0:
             raise ValueError("sample_weight must have at least one positive entry over all chunks")
         self.N, (self.n_obs, self.n_act) = n, dims
         self.M = n_features(*dims)
         self.sigma2, self.u_min, self.u_max = model._validate_params(*dims)
         self.obs_shift, self.obs_scale = np.zeros(dims[0]), np.ones(dims[0])
         if model.obs_scale == "std":  # as _standardisation: weighted unless the weights are equal
-            equal = s_lo == s_hi
-            mean = tot / wsum if equal else wtot / ssum
-            for _, (y, _, _, _, _, s) in self._raw():
-                pos = s > 0
-                dev = (y[pos] - mean) ** 2
-                tot2 = tot2 + (dev.sum(axis=0) if equal else s[pos] @ dev)
-            sd = np.sqrt(tot2 / (wsum if equal else ssum))
+            mean, equal, divisor = streamed_mean(parts)
+            dev = sum(chunk_square_deviations(y, s, mean, equal) for _, (y, *_, s) in self._raw())
+            sd = np.sqrt(dev / divisor)
             self.obs_shift, self.obs_scale = mean, np.where(sd > 0, sd, 1.0)
         if model.select_iterate == "heldout" and (n_held == 0 or n_held == n_pos):
             raise ValueError(
