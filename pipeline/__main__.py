@@ -105,21 +105,15 @@ def _sweeper_overrides(overrides: list[str]) -> list[str]:
     """The sweep a config file gives (``hydra.sweeper.params``, e.g. +experiment=fig4_noise), as
     overrides: Hydra's basic sweeper adds them to a multirun, the command line winning for the
     same key. [] when the config does not compose (its error is said by the checks after)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf
 
     first = next(iter(jobs(overrides)), [])  # (no job at all: said by the precheck after)
     try:
-        if GlobalHydra.instance().is_initialized():
-            cfg = compose(config_name=_config.CONFIG_NAME, overrides=first, return_hydra_config=True)
-        else:
-            with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-                cfg = compose(config_name=_config.CONFIG_NAME, overrides=first, return_hydra_config=True)
-    except Exception:  # noqa: BLE001 - reported by the checks of each job
+        cfg = _config.compose(first, hydra=True)
+    except _config.ConfigError:  # reported by the checks of each job
         return []
     params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
-    given = {a.lstrip("+~").partition("=")[0] for a in overrides}
+    given = _config.override_keys(overrides)
     return [f"{k}={v}" for k, v in params.items() if str(k) not in given]
 
 

@@ -463,7 +463,7 @@ def load_task(name: str) -> DictConfig:
 _CLI_KEYS: dict[int, frozenset[str]] = {}
 
 
-def _override_keys(overrides) -> frozenset[str]:
+def override_keys(overrides) -> frozenset[str]:
     """The dotted keys of overrides such as 'model.gamma=0.5', '+data.mcap.x=1', '~key'."""
     return frozenset(str(o).split("=", 1)[0].lstrip("+~") for o in overrides)
 
@@ -475,7 +475,7 @@ def command_line_keys(cfg: DictConfig) -> frozenset[str]:
     from hydra.core.hydra_config import HydraConfig
 
     if HydraConfig.initialized():
-        return _override_keys(HydraConfig.get().overrides.task)
+        return override_keys(HydraConfig.get().overrides.task)
     return frozenset()
 
 
@@ -513,7 +513,7 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
         for text in overrides:
             if "=" not in str(text):
                 raise ConfigError(f"tasks[{i}].overrides: expected 'key=value', got {text!r}")
-        own = [str(t) for t in overrides if _override_keys([t]) - cli]  # the command line wins
+        own = [str(t) for t in overrides if override_keys([t]) - cli]  # the command line wins
         one = OmegaConf.merge(one, OmegaConf.from_dotlist(own))
         label = str(entry.get("label") or entry.task)
         try:
@@ -543,10 +543,11 @@ def check(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
 # ---------------------------------------------------------------------------------------------
 
 
-def compose(overrides: Sequence[str] = ()) -> DictConfig:
+def compose(overrides: Sequence[str] = (), hydra: bool = False) -> DictConfig:
     """The config of ``python -m pipeline <overrides>``, composed with Hydra's compose API.
 
-    Hydra's own keys are left out (no run folder is chosen); pass the result to
+    Hydra's own keys are left out (no run folder is chosen), unless `hydra` (then they are under
+    ``hydra``, e.g. an experiment's ``hydra.sweeper.params``); pass the result to
     `pipeline.run_experiment(cfg, run_dir=...)`.
     """
     from hydra import compose as _compose
@@ -556,11 +557,11 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
 
     try:
         if GlobalHydra.instance().is_initialized():
-            cfg = _compose(config_name=CONFIG_NAME, overrides=list(overrides))
+            cfg = _compose(config_name=CONFIG_NAME, overrides=list(overrides), return_hydra_config=hydra)
         else:
             with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-                cfg = _compose(config_name=CONFIG_NAME, overrides=list(overrides))
-        _CLI_KEYS[id(cfg)] = _override_keys(overrides)
+                cfg = _compose(config_name=CONFIG_NAME, overrides=list(overrides), return_hydra_config=hydra)
+        _CLI_KEYS[id(cfg)] = override_keys(overrides)
         weakref.finalize(cfg, _CLI_KEYS.pop, id(cfg), None)
         return cfg
     except (HydraException, OmegaConfBaseException) as e:
