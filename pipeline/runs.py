@@ -38,7 +38,7 @@ import re
 import sys
 import time
 import warnings
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -474,21 +474,18 @@ def _table_error(e: OSError, paths: P.Paths, what: str) -> RunTableError:
 def _table_lock(paths: P.Paths):
     """The run table's fcntl lock (runs/.runs.lock); a folder that cannot hold it (read-only,
     full, not permitted) is a RunTableError, not a traceback."""
-    try:
-        paths.runs.mkdir(parents=True, exist_ok=True)
-        bad = paths.run_table_lock
-        if bad.is_dir() and not bad.is_symlink():  # a folder where the lock file goes: set aside
-            moved = _move_aside(bad, "damaged")
-            warnings.warn(f"{bad} was a folder, not the run table's lock file: moved aside as "
-                          f"{moved.name}", RunTableWarning, stacklevel=3)
-        lock = file_lock(paths.run_table_lock)
-        lock.__enter__()
-    except OSError as e:
-        raise _table_error(e, paths, "lock") from e
-    try:
+    with ExitStack() as held:
+        try:
+            paths.runs.mkdir(parents=True, exist_ok=True)
+            bad = paths.run_table_lock
+            if bad.is_dir() and not bad.is_symlink():  # a folder where the lock file goes: set aside
+                moved = _move_aside(bad, "damaged")
+                warnings.warn(f"{bad} was a folder, not the run table's lock file: moved aside as "
+                              f"{moved.name}", RunTableWarning, stacklevel=3)
+            held.enter_context(file_lock(paths.run_table_lock))
+        except OSError as e:  # (only taking the lock: the caller's own errors are its own)
+            raise _table_error(e, paths, "lock") from e
         yield
-    finally:
-        lock.__exit__(None, None, None)
 
 
 def scan(out: str | Path) -> pl.DataFrame:
