@@ -228,11 +228,12 @@ def _remove(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def file_lock(path: Path):
-    """An exclusive fcntl lock on `path` (created if needed), released on exit or process death."""
+def file_lock(path: Path, shared: bool = False):
+    """An exclusive (or `shared`) fcntl lock on `path` (created if needed), released on exit or
+    process death."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a+") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        fcntl.flock(f.fileno(), fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
         try:
             yield
         finally:
@@ -241,21 +242,13 @@ def file_lock(path: Path):
 
 @contextlib.contextmanager
 def _shared_lock(path: Path):
-    """A shared fcntl lock on an entry's lock file while it is verified and registered (waits
+    """A shared `file_lock` on an entry's lock file while it is verified and registered (waits
     for a writer or a prune of that key). Where the lock file cannot be opened (a read-only
     cache, a damaged .locks) nothing can write or prune the entry either: no lock."""
-    try:
-        path.parent.mkdir(exist_ok=True)
-        f = open(path, "a+")
-    except OSError:
+    with contextlib.ExitStack() as held:
+        with contextlib.suppress(OSError):  # (taking the lock only: the caller's errors pass)
+            held.enter_context(file_lock(path, shared=True))
         yield
-        return
-    with f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_SH)
-        try:
-            yield
-        finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 class _Pins:
