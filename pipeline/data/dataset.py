@@ -337,10 +337,10 @@ def _integer_ids(name: str, values) -> np.ndarray:
                                           and np.all(a == np.round(a))):
         raise DatasetError(f"dataset_from_arrays: {name} must hold integers, got dtype {a.dtype} "
                            f"(e.g. {a.reshape(-1)[:3].tolist()}); {fix}")
-    if a.size and (np.max(a) > np.iinfo(np.int64).max if a.dtype.kind in "uf" else False):
-        raise DatasetError(f"dataset_from_arrays: {name} {np.max(a)} is beyond int64; {fix}")
-    if a.dtype.kind == "f" and a.size and np.min(a) < np.iinfo(np.int64).min:
-        raise DatasetError(f"dataset_from_arrays: {name} {np.min(a)} is beyond int64; {fix}")
+    limits = np.iinfo(np.int64)
+    for v in (np.max(a), np.min(a)) if a.size and a.dtype.kind in "uf" else ():
+        if not limits.min <= v <= limits.max:
+            raise DatasetError(f"dataset_from_arrays: {name} {v} is beyond int64; {fix}")
     return a.astype(np.int64)
 
 
