@@ -48,6 +48,28 @@ def check_transitions(y, u, y_next, j, limit: float | None = None, why: str = ""
     check_finite("j", j, "remove or impute those samples")
 
 
+def fit_arrays(y, u, y_next, j, terminal=None, limit: float | None = None, why: str = ""):
+    """The arrays of a fit as float, of consistent shapes (DimensionError), finite and non-empty
+    (`check_transitions`), with a flag-valued terminal (`check_terminal`): (y, u, y_next, j)."""
+    y, u, y_next, j = (as_float(n, a) for n, a in (("y", y), ("u", u), ("y_next", y_next), ("j", j)))
+    if y.ndim != 2 or u.ndim != 2 or y_next.shape != y.shape or u.shape[0] != y.shape[0] \
+            or j.shape != (y.shape[0],):
+        raise DimensionError(f"expected y (N, R), u (N, Q), y_next (N, R), j (N,), got {y.shape}, "
+                             f"{u.shape}, {y_next.shape}, {j.shape}")
+    check_transitions(y, u, y_next, j, limit, why)
+    check_terminal(terminal, y.shape[0])
+    return y, u, y_next, j
+
+
+def check_commands(u, n: int, Q: int, limit: float | None = None, why: str = "") -> np.ndarray:
+    """u of shape (n, Q) with finite values, as float (q_value at any command)."""
+    u = as_float("u", u)
+    if u.ndim != 2 or u.shape != (n, Q):
+        raise DimensionError(f"u must have shape ({n}, {Q}), got {u.shape}")
+    check_finite("u", u, "Q is defined at finite commands only", limit, why)
+    return u
+
+
 def check_terminal(terminal, N: int) -> None:
     """terminal is None, or shape (N,) of booleans (or 0/1): a flag, never a weight."""
     if terminal is None:

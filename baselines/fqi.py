@@ -54,14 +54,12 @@ import time
 import numpy as np
 
 from baselines._checks import (
-    as_float,
     broadcast_bounds,
-    check_finite,
+    check_commands,
     check_observations,
-    check_terminal,
-    check_transitions,
+    fit_arrays,
 )
-from lwlspi import DimensionError, NotFittedError
+from lwlspi import NotFittedError
 from lwlspi.estimator import Params
 
 __all__ = ["FQI", "action_grid"]
@@ -227,15 +225,9 @@ class FQI(Params):
         (per iteration: iteration, seconds, q_change_max, q_change_rms, the change of Q on
         the data against the previous iteration; iteration 1 is compared with Q_0 = 0).
         """
-        y, u, y_next, j = (as_float(n, a) for n, a in (("y", y), ("u", u), ("y_next", y_next), ("j", j)))
-        if y.ndim != 2 or u.ndim != 2 or y_next.shape != y.shape or u.shape[0] != y.shape[0] \
-                or j.shape != (y.shape[0],):
-            raise DimensionError(f"expected y (N, R), u (N, Q), y_next (N, R), j (N,), got {y.shape}, "
-                                 f"{u.shape}, {y_next.shape}, {j.shape}")
+        y, u, y_next, j = fit_arrays(y, u, y_next, j, terminal, _F32_MAX, _F32_WHY)
         N, R = y.shape
         Q = u.shape[1]
-        check_transitions(y, u, y_next, j, _F32_MAX, _F32_WHY)
-        check_terminal(terminal, N)
         live = np.ones(N) if terminal is None else ~np.asarray(terminal, dtype=bool)
         self.u_min_, self.u_max_ = self._validate(Q, R)
         self.n_obs_, self.n_act_ = R, Q
@@ -301,9 +293,6 @@ class FQI(Params):
     def q_value(self, y, u) -> np.ndarray:
         """Q(y, u) at any command (not only grid actions): (n, R), (n, Q) -> (n,)."""
         y = self._check(y)
-        u = as_float("u", u)
-        if u.ndim != 2 or u.shape != (y.shape[0], self.n_act_):
-            raise DimensionError(f"u must have shape ({y.shape[0]}, {self.n_act_}), got {u.shape}")
-        check_finite("u", u, "Q is defined at finite commands only", _F32_MAX, _F32_WHY)
+        u = check_commands(u, y.shape[0], self.n_act_, _F32_MAX, _F32_WHY)
         X = np.ascontiguousarray(np.concatenate([y, u], axis=1), dtype=np.float32)
         return self._predict(self.estimator_, X)

@@ -38,14 +38,12 @@ import time
 import numpy as np
 
 from baselines._checks import (
-    as_float,
     broadcast_bounds,
-    check_finite,
+    check_commands,
     check_observations,
-    check_terminal,
-    check_transitions,
+    fit_arrays,
 )
-from lwlspi import DimensionError, NotFittedError
+from lwlspi import NotFittedError
 from lwlspi.estimator import Params
 from lwlspi.improvement import box_minimise, clip_minimise
 from lwlspi.weights import normalised_weights
@@ -203,15 +201,9 @@ class GlobalLSPI(Params):
         Returns self; theta_ (F_y, F_u), n_iter_, converged_, history_ (per iteration:
         theta, relative_change, td_rms, seconds).
         """
-        y, u, y_next, j = (as_float(n, a) for n, a in (("y", y), ("u", u), ("y_next", y_next), ("j", j)))
-        if y.ndim != 2 or u.ndim != 2 or y_next.shape != y.shape or u.shape[0] != y.shape[0] \
-                or j.shape != (y.shape[0],):
-            raise DimensionError(f"expected y (N, R), u (N, Q), y_next (N, R), j (N,), got {y.shape}, "
-                                 f"{u.shape}, {y_next.shape}, {j.shape}")
+        y, u, y_next, j = fit_arrays(y, u, y_next, j, terminal)  # one NaN would make the grid range, and every centre, NaN
         N, R = y.shape
         Q = u.shape[1]
-        check_transitions(y, u, y_next, j)  # one NaN would make the grid range, and every centre, NaN
-        check_terminal(terminal, N)
         live = np.ones(N) if terminal is None else (~np.asarray(terminal, dtype=bool)).astype(float)
         n_c, self.u_min_, self.u_max_ = self._validate(R, Q)
         self.n_obs_, self.n_act_ = R, Q
@@ -304,10 +296,7 @@ class GlobalLSPI(Params):
     def q_value(self, y, u) -> np.ndarray:
         """(5) Q(y, u) = theta . psi(y, u): (n, R), (n, Q) -> (n,)."""
         y = self._check(y)
-        u = as_float("u", u)
-        if u.ndim != 2 or u.shape != (y.shape[0], self.n_act_):
-            raise DimensionError(f"u must have shape ({y.shape[0]}, {self.n_act_}), got {u.shape}")
-        check_finite("u", u, "Q is defined at finite commands only")
+        u = check_commands(u, y.shape[0], self.n_act_)
         return _kron_rows(self.features_y(y), u_quadratic(u)) @ self.theta_.ravel()
 
 
