@@ -582,6 +582,7 @@ class LWLSPI(Params):
         lstd.start()                                                   # line 2: pi_0
         history: list[dict] = []
         thetas = np.empty((self.max_iter,) + lstd.theta_shape)
+        norms = np.empty((self.max_iter, lstd.theta_shape[0]))  # ||theta_k|| of every iterate
         theta_old = None
         self.converged_, self.cycle_ = False, None
         for it in range(1, self.max_iter + 1):
@@ -596,14 +597,14 @@ class LWLSPI(Params):
             if bad is not None:
                 self._diverged(history, it, *bad)
                 break
-            thetas[it - 1] = theta
+            thetas[it - 1], norms[it - 1] = theta, _norms(theta)
             theta_pol = self._averaged(theta, theta_old)
             rel = _relative_change(theta, theta_old)  # the undamped update against the policy's theta
             stop = rel < self.tol
             record = {"iteration": it, "relative_change": rel, "td_rms": 0.0, "theta": theta_pol,
                       "n_rank_deficient": n_def, "cycle": None, "seconds": 0.0}
             if not stop and it > 2:
-                record["cycle"] = _cycle(theta, thetas[: it - 2], self.tol, it)
+                record["cycle"] = _cycle(theta, thetas[: it - 2], norms[: it - 2], self.tol, it)
                 if record["cycle"] is not None:
                     self.cycle_ = self.cycle_ or dict(record["cycle"], detected_at=it)
                     stop = self.stop_on_cycle
@@ -1272,31 +1273,48 @@ def holdout_rows(a, e, fraction, block=40) -> np.ndarray:
 
 def _norms(x) -> np.ndarray:
     """||x|| along the last axis; where the plain sum of squares overflows, computed scaled."""
-    n = np.linalg.norm(x, axis=-1)
-    redo = ~np.isfinite(n) & np.all(np.isfinite(x), axis=-1)
-    if redo.any():
-        xs = x[redo]
-        top = np.max(np.abs(xs), axis=-1, keepdims=True)
-        n[redo] = top[..., 0] * np.linalg.norm(xs / top, axis=-1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        n = np.linalg.norm(x, axis=-1)
+        redo = ~np.isfinite(n)
+        if redo.any() and (redo := redo & np.all(np.isfinite(x), axis=-1)).any():
+            xs = x[redo]
+            top = np.max(np.abs(xs), axis=-1, keepdims=True)
+            n[redo] = top[..., 0] * np.linalg.norm(xs / top, axis=-1)
     return n
 
 
-def _relative_changes(theta, thetas) -> np.ndarray:
+def _relative_changes(theta, thetas, den=None) -> np.ndarray:
     """max_k ||theta_k - past_k|| / ||past_k|| against each past iterate: (K, M), (T, K, M) -> (T,).
 
-    0/0 counts as 0 and x/0 as inf; a non-finite theta gives NaN (never "no change").
+    den : (T, K), ``_norms(thetas)`` if already known. 0/0 counts as 0 and x/0 as inf; a
+    non-finite theta gives NaN (never "no change").
     """
     with np.errstate(over="ignore", invalid="ignore"):
         num = _norms(theta[None] - thetas)
-        den = _norms(thetas)
+        den = _norms(thetas) if den is None else den
         r = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.where(num > 0, np.inf, 0.0))
     r = np.where(np.isnan(num) | np.isnan(den), np.nan, r)
     return r.max(axis=1, initial=0.0)
 
 
-def _cycle(theta, past, tol, it) -> dict | None:
-    """A cycle: theta equals (relative change < tol) an earlier iterate past[i] (iteration i + 1)."""
-    match = np.flatnonzero(_relative_changes(theta, past) < tol)
+def _cycle(theta, past, past_norms, tol, it) -> dict | None:
+    """A cycle: theta equals (relative change < tol) an earlier iterate past[i] (iteration i + 1).
+
+    past_norms : (T, K), ``_norms(past)``. By the triangle inequality the relative change of
+    model k is at least | ||theta_k|| - ||past_k|| | / ||past_k||. An iterate whose bound is
+    above tol by far more than the rounding of the norms cannot match; only the others are
+    compared in full. The same matches as comparing against every past iterate, in O(T K)
+    instead of O(T K M) for the iterates the bound rules out.
+    """
+    here = _norms(theta)
+    with np.errstate(over="ignore", invalid="ignore"):
+        inv = np.where(past_norms > 0, 1.0 / np.where(past_norms > 0, past_norms, 1.0), 0.0)
+        bound = np.where(past_norms > 0, np.abs(here[None] - past_norms) * inv,
+                         np.where(here[None] > 0, np.inf, 0.0))
+        slack = 1e-12 * theta.shape[1] * (1.0 + here[None] * inv)  # far above the norms' rounding
+        far = np.any(bound - slack > tol * (1.0 + 1e-6), axis=1)
+    maybe = np.flatnonzero(~far)
+    match = maybe[_relative_changes(theta, past[maybe], past_norms[maybe]) < tol]
     if not match.size:
         return None
     first = int(match[0]) + 1

@@ -192,3 +192,46 @@ def test_history_records_a_cycle_exactly_when_theta_repeats(data, tol):
             assert h["cycle"] == {"repeats_iteration": int(close[0]) + 1, "period": i - int(close[0])}
         else:
             assert h["cycle"] is None
+
+
+@pytest.mark.parametrize("tol", [1e-6, 1e-3, 0.5])
+def test_the_cycle_check_finds_the_matches_a_full_comparison_finds(tol):
+    """_cycle prunes past iterates by a bound from their norms; the matches are
+    those of comparing against every past iterate, also at relative changes just below and above
+    tol, with zero rows, huge values and changes that keep every norm (a rotation)."""
+    from lwlspi.model import _cycle, _norms, _relative_changes
+
+    rng = np.random.default_rng(3)
+    K, M, T = 6, 5, 300
+    past = rng.normal(size=(T, K, M)) * rng.choice([1e-3, 1.0, 1e150], size=(T, 1, 1))
+    past[::7, 2] = 0.0
+    found = 0
+    for trial in range(200):
+        theta = past[rng.integers(T)].copy()
+        scale = rng.choice([0.0, 0.5, 0.9, 0.999, 1.0, 1.001, 1.1, 3.0])
+        if trial % 3 == 1:  # rotated: every norm kept, relative change scale * tol
+            e = rng.normal(size=(K, M))
+            e -= np.sum(e * theta, axis=1, keepdims=True) / np.maximum(np.sum(theta * theta, axis=1, keepdims=True), 1e-300) * theta
+            e /= np.linalg.norm(e, axis=1, keepdims=True)
+            a = 2 * np.arcsin(min(scale * tol / 2, 1.0))
+            theta = np.cos(a) * theta + np.sin(a) * np.linalg.norm(theta, axis=1, keepdims=True) * e
+        else:
+            theta *= 1 + scale * tol * rng.choice([-1, 1], size=(K, 1))
+        if trial % 5 == 0:
+            theta = rng.normal(size=(K, M))
+        want = np.flatnonzero(_relative_changes(theta, past) < tol)
+        got = _cycle(theta, past, np.stack([_norms(p) for p in past]), tol, T + 2)
+        if want.size:
+            found += 1
+            assert got == {"repeats_iteration": int(want[0]) + 1, "period": T + 1 - int(want[0])}
+        else:
+            assert got is None
+    assert 20 < found < 200  # both outcomes were exercised
+
+
+def test_the_norms_of_one_iterate_are_those_of_the_stack():
+    from lwlspi.model import _norms
+
+    stack = np.random.default_rng(0).normal(size=(50, 7, 15)) * 10.0 ** np.arange(-100, 150, 5)[:, None, None]
+    rows = np.stack([_norms(s) for s in stack])
+    assert rows.tobytes() == _norms(stack).tobytes()
