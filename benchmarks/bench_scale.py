@@ -10,7 +10,9 @@ samples) so that every N fits the same K models. An iteration's time is fit's ow
 history_[i]["seconds"]: the per-sample work of the iteration (the statistics of A_k, b_k,
 the TD error and the improved policy at the successors) plus the K solves; the one-off setup
 is left out, and so is the last iteration (it stops before the improvement). The median of
-the timed iterations is reported.
+the timed iterations is reported. max_memory "2GB+spill" is the default budget with
+spill_dir (a temporary folder beside the system's temp files): at 10^7 the weights that the
+memory cache does not hold are read back from a file instead of being recomputed.
 
 Writes reports/bench/scale.json, scale.md, scale.png and scale.pdf.
 """
@@ -70,18 +72,21 @@ def run_case(n, path, n_jobs, n_iter):
 
     c = centres()
     data = transitions(n)
-    model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=-U_MAX, u_max=U_MAX,
-                   max_iter=n_iter + 1, tol=0.0, centres=c, n_jobs=n_jobs,
-                   max_memory=None if path == "None" else path)
-    load0 = os.getloadavg()[0]
-    t0, cpu0 = time.perf_counter(), time.process_time()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model.fit(*data)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    budget, spill = path.removesuffix("+spill"), path.endswith("+spill")
+    with tempfile.TemporaryDirectory(prefix="bench_scale_spill_") as folder:
+        model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=-U_MAX, u_max=U_MAX,
+                       max_iter=n_iter + 1, tol=0.0, centres=c, n_jobs=n_jobs,
+                       max_memory=None if budget == "None" else budget,
+                       spill_dir=folder if spill else None)
+        load0 = os.getloadavg()[0]
+        t0, cpu0 = time.perf_counter(), time.process_time()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model.fit(*data)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     seconds = [h["seconds"] for h in model.history_[:-1]]
     K, M = c.shape[0], n_features(2, 1)
-    chunked = path != "None" and in_memory_bytes(n, K, M) > parse_bytes(path)
+    chunked = budget != "None" and in_memory_bytes(n, K, M) > parse_bytes(budget)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kB
     med = float(np.median(seconds))
     return {"N": n, "K": K, "M": M, "max_memory": path, "n_jobs": n_jobs,
@@ -104,6 +109,9 @@ def cases():
         n_iter = 3 if n >= 10**7 else 5
         for n_jobs in (1, 2):
             yield n, "2GB", n_jobs, n_iter
+        if 16 * n * K > 2 * 10**9 // 2:  # the memory cache (half the budget) cannot hold the weights
+            for n_jobs in (1, 2):
+                yield n, "2GB+spill", n_jobs, n_iter
         if n <= 10**5:  # a small budget: the chunked pass where the default keeps the data in memory
             yield n, "100MB", 1, n_iter
         if in_memory_bytes(n, K, 10) <= IN_MEMORY_LIMIT:
@@ -118,7 +126,7 @@ def sweep():
         out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
-        print(f"N={n:>9} max_memory={path:>4} n_jobs={n_jobs} {row['pass']:>9}: "
+        print(f"N={n:>9} max_memory={path:>9} n_jobs={n_jobs} {row['pass']:>9}: "
               f"{row['median_seconds']:8.3f} s/iter, {row['ns_per_sample_model_iteration']:6.2f} ns, "
               f"peak RSS {row['peak_rss_bytes'] / 2**30:6.2f} GiB ({time.time() - t0:.0f} s)", flush=True)
     return rows
@@ -137,6 +145,13 @@ def summary(rows):
     out["ns_ratio_chunked_pass_1e5_up"] = max(chunked) / min(chunked)
     out["speedup_2_workers"] = {str(n): by[(n, "2GB", 1)]["median_seconds"] / by[(n, "2GB", 2)]["median_seconds"]
                                 for n in SIZES}
+    # with spill_dir where the memory cache cannot hold the weights (the default budget elsewhere)
+    spilled = {n: "2GB+spill" if (n, "2GB+spill", 1) in by else "2GB" for n in SIZES}
+    ns = [by[(n, spilled[n], 1)]["ns_per_sample_model_iteration"] for n in SIZES if n >= 10**5]
+    out["ns_ratio_max_over_min_1e5_up_spill"] = max(ns) / min(ns)
+    out["speedup_2_workers_spill"] = {
+        str(n): by[(n, spilled[n], 1)]["median_seconds"] / by[(n, spilled[n], 2)]["median_seconds"]
+        for n in SIZES if spilled[n] != "2GB"}
     # CPU-seconds of the whole fit, 2 workers over 1: near 1 means the threads add no work, so on
     # two idle cores 2 workers would take about half the time (not measurable under contention)
     out["cpu_seconds_2_over_1_workers"] = {
@@ -175,8 +190,11 @@ def report(rows, summ):
               f"- peak RSS at the largest N, 1 worker: {summ['largest_N_peak_rss_GiB']:.2f} GiB (target <= 4 GiB)",
               f"- ns per (sample x model x iteration), default budget, 1 worker, max/min over N >= 1e5: "
               f"{summ['ns_ratio_max_over_min_1e5_up']:.2f}x (target <= 1.3x); the chunked pass alone "
-              f"(1 worker, N >= 1e5): {summ['ns_ratio_chunked_pass_1e5_up']:.2f}x",
-              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6)",
+              f"(1 worker, N >= 1e5): {summ['ns_ratio_chunked_pass_1e5_up']:.2f}x; with spill_dir where "
+              f"the memory cache cannot hold the weights: {summ['ns_ratio_max_over_min_1e5_up_spill']:.2f}x",
+              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6); with spill_dir: "
+              + (", ".join(f"N={float(k):.0e}: {v:.2f}x" for k, v in summ["speedup_2_workers_spill"].items())
+                 or "no case"),
               f"- CPU-seconds of the whole fit, 2 workers / 1: {cpu2}; the fits got "
               f"{summ['fit_cpu_over_wall_range'][0]:.2f}-{summ['fit_cpu_over_wall_range'][1]:.2f} "
               "CPU-seconds per wall second (2.0 would be both cores)", ""]
@@ -190,7 +208,7 @@ def report(rows, summ):
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for (path, n_jobs), style in {("2GB", 1): "o-", ("2GB", 2): "s--", ("None", 1): "^:",
-                                  ("100MB", 1): "x-."}.items():
+                                  ("100MB", 1): "x-.", ("2GB+spill", 1): "D-", ("2GB+spill", 2): "d--"}.items():
         sel = [r for r in rows if r["max_memory"] == path and r["n_jobs"] == n_jobs]
         if not sel:
             continue

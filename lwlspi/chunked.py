@@ -10,15 +10,20 @@ iterations is O(K M^2) plus the commands at the successors, (N, Q).
 
 The weights hat w at y and at ybar of the first chunks are kept between passes, as many as
 ``cache_bytes`` (half the budget) holds; the others' are recomputed at every pass (the
-in-memory path keeps three (N, K) arrays instead). One pass per iteration: it gives the TD error of the new theta, the improved
+in-memory path keeps three (N, K) arrays instead), or, with ``spill_dir``, written once to an
+unnamed temporary file there and read back at every pass (the same bytes). One pass per iteration: it gives the TD error of the new theta, the improved
 policy at the successors, and, with those commands, the next iteration's A_k, b_k (two
 weight evaluations per chunk: at y and at ybar). The first iteration has a pass of its own.
 """
 
 from __future__ import annotations
 
+import mmap
+import os
 import re
 import sys
+import tempfile
+import warnings
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -101,6 +106,71 @@ def chunk_rows(budget, K, M) -> int:
     """Rows per chunk: two chunks' working set within the budget, at most about 4 MB of weights."""
     per_row = 8 * (6 * K + M * M + 4 * M + 16)
     return int(max(1, min(budget // (2 * per_row), max(256, _CHUNK_ELEMENTS // max(K, 1)))))
+
+
+_POPULATE = getattr(mmap, "MAP_POPULATE", 0)  # Linux: map every page at once, not on first touch
+
+
+class _Spill:
+    """hat w at y and at ybar of the chunks beyond the memory cache, in one unnamed temporary file
+    in ``folder`` (the kernel removes it when it is closed, or when the process ends): each
+    chunk's arrays are written on first use and read back at every later pass. Reads and writes
+    are positioned (pread/pwrite), so threads share the file. If a write fails (a full disk),
+    one RuntimeWarning, and the chunks not written are recomputed: the same results, slower."""
+
+    def __init__(self, folder, N, K):
+        self.file = tempfile.TemporaryFile(dir=folder)
+        self.fd, self.N, self.K = self.file.fileno(), N, K
+        self.folder, self.failed = folder, False
+
+    def chunk(self, a, e) -> _SpilledChunk:
+        return _SpilledChunk(self, a, e)
+
+    def close(self) -> None:
+        self.file.close()
+
+
+class _SpilledChunk:
+    """The chunk cache of rows a:e (``Transitions.cache``) on a ``_Spill``: ``at in``, get, set."""
+
+    def __init__(self, spill, a, e):
+        self.spill, self.a, self.e, self.written = spill, a, e, set()
+
+    def _offset(self, at) -> int:
+        return 8 * self.spill.K * (self.a + (self.spill.N if at == "y_next" else 0))
+
+    def __contains__(self, at) -> bool:
+        return at in self.written
+
+    def __getitem__(self, at) -> np.ndarray:
+        # mapped, not copied: the pages come straight from the page cache, and they are unmapped
+        # (out of the resident set) when the array is dropped
+        offset, shape = self._offset(at), (self.e - self.a, self.spill.K)
+        start = offset - offset % mmap.ALLOCATIONGRANULARITY
+        length = offset - start + 8 * shape[0] * shape[1]
+        view = mmap.mmap(self.spill.fd, length, flags=mmap.MAP_SHARED | _POPULATE, prot=mmap.PROT_READ,
+                         offset=start)
+        return np.frombuffer(view, dtype=np.float64, count=shape[0] * shape[1],
+                             offset=offset - start).reshape(shape)
+
+    def __setitem__(self, at, w) -> None:
+        spill = self.spill
+        if spill.failed:
+            return
+        try:
+            done = os.pwritev(spill.fd, [np.ascontiguousarray(w)], self._offset(at))
+        except OSError as e:
+            done, why = -1, e.strerror
+        else:
+            why = "a short write"
+        if done != w.nbytes:
+            spill.failed = True
+            warnings.warn(f"spill_dir {spill.folder!r}: cannot write the weights ({why}); the chunks "
+                          f"not written are recomputed at every pass (the same results, slower): "
+                          f"free disk space there or pass another spill_dir", RuntimeWarning,
+                          stacklevel=2)
+            return
+        self.written.add(at)
 
 
 class ChunkKernel:
@@ -226,7 +296,7 @@ class ChunkedLSTD:
     on a Dask cluster (``_map`` and the commands' storage are what differ).
     """
 
-    def __init__(self, model, data, centres, rows, n_jobs=1, cache_bytes=0):
+    def __init__(self, model, data, centres, rows, n_jobs=1, cache_bytes=0, spill_dir=None):
         self.model, self.data, self.centres = model, data, centres
         self.kernel = ChunkKernel(model, centres, data.n_obs, data.n_act, threads=n_jobs != 1)
         self.Q, self.M = data.n_act, data.M
@@ -238,6 +308,9 @@ class ChunkedLSTD:
         if cache_bytes and model.normalise_weights:
             n_cached = min(int(cache_bytes // (16 * rows * K)), -(-data.N // rows))
         self.caches = [{} for _ in range(n_cached)]
+        self.spill, self._spilled = None, []  # the other chunks' weights in a file, if spill_dir
+        if spill_dir is not None and model.normalise_weights and n_cached * rows < data.N:
+            self.spill = _Spill(spill_dir, data.N, K)
         # ---- Alg. 1 line 1: the statistics that do not depend on the policy, chunk by chunk
         A_phi, b, A_next_y, total, self.s_sum = self._reduce(lambda k, c, u: k.setup(c), None)
         self.A_phi, self.b, self.total_weight = A_phi, b, total
@@ -255,7 +328,7 @@ class ChunkedLSTD:
         def args(a, e, c):
             return k, c, None if u is None else u[a:e]
 
-        chunks = ((a, e, c if i >= len(self.caches) else replace(c, cache=self.caches[i]))
+        chunks = ((a, e, replace(c, cache=self._cache(i, a, e)))
                   for i, (a, e, c) in enumerate(self.data.chunks(self.rows)))
         if self.n_jobs == 1:
             for a, e, c in chunks:
@@ -274,6 +347,22 @@ class ChunkedLSTD:
             while pending:
                 a0, e0, f = pending.popleft()
                 yield a0, e0, f.result()
+
+    def _cache(self, i, a, e):
+        """Chunk i's (rows a:e) weight cache: in memory, on the spill file, or None."""
+        if i < len(self.caches):
+            return self.caches[i]
+        if self.spill is None:
+            return None
+        if i - len(self.caches) >= len(self._spilled):
+            self._spilled.append(self.spill.chunk(a, e))
+        return self._spilled[i - len(self.caches)]
+
+    def close(self) -> None:
+        """Remove the spill file, if any (also done when the process ends)."""
+        if self.spill is not None:
+            self.spill.close()
+            self.spill = None
 
     def _reduce(self, fn, u):
         """The element-wise sum over chunks of fn's tuple of arrays, added in chunk order."""

@@ -9,6 +9,7 @@ import time
 import warnings
 import zipfile
 from collections.abc import Callable
+from typing import Any
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -226,6 +227,12 @@ class LWLSPI(Params):
     n_jobs : int >= 1 or -1, default 1
         Threads over chunks (chunked path only; BLAS at one thread each). -1: all cores.
         The partial sums are added in chunk order, so every n_jobs gives the same bytes.
+    spill_dir : None or an existing folder, default None
+        Chunked path only: the weights of the chunks that the memory cache does not hold are
+        written once to an unnamed temporary file in this folder (16 N K bytes; removed when
+        the fit ends) and read back at every pass, instead of being recomputed. The same
+        bytes as without; faster while the operating system's page cache holds the file
+        (Linux and BSD: os.pwritev). Not saved, like n_jobs.
     """
 
     def __init__(
@@ -257,6 +264,7 @@ class LWLSPI(Params):
         max_memory="2GB",
         n_jobs=1,
         mirror=None,
+        spill_dir=None,
     ):
         self.sigma2 = sigma2
         self.w_min = w_min
@@ -284,13 +292,14 @@ class LWLSPI(Params):
         self.max_memory = max_memory
         self.n_jobs = n_jobs
         self.mirror = mirror
+        self.spill_dir = spill_dir
 
     _PARAMS = (
         "sigma2", "w_min", "gamma", "u_min", "u_max", "max_iter", "tol", "ridge",
         "policy_improvement", "initial_policy", "normalise_weights", "min_weight", "singular",
         "rcond", "centres", "accumulation", "stop_on_cycle", "damping", "select_iterate",
         "holdout_fraction", "obs_scale", "evaluation", "on_divergence",
-        "max_memory", "n_jobs", "mirror",
+        "max_memory", "n_jobs", "mirror", "spill_dir",
     )  # fmt: skip
     # switches added after models were saved: left out of the file at their default (None), so
     # a default fit writes the same bytes as before they existed
@@ -360,6 +369,13 @@ class LWLSPI(Params):
         if not (isinstance(self.n_jobs, numbers.Integral) and not isinstance(self.n_jobs, bool)
                 and (self.n_jobs >= 1 or self.n_jobs == -1)):
             raise ValueError(f"n_jobs must be an integer >= 1 or -1 (all cores), got {self.n_jobs!r}")
+        if self.spill_dir is not None and not (isinstance(self.spill_dir, str | os.PathLike)
+                                               and os.path.isdir(self.spill_dir)):
+            raise ValueError(f"spill_dir must be None or an existing folder, got {self.spill_dir!r}: "
+                             f"create it first, or pass None to recompute the weights at every pass")
+        if self.spill_dir is not None and not hasattr(os, "pwritev"):
+            raise ValueError("spill_dir needs os.pwritev (Linux, BSD), which this system lacks: pass "
+                             "spill_dir=None")
         if not isinstance(self.stop_on_cycle, bool | np.bool_):
             raise ValueError(f"stop_on_cycle must be True or False, got {self.stop_on_cycle!r}")
         if self.min_weight is not None:
@@ -451,9 +467,7 @@ class LWLSPI(Params):
         centres = self._allocate(data)                       # Sec. IV-A: the local models
         self._set_model(data, centres)
         lstd = self._lstd(data, centres)                      # weights (13), Alg. 1 line 1
-        self._warn_low_weight(lstd.total_weight, data.M)
-        history = self._iterate(lstd)                         # Alg. 1 lines 2-10
-        self._select(history, lstd)
+        self._run(lstd, data.M)
         return self
 
     def fit_chunks(self, source):
@@ -482,11 +496,18 @@ class LWLSPI(Params):
         rows = self._chunk_rows or (chunk_rows(budget, K, data.M) if budget else data.N)
         n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
         lstd = ChunkedLSTD(self, data, centres, int(rows), n_jobs,
-                           cache_bytes=0 if budget is None else budget // 2)
-        self._warn_low_weight(lstd.total_weight, data.M)
-        history = self._iterate(lstd)
-        self._select(history, lstd)
+                           cache_bytes=0 if budget is None else budget // 2, spill_dir=self.spill_dir)
+        self._run(lstd, data.M)
         return self
+
+    def _run(self, lstd, M) -> None:
+        """Alg. 1 lines 2-10 on a pass over the data, then the choice of iterate; lstd closed after."""
+        try:
+            self._warn_low_weight(lstd.total_weight, M)
+            history = self._iterate(lstd)                         # Alg. 1 lines 2-10
+            self._select(history, lstd)
+        finally:
+            getattr(lstd, "close", lambda: None)()
 
     def _allocate_stream(self, data) -> np.ndarray:
         """Sec. IV-A over a stream: the one pass in order, carrying the centres from chunk to chunk."""
@@ -561,7 +582,7 @@ class LWLSPI(Params):
             return _InMemoryLSTD(self, data, centres)
         n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
         return ChunkedLSTD(self, data, centres, int(rows or chunk_rows(budget, K, M)), n_jobs,
-                           cache_bytes=0 if budget is None else budget // 2)
+                           cache_bytes=0 if budget is None else budget // 2, spill_dir=self.spill_dir)
 
     def _warn_low_weight(self, total, M) -> None:
         """DataWeightWarning for the models whose data weight sum_n w_kn s_n is below min_weight."""
@@ -814,12 +835,12 @@ class LWLSPI(Params):
         """Write the fitted model to one .npz file (plain arrays and a JSON header; no pickle).
 
         The same fit gives the same bytes: the per-iteration wall times in ``history_`` are
-        not saved (they are NaN after ``load``), nor is ``n_jobs`` (how many threads fitted,
-        not what: every n_jobs gives the same fit; 1 after ``load``); everything that
+        not saved (they are NaN after ``load``), nor are ``n_jobs`` and ``spill_dir`` (how a
+        fit ran, not what it gives; their defaults after ``load``); everything that
         predicts is, bit for bit.
         """
         _check_fitted(self)
-        params = {k: _jsonable(v) for k, v in self.get_params().items() if k not in ("initial_policy", "n_jobs")
+        params = {k: _jsonable(v) for k, v in self.get_params().items() if k not in ("initial_policy", "n_jobs", "spill_dir")
                   and not (k in self._SAVED_ONLY_IF_SET and v is None)}
         if self.initial_policy is not None or self._initial_policy_lost:
             initial = "callable"
@@ -938,7 +959,7 @@ class Transitions:
     u_max: np.ndarray
     obs_shift: np.ndarray
     obs_scale: np.ndarray
-    cache: dict | None = None  # the chunked pass keeps a chunk's weights here, when the budget allows
+    cache: Any = None  # the chunked pass keeps a chunk's weights here (a dict, or on the spill file)
 
     @property
     def M(self) -> int:

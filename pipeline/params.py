@@ -89,14 +89,15 @@ class LWLSPIConfig:
     on_divergence: str = "fallback"  # fallback | raise ("raise" cannot be an Enum name; lwlspi checks it)
     max_memory: Any = "2GB"         # null (one pass in memory), bytes, or a size such as "2GB"
     n_jobs: int = 1                 # threads over chunks; the same bytes for every n_jobs
+    spill_dir: str | None = None    # chunked path: keep the weights the memory cache cannot hold in a file here
     mirror: list[list[float]] | None = None  # [S_y, S_u]: a known reflection symmetry; fit on the data + mirror images (2x fit time)
 
 
 # The switches passed to LWLSPI as they are (the others are converted in model_params). n_jobs
-# changes how fast, never what (the partial sums are added in chunk order): it is an execution
-# setting, kept out of the stage's key (`execution_params`).
+# and spill_dir change how fast, never what (the partial sums are added in chunk order; spilled
+# weights are the same bytes): execution settings, kept out of the stage's key (`execution_params`).
 _CONVERTED = ("gamma", "gamma_period", "u_min", "u_max", "initial_policy")
-EXECUTION = ("n_jobs",)
+EXECUTION = ("n_jobs", "spill_dir")
 # Switches added after results were cached: left out of the fit's key while off (None).
 AT_DEFAULT_NOT_KEYED = ("mirror",)
 SWITCHES = tuple(f.name for f in dataclasses.fields(LWLSPIConfig) if f.name not in _CONVERTED + EXECUTION)

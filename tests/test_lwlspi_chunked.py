@@ -217,6 +217,76 @@ def test_weights_kept_between_passes_change_nothing(data, n_jobs):
     assert [h["td_rms"] for h in kept.history_] == [h["td_rms"] for h in none.history_]
 
 
+@pytest.mark.parametrize("n_jobs", [1, 2])
+@pytest.mark.parametrize("kw", [dict(evaluation="blended", max_iter=4), dict(select_iterate="train", max_iter=3)])
+def test_weights_spilled_to_a_file_change_nothing_and_the_file_goes(data, tmp_path, n_jobs, kw, monkeypatch):
+    """spill_dir: the weights the memory cache does not hold are written once and read back at
+    every pass; the bytes equal those of recomputing them, the weights are computed once per
+    chunk, and the file is gone after the fit (an unnamed temporary file)."""
+    import lwlspi.chunked as ch
+
+    calls = []
+    real = ch._blocked
+    monkeypatch.setattr(ch, "_blocked", lambda f, y, *a: calls.append(y.shape[0]) or real(f, y, *a))
+    fits = {}
+    for spill in (None, tmp_path):
+        calls.clear()
+        m = make_model(max_memory=40_000, n_jobs=n_jobs, spill_dir=spill, **kw)  # a few chunks in memory
+        m._chunk_rows = 40
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            m.fit(*data[:4], terminal=data[4], sample_weight=data[5])
+        fits[spill is None] = m, sum(calls)
+    (spilled, computed_spilled), (recomputed, computed) = fits[False], fits[True]
+    assert spilled.theta_.tobytes() == recomputed.theta_.tobytes()
+    for a, b in zip(spilled.history_, recomputed.history_, strict=True):
+        assert a["theta"].tobytes() == b["theta"].tobytes() and a["td_rms"] == b["td_rms"]
+    assert spilled.selected_iteration_ == recomputed.selected_iteration_
+    N = data[0].shape[0]
+    assert computed_spilled == 2 * N < computed  # hat w at y and at ybar, once per row
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_spill_that_cannot_be_written_warns_once_and_recomputes(data, tmp_path, monkeypatch):
+    import os
+
+    import lwlspi.chunked as ch
+
+    ref = make_model(max_memory=2_000, max_iter=3)
+    ref._chunk_rows = 40
+    m = make_model(max_memory=2_000, max_iter=3, spill_dir=str(tmp_path))
+    m._chunk_rows = 40
+    writes, real = [], os.pwritev
+
+    def full(fd, buffers, offset):
+        writes.append(offset)
+        if len(writes) > 3:
+            raise OSError(28, os.strerror(28))
+        return real(fd, buffers, offset)
+
+    monkeypatch.setattr(ch.os, "pwritev", full, raising=True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ref.fit(*data[:4], terminal=data[4], sample_weight=data[5])
+        m.fit(*data[:4], terminal=data[4], sample_weight=data[5])
+    spill = [w for w in caught if "spill_dir" in str(w.message)]
+    assert len(spill) == 1 and "No space left on device" in str(spill[0].message)
+    assert "free disk space there or pass another spill_dir" in str(spill[0].message)
+    assert len(writes) == 4  # no write tried after the failure
+    assert m.theta_.tobytes() == ref.theta_.tobytes()
+
+
+def test_spill_dir_must_be_an_existing_folder_and_is_not_saved(data, tmp_path):
+    with pytest.raises(ValueError, match="spill_dir must be None or an existing folder, got .*create it first"):
+        make_model(spill_dir=str(tmp_path / "missing")).fit(*data[:4])
+    m = make_model(max_iter=1, spill_dir=tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m.fit(*data[:4])
+    m.save(tmp_path / "m.npz")
+    assert LWLSPI.load(tmp_path / "m.npz").spill_dir is None
+
+
 @pytest.mark.parametrize("weights", ["normalised_weights", "raw_activation"])
 def test_weight_blocks_of_any_size_give_the_same_bytes(weights):
     """The threads compute the weights in larger blocks than one worker does (fewer numpy calls,

@@ -400,3 +400,18 @@ def test_profile_reads_a_record_of_the_wrong_shape_as_missing(tmp_path, record):
     assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
     (row,) = [line.split() for line in proc.stdout.splitlines() if line.startswith("fit ")]
     assert row[1:4] == ["2", "2.5", "100.0%"] and row[-1] == "3.0", proc.stdout
+
+
+def test_execution_settings_reach_the_fit_but_not_its_key(tmp_path):
+    """model.n_jobs and model.spill_dir change how fast a fit runs, never what it gives: the same
+    stage keys, and the values in the fit's context (what make_model passes to LWLSPI)."""
+    from pipeline.config import compose
+    from pipeline.experiment import plan
+
+    base = plan(compose(["trials=2"]))[0]
+    fast = plan(compose(["trials=2", "model.n_jobs=2", f"model.spill_dir={tmp_path}"]))[0]
+    assert [n.key for n in base.targets] == [n.key for n in fast.targets]
+    fits = [t["fit"] for t in fast.trials]
+    assert [n.key for n in fits] == [t["fit"].key for t in base.trials]
+    assert all(n.context["execution"] == {"n_jobs": 2, "spill_dir": str(tmp_path)} for n in fits)
+    assert base.trials[0]["fit"].context["execution"] == {"n_jobs": 1, "spill_dir": None}
