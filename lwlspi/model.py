@@ -9,8 +9,8 @@ import time
 import warnings
 import zipfile
 from collections.abc import Callable
-from typing import Any
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
