@@ -22,7 +22,9 @@ only sees the handle, the limit sees ``(q, qdot)``).
 
 Everything is vectorised: the grid transitions are simulated once, the
 interpolation is stored as a sparse matrix ``P`` of shape (N*A, N), and each
-backup is one sparse product, one add and one minimum over the actions.
+backup is one sparse product, one add and one minimum over the actions. Both run
+in blocks of ``BLOCK_ROWS`` (node, action) pairs (rows of ``P``), so that a block's
+arrays stay in cache; every number is the same as without blocks.
 """
 
 from __future__ import annotations
@@ -129,12 +131,9 @@ class Axis:
         return [i0, i0 + 1], [1.0 - f, f]
 
 
-def _interpolation_matrix(axes: tuple[Axis, ...], X: np.ndarray) -> sp.csr_matrix:
-    """P of shape (M, N): (P @ V)[m] is the multilinear interpolant of V at X[m].
-
-    X : ndarray of shape (M, P); V is flat over the grid in C order of ``axes``.
-    Each row has prod_i (2 if axis i is continuous else 1) entries summing to 1.
-    """
+def _corners(axes: tuple[Axis, ...], X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Grid columns (M, k) int64 and weights (M, k) of the interpolant at X (M, P), the
+    corners in ``itertools.product`` order (the entries of a row of ``_interpolation_matrix``)."""
     M = X.shape[0]
     sizes = [a.size for a in axes]
     strides = np.cumprod([1, *sizes[::-1]])[:-1][::-1]
@@ -148,15 +147,33 @@ def _interpolation_matrix(axes: tuple[Axis, ...], X: np.ndarray) -> sp.csr_matri
             w = w * located[i][1][c]
         cols.append(col)
         weights.append(w)
-    k = len(cols)
-    indices = np.stack(cols, axis=1).reshape(-1)
-    data = np.stack(weights, axis=1).reshape(-1)
+    return np.stack(cols, axis=1), np.stack(weights, axis=1)
+
+
+def _index_dtype(nnz: int, N: int) -> type:
+    return np.int32 if max(nnz, N) < 2**31 - 1 else np.int64
+
+
+def _interpolation_matrix(axes: tuple[Axis, ...], X: np.ndarray) -> sp.csr_matrix:
+    """P of shape (M, N): (P @ V)[m] is the multilinear interpolant of V at X[m].
+
+    X : ndarray of shape (M, P); V is flat over the grid in C order of ``axes``.
+    Each row has prod_i (2 if axis i is continuous else 1) entries summing to 1.
+    """
+    M = X.shape[0]
+    cols, weights = _corners(axes, X)
+    k = cols.shape[1]
     indptr = np.arange(0, M * k + 1, k, dtype=np.int64)
-    N = int(np.prod(sizes))
-    index_dtype = np.int32 if max(M * k, N) < 2**31 - 1 else np.int64
+    N = int(np.prod([a.size for a in axes]))
+    index_dtype = _index_dtype(M * k, N)
     return sp.csr_matrix(
-        (data, indices.astype(index_dtype), indptr.astype(index_dtype)), shape=(M, N)
-    )
+        (weights.reshape(-1), cols.reshape(-1).astype(index_dtype), indptr.astype(index_dtype)),
+        shape=(M, N))
+
+
+# (node, action) pairs per block of the grid simulation and of a backup: the block's
+# temporaries stay in cache (the results are the same for any block size)
+BLOCK_ROWS = 1 << 16
 
 
 ACTION_SLACK = 1e-9  # relative to the box width: rounding, not a wider command
@@ -275,6 +292,26 @@ class FiniteHorizonDP:
         n, A = X.shape[0], self._U.shape[0]
         return np.repeat(X, A, axis=0), np.tile(self._U, (n, 1))
 
+    def _grid_model(self, X, nb):
+        """The interpolation of f^h and the cost over all (node, action) pairs, nb nodes at a time.
+
+        Returns one CSR matrix per block of nb nodes (rows: the block's pairs, state-major;
+        together the rows of ``_interpolation_matrix`` at f^h) and c of shape (N * A,).
+        """
+        axes, N, A = self._axes, X.shape[0], self._U.shape[0]
+        c = np.empty(N * A)
+        blocks = []
+        for n0 in range(0, N, nb):
+            m0, m1 = n0 * A, min(N, n0 + nb) * A
+            Xn, c[m0:m1] = self._held_step(*self._expand(X[n0:n0 + nb]))
+            cols, weights = _corners(axes, Xn)
+            k = cols.shape[1]
+            index_dtype = _index_dtype(N * A * k, N)
+            indptr = np.arange(0, (m1 - m0) * k + 1, k, dtype=index_dtype)
+            blocks.append(sp.csr_matrix((weights.reshape(-1), cols.reshape(-1).astype(index_dtype), indptr),
+                                        shape=(m1 - m0, N)))
+        return blocks, c
+
     def solve(self) -> FiniteHorizonDP:
         t0 = time.perf_counter()
         T, h, gamma, axes, U = self._validate()
@@ -282,20 +319,26 @@ class FiniteHorizonDP:
         mesh = np.meshgrid(*[a.nodes for a in axes], indexing="ij")
         X = np.stack([m.reshape(-1) for m in mesh], axis=1)
         N, A = X.shape[0], U.shape[0]
-        Xn, c = self._held_step(*self._expand(X))
-        Pm = _interpolation_matrix(axes, Xn)
-        c = c.reshape(N, A)
+        nb = min(N, max(1, BLOCK_ROWS // A))  # nodes per block
+        blocks, c = self._grid_model(X, nb)
         K = T // h
         V = np.zeros((K + 1, N))
         if self.terminal_cost is not None:
             V[K] = np.asarray(self.terminal_cost(X), dtype=float).reshape(N)
         pol = np.empty((K, N), dtype=np.int32)
         g = gamma**h
+        first = np.arange(nb) * A  # flat index of each node's first action in a block
         for k in range(K - 1, -1, -1):
-            # V_t(x) = min_u [ c(x, u) + gamma^h V_{t+h}(f^h(x, u)) ]
-            Qk = c + g * (Pm @ V[k + 1]).reshape(N, A)
-            pol[k] = Qk.argmin(axis=1)
-            V[k] = Qk[np.arange(N), pol[k]]
+            for n0, Pb in zip(range(0, N, nb), blocks, strict=True):
+                # V_t(x) = min_u [ c(x, u) + gamma^h V_{t+h}(f^h(x, u)) ] at the block's nodes
+                n1, m0 = min(N, n0 + nb), n0 * A
+                q = Pb @ V[k + 1]
+                if g != 1.0:  # 1.0 * q is q
+                    np.multiply(g, q, out=q)
+                np.add(c[m0:m0 + q.shape[0]], q, out=q)
+                p = q.reshape(n1 - n0, A).argmin(axis=1)
+                pol[k, n0:n1] = p
+                np.take(q, first[:n1 - n0] + p, out=V[k, n0:n1])
         self.nodes_, self.V_, self.policy_index_ = X, V, pol
         self.n_nodes_, self.n_actions_ = N, A
         self.solve_time_ = time.perf_counter() - t0

@@ -142,6 +142,36 @@ def test_discount_bounds_value_and_controller_counts_time(pendulum):
         ctrl(x)
 
 
+@pytest.mark.parametrize("block_rows", [1, 23, 10**9])  # one node, 4 nodes (a short last block), all
+def test_blocked_solve_equals_one_product_over_all_pairs(pendulum, monkeypatch, block_rows):
+    # The backups run in blocks of (node, action) pairs: the same bytes as the recursion
+    # with one interpolation matrix over all pairs, whatever the block size.
+    monkeypatch.setattr("baselines.dp.BLOCK_ROWS", block_rows)
+    axes = (Axis.angle(13), Axis.linear(-8.0, 8.0, 11))
+    U = box_actions(-5.0, 5.0, 5)
+    gamma, h, K = 0.9, 2, 4
+    terminal = lambda x: x[:, 1] ** 2 - np.cos(x[:, 0])  # noqa: E731
+    dp = FiniteHorizonDP(pendulum, h * K, axes, U, discount=gamma, hold=h, terminal_cost=terminal).solve()
+
+    X = np.stack([m.reshape(-1) for m in np.meshgrid(*[a.nodes for a in axes], indexing="ij")], axis=1)
+    N, A = X.shape[0], U.shape[0]
+    x, u = np.repeat(X, A, axis=0), np.tile(U, (N, 1))
+    c = np.zeros(N * A)
+    for i in range(h):
+        c += gamma**i * pendulum.cost(x, u) * pendulum.dt
+        x = pendulum.step(x, u)
+    Pm = _interpolation_matrix(axes, x)
+    V, pol = np.zeros((K + 1, N)), np.empty((K, N), dtype=np.int32)
+    V[K] = terminal(X)
+    for k in range(K - 1, -1, -1):
+        Qk = c.reshape(N, A) + gamma**h * (Pm @ V[k + 1]).reshape(N, A)
+        pol[k] = Qk.argmin(axis=1)
+        V[k] = Qk[np.arange(N), pol[k]]
+    assert dp.V_.tobytes() == V.tobytes()
+    assert dp.policy_index_.dtype == pol.dtype and dp.policy_index_.tobytes() == pol.tobytes()
+    assert dp.nodes_.tobytes() == X.tobytes()
+
+
 # ----------------------------------------------------------------------------
 # Interpolation and validation
 # ----------------------------------------------------------------------------
