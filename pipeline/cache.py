@@ -227,6 +227,11 @@ def _remove(path: Path) -> None:
             path.unlink()
 
 
+def lock_path(stage_dir: Path, key: str) -> Path:
+    """The lock file of an entry: ``<stage>/.locks/<key>.lock`` (writers, readers and prune)."""
+    return stage_dir / ".locks" / f"{key}.lock"
+
+
 @contextlib.contextmanager
 def file_lock(path: Path, shared: bool = False):
     """An exclusive (or `shared`) fcntl lock on `path` (created if needed), released on exit or
@@ -365,9 +370,6 @@ class Cache:
     def entry_path(self, stage: str, key: str) -> Path:
         return self.root / stage / key
 
-    def _lock_path(self, stage: str, key: str) -> Path:
-        return self.root / stage / ".locks" / f"{key}.lock"
-
     def lookup(self, stage: str, key: str) -> Entry | None:
         """The entry if it is present and whole, else None. Nothing is written but, for an entry
         found, its lock file and this process's registration of it (`prune` then keeps it)."""
@@ -378,7 +380,7 @@ class Cache:
         if not path.is_dir():
             self._trusted.pop((stage, key), None)
             return None
-        with _shared_lock(self._lock_path(stage, key)):  # no prune between verify and register
+        with _shared_lock(lock_path(self.root / stage, key)):  # no prune between verify and register
             return self._lookup_locked(stage, key)
 
     def _lookup_locked(self, stage: str, key: str) -> Entry | None:
@@ -406,7 +408,8 @@ class Cache:
         if hit is not None:
             return hit
         stage_dir = self.root / stage
-        lock = self._folder(stage_dir / ".locks") / f"{key}.lock"
+        lock = lock_path(stage_dir, key)
+        self._folder(lock.parent)
         if lock.is_dir() and not lock.is_symlink():  # a folder where the lock file goes: damage
             logging.getLogger("pipeline").warning(f"cache: {lock} was a folder, not a lock file; removed")
             _remove(lock)
@@ -660,7 +663,7 @@ def prune(root: str | os.PathLike, older_than_days: float | None = None,
                 break
             asides = []
             with contextlib.ExitStack() as held:
-                free = [_try_lock(held, root / stage / ".locks" / f"{e.name}.lock", dry_run)
+                free = [_try_lock(held, lock_path(root / stage, e.name), dry_run)
                         for _, stage, e in batch]
                 pinned = _pinned(root, stale)  # read with the locks held: a registration needs one
                 for (mtime, stage, e), is_free in zip(batch, free, strict=True):
@@ -684,7 +687,7 @@ def prune(root: str | os.PathLike, older_than_days: float | None = None,
                 by_key.setdefault(t.name.split(".")[0], []).append(t)
             for key, leftovers in by_key.items():
                 with contextlib.ExitStack() as held:
-                    if not _try_lock(held, stage_dir / ".locks" / f"{key}.lock", dry_run):
+                    if not _try_lock(held, lock_path(stage_dir, key), dry_run):
                         continue  # a writer of that key is at work: its folder is live
                     for t in leftovers:
                         if not dry_run:
