@@ -83,10 +83,6 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
 # ---- functions run on the workers ----------------------------------------------------------
 
 
-def _load(shard, model, i):
-    return read_chunk(model, shard, f"shard {i}", f"shard {i}")
-
-
 def _scan(raw):
     """Rows, (R, Q) and the shard's `chunk_moments` (as _Stream.scan takes them per chunk)."""
     y, u, _, _, _, s = raw
@@ -169,7 +165,8 @@ class DaskLSTD(ChunkedLSTD):
 
 def _fit(model, shards, client):
     data = [client.scatter(s) if not callable(s) else s for s in shards]
-    raw = [client.submit(_load, s, model, i, pure=False) for i, s in enumerate(data)]
+    raw = [client.submit(read_chunk, model, s, f"shard {i}", f"shard {i}", pure=False)
+           for i, s in enumerate(data)]
     scans = client.gather([client.submit(_scan, r, pure=False) for r in raw])
     dims = scans[0][1]
     for i, (_, d, _) in enumerate(scans):
@@ -208,8 +205,5 @@ def _fit(model, shards, client):
             centres = client.submit(_allocate, p, 1.0 / sigma2, model.w_min, centres, pure=False)
         centres = centres.result()
     model._set_model(meta, centres)
-    lstd = DaskLSTD(model, meta, centres, client, prepared, offsets)
-    model._warn_low_weight(lstd.total_weight, meta.M)
-    history = model._iterate(lstd)
-    model._select(history, lstd)
+    model._run(DaskLSTD(model, meta, centres, client, prepared, offsets), meta.M)
     return model
