@@ -114,8 +114,8 @@ _POPULATE = getattr(mmap, "MAP_POPULATE", 0)  # Linux: map every page at once, n
 class _Spill:
     """hat w at y and at ybar of the chunks beyond the memory cache, in one unnamed temporary file
     in ``folder`` (the kernel removes it when it is closed, or when the process ends): each
-    chunk's arrays are written on first use and read back at every later pass. Reads and writes
-    are positioned (pread/pwrite), so threads share the file. If a write fails (a full disk),
+    chunk's arrays are written on first use and read back at every later pass. Writes are
+    positioned (pwritev) and reads map the pages, so threads share the file. If a write fails (a full disk),
     one RuntimeWarning, and the chunks not written are recomputed: the same results, slower."""
 
     def __init__(self, folder, N, K):

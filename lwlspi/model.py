@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import numbers
 import os
+import tempfile
 import time
 import warnings
 import zipfile
@@ -376,6 +377,13 @@ class LWLSPI(Params):
         if self.spill_dir is not None and not hasattr(os, "pwritev"):
             raise ValueError("spill_dir needs os.pwritev (Linux, BSD), which this system lacks: pass "
                              "spill_dir=None")
+        if self.spill_dir is not None:  # the fit creates its file there only after the allocation
+            try:
+                tempfile.TemporaryFile(dir=self.spill_dir).close()
+            except OSError as e:
+                raise ValueError(f"spill_dir {str(self.spill_dir)!r}: cannot create a file there "
+                                 f"({e.strerror}): pass a writable folder, or None to recompute "
+                                 f"the weights at every pass") from None
         if not isinstance(self.stop_on_cycle, bool | np.bool_):
             raise ValueError(f"stop_on_cycle must be True or False, got {self.stop_on_cycle!r}")
         if self.min_weight is not None:

@@ -279,6 +279,8 @@ def test_a_spill_that_cannot_be_written_warns_once_and_recomputes(data, tmp_path
 def test_spill_dir_must_be_an_existing_folder_and_is_not_saved(data, tmp_path):
     with pytest.raises(ValueError, match="spill_dir must be None or an existing folder, got .*create it first"):
         make_model(spill_dir=str(tmp_path / "missing")).fit(*data[:4])
+    with pytest.raises(ValueError, match=r"spill_dir '/proc': cannot create a file there \(.*\): pass a writable folder"):
+        make_model(spill_dir="/proc").fit(*data[:4])  # a folder nothing can be written to, root or not
     m = make_model(max_iter=1, spill_dir=tmp_path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
