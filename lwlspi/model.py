@@ -502,10 +502,7 @@ class LWLSPI(Params):
         self._set_model(data, centres)
         K = centres.shape[0]
         rows = self._chunk_rows or (chunk_rows(budget, K, data.M) if budget else data.N)
-        n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
-        lstd = ChunkedLSTD(self, data, centres, int(rows), n_jobs,
-                           cache_bytes=0 if budget is None else budget // 2, spill_dir=self.spill_dir)
-        self._run(lstd, data.M)
+        self._run(self._chunked(data, centres, rows, budget), data.M)
         return self
 
     def _run(self, lstd, M) -> None:
@@ -515,7 +512,7 @@ class LWLSPI(Params):
             history = self._iterate(lstd)                         # Alg. 1 lines 2-10
             self._select(history, lstd)
         finally:
-            getattr(lstd, "close", lambda: None)()
+            lstd.close()
 
     def _allocate_stream(self, data) -> np.ndarray:
         """Sec. IV-A over a stream: the one pass in order, carrying the centres from chunk to chunk."""
@@ -588,8 +585,12 @@ class LWLSPI(Params):
         if rows is None and (budget is None or self.accumulation == "einsum"
                              or in_memory_bytes(N, K, M) <= budget):
             return _InMemoryLSTD(self, data, centres)
+        return self._chunked(data, centres, rows or chunk_rows(budget, K, M), budget)
+
+    def _chunked(self, data, centres, rows, budget) -> ChunkedLSTD:
+        """The chunked pass: `rows` per chunk, n_jobs threads, half the budget for kept weights."""
         n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
-        return ChunkedLSTD(self, data, centres, int(rows or chunk_rows(budget, K, M)), n_jobs,
+        return ChunkedLSTD(self, data, centres, int(rows), n_jobs,
                            cache_bytes=0 if budget is None else budget // 2, spill_dir=self.spill_dir)
 
     def _warn_low_weight(self, total, M) -> None:
@@ -1212,6 +1213,9 @@ class _InMemoryLSTD:
         if improve:
             self.u_next = model._greedy_from_blend(blended_next[:, M:], d.y_next)  # line 9, at ybar_n
         return td
+
+    def close(self) -> None:
+        """Nothing to release (the chunked pass removes its spill file here)."""
 
     def td_models(self) -> np.ndarray:
         """After a non-finite TD error: the models nearest (largest hat w) to the bad samples."""
