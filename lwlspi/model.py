@@ -634,7 +634,8 @@ class LWLSPI(Params):
             record = {"iteration": it, "relative_change": rel, "td_rms": 0.0, "theta": theta_pol,
                       "n_rank_deficient": n_def, "cycle": None, "seconds": 0.0}
             if not stop and it > 2:
-                record["cycle"] = _cycle(theta, thetas[: it - 2], norms[: it - 2], self.tol, it)
+                record["cycle"] = _cycle(theta, norms[it - 1], thetas[: it - 2], norms[: it - 2],
+                                         self.tol, it)
                 if record["cycle"] is not None:
                     self.cycle_ = self.cycle_ or dict(record["cycle"], detected_at=it)
                     stop = self.stop_on_cycle
@@ -1330,16 +1331,15 @@ def _relative_changes(theta, thetas, den=None) -> np.ndarray:
     return r.max(axis=1, initial=0.0)
 
 
-def _cycle(theta, past, past_norms, tol, it) -> dict | None:
+def _cycle(theta, here, past, past_norms, tol, it) -> dict | None:
     """A cycle: theta equals (relative change < tol) an earlier iterate past[i] (iteration i + 1).
 
-    past_norms : (T, K), ``_norms(past)``. By the triangle inequality the relative change of
+    here : (K,), ``_norms(theta)``; past_norms : (T, K), ``_norms(past)``. By the triangle inequality the relative change of
     model k is at least | ||theta_k|| - ||past_k|| | / ||past_k||. An iterate whose bound is
     above tol by far more than the rounding of the norms cannot match; only the others are
     compared in full. The same matches as comparing against every past iterate, in O(T K)
     instead of O(T K M) for the iterates the bound rules out.
     """
-    here = _norms(theta)
     with np.errstate(over="ignore", invalid="ignore"):
         inv = np.where(past_norms > 0, 1.0 / np.where(past_norms > 0, past_norms, 1.0), 0.0)
         bound = np.where(past_norms > 0, np.abs(here[None] - past_norms) * inv,

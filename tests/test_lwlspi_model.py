@@ -220,7 +220,7 @@ def test_the_cycle_check_finds_the_matches_a_full_comparison_finds(tol):
         if trial % 5 == 0:
             theta = rng.normal(size=(K, M))
         want = np.flatnonzero(_relative_changes(theta, past) < tol)
-        got = _cycle(theta, past, np.stack([_norms(p) for p in past]), tol, T + 2)
+        got = _cycle(theta, _norms(theta), past, np.stack([_norms(p) for p in past]), tol, T + 2)
         if want.size:
             found += 1
             assert got == {"repeats_iteration": int(want[0]) + 1, "period": T + 1 - int(want[0])}
