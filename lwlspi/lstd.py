@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LSTDAccumulator", "accumulate_einsum", "solve_models", "weighted_outer", "td_errors",
-           "td_bad_rows"]
+__all__ = ["LSTDAccumulator", "ScaledSystems", "accumulate_einsum", "solve_models", "weighted_outer",
+           "td_errors", "td_bad_rows"]
 
 _CHUNK = 32768  # rows per outer-product block (bounds the memory of the (N, M*M) product)
 
@@ -25,10 +25,17 @@ def weighted_outer(W, P, Pcols) -> np.ndarray:
     K, N = W.shape
     M, C = P.shape[1], Pcols.shape[1]
     out = np.zeros((K, M * C))
+    # The products are formed feature-major, (M, C, rows): rows of contiguous multiplies, not an
+    # inner loop of length C per sample; BLAS takes the transposed view as it is. The same
+    # products and the same matrix product as P[n, :, None] * Pcols[n, None, :] sample-major,
+    # so the same bytes (tests/test_lwlspi_lstd.py), about a fifth faster.
+    P_t, Pcols_t = np.ascontiguousarray(P.T), np.ascontiguousarray(Pcols.T)
+    block = np.empty((M, C, min(N, _CHUNK)))
     for s in range(0, N, _CHUNK):
         e = min(s + _CHUNK, N)
-        outer = (P[s:e, :, None] * Pcols[s:e, None, :]).reshape(e - s, M * C)
-        out += W[:, s:e] @ outer
+        outer = block[:, :, : e - s]
+        np.multiply(P_t[:, None, s:e], Pcols_t[None, :, s:e], out=outer)
+        out += W[:, s:e] @ outer.reshape(M * C, e - s).T
     return out.reshape(K, M, C)
 
 
@@ -74,12 +81,11 @@ def accumulate_einsum(W, Phi, Phi_next, live, j, gamma):
     return A, b
 
 
-def solve_models(A, b, diag_phi, ridge, rcond, singular="lstsq"):
-    """(14) theta_k = A_k^-1 b_k for all k, on Jacobi-scaled systems, with ridge and min-norm fallback.
+class ScaledSystems:
+    """The systems of (14), theta_k = A_k^-1 b_k for all k, Jacobi-scaled, with ridge and min-norm fallback.
 
-    A : (K, M, M); b : (K, M); diag_phi : (K, M), the diagonal of the symmetric part
-    A^phi_k = Phi^T W_k Phi, which sets the scale S_k = sqrt(diag A^phi_k) (1 where a
-    feature carries no weight).
+    A : (K, M, M); diag_phi : (K, M), the diagonal of the symmetric part A^phi_k = Phi^T W_k Phi,
+    which sets the scale S_k = sqrt(diag A^phi_k) (1 where a feature carries no weight).
     The system solved is (S^-1 A_k S^-1 + ridge I) (S theta_k) = S^-1 b_k, i.e. the ridge
     adds ridge * diag(A^phi_k) to A_k (a ridge relative to each feature's weighted energy).
 
@@ -90,41 +96,61 @@ def solve_models(A, b, diag_phi, ridge, rcond, singular="lstsq"):
     singular="solve": LU solve (numpy.linalg.solve); models whose LU solve fails or gives
     non-finite values fall back to the SVD solve.
 
-    Returns theta (K, M) and the number of models whose system was rank deficient.
+    What depends on A alone (the scaled systems, which of them are rank deficient and their
+    SVD) is computed once, so ``solve`` of several b (evaluation="blended", where A_k =
+    A^phi_k at every iteration) gives the bytes of ``solve_models`` for each.
     """
-    K, M, _ = A.shape
-    d = np.sqrt(diag_phi)
-    pos = d > 0
-    d = np.where(pos, d, 1.0)
-    inv = 1.0 / d
-    As = A * inv[:, :, None] * inv[:, None, :]
-    if ridge:
-        As = As + ridge * np.eye(M)
-    bs = b * inv
-    if singular == "solve":
-        try:
-            x = np.linalg.solve(As, bs[:, :, None])[:, :, 0]
-            bad = ~np.all(np.isfinite(x), axis=1)
-        except np.linalg.LinAlgError:
+
+    def __init__(self, A, diag_phi, ridge, rcond, singular="lstsq"):
+        K, M, _ = A.shape
+        self.A = A  # what the systems were built from
+        d = np.sqrt(diag_phi)
+        d = np.where(d > 0, d, 1.0)
+        self.inv = inv = 1.0 / d
+        As = A * inv[:, :, None] * inv[:, None, :]
+        if ridge:
+            As = As + ridge * np.eye(M)
+        self.As, self.rcond, self.singular = As, rcond, singular
+        if singular != "solve":
+            # rank-revealing: the singular values decide; LU where the rank is full (same
+            # solution, cheaper), the minimum-norm SVD solve where it is not
+            s = np.linalg.svd(As, compute_uv=False)
+            self.bad = ~np.all(s > rcond * s[:, :1], axis=1)
+            self.As_good = As[~self.bad]
+            self.svd_bad = np.linalg.svd(As[self.bad]) if self.bad.any() else None
+
+    def solve(self, b):
+        """theta (K, M) for b (K, M), and the number of models whose system was rank deficient."""
+        As, rcond = self.As, self.rcond
+        K, M = b.shape
+        bs = b * self.inv
+        if self.singular == "solve":
+            try:
+                x = np.linalg.solve(As, bs[:, :, None])[:, :, 0]
+                bad = ~np.all(np.isfinite(x), axis=1)
+            except np.linalg.LinAlgError:
+                x = np.zeros((K, M))
+                bad = np.ones(K, dtype=bool)
+            svd = np.linalg.svd(As[bad]) if bad.any() else None
+        else:
+            bad, svd = self.bad, self.svd_bad
             x = np.zeros((K, M))
-            bad = np.ones(K, dtype=bool)
-    else:
-        # rank-revealing: the singular values decide; LU where the rank is full (same
-        # solution, cheaper), the minimum-norm SVD solve where it is not
-        s = np.linalg.svd(As, compute_uv=False)
-        bad = ~np.all(s > rcond * s[:, :1], axis=1)
-        x = np.zeros((K, M))
-        if not bad.all():
-            x[~bad] = np.linalg.solve(As[~bad], bs[~bad][:, :, None])[:, :, 0]
-    n_deficient = 0
-    if bad.any():
-        x[bad], n_deficient = _svd_solve(As[bad], bs[bad], rcond)
-    return x * inv, n_deficient
+            if not bad.all():
+                x[~bad] = np.linalg.solve(self.As_good, bs[~bad][:, :, None])[:, :, 0]
+        n_deficient = 0
+        if bad.any():
+            x[bad], n_deficient = _svd_solve(svd, bs[bad], rcond)
+        return x * self.inv, n_deficient
 
 
-def _svd_solve(A, b, rcond):
-    """Minimum-norm solution of A x = b for stacks (K, M, M), (K, M) via the SVD."""
-    U, s, Vt = np.linalg.svd(A)
+def solve_models(A, b, diag_phi, ridge, rcond, singular="lstsq"):
+    """(14) theta_k = A_k^-1 b_k for all k (see ``ScaledSystems``): theta (K, M), n rank deficient."""
+    return ScaledSystems(A, diag_phi, ridge, rcond, singular).solve(b)
+
+
+def _svd_solve(svd, b, rcond):
+    """Minimum-norm solution of A x = b for stacks (K, M, M), (K, M), from svd = numpy.linalg.svd(A)."""
+    U, s, Vt = svd
     cut = rcond * s[:, :1]
     keep = s > cut
     s_inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)

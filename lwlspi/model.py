@@ -27,7 +27,7 @@ from .chunked import ChunkedLSTD, chunk_rows, in_memory_bytes, parse_bytes
 from .estimator import Params
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .improvement import box_minimise, clip_minimise
-from .lstd import LSTDAccumulator, accumulate_einsum, solve_models, td_bad_rows, td_errors
+from .lstd import LSTDAccumulator, ScaledSystems, accumulate_einsum, td_bad_rows, td_errors
 from .symmetry import check_mirror, mirror_transitions
 from .weights import allocate_centres, normalised_weights, raw_activation
 
@@ -137,7 +137,7 @@ class LWLSPI(Params):
     tol : float >= 0
         Stop when max_k ||theta_k - theta_k_old|| / ||theta_k_old|| < tol.
     ridge : float >= 0
-        Relative ridge: ridge * diag(Phi^T W_k Phi) is added to A_k (see ``lstd.solve_models``).
+        Relative ridge: ridge * diag(Phi^T W_k Phi) is added to A_k (see ``lstd.ScaledSystems``).
     policy_improvement : {"box", "clip"}
         "box": exact minimiser of the blended quadratic over the box; "clip": literal (18), clipped.
     initial_policy : None or callable
@@ -614,6 +614,7 @@ class LWLSPI(Params):
         thetas = np.empty((self.max_iter,) + lstd.theta_shape)
         norms = np.empty((self.max_iter, lstd.theta_shape[0]))  # ||theta_k|| of every iterate
         theta_old = None
+        systems = None  # the scaled systems of the last A; evaluation="blended" keeps one A
         self.converged_, self.cycle_ = False, None
         for it in range(1, self.max_iter + 1):
             t_start = time.perf_counter()
@@ -621,8 +622,9 @@ class LWLSPI(Params):
                 A, b = lstd.statistics(theta_old)                      # lines 4-6
                 bad = _nonfinite_models(A=A, b_k=b)
                 if bad is None:
-                    theta, n_def = solve_models(A, b, lstd.diag_phi, self.ridge, self.rcond,
-                                                self.singular)         # line 7, (14)
+                    if systems is None or systems.A is not A:
+                        systems = ScaledSystems(A, lstd.diag_phi, self.ridge, self.rcond, self.singular)
+                    theta, n_def = systems.solve(b)                    # line 7, (14)
                     bad = _nonfinite_models(theta=theta)
             if bad is not None:
                 self._diverged(history, it, *bad)

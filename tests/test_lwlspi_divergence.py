@@ -61,11 +61,11 @@ def test_a_non_finite_theta_or_A_k_stops_the_fit_with_the_models_named(monkeypat
     """Inject NaN into theta (via the solver) or A_k (via the statistics) at one iteration."""
     data = pendulum_data(np.random.default_rng(0))
     calls = {"n": 0}
-    solve = lwlspi.model.solve_models
+    solve = lwlspi.model.ScaledSystems.solve
     statistics = lwlspi.model._InMemoryLSTD.statistics
 
-    def bad_solve(A, b, *args):
-        theta, n_def = solve(A, b, *args)
+    def bad_solve(self, b):
+        theta, n_def = solve(self, b)
         calls["n"] += 1
         if quantity == "theta" and calls["n"] == at:
             theta = theta.copy()
@@ -79,7 +79,7 @@ def test_a_non_finite_theta_or_A_k_stops_the_fit_with_the_models_named(monkeypat
             A[[0, 5], 1, 1] = np.inf
         return A, b
 
-    monkeypatch.setattr(lwlspi.model, "solve_models", bad_solve)
+    monkeypatch.setattr(lwlspi.model.ScaledSystems, "solve", bad_solve)
     monkeypatch.setattr(lwlspi.model._InMemoryLSTD, "statistics", bad_statistics)
     m = make_model(max_iter=6, tol=0.0)
     with warnings.catch_warnings():

@@ -126,3 +126,58 @@ def test_dependent_features_give_the_same_policy_from_two_formations_of_A(case, 
     np.testing.assert_allclose(a.theta_, b.theta_, rtol=0, atol=1e-6 * np.abs(b.theta_).max())
     # and reproducible: the same formation twice gives the same bytes
     np.testing.assert_array_equal(again.theta_, a.theta_)
+
+
+@pytest.mark.parametrize("N", [7, 5000, 2 * 32768 + 17])
+@pytest.mark.parametrize("M, C", [(10, 4), (15, 15), (6, 1)])
+@pytest.mark.parametrize("layout", ["rows", "transposed view", "column-major features"])
+def test_weighted_outer_gives_the_bytes_of_the_sample_major_products(N, M, C, layout):
+    # weighted_outer forms its products feature-major (M, C, rows), for speed; the committed
+    # results were computed from the sample-major products P[n, :, None] * Pcols[n, None, :]
+    # in the same blocks of rows, and must not move by a bit
+    from lwlspi import lstd
+
+    rng = np.random.default_rng(N + 100 * M + C)
+    K = 13
+    W = rng.random((K, N)) if layout == "rows" else np.ascontiguousarray(rng.random((N, K))).T
+    W[:, ::7] *= 1e-30  # weights far from a centre
+    P, Pcols = rng.normal(size=(N, M)), rng.normal(size=(N, C)) * 1e3
+    if layout == "column-major features":  # as quadratic_features builds them
+        P, Pcols = np.asfortranarray(P), np.asfortranarray(Pcols)
+    want = np.zeros((K, M * C))
+    for s in range(0, N, lstd._CHUNK):
+        e = min(s + lstd._CHUNK, N)
+        want += W[:, s:e] @ (P[s:e, :, None] * Pcols[s:e, None, :]).reshape(e - s, M * C)
+    got = lstd.weighted_outer(W, P, Pcols)
+    assert got.shape == (K, M, C)
+    np.testing.assert_array_equal(got, want.reshape(K, M, C))
+    np.testing.assert_allclose(got, np.einsum("kn,ni,nj->kij", W, P, Pcols), rtol=1e-9,
+                               atol=1e-9 * np.abs(got).max())
+
+
+@pytest.mark.parametrize("singular", ["lstsq", "solve"])
+def test_systems_built_once_solve_every_b_as_a_fresh_solve_does(singular):
+    # evaluation="blended" solves one set of A_k for a new b at every iteration: the scaled
+    # systems, their rank test and SVD are kept, and each solve must give the bytes of a fresh
+    # solve_models, including rank-deficient and zero-weight models
+    from lwlspi.lstd import ScaledSystems, solve_models
+
+    rng = np.random.default_rng(5)
+    K, M = 9, 6
+    B = rng.normal(size=(K, M, M))
+    A = B @ np.swapaxes(B, 1, 2)
+    A[2, :, 0] = A[2, :, 1]  # two equal columns: rank deficient
+    A[2, 0, :] = A[2, 1, :]
+    A[5] = 0.0               # a model without data
+    diag = np.abs(np.einsum("kii->ki", A))
+    deficient = {}
+    for ridge in (0.0, 1e-8):
+        systems = ScaledSystems(A, diag, ridge, 1e-10, singular)
+        for _ in range(4):
+            b = rng.normal(size=(K, M))
+            got, n_got = systems.solve(b)
+            want, n_want = solve_models(A, b, diag, ridge, 1e-10, singular)
+            np.testing.assert_array_equal(got, want)
+            assert n_got == n_want
+            deficient[ridge] = n_got
+    assert deficient[0.0] == 2  # without a ridge the dependent and the empty model take the SVD
