@@ -25,10 +25,18 @@ def weighted_outer(W, P, Pcols) -> np.ndarray:
     K, N = W.shape
     M, C = P.shape[1], Pcols.shape[1]
     out = np.zeros((K, M * C))
-    # The products are formed feature-major, (M, C, rows): rows of contiguous multiplies, not an
-    # inner loop of length C per sample; BLAS takes the transposed view as it is. The same
-    # products and the same matrix product as P[n, :, None] * Pcols[n, None, :] sample-major,
-    # so the same bytes (tests/test_lwlspi_lstd.py), about a fifth faster.
+    if K == 1:
+        # one model: BLAS takes the (1, rows) weights as a matrix-vector product, whose order of
+        # summation depends on the layout of the products: keep them sample-major, (rows, M C)
+        for s in range(0, N, _CHUNK):
+            e = min(s + _CHUNK, N)
+            out += W[:, s:e] @ (P[s:e, :, None] * Pcols[s:e, None, :]).reshape(e - s, M * C)
+        return out.reshape(K, M, C)
+    # K > 1: the products are formed feature-major, (M, C, rows): rows of contiguous multiplies,
+    # not an inner loop of length C per sample; BLAS takes the transposed view as it is (the
+    # matrix product packs its operands, whatever their layout). The same products and the same
+    # matrix product as sample-major, so the same bytes (tests/test_lwlspi_parts.py), about a
+    # fifth faster.
     P_t, Pcols_t = np.ascontiguousarray(P.T), np.ascontiguousarray(Pcols.T)
     block = np.empty((M, C, min(N, _CHUNK)))
     for s in range(0, N, _CHUNK):

@@ -128,22 +128,24 @@ def test_dependent_features_give_the_same_policy_from_two_formations_of_A(case, 
     np.testing.assert_array_equal(again.theta_, a.theta_)
 
 
-@pytest.mark.parametrize("N", [7, 5000, 2 * 32768 + 17])
-@pytest.mark.parametrize("M, C", [(10, 4), (15, 15), (6, 1)])
-@pytest.mark.parametrize("layout", ["rows", "transposed view", "column-major features"])
-def test_weighted_outer_gives_the_bytes_of_the_sample_major_products(N, M, C, layout):
+@pytest.mark.parametrize("N", [7, 32768 + 17])
+@pytest.mark.parametrize("M, C", [(10, 4), (28, 15), (6, 1)])
+@pytest.mark.parametrize("K", [1, 13])
+@pytest.mark.parametrize("layout", ["rows", "transposed view"])
+@pytest.mark.parametrize("orders", ["CC", "FF", "CF", "FC"])
+def test_weighted_outer_gives_the_bytes_of_the_sample_major_products(N, M, C, K, layout, orders):
     # weighted_outer forms its products feature-major (M, C, rows), for speed; the committed
     # results were computed from the sample-major products P[n, :, None] * Pcols[n, None, :]
-    # in the same blocks of rows, and must not move by a bit
+    # in the same blocks of rows, and must not move by a bit, for one model (a matrix-vector
+    # product in BLAS) or many, and features in either memory order (quadratic_features gives
+    # column-major ones; a column selection of them is row-major)
     from lwlspi import lstd
 
-    rng = np.random.default_rng(N + 100 * M + C)
-    K = 13
+    rng = np.random.default_rng(N + 100 * M + C + 7 * K)
     W = rng.random((K, N)) if layout == "rows" else np.ascontiguousarray(rng.random((N, K))).T
     W[:, ::7] *= 1e-30  # weights far from a centre
-    P, Pcols = rng.normal(size=(N, M)), rng.normal(size=(N, C)) * 1e3
-    if layout == "column-major features":  # as quadratic_features builds them
-        P, Pcols = np.asfortranarray(P), np.asfortranarray(Pcols)
+    P = np.asarray(rng.normal(size=(N, M)), order=orders[0])
+    Pcols = np.asarray(rng.normal(size=(N, C)) * 1e3, order=orders[1])
     want = np.zeros((K, M * C))
     for s in range(0, N, lstd._CHUNK):
         e = min(s + lstd._CHUNK, N)
