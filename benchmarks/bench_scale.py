@@ -9,8 +9,11 @@ step of q'' = u + 9.81 sin q); the K centres are fixed (the allocator's on the f
 samples) so that every N fits the same K models. An iteration's time is fit's own record,
 history_[i]["seconds"]: the per-sample work of the iteration (the statistics of A_k, b_k,
 the TD error and the improved policy at the successors) plus the K solves; the one-off setup
-is left out, and so is the last iteration (it stops before the improvement). The median of
-the timed iterations is reported. max_memory "2GB+spill" is the default budget with
+is left out, and so is the last iteration (it stops before the improvement). The first
+iteration is reported on its own ("first_iteration_seconds"), not in the median: it makes two
+passes over the data (the first statistics have no improvement pass to ride on), and it fills
+the weight cache and the spill file. The median of the steady iterations after it is
+reported: 7 of them up to 10^6, 3 at 10^7. max_memory "2GB+spill" is the default budget with
 spill_dir (a temporary folder beside the system's temp files): at 10^7 the weights that the
 memory cache does not hold are read back from a file instead of being recomputed.
 
@@ -75,7 +78,7 @@ def run_case(n, path, n_jobs, n_iter):
     budget, spill = path.removesuffix("+spill"), path.endswith("+spill")
     with tempfile.TemporaryDirectory(prefix="bench_scale_spill_") as folder:
         model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=-U_MAX, u_max=U_MAX,
-                       max_iter=n_iter + 1, tol=0.0, centres=c, n_jobs=n_jobs,
+                       max_iter=n_iter + 2, tol=0.0, centres=c, n_jobs=n_jobs,
                        max_memory=None if budget == "None" else budget,
                        spill_dir=folder if spill else None)
         load0 = os.getloadavg()[0]
@@ -84,14 +87,15 @@ def run_case(n, path, n_jobs, n_iter):
             warnings.simplefilter("ignore")
             model.fit(*data)
         wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    seconds = [h["seconds"] for h in model.history_[:-1]]
+    seconds = [h["seconds"] for h in model.history_[1:-1]]  # the steady iterations
     K, M = c.shape[0], n_features(2, 1)
     chunked = budget != "None" and in_memory_bytes(n, K, M) > parse_bytes(budget)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kB
     med = float(np.median(seconds))
     return {"N": n, "K": K, "M": M, "max_memory": path, "n_jobs": n_jobs,
             "pass": "chunked" if chunked else "in-memory", "iteration_seconds": seconds,
-            "median_seconds": med, "ns_per_sample_model_iteration": 1e9 * med / (n * K),
+            "first_iteration_seconds": model.history_[0]["seconds"], "median_seconds": med,
+            "ns_per_sample_model_iteration": 1e9 * med / (n * K),
             "setup_seconds": wall - sum(h["seconds"] for h in model.history_),
             "peak_rss_bytes": rss, "bytes_per_sample": rss / n,
             "input_bytes": int(sum(a.nbytes for a in data)),
@@ -106,7 +110,7 @@ def cases():
 
     K = centres().shape[0]
     for n in SIZES:
-        n_iter = 3 if n >= 10**7 else 5
+        n_iter = 3 if n >= 10**7 else 7
         for n_jobs in (1, 2):
             yield n, "2GB", n_jobs, n_iter
         if 16 * n * K > 2 * 10**9 // 2:  # the memory cache (half the budget) cannot hold the weights
@@ -174,14 +178,17 @@ def report(rows, summ):
     lines = ["# LWLSPI.fit: time per iteration and peak memory against N",
              "", "`python benchmarks/bench_scale.py` (one BLAS thread per worker; a shared, noisy "
              f"2-core machine). K = {rows[0]['K']} fixed centres, M = {rows[0]['M']}; synthetic "
-             "pendulum-like data. ns = median iteration time / (N K). Peak RSS includes the input arrays.",
+             "pendulum-like data. ns = median steady iteration time / (N K) (the first iteration, two "
+             "passes that also fill the weight cache and the spill file, is its own column). Peak RSS "
+             "includes the input arrays.",
              "", "fit CPU / wall is the CPU time the fitting process got per wall second (2.0 = both "
              "cores); the load average shows how many other processes wanted the two cores.",
-             "", "| N | max_memory | n_jobs | pass | s / iteration | ns / (sample x model x iter) | setup s | peak RSS GiB | bytes / sample | fit CPU / wall | load avg (start, end) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "", "| N | max_memory | n_jobs | pass | s / iteration | ns / (sample x model x iter) | first iteration s | setup s | peak RSS GiB | bytes / sample | fit CPU / wall | load avg (start, end) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['N']:.0e} | {r['max_memory']} | {r['n_jobs']} | {r['pass']} | {r['median_seconds']:.3f} | "
-                     f"{r['ns_per_sample_model_iteration']:.2f} | {r['setup_seconds']:.1f} | "
+                     f"{r['ns_per_sample_model_iteration']:.2f} | {r.get('first_iteration_seconds', float('nan')):.2f} | "
+                     f"{r['setup_seconds']:.1f} | "
                      f"{r['peak_rss_bytes'] / 2**30:.2f} | {r['bytes_per_sample']:.0f} | "
                      f"{r['fit_cpu_over_wall']:.2f} | {r['load_average_1min'][0]:.1f}, {r['load_average_1min'][1]:.1f} |")
     sp = ", ".join(f"N={float(k):.0e}: {v:.2f}x" for k, v in summ["speedup_2_workers"].items())

@@ -76,6 +76,13 @@ def _blocked(weights, y, centres, inv_sigma2, elements=_BLOCK_ELEMENTS) -> np.nd
     return out
 
 
+def _times_s(w, s) -> np.ndarray:
+    """w (n, K) times each row's sample weight s (n,), as a transposed view (K, n) (BLAS takes it
+    as it is, no copy). Where every s is 1 (no held-out rows, no sample weights), w itself: x * 1.0
+    is x, bit for bit, and the (n, K) product would be one more array written and read per chunk."""
+    return (w if np.all(s == 1.0) else w * s[:, None]).T
+
+
 def parse_bytes(value) -> int | None:
     """'2GB', '512MB', '1.5GiB', 10**9 -> bytes; None -> None (no budget: one pass in memory)."""
     if value is None:
@@ -207,7 +214,7 @@ class ChunkKernel:
             w = self.hat_w(c, "y")
         else:
             w = _blocked(raw_activation, c.y, self.centres, self.inv_sigma2, self.block)
-        return (w * c.s[:, None]).T  # a transposed view: BLAS takes it as it is, no copy
+        return _times_s(w, c.s)
 
     def initial(self, c):
         """Alg. 1 line 2: pi_0 at the chunk's successors."""
@@ -265,7 +272,7 @@ class ChunkKernel:
         u_new = self.model._greedy_from_blend(blended[:, self.M :], c.y_next)
         W = None
         if self.model.normalise_weights:  # the data weights are hat w times s: no second exp
-            W = (W_pred * c.s[:, None]).T
+            W = _times_s(W_pred, c.s)
         return np.sum(sq), u_new, self.statistics(c, u_new, theta_pol, W, Phi, W_next)
 
     def bellman_squares(self, c, thetas, tables):

@@ -331,3 +331,18 @@ def test_threads_shorten_the_switch_interval_only_while_they_run(data, monkeypat
     with pytest.raises(ZeroDivisionError):
         fit(data, rows=64, max_memory="1GB", n_jobs=2, max_iter=3)
     assert sys.getswitchinterval() == before
+
+
+def test_unit_sample_weights_use_the_weights_as_they_are():
+    # without sample weights (s = 1 everywhere) the data weights are hat w itself, not a product
+    # written for every chunk at every pass: the same bytes, as x * 1.0 is x
+    from lwlspi.chunked import _times_s
+
+    rng = np.random.default_rng(2)
+    w = rng.random((300, 7)) * np.logspace(-300, 0, 300)[:, None]
+    w[::5] = 0.0
+    for s in (np.ones(300), rng.random(300), np.r_[np.ones(299), 0.0]):
+        got = _times_s(w, s)
+        assert got.shape == (7, 300)
+        assert got.tobytes(order="A") == (w * s[:, None]).T.tobytes(order="A")
+        assert np.shares_memory(got, w) == bool(np.all(s == 1.0))
