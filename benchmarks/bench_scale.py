@@ -13,7 +13,8 @@ is left out, and so is the last iteration (it stops before the improvement). The
 iteration is reported on its own ("first_iteration_seconds"), not in the median: it makes two
 passes over the data (the first statistics have no improvement pass to ride on), and it fills
 the weight cache and the spill file. The median of the steady iterations after it is
-reported: 7 of them up to 10^6, 3 at 10^7. max_memory "2GB+spill" is the default budget with
+reported: 7 of them up to 10^6, 3 at 10^7. Cases below 10^7 run three times, interleaved, in
+fresh processes, and the run of median time is kept (all three in "runs_median_seconds"). max_memory "2GB+spill" is the default budget with
 spill_dir (a temporary folder beside the system's temp files): at 10^7 the weights that the
 memory cache does not hold are read back from a file instead of being recomputed.
 
@@ -122,17 +123,35 @@ def cases():
             yield n, "None", 1, n_iter
 
 
+REPEATS = 3  # fresh processes per case below 10^7, interleaved; the run of median time is kept
+
+
+def run_subprocess(n, path, n_jobs, n_iter):
+    cmd = [sys.executable, __file__, "--case", str(n), path, str(n_jobs), str(n_iter)]
+    t0 = time.time()
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
+    row = json.loads(out.stdout.strip().splitlines()[-1])
+    print(f"N={n:>9} max_memory={path:>9} n_jobs={n_jobs} {row['pass']:>9}: "
+          f"{row['median_seconds']:8.3f} s/iter, {row['ns_per_sample_model_iteration']:6.2f} ns, "
+          f"peak RSS {row['peak_rss_bytes'] / 2**30:6.2f} GiB ({time.time() - t0:.0f} s)", flush=True)
+    return row
+
+
 def sweep():
+    """Every case in a fresh process. On this shared machine one process can be 15-50 % slower than
+    the next (memory compaction, other jobs), so the cases below 10^7 (seconds each) run REPEATS
+    times, interleaved, and the run of median time is kept; a case at 10^7 runs once (minutes)."""
+    plan = list(cases())
+    order = [c for _ in range(REPEATS) for c in plan if c[0] < 10**7] + [c for c in plan if c[0] >= 10**7]
+    runs = {c: [] for c in plan}
+    for case in order:
+        runs[case].append(run_subprocess(*case))
     rows = []
-    for n, path, n_jobs, n_iter in cases():
-        cmd = [sys.executable, __file__, "--case", str(n), path, str(n_jobs), str(n_iter)]
-        t0 = time.time()
-        out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
-        row = json.loads(out.stdout.strip().splitlines()[-1])
+    for case in plan:
+        by_time = sorted(runs[case], key=lambda r: r["median_seconds"])
+        row = dict(by_time[(len(by_time) - 1) // 2])
+        row["runs_median_seconds"] = [r["median_seconds"] for r in runs[case]]
         rows.append(row)
-        print(f"N={n:>9} max_memory={path:>9} n_jobs={n_jobs} {row['pass']:>9}: "
-              f"{row['median_seconds']:8.3f} s/iter, {row['ns_per_sample_model_iteration']:6.2f} ns, "
-              f"peak RSS {row['peak_rss_bytes'] / 2**30:6.2f} GiB ({time.time() - t0:.0f} s)", flush=True)
     return rows
 
 
@@ -179,7 +198,8 @@ def report(rows, summ):
              "", "`python benchmarks/bench_scale.py` (one BLAS thread per worker; a shared, noisy "
              f"2-core machine). K = {rows[0]['K']} fixed centres, M = {rows[0]['M']}; synthetic "
              "pendulum-like data. ns = median steady iteration time / (N K) (the first iteration, two "
-             "passes that also fill the weight cache and the spill file, is its own column). Peak RSS "
+             "passes that also fill the weight cache and the spill file, is its own column). Cases below "
+             "1e7: the run of median time of three fresh processes, interleaved. Peak RSS "
              "includes the input arrays.",
              "", "fit CPU / wall is the CPU time the fitting process got per wall second (2.0 = both "
              "cores); the load average shows how many other processes wanted the two cores.",

@@ -20,8 +20,11 @@ __all__ = ["LSTDAccumulator", "ScaledSystems", "accumulate_einsum", "solve_model
 _CHUNK = 32768  # rows per outer-product block (bounds the memory of the (N, M*M) product)
 
 
-def weighted_outer(W, P, Pcols) -> np.ndarray:
-    """sum_n W[k, n] P[n, :, None] Pcols[n, None, :] for all k: (K,N), (N,M), (N,C) -> (K, M, C)."""
+def weighted_outer(W, P, Pcols, P_t=None) -> np.ndarray:
+    """sum_n W[k, n] P[n, :, None] Pcols[n, None, :] for all k: (K,N), (N,M), (N,C) -> (K, M, C).
+
+    P_t : P.T as a C-contiguous (M, N) array, when the caller keeps one (else made here, a copy
+    unless P is column-major)."""
     K, N = W.shape
     M, C = P.shape[1], Pcols.shape[1]
     out = np.zeros((K, M * C))
@@ -37,7 +40,8 @@ def weighted_outer(W, P, Pcols) -> np.ndarray:
     # matrix product packs its operands, whatever their layout). The same products and the same
     # matrix product as sample-major, so the same bytes (tests/test_lwlspi_parts.py), about a
     # fifth faster.
-    P_t, Pcols_t = np.ascontiguousarray(P.T), np.ascontiguousarray(Pcols.T)
+    P_t = np.ascontiguousarray(P.T) if P_t is None else P_t
+    Pcols_t = np.ascontiguousarray(Pcols.T)
     block = np.empty((M, C, min(N, _CHUNK)))
     for s in range(0, N, _CHUNK):
         e = min(s + _CHUNK, N)
@@ -59,6 +63,7 @@ class LSTDAccumulator:
     def __init__(self, W, Phi, Phi_next_fixed, u_cols, live, j):
         self.W = np.ascontiguousarray(W)
         self.Phi = np.ascontiguousarray(Phi)
+        self.Phi_t = np.ascontiguousarray(Phi.T)  # feature-major, for weighted_outer at every iteration
         self.live = live
         M = Phi.shape[1]
         self.u_cols = np.asarray(u_cols)
@@ -74,7 +79,8 @@ class LSTDAccumulator:
 
     def statistics(self, Phi_next_u, gamma):
         """A_k (K, M, M) and b_k (K, M) for successor features whose u-columns are Phi_next_u (N, C)."""
-        self.A_next[:, :, self.u_cols] = weighted_outer(self.W, self.Phi, Phi_next_u * self.live[:, None])
+        self.A_next[:, :, self.u_cols] = weighted_outer(self.W, self.Phi, Phi_next_u * self.live[:, None],
+                                                        self.Phi_t)
         return self.A_phi - gamma * self.A_next, self.b
 
 

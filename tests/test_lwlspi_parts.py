@@ -153,6 +153,8 @@ def test_weighted_outer_gives_the_bytes_of_the_sample_major_products(N, M, C, K,
     got = lstd.weighted_outer(W, P, Pcols)
     assert got.shape == (K, M, C)
     np.testing.assert_array_equal(got, want.reshape(K, M, C))
+    # the caller's feature-major copy of P (LSTDAccumulator keeps one) changes nothing
+    np.testing.assert_array_equal(lstd.weighted_outer(W, P, Pcols, np.ascontiguousarray(P.T)), got)
     np.testing.assert_allclose(got, np.einsum("kn,ni,nj->kij", W, P, Pcols), rtol=1e-9,
                                atol=1e-9 * np.abs(got).max())
 
