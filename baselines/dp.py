@@ -131,9 +131,12 @@ class Axis:
         return [i0, i0 + 1], [1.0 - f, f]
 
 
-def _corners(axes: tuple[Axis, ...], X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Grid columns (M, k) int64 and weights (M, k) of the interpolant at X (M, P), the
-    corners in ``itertools.product`` order (the entries of a row of ``_interpolation_matrix``)."""
+def _interpolation_matrix(axes: tuple[Axis, ...], X: np.ndarray) -> sp.csr_matrix:
+    """P of shape (M, N): (P @ V)[m] is the multilinear interpolant of V at X[m].
+
+    X : ndarray of shape (M, P); V is flat over the grid in C order of ``axes``.
+    Each row has prod_i (2 if axis i is continuous else 1) entries summing to 1.
+    """
     M = X.shape[0]
     sizes = [a.size for a in axes]
     strides = np.cumprod([1, *sizes[::-1]])[:-1][::-1]
@@ -147,28 +150,15 @@ def _corners(axes: tuple[Axis, ...], X: np.ndarray) -> tuple[np.ndarray, np.ndar
             w = w * located[i][1][c]
         cols.append(col)
         weights.append(w)
-    return np.stack(cols, axis=1), np.stack(weights, axis=1)
-
-
-def _index_dtype(nnz: int, N: int) -> type:
-    return np.int32 if max(nnz, N) < 2**31 - 1 else np.int64
-
-
-def _interpolation_matrix(axes: tuple[Axis, ...], X: np.ndarray) -> sp.csr_matrix:
-    """P of shape (M, N): (P @ V)[m] is the multilinear interpolant of V at X[m].
-
-    X : ndarray of shape (M, P); V is flat over the grid in C order of ``axes``.
-    Each row has prod_i (2 if axis i is continuous else 1) entries summing to 1.
-    """
-    M = X.shape[0]
-    cols, weights = _corners(axes, X)
-    k = cols.shape[1]
+    k = len(cols)
+    indices = np.stack(cols, axis=1).reshape(-1)
+    data = np.stack(weights, axis=1).reshape(-1)
     indptr = np.arange(0, M * k + 1, k, dtype=np.int64)
-    N = int(np.prod([a.size for a in axes]))
-    index_dtype = _index_dtype(M * k, N)
+    N = int(np.prod(sizes))
+    index_dtype = np.int32 if max(M * k, N) < 2**31 - 1 else np.int64
     return sp.csr_matrix(
-        (weights.reshape(-1), cols.reshape(-1).astype(index_dtype), indptr.astype(index_dtype)),
-        shape=(M, N))
+        (data, indices.astype(index_dtype), indptr.astype(index_dtype)), shape=(M, N)
+    )
 
 
 # (node, action) pairs per block of the grid simulation and of a backup: the block's
@@ -304,12 +294,7 @@ class FiniteHorizonDP:
         for n0 in range(0, N, nb):
             m0, m1 = n0 * A, min(N, n0 + nb) * A
             Xn, c[m0:m1] = self._held_step(*self._expand(X[n0:n0 + nb]))
-            cols, weights = _corners(axes, Xn)
-            k = cols.shape[1]
-            index_dtype = _index_dtype(N * A * k, N)
-            indptr = np.arange(0, (m1 - m0) * k + 1, k, dtype=index_dtype)
-            blocks.append(sp.csr_matrix((weights.reshape(-1), cols.reshape(-1).astype(index_dtype), indptr),
-                                        shape=(m1 - m0, N)))
+            blocks.append(_interpolation_matrix(axes, Xn))
         return blocks, c
 
     def solve(self) -> FiniteHorizonDP:
