@@ -116,7 +116,7 @@ class ScaledSystems:
     """
 
     def __init__(self, A, diag_phi, ridge, rcond, singular="lstsq"):
-        K, M, _ = A.shape
+        M = A.shape[1]
         self.A = A  # what the systems were built from
         d = np.sqrt(diag_phi)
         d = np.where(d > 0, d, 1.0)

@@ -370,15 +370,14 @@ class LWLSPI(Params):
         if not (isinstance(self.n_jobs, numbers.Integral) and not isinstance(self.n_jobs, bool)
                 and (self.n_jobs >= 1 or self.n_jobs == -1)):
             raise ValueError(f"n_jobs must be an integer >= 1 or -1 (all cores), got {self.n_jobs!r}")
-        if self.spill_dir is not None and not (isinstance(self.spill_dir, str | os.PathLike)
-                                               and os.path.isdir(self.spill_dir)):
-            raise ValueError(f"spill_dir must be None or an existing folder, got {self.spill_dir!r}: "
-                             f"create it first, or pass None to recompute the weights at every pass")
-        if self.spill_dir is not None and not hasattr(os, "pwritev"):
-            raise ValueError("spill_dir needs os.pwritev (Linux, BSD), which this system lacks: pass "
-                             "spill_dir=None")
-        if self.spill_dir is not None:  # the fit creates its file there only after the allocation
-            try:
+        if self.spill_dir is not None:
+            if not (isinstance(self.spill_dir, str | os.PathLike) and os.path.isdir(self.spill_dir)):
+                raise ValueError(f"spill_dir must be None or an existing folder, got {self.spill_dir!r}: "
+                                 f"create it first, or pass None to recompute the weights at every pass")
+            if not hasattr(os, "pwritev"):
+                raise ValueError("spill_dir needs os.pwritev (Linux, BSD), which this system lacks: pass "
+                                 "spill_dir=None")
+            try:  # the fit creates its file there only after the allocation: fail now, not then
                 tempfile.TemporaryFile(dir=self.spill_dir).close()
             except OSError as e:
                 raise ValueError(f"spill_dir {str(self.spill_dir)!r}: cannot create a file there "
