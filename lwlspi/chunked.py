@@ -33,14 +33,14 @@ import numpy as np
 
 from .features import n_features, quadratic_features, u_columns
 from .lstd import td_bad_rows, td_errors, weighted_outer
-from .weights import normalised_weights, raw_activation
+from .weights import BLOCK_ELEMENTS, in_blocks, normalised_weights, raw_activation
 
 __all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows"]
 
 _CHUNK_ELEMENTS = 1 << 19  # K x rows of one chunk's weight matrix: 4 MB
-_BLOCK_ELEMENTS = 1 << 16  # K x rows of the blocks the weights are computed in: 0.5 MB, in cache
-# With threads, larger blocks: a quarter of the numpy calls, so less time holding the GIL (the
-# threads' limit; measured faster on 2 workers, slower on 1)
+# With threads, the weights are computed (weights.in_blocks) in larger blocks: a quarter of the
+# numpy calls, so less time holding the GIL (the threads' limit; measured faster on 2 workers,
+# slower on 1)
 _BLOCK_ELEMENTS_THREADS = 1 << 18
 
 
@@ -60,20 +60,6 @@ def _switch_interval(seconds):
         yield
     finally:
         sys.setswitchinterval(old)
-
-
-def _blocked(weights, y, centres, inv_sigma2, elements=_BLOCK_ELEMENTS) -> np.ndarray:
-    """weights(y, centres, inv_sigma2) (n, K) computed in blocks of rows that stay in cache.
-
-    The weights of a row do not depend on the other rows, so the result is bit-identical."""
-    n, K = y.shape[0], centres.shape[0]
-    step = max(64, elements // max(K, 1))
-    if n <= step:
-        return weights(y, centres, inv_sigma2)
-    out = np.empty((n, K))
-    for a in range(0, n, step):
-        out[a : a + step] = weights(y[a : a + step], centres, inv_sigma2)
-    return out
 
 
 def _times_s(w, s) -> np.ndarray:
@@ -190,7 +176,7 @@ class ChunkKernel:
 
     def __init__(self, model, centres, n_obs, n_act, threads=False):
         self.model, self.centres = model, centres
-        self.block = _BLOCK_ELEMENTS_THREADS if threads else _BLOCK_ELEMENTS
+        self.block = _BLOCK_ELEMENTS_THREADS if threads else BLOCK_ELEMENTS
         self.inv_sigma2 = 1.0 / model.sigma2_
         self.Q, self.M = n_act, n_features(n_obs, n_act)
         self.u_cols = u_columns(n_obs, n_act)
@@ -202,7 +188,7 @@ class ChunkKernel:
         cache = c.cache
         if cache is not None and at in cache:
             return cache[at]
-        w = _blocked(normalised_weights, c.y if at == "y" else c.y_next, self.centres, self.inv_sigma2,
+        w = in_blocks(normalised_weights, c.y if at == "y" else c.y_next, self.centres, self.inv_sigma2,
                      self.block)
         if cache is not None:
             cache[at] = w
@@ -213,7 +199,7 @@ class ChunkKernel:
         if self.model.normalise_weights:
             w = self.hat_w(c, "y")
         else:
-            w = _blocked(raw_activation, c.y, self.centres, self.inv_sigma2, self.block)
+            w = in_blocks(raw_activation, c.y, self.centres, self.inv_sigma2, self.block)
         return _times_s(w, c.s)
 
     def initial(self, c):
@@ -430,7 +416,7 @@ class ChunkedLSTD:
         return np.unique(np.argmax(np.concatenate(Wp)[bad], axis=1))
 
     def bellman_residuals(self, thetas) -> list[float]:
-        """The selection score of every theta, summed over the chunks (see LWLSPI._bellman_residual)."""
+        """The selection score of every theta, summed over the chunks (see LWLSPI._bellman_residuals)."""
         tables = [self.model._derivative_table(t) for t in thetas]
         ssq, count = self._reduce(lambda k, c, u: k.bellman_squares(c, thetas, tables), None)
         return [float(v) for v in np.sqrt(ssq / count)]

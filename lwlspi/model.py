@@ -29,7 +29,7 @@ from .features import local_derivatives, n_features, quadratic_features, u_colum
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, ScaledSystems, accumulate_einsum, td_bad_rows, td_errors
 from .symmetry import check_mirror, mirror_transitions
-from .weights import allocate_centres, normalised_weights, raw_activation
+from .weights import allocate_centres, in_blocks, normalised_weights, raw_activation
 
 __all__ = ["LWLSPI", "DataWeightWarning"]
 
@@ -768,15 +768,21 @@ class LWLSPI(Params):
             )
         return u
 
-    def _bellman_residual(self, theta, y, u, y_next, j, live) -> float:
-        """RMS of Q(y, u) - j - gamma min_u' Q(ybar, u') (scaled observations): the selection score."""
-        Wt = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
-        Wn = normalised_weights(y_next, self.centres_, 1.0 / self.sigma2_)
-        q = np.einsum("nm,nm->n", quadratic_features(y, u), Wt @ theta)
-        u_star = self._greedy(theta, Wn, y_next)
-        q_next = np.einsum("nm,nm->n", quadratic_features(y_next, u_star), Wn @ theta)
-        delta = q - (j + self.gamma * live * q_next)
-        return float(np.sqrt(np.mean(delta * delta)))
+    def _bellman_residuals(self, thetas, y, u, y_next, j, live) -> list[float]:
+        """RMS of Q(y, u) - j - gamma min_u' Q(ybar, u') (scaled observations) of every theta: the
+        selection score. The weights and features, which theta does not change, are made once."""
+        inv_sigma2 = 1.0 / self.sigma2_
+        Wt = in_blocks(normalised_weights, y, self.centres_, inv_sigma2)
+        Wn = in_blocks(normalised_weights, y_next, self.centres_, inv_sigma2)
+        Phi = quadratic_features(y, u)
+        out = []
+        for theta in thetas:
+            q = np.einsum("nm,nm->n", Phi, Wt @ theta)
+            u_star = self._greedy(theta, Wn, y_next)
+            q_next = np.einsum("nm,nm->n", quadratic_features(y_next, u_star), Wn @ theta)
+            delta = q - (j + self.gamma * live * q_next)
+            out.append(float(np.sqrt(np.mean(delta * delta))))
+        return out
 
     def _scaled(self, y):
         """The observation in the model's units: (y - obs_shift_) / obs_scale_ (identity by default)."""
@@ -1162,14 +1168,14 @@ class _InMemoryLSTD:
         Q = u.shape[1]
         self.theta_shape = (centres.shape[0], data.M)
         # ---- weights: data W (K, N) for (13), successor hat w (N, K) for the policy
+        self.W_pred = in_blocks(normalised_weights, y, centres, inv_sigma2)  # hat w at y (TD error)
         if model.normalise_weights:
-            W = normalised_weights(y, centres, inv_sigma2).T
+            W = self.W_pred.T
         else:
-            W = raw_activation(y, centres, inv_sigma2).T
+            W = in_blocks(raw_activation, y, centres, inv_sigma2).T
         self.W = W = np.ascontiguousarray(W * s[None, :])
         self.total_weight = W.sum(axis=1)  # sum_n w_kn s_n, for the DataWeightWarning
-        self.W_next = normalised_weights(y_next, centres, inv_sigma2)
-        self.W_pred = normalised_weights(y, centres, inv_sigma2)  # hat w at y, for the TD error
+        self.W_next = in_blocks(normalised_weights, y_next, centres, inv_sigma2)
         # ---- Alg. 1 line 1: phi_n; statistics that do not depend on the policy
         self.Phi = Phi = quadratic_features(y, u)
         self.u_cols = u_cols = u_columns(R, Q)
@@ -1233,8 +1239,8 @@ class _InMemoryLSTD:
         """The selection score of every theta on the held-out rows (or on all rows with weight)."""
         d = self.data
         rows = d.heldout if d.heldout is not None else d.s > 0
-        return [self.model._bellman_residual(theta, d.y[rows], d.u[rows], d.y_next[rows], d.j[rows],
-                                             d.live[rows]) for theta in thetas]
+        return self.model._bellman_residuals(thetas, d.y[rows], d.u[rows], d.y_next[rows], d.j[rows],
+                                             d.live[rows])
 
 
 # ---------------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ __all__ = [
     "scaled_sq_dist",
     "raw_activation",
     "normalised_weights",
+    "in_blocks",
     "allocate_centres",
     "allocate_centres_sequential",
 ]
@@ -20,6 +21,8 @@ __all__ = [
 # exp() arguments are clipped here: exp(-600) ~ 1e-261 is still a normal double, so
 # no product with a feature value ever becomes denormal (a 4x slowdown otherwise).
 EXP_FLOOR = -600.0
+
+BLOCK_ELEMENTS = 1 << 16  # (rows x K) of the blocks ``in_blocks`` computes: 0.5 MB, in cache
 
 
 def scaled_sq_dist(y: np.ndarray, c: np.ndarray, inv_sigma2: np.ndarray) -> np.ndarray:
@@ -57,6 +60,22 @@ def normalised_weights(y, c, inv_sigma2) -> np.ndarray:
     np.exp(a, out=a)
     a /= a.sum(axis=1, keepdims=True)
     return a
+
+
+def in_blocks(weights, y, centres, inv_sigma2, elements=BLOCK_ELEMENTS) -> np.ndarray:
+    """weights(y, centres, inv_sigma2) (n, K) computed in blocks of about ``elements`` values.
+
+    A block's passes (the squared distances, the shift, exp and the division) then stay in
+    cache instead of streaming the whole (n, K) array through memory six times. The weights of
+    a row do not depend on the other rows, so the result is bit-identical to one call."""
+    n, K = y.shape[0], centres.shape[0]
+    step = max(64, elements // max(K, 1))
+    if n <= step:
+        return weights(y, centres, inv_sigma2)
+    out = np.empty((n, K))
+    for a in range(0, n, step):
+        out[a : a + step] = weights(y[a : a + step], centres, inv_sigma2)
+    return out
 
 
 def _activated(y, c, inv_sigma2, w_min) -> np.ndarray:

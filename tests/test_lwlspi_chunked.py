@@ -226,8 +226,8 @@ def test_weights_spilled_to_a_file_change_nothing_and_the_file_goes(data, tmp_pa
     import lwlspi.chunked as ch
 
     calls = []
-    real = ch._blocked
-    monkeypatch.setattr(ch, "_blocked", lambda f, y, *a: calls.append(y.shape[0]) or real(f, y, *a))
+    real = ch.in_blocks
+    monkeypatch.setattr(ch, "in_blocks", lambda f, y, *a: calls.append(y.shape[0]) or real(f, y, *a))
     fits = {}
     for spill in (None, tmp_path):
         calls.clear()
@@ -294,7 +294,6 @@ def test_weight_blocks_of_any_size_give_the_same_bytes(weights):
     """The threads compute the weights in larger blocks than one worker does (fewer numpy calls,
     less GIL time): every block size must give the same arrays."""
     import lwlspi.weights as w
-    from lwlspi.chunked import _blocked
 
     rng = np.random.default_rng(4)
     y, centres = rng.normal(size=(5000, 3)), rng.normal(size=(37, 3))
@@ -302,7 +301,7 @@ def test_weight_blocks_of_any_size_give_the_same_bytes(weights):
     f = getattr(w, weights)
     whole = f(y, centres, inv)
     for elements in (1 << 10, 1 << 16, 1 << 18, 1 << 30):
-        np.testing.assert_array_equal(_blocked(f, y, centres, inv, elements), whole)
+        np.testing.assert_array_equal(w.in_blocks(f, y, centres, inv, elements), whole)
 
 
 def test_threads_shorten_the_switch_interval_only_while_they_run(data, monkeypatch):
