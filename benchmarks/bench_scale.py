@@ -14,7 +14,9 @@ iteration is reported on its own ("first_iteration_seconds"), not in the median:
 passes over the data (the first statistics have no improvement pass to ride on), and it fills
 the weight cache and the spill file. The median of the steady iterations after it is
 reported: 7 of them up to 10^6, 3 at 10^7. Cases below 10^7 run three times, interleaved, in
-fresh processes, and the run of median time is kept (all three in "runs_median_seconds"). max_memory "2GB+spill" is the default budget with
+fresh processes, and the run of median time is kept (all three in "runs_median_seconds").
+Each repeat also runs the 1-worker case at 10^6 twice at once, in two processes ("side_by_side"
+rows): the speed-up the machine gives two independent jobs, the ceiling for 2 workers. max_memory "2GB+spill" is the default budget with
 spill_dir (a temporary folder beside the system's temp files): at 10^7 the weights that the
 memory cache does not hold are read back from a file instead of being recomputed.
 
@@ -124,17 +126,41 @@ def cases():
 
 
 REPEATS = 3  # fresh processes per case below 10^7, interleaved; the run of median time is kept
+PAIR_N = 10**6  # the machine's own two-core speed-up is measured at this N (see ``sweep``)
 
 
-def run_subprocess(n, path, n_jobs, n_iter):
-    cmd = [sys.executable, __file__, "--case", str(n), path, str(n_jobs), str(n_iter)]
-    t0 = time.time()
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT)
-    row = json.loads(out.stdout.strip().splitlines()[-1])
-    print(f"N={n:>9} max_memory={path:>9} n_jobs={n_jobs} {row['pass']:>9}: "
+def _command(n, path, n_jobs, n_iter):
+    return [sys.executable, __file__, "--case", str(n), path, str(n_jobs), str(n_iter)]
+
+
+def _row(stdout, n, path, n_jobs, t0, tag=""):
+    row = json.loads(stdout.strip().splitlines()[-1])
+    print(f"N={n:>9} max_memory={path:>9} n_jobs={n_jobs} {row['pass']:>9}{tag}: "
           f"{row['median_seconds']:8.3f} s/iter, {row['ns_per_sample_model_iteration']:6.2f} ns, "
           f"peak RSS {row['peak_rss_bytes'] / 2**30:6.2f} GiB ({time.time() - t0:.0f} s)", flush=True)
     return row
+
+
+def run_subprocess(n, path, n_jobs, n_iter):
+    t0 = time.time()
+    out = subprocess.run(_command(n, path, n_jobs, n_iter), capture_output=True, text=True,
+                         check=True, cwd=ROOT)
+    return _row(out.stdout, n, path, n_jobs, t0)
+
+
+def run_pair(n, path, n_iter):
+    """Two 1-worker cases at once, in two processes that share nothing: what the machine gives two
+    independent jobs (shared caches, memory bandwidth, and the host's scheduling of the two
+    virtual cores). 2 x (alone) / (side by side) is the speed-up that two perfect workers could
+    reach here, the ceiling for the threads of ``n_jobs=2``."""
+    t0 = time.time()
+    procs = [subprocess.Popen(_command(n, path, 1, n_iter), stdout=subprocess.PIPE, text=True, cwd=ROOT)
+             for _ in range(2)]
+    outs = [proc.communicate()[0] for proc in procs]
+    for proc in procs:
+        if proc.returncode:
+            raise subprocess.CalledProcessError(proc.returncode, proc.args)
+    return [_row(out, n, path, 1, t0, " (pair)") for out in outs]
 
 
 def sweep():
@@ -142,21 +168,37 @@ def sweep():
     the next (memory compaction, other jobs), so the cases below 10^7 (seconds each) run REPEATS
     times, interleaved, and the run of median time is kept; a case at 10^7 runs once (minutes)."""
     plan = list(cases())
-    order = [c for _ in range(REPEATS) for c in plan if c[0] < 10**7] + [c for c in plan if c[0] >= 10**7]
+    small = [c for c in plan if c[0] < 10**7]
+    pair = next(((n, path, n_iter) for n, path, n_jobs, n_iter in small
+                 if n == PAIR_N and path == "2GB" and n_jobs == 2), None)
     runs = {c: [] for c in plan}
-    for case in order:
-        runs[case].append(run_subprocess(*case))
+    pairs = []
+    for _ in range(REPEATS):  # interleaved: each repeat runs every small case, then the pair
+        for case in small:
+            runs[case].append(run_subprocess(*case))
+        if pair is not None:
+            pairs.append(run_pair(*pair))
+    for case in plan:
+        if case[0] >= 10**7:
+            runs[case].append(run_subprocess(*case))
     rows = []
     for case in plan:
         by_time = sorted(runs[case], key=lambda r: r["median_seconds"])
         row = dict(by_time[(len(by_time) - 1) // 2])
         row["runs_median_seconds"] = [r["median_seconds"] for r in runs[case]]
         rows.append(row)
+    if pairs:  # the repeat whose pair took its median time (the mean of its two processes)
+        by_time = sorted(pairs, key=lambda p: sum(r["median_seconds"] for r in p))
+        for r in by_time[(len(by_time) - 1) // 2]:
+            rows.append(dict(r, side_by_side=True,
+                             runs_median_seconds=[[x["median_seconds"] for x in p] for p in pairs]))
     return rows
 
 
 def summary(rows):
     """The issue's targets, from the measured rows."""
+    pair = [r for r in rows if r.get("side_by_side")]
+    rows = [r for r in rows if not r.get("side_by_side")]
     by = {(r["N"], r["max_memory"], r["n_jobs"]): r for r in rows}
     out = {}
     big = max(r["N"] for r in rows)
@@ -175,6 +217,12 @@ def summary(rows):
     out["speedup_2_workers_spill"] = {
         str(n): by[(n, spilled[n], 1)]["median_seconds"] / by[(n, spilled[n], 2)]["median_seconds"]
         for n in SIZES if spilled[n] != "2GB"}
+    if pair:  # the machine's speed-up for two independent processes, and the threads' share of it
+        n = pair[0]["N"]
+        alone = by[(n, "2GB", 1)]["median_seconds"]
+        ceiling = 2 * alone / (sum(r["median_seconds"] for r in pair) / len(pair))
+        out["two_processes"] = {"N": n, "speedup": ceiling,
+                                "threads_over_two_processes": out["speedup_2_workers"][str(n)] / ceiling}
     # CPU-seconds of the whole fit, 2 workers over 1: near 1 means the threads add no work, so on
     # two idle cores 2 workers would take about half the time (not measurable under contention)
     out["cpu_seconds_2_over_1_workers"] = {
@@ -206,6 +254,8 @@ def report(rows, summ):
              "", "| N | max_memory | n_jobs | pass | s / iteration | ns / (sample x model x iter) | first iteration s | setup s | peak RSS GiB | bytes / sample | fit CPU / wall | load avg (start, end) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        if r.get("side_by_side"):
+            continue
         lines.append(f"| {r['N']:.0e} | {r['max_memory']} | {r['n_jobs']} | {r['pass']} | {r['median_seconds']:.3f} | "
                      f"{r['ns_per_sample_model_iteration']:.2f} | {r.get('first_iteration_seconds', float('nan')):.2f} | "
                      f"{r['setup_seconds']:.1f} | "
@@ -222,6 +272,12 @@ def report(rows, summ):
               f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6); with spill_dir: "
               + (", ".join(f"N={float(k):.0e}: {v:.2f}x" for k, v in summ["speedup_2_workers_spill"].items())
                  or "no case"),
+              *([] if "two_processes" not in summ else [
+                  f"- the machine itself, at N={summ['two_processes']['N']:.0e}: two 1-worker fits run side by "
+                  f"side in separate processes (sharing nothing but the hardware) are "
+                  f"{summ['two_processes']['speedup']:.2f}x as fast together as one alone "
+                  f"(2 x alone / side by side; 2.00x would be two full cores); 2 workers reach "
+                  f"{summ['two_processes']['threads_over_two_processes']:.2f} of that"]),
               f"- CPU-seconds of the whole fit, 2 workers / 1: {cpu2}; the fits got "
               f"{summ['fit_cpu_over_wall_range'][0]:.2f}-{summ['fit_cpu_over_wall_range'][1]:.2f} "
               "CPU-seconds per wall second (2.0 would be both cores)", ""]
@@ -234,6 +290,7 @@ def report(rows, summ):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    rows = [r for r in rows if not r.get("side_by_side")]
     for (path, n_jobs), style in {("2GB", 1): "o-", ("2GB", 2): "s--", ("None", 1): "^:",
                                   ("100MB", 1): "x-.", ("2GB+spill", 1): "D-", ("2GB+spill", 2): "d--"}.items():
         sel = [r for r in rows if r["max_memory"] == path and r["n_jobs"] == n_jobs]
