@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import hashlib
 import json
 import logging
@@ -105,7 +106,10 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+@functools.cache
 def package_version() -> str:
+    """The installed lwlspi version, read once per process (a key of every stage: importlib's
+    metadata lookup scans the installed distributions at each call)."""
     try:
         return _metadata.version("lwlspi")
     except _metadata.PackageNotFoundError:  # pragma: no cover - running from a bare checkout
