@@ -416,7 +416,8 @@ class ChunkedLSTD:
         return np.unique(np.argmax(np.concatenate(Wp)[bad], axis=1))
 
     def bellman_residuals(self, thetas) -> list[float]:
-        """The selection score of every theta, summed over the chunks (see LWLSPI._bellman_residuals)."""
+        """The selection score of every theta: the RMS Bellman residual over the selection rows,
+        summed over the chunks (``ChunkKernel.bellman_squares``)."""
         tables = [self.model._derivative_table(t) for t in thetas]
         ssq, count = self._reduce(lambda k, c, u: k.bellman_squares(c, thetas, tables), None)
         return [float(v) for v in np.sqrt(ssq / count)]

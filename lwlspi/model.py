@@ -23,7 +23,7 @@ from ._errors import (
     DivergenceWarning,
     NotFittedError,
 )
-from .chunked import ChunkedLSTD, chunk_rows, in_memory_bytes, parse_bytes
+from .chunked import ChunkedLSTD, ChunkKernel, chunk_rows, in_memory_bytes, parse_bytes
 from .estimator import Params
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .improvement import box_minimise, clip_minimise
@@ -768,22 +768,6 @@ class LWLSPI(Params):
             )
         return u
 
-    def _bellman_residuals(self, thetas, y, u, y_next, j, live) -> list[float]:
-        """RMS of Q(y, u) - j - gamma min_u' Q(ybar, u') (scaled observations) of every theta: the
-        selection score. The weights and features, which theta does not change, are made once."""
-        inv_sigma2 = 1.0 / self.sigma2_
-        Wt = in_blocks(normalised_weights, y, self.centres_, inv_sigma2)
-        Wn = in_blocks(normalised_weights, y_next, self.centres_, inv_sigma2)
-        Phi = quadratic_features(y, u)
-        out = []
-        for theta in thetas:
-            q = np.einsum("nm,nm->n", Phi, Wt @ theta)
-            u_star = self._greedy(theta, Wn, y_next)
-            q_next = np.einsum("nm,nm->n", quadratic_features(y_next, u_star), Wn @ theta)
-            delta = q - (j + self.gamma * live * q_next)
-            out.append(float(np.sqrt(np.mean(delta * delta))))
-        return out
-
     def _scaled(self, y):
         """The observation in the model's units: (y - obs_shift_) / obs_scale_ (identity by default)."""
         if getattr(self, "obs_scale", None) is None:
@@ -1236,11 +1220,13 @@ class _InMemoryLSTD:
         return np.unique(np.argmax(self.W_pred[bad], axis=1))
 
     def bellman_residuals(self, thetas) -> list[float]:
-        """The selection score of every theta on the held-out rows (or on all rows with weight)."""
-        d = self.data
-        rows = d.heldout if d.heldout is not None else d.s > 0
-        return self.model._bellman_residuals(thetas, d.y[rows], d.u[rows], d.y_next[rows], d.j[rows],
-                                             d.live[rows])
+        """The selection score of every theta on the held-out rows (or on all rows with weight):
+        the chunked pass's ``ChunkKernel.bellman_squares``, with all the data as one chunk."""
+        model, d = self.model, self.data
+        kernel = ChunkKernel(model, model.centres_, d.n_obs, d.n_act)
+        tables = [model._derivative_table(t) for t in thetas]
+        ssq, count = kernel.bellman_squares(d, thetas, tables)
+        return [float(v) for v in np.sqrt(ssq / count)]
 
 
 # ---------------------------------------------------------------------------------------
