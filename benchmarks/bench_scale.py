@@ -242,6 +242,7 @@ def atomic_write(path: Path, data: bytes):
 
 
 def report(rows, summ):
+    measured = [r for r in rows if not r.get("side_by_side")]  # the table and the plot; json: all
     lines = ["# LWLSPI.fit: time per iteration and peak memory against N",
              "", "`python benchmarks/bench_scale.py` (one BLAS thread per worker; a shared, noisy "
              f"2-core machine). K = {rows[0]['K']} fixed centres, M = {rows[0]['M']}; synthetic "
@@ -253,9 +254,7 @@ def report(rows, summ):
              "cores); the load average shows how many other processes wanted the two cores.",
              "", "| N | max_memory | n_jobs | pass | s / iteration | ns / (sample x model x iter) | first iteration s | setup s | peak RSS GiB | bytes / sample | fit CPU / wall | load avg (start, end) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        if r.get("side_by_side"):
-            continue
+    for r in measured:
         lines.append(f"| {r['N']:.0e} | {r['max_memory']} | {r['n_jobs']} | {r['pass']} | {r['median_seconds']:.3f} | "
                      f"{r['ns_per_sample_model_iteration']:.2f} | {r.get('first_iteration_seconds', float('nan')):.2f} | "
                      f"{r['setup_seconds']:.1f} | "
@@ -290,10 +289,9 @@ def report(rows, summ):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    rows = [r for r in rows if not r.get("side_by_side")]
     for (path, n_jobs), style in {("2GB", 1): "o-", ("2GB", 2): "s--", ("None", 1): "^:",
                                   ("100MB", 1): "x-.", ("2GB+spill", 1): "D-", ("2GB+spill", 2): "d--"}.items():
-        sel = [r for r in rows if r["max_memory"] == path and r["n_jobs"] == n_jobs]
+        sel = [r for r in measured if r["max_memory"] == path and r["n_jobs"] == n_jobs]
         if not sel:
             continue
         label = f"max_memory={path}, n_jobs={n_jobs}"
