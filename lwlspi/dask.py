@@ -38,6 +38,7 @@ from .model import (
     read_chunk,
     streamed_mean,
 )
+from .symmetry import check_mirror, mirror_image
 from .weights import allocate_centres
 
 __all__ = ["fit_dask"]
@@ -50,9 +51,6 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
     ``n_workers`` processes with one thread each, started and closed here. client : an open
     ``distributed.Client`` to use instead (left open).
     """
-    if model.mirror is not None:  # as fit_chunks: the shards are not mirrored here
-        raise ValueError("mirror is not available in fit_dask: mirror the shards (see "
-                         "lwlspi.symmetry.mirror_transitions), or use fit")
     shards = list(shards)
     if not shards:
         raise ValueError("fit_dask got no shards: pass a list of chunks or of callables returning one")
@@ -87,6 +85,10 @@ def _scan(raw):
     """Rows, (R, Q) and the shard's `chunk_moments` (as _Stream.scan takes them per chunk)."""
     y, u, _, _, _, s = raw
     return y.shape[0], (y.shape[1], u.shape[1]), chunk_moments(y, s)
+
+
+def _mirrored(raw, signs):
+    return mirror_image(*raw, *signs)
 
 
 def _square_deviations(raw, mean, equal):
@@ -164,7 +166,9 @@ class DaskLSTD(ChunkedLSTD):
 
 
 def _fit(model, shards, client):
-    data = [client.scatter(s) if not callable(s) else s for s in shards]
+    # hash=False: fresh keys per fit (content-hashed keys of an earlier fit of the same shards
+    # may still be in release on the scheduler: "lost dependencies")
+    data = [client.scatter(s, hash=False) if not callable(s) else s for s in shards]
     raw = [client.submit(read_chunk, model, s, f"shard {i}", f"shard {i}", pure=False)
            for i, s in enumerate(data)]
     scans = client.gather([client.submit(_scan, r, pure=False) for r in raw])
@@ -173,6 +177,11 @@ def _fit(model, shards, client):
         if d != dims:
             raise ValueError(f"shard {i}: y and u must have {dims[0]} and {dims[1]} columns as in "
                              f"shard 0, got {d[0]} and {d[1]}")
+    if model.mirror is not None:  # then the shards' mirror images, in order (fit_chunks' rows)
+        signs = check_mirror(model.mirror, *dims)
+        images = [client.submit(_mirrored, r, signs, pure=False) for r in raw]
+        raw = raw + images
+        scans = scans + client.gather([client.submit(_scan, r, pure=False) for r in images])
     sizes = [s[0] for s in scans]
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
     offsets = list(zip(starts[:-1].tolist(), starts[1:].tolist(), strict=True))

@@ -28,7 +28,7 @@ from .estimator import Params
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, ScaledSystems, accumulate_einsum, td_bad_rows, td_errors
-from .symmetry import check_mirror, mirror_transitions
+from .symmetry import check_mirror, mirror_image, mirror_transitions
 from .weights import allocate_centres, in_blocks, normalised_weights, raw_activation
 
 __all__ = ["LWLSPI", "DataWeightWarning"]
@@ -485,16 +485,12 @@ class LWLSPI(Params):
         terminal, sample_weight) with the shapes of ``fit`` (terminal, sample_weight may be
         None). The source is read once to check and count (twice with obs_scale="std"),
         once for the allocation, once for the setup, once for the first iteration and then
-        once per iteration, and once more for select_iterate != "last". Rows are numbered in source order (held-out blocks,
-        allocation order). Always the chunked path (max_memory sizes the chunks; None: the
+        once per iteration, and once more for select_iterate != "last"; with mirror, each
+        pass reads it twice (the chunks, then their mirror images: the rows of ``fit``). Rows
+        are numbered in source order (held-out blocks, allocation order). Always the chunked path (max_memory sizes the chunks; None: the
         source's chunks as they are): the result equals ``fit`` on the concatenated arrays
         to rounding. Returns self.
         """
-        if self.mirror is not None:
-            raise ValueError(
-                "mirror is not available in fit_chunks: mirror the chunks in the source (see "
-                "lwlspi.symmetry.mirror_transitions), or use fit"
-            )
         data = _Stream(self, source).scan()
         budget = parse_bytes(self.max_memory)
         centres = self._allocate_stream(data)
@@ -1058,18 +1054,25 @@ class _Stream:
         self.model, self.source = model, source
 
     def _raw(self):
-        """(offset, validated chunk arrays) for every chunk of the source, in order."""
-        a = 0
-        for i, chunk in enumerate(self.source() if callable(self.source) else self.source):
-            arrays = read_chunk(self.model, chunk, f"chunk {i}", f"chunk {i} (rows from {a})",
-                                skip_empty=True)  # chunks may have any length, 0 included
-            if arrays is None:
-                continue
-            y, u, y_next, j, terminal, s = arrays
-            if a + y.shape[0] > getattr(self, "N", np.inf):
-                self._changed(f"more than {self.N}")
-            yield a, (y, u, y_next, j, terminal, s)
-            a += y.shape[0]
+        """(offset, validated chunk arrays) for every chunk of the source, in order; with mirror,
+        then the mirror image of every chunk, in order (a second read of the source): the rows
+        of ``fit``'s mirror_transitions."""
+        a, signs = 0, None
+        for image in (False, True) if self.model.mirror is not None else (False,):
+            for i, chunk in enumerate(self.source() if callable(self.source) else self.source):
+                arrays = read_chunk(self.model, chunk, f"chunk {i}", f"chunk {i} (rows from {a})",
+                                    skip_empty=True)  # chunks may have any length, 0 included
+                if arrays is None:
+                    continue
+                if self.model.mirror is not None and signs is None:  # checked on the first chunk
+                    signs = check_mirror(self.model.mirror, arrays[0].shape[1], arrays[1].shape[1])
+                if image:
+                    arrays = mirror_image(*arrays, *signs)
+                y, u, y_next, j, terminal, s = arrays
+                if a + y.shape[0] > getattr(self, "N", np.inf):
+                    self._changed(f"more than {self.N}")
+                yield a, (y, u, y_next, j, terminal, s)
+                a += y.shape[0]
         if getattr(self, "N", a) != a:  # a later pass: the rows counted by scan
             self._changed(a)
 

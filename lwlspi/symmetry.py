@@ -18,7 +18,7 @@ import numpy as np
 
 from ._errors import DimensionError
 
-__all__ = ["check_mirror", "mirror_transitions"]
+__all__ = ["check_mirror", "mirror_image", "mirror_transitions"]
 
 
 def check_mirror(mirror, n_obs: int, n_act: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -45,8 +45,14 @@ def check_mirror(mirror, n_obs: int, n_act: int) -> tuple[np.ndarray, np.ndarray
     return sy, su
 
 
+def mirror_image(y, u, y_next, j, terminal, sample_weight, sy, su):
+    """The mirror images (S_y y, S_u u) -> S_y y_next of transitions, with the same cost, flags
+    and weights."""
+    return y * sy, u * su, y_next * sy, j, terminal, sample_weight
+
+
 def mirror_transitions(y, u, y_next, j, terminal, sample_weight, sy, su):
     """The transitions followed by their mirror images: every array twice as long, in that order."""
-    return (np.concatenate([y, y * sy]), np.concatenate([u, u * su]),
-            np.concatenate([y_next, y_next * sy]), np.concatenate([j, j]),
-            np.concatenate([terminal, terminal]), np.concatenate([sample_weight, sample_weight]))
+    arrays = (y, u, y_next, j, terminal, sample_weight)
+    images = mirror_image(*arrays, sy, su)
+    return tuple(np.concatenate([a, b]) for a, b in zip(arrays, images, strict=True))

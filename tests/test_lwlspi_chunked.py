@@ -136,6 +136,28 @@ def test_fit_chunks_equals_fit_on_the_concatenated_arrays(data, name, sizes, row
     assert got.selected_iteration_ == ref.selected_iteration_
 
 
+@pytest.mark.parametrize("name", ["default", "blended, obs_scale", "select_iterate=heldout"])
+def test_fit_chunks_with_mirror_equals_fit_with_mirror(data, name):
+    """mirror in fit_chunks: each pass reads the chunks, then their mirror images (the rows of
+    fit's mirror_transitions), so the same centres and theta as fit, to rounding."""
+    kw = dict(CONVERGING[name], tol=1e-9, max_iter=60)
+    mirror = ([-1, -1], [-1])  # the pendulum in (q, qdot): q -> -q, tau -> -tau
+    ref = fit(data, **kw, mirror=mirror, max_memory=None)
+    plain = fit(data, **kw, max_memory=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        got = make_model(**kw, mirror=mirror).fit_chunks(as_chunks(data, [1, 99, 200]))
+    assert ref.converged_ and got.converged_ and got.n_iter_ == ref.n_iter_
+    assert ref.centres_.shape[0] > plain.centres_.shape[0]  # the images cover new states
+    np.testing.assert_allclose(got.centres_, ref.centres_, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(got.obs_shift_, ref.obs_shift_, rtol=1e-12, atol=1e-14)
+    scale = np.abs(ref.theta_).max()
+    np.testing.assert_allclose(got.theta_, ref.theta_, rtol=1e-10, atol=1e-10 * scale)
+    assert got.selected_iteration_ == ref.selected_iteration_
+    with pytest.raises(ValueError, match="one sign per observation"):
+        make_model(mirror=([1, -1, -1], [-1])).fit_chunks(as_chunks(data, [200]))
+
+
 def test_fit_chunks_reads_short_chunks_and_names_a_bad_one(data):
     y, u, yn, j, terminal, weight = data
     with warnings.catch_warnings():

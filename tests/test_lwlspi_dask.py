@@ -55,6 +55,23 @@ def test_the_cluster_fit_equals_the_single_process_fit(client, kw):
     np.testing.assert_allclose(got.policy(y), ref.policy(y), rtol=0, atol=0)
 
 
+def test_mirror_on_the_cluster_equals_fit_chunks_with_mirror(client):
+    """The shards, then their mirror images (made on the workers), as fit_chunks reads them."""
+    kw = dict(max_iter=3, obs_scale="std", mirror=([-1, -1], [-1]))
+    shards = shards_of()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = make_model(max_memory=None, **kw).fit_chunks(shards)
+        got = fit_dask(make_model(**kw), shards, client=client)
+        plain = fit_dask(make_model(max_iter=3, obs_scale="std"), shards, client=client)
+    assert got.centres_.tobytes() == ref.centres_.tobytes()
+    assert got.theta_.tobytes() == ref.theta_.tobytes()
+    # the standardisation of data + images is centred on the mirror plane (the data's is not)
+    assert np.abs(got.obs_shift_).max() < 1e-12 < np.abs(plain.obs_shift_).max()
+    with pytest.raises(ValueError, match="one sign per observation"):
+        fit_dask(make_model(mirror=([1, -1, -1], [-1])), shards, client=client)
+
+
 def test_the_default_is_a_local_cluster_of_two_processes():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -72,8 +89,8 @@ def test_the_core_does_not_import_dask():
 
 
 def test_bad_arguments_are_refused_before_a_cluster_starts(monkeypatch):
-    """mirror (not applied on shards), n_workers < 1 (a cluster without workers waits forever)
-    and no shards: refused at once; LocalCluster is never called."""
+    """n_workers < 1 (a cluster without workers waits forever) and no shards: refused at once;
+    LocalCluster is never called."""
     import distributed
 
     def no_cluster(*a, **k):
@@ -81,7 +98,6 @@ def test_bad_arguments_are_refused_before_a_cluster_starts(monkeypatch):
 
     monkeypatch.setattr(distributed, "LocalCluster", no_cluster)
     for model, shards, kw, needle in (
-            (make_model(mirror=([1, -1], [-1])), shards_of(2), {}, "mirror is not available in fit_dask"),
             (make_model(), shards_of(2), {"n_workers": 0}, "n_workers must be an integer >= 1"),
             (make_model(), shards_of(2), {"n_workers": -1}, "n_workers must be an integer >= 1"),
             (make_model(), shards_of(2), {"n_workers": True}, "n_workers must be an integer >= 1"),

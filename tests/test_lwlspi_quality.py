@@ -84,12 +84,6 @@ def test_mirror_errors_name_the_problem_and_the_fix(data, mirror, error, text):
     assert "mirror=(S_y, S_u)" in str(info.value)
 
 
-def test_mirror_is_refused_by_fit_chunks(data):
-    y, u, yn, j = data
-    with pytest.raises(ValueError, match="not available in fit_chunks"):
-        make_model(mirror=PENDULUM_MIRROR).fit_chunks([(y, u, yn, j)])
-
-
 def test_mirror_transitions_orders_originals_first():
     sy, su = check_mirror(([1, -1], [-1]), 2, 1)
     y = np.array([[1.0, 2.0]])
