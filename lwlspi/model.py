@@ -728,11 +728,19 @@ class LWLSPI(Params):
 
     def _greedy_from_blend(self, blended, y):
         """(18) the improved policy at y (n, R) from sum_k hat w_k [L^u_k, L^y_k, l^1_k] (n, .)."""
+        return self._minimise(*self._blended_quadratic(blended, y))
+
+    def _blended_quadratic(self, blended, y):
+        """H (n, Q, Q) and g (n, Q) of the blended model's quadratic in u at y (improvement.py)."""
         n = y.shape[0]
         R, Q = self.n_obs_, self.n_act_
         H = blended[:, : Q * Q].reshape(n, Q, Q)  # sum_k hat w_k L^u_k
         G = blended[:, Q * Q : Q * Q + Q * R].reshape(n, Q, R)
         g = np.einsum("nqr,nr->nq", G, y) + blended[:, Q * Q + Q * R :]  # sum_k hat w_k (L^y_k y + l^1_k)
+        return H, g
+
+    def _minimise(self, H, g):
+        """The command (18) for the quadratics (H, g): box minimiser, or clipped (18)."""
         if self.policy_improvement == "box":
             return box_minimise(H, g, self.u_min_, self.u_max_)
         return clip_minimise(H, g, self.u_min_, self.u_max_)
@@ -747,11 +755,20 @@ class LWLSPI(Params):
         return self._greedy_from_blend(Wt @ table, y)
 
     def _command(self, theta, Wt, y, table=None):
-        """``_greedy`` for the user: where the blended model overflows (u not finite), pi_0 = 0
-        clipped into the box, with a DivergenceWarning. Never NaN for finite y."""
+        """``_greedy`` for the user: where the blended model overflows (its quadratic or u not
+        finite), pi_0 = 0 clipped into the box, with a DivergenceWarning. Never NaN (nor an
+        error of the minimiser) for finite y; the other rows are minimised as ``_greedy`` does."""
+        if table is None:
+            table = self._derivative_table(theta)
         with np.errstate(over="ignore", invalid="ignore"):
-            u = self._greedy(theta, Wt, y, table)
-        bad = ~np.all(np.isfinite(u), axis=1)
+            H, g = self._blended_quadratic(Wt @ table, y)
+            bad = ~(np.all(np.isfinite(H), axis=(1, 2)) & np.all(np.isfinite(g), axis=1))
+            if not bad.any():
+                u = self._minimise(H, g)
+            else:  # the minimisers work row by row: the others' commands are those of _greedy
+                u = np.empty_like(g)
+                u[~bad] = self._minimise(H[~bad], g[~bad])
+        bad |= ~np.all(np.isfinite(u), axis=1)
         if bad.any():
             u[bad] = np.clip(0.0, self.u_min_, self.u_max_)
             warnings.warn(

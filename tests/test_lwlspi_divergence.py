@@ -140,6 +140,26 @@ def test_policy_is_finite_for_any_finite_input():
         assert np.all(np.isfinite(m.policy_at(1)(far)))
 
 
+@pytest.mark.parametrize("Q, improvement", [(2, "box"), (3, "box"), (4, "box"), (2, "clip"), (4, "clip")])
+def test_policy_falls_back_with_a_warning_in_every_dimension(Q, improvement):
+    """Far outside the data the blended quadratic overflows: for every Q and both minimisers the
+    command there is 0 clipped into the box, with the warning (the face enumeration kept its
+    first candidate silently; pinv of a NaN H raised LinAlgError), and the other rows' commands
+    are the ones they get alone (to rounding: a matrix product of 1 row sums in another order)."""
+    rng = np.random.default_rng(0)
+    lo, hi = np.array([-1.0, 0.0, 2.0, -3.0])[:Q], np.array([3.0, 0.5, 5.0, -1.0])[:Q]
+    y = rng.uniform(-1, 1, (1500, 2))
+    u = rng.uniform(lo, hi, (1500, Q))
+    j = (y**2).sum(axis=1) + ((u - 1) ** 2).sum(axis=1)
+    m = LWLSPI(sigma2=0.5, w_min=0.2, gamma=0.8, u_min=lo, u_max=hi, max_iter=3,
+               policy_improvement=improvement).fit(y, u, y + 0.01 * rng.normal(size=y.shape), j)
+    far = np.array([[1e155, 0.0], [0.1, 0.1], [1e200, -3.0]])
+    with pytest.warns(DivergenceWarning, match=r"not finite at 2 of 3 states \(first row 0\)"):
+        out = m.policy(far)
+    np.testing.assert_array_equal(out[[0, 2]], np.clip(np.zeros((2, Q)), lo, hi))
+    np.testing.assert_allclose(out[1], m.policy(far[1:2])[0], rtol=1e-12, atol=1e-12)
+
+
 def cart_pole(rng, n_episodes, dt=0.02, f_max=10.0):
     """Random forces on the classic cart-pole (y = x, xdot, q, qdot), started anywhere inside the
     failure angle; an episode ends (terminal) when |q| > 0.2095 rad or |x| > 2.4 m."""
