@@ -3,7 +3,9 @@
 An entry is a folder ``<cache>/<stage>/<key>/`` holding the stage's files and a
 ``manifest.json`` that records the sha256 and size of each file. The key is the sha256 of
 a canonical JSON document: the stage's own resolved parameters, the keys of its inputs and
-its code version (see `code_version`). Nothing else can change a stage's output.
+its code version (see `code_version`). Nothing else can change a stage's output. The first
+writer also leaves a marker file ``<cache>/.stage-cache``, so that `du`, `profile` and `prune`
+know a cache from any other folder (a cache written before the marker is known by its entries).
 
 The rules, and how they are kept:
 
@@ -52,6 +54,9 @@ from typing import Any
 from pipeline.io import fsync_dir
 
 MANIFEST = "manifest.json"
+MARKER = ".stage-cache"  # <cache>/.stage-cache: "this folder is a stage cache" (see check_cache)
+_MARKER_TEXT = ("A stage cache of the LWLSPI pipeline (pipeline/cache.py): <stage>/<key>/ entries.\n"
+                "Bound it with `python -m pipeline.cache prune`, or delete the folder to start afresh.\n")
 READERS = ".readers"  # <cache>/.readers/<host>.<pid>.<rand>: the entries a live process uses
 _HASH_CHUNK = 1 << 20
 
@@ -62,6 +67,10 @@ _PAUSE_ENV = "LWLSPI_CACHE_PAUSE_STAGE"
 
 class CacheError(RuntimeError):
     """A stage did not write the files it declared."""
+
+
+class NotACacheError(ValueError):
+    """A folder given as a stage cache is not one (see `check_cache`); nothing in it was touched."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -335,6 +344,19 @@ class Cache:
         # entries verified in this process, with the (name, size, mtime) of their files: a
         # later lookup re-hashes only an entry whose files changed on disk since
         self._trusted: dict[tuple[str, str], tuple[Entry, tuple]] = {}
+        self._marked = False
+
+    def _mark(self) -> None:
+        """Leave the cache's marker file (`MARKER`) before the first write of this Cache, so that
+        `check_cache` knows the folder even while it holds no entry yet (a first writer killed
+        midway). Best effort: where it cannot be written, nothing else can be either."""
+        if self._marked:
+            return
+        with contextlib.suppress(OSError):
+            self.root.mkdir(parents=True, exist_ok=True)
+            with open(self.root / MARKER, "x") as f:
+                f.write(_MARKER_TEXT)
+        self._marked = True
 
     @staticmethod
     def _stats(path: Path) -> tuple | None:
@@ -413,6 +435,7 @@ class Cache:
             return hit
         stage_dir = self.root / stage
         lock = lock_path(stage_dir, key)
+        self._mark()
         self._folder(lock.parent)
         if lock.is_dir() and not lock.is_symlink():  # a folder where the lock file goes: damage
             logging.getLogger("pipeline").warning(f"cache: {lock} was a folder, not a lock file; removed")
@@ -495,11 +518,52 @@ def _listdir(folder: Path) -> list[Path]:
         return []
 
 
+def _is_entry(entry: Path) -> bool:
+    """True when the folder is an entry of this cache by its manifest: one that parses, lists
+    files, and names this stage and this key (its folder's parent and its own name). Its files
+    are not hashed (see `verify`). Anything else under a stage folder is no entry of ours."""
+    manifest = _read_manifest(entry)
+    return (manifest is not None and manifest.get("key") == entry.name
+            and manifest.get("stage") == entry.parent.name)
+
+
 def _entries(root: Path):
-    """(stage, entry folder) of every whole-looking entry (a folder with a manifest)."""
+    """(stage, entry folder) of every whole-looking entry (a folder with a manifest of this
+    cache, see `_is_entry`): the only folders du, profile and prune count or remove."""
     for stage_dir in (p for p in _listdir(root) if p.is_dir() and not p.name.startswith(".")):
         for entry in (p for p in _listdir(stage_dir) if p.is_dir() and not p.name.startswith(".")):
-            yield stage_dir.name, entry
+            if _is_entry(entry):
+                yield stage_dir.name, entry
+
+
+def _is_key_lock(path: Path) -> bool:
+    """A writer's lock file ``<key>.lock`` of a 64-hex-digit key (sha256, as `digest` gives)."""
+    key = path.name.removesuffix(".lock")
+    return path.name.endswith(".lock") and len(key) == 64 and all(c in "0123456789abcdef" for c in key)
+
+
+def check_cache(root: str | os.PathLike) -> None:
+    """Raise NotACacheError unless `root` is a stage cache, or may become one: missing or empty
+    (nothing written yet), or holding the marker (`MARKER`), an entry (`_is_entry`), or a writer's
+    lock file ``<stage>/.locks/<key>.lock`` (a cache written before the marker, its entries all
+    pruned or its writers killed). So prune never removes anything from a folder that is not a
+    cache (a run's outputs, /etc), and du and profile do not report its folders as stages."""
+    root = Path(root)
+    children = _listdir(root)
+    if not children or (root / MARKER).is_file():
+        return
+    stage_dirs = [p for p in children if p.is_dir() and not p.name.startswith(".")]
+    for stage_dir in stage_dirs:
+        if any(_is_key_lock(p) for p in _listdir(stage_dir / ".locks")):
+            return
+    if next(_entries(root), None) is not None:
+        return
+    names = [p.name for p in children]
+    held = ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+    raise NotACacheError(
+        f"{root} is not a stage cache (no {MARKER} marker, no <stage>/<key>/{MANIFEST} entry; it holds {held}): "
+        f"fix the path: give the cache folder of a pipeline run (its paths.cache, default <paths.out>/.cache); "
+        f"nothing was touched")
 
 
 def _mtime(path: Path) -> float | None:
@@ -641,7 +705,8 @@ def prune(root: str | os.PathLike, older_than_days: float | None = None,
       on its wave;
     - registration files of dead processes (unlocked, older than a minute) are removed.
 
-    Raises PruneError (an OSError) when something cannot be removed, e.g. on a read-only
+    Raises NotACacheError, before touching anything, when `root` is not a stage cache (see
+    `check_cache`); PruneError (an OSError) when something cannot be removed, e.g. on a read-only
     cache; its `removed` lists what went before.
     """
     root = Path(root)
@@ -649,6 +714,7 @@ def prune(root: str | os.PathLike, older_than_days: float | None = None,
     in_use = [] if in_use is None else in_use
     if not root.is_dir():
         return removed
+    check_cache(root)
     now = time.time()
     entries = sorted(((m, stage, e) for stage, e in _entries(root) if (m := _mtime(e)) is not None),
                      key=lambda t: t[0])
@@ -783,6 +849,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="prune: then remove the least recently used entries down to SIZE (e.g. 2GiB)")
     ap.add_argument("--dry-run", action="store_true", help="prune: list what would go, remove nothing")
     a = ap.parse_args(argv)
+    if a.out is not None:  # given, it must be a folder (as --cache); only the default may be missing
+        out = a.out.expanduser().resolve()
+        if not out.exists():
+            ap.error(f"--out {out} does not exist: check the path (paths.out, the folder that holds .cache/)")
+        if not out.is_dir():
+            ap.error(f"--out {out} is a file, not a folder: give paths.out, the folder that holds .cache/")
     root = (a.cache or (a.out or default_out()) / ".cache").expanduser().resolve()
     if root.exists() and not root.is_dir():
         ap.error(f"--cache {root} is a file, not a cache folder")
@@ -790,6 +862,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--cache {root} does not exist: check the path (a pipeline run creates it)")
     if a.older_than is not None and not (math.isfinite(a.older_than) and a.older_than >= 0):
         ap.error(f"--older-than must be a number of days >= 0, got {a.older_than}")
+    try:
+        check_cache(root)  # before any verb reads or removes anything
+    except NotACacheError as e:
+        ap.exit(2, f"{ap.prog}: error: {'--cache ' if a.cache is not None else ''}{e}\n")
     if a.verb == "profile":
         rows = profile(root)
         total = sum(r["cpu_s"] for r in rows.values())

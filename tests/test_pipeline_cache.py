@@ -3,6 +3,7 @@
 import hashlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -415,3 +416,130 @@ def test_execution_settings_reach_the_fit_but_not_its_key(tmp_path):
     assert [n.key for n in fits] == [t["fit"].key for t in base.trials]
     assert all(n.context["execution"] == {"n_jobs": 2, "spill_dir": str(tmp_path)} for n in fits)
     assert base.trials[0]["fit"].context["execution"] == {"n_jobs": 1, "spill_dir": None}
+
+
+def _main(capsys, *args) -> tuple[int, str, str]:
+    """`python -m pipeline.cache *args` in this process: (exit status, stdout, stderr)."""
+    from pipeline.cache import main
+
+    try:
+        code = main(list(args))
+    except SystemExit as stop:
+        code = stop.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _tree(root: Path) -> dict[str, bytes | None]:
+    """Every file (its bytes) and folder (None) under `root`, by relative path."""
+    return {p.relative_to(root).as_posix(): (p.read_bytes() if p.is_file() else None) for p in root.rglob("*")}
+
+
+def test_a_folder_that_is_not_a_cache_is_refused_and_left_whole(tmp_path, capsys):
+    """`prune --cache <an outputs tree> --max-size 1KB` removed its run, data set and report
+    folders ("removed 3 folder(s)", exit 0), and du and profile listed them as stages."""
+    out = tmp_path / "project"
+    tree = out / ".cache"  # a paths.out whose .cache/ someone filled with other things
+    for rel, data in (("outputs/2026-12-17/run1/file", b"run"), ("datasets/pendulum/x.parquet", b"x" * 2000),
+                      ("reports/latest/a", b"report"), ("reports/.tmp/draft.1/b", b"draft"),
+                      (".graph/old/plan.json", b"{}")):
+        (tree / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tree / rel).write_bytes(data)
+    for p in tree.rglob("*"):
+        os.utime(p, (time.time() - 30 * 86400,) * 2)
+    before = _tree(tree)
+    proc = _cache_cli("prune", "--cache", str(tree), "--max-size", "1KB")  # the tester's call, for real
+    assert proc.returncode == 2 and proc.stdout == "", proc.stdout + proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert f"error: --cache {tree} is not a stage cache (" in line and "datasets, outputs, reports" in line, line
+    assert "fix the path" in line and "nothing was touched" in line, line
+    for args in (("prune", "--cache", str(tree), "--older-than", "0"),
+                 ("prune", "--cache", str(tree), "--older-than", "0", "--dry-run"),
+                 ("prune", "--out", str(out), "--older-than", "0"),
+                 ("du", "--cache", str(tree)), ("profile", "--cache", str(tree)), ("du", "--out", str(out))):
+        code, stdout, err = _main(capsys, *args)
+        assert code == 2 and stdout == "" and len(err.strip().splitlines()) == 1, (args, stdout, err)
+        assert f"{tree} is not a stage cache" in err, (args, err)
+    from pipeline.cache import NotACacheError
+
+    with pytest.raises(NotACacheError, match="is not a stage cache"):
+        prune(tree, older_than_days=0)
+    assert _tree(tree) == before  # every file and folder in place, not a lock file added
+
+
+def test_only_entries_of_the_cache_are_counted_and_pruned(tmp_path, capsys):
+    """Inside a real cache, a folder under a stage that is not one of its entries (no manifest,
+    a damaged one, one naming another key or stage) is neither counted by du nor removed."""
+    root = tmp_path / "cache"
+    (key,) = _entries_of(root, 1, stage="fit")
+    fit = root / "fit"
+    (fit / "notes").mkdir()
+    (fit / "notes" / "todo.txt").write_text("not an entry")
+    (fit / "broken").mkdir()
+    (fit / "broken" / MANIFEST).write_text("{not json")
+    shutil.copytree(fit / key, fit / ("e" * 64))  # a manifest of another key
+    shutil.copytree(fit / key, root / "noise" / key)  # ... and of another stage
+    foreign = {name: _tree(root / name) for name in ("fit/notes", "fit/broken", f"fit/{'e' * 64}", f"noise/{key}")}
+    code, stdout, _ = _main(capsys, "du", "--cache", str(root))
+    assert code == 0
+    rows = {line.split()[0]: line.split()[1] for line in stdout.splitlines()[1:]}
+    assert rows == {"fit": "1", "total": "1"}, stdout
+    assert prune(root, older_than_days=0) == [fit / key]
+    assert {name: _tree(root / name) for name in foreign} == foreign  # every file kept, bytes unchanged
+    assert all((root / name).is_dir() for name in foreign)
+
+
+def test_a_cache_is_known_by_its_marker_or_its_entries_and_an_empty_one_is_a_cache(tmp_path, capsys):
+    """The first writer leaves the marker, so a cache whose only writer was killed (a .tmp
+    leftover, no entry) is still pruned; a cache written before the marker is known by its
+    entries, or by its writers' lock files once its entries are pruned; an empty one reports 0."""
+    from pipeline.cache import MARKER
+
+    root = tmp_path / "cache"
+    dead = root / "fit" / ".tmp" / f"{'b' * 64}.999999.deadbeef"
+
+    def killed(d):  # the folder a SIGKILLed writer of another key left behind
+        (d / "half.npz").write_bytes(b"half")
+        shutil.copytree(d, dead)
+        raise RuntimeError("killed")
+
+    c = Cache(root)
+    with pytest.raises(RuntimeError):
+        c.get_or_compute("fit", "a" * 64, killed)
+    del c
+    assert (root / MARKER).is_file() and dead.is_dir()
+    shutil.rmtree(root / "fit" / ".locks")  # known by its marker alone
+    code, stdout, err = _main(capsys, "prune", "--cache", str(root), "--max-size", "1GB")
+    assert code == 0 and "removed 1 folder(s)" in stdout and not dead.exists(), stdout + err
+
+    legacy = tmp_path / "legacy"
+    keys = _entries_of(legacy, 2)
+    (legacy / MARKER).unlink()  # a cache written before there was a marker
+    code, stdout, err = _main(capsys, "prune", "--cache", str(legacy), "--older-than", "0")
+    assert code == 0 and "removed 2 folder(s)" in stdout, stdout + err
+    assert not any((legacy / "stage" / k).exists() for k in keys)
+    code, stdout, err = _main(capsys, "du", "--cache", str(legacy))  # only its lock files left
+    assert code == 0 and stdout.splitlines()[-1].split()[:2] == ["total", "0"], stdout + err
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for verb in (("du",), ("profile",), ("prune", "--older-than", "0")):
+        code, stdout, err = _main(capsys, *verb, "--cache", str(empty))
+        assert code == 0 and err == "", (verb, err)
+    assert not any(empty.iterdir())
+
+
+def test_out_must_be_a_folder_like_cache(tmp_path, capsys):
+    """--out that does not exist, or is a file, reported "0 entries" / "removed 0 folder(s)" and
+    exit 0, where the same --cache is exit 2."""
+    missing, a_file = tmp_path / "missing", tmp_path / "file"
+    a_file.write_text("x")
+    for verb in (("du",), ("profile",), ("prune", "--older-than", "0")):
+        for where, needle in ((missing, "does not exist"), (a_file, "is a file, not a folder")):
+            code, stdout, err = _main(capsys, *verb, "--out", str(where))
+            assert code == 2 and stdout == "" and f"--out {where} {needle}" in err, (verb, where, stdout, err)
+    assert not missing.exists() and a_file.read_text() == "x"
+    out = tmp_path / "out"  # a paths.out a run has not written into yet: an empty cache, as by default
+    out.mkdir()
+    code, stdout, _ = _main(capsys, "du", "--out", str(out))
+    assert code == 0 and stdout.splitlines()[-1].split()[:2] == ["total", "0"]
