@@ -96,7 +96,7 @@ def generate(params: dict, inputs: dict, out: Path) -> list[str]:
     return [DATASET]
 
 
-@stage("load", version=2, sources=("pipeline.data.dataset", "pipeline.data.mcap_io"))
+@stage("load", version=3, sources=("pipeline.data.dataset", "pipeline.data.mcap_io"))
 def load(params: dict, inputs: dict, out: Path) -> list[str]:
     """A user's file as a dataset: a .parquet is validated and copied (a plain Parquet file is
     written with the metadata its DatasetWarning named, once, in the config check); an .mcap is
@@ -117,19 +117,14 @@ def load(params: dict, inputs: dict, out: Path) -> list[str]:
         else:
             shutil.copyfile(path, out / DATASET)
         return [DATASET]
-    from pipeline.data.mcap_io import import_mcap, read_mcap_metadata
+    from pipeline.data.mcap_io import import_mcap, import_metadata, read_mcap_metadata
 
     tr = import_mcap(path, **mcap_args)
-    meta = read_mcap_metadata(path) or {}
-    t = np.asarray(tr.time, dtype=float)
-    steps = np.diff(t)[np.diff(tr.episode) == 0]
-    dt = float(meta.get("sample_period") or (np.median(steps) if steps.size else 1.0))
-    if bounds is None:
-        ab = meta.get("action_bounds")
-        bounds = (ab["low"], ab["high"]) if ab else (tr.action.min(0).tolist(), tr.action.max(0).tolist())
-    metadata = {"system": meta.get("system", {"name": "recorded", "params": {}}),
-                "sample_period": dt, "action_bounds": {"low": bounds[0], "high": bounds[1]},
-                "source": {"mcap": path.name, "import": mcap_args}}
+    # the file's sample period, system, units and bounds (if it has them and they fit the
+    # import); the grid's sample_period and the user's bounds win
+    metadata = import_metadata(read_mcap_metadata(path) or {}, tr,
+                               sample_period=mcap_args.get("sample_period"), bounds=bounds)
+    metadata["source"] = {"mcap": path.name, "import": mcap_args}
     write_dataset(out / DATASET, tr, metadata)
     return [DATASET]
 

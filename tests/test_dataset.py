@@ -173,6 +173,59 @@ def test_write_validates_metadata(tmp_path, transitions):
         write_dataset(tmp_path / "x.parquet", transitions.replace(observation=bad), META)
 
 
+def test_write_takes_the_bounds_pair_that_the_reader_returns(tmp_path, good_file, transitions):
+    """action_bounds=ds.action_bounds (a (low, high) pair, as documented) and (-2.0, 2.0) were an
+    AttributeError; the pair is stored as {"low", "high"}: the same bytes as the mapping."""
+    ds = read_dataset(good_file)
+    for i, bounds in enumerate((ds.action_bounds, (-2.0, 2.0), [[-2], [2.0]])):
+        again = write_dataset(tmp_path / f"pair{i}.parquet", transitions, {**META, "action_bounds": bounds})
+        assert again.read_bytes() == good_file.read_bytes()
+
+
+@pytest.mark.parametrize(("edit", "needles"), [
+    ({"action_bounds": {"low": [float("nan")], "high": [2.0]}}, ("'action_bounds.low'", "finite", "nan")),
+    ({"action_bounds": {"low": [-2.0], "high": [float("inf")]}}, ("'action_bounds.high'", "finite", "inf")),
+    ({"action_bounds": {"low": ["a"], "high": [2.0]}}, ("'action_bounds.low'", "finite", "['a']")),
+    ({"action_bounds": {"low": [True], "high": [2.0]}}, ("'action_bounds.low'", "finite")),
+    ({"action_bounds": {"low": [[-2.0]], "high": [[2.0]]}}, ("'action_bounds.low'", "finite")),
+    ({"action_bounds": {"low": [-2.0]}}, ("'action_bounds'", "{'low': [-2.0]}")),
+    ({"action_bounds": "-2..2"}, ("'action_bounds'", "'-2..2'")),
+    ({"action_bounds": (-2.0, 0.0, 2.0)}, ("'action_bounds'", "pair (low, high)")),
+    ({"action_bounds": {"low": [3.0], "high": [2.0]}}, ("action_bounds.low[0] = 3.0 is above high[0]",)),
+    ({"units": "SI"}, ("'units'", "'SI'")),
+    ({"units": {"action": "N m"}}, ("'units.action'", "'N m'")),
+    ({"sample_period": "fast"}, ("'sample_period'", "positive", "'fast'")),
+    ({"sample_period": -0.025}, ("'sample_period'", "-0.025")),
+    ({"control_period": 0}, ("'control_period'", "positive")),
+], ids=["nan", "inf", "text", "bool", "nested", "no high", "a string", "a triple", "low above high",
+        "units text", "units.action text", "period text", "period negative", "control zero"])
+def test_write_refuses_malformed_metadata_naming_the_key_and_fix(tmp_path, transitions, edit, needles):
+    """These were AttributeError, TypeError or bare ValueError (bounds), or written and then
+    refused by every reader (periods): now one DatasetError naming the key, and nothing written."""
+    with pytest.raises(DatasetError) as info:
+        write_dataset(tmp_path / "x.parquet", transitions, {**META, **edit})
+    message = str(info.value)
+    assert message.startswith("write_dataset: ") and "fix:" in message and "\n" not in message, message
+    for needle in needles:
+        assert needle in message, message
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_refuses_metadata_that_is_not_a_mapping(tmp_path, transitions):
+    with pytest.raises(DatasetError, match="metadata must be a mapping of keys, found a list.*fix: pass a dict"):
+        write_dataset(tmp_path / "x.parquet", transitions, [("sample_period", DT)])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_keeps_constant_commands_and_empty_files(tmp_path, transitions):
+    """low == high (a command that stays put) and 0 rows (an empty shard) are written and read."""
+    path = write_dataset(tmp_path / "flat.parquet", transitions,
+                         {**META, "action_bounds": {"low": [0.0], "high": [0.0]}})
+    assert read_dataset(path).action_bounds[0].tolist() == [0.0]
+    empty = transitions.replace(**{f: getattr(transitions, f)[:0] for f in Transitions.__dataclass_fields__})
+    assert len(read_dataset(write_dataset(tmp_path / "empty.parquet", empty, META))) == 0
+
+
 def test_dataset_from_arrays_defaults(tmp_path):
     rng = np.random.default_rng(1)
     y = rng.normal(size=(11, 2))
@@ -240,6 +293,40 @@ def test_missing_diagnostics_are_allowed(tmp_path, good_file):
     ok = _rewrite(good_file, tmp_path / "nodiag.parquet",
                   edit_table=lambda t: t.drop_columns(["state", "next_state"]))
     assert read_dataset(ok).transitions().state.shape[1] == 0
+
+
+@pytest.mark.parametrize(("kept", "missing"), [("state", "next_state"), ("next_state", "state")])
+def test_a_state_column_needs_its_partner(tmp_path, good_file, transitions, kept, missing):
+    """A plain file with `state` but no `next_state` was read, then transitions() (the fit, the
+    MCAP export, to-minari) crashed with a KeyError; `next_state` alone was refused as "rows
+    have 2 entries, expected 0". Both name the missing column and the fix, with or without metadata."""
+    bad = _rewrite(good_file, tmp_path / "half.parquet", edit_table=lambda t: t.drop_columns([missing]))
+    _expect(bad, f"column {missing!r}", f"{kept!r} is present but {missing!r} is missing",
+            f"add the column {missing!r}", f"drop the column {kept!r}")
+    frame = pl.read_parquet(_plain(tmp_path, transitions))
+    plain = tmp_path / "half_plain.parquet"
+    frame.with_columns(pl.Series(kept, getattr(transitions, kept).tolist())).write_parquet(plain)
+    message = _expect(plain, f"column {missing!r}", f"{kept!r} is present but {missing!r} is missing")
+    assert "expected 0" not in message
+
+
+def test_uint64_ids_beyond_int64_are_refused_not_wrapped(tmp_path, transitions):
+    """uint64 episode ids >= 2**63 were cast to negative int64 ids; below 2**63 they are ids."""
+    frame = pl.read_parquet(_plain(tmp_path, transitions))
+    big = tmp_path / "big_ids.parquet"
+    ids = transitions.episode.astype(np.uint64) + np.uint64(2**63 + 1)
+    frame.with_columns(pl.Series("episode", ids, dtype=pl.UInt64)).write_parquet(big)
+    _expect(big, "column 'episode'", f"holds {2**63 + 3}, beyond int64", "renumber the episodes")
+    steps = tmp_path / "big_steps.parquet"
+    frame.with_columns(pl.Series("step", transitions.step.astype(np.uint64) + np.uint64(2**63),
+                                 dtype=pl.UInt64)).write_parquet(steps)
+    _expect(steps, "column 'step'", "beyond int64")
+    small = tmp_path / "small_ids.parquet"
+    frame.with_columns(pl.Series("episode", transitions.episode.astype(np.uint64) + np.uint64(2**62),
+                                 dtype=pl.UInt64)).write_parquet(small)
+    with pytest.warns(DatasetWarning):
+        episode = read_dataset(small).transitions().episode
+    np.testing.assert_array_equal(episode, transitions.episode + 2**62)
 
 
 def test_wrong_list_dimension(tmp_path, good_file):
@@ -320,9 +407,30 @@ def test_truncated_file(tmp_path, good_file):
 
 
 def test_not_a_parquet_file(tmp_path):
+    """A CSV or .npz renamed to .parquet was called "truncated or corrupt"; it is no Parquet file."""
     bad = tmp_path / "notes.parquet"
     bad.write_text("episode,step\n0,0\n")
-    _expect(bad, "not a readable Parquet file")
+    message = _expect(bad, "not a Parquet file", "b'epis'", "dataset_from_arrays")
+    assert "truncated" not in message
+    npz = tmp_path / "arrays.parquet"
+    with open(npz, "wb") as stream:
+        np.savez(stream, y=np.zeros(3))
+    assert "truncated" not in _expect(npz, "not a Parquet file", "b'PK")
+    empty = tmp_path / "empty.parquet"
+    empty.write_bytes(b"")
+    _expect(empty, "not a Parquet file", "empty")
+
+
+def test_a_folder_is_not_a_dataset_file(tmp_path, good_file, capsys):
+    """A folder of shards was "no such dataset file"; it is a folder, and the line says what to pass."""
+    from pipeline.data import dataset
+
+    message = _expect(tmp_path, "a folder, not a dataset file", "pass one of its .parquet files",
+                      f"data.path={tmp_path}")
+    assert "no such" not in message
+    assert dataset.main(["check", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {tmp_path}: a folder") and err.count("\n") == 1, err
 
 
 def test_foreign_parquet_file(tmp_path):

@@ -159,3 +159,39 @@ def test_unbounded_commands_get_advice_that_works():
     assert "ClipAction" not in str(info.value)
     fixed = gym.wrappers.TransformAction(_Endless(), lambda u: u, gym.spaces.Box(-2.0, 2.0, (1,), np.float64))
     assert np.abs(babble_env(fixed, rng, 1, n_steps=50).action).max() <= 2.0
+
+
+class _Counter(gym.Env):
+    """An integer Box action space: two commands in -1..2 and a constant 0 (low == high)."""
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float64)
+    action_space = gym.spaces.Box(np.array([-1, -1, 0]), np.array([2, 2, 0]), (3,), np.int64)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1), {}
+
+    def step(self, action):
+        return np.zeros(1), 0.0, False, False, {}
+
+
+def test_an_integer_action_space_draws_each_integer_of_low_to_high_equally_often():
+    """A float draw cast to int64 truncated towards 0: 2 never came, 0 twice as often as 1."""
+    data = babble_env(_Counter(), np.random.default_rng(0), 4, n_steps=1000)
+    u = data.action
+    assert np.array_equal(u, np.round(u)) and np.all(u[:, 2] == 0)
+    for d in (0, 1):
+        values, counts = np.unique(u[:, d], return_counts=True)
+        assert values.tolist() == [-1.0, 0.0, 1.0, 2.0]
+        np.testing.assert_allclose(counts / len(u), 0.25, atol=0.03)  # 4000 draws: sd 0.007
+    # the integers are the generator's own draws, one (low, high) call per command
+    rng = np.random.default_rng(0)
+    rng.integers(2**31)  # the first reset's seed
+    np.testing.assert_array_equal(u[0], rng.integers([-1, -1, 0], [2, 2, 0], endpoint=True))
+
+
+def test_a_float_action_space_still_draws_uniform_floats(env):
+    """The draw of a float Box is unchanged: the first command is rng.uniform(low, high)."""
+    data = babble_env(env, np.random.default_rng(5), n_episodes=1, n_steps=3)
+    rng = np.random.default_rng(5)
+    rng.integers(2**31)
+    np.testing.assert_array_equal(data.action[0], rng.uniform([-2.0], [2.0]).astype(np.float32))

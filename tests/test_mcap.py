@@ -557,3 +557,102 @@ def test_episode_labels_that_are_not_integers_are_numbered_in_log_order(tmp_path
         warnings.simplefilter("error", DatasetWarning)
         tr = import_mcap(path, **CLOCK)
     np.testing.assert_array_equal(tr.episode, [0, 0, 0, 1, 1, 1])
+
+
+# ---------------------------------------------------------------------------------------------
+# task=from_dataset on an exported MCAP: the file's metadata (pipeline.stages.load)
+# ---------------------------------------------------------------------------------------------
+
+
+def _exported(tmp_path, n_act=1):
+    """A dataset at 50 ms with a 100 ms control period, units and system params, exported."""
+    from pipeline.data.dataset import dataset_from_arrays
+
+    rng = np.random.default_rng(0)
+    readings = np.cumsum(rng.normal(0, 0.1, (4, 31, 2)), axis=1)  # 4 episodes of 30 transitions
+    y, y_next = readings[:, :-1].reshape(-1, 2), readings[:, 1:].reshape(-1, 2)
+    u = rng.uniform(-1.5, 1.5, (120, n_act))
+    tr = dataset_from_arrays(y, u, y_next, (y**2).sum(1), episode=np.repeat(np.arange(4), 30), dt=0.05)
+    meta = {"system": {"name": "rig", "params": {"mass": 2.0}}, "sample_period": 0.05,
+            "control_period": 0.1, "action_bounds": {"low": [-2.0] * n_act, "high": [2.0] * n_act},
+            "units": {"observation": [{"name": "x", "unit": "m"}, {"name": "v", "unit": "m/s"}],
+                      "action": [{"name": f"f{i}", "unit": "N"} for i in range(n_act)],
+                      "cost": {"name": "j", "unit": "J"}}}
+    src = write_dataset(tmp_path / f"src{n_act}.parquet", tr, meta)
+    return read_dataset(src), export_dataset(src, tmp_path / f"src{n_act}.mcap")
+
+
+def _load_stage(tmp_path, log, mcap=None, bounds=None):
+    from pipeline.stages import DATASET, load
+
+    out = tmp_path / f"entry{len(list(tmp_path.glob('entry*')))}"
+    out.mkdir()
+    load({"path": str(log), "suffix": ".mcap", "mcap": mcap or {}, "bounds": bounds}, {}, out)
+    return read_dataset(out / DATASET)
+
+
+def test_from_dataset_on_an_exported_mcap_keeps_its_sample_period_and_metadata(tmp_path):
+    """The stage read meta["sample_period"], which the lwlspi record does not have (it has dt and
+    the dataset's metadata): the period was the time column's median step (0.04999999999999999,
+    or 1 s for one-step episodes), and the control period, units and system params were dropped."""
+    src, log = _exported(tmp_path)
+    ds = _load_stage(tmp_path, log)
+    for key in ("sample_period", "control_period", "system", "action_bounds", "units"):
+        assert ds.metadata[key] == src.metadata[key], key
+    _assert_same(src.transitions(), ds.transitions())
+    grid = _load_stage(tmp_path, log, mcap={"sample_period": 0.1})  # grid mode: the user's period
+    assert grid.metadata["sample_period"] == 0.1 and grid.metadata["control_period"] == 0.1
+    mine = _load_stage(tmp_path, log, bounds=([-1.5], [1.5]))       # model.u_min / u_max win
+    assert mine.metadata["action_bounds"] == {"low": [-1.5], "high": [1.5]}
+
+
+def test_importing_some_command_dimensions_takes_their_range_not_the_files_bounds(tmp_path):
+    """/command:values[0] of a Q = 3 export failed: the file's 3 bounds went to write_dataset
+    with a 1-wide command. Bounds that do not fit the import are not used: as for a log
+    without bounds, the imported commands' range (model.u_min / u_max set them)."""
+    src, log = _exported(tmp_path, n_act=3)
+    full = _load_stage(tmp_path, log)
+    assert full.metadata["action_bounds"] == {"low": [-2.0] * 3, "high": [2.0] * 3}
+    one = _load_stage(tmp_path, log, mcap={"action": "/command:values[0]"})
+    u = src.arrays()[1][:, 0]
+    assert one.n_act == 1 and one.metadata["action_bounds"] == {"low": [u.min()], "high": [u.max()]}
+    assert one.metadata["units"]["action"] == [{"name": "u0", "unit": ""}]  # not the file's 'f0'
+    assert one.metadata["units"]["observation"] == src.metadata["units"]["observation"]
+    given = _load_stage(tmp_path, log, mcap={"action": "/command:values[0]"}, bounds=([-2.0], [2.0]))
+    assert given.metadata["action_bounds"] == {"low": [-2.0], "high": [2.0]}
+
+
+def test_a_log_without_our_record_gets_its_period_from_the_time_column(tmp_path):
+    from pipeline.data.mcap_io import import_metadata
+
+    src, log = _exported(tmp_path)
+    meta = import_metadata({}, import_mcap(log))
+    assert meta["sample_period"] == pytest.approx(0.05, rel=1e-12) and meta["system"]["name"] == "recorded"
+    u = src.arrays()[1]
+    assert meta["action_bounds"] == {"low": u.min(0).tolist(), "high": u.max(0).tolist()}
+    assert "units" not in meta and "control_period" not in meta
+
+
+def test_the_export_refuses_to_overwrite_its_input(tmp_path):
+    """--out equal to --dataset replaced the dataset by the MCAP file: refused, under any spelling
+    of the path or a hard link, with one line and the file untouched."""
+    import os
+
+    t = rollout_to_transitions(_pendulum_like_rollout(n=1))
+    good = write_dataset(tmp_path / "good.parquet", t, {"sample_period": DT,
+                                                         "action_bounds": {"low": [-5], "high": [5]}})
+    before = good.read_bytes()
+    os.link(good, tmp_path / "linked.parquet")
+    (tmp_path / "sub").mkdir()
+    for out in ("good.parquet", "./sub/../good.parquet", tmp_path / "good.parquet", "linked.parquet"):
+        _one_error_line(_mcap_cli(["--dataset", "good.parquet", "--out", out], tmp_path),
+                        "the MCAP output is the input dataset", "pass another output path")
+    assert good.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.parquet", "linked.parquet", "sub"]
+
+
+def test_the_export_of_a_folder_says_it_is_a_folder(tmp_path):
+    (tmp_path / "shards").mkdir()
+    _one_error_line(_mcap_cli(["--dataset", tmp_path / "shards", "--out", tmp_path / "x.mcap"], tmp_path),
+                    "shards: a folder, not a dataset file", "pass one of its .parquet files")
+    assert not (tmp_path / "x.mcap").exists()

@@ -3,6 +3,7 @@ fit as one file, bad shards and bad globs refused in one line, streaming noise."
 
 import os
 import sys
+import warnings
 
 import numpy as np
 import pyarrow as pa
@@ -14,7 +15,13 @@ from pipeline import __main__ as entry
 from pipeline import config, run_experiment
 from pipeline.config import ConfigError
 from pipeline.data import shards
-from pipeline.data.dataset import DatasetError, dataset_from_arrays, read_dataset, write_dataset
+from pipeline.data.dataset import (
+    DatasetError,
+    DatasetWarning,
+    dataset_from_arrays,
+    read_dataset,
+    write_dataset,
+)
 from pipeline.data.noise import add_noise
 from sims.transitions import Transitions
 
@@ -203,3 +210,35 @@ def test_noisy_shards_through_the_pipeline_are_seeded_and_cached(tmp_path):
     assert not np.array_equal(read_dataset(paths[0]).arrays()[0], read_dataset(folder / "part-000.parquet").arrays()[0])
     (again,) = run_experiment(cfg).tasks
     assert again.computed == 0 and again.entries[0]["fit"].key == first.entries[0]["fit"].key
+
+
+def test_an_existing_path_with_glob_characters_is_that_one_file(tmp_path):
+    """run[1].parquet (or a file under runs[2024]/, an .mcap too) was taken for a glob and refused
+    as "the glob matches no file"; plain?.parquet as "a shard without metadata". A path that
+    exists is the one file; a pattern that names no file is still a glob."""
+    from pipeline.data.mcap_io import export_dataset
+
+    tr = transitions(n_episodes=2, n_steps=50)
+    folder = tmp_path / "runs[2024]"
+    folder.mkdir()
+    one = write_dataset(folder / "run[1].parquet", tr, META)
+    log = export_dataset(one, folder / "log[1].mcap")
+    plain = tmp_path / "plain?.parquet"
+    pq.write_table(pq.read_table(one).replace_schema_metadata(None), plain)  # no lwlspi metadata
+    for path in (one, log, plain):
+        assert not shards.is_sharded(path) and not shards.is_sharded(str(path)), path
+        with warnings.catch_warnings():  # the plain file's "assumed ..." line
+            warnings.simplefilter("ignore", DatasetWarning)
+            assert config.data_dims(path)[:2] in ((2, 1), (None, None)), path
+            config.check(config.compose([f"paths.out={tmp_path / 'out'}", *FIT, f'data.path="{path}"']))
+    assert shards.is_sharded(folder) and shards.is_sharded(f"{folder}/run*.parquet")
+    assert [p.name for p in shards.shard_paths(folder)] == ["run[1].parquet"]
+    assert shards.is_sharded(tmp_path / "run[2].parquet")  # no such file: a pattern (matching nothing)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_shard_that_is_no_parquet_file_says_so(tmp_path):
+    folder = write_shards(tmp_path / "logs", transitions(), [300])
+    (folder / "part-002.parquet").write_text("episode,step\n0,0\n")  # a CSV renamed
+    with pytest.raises(DatasetError, match=r"part-002.parquet: not a Parquet file \(it starts with b'epis'"):
+        shards.inspect(shards.shard_paths(folder))

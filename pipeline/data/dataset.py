@@ -255,6 +255,11 @@ def build_metadata(transitions: Transitions, metadata: Mapping[str, Any] | None)
     shapes, counts and package versions are filled in here and override the caller's.
     """
     n_obs, n_act, n_state = _check_transitions(transitions, "write_dataset")
+    if metadata is not None and not isinstance(metadata, Mapping):
+        raise DatasetError(f"write_dataset: metadata must be a mapping of keys, found a "
+                           f"{type(metadata).__name__} ({metadata!r:.60}); fix: pass a dict such as "
+                           "{'sample_period': 0.05, 'action_bounds': {'low': [...], 'high': [...]}} "
+                           "(a dataset's own: ds.metadata)")
     meta = _jsonable(dict(metadata or {}))
     system = meta.get("system", {"name": "unknown", "params": {}})
     if isinstance(system, str):
@@ -265,16 +270,14 @@ def build_metadata(transitions: Transitions, metadata: Mapping[str, Any] | None)
                            "fix: pass metadata={'sample_period': system.dt, ...}")
     meta.setdefault("control_period", meta["sample_period"])
     _check_time_step(transitions, meta["sample_period"])
-    bounds = meta.get("action_bounds")
-    if bounds is None:
-        raise DatasetError("write_dataset: metadata needs 'action_bounds' = {'low': [...], 'high': [...]} "
-                           f"with {n_act} entries each; fix: pass the system's u_min and u_max")
-    for key in ("low", "high"):
-        if key not in bounds or len(np.atleast_1d(bounds[key])) != n_act:
-            raise DatasetError(f"write_dataset: metadata 'action_bounds.{key}' must have {n_act} "
-                               f"entries (one per action dimension), found {bounds.get(key)!r}")
-        bounds[key] = [float(v) for v in np.atleast_1d(bounds[key])]
+    extra = meta["action_bounds"] if isinstance(meta.get("action_bounds"), dict) else {}
+    meta["action_bounds"] = {**extra, **_action_bounds((metadata or {}).get("action_bounds"), n_act)}
     units = meta.setdefault("units", {})
+    if not isinstance(units, dict):
+        raise DatasetError(f"write_dataset: metadata 'units' must be a mapping {{'observation': [...], "
+                           f"'action': [...], 'cost': {{...}}}}, found {units!r}; fix: give per-dimension "
+                           "names and units, e.g. {'action': [{'name': 'tau', 'unit': 'N m'}]}, or leave "
+                           "'units' out for the defaults")
     known = system_units(system) or {}
     for key, prefix, width in (("observation", "y", n_obs), ("action", "u", n_act),
                                ("state", "x", n_state)):
@@ -285,8 +288,13 @@ def build_metadata(transitions: Transitions, metadata: Mapping[str, Any] | None)
                          else _default_units(prefix, width))
     units.setdefault("cost", {"name": "j", "unit": ""})
     for key, width in (("observation", n_obs), ("action", n_act)):
-        if len(units[key]) != width:
-            raise DatasetError(f"write_dataset: metadata 'units.{key}' has {len(units[key])} "
+        entries = units[key]
+        if not isinstance(entries, list) or not all(isinstance(e, dict) and "name" in e for e in entries):
+            raise DatasetError(f"write_dataset: metadata 'units.{key}' must be a list of {width} "
+                               f"{{'name': ..., 'unit': ...}} entries, found {entries!r}; fix: give one "
+                               "name and unit per column entry, or leave it out for the defaults")
+        if len(entries) != width:
+            raise DatasetError(f"write_dataset: metadata 'units.{key}' has {len(entries)} "
                                f"entries, expected {width} (one per column entry)")
     meta.setdefault("seed", None)
     n = len(transitions)
@@ -301,7 +309,39 @@ def build_metadata(transitions: Transitions, metadata: Mapping[str, Any] | None)
         diagnostic_columns=list(DIAGNOSTIC_COLUMNS) if n_state else [],
         versions=package_versions(),
     )
+    _check_metadata_values("write_dataset", meta)  # what a reader refuses is never written
     return meta
+
+
+_BOUNDS_FIX = ("fix: pass action_bounds={'low': [...], 'high': [...]} (or the pair (low, high) that "
+               "Dataset.action_bounds returns), one finite number per action dimension, e.g. the "
+               "system's u_min and u_max")
+
+
+def _action_bounds(given: Any, n_act: int) -> dict[str, list[float]]:
+    """The metadata's ``{"low": [n_act floats], "high": [...]}`` from the caller's action_bounds:
+    that mapping, or the pair (low, high) that `Dataset.action_bounds` returns (a round trip);
+    anything else is a DatasetError naming the key."""
+    if given is None:
+        raise DatasetError("write_dataset: metadata needs 'action_bounds' = {'low': [...], 'high': [...]} "
+                           f"with {n_act} entries each; fix: pass the system's u_min and u_max")
+    if not isinstance(given, Mapping) and isinstance(given, (list, tuple)) and len(given) == 2:
+        given = {"low": given[0], "high": given[1]}
+    if not isinstance(given, Mapping) or "low" not in given or "high" not in given:
+        raise DatasetError(f"write_dataset: metadata 'action_bounds' must be {{'low': [...], 'high': "
+                           f"[...]}} or a pair (low, high), found {given!r}; {_BOUNDS_FIX}")
+    bounds = {}
+    for key in ("low", "high"):
+        v = _jsonable(given[key])  # NaN is None here, inf a string: both refused below
+        v = v if isinstance(v, list) else [v]
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+            raise DatasetError(f"write_dataset: metadata 'action_bounds.{key}' must hold {n_act} finite "
+                               f"number{'s' if n_act > 1 else ''}, found {given[key]!r}; {_BOUNDS_FIX}")
+        if len(v) != n_act:
+            raise DatasetError(f"write_dataset: metadata 'action_bounds.{key}' must have {n_act} "
+                               f"entries (one per action dimension), found {given[key]!r}; {_BOUNDS_FIX}")
+        bounds[key] = [float(x) for x in v]
+    return bounds
 
 
 def write_dataset(path: str | os.PathLike, transitions: Transitions,
@@ -489,12 +529,30 @@ def column_numpy(table: pa.Table, name: str) -> np.ndarray:
     return col.to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
 
 
-def _fail(path: Path, column: str | None, problem: str, fix: str) -> DatasetError:
+def _fail(path: Path | str, column: str | None, problem: str, fix: str) -> DatasetError:
     where = f"{path}" + (f", column {column!r}" if column else "")
     return DatasetError(f"{where}: {problem}; fix: {fix}")
 
 
 _REGENERATE = "regenerate the file with pipeline.data.dataset.write_dataset"
+PARQUET_MAGIC = b"PAR1"  # the first (and last) 4 bytes of every Parquet file
+
+
+def parquet_error(path: Path, exc: BaseException, fix: str) -> DatasetError:
+    """The DatasetError of a file pyarrow cannot open: not a Parquet file at all (it does not start
+    with the magic bytes PAR1: e.g. a CSV or .npz renamed), else truncated or corrupt (`fix`)."""
+    try:
+        with open(path, "rb") as stream:
+            head = stream.read(len(PARQUET_MAGIC))
+    except OSError:
+        head = PARQUET_MAGIC  # unreadable: pyarrow's own error says why
+    if head != PARQUET_MAGIC:
+        what = "the file is empty" if not head else f"it starts with {head!r}, not {PARQUET_MAGIC!r}"
+        return _fail(path, None, f"not a Parquet file ({what}; e.g. a CSV or .npz file renamed to "
+                     ".parquet)", "convert your data with pipeline.data.dataset.dataset_from_arrays and "
+                     "write_dataset (docs/datasets.md), or point at the Parquet file")
+    return _fail(path, None, f"not a readable Parquet file, it is truncated or corrupt "
+                 f"({' '.join(str(exc).split())})", fix)
 
 
 def read_metadata(path: Path, schema: pa.Schema) -> dict[str, Any]:
@@ -524,8 +582,9 @@ def read_metadata(path: Path, schema: pa.Schema) -> dict[str, Any]:
     return meta
 
 
-def _check_metadata_values(path: Path, meta: dict[str, Any]) -> None:
-    """Types and ranges of the metadata keys the readers rely on."""
+def _check_metadata_values(path: Path | str, meta: dict[str, Any]) -> None:
+    """Types and ranges of the metadata keys the readers rely on (`path`: the file, or the
+    function that writes it)."""
     for key in ("n_obs", "n_act", "n_state", "n_rows", "n_episodes"):
         if key not in meta:
             continue
@@ -678,6 +737,12 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
     widths = {"n_obs": int(meta["n_obs"]), "n_act": int(meta["n_act"]),
               "n_state": int(meta.get("n_state", 0))}
     present = set(table.column_names)
+    for name, other in (("state", "next_state"), ("next_state", "state")):
+        if name in present and other not in present:  # Dataset.transitions() reads both or neither
+            raise _fail(path, other, f"the column {name!r} is present but {other!r} is missing; the "
+                        "true state x_n and x_n+1 are stored together (or not at all)",
+                        f"add the column {other!r} (the true state {'x_n+1' if other == 'next_state' else 'x_n'}), "
+                        f"or drop the column {name!r}")
     for name, kind, role, _ in _COLUMNS:
         if name not in present:
             if role == "diagnostic":
@@ -714,6 +779,12 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
         elif kind == "int":
             if not pa.types.is_integer(typ):
                 raise _fail(path, name, f"expected int64, found {typ}", "store integers")
+            top = pc.max(col).as_py() if typ == pa.uint64() else None
+            if top is not None and top > np.iinfo(np.int64).max:  # a cast to int64 would wrap it
+                raise _fail(path, name, f"holds {top}, beyond int64 (at most {np.iinfo(np.int64).max}), "
+                            "which a cast to int64 would wrap to a negative number",
+                            f"renumber the {'episodes' if name == 'episode' else 'steps'} within int64 "
+                            "(e.g. numpy.unique(ids, return_inverse=True)[1] numbers them 0, 1, ...)")
             continue
         elif kind == "bool":
             if not pa.types.is_boolean(typ):
@@ -753,6 +824,10 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
 def read_dataset(path: str | os.PathLike) -> Dataset:
     """Read and validate a dataset file; raise `DatasetError` naming the file, column and fix."""
     path = Path(path)
+    if path.is_dir():
+        raise DatasetError(f"{path}: a folder, not a dataset file; fix: pass one of its .parquet files "
+                           f"(a folder of shards is read whole by python -m pipeline task=from_dataset "
+                           f"data.path={path})")
     if not path.is_file():
         raise DatasetError(f"{path}: no such dataset file; fix: check the path, or generate the "
                            "dataset first (python -m pipeline)")
@@ -760,8 +835,7 @@ def read_dataset(path: str | os.PathLike) -> Dataset:
         pfile = pq.ParquetFile(path)
         schema = pfile.schema_arrow
     except (pa.ArrowException, OSError) as exc:
-        raise _fail(path, None, f"not a readable Parquet file, it is truncated or corrupt ({exc})",
-                    f"{_REGENERATE}, or copy it again") from None
+        raise parquet_error(path, exc, f"{_REGENERATE}, or copy it again") from None
     plain = METADATA_KEY not in (schema.metadata or {})
     meta = None if plain else read_metadata(path, schema)
     try:

@@ -135,7 +135,8 @@ def babble_env(env, rng: np.random.Generator, n_episodes: int, n_steps: int | No
     n_episodes : number of episodes
     n_steps : at most this many steps per episode (an episode cut here is truncated);
         None runs each episode until the environment terminates or truncates it
-    hold : each command u ~ U[low, high] is held for this many steps
+    hold : each command u ~ U[low, high] is held for this many steps (an integer Box action
+        space: u uniform over the integers low, low + 1, ..., high, both bounds included)
 
     Returns sims.Transitions with cost = -reward and the flags as Gymnasium reports them.
     """
@@ -147,6 +148,12 @@ def babble_env(env, rng: np.random.Generator, n_episodes: int, n_steps: int | No
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     dt = sample_period(env)
     shape = env.action_space.shape
+    # an integer Box draws integers, each of low..high equally likely (a float draw cast to the
+    # dtype would truncate towards 0: never high, and 0 twice as often)
+    integer = np.issubdtype(env.action_space.dtype, np.integer)
+    if integer:
+        low, high = (np.asarray(b).reshape(-1).astype(np.int64) for b in (env.action_space.low,
+                                                                          env.action_space.high))
     cols: dict[str, list] = {k: [] for k in ("episode", "step", "observation", "action", "cost",
                                              "next_observation", "terminated", "truncated")}
     for e in range(int(n_episodes)):
@@ -155,7 +162,7 @@ def babble_env(env, rng: np.random.Generator, n_episodes: int, n_steps: int | No
         t = 0
         while True:
             if t % hold == 0:
-                u = rng.uniform(low, high)
+                u = rng.integers(low, high, endpoint=True) if integer else rng.uniform(low, high)
             sent = u.reshape(shape).astype(env.action_space.dtype)  # what the env applies
             obs, reward, terminated, truncated, _ = env.step(sent)
             y_next = _flatten(env, obs)

@@ -355,6 +355,12 @@ def export_dataset(dataset, path: str | os.PathLike) -> Path:
     from pipeline.data.dataset import Dataset, read_dataset
 
     ds = dataset if isinstance(dataset, Dataset) else read_dataset(dataset)
+    out = Path(path)
+    if out.resolve() == ds.path.resolve() or (out.exists() and ds.path.exists()
+                                               and os.path.samefile(out, ds.path)):
+        raise McapExportError(f"{out}: the MCAP output is the input dataset {ds.path}, which writing "
+                              f"would replace; fix: pass another output path, e.g. "
+                              f"{ds.path.with_suffix('.mcap')}")
     meta = ds.metadata
     units = meta.get("units", {})
     system = meta.get("system", {})
@@ -529,6 +535,61 @@ def read_mcap_metadata(path: str | os.PathLike) -> dict[str, Any]:
     except Exception as exc:
         raise reading.fail(exc, "reading the metadata records") from None
     return {}
+
+
+def _seconds_or_none(value: Any) -> float | None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    return float(value) if ok else None
+
+
+def import_metadata(header: Mapping[str, Any], transitions: Transitions, *,
+                    sample_period: float | None = None, bounds=None) -> dict[str, Any]:
+    """The `write_dataset` metadata of `transitions` imported from an MCAP file whose ``lwlspi``
+    record is `header` (`read_mcap_metadata`; {} for a log of another origin).
+
+    sample_period : the import's grid (grid mode), which wins; else the file's dataset
+        ``sample_period``, else its ``dt``, else the median time step within episodes (1 s
+        without one).
+    bounds : (low, high) given by the user (model.u_min / u_max), which win; else the file's
+        ``action_bounds`` when they have one entry per imported command dimension, else (a log
+        without bounds, or only some of the exported commands imported) the data's min and max.
+
+    The file's system (name and params) and control period are kept, and its units where the
+    import has as many entries as the file (an observation or command of other sources gets
+    neutral names).
+    """
+    stored = header.get("metadata")
+    stored = stored if isinstance(stored, dict) else {}
+    n_obs, n_act = transitions.observation.shape[1], transitions.action.shape[1]
+    dt = _seconds_or_none(sample_period)
+    if dt is None:
+        dt = _seconds_or_none(stored.get("sample_period")) or _seconds_or_none(header.get("dt"))
+    if dt is None:
+        steps = np.diff(np.asarray(transitions.time, dtype=float))[np.diff(transitions.episode) == 0]
+        dt = float(np.median(steps)) if steps.size else 1.0
+    if bounds is None:
+        ab = header.get("action_bounds")
+        fits = isinstance(ab, dict) and all(isinstance(ab.get(k), list) and len(ab[k]) == n_act
+                                            for k in ("low", "high"))
+        bounds = (ab["low"], ab["high"]) if fits else (transitions.action.min(0).tolist(),
+                                                       transitions.action.max(0).tolist())
+    system = stored.get("system")
+    if not isinstance(system, dict):
+        name = header.get("system")
+        system = {"name": name if isinstance(name, str) and name else "recorded", "params": {}}
+    meta: dict[str, Any] = {"system": system, "sample_period": dt,
+                            "action_bounds": {"low": list(bounds[0]), "high": list(bounds[1])}}
+    control = _seconds_or_none(stored.get("control_period"))
+    if control is not None:
+        meta["control_period"] = control
+    units = stored.get("units") if isinstance(stored.get("units"), dict) else {}
+    kept = {key: units[key] for key, width in (("observation", n_obs), ("action", n_act))
+            if isinstance(units.get(key), list) and len(units[key]) == width}
+    if isinstance(units.get("cost"), dict):
+        kept["cost"] = units["cost"]
+    if kept:
+        meta["units"] = kept
+    return meta
 
 
 # --------------------------------------------------------------------------- field paths

@@ -38,6 +38,7 @@ from pipeline.data.dataset import (
     METADATA_KEY,
     DatasetError,
     column_numpy,
+    parquet_error,
     read_dataset,
     read_metadata,
     write_dataset,
@@ -51,9 +52,15 @@ LEARNER = ("observation", "action", "next_observation", "cost", "terminated")
 
 
 def is_sharded(spec: str | os.PathLike) -> bool:
-    """True when `spec` (a data.path) is a folder or a glob pattern, not one file."""
+    """True when `spec` (a data.path) is a folder or a glob pattern, not one file. A path that
+    exists is taken as it is, even when its name holds ``[``, ``?`` or ``*`` (``run[1].parquet``)."""
     text = str(spec)
-    return bool(_GLOB & set(text)) or Path(text).expanduser().is_dir()
+    path = Path(text).expanduser()
+    if path.is_dir():
+        return True
+    if path.exists():
+        return False
+    return bool(_GLOB & set(text))
 
 
 def shard_paths(spec: str | os.PathLike) -> list[Path]:
@@ -98,8 +105,7 @@ def inspect(paths: Sequence[Path]) -> dict[str, Any]:
         try:
             pfile = pq.ParquetFile(path)
         except (pa.ArrowException, OSError) as exc:
-            raise DatasetError(f"{path}: not a readable Parquet file, it is truncated or corrupt "
-                               f"({' '.join(str(exc).split())}); fix: copy the shard again") from None
+            raise parquet_error(path, exc, "copy the shard again") from None
         schema = pfile.schema_arrow
         if METADATA_KEY not in (schema.metadata or {}):
             raise DatasetError(f"{path}: a shard without '{METADATA_KEY.decode()}' metadata; fix: "
