@@ -11,6 +11,7 @@ See docs/pipeline.md.
 
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
 
+import argparse
 import itertools
 import os
 import re
@@ -30,42 +31,142 @@ from pipeline.paths import CONF_DIR
 
 DRY_RUN = "--dry-run"
 
+# Hydra's command-line flags (as `python -m pipeline --hydra-help` lists them) and ours, parsed
+# here so that the precheck composes what Hydra will: the same overrides, config and mode.
+FLAGS = [
+    (("--help", "-h"), {"action": "store_true"}),
+    (("--hydra-help",), {"action": "store_true"}),
+    (("--version",), {"action": "store_true"}),
+    (("--cfg", "-c"), {"choices": ["job", "hydra", "all"]}),
+    (("--resolve",), {"action": "store_true"}),
+    (("--package", "-p"), {}),
+    (("--run", "-r"), {"action": "store_true"}),
+    (("--multirun", "-m"), {"action": "store_true"}),
+    (("--shell-completion", "-sc"), {"action": "store_true"}),
+    (("--config-path", "-cp"), {}),
+    (("--config-name", "-cn"), {}),
+    (("--config-dir", "-cd"), {}),
+    (("--experimental-rerun",), {}),
+    (("--info", "-i"), {"nargs": "?", "const": "all",
+                        "choices": ["all", "config", "defaults", "defaults-tree", "plugins", "searchpath"]}),
+]
+# Hydra's own commands, which run nothing of ours (they print, or re-run a pickled job): left to Hydra.
+HYDRA_ONLY = ("help", "hydra_help", "version", "cfg", "info", "shell_completion", "experimental_rerun")
+
 
 def _fail(message: str) -> None:
     print(f"error: {message}", file=sys.stderr)
     sys.exit(2)
 
 
-def jobs(overrides: list[str]) -> list[list[str]]:
-    """The jobs of a command line: the cartesian product of its sweep overrides (a=1,2 b=x,y),
-    each as a list of plain overrides, as Hydra's basic sweeper forms them. Hydra's own keys
-    (hydra.*) are left out: they do not change what is computed."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+class _Refused(ValueError):
+    """A command line argparse cannot read (its message, without the usage lines)."""
 
-    mine = [a for a in overrides if not a.lstrip("+~").startswith("hydra")]
-    parsed = OverridesParser.create().parse_overrides(mine)
-    choices = []
-    for text, o in zip(mine, parsed, strict=True):
-        if o.is_sweep_override():
-            prefix = text[: len(text) - len(text.lstrip("+~"))]
-            choices.append([f"{prefix}{o.key_or_group}={v}" for v in o.sweep_string_iterator()])
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _Refused(message)
+
+
+def parse_command_line(argv: list[str]) -> argparse.Namespace:
+    """The flags and the overrides (in any order: Hydra's own parser takes no flag after them)."""
+    parser = _Parser(prog="python -m pipeline", add_help=False)
+    parser.add_argument("overrides", nargs="*")
+    parser.add_argument(DRY_RUN, action="store_true")
+    for names, options in FLAGS:
+        parser.add_argument(*names, **options)
+    return parser.parse_intermixed_args(argv)
+
+
+def hydra_argv(args: argparse.Namespace) -> list[str]:
+    """The command line for Hydra: the flags first, then the overrides; without --dry-run."""
+    out = []
+    for names, options in FLAGS:
+        value = getattr(args, names[0].lstrip("-").replace("-", "_"))
+        if options.get("action") == "store_true":
+            out += [names[0]] if value else []
+        elif value is not None:
+            out.append(f"{names[0]}={value}")
+    return out + list(args.overrides)
+
+
+def config_source(args: argparse.Namespace) -> _config.Source:
+    """Where Hydra will read the configs: --config-name, --config-path (absolute, pkg://, or
+    relative to this file, as Hydra takes it), --config-dir (searched after it)."""
+    folder = extra = None
+    if args.config_path is not None:
+        path = args.config_path
+        if path.startswith("pkg://"):
+            import importlib.resources
+
+            try:
+                folder = Path(str(importlib.resources.files(path.removeprefix("pkg://").replace("/", "."))))
+            except ModuleNotFoundError:
+                _fail(f"--config-path {path}: no such package: give a folder or pkg://PACKAGE")
         else:
+            folder = (Path(__file__).resolve().parent / path).resolve()
+        if not (folder / f"{args.config_name or _config.CONFIG_NAME}.yaml").is_file():
+            _fail(f"--config-path {path}: {folder} holds no {args.config_name or _config.CONFIG_NAME}.yaml: give "
+                  f"the folder of the configs (absolute, or relative to {Path(__file__).resolve().parent})")
+    if args.config_dir is not None:
+        extra = Path(os.path.abspath(args.config_dir))
+        if not extra.is_dir():
+            _fail(f"--config-dir {args.config_dir}: no such folder ({extra}): give a folder of configs")
+    return _config.Source(args.config_name or _config.CONFIG_NAME, folder, extra)
+
+
+def jobs(overrides: list[str]) -> list[list[str]]:
+    """The jobs of a command line: the cartesian product of its sweep overrides (a=1,2 b=x,y,
+    choice(), range(), glob() of a config group's options), each as a list of plain overrides,
+    as Hydra's basic sweeper forms them. Raises OverrideParseException (a malformed override)
+    or ConfigError (a sweep the basic sweeper cannot enumerate)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.override_parser.types import Glob
+    from hydra.errors import HydraException
+
+    choices = []
+    for text, o in zip(overrides, OverridesParser.create().parse_overrides(overrides), strict=True):
+        if not o.is_sweep_override():
             choices.append([text])
+            continue
+        key = o.get_key_element()
+        if isinstance(o.value(), Glob):
+            options = _config.group_options(o.key_or_group)
+            if not options:
+                raise _config.ConfigError(f"{text}: glob() picks among the options of a config group (task, "
+                                          f"experiment, ...), and {o.key_or_group} is none: list the values")
+            values = o.value().filter(options)
+        else:
+            try:
+                values = list(o.sweep_string_iterator())
+            except HydraException:
+                raise _config.ConfigError(f"{text}: the basic sweeper runs comma lists, choice(), range() and "
+                                          "glob(), not interval() (a sampling sweeper's): list the values") from None
+        choices.append([f"{key}={v}" for v in values])
     return [list(job) for job in itertools.product(*choices)]
 
 
-def precheck(argv: list[str]) -> list:
+def _check_groups(job: list[str]) -> None:
+    """A task or experiment that conf/ does not have, named with the ones it has."""
+    for arg in job:
+        key, eq, value = arg.lstrip("+~").partition("=")
+        if eq and key in ("task", "experiment"):
+            names = _config.group_options(key)
+            if value not in names:
+                _fail(f"{key} must be one of {', '.join(names)}, got {value!r}")
+
+
+def precheck(overrides: list[str], multirun: bool = False) -> list:
     """Validate every job of the command line before Hydra creates any folder or starts a job.
 
-    Unknown task/experiment names, values that do not compose (a misspelt switch, a wrong
-    type), and invalid values (`pipeline.config.check`) stop here with one line and exit
-    status 2. Returns the composed configs. Command lines with Hydra's own flags (--cfg,
-    --help, -sc, ...) are left to Hydra, and so is a malformed override (Hydra names it).
+    Malformed overrides, unknown task/experiment names, a sweep without -m, values that do not
+    compose (a misspelt switch, a wrong type, an unknown hydra.* key or launcher), and invalid
+    values (`pipeline.config.check`) stop here with one line and exit status 2. Returns the
+    composed configs, one per job. (Hydra's own commands, --cfg, --help, ..., run no precheck.)
     """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import OverrideParseException
 
-    overrides = [a for a in argv if not a.startswith("-")]
-    groups = {"task": _config.task_names(), "experiment": _config.experiment_names()}
     for arg in overrides:
         key, eq, value = arg.lstrip("+~").partition("=")
         try:
@@ -73,24 +174,35 @@ def precheck(argv: list[str]) -> list:
         except UnicodeEncodeError:
             _fail(f"{key}: the value holds bytes that are not UTF-8 (a file name in another encoding?), "
                   "which Hydra cannot read: rename the file, or give a link to it with a UTF-8 name")
-        if eq and key in groups:
-            for v in value.split(","):
-                if v not in groups[key]:
-                    _fail(f"{key} must be one of {', '.join(groups[key])}, got {v!r}")
         if eq and key == "hydra.launcher.n_jobs" and not re.fullmatch(r"-?[1-9][0-9]*", value.strip()):
             _fail(f"hydra.launcher.n_jobs must be a whole number of parallel jobs, >= 1 (or -1: one per "
                   f"core), got {value!r}")
     try:
-        if any(a in ("-m", "--multirun") for a in argv):  # an experiment's own sweep, as Hydra runs it
-            overrides = overrides + _sweeper_overrides(overrides)
+        parsed = OverridesParser.create().parse_overrides(overrides)
+        multirun = multirun or any(o.key_or_group == "hydra.mode" and str(o.value()) == "MULTIRUN" for o in parsed)
+        sweep = next((o for o in parsed if o.is_sweep_override()), None)
+        if sweep is not None and not multirun:
+            _fail(f"{sweep.input_line} is a sweep: add -m to run one job per value (a list is written "
+                  "key=[a,b], a string key='a,b')")
+        bad = next((o for o in parsed if o.is_sweep_override() and o.is_hydra_override()), None)
+        if bad is not None:  # (Hydra refuses it too)
+            _fail(f"{bad.input_line}: Hydra's own settings cannot be swept: give one value")
         todo = jobs(overrides)
+        for job in todo:
+            _check_groups(job)
+        if multirun:  # an experiment's own sweep, as Hydra runs it
+            todo = jobs(overrides + _sweeper_overrides([o.input_line for o in parsed if not o.is_sweep_override()],
+                                                       overrides))
     except OverrideParseException as e:
         _fail(_parse_error(overrides, e))
+    except _config.ConfigError as e:
+        _fail(str(e))
     if not todo:
         _fail("the sweep has no jobs: a sweep override gives no values (e.g. range(0,0)); give it at "
               "least one value")
     cfgs = []
     for job in todo:
+        _check_groups(job)
         try:
             cfg = _config.compose(job)
             _config.check(cfg)
@@ -101,17 +213,14 @@ def precheck(argv: list[str]) -> list:
     return cfgs
 
 
-def _sweeper_overrides(overrides: list[str]) -> list[str]:
+def _sweeper_overrides(fixed: list[str], overrides: list[str]) -> list[str]:
     """The sweep a config file gives (``hydra.sweeper.params``, e.g. +experiment=fig4_noise), as
     overrides: Hydra's basic sweeper adds them to a multirun, the command line winning for the
-    same key. [] when the config does not compose (its error is said by the checks after)."""
+    same key. As Hydra, the config is composed without the command line's sweeps (a swept
+    experiment's own params are not read). Raises ConfigError when it does not compose."""
     from omegaconf import OmegaConf
 
-    first = next(iter(jobs(overrides)), [])  # (no job at all: said by the precheck after)
-    try:
-        cfg = _config.compose(first, hydra=True)
-    except _config.ConfigError:  # reported by the checks of each job
-        return []
+    cfg = _config.compose(fixed, hydra=True)
     params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
     given = _config.override_keys(overrides)
     return [f"{k}={v}" for k, v in params.items() if str(k) not in given]
@@ -162,7 +271,8 @@ def _check_run_dirs(job: list[str], cfg) -> None:
 
 
 def dry_run(cfgs: list) -> int:
-    """Print, per stage, how many nodes of these jobs are cached and how many would run.
+    """Print, per stage, how many nodes of these jobs are cached and how many would run; a node
+    that several jobs (or tasks) share, e.g. the generated data of a noise.level sweep, counts once.
 
     A task on a user's data is planned in two steps: until its data are loaded (and noised),
     its fit and diagnose keys are unknown, and those stages are listed as "after load"."""
@@ -174,8 +284,10 @@ def dry_run(cfgs: list) -> int:
 
     total: dict[str, dict[str, int]] = {}
     later: dict[str, int] = {}
+    seen: set[tuple[str, str]] = set()  # (cache folder, key)
     for cfg in cfgs:
-        cache = Cache(Paths.from_config(cfg.paths).cache)
+        folder = Paths.from_config(cfg.paths).cache
+        cache = Cache(folder)
         for label, one in _config.check(cfg):
             if one.task.source == "dataset":
                 st, unknown = dataset_status(one, cache)
@@ -183,10 +295,11 @@ def dry_run(cfgs: list) -> int:
                     later[stage] = later.get(stage, 0) + 1
             else:
                 st = graph.status(cache, plan_simulated(label, one).targets)
-            for stage, row in st.table().items():
-                t = total.setdefault(stage, {"cached": 0, "pending": 0})
-                t["cached"] += row["cached"]
-                t["pending"] += row["pending"]
+            for kind, nodes in (("cached", st.cached), ("pending", st.pending)):
+                for n in nodes:
+                    if (str(folder), n.key) not in seen:
+                        seen.add((str(folder), n.key))
+                        total.setdefault(n.stage, {"cached": 0, "pending": 0})[kind] += 1
     print(f"{'stage':<16}{'cached':>8}{'to run':>8}   ({len(cfgs)} job(s); nothing was run)")
     for stage, row in sorted(total.items()):
         print(f"{stage:<16}{row['cached']:>8}{row['pending']:>8}")
@@ -344,21 +457,34 @@ def cli() -> None:
 
 
 def _cli() -> None:
-    argv = sys.argv[1:]
-    multirun = [a for a in argv if a in ("-m", "--multirun")]
-    if multirun:  # Hydra's parser takes it only before the overrides: put it there
-        argv = multirun[:1] + [a for a in argv if a not in ("-m", "--multirun")]
-        sys.argv[1:] = argv
-    own_flags = any(a.startswith("-") and a not in ("-m", "--multirun", DRY_RUN) for a in argv)
-    cfgs = [] if own_flags else precheck([a for a in argv if a != DRY_RUN])
-    if DRY_RUN in argv:
+    try:
+        args = parse_command_line(sys.argv[1:])
+    except _Refused as e:
+        _fail(f"{e}: python -m pipeline --help lists the flags")
+    sys.argv[1:] = hydra_argv(args)  # (Hydra's parser takes the flags only before the overrides)
+    _config.SOURCE = config_source(args)
+    hydra_only = [f"--{f.replace('_', '-')}" for f in HYDRA_ONLY if getattr(args, f)]
+    commands = [f for f, on in (("--run", args.run), ("--multirun", args.multirun), ("--cfg", args.cfg),
+                                ("--info", args.info), ("--shell-completion", args.shell_completion)) if on]
+    if len(commands) > 1:
+        _fail(f"only one of --run, --multirun, --cfg, --info and --shell-completion can be given, got "
+              f"{' '.join(commands)}")
+    if args.resolve and not (args.cfg or args.help):
+        _fail("--resolve goes with --cfg or --help (it resolves the config they print): add one, or drop it")
+    if hydra_only:  # Hydra's own commands (they print, or re-run a pickled job)
+        if args.dry_run:
+            _fail(f"--dry-run cannot be combined with {hydra_only[0]}, which runs no stage either: "
+                  "give one of them")
+        main()
+        return
+    cfgs = precheck(args.overrides, multirun=args.multirun)
+    if args.dry_run:
         sys.exit(dry_run(cfgs))
     started = time.time() - 1
-    if not own_flags:  # (also for hydra.mode=MULTIRUN, a sweep without -m)
-        from pipeline.errors import SweepCallback
+    from pipeline.errors import SweepCallback
 
-        SweepCallback.folder = None
-        sys.argv.append("+hydra.callbacks.lwlspi_sweep._target_=pipeline.errors.SweepCallback")
+    SweepCallback.folder = None  # (also for hydra.mode=MULTIRUN, a sweep without -m)
+    sys.argv.append("+hydra.callbacks.lwlspi_sweep._target_=pipeline.errors.SweepCallback")
     main()
     failed = _failed_jobs(started)
     if failed:

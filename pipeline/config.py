@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import weakref
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,13 +40,51 @@ class ConfigError(ValueError):
     """An invalid config value; the message is one line naming the key and what is allowed."""
 
 
+@dataclass(frozen=True)
+class Source:
+    """Where `compose` reads the configs: the primary config's name, its folder (None: conf/) and
+    a folder searched after it (``python -m pipeline --config-name / --config-path / --config-dir``)."""
+
+    name: str = CONFIG_NAME
+    folder: Path | None = None
+    extra: Path | None = None
+
+    def folders(self) -> list[Path]:
+        return [self.folder or CONF_DIR] + ([self.extra] if self.extra is not None else [])
+
+
+SOURCE = Source()  # set by the command line (pipeline.__main__) before anything is composed
+
+
+def _running_app():
+    """The Hydra config of the app this code runs in (a job of python -m pipeline), else None
+    (HydraConfig outlives an app run in the same process; GlobalHydra does not)."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+
+    return HydraConfig.get() if GlobalHydra.instance().is_initialized() and HydraConfig.initialized() else None
+
+
+def config_folders() -> list[Path]:
+    """The folders of the config groups, in search order: a Hydra run's own search path, or SOURCE."""
+    app = _running_app()
+    if app is not None:
+        return [Path(s.path) for s in app.runtime.config_sources if s.schema == "file"]
+    return SOURCE.folders()
+
+
+def group_options(group: str) -> list[str]:
+    """The options of a config group (conf/<group>/*.yaml, in every config folder)."""
+    return sorted({p.stem for folder in config_folders() for p in (folder / group).glob("*.yaml")})
+
+
 def task_names() -> list[str]:
     """The tasks of the config group conf/task/."""
-    return sorted(p.stem for p in (CONF_DIR / "task").glob("*.yaml"))
+    return group_options("task")
 
 
 def experiment_names() -> list[str]:
-    return sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
+    return group_options("experiment")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -74,8 +113,9 @@ def _number(cfg, key, *, low=None, high=None, low_open=False, high_open=False, i
     if not bad and integer and not (isinstance(value, int) or float(value).is_integer()):
         bad = True
     if not bad:
-        v = float(value)
-        bad = (not math.isfinite(v)
+        v = value if isinstance(value, int) else float(value)  # an int compared exactly: float(2**63 - 1) is 2**63
+        bad = ((isinstance(v, float) and not math.isfinite(v))
+               or (not integer and isinstance(v, int) and abs(v) > MAX_FLOAT_INT)
                or (low is not None and (v <= low if low_open else v < low))
                or (high is not None and (v >= high if high_open else v > high)))
     if bad:
@@ -86,7 +126,12 @@ def _number(cfg, key, *, low=None, high=None, low_open=False, high_open=False, i
 def _mcap_keys(cfg: DictConfig) -> None:
     """data.mcap holds import_mcap's keyword arguments: a misspelt one is refused here, not in the
     load stage."""
-    mcap = OmegaConf.select(cfg, "data.mcap")
+    from pipeline.params import plain
+
+    mcap = _get(cfg, "data.mcap")
+    if mcap is not None and not isinstance(mcap, DictConfig):
+        raise ConfigError(f"data.mcap must be a mapping of MCAP import arguments, got {plain(mcap)!r}: "
+                          "give each as +data.mcap.KEY=VALUE (docs/datasets.md, MCAP)")
     if not mcap:
         return
     path = str(OmegaConf.select(cfg, "data.path"))
@@ -105,6 +150,40 @@ def _mcap_keys(cfg: DictConfig) -> None:
                           f"are {', '.join(known)} (docs/datasets.md, MCAP)")
 
 
+_DEFAULTS: dict[tuple, dict] = {}
+
+
+def _defaults(task: str) -> dict:
+    """The config ``python -m pipeline task=TASK`` composes (unresolved): every key a run reads."""
+    app = _running_app()
+    name = app.job.config_name if app is not None else SOURCE.name
+    key = (tuple(config_folders()), name, task)
+    if key not in _DEFAULTS:
+        _DEFAULTS[key] = OmegaConf.to_container(compose([f"task={task}"]), resolve=False)
+    return _DEFAULTS[key]
+
+
+def _unknown_keys(cfg: DictConfig, task: str) -> None:
+    """A key the defaults do not have (a misspelt ``+data.n_episode=5``) would be read by nothing:
+    refused by name. An empty mapping of the defaults (task.params, data.mcap) takes any key, and
+    what reads it checks them (the system, the MCAP import); model's are check_model's."""
+    def walk(node: dict, ref: dict, prefix: str) -> None:
+        for k, v in node.items():
+            key = f"{prefix}{k}"
+            if key == "model":
+                continue
+            if k not in ref:
+                group = prefix.split(".")[0]
+                where = ("conf/config.yaml" if not prefix else f"conf/task/{task}.yaml" if group == "task"
+                         else f"conf/{group}/")
+                raise ConfigError(f"{key} is not a key of {prefix.rstrip('.') or 'the config'}; the keys are "
+                                  f"{', '.join(sorted(map(str, ref)))} ({where})")
+            if isinstance(v, dict) and isinstance(ref[k], dict) and ref[k]:
+                walk(v, ref[k], f"{key}.")
+
+    walk(OmegaConf.to_container(cfg, resolve=False), _defaults(task), "")
+
+
 def _system(cfg: DictConfig):
     """The simulated task's system, built from task.params (ConfigError if they do not fit it)."""
     from pipeline.params import system_params
@@ -116,15 +195,15 @@ def _system(cfg: DictConfig):
         raise ConfigError(f"task.params could not build the {cfg.task.system} system: {e}") from None
 
 
-def _system_dims(env) -> tuple[int, int, tuple]:
-    """(n_obs, n_act, (u_min, u_max)) of a system."""
-    return int(env.n_obs), int(env.n_act), (env.u_min.tolist(), env.u_max.tolist())
+def _system_dims(env) -> tuple[int, int, tuple, float]:
+    """(n_obs, n_act, (u_min, u_max), sample period) of a system."""
+    return int(env.n_obs), int(env.n_act), (env.u_min.tolist(), env.u_max.tolist()), float(env.dt)
 
 
-def _dims(cfg: DictConfig) -> tuple[int | None, int | None, tuple | None]:
-    """(n_obs, n_act, (u_min, u_max)) of a simulated task's system; Nones for a user's file."""
+def _dims(cfg: DictConfig) -> tuple[int | None, int | None, tuple | None, float | None]:
+    """`_system_dims` of a simulated task's system; Nones for a user's file."""
     if _get(cfg, "task.source") != "simulator":
-        return None, None, None
+        return None, None, None, None
     return _system_dims(_system(cfg))
 
 
@@ -136,6 +215,19 @@ def _stand_in(given, other, step: float):
     if other is None:
         return step
     return (np.asarray(other, dtype=float) + step).tolist()
+
+
+def _mirror(cfg: DictConfig) -> None:
+    """model.mirror: null or [S_y, S_u], two lists of numbers (their lengths and signs are
+    checked by lwlspi against the data)."""
+    from pipeline.params import plain
+
+    value = plain(_get(cfg, "model.mirror"))
+    number = lambda v: isinstance(v, int | float) and not isinstance(v, bool)  # noqa: E731
+    if value is not None and not (isinstance(value, list) and len(value) == 2
+                                  and all(isinstance(s, list) and all(map(number, s)) for s in value)):
+        raise ConfigError(f"model.mirror must be null or [S_y, S_u], a list of signs +1/-1 per observation "
+                          f"and per command dimension (e.g. [[1,-1,-1],[-1]]), got {value!r}")
 
 
 def _float_or_list(cfg: DictConfig, key: str, allow_none: bool) -> None:
@@ -153,11 +245,12 @@ def _float_or_list(cfg: DictConfig, key: str, allow_none: bool) -> None:
 
 
 def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = None,
-                bounds: tuple | None = None) -> None:
+                bounds: tuple | None = None, dt: float | None = None) -> None:
     """Every switch of cfg.model, checked by lwlspi itself (LWLSPI.check_params) for data of
     n_obs observation and n_act action dimensions and action bounds (u_min, u_max), used where
-    the config leaves them null (default: the task's system; for a user's file, the lengths
-    the config itself gives, until the data is read)."""
+    the config leaves them null, sampled every dt seconds (default: the task's system; for a
+    user's file, the lengths the config itself gives, until the data is read; an unknown dt
+    leaves the discount per sample to `model_params` after the load)."""
     from lwlspi import LWLSPI
     from pipeline.params import SWITCHES, LWLSPIConfig, execution_params, make_model, model_params
 
@@ -170,9 +263,12 @@ def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = N
         _get(cfg, f"model.{name}")  # resolves, or names the missing key
     for name, allow_none in (("sigma2", False), ("u_min", True), ("u_max", True)):
         _float_or_list(cfg, f"model.{name}", allow_none)
+    _mirror(cfg)
     if n_obs is None:
-        n_obs, n_act, bounds = _dims(cfg)
-    params = model_params(cfg, 1.0)
+        n_obs, n_act, bounds, system_dt = _dims(cfg)
+        dt = system_dt if dt is None else dt
+    period = _get(cfg, "model.gamma_period")
+    params = model_params(cfg, dt if dt is not None else (period or 1.0))  # (unknown dt: gamma_sample = gamma)
     lengths = lambda v: len(v) if isinstance(v, list) else 1  # noqa: E731
     if n_obs is None:
         n_obs = lengths(params["switches"]["sigma2"])
@@ -203,6 +299,8 @@ MAX_TRIALS = 10_000
 MAX_SAMPLES = 10**8       # per trial (data.n_episodes x data.n_steps, or data.n_samples)
 MAX_DURATION = 3600.0     # seconds of each test rollout
 MAX_NOISE = 1e4           # noise.level: more drowns the data, and 1e300 overflows it
+MAX_ROLLOUT_SAMPLES = 10**7  # test starts x rollout steps of one evaluation (about 0.5 GB of states, etc.)
+MAX_FLOAT_INT = int(np.finfo(float).max)  # a whole number beyond it is no float
 
 
 def validate(cfg: DictConfig) -> None:
@@ -214,6 +312,7 @@ def validate(cfg: DictConfig) -> None:
     source = _get(cfg, "task.source")
     if source not in ("simulator", "dataset"):
         raise ConfigError(f"task.source must be 'simulator' or 'dataset', got {source!r}")
+    _unknown_keys(cfg, str(task))
     _number(cfg, "trials", low=1, high=MAX_TRIALS, integer=True,
             allowed=f"an integer >= 1 (at most {MAX_TRIALS})")
     _number(cfg, "seed", low=0, high=2**63 - 1, integer=True, allowed="an integer >= 0 (below 2^63)")
@@ -233,9 +332,17 @@ def validate(cfg: DictConfig) -> None:
                            allowed=f"in (0, {MAX_DURATION:g}] (seconds)")
         _number(cfg, "eval.control_every", low=1, integer=True, allowed="an integer >= 1")
         system = _system(cfg)
-        if round(duration / float(system.dt)) < 1:  # the rollout's n_steps (stages.evaluate)
+        dt = float(system.dt)
+        steps = round(duration / dt)  # the rollout's n_steps (stages.evaluate)
+        if steps < 1:
             raise ConfigError(f"eval.duration must be at least one sample period of the {cfg.task.system} "
-                              f"({float(system.dt):g} s), got {_get(cfg, 'eval.duration')!r}")
+                              f"({dt:g} s), got {_get(cfg, 'eval.duration')!r}")
+        starts = len(system.test_starts())
+        if starts * (steps + 1) > MAX_ROLLOUT_SAMPLES:  # the arrays of sims.rollout: (starts, steps + 1, ...)
+            raise ConfigError(f"eval.duration / the {cfg.task.system}'s sample period ({duration:g} s / {dt:g} s) "
+                              f"asks for {starts} x {steps + 1:g} rollout samples, above the limit of "
+                              f"{MAX_ROLLOUT_SAMPLES:g} (memory): use a shorter eval.duration or a longer "
+                              "sample period (task.params.dt)")
     else:
         path = _get(cfg, "data.path")
         if path is None:
@@ -254,12 +361,7 @@ def validate(cfg: DictConfig) -> None:
         _mcap_keys(cfg)
     _number(cfg, "noise.level", low=0, high=MAX_NOISE,
             allowed=f">= 0 (noise variance / data variance, at most {MAX_NOISE:g})")
-    try:
-        from pipeline.params import noise_params
-
-        noise_params(cfg)
-    except ValueError as e:
-        raise ConfigError(f"key noise.on: {e}") from None
+    _noise_on(cfg)
     _get(cfg, "model.sigma2"), _get(cfg, "model.w_min")  # the required ones first, in this order
     _number(cfg, "model.gamma", low=0, high=1, high_open=True, allowed="in [0, 1)")
     _number(cfg, "model.gamma_period", low=0, low_open=True, allow_none=True,
@@ -269,13 +371,17 @@ def validate(cfg: DictConfig) -> None:
                           "another initial policy needs the Python API (lwlspi.LWLSPI)")
     info = _data_info(Path(str(_get(cfg, "data.path"))).expanduser().resolve()) if source == "dataset" \
         else _system_dims(system)  # the data read only once the settings are complete
+    if info[3] is None:  # an .mcap's sample period: the grid's, when given (else known after the import)
+        period = OmegaConf.select(cfg, "data.mcap.sample_period")
+        if isinstance(period, int | float) and not isinstance(period, bool) and 0 < period < math.inf:
+            info = (*info[:3], float(period))
     check_model(cfg, *info)
     _booleans(cfg)
     _no_effect(cfg, source)
     check_paths(cfg)
 
 
-_DIMS: dict[tuple, tuple[int | None, int | None, tuple | None]] = {}
+_DIMS: dict[tuple, tuple[int | None, int | None, tuple | None, float | None]] = {}
 
 
 def data_dims(path: Path) -> tuple[int | None, int | None]:
@@ -285,7 +391,7 @@ def data_dims(path: Path) -> tuple[int | None, int | None]:
     return _data_info(path)[:2]
 
 
-def _shards_info(spec: str) -> tuple[int, int, tuple]:
+def _shards_info(spec: str) -> tuple[int, int, tuple, float]:
     """`_data_info` of a folder or glob of Parquet shards, from their footers alone (every
     shard's rows are checked by the load_shards stage). Raises ConfigError: nothing matches,
     a shard is no dataset file, or the shards' schemas differ."""
@@ -302,7 +408,8 @@ def _shards_info(spec: str) -> tuple[int, int, tuple]:
                           "that have them")
     b = meta["action_bounds"]
     return (int(meta["n_obs"]), int(meta["n_act"]),
-            (np.asarray(b["low"], dtype=float).tolist(), np.asarray(b["high"], dtype=float).tolist()))
+            (np.asarray(b["low"], dtype=float).tolist(), np.asarray(b["high"], dtype=float).tolist()),
+            float(meta["sample_period"]))
 
 
 def _fittable(path: Path, ds) -> None:
@@ -319,8 +426,9 @@ def _fittable(path: Path, ds) -> None:
                               "or drop those rows")
 
 
-def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None]:
-    """`data_dims` and the file's action bounds (None for an .mcap: known after the import)."""
+def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None, float | None]:
+    """`data_dims`, the file's action bounds and its sample period (Nones for an .mcap: known
+    after the import)."""
     from pipeline.data import shards
     from pipeline.data.dataset import DatasetError, read_dataset
 
@@ -338,15 +446,34 @@ def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None]:
                 _fittable(path, ds)
                 low, high = ds.action_bounds
                 _DIMS[key] = (ds.n_obs, ds.n_act, (np.asarray(low, dtype=float).tolist(),
-                                                   np.asarray(high, dtype=float).tolist()))
+                                                   np.asarray(high, dtype=float).tolist()),
+                              float(ds.metadata["sample_period"]))
             else:
                 from pipeline.data.mcap_io import read_mcap_metadata
 
                 read_mcap_metadata(path)
-                _DIMS[key] = (None, None, None)
+                _DIMS[key] = (None, None, None, None)
         except DatasetError as e:
             raise ConfigError(" ".join(str(e).split())) from None
     return _DIMS[key]
+
+
+def _noise_on(cfg: DictConfig) -> None:
+    """noise.on: y, j or both (a list; one name alone too), as pipeline.data.noise takes it."""
+    from pipeline.data.noise import NOISE_ON, check_on
+    from pipeline.params import plain
+
+    if "on" not in _get(cfg, "noise"):  # (noise_params' default: both)
+        return
+    value = plain(_get(cfg, "noise.on"))
+    names = [value] if isinstance(value, str) else value
+    try:
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise ValueError
+        check_on(names)
+    except ValueError:
+        raise ConfigError(f"noise.on must be a non-empty list of {' and '.join(NOISE_ON)} (what gets the "
+                          f"noise), got {value!r}: e.g. noise.on=[y] or noise.on=[y,j]") from None
 
 
 def _booleans(cfg: DictConfig) -> None:
@@ -359,7 +486,7 @@ def _booleans(cfg: DictConfig) -> None:
 
 # Keys that only one kind of task reads, with their defaults: a changed value on the other kind
 # would be silently ignored, so it is refused.
-_ONLY = {"dataset": {"eval.holdout_fraction": 0.2, "data.path": None},
+_ONLY = {"dataset": {"eval.holdout_fraction": 0.2, "data.path": None, "data.mcap": {}},
          "simulator": {"data.episodes_factor": 1, "data.n_samples": None, "eval.control_every": 1,
                        "eval.per_iteration": False}}
 
@@ -451,11 +578,12 @@ def _plain(cfg: DictConfig) -> DictConfig:
 
 
 def load_task(name: str) -> DictConfig:
-    """The task node of conf/task/<name>.yaml."""
+    """The task node of conf/task/<name>.yaml (the first config folder that has it)."""
     names = task_names()
     if name not in names:
         raise ConfigError(f"tasks[].task must be one of {', '.join(names)}, got {name!r}")
-    return OmegaConf.load(CONF_DIR / "task" / f"{name}.yaml")
+    return OmegaConf.load(next(f / "task" / f"{name}.yaml" for f in config_folders()
+                               if (f / "task" / f"{name}.yaml").is_file()))
 
 
 # The keys set on the command line of each config composed by `compose` (by id, dropped with the
@@ -548,7 +676,8 @@ def compose(overrides: Sequence[str] = (), hydra: bool = False) -> DictConfig:
 
     Hydra's own keys are left out (no run folder is chosen), unless `hydra` (then they are under
     ``hydra``, e.g. an experiment's ``hydra.sweeper.params``); pass the result to
-    `pipeline.run_experiment(cfg, run_dir=...)`.
+    `pipeline.run_experiment(cfg, run_dir=...)`. The configs are SOURCE's (conf/ unless the
+    command line gave --config-name, --config-path or --config-dir), or a running Hydra app's.
     """
     from hydra import compose as _compose
     from hydra import initialize_config_dir
@@ -557,10 +686,15 @@ def compose(overrides: Sequence[str] = (), hydra: bool = False) -> DictConfig:
 
     try:
         if GlobalHydra.instance().is_initialized():
-            cfg = _compose(config_name=CONFIG_NAME, overrides=list(overrides), return_hydra_config=hydra)
+            app = _running_app()
+            name = app.job.config_name if app is not None else SOURCE.name
+            cfg = _compose(config_name=name, overrides=list(overrides), return_hydra_config=hydra)
         else:
-            with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-                cfg = _compose(config_name=CONFIG_NAME, overrides=list(overrides), return_hydra_config=hydra)
+            given = list(overrides)
+            if SOURCE.extra is not None:  # --config-dir: searched after the primary folder, as Hydra does
+                given = _with_search_path(given, SOURCE.extra)
+            with initialize_config_dir(config_dir=str(SOURCE.folder or CONF_DIR), version_base="1.3"):
+                cfg = _compose(config_name=SOURCE.name, overrides=given, return_hydra_config=hydra)
         _CLI_KEYS[id(cfg)] = override_keys(overrides)
         weakref.finalize(cfg, _CLI_KEYS.pop, id(cfg), None)
         return cfg
@@ -571,6 +705,20 @@ def compose(overrides: Sequence[str] = (), hydra: bool = False) -> DictConfig:
         where = f"{mark.name}, line {mark.line + 1}" if mark is not None else "a config file"
         raise ConfigError(f"{where}: not valid YAML ({getattr(e, 'problem', None) or e}): "
                           "fix the file (see conf/experiment/*.yaml for examples)") from None
+
+
+def _with_search_path(overrides: list[str], folder: Path) -> list[str]:
+    """overrides with `folder` first in hydra.searchpath (where Hydra puts --config-dir)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    quote = lambda p: "'" + p.replace("\\", "\\\\").replace("'", "\\'") + "'"  # noqa: E731
+    paths, rest = [f"file://{folder}"], []
+    for text in overrides:
+        if override_keys([text]) == {"hydra.searchpath"}:
+            paths += [str(p) for p in OverridesParser.create().parse_override(text).value() or []]
+        else:
+            rest.append(text)
+    return [*rest, f"hydra.searchpath=[{','.join(map(quote, paths))}]"]
 
 
 def composition_error(e: BaseException) -> str:
@@ -584,6 +732,8 @@ def composition_error(e: BaseException) -> str:
         what = f"{lines[1]} ({what.split(':', 1)[0]})"  # "Key 'x' not in ... (In 'experiment/y')"
     where = str(e).splitlines()[0] if cause is not e else ""
     where = where.removeprefix("Error merging override ").strip()
+    if where.startswith("Could not override "):  # (the key, named already)
+        where = ""
     text = f"{key}: {what}" if key else what
     if where and where != what:
         text += f" (from {where})"

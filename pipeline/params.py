@@ -90,7 +90,7 @@ class LWLSPIConfig:
     max_memory: Any = "2GB"         # null (one pass in memory), bytes, or a size such as "2GB"
     n_jobs: int = 1                 # threads over chunks; the same bytes for every n_jobs
     spill_dir: str | None = None    # chunked path: keep the weights the memory cache cannot hold in a file here
-    mirror: list[list[float]] | None = None  # [S_y, S_u]: a known reflection symmetry; fit on the data + mirror images (2x fit time)
+    mirror: Any = None  # [S_y, S_u] signs (+1/-1, ints or floats): a known reflection symmetry; fit on the data + mirror images (2x fit time)
 
 
 # The switches passed to LWLSPI as they are (the others are converted in model_params). n_jobs
@@ -184,15 +184,25 @@ def model_params(cfg: DictConfig, dt: float) -> dict:
 
     gamma is the discount per gamma_period seconds; the learner gets the per-sample
     ``gamma_sample = gamma ** (dt / gamma_period)`` (gamma itself when gamma_period is null).
+    Raises pipeline.config.ConfigError, naming gamma_period, when that rounds to 1.
     """
     m = cfg.model
     gamma, period = float(m.gamma), None if m.gamma_period is None else float(m.gamma_period)
     gamma_sample = gamma if period is None else gamma ** (dt / period)
+    if period is not None and 0 <= gamma < 1 <= gamma_sample:
+        from pipeline.config import ConfigError
+
+        raise ConfigError(f"model.gamma_period must be short enough for a discount per sample below 1, got "
+                          f"{period:g} s: gamma ** (dt / gamma_period) = {gamma:g} ** ({dt:g} s / {period:g} s) "
+                          "rounds to 1.0; use a shorter model.gamma_period (seconds) or null (gamma per sample)")
     switches = {name: plain(getattr(m, name)) for name in SWITCHES}
     for name in AT_DEFAULT_NOT_KEYED:  # switches added later: absent at their default, so old keys hold
         if switches[name] is None:
             del switches[name]
     switches["sigma2"] = floats(switches["sigma2"])
+    if isinstance(switches.get("mirror"), list):  # signs as floats, so [[1, -1], [-1]] is keyed as [[1.0, -1.0], [-1.0]]
+        switches["mirror"] = [[float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v
+                               for v in part] if isinstance(part, list) else part for part in switches["mirror"]]
     return {"gamma": gamma, "gamma_period": period, "dt": float(dt), "gamma_sample": gamma_sample,
             "u_min": floats(m.u_min), "u_max": floats(m.u_max), "switches": switches}
 

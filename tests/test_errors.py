@@ -391,6 +391,13 @@ def test_a_data_error_during_the_stages_keeps_a_failed_run_folder(monkeypatch, c
     (["data.n_samples=null", "data.n_episodes=100000", "data.n_steps=100000"], ["data.n_episodes x data.n_steps"]),
     (["eval.duration=1e9"], ["eval.duration must be in (0, 3600]"]),
     (["seed=-1"], ["seed must be an integer >= 0", "got -1"]),
+    (["seed=9223372036854775808"], ["seed must be an integer >= 0 (below 2^63)", "got 9223372036854775808"]),
+    (["noise.on=null"], ["noise.on must be a non-empty list of y and j", "got None"]),  # was a TypeError traceback
+    (["+data.n_episode=5"], ["data.n_episode is not a key of data; the keys are", "n_episodes"]),  # were run
+    (["+eval.per_iteraton=true"], ["eval.per_iteraton is not a key of eval"]),                      # on the
+    (["+task.model.gama=0.5"], ["task.model.gama is not a key of task.model"]),                     # defaults
+    (["+data.mcap.observation_topic=/y"], ["data.mcap has no effect on task=pendulum"]),
+    (["+task.params.dt=1e-9"], ["asks for 10 x 1e+09 rollout samples, above the limit of 1e+07 (memory)"]),
     (["noise.level=nan"], ["noise.level must be >= 0", "got nan"]),
     (["noise.level=inf"], ["noise.level must be >= 0", "got inf"]),
     (["noise.level=1e300"], ["noise.level must be >= 0", "at most 10000", "got 1e+300"]),  # was: an
@@ -451,6 +458,72 @@ def test_multirun_flag_after_the_overrides_is_understood(monkeypatch, capsys, ou
     code, stdout, err = cli(monkeypatch, capsys, f"paths.out={out}", *TINY, "-m", "noise.level=0")
     assert code == 0 and "sweep aggregate:" in stdout and "usage:" not in err, err
     assert R.read_runs(out)["sweep_id"].null_count() == 0
+
+
+
+@pytest.mark.parametrize(("args", "needles"), [
+    (["model.gamma=0.5,0.6"], ["model.gamma=0.5,0.6 is a sweep: add -m"]),  # was Hydra's 6 lines, exit 1
+    (["+experiment=table1,fig3"], ["+experiment=table1,fig3 is a sweep: add -m"]),
+    (["hydra.foo=1"], ["hydra.foo: Key 'foo' not in 'HydraConf'"]),
+    (["hydra/launcher=nosuch"], ["Could not find 'hydra/launcher/nosuch'"]),
+    (["-m", "hydra.job.name=a,b"], ["hydra.job.name=a,b: Hydra's own settings cannot be swept"]),
+    (["-m", "noise.level=interval(0,1)"], ["not interval()"]),
+    (["--bogus"], ["unrecognized arguments: --bogus"]),
+    (["--dry-run", "--cfg", "job"], ["--dry-run cannot be combined with --cfg"]),
+    (["--resolve"], ["--resolve goes with --cfg or --help"]),
+    # every job of a sweep is checked first: job 0 ran to its end before job 1 failed in fit
+    (["-m", "model.gamma_period=0.05,1e15"], ["model.gamma_period must be short enough", "1e+15"]),
+    # with Hydra's --config-name the precheck was skipped: a run folder was made first
+    (["--config-name", "config", "model.gamma=2"], ["model.gamma must be in [0, 1), got 2.0"]),
+    (["-m", "--config-name", "config", "model.gamma=0.5,2"], ["model.gamma must be in [0, 1), got 2.0"]),
+    (["model.gamma=2", "-cn", "config"], ["model.gamma must be in [0, 1), got 2.0"]),
+])
+def test_command_lines_hydra_would_refuse_or_run_badly_are_one_line_before_any_work(monkeypatch, capsys, out,
+                                                                                     args, needles):
+    refused_before_work(monkeypatch, capsys, out, *TINY, *args, needles=needles)
+
+
+def test_hydra_s_own_commands_are_left_to_hydra(monkeypatch, capsys, out):
+    """--cfg prints the config and runs nothing (and checks nothing: it is Hydra's)."""
+    code, stdout, err = cli(monkeypatch, capsys, "--cfg", "job", f"paths.out={out}", "trials=3")
+    assert code == 0 and "trials: 3" in stdout and not err, err
+    assert not out.exists()
+
+
+def test_the_precheck_reads_the_configs_of_config_dir(monkeypatch, capsys, tmp_path, out):
+    """-cd adds a folder of one's own experiments, searched after conf/: the precheck composes with it."""
+    mine = tmp_path / "mine" / "experiment"
+    mine.mkdir(parents=True)
+    (mine / "mine.yaml").write_text("# @package _global_\nexperiment: mine\ntrials: 1\n")
+    refused_before_work(monkeypatch, capsys, out, "+experiment=mine", needles=("experiment must be one of",))
+    code, stdout, err = cli(monkeypatch, capsys, "--dry-run", "-cd", str(tmp_path / "mine"), f"paths.out={out}",
+                            "+experiment=mine", "data.n_samples=400", "eval.duration=1.0")
+    assert code == 0 and "(1 job(s); nothing was run)" in stdout and "trials                 0       1" in stdout, err
+    refused_before_work(monkeypatch, capsys, out, "-cd", str(tmp_path / "mine"), "+experiment=mine", "+trails=2",
+                        needles=("trails is not a key of the config",))
+
+
+@pytest.mark.parametrize("args", [["data.mcap=1"], ["data.mcap=abc"]])
+def test_a_scalar_data_mcap_is_one_line(monkeypatch, capsys, out, files, args):
+    """AttributeError: 'int' object has no attribute 'keys', a traceback."""
+    for path in (files["good"], SAMPLE_MCAP):
+        refused_before_work(monkeypatch, capsys, out, *FIT, f"data.path={path}", *args,
+                            needles=("data.mcap must be a mapping of MCAP import arguments",))
+
+
+def test_a_gamma_period_too_long_for_an_mcap_s_sample_period_is_a_user_error(monkeypatch, capsys, out, files):
+    """The file's sample period is known before any stage (a .parquet; an .mcap with a grid), or
+    right after the import: then the run stops there, as for a wrong width, not with 'this is a
+    bug in lwlspi' from the fit stage."""
+    refused_before_work(monkeypatch, capsys, out, *FIT, f"data.path={files['good']}", "model.gamma_period=1e20",
+                        needles=("model.gamma_period must be short enough", "(0.05 s / 1e+20 s)"))
+    refused_before_work(monkeypatch, capsys, out, *FIT, f"data.path={SAMPLE_MCAP}", "model.gamma_period=1e20",
+                        "+data.mcap.sample_period=0.025", needles=("(0.025 s / 1e+20 s)",))
+    code, _, err = cli(monkeypatch, capsys, f"paths.out={out}", *FIT, f"data.path={SAMPLE_MCAP}",
+                       "model.gamma_period=1e20")
+    one_line(code, err, "model.gamma_period must be short enough", "error.json")
+    failed_run(out)
+    assert not (out / ".cache" / "fit").exists()
 
 
 # =============================================================================================

@@ -273,3 +273,103 @@ def test_the_command_line_wins_in_a_real_run_too(tmp_path):
                         "data.n_episodes=2", "data.n_steps=60", "eval.duration=0.1")
     summary = Path(proc.stdout.strip().splitlines()[-1].removeprefix("summary: "))
     assert pl.read_parquet(summary.parent / "metrics.parquet")["n_iter"].to_list() == [2] * 5
+
+
+# Each was accepted (and run on the defaults, or silently ignored), or passed here and then
+# crashed a stage with a traceback.
+REFUSED = [
+    (["noise.on=null"], "noise.on must be a non-empty list of y and j (what gets the noise), got None"),
+    (["noise.on=1"], "noise.on must be a non-empty list of y and j (what gets the noise), got 1"),
+    (["noise.on=[x]"], "noise.on must be a non-empty list of y and j (what gets the noise), got ['x']"),
+    (["+data.n_episode=5"], "data.n_episode is not a key of data; the keys are episodes_factor, export, hold, "
+                            "mcap, n_episodes, n_samples, n_steps, path (conf/data/)"),
+    (["+noise.lvl=0.1"], "noise.lvl is not a key of noise; the keys are level, on (conf/noise/)"),
+    (["+eval.per_iteraton=true"], "eval.per_iteraton is not a key of eval; the keys are control_every, "),
+    (["+trails=2"], "trails is not a key of the config; the keys are data, description, eval, experiment, "),
+    (["+task.model.gama=0.5"], "task.model.gama is not a key of task.model; the keys are gamma, gamma_period, "
+                               "sigma2, w_min (conf/task/pendulum.yaml)"),
+    (["+paths.outt=/tmp"], "paths.outt is not a key of paths"),
+    (["data.mcap=1"], "data.mcap has no effect on task=pendulum (it is read by task=from_dataset), got 1"),
+    (["+data.mcap.observation_topic=/y"], "data.mcap has no effect on task=pendulum (it is read by "
+                                          "task=from_dataset), got {'observation_topic': '/y'}: remove it"),
+    (["model.gamma_period=1e15"], "model.gamma_period must be short enough for a discount per sample below 1, "
+                                  "got 1e+15 s: gamma ** (dt / gamma_period) = 0.85 ** (0.025 s / 1e+15 s) "
+                                  "rounds to 1.0"),
+    (["model.gamma_period=1e16"], "model.gamma_period must be short enough"),
+    (["task=door_pull", "model.gamma_period=1e13"], "0.9 ** (0.005 s / 1e+13 s) rounds to 1.0"),
+    (["+task.params.dt=1e-9"], "eval.duration / the pendulum's sample period (10 s / 1e-09 s) asks for 10 x "
+                               "1e+10 rollout samples, above the limit of 1e+07 (memory)"),
+    (["seed=9223372036854775808"], "seed must be an integer >= 0 (below 2^63), got 9223372036854775808"),
+    (["+experiment=best_pendulum", "model.mirror=[1]"], "model.mirror must be null or [S_y, S_u]"),
+    (["+experiment=best_pendulum", "model.mirror=abc"], "model.mirror must be null or [S_y, S_u]"),
+    (["+experiment=best_pendulum", "model.mirror=[[1,-1],[-1]]"],
+     "model.mirror must give one sign per observation (3) and per command (1) dimension"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "message"), REFUSED)
+def test_misspelt_keys_wrong_types_and_sizes_are_refused_before_any_stage(overrides, message):
+    with pytest.raises(config.ConfigError, match=re.escape(message)) as e:
+        config.check(config.compose(overrides))
+    assert "model.gamma must" not in str(e.value)  # (gamma_period=1e16 blamed the gamma the user never set)
+
+
+@pytest.mark.parametrize("overrides", [
+    ["seed=9223372036854775807"],  # 2^63 - 1: float() made it 2^63
+    ["model.gamma_period=1e12"],  # 0.85 ** (0.025 / 1e12) is still below 1
+    ["+task.params.dt=1e-4"],  # 10 starts x 1e5 steps: within the limit
+    # the documented `+` keys: the system's parameters, an experiment (README, docs/, conf/experiment/)
+    ["+task.params.sensor=wrapped"], ["+task.params.sensor=cos_sin"], ["++task.params.sensor=cos_sin"],
+    ["+task.params.test_starts=even"], ["+task.params.t_up_angle=raw"],
+    ["task=door_pull", "+task.params.gap=chord"], ["task=door_pull", "+task.params.handle_radius=0.7"],
+    ["+experiment=best_pendulum", "model.mirror=[[1,-1,-1],[-1]]"],
+    ["launcher=submitit_slurm", "+hydra.launcher.additional_parameters.constraint=avx2"],
+])
+def test_valid_and_documented_added_keys_are_accepted(overrides):
+    config.check(config.compose(overrides))
+
+
+def test_documented_mcap_keys_are_accepted_for_an_mcap_log():
+    sample = Path(__file__).resolve().parent.parent / "datasets" / "samples" / "pendulum_rollout.mcap"
+    config.check(config.compose(DATASET_SETTINGS + [f"data.path={sample}", "+data.mcap.observation_topic=/observation",
+                                                    "+data.mcap.sample_period=0.025",
+                                                    '+data.mcap.action={topic: /command, field: values}']))
+
+
+def test_integer_mirror_signs_are_the_float_form_s_key():
+    """docs/beyond.md writes model.mirror: [[1, -1, -1], [-1]]; the committed best_pendulum entries
+    are keyed by the float form of conf/experiment/best_pendulum.yaml."""
+    def fit_params(*extra):
+        [(_, one)] = config.check(config.compose(["+experiment=best_pendulum", *extra]))
+        return model_params(one, 0.025)
+
+    base = fit_params()
+    assert base["switches"]["mirror"] == [[1.0, -1.0, -1.0], [-1.0]]
+    assert fit_params("model.mirror=[[1,-1,-1],[-1]]") == base
+    assert all(isinstance(s, float) for part in fit_params("model.mirror=[[1,-1,-1],[-1]]")["switches"]["mirror"]
+               for s in part)
+
+
+@pytest.mark.parametrize("value", ["1", "abc"])
+def test_a_scalar_data_mcap_is_refused_for_a_user_s_file(tmp_path, value):
+    """config.py read data.mcap's keys: AttributeError 'int' object has no attribute 'keys'."""
+    import warnings
+
+    sample = Path(__file__).resolve().parent.parent / "datasets" / "samples" / "pendulum_rollout.mcap"
+    for path in (_plain_log(tmp_path / "log.parquet"), sample):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with pytest.raises(config.ConfigError, match=re.escape(f"data.mcap must be a mapping of MCAP import "
+                                                                   f"arguments, got {value if value == '1' else repr(value)}")):
+                config.check(config.compose(DATASET_SETTINGS + [f"data.path={path}", f"data.mcap={value}"]))
+
+
+def test_gamma_period_is_checked_at_the_file_s_sample_period(tmp_path):
+    import warnings
+
+    log = _plain_log(tmp_path / "log.parquet")  # time steps of 0.05 s
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        config.check(config.compose(DATASET_SETTINGS + [f"data.path={log}", "model.gamma_period=1e12"]))
+        with pytest.raises(config.ConfigError, match=re.escape("0.9 ** (0.05 s / 1e+16 s) rounds to 1.0")):
+            config.check(config.compose(DATASET_SETTINGS + [f"data.path={log}", "model.gamma_period=1e16"]))

@@ -177,3 +177,16 @@ def test_progress_is_logged_when_not_on_a_terminal(pipeline_out):
     assert lines and lines[-1].startswith("9/9 stages computed (")  # 2 trials x 4 stages + the table
     logfile = next((pipeline_out / "outputs").rglob("pipeline.log"))
     assert sum("stages computed" in x for x in logfile.read_text().splitlines()) == len(lines)
+
+
+def test_a_run_with_config_dir_validates_inside_the_app_too(pipeline_out, tmp_path):
+    """-cd FOLDER (an experiment of one's own), given between overrides (Hydra's parser refused
+    that: 'unrecognized arguments'): checked before Hydra starts and again in the job, against
+    the same configs."""
+    mine = tmp_path / "mine" / "experiment"
+    mine.mkdir(parents=True)
+    (mine / "mine.yaml").write_text("# @package _global_\nexperiment: mine\nmodel:\n  max_iter: 2\n")
+    proc = run_pipeline(pipeline_out, *PIPELINE_TINY, "-cd", str(tmp_path / "mine"), "+experiment=mine")
+    summary = Path(proc.stdout.strip().splitlines()[-1].removeprefix("summary: "))
+    assert pl.read_parquet(summary.parent / "metrics.parquet")["n_iter"].to_list() == [2, 2]
+    assert read_runs(pipeline_out)["experiment"].to_list() == ["mine"]

@@ -75,3 +75,39 @@ def test_a_sweep_from_an_experiment_file_is_checked_and_dry_run_as_hydra_runs_it
     proc = run_pipeline(pipeline_out, *overrides, "--dry-run", multirun=True)
     assert f"({n_jobs} job(s); nothing was run)" in proc.stdout
     assert not any(pipeline_out.iterdir())
+
+
+def _dry_run(out, *overrides) -> tuple[str, dict[str, tuple[int, int]]]:
+    """`-m ... --dry-run`: its header and, per stage, (cached, to run)."""
+    lines = run_pipeline(out, *overrides, "--dry-run", multirun=True).stdout.splitlines()
+    return lines[0], {name: (int(a), int(b)) for name, a, b in (line.split() for line in lines[1:])}
+
+
+def test_dry_run_counts_a_stage_shared_by_jobs_once(pipeline_out):
+    """The jobs of a noise.level sweep share their generated data: the sweep computes 16 stages
+    (2 generate, 2 x 2 noise, fit, evaluate, 2 trials tables), not the 18 the per-job sum said."""
+    header, rows = _dry_run(pipeline_out, *PIPELINE_TINY, "noise.level=0.1,0.2")
+    assert "(2 job(s); nothing was run)" in header
+    assert rows["generate"] == (0, 2) and rows["noise"] == (0, 4) and rows["total"] == (0, 16)
+    run_pipeline(pipeline_out, *PIPELINE_TINY, "noise.level=0.1,0.2", multirun=True)
+    assert _dry_run(pipeline_out, *PIPELINE_TINY, "noise.level=0.1,0.2")[1]["total"] == (16, 0)
+    _, rows = _dry_run(pipeline_out, "+experiment=fig4_noise")  # 6 jobs of 20 trials on the same data
+    assert rows["generate"] == (0, 20) and rows["noise"] == (0, 120)
+
+
+@pytest.mark.parametrize(("overrides", "n_jobs"), [
+    (["task=glob(door_pu*)"], 4),                     # door_pull, door_pull_closer, door_push, door_push_obstacle
+    (["task=choice(pendulum,door_push)"], 2),
+    (["+experiment=glob(fig4*)"], 2),                 # as Hydra: a swept experiment's own sweep is not read
+    (["seed=range(0,3)", "noise.level=0,0.1"], 6),
+])
+def test_choice_range_and_glob_sweeps_are_checked_as_hydra_expands_them(pipeline_out, overrides, n_jobs):
+    """task and experiment values were split on ',' by hand: glob()/choice() were 'not a task'."""
+    header, _ = _dry_run(pipeline_out, *PIPELINE_TINY, *overrides)
+    assert f"({n_jobs} job(s); nothing was run)" in header
+    assert not any(pipeline_out.iterdir())
+
+
+def test_a_glob_that_matches_no_task_is_refused(pipeline_out):
+    proc = run_pipeline(pipeline_out, *PIPELINE_TINY, "task=glob(nope*)", "--dry-run", multirun=True, check=False)
+    assert proc.returncode == 2 and "the sweep has no jobs" in proc.stderr and "Traceback" not in proc.stderr
