@@ -488,7 +488,7 @@ def _booleans(cfg: DictConfig) -> None:
 # would be silently ignored, so it is refused.
 _ONLY = {"dataset": {"eval.holdout_fraction": 0.2, "data.path": None, "data.mcap": {}},
          "simulator": {"data.episodes_factor": 1, "data.n_samples": None, "eval.control_every": 1,
-                       "eval.per_iteration": False}}
+                       "eval.per_iteration": False, "eval.save_rollouts": True, "data.export": True}}
 
 
 # Keys of the simulated tasks whose value is the task's own (task=from_dataset: null, none read)
@@ -497,6 +497,13 @@ _TASK_OWN = ("data.n_episodes", "data.n_steps", "data.hold", "eval.duration")
 
 def _no_effect(cfg: DictConfig, source: str) -> None:
     if source == "dataset":
+        params = _get(cfg, "task.params")
+        if params:  # (a simulated task's system checks its own)
+            from pipeline.params import plain
+
+            raise ConfigError(f"task.params has no effect on task={_get(cfg, 'task.name')} (they are a "
+                              f"simulated system's parameters; there is no system), got {plain(params)!r}: "
+                              "remove them")
         for key in _TASK_OWN:
             value, own = OmegaConf.select(cfg, key), OmegaConf.select(cfg, "task." + key)
             if value != own:
@@ -656,6 +663,15 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     if len(set(labels)) != len(labels):
         raise ConfigError(f"tasks: labels must be unique, got {labels}")
     return out
+
+
+def run_tasks(config: DictConfig, overrides: Sequence[str] = ()) -> list[tuple[str, DictConfig]]:
+    """`expand_tasks` of a run's saved config, its command line `overrides` (the run folder's
+    .hydra/overrides.yaml) winning over a task entry's own overrides, as they did in the run."""
+    cfg = OmegaConf.create(OmegaConf.to_container(config, resolve=False))
+    _CLI_KEYS[id(cfg)] = override_keys([str(o) for o in overrides])
+    weakref.finalize(cfg, _CLI_KEYS.pop, id(cfg), None)
+    return expand_tasks(cfg)
 
 
 def check(cfg: DictConfig) -> list[tuple[str, DictConfig]]:

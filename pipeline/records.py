@@ -51,11 +51,18 @@ def package_versions() -> dict[str, str]:
 
 
 def git_revision() -> dict:
-    """{"revision": sha or None, "dirty": bool or None} of the project checkout."""
+    """{"revision": sha or None, "dirty": bool or None} of the project checkout; None, None for an
+    installed package (no checkout) or a copy of the sources that is no git work tree of its own
+    (the revision of an enclosing repository is not that of the code)."""
     def git(*args):
         return subprocess.run(["git", "-C", str(P.PROJECT_ROOT), *args], capture_output=True,
                               text=True, timeout=10)
+    if not P.SOURCE_CHECKOUT:
+        return {"revision": None, "dirty": None}
     try:
+        top = git("rev-parse", "--show-toplevel")
+        if top.returncode != 0 or Path(top.stdout.strip()).resolve() != Path(P.PROJECT_ROOT).resolve():
+            return {"revision": None, "dirty": None}
         rev = git("rev-parse", "HEAD")
         if rev.returncode != 0:
             return {"revision": None, "dirty": None}

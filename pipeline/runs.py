@@ -650,6 +650,30 @@ def _flatten(doc, prefix="") -> dict:
     return out
 
 
+def _label_config(folder: Path, label: str) -> dict:
+    """The flattened config that one task label of a run ran with: for a run of several tasks
+    (e.g. +experiment=table1) the entry of that label, expanded from the run's unresolved config
+    and command line (.hydra/) as the run expanded it (the run's config.yaml is resolved for its
+    default task); else the run's config.yaml. {} when the folder has neither."""
+    saved, hydra = folder / P.RUN_CONFIG, folder / ".hydra"
+    doc = yaml.safe_load(saved.read_text()) if saved.is_file() else None
+    if not (isinstance(doc, dict) and doc.get("tasks") and (hydra / "config.yaml").is_file()):
+        return _flatten(doc) if isinstance(doc, dict) else {}
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    from pipeline.config import ConfigError, run_tasks
+
+    try:
+        overrides = yaml.safe_load((hydra / "overrides.yaml").read_text()) if (hydra / "overrides.yaml").is_file() else []
+        for name, one in run_tasks(OmegaConf.load(hydra / "config.yaml"), overrides or []):
+            if name == label:
+                return _flatten(OmegaConf.to_container(one, resolve=True))
+    except (ConfigError, OmegaConfBaseException, OSError, yaml.YAMLError):
+        pass
+    return _flatten(doc)  # (the run's files do not expand: its resolved config, as before)
+
+
 def compare(frame: pl.DataFrame, runs: list[str], out: Path | None = None) -> tuple[pl.DataFrame, pl.DataFrame]:
     """(metrics, config differences) of some runs, one column per run (and task label), in
     the order given. A run is a run_id or its folder (as ``show`` takes it)."""
@@ -669,9 +693,7 @@ def compare(frame: pl.DataFrame, runs: list[str], out: Path | None = None) -> tu
         name = f"{r['run_id']} [{r['label']}]"
         metrics[name] = [None if r[c] is None else f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c])
                          for c in metric_cols]
-        folder = row_folder(r, out)
-        cfg_path = (folder or Path(r["run_dir"] or "")) / P.RUN_CONFIG
-        configs[name] = _flatten(yaml.safe_load(cfg_path.read_text())) if cfg_path.exists() else {}
+        configs[name] = _label_config(row_folder(r, out) or Path(r["run_dir"] or ""), r["label"])
     keys = sorted(set().union(*[set(c) for c in configs.values()])) if configs else []
     differing = [k for k in keys if not k.startswith("paths.")
                  and len({json.dumps(c.get(k), default=str) for c in configs.values()}) > 1]
@@ -1069,9 +1091,14 @@ def _command(parser, args, out: Path) -> int:
         return 0
     if frame.is_empty():
         found = len(run_folders(out))
-        print(f"no runs recorded under {P.Paths.under(out).run_table}"
-              + (f"; {found} run folder(s) found: `python -m pipeline.runs rebuild --out {out}` indexes them"
-                 if found else ""))
+        said = (f"no runs recorded under {P.Paths.under(out).run_table}"
+                + (f"; {found} run folder(s) found: `python -m pipeline.runs rebuild --out {out}` indexes them"
+                   if found else ""))
+        if args.command in ("compare", "plot") or args.sweep:  # they name runs or a sweep: unknown
+            wanted = ", ".join(args.args) if args.command in ("compare", "plot") else args.sweep
+            print(f"error: unknown run(s) or sweep {wanted}: {said}", file=sys.stderr)
+            return 2
+        print(said)
         return 0
     if args.command == "compare":
         if len(args.args) < 2:

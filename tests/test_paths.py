@@ -80,3 +80,25 @@ def test_metrics_paths_are_stored_relative_to_the_run_folder_and_found_from_it(t
     assert records.resolve_output(moved, old) == moved / "policies" / "policies" / "trial0.npz"
     assert records.resolve_output(moved, "/elsewhere/x.npz") == Path("/elsewhere/x.npz")
     assert records.resolve_output(moved, None) is None
+
+
+def test_the_git_revision_is_the_checkout_s_own_or_none(tmp_path, monkeypatch):
+    """provenance's git revision: the project's when it is a git work tree of its own; None for
+    an installed package, and for sources inside another repository (its HEAD is not theirs)."""
+    import subprocess
+
+    from pipeline import paths as P
+
+    real = records.git_revision()
+    assert (real["revision"] is not None) == (Path(P.PROJECT_ROOT) / ".git").exists()
+    outer = tmp_path / "outer"
+    (outer / "site-packages").mkdir(parents=True)
+    subprocess.run(["git", "init", "-q", str(outer)], check=True)
+    subprocess.run(["git", "-C", str(outer), "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q",
+                    "--allow-empty", "-m", "x"], check=True)
+    monkeypatch.setattr(P, "PROJECT_ROOT", outer / "site-packages")
+    assert records.git_revision() == {"revision": None, "dirty": None}
+    monkeypatch.setattr(P, "PROJECT_ROOT", outer)
+    assert records.git_revision()["revision"] is not None  # its own work tree
+    monkeypatch.setattr(P, "SOURCE_CHECKOUT", False)  # an installed package
+    assert records.git_revision() == {"revision": None, "dirty": None}

@@ -704,6 +704,38 @@ def test_compare_takes_ids_or_folders_in_the_order_given(recorded, capsys):
     assert "unknown run id(s): no/such/run" in capsys.readouterr().err
 
 
+def test_compare_shows_each_task_label_s_own_config(tmp_path):
+    """A run of several tasks: each label's column holds the config it ran with (its task file
+    and its entry's overrides), not the run's config.yaml, which is resolved for the default
+    task (pendulum: every label showed task.name=pendulum and sigma2 0.125)."""
+    out = tmp_path / "out"
+    run_pipeline(out, *TINY[1:], "trials=1", "task=door_swing")
+    run_pipeline(out, *TINY[1:], "trials=1",
+                 "tasks=[{task: door_pull}, {task: door_swing, label: swing, overrides: ['model.w_min=0.2']}]")
+    frame = R.read_runs(out)
+    single, multi = frame["run_id"].unique(maintain_order=True).to_list()
+    _, diff = R.compare(frame, [single, multi], out)
+    rows = {r[0]: r[1:] for r in diff.iter_rows()}
+    assert rows["task.name"] == ("door_swing", "door_pull", "door_swing")
+    door_swing_w_min = str(config.load_task("door_swing").model.w_min)
+    assert rows["model.w_min"][0] == door_swing_w_min and rows["model.w_min"][2] == "0.2"
+    assert "model.sigma2" not in rows  # the doors' sigma2 in every column
+
+
+def test_an_empty_table_names_the_runs_it_was_asked_for(tmp_path, capsys):
+    """compare, plot and --sweep name runs or a sweep: on an empty table they are unknown (exit 2,
+    as on a table without them); a plain listing says there are none (exit 0)."""
+    out = tmp_path / "empty"
+    out.mkdir()
+    for argv in (["compare", "nope1", "nope2"], ["plot", "multirun/x", "--x", "noise.level"],
+                 ["--sweep", "multirun/x"]):
+        assert R.main(["--out", str(out), *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("error: unknown run(s) or sweep") and "no runs recorded" in err and err.count("\n") == 1
+    assert R.main(["--out", str(out)]) == 0
+    assert "no runs recorded" in capsys.readouterr().out
+
+
 def test_rebuild_refuses_an_out_that_does_not_exist(tmp_path, capsys):
     missing = tmp_path / "typo"
     with pytest.raises(SystemExit) as info:
