@@ -155,10 +155,17 @@ def system_params(cfg: DictConfig) -> dict:
 
 
 def data_params(cfg: DictConfig) -> dict:
+    """The babbling's size: the effective number of trajectories (so 5 x factor 7 and 35 x factor
+    1 share a cache entry), or, where data.n_samples sets the size, the effective number of
+    samples (n_samples x factor: Table I's 7-fold data of the swing door) and no n_episodes,
+    which then changes nothing (so it keys nothing)."""
     d = cfg.data
-    # the effective number of trajectories, so 5 x factor 7 and 35 x factor 1 share a cache entry
-    return {"n_episodes": int(d.n_episodes) * int(d.episodes_factor), "n_steps": int(d.n_steps),
-            "hold": int(d.hold), "n_samples": None if d.n_samples is None else int(d.n_samples)}
+    factor = int(d.episodes_factor)
+    if d.n_samples is None:
+        return {"n_episodes": int(d.n_episodes) * factor, "n_steps": int(d.n_steps), "hold": int(d.hold),
+                "n_samples": None}
+    return {"n_episodes": None, "n_steps": int(d.n_steps), "hold": int(d.hold),
+            "n_samples": int(d.n_samples) * factor}
 
 
 def noise_params(cfg: DictConfig) -> dict:

@@ -189,6 +189,19 @@ def test_an_integer_action_space_draws_each_integer_of_low_to_high_equally_often
     np.testing.assert_array_equal(u[0], rng.integers([-1, -1, 0], [2, 2, 0], endpoint=True))
 
 
+def test_run_policy_sends_an_integer_action_space_the_nearest_integer():
+    """A policy's 1.7 on an integer Box is 2 (the dtype cast truncated it to 1), -0.6 is -1."""
+    sent = []
+
+    class Recording(_Counter):
+        def step(self, action):
+            sent.append(np.array(action))
+            return np.zeros(1), 0.0, False, False, {}
+
+    run_policy(Recording(), lambda y: np.array([[1.7, -0.6, 0.4]]), n_episodes=1, seed=0, max_steps=2)
+    assert [a.tolist() for a in sent] == [[2, -1, 0], [2, -1, 0]]
+
+
 def test_a_float_action_space_still_draws_uniform_floats(env):
     """The draw of a float Box is unchanged: the first command is rng.uniform(low, high)."""
     data = babble_env(env, np.random.default_rng(5), n_episodes=1, n_steps=3)

@@ -41,6 +41,21 @@ def test_every_experiment_composes_and_expands(experiment):
         OmegaConf.to_container(one, resolve=True)
 
 
+def test_n_samples_sets_the_size_times_the_factor_and_n_episodes_keys_nothing():
+    """data.n_samples: n_episodes is not used, so it is not in the generate key (three runs that
+    differed only by it wrote three identical data sets); episodes_factor multiplies the samples
+    (table1's swing door keeps its 7-fold data in a small run)."""
+    def size(*overrides):
+        (_, one), = config.check(config.compose(["data.n_samples=400", *overrides]))
+        return data_params(one)
+
+    assert size() == size("data.n_episodes=5") == size("data.n_episodes=7") == \
+        {"n_episodes": None, "n_steps": 400, "hold": 1, "n_samples": 400}
+    assert size("data.episodes_factor=7")["n_samples"] == 2800
+    pairs = dict(config.check(config.compose(["+experiment=table1", "data.n_samples=300"])))
+    assert data_params(pairs["door_swing_extra"])["n_samples"] == 7 * data_params(pairs["door_swing"])["n_samples"]
+
+
 def test_default_is_the_paper_pendulum():
     cfg = config.compose([])
     (label, one), = config.check(cfg)

@@ -194,6 +194,7 @@ def run_policy(env, policy: Callable[[np.ndarray], np.ndarray], n_episodes: int,
 
     policy : any callable y -> u; it gets one flattened observation batched as (1, R)
         and returns (1, Q) (or anything of Q entries); the command is clipped to the bounds
+        (and, for an integer Box, rounded to the nearest integer)
     max_steps : stop an episode after this many steps (None: until the env ends it)
 
     Returns {"returns": sum of rewards, "costs": sum of costs (= -returns),
@@ -214,6 +215,8 @@ def run_policy(env, policy: Callable[[np.ndarray], np.ndarray], n_episodes: int,
                 raise ValueError(f"policy must return {low.size} finite command entries for an "
                                  f"observation of shape (1, R), got {u!r} at step {t} of episode {i}")
             u = np.clip(u, low, high)
+            if np.issubdtype(env.action_space.dtype, np.integer):  # the nearest integer, not truncated towards 0
+                u = np.rint(u)
             obs, reward, terminated, truncated, _ = env.step(u.reshape(shape).astype(env.action_space.dtype))
             total += float(reward)
             t += 1
