@@ -120,19 +120,23 @@ def test_missing_gymnasium_gives_a_clear_error(monkeypatch):
         babble_env("Pendulum-v1", np.random.default_rng(0), n_episodes=1)
 
 
-class _Endless(gym.Env):
-    """No time limit, never terminates; unbounded commands unless given a range."""
+class _Idle(gym.Env):
+    """An environment that stays at 0: no time limit, never terminates, reward 0."""
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(self.observation_space.shape), {}
+
+    def step(self, action):
+        return np.zeros(self.observation_space.shape), 0.0, False, False, {}
+
+
+class _Endless(_Idle):
+    """Unbounded commands unless given a range."""
     observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float64)
 
     def __init__(self, high=np.inf):
         self.action_space = gym.spaces.Box(-high, high, (1,), np.float64)
-
-    def reset(self, seed=None, options=None):
-        super().reset(seed=seed)
-        return np.zeros(2), {}
-
-    def step(self, action):
-        return np.zeros(2), 0.0, False, False, {}
 
 
 def test_an_env_without_a_time_limit_needs_a_step_cap():
@@ -161,17 +165,10 @@ def test_unbounded_commands_get_advice_that_works():
     assert np.abs(babble_env(fixed, rng, 1, n_steps=50).action).max() <= 2.0
 
 
-class _Counter(gym.Env):
+class _Counter(_Idle):
     """An integer Box action space: two commands in -1..2 and a constant 0 (low == high)."""
     observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float64)
     action_space = gym.spaces.Box(np.array([-1, -1, 0]), np.array([2, 2, 0]), (3,), np.int64)
-
-    def reset(self, seed=None, options=None):
-        super().reset(seed=seed)
-        return np.zeros(1), {}
-
-    def step(self, action):
-        return np.zeros(1), 0.0, False, False, {}
 
 
 def test_an_integer_action_space_draws_each_integer_of_low_to_high_equally_often():
