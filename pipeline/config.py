@@ -157,10 +157,10 @@ def _defaults(task: str) -> dict:
     """The config ``python -m pipeline task=TASK`` composes (unresolved): every key a run reads."""
     app = _running_app()
     name = app.job.config_name if app is not None else SOURCE.name
-    key = (tuple(config_folders()), name, task)
-    if key not in _DEFAULTS:
-        _DEFAULTS[key] = OmegaConf.to_container(compose([f"task={task}"]), resolve=False)
-    return _DEFAULTS[key]
+    key = (tuple(config_folders()), name)
+    if key not in _DEFAULTS:  # the groups' keys do not depend on the task: one compose
+        _DEFAULTS[key] = OmegaConf.to_container(compose([]), resolve=False)
+    return {**_DEFAULTS[key], "task": OmegaConf.to_container(load_task(task), resolve=False)}
 
 
 def _unknown_keys(cfg: DictConfig, task: str) -> None:
