@@ -82,7 +82,10 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
 
 
 def _scan(raw):
-    """Rows, (R, Q) and the shard's `chunk_moments` (as _Stream.scan takes them per chunk)."""
+    """Rows, (R, Q) and the shard's `chunk_moments` (as _Stream.scan takes them per chunk); None
+    for a shard of no rows."""
+    if raw is None:
+        return None
     y, u, _, _, _, s = raw
     return y.shape[0], (y.shape[1], u.shape[1]), chunk_moments(y, s)
 
@@ -169,14 +172,19 @@ def _fit(model, shards, client):
     # hash=False: fresh keys per fit (content-hashed keys of an earlier fit of the same shards
     # may still be in release on the scheduler: "lost dependencies")
     data = [client.scatter(s, hash=False) if not callable(s) else s for s in shards]
-    raw = [client.submit(read_chunk, model, s, f"shard {i}", f"shard {i}", pure=False)
+    raw = [client.submit(read_chunk, model, s, f"shard {i}", f"shard {i}", True, pure=False)
            for i, s in enumerate(data)]
     scans = client.gather([client.submit(_scan, r, pure=False) for r in raw])
+    # shards of no rows are left out, as fit_chunks leaves out empty chunks (they add nothing)
+    kept = [i for i, sc in enumerate(scans) if sc is not None]
+    if not kept:
+        raise ValueError("every shard is empty: fit needs at least one transition")
+    raw, scans = [raw[i] for i in kept], [scans[i] for i in kept]
     dims = scans[0][1]
-    for i, (_, d, _) in enumerate(scans):
+    for i, (_, d, _) in zip(kept, scans, strict=True):
         if d != dims:
             raise ValueError(f"shard {i}: y and u must have {dims[0]} and {dims[1]} columns as in "
-                             f"shard 0, got {d[0]} and {d[1]}")
+                             f"shard {kept[0]}, got {d[0]} and {d[1]}")
     if model.mirror is not None:  # then the shards' mirror images, in order (fit_chunks' rows)
         signs = check_mirror(model.mirror, *dims)
         images = [client.submit(_mirrored, r, signs, pure=False) for r in raw]

@@ -72,6 +72,19 @@ def test_mirror_on_the_cluster_equals_fit_chunks_with_mirror(client):
         fit_dask(make_model(mirror=([1, -1, -1], [-1])), shards, client=client)
 
 
+def test_empty_shards_are_left_out_as_fit_chunks_leaves_out_empty_chunks(client):
+    y, u, yn, j, t, s = shards_of(2)[0]
+    empty = (y[:0], u[:0], yn[:0], j[:0], t[:0], None)
+    shards = [empty, *shards_of(2), empty]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = make_model(max_memory=None, max_iter=3).fit_chunks(shards)
+        got = fit_dask(make_model(max_iter=3), shards, client=client)
+    assert got.theta_.tobytes() == ref.theta_.tobytes()
+    with pytest.raises(ValueError, match="every shard is empty"):
+        fit_dask(make_model(), [empty, empty], client=client)
+
+
 def test_the_default_is_a_local_cluster_of_two_processes():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

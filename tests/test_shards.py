@@ -196,6 +196,21 @@ def test_a_glob_matching_another_kind_of_file_is_refused(tmp_path):
     assert os.path.basename(shards.shard_paths(tmp_path / "logs")[0]) == "part-000.parquet"
 
 
+def test_a_folder_lists_its_shards_as_the_shell_would_and_refuses_a_folder_among_them(tmp_path):
+    """folder = folder/*.parquet: hidden files (macOS ._part-000.parquet) left out; a sub-folder
+    named x.parquet (a Spark output) is no shard; a glob over folders is sorted as strings."""
+    logs = write_shards(tmp_path / "logs", transitions(), [300])
+    (logs / "._part-000.parquet").write_bytes(b"\0\0")  # AppleDouble junk: not listed
+    assert [p.name for p in shards.shard_paths(logs)] == ["part-000.parquet", "part-001.parquet"]
+    (logs / "zz_spark.parquet").mkdir()
+    with pytest.raises(DatasetError, match="the folder holds .*zz_spark.parquet, which is a folder; fix: move it"):
+        shards.shard_paths(logs)
+    for day in ("day1", "day1-b"):
+        write_shards(tmp_path / "v" / day, transitions(), [300])
+    got = [str(p.relative_to(tmp_path / "v")) for p in shards.shard_paths(f"{tmp_path}/v/*/*.parquet")]
+    assert got == sorted(got) and got[0].startswith("day1-b/")  # "-" sorts before "/"
+
+
 def test_noisy_shards_through_the_pipeline_are_seeded_and_cached(tmp_path):
     folder = write_shards(tmp_path / "logs", transitions(), [250])
     cfg = config.compose([f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={folder}", "noise.level=0.1",

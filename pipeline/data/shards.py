@@ -64,24 +64,27 @@ def is_sharded(spec: str | os.PathLike) -> bool:
 
 
 def shard_paths(spec: str | os.PathLike) -> list[Path]:
-    """The shards of a folder (its *.parquet files) or of a glob, sorted by name.
+    """The shards of a folder (its *.parquet files, as the shell's ``folder/*.parquet``: hidden
+    files left out) or of a glob, sorted as strings.
 
-    Raises DatasetError when nothing matches or a match is not a .parquet file."""
+    Raises DatasetError when nothing matches or a match is not a .parquet file (e.g. a folder
+    named x.parquet)."""
     text = str(Path(str(spec)).expanduser())
-    if Path(text).is_dir():
-        paths = sorted(Path(text).glob("*.parquet"))
-        if not paths:
-            raise DatasetError(f"{spec}: the folder holds no .parquet shard; fix: point data.path "
-                               "at a folder of dataset shards (*.parquet) or at one file")
-    else:
-        paths = sorted(Path(p) for p in glob.glob(text, recursive=True))
-        if not paths:
-            raise DatasetError(f"{spec}: the glob matches no file; fix: check the pattern (quote "
-                               "it on the command line, e.g. data.path='logs/part-*.parquet')")
-        other = [p for p in paths if p.suffix.lower() != ".parquet" or not p.is_file()]
-        if other:
-            raise DatasetError(f"{spec}: the glob matches {other[0]}, which is not a .parquet file; "
-                               "fix: narrow the pattern to the shards, e.g. 'logs/*.parquet'")
+    folder = Path(text).is_dir()
+    pattern = os.path.join(glob.escape(text), "*.parquet") if folder else text
+    paths = [Path(p) for p in sorted(glob.glob(pattern, recursive=True))]
+    if not paths and folder:
+        raise DatasetError(f"{spec}: the folder holds no .parquet shard; fix: point data.path "
+                           "at a folder of dataset shards (*.parquet) or at one file")
+    if not paths:
+        raise DatasetError(f"{spec}: the glob matches no file; fix: check the pattern (quote "
+                           "it on the command line, e.g. data.path='logs/part-*.parquet')")
+    other = [p for p in paths if p.suffix.lower() != ".parquet" or not p.is_file()]
+    if other:
+        what = "a folder" if other[0].is_dir() else "not a .parquet file"
+        raise DatasetError(f"{spec}: {'the folder holds' if folder else 'the glob matches'} {other[0]}, "
+                           f"which is {what}; fix: " + ("move it out of the folder of shards, or give a glob "
+                           "of the shards" if folder else "narrow the pattern to the shards, e.g. 'logs/*.parquet'"))
     return [p.resolve() for p in paths]
 
 
