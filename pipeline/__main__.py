@@ -146,14 +146,28 @@ def jobs(overrides: list[str]) -> list[list[str]]:
     return [list(job) for job in itertools.product(*choices)]
 
 
+def _value(arg: str):
+    """The value of one override as Hydra reads it (quotes and surrounding spaces gone, a list
+    as a list); None for a deletion (~key) or an override Hydra's grammar cannot read."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    try:
+        return OverridesParser.create().parse_override(arg).value()
+    except OverrideParseException:
+        return None
+
+
 def _check_groups(job: list[str]) -> None:
     """A task or experiment that conf/ does not have, named with the ones it has."""
     for arg in job:
-        key, eq, value = arg.lstrip("+~").partition("=")
+        key, eq, _ = arg.lstrip("+~").partition("=")
         if eq and key in ("task", "experiment"):
             names = _config.group_options(key)
-            if value not in names:
-                _fail(f"{key} must be one of {', '.join(names)}, got {value!r}")
+            value = _value(arg)
+            for v in value if isinstance(value, list) else [value]:  # (+experiment=[a,b]: options of a group)
+                if str(v) not in names:
+                    _fail(f"{key} must be one of {', '.join(names)}, got {v!r}")
 
 
 def precheck(overrides: list[str], multirun: bool = False) -> list:
@@ -174,12 +188,14 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
         except UnicodeEncodeError:
             _fail(f"{key}: the value holds bytes that are not UTF-8 (a file name in another encoding?), "
                   "which Hydra cannot read: rename the file, or give a link to it with a UTF-8 name")
-        if eq and key == "hydra.launcher.n_jobs" and not re.fullmatch(r"-?[1-9][0-9]*", value.strip()):
+        if eq and key == "hydra.launcher.n_jobs" and "${" not in value \
+                and not re.fullmatch(r"-?[1-9][0-9]*", value.strip()):  # (an interpolation: Hydra resolves it)
             _fail(f"hydra.launcher.n_jobs must be a whole number of parallel jobs, >= 1 (or -1: one per "
                   f"core), got {value!r}")
     try:
         parsed = OverridesParser.create().parse_overrides(overrides)
-        multirun = multirun or any(o.key_or_group == "hydra.mode" and str(o.value()) == "MULTIRUN" for o in parsed)
+        multirun = multirun or any(o.key_or_group == "hydra.mode"
+                                   and str(o.value()) in ("MULTIRUN", "RunMode.MULTIRUN") for o in parsed)
         sweep = next((o for o in parsed if o.is_sweep_override()), None)
         if sweep is not None and not multirun:
             _fail(f"{sweep.input_line} is a sweep: add -m to run one job per value (a list is written "
@@ -197,6 +213,9 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
         _fail(_parse_error(overrides, e))
     except _config.ConfigError as e:
         _fail(str(e))
+    except (ValueError, AssertionError, AttributeError, TypeError) as e:  # Hydra's own, on odd overrides (=5)
+        _fail(f"the command line does not compose: {str(e).splitlines()[0] if str(e) else type(e).__name__}: "
+              "check the overrides (key=value; see python -m pipeline --hydra-help)")
     if not todo:
         _fail("the sweep has no jobs: a sweep override gives no values (e.g. range(0,0)); give it at "
               "least one value")
@@ -209,6 +228,9 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
             _check_run_dirs(overrides, cfg)
         except _config.ConfigError as e:
             _fail(str(e))
+        except (ValueError, AssertionError, AttributeError, TypeError) as e:  # Hydra's own, on odd overrides
+            _fail(f"the command line does not compose: {str(e).splitlines()[0] if str(e) else type(e).__name__}: "
+                  "check the overrides (key=value; see python -m pipeline --hydra-help)")
         cfgs.append(cfg)
     return cfgs
 
@@ -256,6 +278,8 @@ def _check_run_dirs(job: list[str], cfg) -> None:
         key, _, value = arg.lstrip("+~").partition("=")
         if key not in ("hydra.run.dir", "hydra.sweep.dir"):
             continue
+        parsed = _value(arg)  # as Hydra reads it: "/a b" and '/a b' are /a b
+        value = value if parsed is None else str(parsed)
         if not value.strip():
             raise _config.ConfigError(f"{key} must be a folder, got an empty value: leave it out "
                                       f"(default: under paths.out) or give a folder under {out}")

@@ -477,10 +477,34 @@ def test_multirun_flag_after_the_overrides_is_understood(monkeypatch, capsys, ou
     (["--config-name", "config", "model.gamma=2"], ["model.gamma must be in [0, 1), got 2.0"]),
     (["-m", "--config-name", "config", "model.gamma=0.5,2"], ["model.gamma must be in [0, 1), got 2.0"]),
     (["model.gamma=2", "-cn", "config"], ["model.gamma must be in [0, 1), got 2.0"]),
+    # Hydra's own errors on odd overrides were tracebacks (exit 1)
+    (["=5"], ["the command line does not compose: Config group override must be a string or a list"]),
+    (["-m", '+hydra.sweeper.params.seed="1,2"'], ["the command line does not compose"]),
+    (["task=nosuch "], ["task must be one of", "got 'nosuch'"]),
 ])
 def test_command_lines_hydra_would_refuse_or_run_badly_are_one_line_before_any_work(monkeypatch, capsys, out,
                                                                                      args, needles):
     refused_before_work(monkeypatch, capsys, out, *TINY, *args, needles=needles)
+
+
+@pytest.mark.parametrize("args", [
+    ["task= door_push"], ['task="door_push"'], ["+experiment=[sens_pendulum_clip]"],  # values as Hydra reads them
+    ["hydra.mode=RunMode.MULTIRUN", "seed=1,2"],  # Hydra's enum spelling of the mode
+    ["-m", "seed=1,2", "launcher=joblib", "hydra.launcher.n_jobs=${oc.env:LWLSPI_TEST_NJ}"],  # resolved by Hydra
+])
+def test_command_lines_hydra_runs_pass_the_precheck(monkeypatch, capsys, out, args):
+    """The precheck read the raw text: quotes, spaces, option lists, RunMode.MULTIRUN and
+    interpolations that Hydra takes were refused."""
+    monkeypatch.setenv("LWLSPI_TEST_NJ", "2")
+    code, stdout, err = cli(monkeypatch, capsys, "--dry-run", f"paths.out={out}", *TINY, *args)
+    assert code == 0 and "nothing was run" in stdout, err
+    assert not out.exists()
+
+
+def test_a_quoted_run_dir_under_paths_out_is_taken_as_hydra_reads_it(monkeypatch, capsys, out):
+    code, _, err = cli(monkeypatch, capsys, f"paths.out={out}", *TINY, f'hydra.run.dir="{out}/a b"')
+    assert code == 0, err
+    assert (out / "a b" / "summary.json").is_file()
 
 
 def test_hydra_s_own_commands_are_left_to_hydra(monkeypatch, capsys, out):
