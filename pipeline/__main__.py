@@ -196,6 +196,8 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
         parsed = OverridesParser.create().parse_overrides(overrides)
         multirun = multirun or any(o.key_or_group == "hydra.mode"
                                    and str(o.value()) in ("MULTIRUN", "RunMode.MULTIRUN") for o in parsed)
+        if not multirun:  # a config file may set it (an experiment's `hydra: {mode: MULTIRUN}`)
+            multirun = _config_mode([o.input_line for o in parsed if not o.is_sweep_override()]) == "MULTIRUN"
         sweep = next((o for o in parsed if o.is_sweep_override()), None)
         if sweep is not None and not multirun:
             _fail(f"{sweep.input_line} is a sweep: add -m to run one job per value (a list is written "
@@ -233,6 +235,18 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
                   "check the overrides (key=value; see python -m pipeline --hydra-help)")
         cfgs.append(cfg)
     return cfgs
+
+
+def _config_mode(fixed: list[str]) -> str | None:
+    """hydra.mode as the configs set it ("MULTIRUN", "RUN" or None); None too when they do not
+    compose (the checks of each job say why)."""
+    from omegaconf import OmegaConf
+
+    try:
+        mode = OmegaConf.select(_config.compose(fixed, hydra=True), "hydra.mode")
+    except _config.ConfigError:
+        return None
+    return None if mode is None else str(mode).removeprefix("RunMode.")
 
 
 def _sweeper_overrides(fixed: list[str], overrides: list[str]) -> list[str]:

@@ -706,10 +706,16 @@ def compose(overrides: Sequence[str] = (), hydra: bool = False) -> DictConfig:
             name = app.job.config_name if app is not None else SOURCE.name
             cfg = _compose(config_name=name, overrides=list(overrides), return_hydra_config=hydra)
         else:
-            given = list(overrides)
+            given, primary = list(overrides), SOURCE.folder or CONF_DIR
             if SOURCE.extra is not None:  # --config-dir: searched after the primary folder, as Hydra does
-                given = _with_search_path(given, SOURCE.extra)
-            with initialize_config_dir(config_dir=str(SOURCE.folder or CONF_DIR), version_base="1.3"):
+                if not (primary / f"{SOURCE.name}.yaml").is_file() and (SOURCE.extra / f"{SOURCE.name}.yaml").is_file():
+                    # the primary config itself is in --config-dir (-cd DIR -cn NAME): start there,
+                    # with the primary folder on the search path for what it composes
+                    primary, extra = SOURCE.extra, primary
+                else:
+                    extra = SOURCE.extra
+                given = _with_search_path(given, extra)
+            with initialize_config_dir(config_dir=str(primary), version_base="1.3"):
                 cfg = _compose(config_name=SOURCE.name, overrides=given, return_hydra_config=hydra)
         _CLI_KEYS[id(cfg)] = override_keys(overrides)
         weakref.finalize(cfg, _CLI_KEYS.pop, id(cfg), None)

@@ -507,6 +507,31 @@ def test_a_quoted_run_dir_under_paths_out_is_taken_as_hydra_reads_it(monkeypatch
     assert (out / "a b" / "summary.json").is_file()
 
 
+def test_an_experiment_that_sets_multirun_is_checked_as_a_sweep(monkeypatch, capsys, tmp_path, out):
+    """hydra.mode: MULTIRUN in one's own experiment: its sweep's jobs are checked before any runs
+    (job 0 ran to its end, then job 1 failed, and no aggregate was written)."""
+    mine = tmp_path / "mine"
+    (mine / "experiment").mkdir(parents=True)
+    (mine / "experiment" / "mm.yaml").write_text("# @package _global_\nexperiment: mm\nhydra:\n  mode: MULTIRUN\n"
+                                                 "  sweeper:\n    params:\n      model.gamma: 0.5,1.2\n")
+    refused_before_work(monkeypatch, capsys, out, *TINY, "-cd", str(mine), "+experiment=mm",
+                        needles=("model.gamma must be in [0, 1), got 1.2",))
+    code, stdout, err = cli(monkeypatch, capsys, "--dry-run", "-cd", str(mine), f"paths.out={out}", *TINY,
+                            "+experiment=mm", "model.gamma=0.5,0.6")
+    assert code == 0 and "(2 job(s)" in stdout, err
+
+
+def test_a_primary_config_of_config_dir_is_found(monkeypatch, capsys, tmp_path, out):
+    """-cd DIR -cn NAME with NAME.yaml in DIR (on top of conf/config.yaml): Hydra runs it; the
+    precheck said "Cannot find primary config"."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "mine.yaml").write_text("defaults:\n  - config\n  - _self_\ntrials: 1\n")
+    code, stdout, err = cli(monkeypatch, capsys, "--dry-run", "-cd", str(mine), "-cn", "mine", f"paths.out={out}",
+                            "data.n_samples=400", "eval.duration=1.0")
+    assert code == 0 and "(1 job(s)" in stdout, err
+
+
 def test_hydra_s_own_commands_are_left_to_hydra(monkeypatch, capsys, out):
     """--cfg prints the config and runs nothing (and checks nothing: it is Hydra's)."""
     code, stdout, err = cli(monkeypatch, capsys, "--cfg", "job", f"paths.out={out}", "trials=3")
