@@ -207,9 +207,8 @@ def model_params(cfg: DictConfig, dt: float) -> dict:
         if switches[name] is None:
             del switches[name]
     switches["sigma2"] = floats(switches["sigma2"])
-    if isinstance(switches.get("mirror"), list):  # signs as floats, so [[1, -1], [-1]] is keyed as [[1.0, -1.0], [-1.0]]
-        switches["mirror"] = [[float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v
-                               for v in part] if isinstance(part, list) else part for part in switches["mirror"]]
+    if switches.get("mirror") is not None:  # signs as floats, so [[1, -1], [-1]] is keyed as [[1.0, -1.0], [-1.0]]
+        switches["mirror"] = [floats(part) for part in switches["mirror"]]  # (its form: config._mirror)
     return {"gamma": gamma, "gamma_period": period, "dt": float(dt), "gamma_sample": gamma_sample,
             "u_min": floats(m.u_min), "u_max": floats(m.u_max), "switches": switches}
 
