@@ -488,7 +488,8 @@ def _booleans(cfg: DictConfig) -> None:
 # would be silently ignored, so it is refused.
 _ONLY = {"dataset": {"eval.holdout_fraction": 0.2, "data.path": None, "data.mcap": {}},
          "simulator": {"data.episodes_factor": 1, "data.n_samples": None, "eval.control_every": 1,
-                       "eval.per_iteration": False, "eval.save_rollouts": True, "data.export": True}}
+                       "eval.per_iteration": False, "eval.save_rollouts": True, "data.export": True,
+                       "task.params": {}}}  # (a simulated task's system checks its own params)
 
 
 # Keys of the simulated tasks whose value is the task's own (task=from_dataset: null, none read)
@@ -497,13 +498,6 @@ _TASK_OWN = ("data.n_episodes", "data.n_steps", "data.hold", "eval.duration")
 
 def _no_effect(cfg: DictConfig, source: str) -> None:
     if source == "dataset":
-        params = _get(cfg, "task.params")
-        if params:  # (a simulated task's system checks its own)
-            from pipeline.params import plain
-
-            raise ConfigError(f"task.params has no effect on task={_get(cfg, 'task.name')} (they are a "
-                              f"simulated system's parameters; there is no system), got {plain(params)!r}: "
-                              "remove them")
         for key in _TASK_OWN:
             value, own = OmegaConf.select(cfg, key), OmegaConf.select(cfg, "task." + key)
             if value != own:
@@ -598,6 +592,12 @@ def load_task(name: str) -> DictConfig:
 _CLI_KEYS: dict[int, frozenset[str]] = {}
 
 
+def _set_command_line(cfg: DictConfig, overrides: Sequence[str]) -> None:
+    """Record the keys of `overrides` as cfg's command line (`command_line_keys`), for as long as cfg lives."""
+    _CLI_KEYS[id(cfg)] = override_keys(overrides)
+    weakref.finalize(cfg, _CLI_KEYS.pop, id(cfg), None)
+
+
 def override_keys(overrides) -> frozenset[str]:
     """The dotted keys of overrides such as 'model.gamma=0.5', '+data.mcap.x=1', '~key'."""
     return frozenset(str(o).split("=", 1)[0].lstrip("+~") for o in overrides)
@@ -669,8 +669,7 @@ def run_tasks(config: DictConfig, overrides: Sequence[str] = ()) -> list[tuple[s
     """`expand_tasks` of a run's saved config, its command line `overrides` (the run folder's
     .hydra/overrides.yaml) winning over a task entry's own overrides, as they did in the run."""
     cfg = OmegaConf.create(OmegaConf.to_container(config, resolve=False))
-    _CLI_KEYS[id(cfg)] = override_keys([str(o) for o in overrides])
-    weakref.finalize(cfg, _CLI_KEYS.pop, id(cfg), None)
+    _set_command_line(cfg, [str(o) for o in overrides])
     return expand_tasks(cfg)
 
 
@@ -717,8 +716,7 @@ def compose(overrides: Sequence[str] = (), hydra: bool = False) -> DictConfig:
                 given = _with_search_path(given, extra)
             with initialize_config_dir(config_dir=str(primary), version_base="1.3"):
                 cfg = _compose(config_name=SOURCE.name, overrides=given, return_hydra_config=hydra)
-        _CLI_KEYS[id(cfg)] = override_keys(overrides)
-        weakref.finalize(cfg, _CLI_KEYS.pop, id(cfg), None)
+        _set_command_line(cfg, overrides)
         return cfg
     except (HydraException, OmegaConfBaseException) as e:
         raise ConfigError(composition_error(e)) from None

@@ -235,8 +235,8 @@ def test_a_plain_parquet_file_warns_once_per_run(pipeline_out, tmp_path):
     ("data.n_steps=100", "data.n_steps has no effect on task=from_dataset"),
     ("data.hold=4", "data.hold has no effect on task=from_dataset"),
     ("+data.mcap.sample_period=0.1", "data.mcap.sample_period has no effect on data.path="),
-    ("+task.params.dt=0.001", "task.params has no effect on task=from_dataset (they are a simulated "
-                              "system's parameters; there is no system), got {'dt': 0.001}"),
+    ("+task.params.dt=0.001", "task.params has no effect on task=from_dataset (it is read by the "
+                              "simulated tasks), got {'dt': 0.001}: remove it"),
     ("eval.save_rollouts=false", "eval.save_rollouts has no effect on task=from_dataset (it is read by "
                                  "the simulated tasks), got False"),
     ("data.export=false", "data.export has no effect on task=from_dataset"),
