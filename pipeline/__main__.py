@@ -208,9 +208,11 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
         todo = jobs(overrides)
         for job in todo:
             _check_groups(job)
-        if multirun:  # an experiment's own sweep, as Hydra runs it
+        if multirun:  # an experiment's own sweep, as Hydra runs it (its values checked as well)
             todo = jobs(overrides + _sweeper_overrides([o.input_line for o in parsed if not o.is_sweep_override()],
                                                        overrides))
+            for job in todo:
+                _check_groups(job)
     except OverrideParseException as e:
         _fail(_parse_error(overrides, e))
     except _config.ConfigError as e:
@@ -223,7 +225,6 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
               "least one value")
     cfgs = []
     for job in todo:
-        _check_groups(job)
         try:
             cfg = _config.compose(job)
             _config.check(cfg)
