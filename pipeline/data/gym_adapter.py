@@ -150,7 +150,7 @@ def babble_env(env, rng: np.random.Generator, n_episodes: int, n_steps: int | No
     shape = env.action_space.shape
     # an integer Box draws integers, each of low..high equally likely (a float draw cast to the
     # dtype would truncate towards 0: never high, and 0 twice as often)
-    integer = np.issubdtype(env.action_space.dtype, np.integer)
+    integer = _integer_actions(env)
     if integer:
         low, high = (np.asarray(b).reshape(-1).astype(np.int64) for b in (env.action_space.low,
                                                                           env.action_space.high))
@@ -188,6 +188,11 @@ def babble_env(env, rng: np.random.Generator, n_episodes: int, n_steps: int | No
     )
 
 
+def _integer_actions(env) -> bool:
+    """Whether the env's Box takes integers (its commands are drawn, and sent, as integers)."""
+    return bool(np.issubdtype(env.action_space.dtype, np.integer))
+
+
 def run_policy(env, policy: Callable[[np.ndarray], np.ndarray], n_episodes: int, seed: int,
                max_steps: int | None = None) -> dict[str, np.ndarray]:
     """Run `policy` for `n_episodes` episodes; episode i is reset with seed ``seed + i``.
@@ -204,7 +209,7 @@ def run_policy(env, policy: Callable[[np.ndarray], np.ndarray], n_episodes: int,
     low, high = _box_bounds(env)
     _counts(n_episodes=n_episodes, max_steps_=max_steps)
     max_steps = _episode_cap(env, max_steps, "max_steps")
-    shape = env.action_space.shape
+    shape, integer = env.action_space.shape, _integer_actions(env)
     returns, lengths, ended = [], [], []
     for i in range(int(n_episodes)):
         obs, _ = env.reset(seed=int(seed) + i)
@@ -215,7 +220,7 @@ def run_policy(env, policy: Callable[[np.ndarray], np.ndarray], n_episodes: int,
                 raise ValueError(f"policy must return {low.size} finite command entries for an "
                                  f"observation of shape (1, R), got {u!r} at step {t} of episode {i}")
             u = np.clip(u, low, high)
-            if np.issubdtype(env.action_space.dtype, np.integer):  # the nearest integer, not truncated towards 0
+            if integer:  # the nearest integer, not truncated towards 0
                 u = np.rint(u)
             obs, reward, terminated, truncated, _ = env.step(u.reshape(shape).astype(env.action_space.dtype))
             total += float(reward)
