@@ -614,6 +614,20 @@ def command_line_keys(cfg: DictConfig) -> frozenset[str]:
     return frozenset()
 
 
+_ABSENT = object()
+
+
+def _set_or_delete(cfg: DictConfig, key: str, value) -> None:
+    """cfg's dotted `key` set to `value`; with _ABSENT (a ~key of the command line), removed."""
+    if value is not _ABSENT:
+        OmegaConf.update(cfg, key, value, merge=False, force_add=True)
+        return
+    *parents, leaf = key.split(".")
+    node = OmegaConf.select(cfg, ".".join(parents)) if parents else cfg
+    if isinstance(node, DictConfig) and leaf in node:
+        del node[leaf]
+
+
 def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     """The (label, single-task config) pairs of a run, in order.
 
@@ -622,8 +636,9 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     copy whose ``task`` node is loaded from conf/task/<task>.yaml and whose dotted
     ``overrides`` (``["data.n_episodes=35"]``) are merged on top. Values the user set on the
     command line (e.g. model.gamma=0.5) apply to every entry and win over an entry's own
-    override of the same key; the ``${task.*}`` defaults of the data/model/eval groups
-    re-resolve per task.
+    override of the same key (``task.*`` keys too: they are set on each entry's own task); the
+    ``${task.*}`` defaults of the data/model/eval groups re-resolve per task. A ``task=`` choice
+    on the command line has no effect beside a tasks list, and is refused.
     """
     cli = command_line_keys(cfg)
     base = _plain(cfg)
@@ -633,6 +648,11 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
         return [(str(label), base)]
     if not isinstance(entries, (ListConfig, list)) or len(entries) == 0:
         raise ConfigError("tasks must be null or a non-empty list of {task: NAME, label: TEXT, overrides: [...]}")
+    if "task" in cli:
+        raise ConfigError(f"task={_get(cfg, 'task.name')} has no effect: this run's tasks list (experiment "
+                          f"{base.get('experiment')!r}) names the task of each entry; drop task=, or "
+                          f"add tasks=null to run that task alone")
+    task_keys = sorted(k for k in cli if k.startswith("task."))  # re-applied over each entry's task
     out = []
     for i, entry in enumerate(entries):
         if isinstance(entry, str):
@@ -650,6 +670,8 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
                 raise ConfigError(f"tasks[{i}].overrides: expected 'key=value', got {text!r}")
         own = [str(t) for t in overrides if override_keys([t]) - cli]  # the command line wins
         one = OmegaConf.merge(one, OmegaConf.from_dotlist(own))
+        for key in task_keys:  # the command line's task.* values, set on the entry's own task
+            _set_or_delete(one, key, OmegaConf.select(base, key, default=_ABSENT))
         label = str(entry.get("label") or entry.task)
         try:
             from pipeline.paths import safe_name

@@ -282,6 +282,30 @@ def test_the_command_line_wins_over_an_experiment_entry_s_own_override():
     assert {label: one.data.n_episodes for label, one in pairs}["door_swing_extra"] == 35
 
 
+def test_task_keys_of_the_command_line_reach_every_entry_s_own_task():
+    """Each entry loads its own task, so a task.* value of the command line is set on that task
+    (it was lost with the default task), winning over the entry's own override; ~ removes."""
+    pairs = config.expand_tasks(config.compose(["+experiment=table1", "++task.params.restitution=0.0"]))
+    assert [one.task.params.restitution for _, one in pairs] == [0.0] * 6
+    assert [one.task.name for _, one in pairs][:2] == ["door_pull", "door_push"]
+    (_, own), = config.expand_tasks(config.compose(["+experiment=sens_doors_chord"]))
+    (_, cli), = config.expand_tasks(config.compose(["+experiment=sens_doors_chord", "++task.params.gap=sin"]))
+    assert (own.task.params.gap, cli.task.params.gap) == ("chord", "sin")
+    one = OmegaConf.create({"task": {"params": {"gap": "chord", "hold": 2}}})
+    config._set_or_delete(one, "task.params.gap", config._ABSENT)  # a ~task.params.gap
+    config._set_or_delete(one, "task.params.new", 1.5)
+    assert OmegaConf.to_container(one) == {"task": {"params": {"hold": 2, "new": 1.5}}}
+
+
+def test_a_task_choice_beside_a_tasks_list_is_refused():
+    """task=... cannot choose the task of a run whose experiment lists its tasks: one line, with
+    the way to run that task alone (tasks=null), which works."""
+    with pytest.raises(config.ConfigError, match=r"task=door_push has no effect.*tasks=null"):
+        config.expand_tasks(config.compose(["+experiment=table1", "task=door_push"]))
+    (label, one), = config.expand_tasks(config.compose(["+experiment=table1", "task=door_push", "tasks=null"]))
+    assert one.task.name == "door_push"
+
+
 def test_the_command_line_wins_in_a_real_run_too(tmp_path):
     """The same under the Hydra app (the keys are Hydra's task overrides): the fits ran with
     the command line's max_iter, as the run records say."""
