@@ -10,6 +10,7 @@ import time
 import warnings
 import zipfile
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -26,6 +27,7 @@ from ._errors import (
 from .chunked import ChunkedLSTD, ChunkKernel, chunk_rows, in_memory_bytes, parse_bytes
 from .estimator import Params
 from .features import local_derivatives, n_features, quadratic_features, u_columns
+from .files import atomic_write
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, ScaledSystems, accumulate_einsum, td_bad_rows, td_errors
 from .symmetry import check_mirror, mirror_image, mirror_transitions
@@ -470,11 +472,12 @@ class LWLSPI(Params):
             arrays = self._validate_data(y, u, y_next, j, terminal, sample_weight)
             signs = check_mirror(self.mirror, arrays[0].shape[1], arrays[1].shape[1])
             y, u, y_next, j, terminal, sample_weight = mirror_transitions(*arrays, *signs)
-        data = self._prepare(y, u, y_next, j, terminal, sample_weight)
-        centres = self._allocate(data)                       # Sec. IV-A: the local models
-        self._set_model(data, centres)
-        lstd = self._lstd(data, centres)                      # weights (13), Alg. 1 line 1
-        self._run(lstd, data.M)
+        with self._refit():
+            data = self._prepare(y, u, y_next, j, terminal, sample_weight)
+            centres = self._allocate(data)                   # Sec. IV-A: the local models
+            self._set_model(data, centres)
+            lstd = self._lstd(data, centres)                  # weights (13), Alg. 1 line 1
+            self._run(lstd, data.M)
         return self
 
     def fit_chunks(self, source):
@@ -491,14 +494,31 @@ class LWLSPI(Params):
         source's chunks as they are): the result equals ``fit`` on the concatenated arrays
         to rounding. Returns self.
         """
-        data = _Stream(self, source).scan()
-        budget = parse_bytes(self.max_memory)
-        centres = self._allocate_stream(data)
-        self._set_model(data, centres)
-        K = centres.shape[0]
-        rows = self._chunk_rows or (chunk_rows(budget, K, data.M) if budget else data.N)
-        self._run(self._chunked(data, centres, rows, budget), data.M)
+        with self._refit():
+            data = _Stream(self, source).scan()
+            budget = parse_bytes(self.max_memory)
+            centres = self._allocate_stream(data)
+            self._set_model(data, centres)
+            K = centres.shape[0]
+            rows = self._chunk_rows or (chunk_rows(budget, K, data.M) if budget else data.N)
+            self._run(self._chunked(data, centres, rows, budget), data.M)
         return self
+
+    @contextmanager
+    def _refit(self):
+        """A fit replaces the fitted state whole or not at all: one that raises (bad data, a
+        DivergenceError, a source that changed) leaves the earlier fit, or none, as it was."""
+        def fitted():
+            return {k: v for k, v in vars(self).items() if k.endswith("_") or k == "_initial_policy_lost"}
+
+        before = fitted()
+        try:
+            yield
+        except BaseException:
+            for k in fitted():
+                delattr(self, k)
+            vars(self).update(before)
+            raise
 
     def _run(self, lstd, M) -> None:
         """Alg. 1 lines 2-10 on a pass over the data, then the choice of iterate; lstd closed after."""
@@ -888,8 +908,8 @@ class LWLSPI(Params):
             "obs_shift": self.obs_shift_,
             "obs_scale": self.obs_scale_,
         }
-        with open(path, "wb") as f:
-            np.savez(f, **arrays)
+        # whole or not at all: a failed write (disk full, a size limit) leaves an earlier file as it was
+        atomic_write(path, lambda f: np.savez(f, **arrays))
 
     @classmethod
     def load(cls, path) -> LWLSPI:

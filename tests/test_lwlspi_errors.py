@@ -251,3 +251,54 @@ def test_the_saved_bytes_do_not_depend_on_n_jobs(tmp_path):
         model(n_jobs=n_jobs, max_memory=20_000).fit(y, u, yn, j).save(tmp_path / f"m{n_jobs}.npz")
     assert (tmp_path / "m1.npz").read_bytes() == (tmp_path / "m2.npz").read_bytes()
     assert LWLSPI.load(tmp_path / "m2.npz").n_jobs == 1
+
+
+@pytest.mark.parametrize("path", ["fit", "fit_chunks", "chunked"])
+def test_a_fit_that_raises_leaves_the_earlier_fit_whole(path):
+    """The centres of a failed refit used to stay with the earlier theta (a mixed model, or a
+    raw numpy error from policy()); now a fit replaces the fitted state whole or not at all."""
+    from lwlspi import DivergenceError
+
+    y, u, yn, j = data(200)
+    kw = dict(max_memory=20_000) if path == "chunked" else {}
+    m = model(**kw).fit(y, u, yn, j)
+    before = {k: v for k, v in vars(m).items() if k.endswith("_")}
+    policy = m.policy(y[:5])
+
+    def bad_start(states):
+        raise DivergenceError("stop", 1, "theta", [0])
+
+    m.set_params(initial_policy=bad_start, sigma2=0.5)  # other centres, then the fit raises
+    with pytest.raises(DivergenceError):
+        m.fit_chunks([(y, u, yn, j)]) if path == "fit_chunks" else m.fit(y, u, yn, j)
+    after = {k: v for k, v in vars(m).items() if k.endswith("_")}
+    assert after.keys() == before.keys()
+    assert all(after[k] is before[k] for k in before)
+    assert m.policy(y[:5]).tobytes() == policy.tobytes()
+    fresh = model(initial_policy=bad_start)
+    with pytest.raises(DivergenceError):
+        fresh.fit(y, u, yn, j)
+    with pytest.raises(NotFittedError):
+        fresh.policy(y[:1])
+    assert not [k for k in vars(fresh) if k.endswith("_")]
+
+
+def test_save_is_whole_or_not_at_all(tmp_path, monkeypatch):
+    """A write that fails part way (disk full) leaves the earlier file at the path, and no
+    temporary file beside it; the saved file has the ordinary permissions."""
+    y, u, yn, j = data(100)
+    m = model().fit(y, u, yn, j)
+    target = tmp_path / "m.npz"
+    m.save(target)
+    good = target.read_bytes()
+    assert target.stat().st_mode & 0o777 == 0o666 & ~__import__("lwlspi.files").files.umask()
+
+    def full(file, **arrays):
+        file.write(b"PK partial")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", full)
+    with pytest.raises(OSError, match="No space left"):
+        m.save(target)
+    assert target.read_bytes() == good
+    assert [p.name for p in tmp_path.iterdir()] == ["m.npz"]
