@@ -178,8 +178,20 @@ def fit(params: dict, inputs: dict, out: Path) -> list[str]:
         warnings.simplefilter("always")
         model.fit(y, u, y_next, j, terminal=terminal)
     model.save(out / POLICY)
-    write_json(out / FIT_INFO, fit_info(model, y.shape[0], model.weights(y).sum(axis=0), params, caught))
+    write_json(out / FIT_INFO, fit_info(model, y.shape[0], data_support(model, y), params, caught))
     return [POLICY, FIT_INFO]
+
+
+def data_support(model, y, elements: int = 1 << 20) -> np.ndarray:
+    """sum_n hat w_k(y_n) for every model (K,), in blocks of about `elements` weights: memory
+    bounded in N (the whole (N, K) array was 3 GB at 3e5 rows and 1319 models, past any
+    max_memory). The rows are added in order, as ``model.weights(y).sum(axis=0)`` adds them
+    (numpy sums the rows of a C-ordered array one after another), so the bytes are the same."""
+    step = max(1, elements // model.centres_.shape[0])
+    support = model.weights(y[:step]).sum(axis=0)
+    for a in range(step, y.shape[0], step):
+        support = np.add.reduce(np.concatenate([support[None], model.weights(y[a : a + step])]), axis=0)
+    return support
 
 
 def fit_info(model, n_samples: int, support: np.ndarray, params: dict, caught) -> dict:

@@ -190,3 +190,28 @@ def test_a_run_with_config_dir_validates_inside_the_app_too(pipeline_out, tmp_pa
     summary = Path(proc.stdout.strip().splitlines()[-1].removeprefix("summary: "))
     assert pl.read_parquet(summary.parent / "metrics.parquet")["n_iter"].to_list() == [2, 2]
     assert read_runs(pipeline_out)["experiment"].to_list() == ["mine"]
+
+
+def test_the_data_support_is_summed_in_blocks_with_the_same_bytes():
+    """fit.json's support: the (N, K) weights were made whole (3 GB at 3e5 rows, 1319 models,
+    past max_memory); in blocks of rows the peak is a block's, and the bytes are the same."""
+    import tracemalloc
+
+    from lwlspi import LWLSPI
+    from pipeline.stages import data_support
+
+    rng = np.random.default_rng(3)
+    y = rng.uniform(-2, 2, (20000, 2))
+    u = rng.uniform(-1, 1, (20000, 1))
+    m = LWLSPI(sigma2=0.05, w_min=0.3, gamma=0.5, u_min=-1, u_max=1, max_iter=1)
+    m.fit(y, u, y + 0.01, y[:, 0] ** 2)
+    K = m.centres_.shape[0]
+    assert K > 20
+    full = m.weights(y).sum(axis=0)
+    for elements in (1, 1000, 4096 * K, 10**9):
+        assert data_support(m, y, elements).tobytes() == full.tobytes()
+    tracemalloc.start()
+    data_support(m, y, 1000 * K)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 8 * y.shape[0] * K / 4
