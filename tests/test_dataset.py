@@ -472,6 +472,21 @@ def test_write_refuses_steps_that_go_back(tmp_path, transitions):
     assert not list(tmp_path.iterdir())
 
 
+def test_write_refuses_interleaved_episodes_as_the_reader_does(tmp_path, transitions):
+    # rows of episode 0, then 1, then 0 again: the reader refuses such a file, so no writer makes one
+    order = np.r_[0:5, 40:45, 5:40, 45:len(transitions)]
+    shuffled = Transitions(**{f: getattr(transitions, f)[order] for f in transitions.__dataclass_fields__})
+    message = "an episode is split over several blocks of rows.*row 10 starts episode 0 again.*sort the rows"
+    with pytest.raises(DatasetError, match=message):
+        write_dataset(tmp_path / "split.parquet", shuffled, META)
+    assert not list(tmp_path.iterdir())
+    y = np.arange(4.0)
+    with pytest.raises(DatasetError, match="dataset_from_arrays: an episode is split.*row 2 starts episode 0"):
+        dataset_from_arrays(y, np.ones(4), y + 1, np.zeros(4), episode=[0, 1, 0, 1], dt=0.1)
+    sorted_rows = dataset_from_arrays(y, np.ones(4), y + 1, np.zeros(4), episode=[0, 0, 1, 1], dt=0.1)
+    assert sorted_rows.step.tolist() == [0, 1, 0, 1]
+
+
 def test_steps_may_start_late_or_skip(tmp_path, good_file):
     """A cropped or subsampled log: increasing steps, not from 0 or with gaps, are accepted."""
     def edit(t):

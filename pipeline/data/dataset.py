@@ -164,6 +164,22 @@ def _step_back(episode: np.ndarray, step: np.ndarray) -> str | None:
     return f"row {r}: step {int(step[r])} follows step {int(step[r - 1])} within episode {int(episode[r])}"
 
 
+def _split_episode(episode: np.ndarray) -> str | None:
+    """The first row that starts a second block of rows of an episode, said as a phrase; None if
+    the rows of every episode are contiguous."""
+    starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]]) if episode.size else episode
+    _, first = np.unique(episode[starts], return_index=True)
+    again = np.setdiff1d(np.arange(starts.size), first)
+    if not again.size:
+        return None
+    r = int(starts[again[0]])
+    return f"row {r} starts episode {int(episode[r])} again after other episodes' rows"
+
+
+SPLIT_EPISODE = ("an episode is split over several blocks of rows; the rows of each episode must be "
+                 "contiguous and in step order")
+
+
 def _check_transitions(transitions: Transitions, where: str) -> tuple[int, int, int]:
     """Shapes of a Transitions; raises DatasetError naming the field and what was found."""
     if not isinstance(transitions, Transitions):
@@ -181,6 +197,11 @@ def _check_transitions(transitions: Transitions, where: str) -> tuple[int, int, 
             raise DatasetError(f"{where}: field {name!r} must have shape ({n}, width), found {a.shape}")
         if widths.setdefault(key, a.shape[1]) != a.shape[1]:
             raise DatasetError(f"{where}: field {name!r} has width {a.shape[1]}, expected {widths[key]}")
+    split = _split_episode(np.asarray(transitions.episode))
+    if split:  # the reader refuses such a file (_check_table): it is never written
+        raise DatasetError(f"{where}: {SPLIT_EPISODE} ({split}); fix: sort the rows by (episode, "
+                           "step), e.g. order = np.lexsort((step, episode)) and index every array "
+                           "with it")
     back = _step_back(np.asarray(transitions.episode), np.asarray(transitions.step))
     if back:
         raise DatasetError(f"{where}: {back}; fix: the steps of an episode must increase (sort "
@@ -806,11 +827,8 @@ def _check_table(path: Path, table: pa.Table, meta: dict[str, Any]) -> None:
                         f"{v[bad[0]]:g} at row {int(bad[0]) // per_row}), which overflow float64 once "
                         "squared", "drop those rows, or rescale the signal (e.g. to SI units)")
     episode = column_numpy(table, "episode")
-    starts = episode[np.r_[True, episode[1:] != episode[:-1]]] if episode.size else episode
-    if np.unique(starts).size != starts.size:
-        raise _fail(path, "episode", "an episode is split over several blocks of rows; the rows "
-                    "of each episode must be contiguous and in step order",
-                    "sort the rows by (episode, step)")
+    if _split_episode(episode):
+        raise _fail(path, "episode", SPLIT_EPISODE, "sort the rows by (episode, step)")
     back = _step_back(episode, column_numpy(table, "step"))
     if back:
         raise _fail(path, "step", f"{back}; the steps of an episode must increase (the rows in "
