@@ -51,6 +51,7 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
     ``n_workers`` processes with one thread each, started and closed here. client : an open
     ``distributed.Client`` to use instead (left open).
     """
+    model._check_streamed("fit_dask")
     shards = list(shards)
     if not shards:
         raise ValueError("fit_dask got no shards: pass a list of chunks or of callables returning one")

@@ -205,7 +205,8 @@ class LWLSPI(Params):
         A reflection symmetry of the system that the caller knows (lwlspi.symmetry): fit on
         the data and their mirror images (S_y y, S_u u) -> S_y y_next with the same cost, 2N
         transitions (about twice the time per iteration). None: the data as given (the paper).
-        Pendulum with y = (cos q, sin q, qdot): ([1, -1, -1], [-1]). Not in fit_chunks.
+        Pendulum with y = (cos q, sin q, qdot): ([1, -1, -1], [-1]). Also in fit_chunks and
+        fit_dask (each pass reads the chunks, then their images).
 
     Numerical safety (docs/lwlspi.md, "Divergence")
     ------------------------------------------------
@@ -494,6 +495,7 @@ class LWLSPI(Params):
         source's chunks as they are): the result equals ``fit`` on the concatenated arrays
         to rounding. Returns self.
         """
+        self._check_streamed("fit_chunks")
         with self._refit():
             data = _Stream(self, source).scan()
             budget = parse_bytes(self.max_memory)
@@ -503,6 +505,13 @@ class LWLSPI(Params):
             rows = self._chunk_rows or (chunk_rows(budget, K, data.M) if budget else data.N)
             self._run(self._chunked(data, centres, rows, budget), data.M)
         return self
+
+    def _check_streamed(self, name) -> None:
+        """Refuse what a fit over chunks cannot do: the einsum reference runs on arrays in memory."""
+        if self.accumulation == "einsum":
+            raise ValueError(f"accumulation='einsum' is the in-memory reference of fit(); {name} "
+                             f"accumulates chunk by chunk (matmul): use accumulation='matmul', or "
+                             f"fit() on the arrays")
 
     @contextmanager
     def _refit(self):

@@ -352,6 +352,9 @@ def validate(cfg: DictConfig) -> None:
 
         if shards.is_sharded(str(path)):
             _shards_info(str(path))
+            if _get(cfg, "model.accumulation") == pipeline.params.Accumulation.einsum:
+                raise ConfigError(f"model.accumulation=einsum needs the data in memory, got shards "
+                                  f"(data.path={path}): use model.accumulation=matmul (the default)")
         elif not Path(str(path)).expanduser().is_file():
             raise ConfigError(f"data.path must be an existing .parquet or .mcap file, got {path!r}")
         elif Path(str(path)).suffix.lower() not in (".parquet", ".mcap"):

@@ -124,6 +124,26 @@ def test_a_glob_that_matches_nothing_is_refused_before_any_stage(tmp_path, monke
         config.check(config.compose([f"paths.out={out}", *FIT, f"data.path={tmp_path / 'empty'}"]))
 
 
+def test_the_einsum_reference_on_shards_is_refused_before_any_stage(tmp_path, monkeypatch, capsys):
+    """accumulation=einsum runs on arrays in memory; on shards (fit_chunks) it was silently the
+    matmul accumulation. Refused in one line before anything runs, as fit_chunks refuses it."""
+    from lwlspi import LWLSPI
+
+    folder = write_shards(tmp_path / "logs", transitions(), [300])
+    out = tmp_path / "out"
+    code, err = cli(monkeypatch, capsys, f"paths.out={out}", *FIT, f"data.path={folder}",
+                    "model.accumulation=einsum")
+    assert code == 2 and len(err) == 1 and "model.accumulation=matmul" in err[0], err
+    assert not out.exists()
+    y, u = np.zeros((3, 2)), np.zeros((3, 1))
+    with pytest.raises(ValueError, match=r"accumulation='einsum' is the in-memory reference.*fit_chunks"):
+        LWLSPI(sigma2=1.0, w_min=0.5, gamma=0.5, accumulation="einsum").fit_chunks([(y, u, y, u[:, 0])])
+    from lwlspi.dask import fit_dask
+
+    with pytest.raises(ValueError, match=r"accumulation='einsum' is the in-memory reference.*fit_dask"):
+        fit_dask(LWLSPI(sigma2=1.0, w_min=0.5, gamma=0.5, accumulation="einsum"), [(y, u, y, u[:, 0])])
+
+
 def test_shards_with_differing_schemas_are_refused(tmp_path, monkeypatch, capsys):
     tr = transitions()
     folder = write_shards(tmp_path / "logs", tr, [300])
