@@ -223,6 +223,15 @@ def test_field_paths():
     for bad in ("position[", "a..b", "", "[]", ".a", "position[name=]", "position[name=a,]"):
         with pytest.raises(ValueError):
             parse_field(bad)
+    with pytest.raises(ValueError, match=r"slice step 0 in field path 'position\[0:2:0\]'.*non-zero"):
+        parse_field("position[0:2:0]")  # was Python's own ValueError when a message was read
+
+
+def test_a_zero_slice_step_is_an_import_error_before_the_file_is_read(tmp_path):
+    from pipeline.data.mcap_io import McapImportError
+
+    with pytest.raises(McapImportError, match="slice step 0 in field path.*fix: "):
+        import_mcap(tmp_path / "not-read.mcap", observation="/js:position[0:2:0]")
 
 
 def test_observation_from_several_fields_of_a_json_log(tmp_path):
