@@ -86,6 +86,11 @@ def local_derivatives(theta, n_obs: int, n_act: int):
     Returns L_u of shape (K, Q, Q) (symmetric: the u-Hessian of the local model),
     L_y of shape (K, Q, R) and l_1 of shape (K, Q).
     """
+    theta = np.asarray(theta, dtype=float)
+    if theta.ndim != 2 or theta.shape[1] != n_features(n_obs, n_act):
+        raise ValueError(f"theta must have shape (K, {n_features(n_obs, n_act)}) for n_obs={n_obs} and "
+                         f"n_act={n_act} (the M of (15)), got shape {theta.shape}: pass the model's "
+                         f"theta_ with its n_obs_ and n_act_")
     Theta = theta_matrices(theta)
     R, Q = n_obs, n_act
     u = slice(R, R + Q)

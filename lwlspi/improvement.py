@@ -75,7 +75,7 @@ def _solve_small(A, b):
 def box_minimise(H, g, u_min, u_max) -> np.ndarray:
     """argmin over u_min <= u <= u_max of 1/2 u^T H u + g^T u, for every row.
 
-    H : ndarray of shape (n, Q, Q) (symmetrised inside); g : (n, Q); u_min, u_max : (Q,).
+    H : ndarray of shape (n, Q, Q) (symmetrised inside); g : (n, Q); u_min, u_max : (Q,) or scalars.
     Returns an ndarray of shape (n, Q), inside the box. Exact for Q <= 3 (face enumeration),
     coordinate descent for Q > 3. Ties go to the first candidate in enumeration order
     (interior first, then faces in itertools.product order).
@@ -83,15 +83,24 @@ def box_minimise(H, g, u_min, u_max) -> np.ndarray:
     H = np.asarray(H, dtype=float)
     g = np.asarray(g, dtype=float)
     H = 0.5 * (H + np.swapaxes(H, 1, 2))
-    lo = np.asarray(u_min, dtype=float)
-    hi = np.asarray(u_max, dtype=float)
     n, Q = g.shape
+    lo, hi = _bounds(u_min, Q, "u_min"), _bounds(u_max, Q, "u_max")
     if Q > 3:
         return _coordinate_descent(H, g, lo, hi)
     slack = 1e-12 * (hi - lo)
     if Q == 1:
         return _box_minimise_1d(H[:, 0, 0], g[:, 0], lo[0], hi[0], slack[0])[:, None]
     return _box_minimise_faces(H, g, lo, hi, slack)
+
+
+def _bounds(value, Q: int, name: str) -> np.ndarray:
+    """A bound of the box as a (Q,) array: a scalar is every dimension's (as clip_minimise takes it)."""
+    b = np.asarray(value, dtype=float)
+    if b.ndim == 0:
+        return np.full(Q, float(b))
+    if b.shape != (Q,):
+        raise ValueError(f"{name} must be a scalar or have shape ({Q},) (one per command), got shape {b.shape}")
+    return b
 
 
 def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:

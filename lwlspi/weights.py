@@ -14,6 +14,7 @@ __all__ = [
     "raw_activation",
     "normalised_weights",
     "in_blocks",
+    "per_dimension",
     "allocate_centres",
     "allocate_centres_sequential",
 ]
@@ -78,6 +79,18 @@ def in_blocks(weights, y, centres, inv_sigma2, elements=BLOCK_ELEMENTS) -> np.nd
     return out
 
 
+def per_dimension(inv_sigma2, R: int) -> np.ndarray:
+    """1 / sigma2 as an (R,) array: a scalar is every dimension's (the same values, so the same
+    bytes as the array); another shape is refused, naming the one expected."""
+    inv = np.asarray(inv_sigma2, dtype=float)
+    if inv.ndim == 0:
+        return np.full(R, float(inv))
+    if inv.shape != (R,):
+        raise ValueError(f"inv_sigma2 must be a scalar or have shape ({R},) (one per dimension of y), "
+                         f"got shape {inv.shape}")
+    return inv
+
+
 def _activated(y, c, inv_sigma2, w_min) -> np.ndarray:
     """Whether each datum activates each centre above w_min: (n, R), (K, R) -> (n, K) bool."""
     return raw_activation(y, c, inv_sigma2) > w_min
@@ -90,6 +103,7 @@ def allocate_centres_sequential(y, inv_sigma2, w_min) -> np.ndarray:
     model's raw activation exceeds w_min. Returns an ndarray of shape (K, R).
     """
     y = np.asarray(y, dtype=float)
+    inv_sigma2 = per_dimension(inv_sigma2, y.shape[1])
     centres: list[np.ndarray] = []
     for n in range(y.shape[0]):
         if not centres or not _activated(y[n : n + 1], np.asarray(centres), inv_sigma2, w_min).any():
@@ -110,6 +124,7 @@ def allocate_centres(y, inv_sigma2, w_min, block: int = 512, centres=None) -> np
     """
     y = np.asarray(y, dtype=float)
     N, R = y.shape
+    inv_sigma2 = per_dimension(inv_sigma2, R)
     centres = np.empty((0, R)) if centres is None else np.asarray(centres, dtype=float)
     for start in range(0, N, block):
         yb = y[start : start + block]

@@ -302,3 +302,26 @@ def test_save_is_whole_or_not_at_all(tmp_path, monkeypatch):
         m.save(target)
     assert target.read_bytes() == good
     assert [p.name for p in tmp_path.iterdir()] == ["m.npz"]
+
+
+def test_the_exported_helpers_take_scalars_and_name_a_wrong_shape():
+    """allocate_centres took only an (R,) inv_sigma2 (TypeError on a float), box_minimise only
+    (Q,) bounds (IndexError; clip_minimise takes scalars), local_derivatives any M (a bare
+    broadcast error). Scalars now mean every dimension, with the same bytes as the arrays."""
+    from lwlspi import allocate_centres, box_minimise, local_derivatives
+    from lwlspi.weights import allocate_centres_sequential
+
+    y = np.random.default_rng(1).normal(size=(300, 2))
+    for alloc in (allocate_centres, allocate_centres_sequential):
+        assert alloc(y, 2.0, 0.1).tobytes() == alloc(y, np.array([2.0, 2.0]), 0.1).tobytes()
+        assert alloc(y, np.float64(2.0), 0.1).shape[1] == 2
+        with pytest.raises(ValueError, match=r"inv_sigma2 must be a scalar or have shape \(2,\)"):
+            alloc(y, [1.0, 2.0, 3.0], 0.1)
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(50, 2, 2))
+    H, g = A @ np.swapaxes(A, 1, 2), rng.normal(size=(50, 2))
+    assert box_minimise(H, g, -1, 1).tobytes() == box_minimise(H, g, [-1.0, -1.0], [1.0, 1.0]).tobytes()
+    with pytest.raises(ValueError, match=r"u_max must be a scalar or have shape \(2,\)"):
+        box_minimise(H, g, -1, [1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match=r"theta must have shape \(K, 10\) for n_obs=2 and n_act=1"):
+        local_derivatives(np.zeros((3, 9)), 2, 1)
