@@ -272,6 +272,37 @@ def test_a_damaged_dataset_folder_is_one_error(tmp_path):
     assert not out.exists()
 
 
+def test_episode_data_minari_cannot_read_is_one_error_naming_the_folder(tmp_path):
+    """A truncated part-0.arrow, or infos Minari wrote but cannot decode (1-D arrays), loaded
+    fine and then failed in iterate_episodes with pyarrow's or Minari's traceback, exit 1."""
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    root = tmp_path / "m"
+    to_minari(_babble(tmp_path, n_episodes=2, n_steps=5), "lwlspi/cut-v0", root=root)
+    part = sorted((root / "lwlspi" / "cut-v0" / "data").rglob("part-0.arrow"))[-1]
+    part.write_bytes(part.read_bytes()[:100])
+    one = EpisodeBuffer(id=0, observations=np.arange(4.0)[:, None], actions=np.zeros((3, 1)),
+                        rewards=np.ones(3), terminations=np.zeros(3, bool),
+                        truncations=np.r_[False, False, True], infos={"step": np.arange(4)})
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        with pytest.warns(UserWarning):
+            minari.create_dataset_from_buffers(
+                "other/infos-v0", [one], data_format="arrow",
+                observation_space=gym.spaces.Box(-np.inf, np.inf, (1,), np.float64),
+                action_space=gym.spaces.Box(-1.0, 1.0, (1,), np.float64))
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+    out = tmp_path / "x.parquet"
+    for name in ("lwlspi/cut-v0", "other/infos-v0"):
+        _one_error_line(_cli(["from-minari", name, out, "--root", root], tmp_path),
+                        f"{(root / name).resolve()}: Minari cannot read its episode data",
+                        "fix: write the dataset again")
+        assert not out.exists()
+
+
 @pytest.mark.parametrize("fault", [OSError("No space left on device"), ValueError("bad data")])
 def test_a_failed_write_leaves_nothing_and_keeps_the_old_dataset(tmp_path, monkeypatch, fault):
     """Minari writes into a hidden scratch folder that is renamed into place only when complete:

@@ -315,7 +315,7 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
             "episode", "step", "time", "state", "observation", "action", "cost", "next_state",
             "next_observation", "terminated", "truncated")}
         dt = float(sample_period) if sample_period is not None else 1.0
-        for k, ep in enumerate(mds.iterate_episodes()):
+        for k, ep in enumerate(_episodes(mds, where / dataset_id)):
             T = int(np.asarray(ep.rewards).shape[0])
             obs = _flatten(ep.observations, obs_leaves, T + 1)
             infos = ep.infos or {}
@@ -359,6 +359,29 @@ def from_minari(dataset_id: str, out_path: str | os.PathLike, *, root=None,
     except OSError as exc:  # the output path: a missing permission, a folder in the way, a full disk
         raise DatasetError(f"{out_path}: cannot write the dataset file ({exc.strerror or exc}); fix: "
                            "pass a writable file path") from None
+
+
+def _episodes(mds, folder: Path):
+    """The episodes of a loaded Minari dataset; a failure of Minari's own reading (a truncated
+    or damaged episode file, infos that Minari wrote but cannot decode) is one DatasetError
+    naming `folder`, not Minari's or pyarrow's traceback. Only the reading is caught: errors of
+    the conversion itself are raised as they are."""
+    import pyarrow as pa
+
+    episodes = None
+    while True:
+        try:
+            if episodes is None:  # Minari reads some episode files here already
+                episodes = iter(mds.iterate_episodes())
+            ep = next(episodes)
+        except StopIteration:
+            return
+        except (OSError, ValueError, KeyError, IndexError, TypeError, pa.ArrowException) as exc:
+            text = " ".join(str(exc).split())
+            raise DatasetError(f"{folder}: Minari cannot read its episode data ({type(exc).__name__}: "
+                               f"{text:.300}); fix: write the dataset again (to-minari --overwrite), "
+                               "or remove the folder") from None
+        yield ep
 
 
 def _not_found(where: Path, dataset_id: str) -> DatasetError:
