@@ -73,8 +73,12 @@ def parse_bytes(value) -> int | None:
     """'2GB', '512MB', '1.5GiB', 10**9 -> bytes; None -> None (no budget: one pass in memory)."""
     if value is None:
         return None
-    if isinstance(value, int | np.integer) and not isinstance(value, bool):
+    if isinstance(value, bool):
+        raise ValueError(f"max_memory must be None, a number of bytes or a size such as '2GB', got {value!r}")
+    if isinstance(value, int | np.integer):
         n = int(value)
+    elif isinstance(value, float | np.floating) and np.isfinite(value) and float(value).is_integer():
+        n = int(value)  # 1e16 or 1.5e9: a whole number of bytes written as a float
     else:
         m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([kKmMgGtT]?)(i?)[bB]?\s*", str(value))
         if not m:
@@ -85,7 +89,7 @@ def parse_bytes(value) -> int | None:
         base = 1024 if m.group(3) else 1000
         n = int(float(m.group(1)) * base ** " kmgt".index(m.group(2).lower() or " "))
     if n <= 0:
-        raise ValueError(f"max_memory must be > 0, got {value!r}: use e.g. '2GB' or None")
+        raise ValueError(f"max_memory must be at least 1 byte, got {value!r}: use e.g. '2GB' or None")
     return n
 
 

@@ -87,6 +87,9 @@ def _as_float_array(name, value, ndim, fix="", limit=None, empty_ok=False, finit
 
 def _vector_param(name, value, length, positive=False):
     """A scalar or a 1-d array of the given length, broadcast to shape (length,)."""
+    if value is None or isinstance(value, bool | np.bool_) or (
+            isinstance(value, list | tuple) and any(v is None or isinstance(v, bool) for v in value)):
+        raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -98,7 +101,9 @@ def _vector_param(name, value, length, positive=False):
             f"{name} must be a scalar or have shape ({length},), got shape {arr.shape}"
         )
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        fix = ("a positive width such as 0.125" if positive else
+               "the finite limits of the command (a physical actuator's range)")
+        raise ValueError(f"{name} must be finite, got {value!r}: pass {fix}")
     if positive and np.any(arr <= 0):
         raise ValueError(
             f"{name} must be > 0 (a Gaussian variance), got {value!r}: pass a positive width "
@@ -432,8 +437,11 @@ class LWLSPI(Params):
             if terminal.shape != (N,):
                 raise DimensionError(f"terminal must have shape ({N},), got {terminal.shape}")
             if terminal.dtype != bool:
-                if not np.all(np.isin(terminal, (0, 1))):
-                    raise ValueError("terminal must be boolean (or 0/1), got other values")
+                bad = ~np.isin(terminal, (0, 1))
+                if bad.any():
+                    i = int(np.flatnonzero(bad)[0])
+                    raise ValueError(f"terminal must be boolean (or 0/1), got {terminal[i].item()!r} at row {i}: "
+                                     f"pass True where the transition ends the episode, else False")
                 terminal = terminal.astype(bool)
         if sample_weight is None:
             sample_weight = np.ones(N)
@@ -443,11 +451,13 @@ class LWLSPI(Params):
                 raise DimensionError(
                     f"sample_weight must have shape ({N},), got {sample_weight.shape}"
                 )
-            if np.any(sample_weight < 0) or not (np.any(sample_weight > 0) or not require_positive):
-                raise ValueError(
-                    "sample_weight must be >= 0 with at least one positive entry, got min "
-                    f"{sample_weight.min()} and max {sample_weight.max()}"
-                )
+            if np.any(sample_weight < 0):
+                i = int(np.flatnonzero(sample_weight < 0)[0])
+                raise ValueError(f"sample_weight must be >= 0, got {sample_weight[i]} at row {i}: pass 0 "
+                                 f"to leave a transition out")
+            if require_positive and not np.any(sample_weight > 0):
+                raise ValueError("sample_weight must have at least one positive entry, got all 0: "
+                                 "give the transitions to fit a positive weight")
         return y, u, y_next, j, terminal, sample_weight
 
     def _check_obs(self, name, y):
@@ -1092,6 +1102,10 @@ class _Stream:
     """
 
     def __init__(self, model, source):
+        if not callable(source) and not hasattr(source, "__iter__"):
+            raise TypeError(f"fit_chunks needs a list of chunks (y, u, y_next, j[, terminal[, "
+                            f"sample_weight]]) or a function returning an iterator of them, got "
+                            f"{type(source).__name__}")
         if not callable(source) and iter(source) is source:
             raise TypeError(
                 "fit_chunks needs a source it can read several times (once per pass): pass a "
@@ -1115,6 +1129,10 @@ class _Stream:
                 if image:
                     arrays = mirror_image(*arrays, *signs)
                 y, u, y_next, j, terminal, s = arrays
+                dims = getattr(self, "n_obs", None), getattr(self, "n_act", None)
+                if dims[0] is not None and (y.shape[1], u.shape[1]) != dims:  # a later pass
+                    self._changed(f"chunks of {y.shape[1]} and {u.shape[1]} columns (chunk {i})",
+                                  f"{dims[0]} and {dims[1]}")
                 if a + y.shape[0] > getattr(self, "N", np.inf):
                     self._changed(f"more than {self.N}")
                 yield a, (y, u, y_next, j, terminal, s)
@@ -1122,9 +1140,10 @@ class _Stream:
         if getattr(self, "N", a) != a:  # a later pass: the rows counted by scan
             self._changed(a)
 
-    def _changed(self, rows):
+    def _changed(self, got, first=None):
+        got, first = (f"{got} rows", f"{self.N}") if first is None else (got, first)
         raise ValueError(
-            f"the source gave {rows} rows on this pass and {self.N} on the first: fit_chunks reads "
+            f"the source gave {got} on this pass and {first} on the first: fit_chunks reads "
             "it once per pass, so it must give the same chunks every time (a list of chunks, or a "
             "function that re-reads the same files)"
         )

@@ -95,7 +95,7 @@ def test_bad_terminal_and_sample_weight():
         model().fit(y, u, yn, j, terminal=np.zeros(3, bool))
     with pytest.raises(ValueError, match=r"terminal must be boolean"):
         model().fit(y, u, yn, j, terminal=np.full(50, 2))
-    with pytest.raises(ValueError, match=r"sample_weight must be >= 0 .*got min -1\.0"):
+    with pytest.raises(ValueError, match=r"sample_weight must be >= 0, got -1\.0 at row 0"):
         model().fit(y, u, yn, j, sample_weight=-np.ones(50))
     with pytest.raises(ValueError, match=r"sample_weight contains NaN or inf"):
         model().fit(y, u, yn, j, sample_weight=np.full(50, np.nan))
@@ -325,3 +325,43 @@ def test_the_exported_helpers_take_scalars_and_name_a_wrong_shape():
         box_minimise(H, g, -1, [1.0, 1.0, 1.0])
     with pytest.raises(ValueError, match=r"theta must have shape \(K, 10\) for n_obs=2 and n_act=1"):
         local_derivatives(np.zeros((3, 9)), 2, 1)
+
+
+@pytest.mark.parametrize("kw, pattern", [
+    (dict(terminal=[0.5] + [0] * 49), r"terminal must be boolean \(or 0/1\), got 0\.5 at row 0: pass True"),
+    (dict(sample_weight=[1.0] * 7 + [-2.0] + [1.0] * 42), r"sample_weight must be >= 0, got -2\.0 at row 7: pass 0"),
+    (dict(sample_weight=[0.0] * 50), r"at least one positive entry, got all 0: give"),
+])
+def test_bad_data_values_name_the_row_and_the_fix(kw, pattern):
+    y, u, yn, j = data()
+    with pytest.raises(ValueError, match=pattern):
+        model().fit(y, u, yn, j, **kw)
+
+
+@pytest.mark.parametrize("kw, pattern", [
+    (dict(u_min=-np.inf), r"u_min must be finite, got -inf: pass the finite limits"),
+    (dict(sigma2=None), r"sigma2 must be a number or an array of numbers, got None"),
+    (dict(sigma2=True), r"sigma2 must be a number or an array of numbers, got True"),
+    (dict(max_memory="0.5"), r"max_memory must be at least 1 byte, got '0\.5'"),
+    (dict(max_memory=True), r"max_memory must be None, a number of bytes"),
+])
+def test_bad_parameters_name_the_fix(kw, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        model(**kw).fit(*data())
+
+
+def test_a_float_number_of_bytes_is_a_budget_and_a_changing_source_is_named():
+    y, u, yn, j = data(300)
+    assert model(max_memory=1e16).fit(y, u, yn, j).theta_.tobytes() == \
+        model(max_memory=10**16).fit(y, u, yn, j).theta_.tobytes()
+    with pytest.raises(TypeError, match=r"fit_chunks needs a list of chunks .* got NoneType"):
+        model().fit_chunks(None)
+    passes = []
+
+    def source():  # one column more from the second pass on
+        passes.append(1)
+        w = y if len(passes) == 1 else np.hstack([y, y[:, :1]])
+        return iter([(w, u, w, j)])
+
+    with pytest.raises(ValueError, match=r"gave chunks of 3 and 1 columns \(chunk 0\) on this pass and 2 and 1 on the first"):
+        model().fit_chunks(source)
