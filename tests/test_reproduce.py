@@ -130,6 +130,36 @@ def test_reproduce_refuses_a_bad_launcher_in_one_line(capsys):
     assert err.startswith("error: launcher must be one of") and "\n" not in err
 
 
+@pytest.mark.parametrize(("module", "folder", "drop"), [
+    ("reproduce", None, None), ("reproduce", "data", "fig5.parquet"),
+    ("beyond", None, None), ("beyond", "beyond_data", "gym.parquet"),
+    ("peers", None, None), ("peers", "peers_data", "curves.parquet")])
+def test_render_with_an_input_missing_writes_nothing_and_names_it(module, folder, drop, tmp_path, capsys):
+    """--render with no data (or one file of it gone) is one line naming the file and the fix,
+    exit 2, before any figure or text is rewritten (it crashed with a traceback, fig5.parquet
+    after fig3b-fig4b were rewritten)."""
+    import importlib
+    import shutil
+
+    from pipeline.paths import PROJECT_ROOT
+
+    reports = tmp_path / "reports"
+    reports.mkdir()
+    if folder:
+        shutil.copytree(PROJECT_ROOT / "reports" / folder, reports / folder)
+        (reports / folder / drop).unlink()
+        if module == "beyond":
+            shutil.copy(PROJECT_ROOT / "reports" / "limits.json", reports / "limits.json")
+    before = {p: p.stat().st_mtime_ns for p in reports.rglob("*")}
+    main = importlib.import_module(f"pipeline.report.{module}").main
+    assert main(["--render", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    missing = drop or ("rows.json" if module != "reproduce" else "runs.json")
+    assert err.startswith("error: cannot render: ") and "\n" not in err and f"{missing} is missing" in err
+    assert "fix: " in err and f"python -m pipeline.report.{module} --out {tmp_path}" in err
+    assert {p: p.stat().st_mtime_ns for p in reports.rglob("*")} == before  # nothing written
+
+
 # ---------------------------------------------------------------------------------------------
 # The readings study, the paired statistics, Fig. 4(b)'s noise.on curves
 # ---------------------------------------------------------------------------------------------

@@ -34,7 +34,7 @@ from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
 from pipeline.paths import Paths
-from pipeline.report.cli import Clock, common_overrides, report_parser, run_report
+from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
 from pipeline.report.reproduce import load_spec
 from pipeline.summary import paper
 
@@ -203,8 +203,16 @@ def write_summaries(reports: Path, rows: dict, limits: dict) -> None:
         write_json(reports / f"{name}_summary.json", doc)
 
 
+FRAMES = ("pendulum", "doors", "global", "gym")  # beyond_data/<name>.parquet
+
+
 def render(reports: Path) -> None:
+    """beyond.md, beyond.png/.pdf and the best_* summaries from beyond_data/ and limits.json;
+    nothing is written unless every input is there."""
     data = reports / DATA
+    require_inputs([data / "rows.json", *(data / f"{n}.parquet" for n in FRAMES), reports / "limits.json"],
+                   f"compute them with `python -m pipeline.report.beyond --out {reports.parent}` (no --render), "
+                   f"or restore them (the committed ones: git checkout -- reports/{DATA} reports/limits.json)")
     rows = json.loads((data / "rows.json").read_text())
     pend, doors = pl.read_parquet(data / "pendulum.parquet"), pl.read_parquet(data / "doors.parquet")
     glob, gym = pl.read_parquet(data / "global.parquet"), pl.read_parquet(data / "gym.parquet")

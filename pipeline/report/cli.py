@@ -22,8 +22,21 @@ from pipeline import graph
 from pipeline.io import write_json
 from pipeline.paths import CONF_DIR, Paths, default_out
 
-__all__ = ["Clock", "cache_is_empty", "common_overrides", "cpu_model", "cpu_seconds", "parse_launcher",
-           "report_parser", "run_report", "write_timing"]
+__all__ = ["Clock", "MissingInput", "cache_is_empty", "common_overrides", "cpu_model", "cpu_seconds",
+           "parse_launcher", "report_parser", "require_inputs", "run_report", "write_timing"]
+
+
+class MissingInput(FileNotFoundError):
+    """A file that ``--render`` draws from is not there (nothing has been written yet)."""
+
+
+def require_inputs(files, fix: str) -> None:
+    """Refuse, before anything is written, when one of `files` (the inputs of a render) is
+    missing: one line naming the first missing file and `fix`."""
+    missing = [Path(f) for f in files if not Path(f).is_file()]
+    if missing:
+        more = f" (and {len(missing) - 1} other input(s))" if len(missing) > 1 else ""
+        raise MissingInput(f"cannot render: {missing[0]} is missing{more}, so nothing was written; fix: {fix}")
 
 
 def common_overrides(out: Path | None, cache: Path | None) -> tuple[Path, tuple[str, ...]]:
@@ -80,7 +93,7 @@ def run_report(args: argparse.Namespace, compute: Callable[[graph.Launcher | Non
             render(reports)
         else:
             reports = compute(launcher)
-    except (_config.ConfigError, graph.LaunchError) as e:
+    except (_config.ConfigError, graph.LaunchError, MissingInput) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # gymnasium's DependencyNotInstalled: a task's simulator is missing here

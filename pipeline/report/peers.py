@@ -35,7 +35,7 @@ from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
 from pipeline.paths import Paths
 from pipeline.report.beyond import paired_ci, paired_success_ci
-from pipeline.report.cli import Clock, common_overrides, report_parser, run_report
+from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
 from pipeline.report.reproduce import load_spec
 
 DATA = "peers_data"
@@ -258,6 +258,9 @@ def verdict(trials: pl.DataFrame, label: str = "Pendulum-v1", n: int = 3) -> dic
 
 def render(reports: Path) -> None:
     data = reports / DATA
+    require_inputs([data / "rows.json", data / "trials.parquet", data / "curves.parquet"],
+                   f"compute them with `python -m pipeline.report.peers --out {reports.parent}` (no --render), "
+                   f"or restore them (the committed ones: git checkout -- reports/{DATA})")
     rows = json.loads((data / "rows.json").read_text())
     trials, curves = pl.read_parquet(data / "trials.parquet"), pl.read_parquet(data / "curves.parquet")
     write_text(reports / "peers.md", report(rows, trials, curves))

@@ -39,7 +39,7 @@ from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import write_csv, write_json, write_parquet, write_text
 from pipeline.paths import CONF_DIR, Paths
-from pipeline.report.cli import Clock, common_overrides, report_parser, run_report
+from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
 from pipeline.summary import mean_sd, paper
 
 # =============================================================================================
@@ -541,11 +541,28 @@ def fig4_frame(data: Data) -> pl.DataFrame:
     return pl.DataFrame(rows)
 
 
+ARRAYS = ("fig3_per_iteration", "fig3b_data", "fig3b_centres", "fig3b_run", "fig5", "babble")  # beside the runs'
+
+
+def render_inputs(reports: Path) -> list[Path]:
+    """Every file of reports/data/ that `render` reads: runs.json, each run's frame and the
+    arrays of the figures (readings.parquet and timing.json are optional)."""
+    runs_json = reports / "data" / "runs.json"
+    if not runs_json.is_file():
+        return [runs_json]
+    names = [r["name"] for r in json.loads(runs_json.read_text())["runs"]] + list(ARRAYS)
+    return [runs_json, *(reports / "data" / f"{n}.parquet" for n in dict.fromkeys(names))]
+
+
 def render(reports: Path) -> None:
-    """Every figure, table and the README of reports/, from reports/data/ and timing.json."""
+    """Every figure, table and the README of reports/, from reports/data/ and timing.json;
+    nothing is written unless every input is there (`render_inputs`)."""
     from pipeline.report import figures
     from pipeline.report import text as report_text
 
+    require_inputs(render_inputs(reports),
+                   f"compute {reports / 'data'} with `python -m pipeline.report.reproduce --out {reports.parent}` "
+                   "(no --render), or restore it (the committed one: git checkout -- reports/data)")
     data = Data(reports / "data")
     numbers = paper()
     fig3 = data.frame("fig3")
