@@ -556,6 +556,38 @@ def test_a_split_episode_keeps_its_id_for_the_first_part_only(tmp_path):
     assert tr.terminated.tolist() == [False, True, False, False, False, False]
 
 
+def test_an_export_keeps_its_steps_and_end_flags_on_import(tmp_path):
+    """The import counted steps from 0 and truncated each episode's last row: a cropped log's
+    steps 3, 5, 7, 9 came back 0, 1, 2, 3, and an episode that was not cut came back truncated.
+    A file of write_mcap now gives its own steps and truncated flags back."""
+    from pipeline.data.dataset import dataset_from_arrays
+
+    y = np.arange(9.0)
+    t = dataset_from_arrays(np.r_[y[:4], y[4:8]], np.zeros(8), np.r_[y[1:5], y[5:9]], np.ones(8),
+                            episode=np.repeat([0, 1], 4), step=[3, 5, 7, 9, 0, 1, 2, 3],
+                            truncated=[False] * 8, dt=0.1)
+    src = write_dataset(tmp_path / "crop.parquet", t, {"sample_period": 0.1,
+                                                         "action_bounds": {"low": [-1], "high": [1]}})
+    back = import_mcap(export_dataset(src, tmp_path / "crop.mcap"))
+    assert back.step.tolist() == [3, 5, 7, 9, 0, 1, 2, 3] and not back.truncated.any()
+    _assert_same(read_dataset(src).transitions(), back)
+
+
+def test_a_foreign_logs_step_field_is_not_taken_for_the_steps(tmp_path):
+    path = _clock_log(tmp_path / "steps.mcap", lambda k: {"step": 10 + 2 * k})
+    tr = import_mcap(path, **CLOCK)
+    assert tr.step.tolist() == list(range(49)) and tr.truncated.tolist() == [False] * 48 + [True]
+
+
+def test_an_episode_the_import_splits_starts_its_time_at_zero(tmp_path):
+    """After a terminal transition the next episode's step restarted at 0 but its time went on
+    from the segment's start (0.06 s): time is the seconds since the episode's start."""
+    path = _clock_log(tmp_path / "split.mcap", lambda k: {}, terminal_at=(2,))
+    tr = import_mcap(path, **CLOCK)
+    assert tr.episode[:5].tolist() == [0, 0, 0, 1, 1] and tr.step[:5].tolist() == [0, 1, 2, 0, 1]
+    np.testing.assert_allclose(tr.time[:5], [0.0, 0.02, 0.04, 0.0, 0.02], rtol=0, atol=1e-12)
+
+
 def test_episode_labels_that_are_not_integers_are_numbered_in_log_order(tmp_path):
     import warnings
 

@@ -1064,8 +1064,10 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     is ``step * sample_period`` in grid mode; in event mode the clock's ``time_field`` when
     all messages have it (in seconds: a McapImportError if its median step is not within a
     factor 2 of the clock's own times', see `_check_time_field`), else the time since the
-    start of the episode's segment. The last
-    transition of each episode is truncated unless terminated; no hidden state is recorded.
+    episode's first reading. The last transition of each episode is truncated unless
+    terminated; in event mode a file of `write_mcap` (topics of schemas lwlspi.Observation
+    and lwlspi.Cost) gives back its own steps and truncated flags instead, so an export
+    imports bit-identically. No hidden state is recorded.
     Clock messages at the time of the one before them (within `time_tolerance`) give a
     `DatasetWarning` with their count: in event mode each such reading is dropped with the
     transitions into and out of it (a transition needs a positive time step), splitting its
@@ -1119,6 +1121,12 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     if not term_src and terminated_field:
         c = cost_src[0]
         legacy["terminated"] = Source(c.topic, terminated_field, 1.0, c.offset, c.alignment, c.timestamp)
+    if sample_period is None and _written_by_us(channels, clock, cost_src[0]):
+        # a file of write_mcap: its steps and truncated flags come back as they were written
+        # (a cropped log's steps 3, 5, ...; an episode's last row that is not truncated)
+        c = cost_src[0]
+        legacy["step"] = Source(clock.topic, "step", timestamp=clock.timestamp)
+        legacy["truncated"] = Source(c.topic, "truncated", 1.0, c.offset, c.alignment, c.timestamp)
     extra = [ep_src] if ep_src is not None else []
     series = _collect(path, reading, channels, list(dict.fromkeys(main + extra + list(legacy.values()))),
                       timestamp, optional=frozenset(legacy.values()))
@@ -1205,14 +1213,16 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
             terminated = series[legacy["terminated"]].values[k_cost, 0] != 0
         else:
             terminated = np.zeros(n.size, bool)
+        time = None  # without a time field: the seconds since the first reading of the episode
         if "time" in legacy:
             time_all = series[legacy["time"]].values[:, 0]
             _check_time_field(path, legacy["time"], clock_stamp, time_all, t_clock, new, tol)
-        else:
-            time_all = (at - seg_start[seg_r]) / 1e9
+            time = time_all[n]
+        steps = series[legacy["step"]].values[n, 0] if "step" in legacy else None
+        truncated = series[legacy["truncated"]].values[k_cost, 0] != 0 if "truncated" in legacy else None
         y, y_next, u = y_all[n], y_all[n + 1], np.concatenate(acts, axis=1)
-        return _finish(path, n, seg, ok, y, u, j, y_next, terminated, time=time_all[n], dt=None,
-                       ids=ids, at=at[n])
+        return _finish(path, n, seg, ok, y, u, j, y_next, terminated, time=time, dt=None,
+                       ids=ids, at=at[n], steps=steps, truncated=truncated)
 
     # ---- grid mode: every source read at t_0 + k * sample_period of each segment
     dt_ns = sample_period * 1e9
@@ -1272,12 +1282,15 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
 
 
 def _finish(path, n, seg, ok, y, u, j, y_next, terminated, *, time, dt, ids=None,
-            at=None) -> Transitions:
+            at=None, steps=None, truncated=None) -> Transitions:
     """Keeps the rows `ok`; a new episode starts at a new segment, after a dropped row and
-    after a terminal one. Steps count within the episode; time = step * dt if dt is given.
-    Episodes are numbered 0, 1, ... in log order, or by the log's own ids when `ids` (the
-    label of each segment, where it comes from) holds them (see `_episode_ids`; `at`: the
-    time of each row, ns)."""
+    after a terminal one. Steps count within the episode, unless `steps` (a file of
+    write_mcap: the step of each row) holds integers that increase within every episode;
+    time = step * dt if dt is given, else `time` (the file's time field), else the seconds
+    since the episode's first row (`at`: the time of each row, ns). The last row of each
+    episode is truncated unless terminal, unless `truncated` gives the flags (a file of
+    write_mcap). Episodes are numbered 0, 1, ... in log order, or by the log's own ids when
+    `ids` (the label of each segment, where it comes from) holds them (see `_episode_ids`)."""
     if not ok.any():
         raise McapImportError(f"{path}: no transition has an observation, a command and a cost "
                               "(each needs a message in the same episode); fix: check the topics, "
@@ -1290,15 +1303,36 @@ def _finish(path, n, seg, ok, y, u, j, y_next, terminated, *, time, dt, ids=None
         episode = _episode_ids(path, episode, seg[starts], ids, np.asarray(at)[keep][starts])
     first = np.maximum.accumulate(np.where(starts, np.arange(n.size), 0))
     step = np.arange(n.size) - first
+    if steps is not None:
+        given = np.asarray(steps, dtype=np.float64)[keep]
+        whole = np.all((given == np.round(given)) & (given >= 0) & (given <= ID_LIMIT))
+        if whole and np.all(np.diff(given)[~starts[1:]] > 0):
+            step = given.astype(np.int64)
     last = np.r_[starts[1:], True]
-    time = step * float(dt) if dt is not None else np.asarray(time, dtype=np.float64)[keep]
+    if dt is not None:
+        time = step * float(dt)
+    elif time is not None:
+        time = np.asarray(time, dtype=np.float64)[keep]
+    else:
+        t_ns = np.asarray(at, dtype=np.int64)[keep]
+        time = (t_ns - t_ns[first]) / 1e9
+    flags = last & ~terminated if truncated is None else np.asarray(truncated, bool)[keep]
     width = np.empty((n.size, 0))
     return Transitions(
         episode=episode.astype(np.int64), step=step.astype(np.int64), time=time, state=width,
         observation=y[keep], action=u[keep], cost=np.asarray(j, dtype=np.float64)[keep],
         next_state=width.copy(), next_observation=y_next[keep], terminated=terminated,
-        truncated=last & ~terminated,
+        truncated=flags,
     )
+
+
+def _written_by_us(channels, clock: Source, cost: Source) -> bool:
+    """Whether the clock and the cost topics are those of a file of `write_mcap` (schemas
+    lwlspi.Observation and lwlspi.Cost), whose step and truncated fields are read back."""
+    def schema(topic: str) -> str:
+        return (channels.get(topic) or {}).get("schema", "")
+
+    return schema(clock.topic) == OBSERVATION_SCHEMA["title"] and schema(cost.topic) == COST_SCHEMA["title"]
 
 
 ID_LIMIT = 2**53  # fields are read as float64, which holds every integer up to this exactly
