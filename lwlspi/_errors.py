@@ -31,3 +31,14 @@ class DivergenceError(ArithmeticError):
 class DivergenceWarning(RuntimeWarning):
     """``fit`` stopped at a non-finite iterate and kept the last finite one (converged_ False);
     or ``policy`` met a non-finite blended model at some states."""
+
+
+def caller_stacklevel() -> int:
+    """The ``stacklevel`` for a ``warnings.warn`` in the calling function that names the first
+    frame outside this package: the user's line, however deep in lwlspi the warning is made."""
+    import sys
+
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_globals.get("__name__", "").split(".")[0] == "lwlspi":
+        frame, level = frame.f_back, level + 1
+    return level

@@ -31,6 +31,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ._errors import caller_stacklevel
 from .features import n_features, quadratic_features, u_columns
 from .lstd import td_bad_rows, td_errors, weighted_outer
 from .weights import BLOCK_ELEMENTS, in_blocks, normalised_weights, raw_activation
@@ -165,7 +166,7 @@ class _SpilledChunk:
             warnings.warn(f"spill_dir {spill.folder!r}: cannot write the weights ({why}); the chunks "
                           f"not written are recomputed at every pass (the same results, slower): "
                           f"free disk space there or pass another spill_dir", RuntimeWarning,
-                          stacklevel=2)
+                          stacklevel=caller_stacklevel())
             return
         self.written.add(at)
 

@@ -71,7 +71,8 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
     else:
         own = None
     try:
-        return _fit(model, shards, own or client)
+        with model._refit():  # whole or not at all, as fit and fit_chunks
+            return _fit(model, shards, own or client)
     finally:
         if own is not None:
             own.close()

@@ -23,6 +23,7 @@ from ._errors import (
     DivergenceError,
     DivergenceWarning,
     NotFittedError,
+    caller_stacklevel,
 )
 from .chunked import ChunkedLSTD, ChunkKernel, chunk_rows, in_memory_bytes, parse_bytes
 from .estimator import Params
@@ -638,7 +639,7 @@ class LWLSPI(Params):
                 f"{'...' if low.size > 10 else ''}): their theta is poorly determined; use more "
                 f"data, a larger sigma2 or a larger w_min",
                 DataWeightWarning,
-                stacklevel=3,
+                stacklevel=caller_stacklevel(),
             )
 
     def _iterate(self, lstd) -> list[dict]:
@@ -707,7 +708,7 @@ class LWLSPI(Params):
             f"LWLSPI diverged at {what}: the model keeps iterate {it - 1}, the last finite one, "
             f"and converged_ is False; try {fix}, or on_divergence='raise'",
             DivergenceWarning,
-            stacklevel=4,
+            stacklevel=caller_stacklevel(),
         )
 
     def _averaged(self, theta, theta_old):
@@ -816,7 +817,7 @@ class LWLSPI(Params):
                 f"[u_min, u_max]; such states are far outside the data, or theta is huge "
                 f"(see converged_ and history_)",
                 DivergenceWarning,
-                stacklevel=3,
+                stacklevel=caller_stacklevel(),
             )
         return u
 

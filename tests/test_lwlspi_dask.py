@@ -127,6 +127,13 @@ def test_a_bad_shard_is_named(client):
     shards[1] = (y, u, yn, j, terminal, s)
     with pytest.raises(ValueError, match=r"^shard 1: y contains NaN"):
         fit_dask(make_model(max_iter=2), shards, client=client)
+    # a refit that fails leaves the earlier fit whole (as fit and fit_chunks do)
+    m = fit_dask(make_model(max_iter=2), shards_of(), client=client)
+    before = {k: v for k, v in vars(m).items() if k.endswith("_")}
+    failing = functools.partial(np.broadcast_to, shape=(1, 5))  # pi_0 raises, on the workers
+    with pytest.raises(ValueError, match="broadcast"):
+        fit_dask(m.set_params(sigma2=0.5, initial_policy=failing), shards_of(), client=client)
+    assert all(getattr(m, k) is v for k, v in before.items())
 
 
 def test_unequal_weights_standardise_as_fit_chunks(client):

@@ -365,3 +365,20 @@ def test_a_float_number_of_bytes_is_a_budget_and_a_changing_source_is_named():
 
     with pytest.raises(ValueError, match=r"gave chunks of 3 and 1 columns \(chunk 0\) on this pass and 2 and 1 on the first"):
         model().fit_chunks(source)
+
+
+def test_warnings_name_the_caller_s_line():
+    """The DataWeightWarning and the DivergenceWarning named a line inside lwlspi (so Python's
+    default filter showed one per lwlspi line, whoever called); they name the caller's line."""
+    import warnings
+
+    from lwlspi import DataWeightWarning
+
+    y, u, yn, j = data()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = model(sigma2=0.01, w_min=0.5).fit(y, u, yn, j)
+        m.policy(np.full((1, 2), 1e200))
+    kinds = {w.category.__name__: w.filename for w in caught}
+    assert issubclass(DataWeightWarning, UserWarning) and set(kinds) >= {"DataWeightWarning", "DivergenceWarning"}
+    assert set(kinds.values()) == {__file__}, kinds
