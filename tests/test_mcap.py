@@ -674,6 +674,37 @@ def test_a_log_without_our_record_gets_its_period_from_the_time_column(tmp_path)
     assert "units" not in meta and "control_period" not in meta
 
 
+def test_a_log_of_one_transition_episodes_warns_that_its_period_is_assumed(tmp_path):
+    """A cost at half the clock's rate drops every other transition: each episode is one
+    transition, no time step is left, and sample_period became 1 s silently (the discount)."""
+    from pipeline.data.dataset import DatasetWarning
+    from pipeline.data.mcap_io import import_metadata
+
+    ms = 1_000_000
+    path = tmp_path / "half.mcap"
+    with open(path, "wb") as stream:
+        w = Writer(stream)
+        w.start()
+        sid = w.register_schema("robot", "jsonschema", b'{"type": "object"}')
+        chans = {t: w.register_channel(t, "json", sid) for t in ("/s", "/u", "/c")}
+        for k in range(20):  # readings at 10 Hz, a cost at every other one
+            for topic, msg, at in (("/s", {"q": float(k)}, 0), ("/u", {"u": 1.0}, ms), ("/c", {"c": 1.0}, 2 * ms)):
+                if topic != "/c" or k % 2 == 0:
+                    w.add_message(chans[topic], log_time=k * 100 * ms + at, publish_time=k * 100 * ms + at,
+                                  sequence=k, data=json.dumps(msg).encode())
+        w.finish()
+    one = import_mcap(path, **CLOCK)
+    assert len(one) == 10 and np.unique(one.episode).size == 10
+    with pytest.warns(DatasetWarning, match="assumed sample_period = 1 s.*data.mcap.sample_period"):
+        assert import_metadata({}, one)["sample_period"] == 1.0
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)
+        tr = import_mcap(_clock_log(tmp_path / "all.mcap", lambda k: {}), **CLOCK)
+        assert import_metadata({}, tr)["sample_period"] == pytest.approx(0.02)
+
+
 def test_the_export_refuses_to_overwrite_its_input(tmp_path):
     """--out equal to --dataset replaced the dataset by the MCAP file: refused, under any spelling
     of the path or a hard link, with one line and the file untouched."""

@@ -549,7 +549,7 @@ def import_metadata(header: Mapping[str, Any], transitions: Transitions, *,
 
     sample_period : the import's grid (grid mode), which wins; else the file's dataset
         ``sample_period``, else its ``dt``, else the median time step within episodes (1 s
-        without one).
+        without one, with a DatasetWarning: e.g. episodes of one transition each).
     bounds : (low, high) given by the user (model.u_min / u_max), which win; else the file's
         ``action_bounds`` when they have one entry per imported command dimension, else (a log
         without bounds, or only some of the exported commands imported) the data's min and max.
@@ -567,6 +567,14 @@ def import_metadata(header: Mapping[str, Any], transitions: Transitions, *,
     if dt is None:
         steps = np.diff(np.asarray(transitions.time, dtype=float))[np.diff(transitions.episode) == 0]
         dt = float(np.median(steps)) if steps.size else 1.0
+        if not steps.size:  # as a plain Parquet file without a time step says (dataset._warn_plain)
+            warnings.warn(
+                f"the imported log has no episode of two transitions or more ({len(transitions)} "
+                f"transitions, {np.unique(transitions.episode).size} episodes) and no lwlspi record, "
+                "so no time step to take the sample period from; assumed sample_period = 1 s, which "
+                "sets the discount. Fix: import on a grid with data.mcap.sample_period=SECONDS (the "
+                "log's sample period), or check why transitions are dropped (e.g. a cost topic "
+                "slower than the clock)", DatasetWarning, stacklevel=2)
     if bounds is None:
         ab = header.get("action_bounds")
         fits = isinstance(ab, dict) and all(isinstance(ab.get(k), list) and len(ab[k]) == n_act
