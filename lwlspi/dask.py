@@ -34,7 +34,9 @@ from .model import (
     Transitions,
     chunk_moments,
     chunk_square_deviations,
+    command_range,
     holdout_rows,
+    merged_range,
     read_chunk,
     streamed_mean,
 )
@@ -84,12 +86,12 @@ def fit_dask(model: LWLSPI, shards, address=None, n_workers: int = 2, client=Non
 
 
 def _scan(raw):
-    """Rows, (R, Q) and the shard's `chunk_moments` (as _Stream.scan takes them per chunk); None
-    for a shard of no rows."""
+    """Rows, (R, Q), the shard's `chunk_moments` and `command_range` (as _Stream.scan takes them
+    per chunk); None for a shard of no rows."""
     if raw is None:
         return None
     y, u, _, _, _, s = raw
-    return y.shape[0], (y.shape[1], u.shape[1]), chunk_moments(y, s)
+    return y.shape[0], (y.shape[1], u.shape[1]), chunk_moments(y, s), command_range(u, s)
 
 
 def _mirrored(raw, signs):
@@ -183,7 +185,7 @@ def _fit(model, shards, client):
         raise ValueError("every shard is empty: fit needs at least one transition")
     raw, scans = [raw[i] for i in kept], [scans[i] for i in kept]
     dims = scans[0][1]
-    for i, (_, d, _) in zip(kept, scans, strict=True):
+    for i, (_, d, _, _) in zip(kept, scans, strict=True):
         if d != dims:
             raise ValueError(f"shard {i}: y and u must have {dims[0]} and {dims[1]} columns as in "
                              f"shard {kept[0]}, got {d[0]} and {d[1]}")
@@ -198,6 +200,7 @@ def _fit(model, shards, client):
     sigma2, u_min, u_max = model._validate_params(*dims)
     if sum(s[2][1] for s in scans) == 0:
         raise ValueError("sample_weight must have at least one positive entry over all shards")
+    model._warn_constant_commands(merged_range([s[3] for s in scans]))
     shift, scale = np.zeros(dims[0]), np.ones(dims[0])
     if model.obs_scale == "std":  # as lwlspi.model._Stream.scan, in shard order
         shift, equal, divisor = streamed_mean([s[2] for s in scans])

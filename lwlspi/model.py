@@ -45,7 +45,8 @@ MAX_ABS_VALUE = 1e50
 
 
 class DataWeightWarning(UserWarning):
-    """A local model sees too little weight of data for its theta to be well determined."""
+    """A local model sees too little weight of data for its theta to be well determined, or a
+    command takes one value in all the data fitted (nothing is known of its effect)."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -486,6 +487,7 @@ class LWLSPI(Params):
             y, u, y_next, j, terminal, sample_weight = mirror_transitions(*arrays, *signs)
         with self._refit():
             data = self._prepare(y, u, y_next, j, terminal, sample_weight)
+            self._warn_constant_commands(command_range(data.u, data.s))
             centres = self._allocate(data)                   # Sec. IV-A: the local models
             self._set_model(data, centres)
             lstd = self._lstd(data, centres)                  # weights (13), Alg. 1 line 1
@@ -509,6 +511,7 @@ class LWLSPI(Params):
         self._check_streamed("fit_chunks")
         with self._refit():
             data = _Stream(self, source).scan()
+            self._warn_constant_commands(data.u_range)
             budget = parse_bytes(self.max_memory)
             centres = self._allocate_stream(data)
             self._set_model(data, centres)
@@ -627,6 +630,23 @@ class LWLSPI(Params):
         n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
         return ChunkedLSTD(self, data, centres, int(rows), n_jobs,
                            cache_bytes=0 if budget is None else budget // 2, spill_dir=self.spill_dir)
+
+    def _warn_constant_commands(self, ranges) -> None:
+        """DataWeightWarning for command dimensions that take one value in all the data fitted:
+        the data then say nothing of that command's effect, and the policy there is whatever
+        the minimiser makes of rounding (a bound, or 0 with "clip")."""
+        if ranges is None:
+            return
+        lo, hi = ranges
+        same = np.flatnonzero(lo == hi)
+        if same.size:
+            warnings.warn(
+                f"u[:, {same.tolist()}] takes one value in every transition fitted "
+                f"({lo[same].tolist()}): the data say nothing of that command's effect, so the policy "
+                f"for it is arbitrary; fit on data that vary the command (babbling)",
+                DataWeightWarning,
+                stacklevel=caller_stacklevel(),
+            )
 
     def _warn_low_weight(self, total, M) -> None:
         """DataWeightWarning for the models whose data weight sum_n w_kn s_n is below min_weight."""
@@ -1062,6 +1082,21 @@ def read_chunk(model, chunk, name, where, skip_empty=False):
         raise type(exc)(f"{where}: {exc}") from exc
 
 
+def command_range(u, s):
+    """The smallest and largest command of each dimension over the rows of positive weight:
+    ((Q,), (Q,)), or None if no row has a positive weight."""
+    pos = s > 0
+    return (u[pos].min(axis=0), u[pos].max(axis=0)) if pos.any() else None
+
+
+def merged_range(ranges):
+    """The `command_range` of the concatenated chunks, from theirs (None: no row of positive weight)."""
+    ranges = [r for r in ranges if r is not None]
+    if not ranges:
+        return None
+    return np.min([r[0] for r in ranges], axis=0), np.max([r[1] for r in ranges], axis=0)
+
+
 def chunk_moments(y, s) -> tuple:
     """One chunk's part of obs_scale="std" (first pass): the sum and the count of its rows of
     positive weight, their weighted sum, and the sum, smallest and largest of their weights."""
@@ -1152,7 +1187,7 @@ class _Stream:
     def scan(self):
         """First pass: sizes, parameters, standardisation and the held-out share."""
         model = self.model
-        n, dims, parts, n_held, n_pos = 0, None, [], 0, 0
+        n, dims, parts, ranges, n_held, n_pos = 0, None, [], [], 0, 0
         for a, (y, u, _, _, _, s) in self._raw():
             if dims is None:
                 dims = (y.shape[1], u.shape[1])
@@ -1162,6 +1197,7 @@ class _Stream:
                     f"in the first chunk, got {y.shape[1]} and {u.shape[1]}"
                 )
             parts.append(chunk_moments(y, s))
+            ranges.append(command_range(u, s))
             if model.select_iterate == "heldout":
                 pos = s > 0
                 n_held += int((holdout_rows(a, a + y.shape[0], model.holdout_fraction) & pos).sum())
@@ -1174,6 +1210,7 @@ class _Stream:
         self.N, (self.n_obs, self.n_act) = n, dims
         self.M = n_features(*dims)
         self.sigma2, self.u_min, self.u_max = model._validate_params(*dims)
+        self.u_range = merged_range(ranges)
         self.obs_shift, self.obs_scale = np.zeros(dims[0]), np.ones(dims[0])
         if model.obs_scale == "std":  # as _standardisation: weighted unless the weights are equal
             mean, equal, divisor = streamed_mean(parts)

@@ -130,6 +130,11 @@ def test_a_bad_shard_is_named(client):
     # a refit that fails leaves the earlier fit whole (as fit and fit_chunks do)
     m = fit_dask(make_model(max_iter=2), shards_of(), client=client)
     before = {k: v for k, v in vars(m).items() if k.endswith("_")}
+    from lwlspi import DataWeightWarning
+
+    constant = [(y, np.zeros_like(u), yn, j, t, s) for y, u, yn, j, t, s in shards_of()]
+    with pytest.warns(DataWeightWarning, match=r"u\[:, \[0\]\] takes one value"):
+        fit_dask(make_model(max_iter=1), constant, client=client)
     failing = functools.partial(np.broadcast_to, shape=(1, 5))  # pi_0 raises, on the workers
     with pytest.raises(ValueError, match="broadcast"):
         fit_dask(m.set_params(sigma2=0.5, initial_policy=failing), shards_of(), client=client)

@@ -382,3 +382,26 @@ def test_warnings_name_the_caller_s_line():
     kinds = {w.category.__name__: w.filename for w in caught}
     assert issubclass(DataWeightWarning, UserWarning) and set(kinds) >= {"DataWeightWarning", "DivergenceWarning"}
     assert set(kinds.values()) == {__file__}, kinds
+
+
+@pytest.mark.parametrize("how", ["fit", "fit_chunks"])
+def test_a_command_that_never_varies_is_warned_of(how):
+    """u constant in the data: the box minimiser then reported a bang-bang policy as converged,
+    and clip a zero one, neither with a word. Now a DataWeightWarning names the dimension."""
+    import warnings
+
+    from lwlspi import DataWeightWarning
+
+    y, u, yn, j = data(200, Q=2)
+    u[:, 1] = 0.25
+    for kw in (dict(), dict(sample_weight=np.r_[np.ones(199), 0.0])):
+        with pytest.warns(DataWeightWarning, match=r"u\[:, \[1\]\] takes one value in every transition fitted \(\[0\.25\]\)"):
+            m = model(u_min=[-1.0, -1.0], u_max=[1.0, 1.0])
+            m.fit(y, u, yn, j, **kw) if how == "fit" else m.fit_chunks([(y, u, yn, j, None, kw.get("sample_weight"))])
+    u[-1, 1] = 0.5  # varies, but only in a row of weight 0: still one value in the data fitted
+    with pytest.warns(DataWeightWarning, match=r"takes one value"):
+        model(u_min=[-1.0, -1.0], u_max=[1.0, 1.0]).fit(y, u, yn, j, sample_weight=np.r_[np.ones(199), 0.0])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model(u_min=[-1.0, -1.0], u_max=[1.0, 1.0]).fit(y, u, yn, j)
+    assert not [w for w in caught if "takes one value" in str(w.message)]
