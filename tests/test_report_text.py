@@ -174,3 +174,38 @@ def test_the_check_finds_a_typed_number():
 def test_code_spans_and_allowed_phrases_are_not_checked():
     text = "`model.max_iter=1` IROS 2013 eq. (18) 95 % 7"
     assert [t for t in _checked(text) if NUMBER.fullmatch(t)] == ["7"]
+
+
+def test_the_verbal_claims_follow_the_data(tmp_path):
+    """The claims of the differences (the chord makes costs more negative, babbling opens the
+    closer, our opened doors cost what the paper's do) are chosen from the numbers: on the
+    committed data they read as committed, on data where they do not hold they say what holds
+    (they were fixed text, false on the tiny run)."""
+    from pipeline.paths import PROJECT_ROOT
+
+    def readme(edit=None):
+        reports = tmp_path / ("edited" if edit else "committed") / "reports"
+        shutil.copytree(PROJECT_ROOT / "reports" / "data", reports / "data")
+        for name, change in (edit or {}).items():
+            path = reports / "data" / f"{name}.parquet"
+            pl.read_parquet(path).with_columns(change).write_parquet(path)
+        R.render(reports)
+        return (reports / "README.md").read_text()
+
+    committed = readme()
+    assert committed == (PROJECT_ROOT / "reports" / "README.md").read_text()
+    claims = ("so it makes costs more negative and more spread", "drives even the closer door open in",
+              "which removes much of the data bias", "the capped gap gives the paper's cost scale",
+              "mainly because fewer of our trials open the door")
+    assert all(c in committed for c in claims)
+    edited = readme({
+        "sens_doors_chord": -pl.col("cost"),                 # the chord now raises the costs
+        "babble": pl.when((pl.col("run") == "table1") & (pl.col("label") == "door_pull_closer"))
+                    .then(0.1).otherwise(pl.col("max_abs_q")).alias("max_abs_q"),   # the closer stays shut
+        "table1": pl.when(pl.col("label") == "door_pull").then(0.0).otherwise(pl.col("success"))
+                    .alias("success")})                      # no pull trial opens the door
+    assert not any(c in edited for c in claims)
+    assert "which would make costs more negative and more spread; here the mean cost rises" in edited
+    assert "and its s.d. grows (" in edited
+    assert "drives the closer door open in 0 of 20 data sets, so our data keep the bias" in edited
+    assert "None of our pull trials opens the door, so there is no cost of an opened door" in edited

@@ -475,6 +475,18 @@ def readme(ctx: dict) -> str:
     return "\n".join(out)
 
 
+def _trend(values, up: str, down: str, other: str) -> str:
+    """`up` when the values rise from first to last and never fall, `down` for the reverse,
+    else `other` (the verb a claim about a trend takes from the numbers)."""
+    v = [float(x) for x in values if not _nan(x)]
+    steps = list(zip(v[:-1], v[1:], strict=True))
+    if len(v) >= 2 and v[-1] > v[0] and all(b >= a for a, b in steps):
+        return up
+    if len(v) >= 2 and v[-1] < v[0] and all(b <= a for a, b in steps):
+        return down
+    return other
+
+
 def _row(t1: pl.DataFrame, label: str) -> dict:
     return t1.filter(pl.col("label") == label).row(0, named=True)
 
@@ -520,12 +532,14 @@ def differences(ctx: dict) -> list[str]:
             f"(paper {pm(pc, pc_sd)}, {pm(pt, pt_sd)} s): the mean cost is {abs(pend['cost_mean'] - pc) / pc_sd:.2f} "
             f"paper s.d. from the paper's, the mean t_up {abs(pend['t_up_mean'] - pt) / pt_sd:.2f} s.d. "
             f"`sens_pendulum_wrapped` (`{wrapped['overrides']}`) observes wrap(q) instead: {_effect(wrapped)}. "
-            f"The raw reading is {'the closer' if abs(pend['cost_mean'] - pc) < abs(wrapped['cost_mean'] - pc) else 'not the closer'} "
-            "match to the paper's cost. A likely cause (not isolated by a run of its own): with the wrapped angle a swing through "
-            "the downward position jumps from π to -π between two samples, so the transitions there join "
-            "far-apart local models and the TD targets of the models at the seam are inconsistent; with "
-            "the raw angle the dynamics are smooth and each upright position gets models of "
-            "its own, at the price of more models (below).")
+            + ("The raw reading is the closer match to the paper's cost. A likely cause (not isolated by a run of its "
+               "own): with the wrapped angle a swing through "
+               "the downward position jumps from π to -π between two samples, so the transitions there join "
+               "far-apart local models and the TD targets of the models at the seam are inconsistent; with "
+               "the raw angle the dynamics are smooth and each upright position gets models of "
+               "its own, at the price of more models (below)."
+               if abs(pend['cost_mean'] - pc) < abs(wrapped['cost_mean'] - pc) else
+               "The raw reading is not the closer match to the paper's cost."))
     t_raw = _sens(ctx, "sens_pendulum_t_up_raw")
     if t_raw:
         paras.append(
@@ -561,7 +575,8 @@ def differences(ctx: dict) -> list[str]:
         f"**Pendulum: the number of local models.** The paper reports K = {P['pendulum']['n_models']} on average; ours "
         f"K = {pm(pend['n_models_mean'], pend['n_models_sd'], 0)} (raw angle)"
         + (f" and {_f(wrapped['n_models_mean'], 0)} (wrapped angle, `sens_pendulum_wrapped`)" if wrapped else "")
-        + ". K grows with the data (Fig. 4(a) table: "
+        + f". K {_trend(fig4.filter(pl.col('axis') == 'n_samples').sort('x')['n_models_mean'], 'grows', 'falls', 'does not grow steadily')} "
+        "with the data (Fig. 4(a) table: "
         + ", ".join(f"{int(r['x'])} samples K = {_f(r['n_models_mean'], 0)}"
                     for r in fig4.filter(pl.col("axis") == "n_samples").iter_rows(named=True))
         + f"); the allocation rule (a new centre wherever no model is activated above w_min = {_g(ps['model']['w_min'])}) "
@@ -575,9 +590,12 @@ def differences(ctx: dict) -> list[str]:
         best = later.sort("cost_mean").row(0, named=True)
         worst = later.sort("cost_mean").row(-1, named=True)
         last = f3c.row(-1, named=True)
+        gain, gain_best = f3c["cost_mean"][0] - it1["cost_mean"], f3c["cost_mean"][0] - best["cost_mean"]
         paras.append(
-            "**Pendulum: cost over the iterations (Fig. 3(c)).** As in the paper, one iteration does "
-            f"almost all the work: iteration {it1['iteration']} {pm(it1['cost_mean'], it1['cost_sd'])}, from "
+            "**Pendulum: cost over the iterations (Fig. 3(c)).** "
+            + ("As in the paper, one iteration does almost all the work" if gain > 0 and gain >= 0.8 * gain_best
+               else "Unlike the paper, one iteration does not do most of the work")
+            + f": iteration {it1['iteration']} {pm(it1['cost_mean'], it1['cost_sd'])}, from "
             f"{zero_cost} for the zero policy. Unlike the paper's \"minor improvements from there on\", our cost "
             f"then wanders: the best mean is at iteration {best['iteration']} ({pm(best['cost_mean'], best['cost_sd'])}), "
             f"the worst at iteration {worst['iteration']} ({pm(worst['cost_mean'], worst['cost_sd'])}), iteration "
@@ -597,7 +615,8 @@ def differences(ctx: dict) -> list[str]:
             "read as the data's variance per dimension (docs/datasets.md). With the raw angle the babbling data "
             f"have s.d. {q_sd:.2f} rad in q (trial 0), so level {_g(lo['x'])} already puts noise of s.d. "
             f"{math.sqrt(lo['x']) * q_sd:.3f} rad on q and level {_g(hi['x'])} {math.sqrt(hi['x']) * q_sd:.2f} rad, "
-            f"against a local model's width σ = {sigma:.3f} rad; K rises from {_f(lo['n_models_mean'], 0)} to "
+            f"against a local model's width σ = {sigma:.3f} rad; K "
+            f"{_trend([lo['n_models_mean'], hi['n_models_mean']], 'rises', 'falls', 'goes')} from {_f(lo['n_models_mean'], 0)} to "
             f"{_f(hi['n_models_mean'], 0)} over the grid (zero policy: {zero_cost}). The three curves: "
             + _noise_finding(ctx) + ". No other reading of the \"scale\" was run.")
     pull, push = _row(t1, "door_pull"), _row(t1, "door_push")
@@ -628,8 +647,12 @@ def differences(ctx: dict) -> list[str]:
             for r, e1, e0 in ext if e1 and e0)
         paras.append(
             f"**Doors: the babbling hold time.** The paper draws a fresh force every "
-            f"{1000 * ds['dt']:g} ms sample (a hold of {h1}); with that the door barely moves during babbling, "
-            f"so there are few data near the open door. Max |q| of the babbling data, hold {h1} vs our hold of "
+            f"{1000 * ds['dt']:g} ms sample (a hold of {h1}); "
+            + ("with that the door barely moves during babbling, so there are few data near the open door"
+               if 10 * sum(e1['open'] for _, e1, _ in ext if e1) <= sum(e1['n'] for _, e1, _ in ext if e1) else
+               f"with that babbling still opens the door in {sum(e1['open'] for _, e1, _ in ext if e1)} of "
+               f"{sum(e1['n'] for _, e1, _ in ext if e1)} data sets")
+            + f". Max |q| of the babbling data, hold {h1} vs our hold of "
             f"{ds['data']['hold']} samples ({ds['data']['hold'] * ds['dt'] * 1000:g} ms): {reach}. "
             "`sens_doors_hold1` (`data.hold` = "
             f"{h1} on every row but push): "
@@ -671,13 +694,10 @@ def differences(ctx: dict) -> list[str]:
             f"open. `sens_doors_chord` on the pull door (`{chord['overrides']}`, the uncapped chord "
             f"`2 w sin(|q|/2)` between the door edge and the frame): {_effect(chord)}. The chord rewards "
             f"swinging past {angle(dph['open_angle'])} to the hinge limit (it keeps growing, to "
-            f"{2 * dph['width'] * math.sin(limit / 2):.2f} m at {angle(limit)}), so it makes costs more negative "
-            f"and more spread, but success (which needs the door open and at rest) "
-            f"{'does not rise' if chord['d_success_pct'] <= 0 else 'rises'}. Our successful "
-            f"pull trials cost {pm(pull['cost_success_mean'], pull['cost_success_sd'])} with the capped gap (paper "
-            f"{pm(pull['paper_cost_mean'], pull['paper_cost_sd'])}, all successful): the capped gap gives the "
-            "paper's cost scale for an opened door, and our mean cost is less negative than the paper's "
-            "mainly because fewer of our trials open the door.")
+            f"{2 * dph['width'] * math.sin(limit / 2):.2f} m at {angle(limit)}), "
+            + _chord_cost(chord)
+            + ", but success (which needs the door open and at rest) "
+            f"{'does not rise' if chord['d_success_pct'] <= 0 else 'rises'}. " + _opened_cost(pull))
     ext_c = _extent(ctx, "table1", "door_pull_closer")
     paras.append(
         "**Doors: the closer and the obstacle.** The paper finds these the hardest "
@@ -691,10 +711,7 @@ def differences(ctx: dict) -> list[str]:
         + ("; after one iteration (`sens_doors_iter1`) "
            + ", ".join(f"{TITLE[r['label']]} {_pct(r['success_pct'])} %" for r in iter1) if iter1 else "")
         + ". "
-        + (f"Holding the babbling force {ds['data']['hold']} samples drives even the closer door open in "
-           f"{ext_c['open']} of {ext_c['n']} data sets, which removes much of the data bias the paper "
-           "describes; with the paper's hold the closer's data stay near the closed door (previous paragraph)."
-           if ext_c else ""))
+        + (_closer_bias(ctx, ds['data']['hold'], ext_c) if ext_c else ""))
     ext_s, ext_x = _extent(ctx, "table1", "door_swing"), _extent(ctx, "table1", "door_swing_extra")
     paras.append(
         f"**Doors: the swing door with more data.** The paper's success rises from "
@@ -726,6 +743,52 @@ def differences(ctx: dict) -> list[str]:
         + (f" `sens_doors_stops` on the pull door (`{stops['overrides']}`, stops that absorb every "
            f"impact): {_effect(stops)}." if stops else ""))
     return [p for p in paras if p]
+
+
+def _closer_bias(ctx: dict, hold: int, ext: dict) -> str:
+    """How far our babbling takes the closer door, and whether that removes the data bias."""
+    text = f"Holding the babbling force {hold} samples drives "
+    if 2 * ext["open"] >= ext["n"]:
+        text += (f"even the closer door open in {ext['open']} of {ext['n']} data sets, which removes much of "
+                 "the data bias the paper describes")
+    else:
+        text += (f"the closer door open in {ext['open']} of {ext['n']} data sets, so our data keep "
+                 f"{'the' if ext['open'] == 0 else 'much of the'} bias towards the closed door that the paper "
+                 "describes")
+    paper_hold = _extent(ctx, "sens_doors_hold1", "door_pull_closer")
+    if paper_hold is None:
+        return text + "."
+    if paper_hold["open"] == 0:
+        return text + "; with the paper's hold the closer's data stay near the closed door (previous paragraph)."
+    return (text + f"; with the paper's hold the closer's data reach the open door in {paper_hold['open']} of "
+            f"{paper_hold['n']} data sets (previous paragraph).")
+
+
+def _chord_cost(r: dict) -> str:
+    """What the chord run does to the costs: more negative and more spread, or the numbers."""
+    more_negative, more_spread = r["d_cost_mean"] < 0, r["cost_sd"] > r["base_cost_sd"]
+    if more_negative and more_spread:
+        return "so it makes costs more negative and more spread"
+    return (f"which would make costs more negative and more spread; here the mean cost "
+            f"{'falls' if more_negative else 'rises' if r['d_cost_mean'] > 0 else 'stays'} "
+            f"({_f(r['base_cost_mean'])} → {_f(r['cost_mean'])}) and its s.d. "
+            f"{'grows' if more_spread else 'does not grow'} ({_f(r['base_cost_sd'])} → {_f(r['cost_sd'])})")
+
+
+def _opened_cost(pull: dict) -> str:
+    """The cost of our opened pull doors beside the paper's, and what it says about the mean."""
+    paper_cost = pm(pull["paper_cost_mean"], pull["paper_cost_sd"])
+    if _nan(pull["cost_success_mean"]):
+        return (f"None of our pull trials opens the door, so there is no cost of an opened door to set "
+                f"beside the paper's {paper_cost} (all its trials successful).")
+    near = abs(pull["cost_success_mean"] - pull["paper_cost_mean"]) <= 2 * pull["paper_cost_sd"]
+    text = (f"Our successful pull trials cost {pm(pull['cost_success_mean'], pull['cost_success_sd'])} with the "
+            f"capped gap (paper {paper_cost}, all successful): the capped gap "
+            f"{'gives' if near else 'does not give'} the paper's cost scale for an opened door")
+    if near and pull["cost_mean"] > pull["paper_cost_mean"] and pull["success_pct"] < pull["paper_success_pct"]:
+        return text + (", and our mean cost is less negative than the paper's mainly because fewer of our "
+                       "trials open the door.")
+    return text + "."
 
 
 def _opened(r: dict) -> str:
