@@ -705,6 +705,38 @@ def test_a_log_of_one_transition_episodes_warns_that_its_period_is_assumed(tmp_p
         assert import_metadata({}, tr)["sample_period"] == pytest.approx(0.02)
 
 
+@pytest.mark.parametrize("key, value, needle", [
+    ("time_tolerance", -0.15, "time_tolerance must be a non-negative number of seconds, got -0.15"),
+    ("time_tolerance", "abc", "time_tolerance must be a non-negative number of seconds, got 'abc'"),
+    ("episode_gap", -1, "episode_gap must be a positive number of seconds, got -1"),
+    ("episode_gap", 0, "episode_gap must be a positive number of seconds, got 0"),
+    ("sample_period", True, "sample_period must be a positive number of seconds, got True"),
+    ("sample_period", "abc", "sample_period must be a positive number of seconds, got 'abc'"),
+])
+def test_import_keys_are_checked_naming_the_key_and_the_fix(tmp_path, key, value, needle):
+    """A negative tolerance paired other messages silently, a negative gap or a bool period
+    (taken as 1 s) ended in a misleading 'no transition', and 'abc' gave float()'s message."""
+    from pipeline.data.mcap_io import McapImportError
+
+    path = _clock_log(tmp_path / "log.mcap", lambda k: {})
+    with pytest.raises(McapImportError) as info:
+        import_mcap(path, **CLOCK, **{key: value})
+    text = str(info.value)
+    assert f"data.mcap.{needle}; fix: set data.mcap.{key} to one" in text and text.count("fix:") == 1
+    valid = {"sample_period": "0.02", "time_tolerance": 0, "episode_gap": 0.5}[key]
+    assert len(import_mcap(path, **CLOCK, **{key: valid})) == 49
+
+
+def test_a_terminated_flag_of_several_values_is_refused(tmp_path):
+    from pipeline.data.mcap_io import McapImportError
+
+    path = _clock_log(tmp_path / "log.mcap", lambda k: {"flags": [0, 0]})
+    with pytest.raises(McapImportError, match=r"data.mcap.terminated '/s:flags' holds 2 values per "
+                                              r"message, not one flag; fix: select one entry"):
+        import_mcap(path, **CLOCK, terminated="/s:flags")
+    assert not import_mcap(path, **CLOCK, terminated="/s:flags[0]").terminated.any()
+
+
 def test_the_export_refuses_to_overwrite_its_input(tmp_path):
     """--out equal to --dataset replaced the dataset by the MCAP file: refused, under any spelling
     of the path or a hard link, with one line and the file untouched."""

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import array
+import contextlib
 import json
 import math
 import os
@@ -1020,6 +1021,20 @@ def _window(series: _Series, t0: np.ndarray, t1: np.ndarray, seg: np.ndarray, se
     return series.values[kc], ok, kc
 
 
+def _seconds_key(key: str, value: Any, kind: str, example: str) -> float:
+    """data.mcap.`key` as seconds: a finite number that is positive (`kind` "a positive") or
+    at least 0 ("a non-negative"); a ValueError naming the key and the fix otherwise (a bool
+    is not taken as 1 s; a string must spell a number)."""
+    seconds = math.nan
+    if isinstance(value, (int, float, np.integer, np.floating, str)) and not isinstance(value, (bool, np.bool_)):
+        with contextlib.suppress(ValueError):
+            seconds = float(value)
+    if not (math.isfinite(seconds) and (seconds > 0 or (seconds == 0 and kind == "a non-negative"))):
+        raise ValueError(f"data.mcap.{key} must be {kind} number of seconds, got {value!r}; fix: set "
+                         f"data.mcap.{key} to one ({example})")
+    return seconds
+
+
 IMPORT_KEYS = ("observation", "action", "cost", "sample_period", "alignment", "episode",
                "episode_gap", "terminated", "timestamp", "time_tolerance", "observation_topic",
                "action_topic", "cost_topic", "observation_field", "action_field", "cost_field",
@@ -1102,20 +1117,20 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
         if timestamp not in ("log", "publish"):
             parse_field(timestamp)
         if sample_period is not None:
-            sample_period = float(sample_period)
-            if not (math.isfinite(sample_period) and sample_period > 0):
-                raise ValueError(f"data.mcap.sample_period must be a positive number of seconds, "
-                                 f"got {sample_period}")
+            sample_period = _seconds_key("sample_period", sample_period, "a positive", "e.g. 0.025 for 40 Hz")
         ep_src = None
         if episode is not None:
             ep_topic, _, ep_field = str(episode).partition(":")
             ep_src = Source(ep_topic.strip(), ep_field.strip() or None)
             if ep_src.field is not None:
                 parse_field(ep_src.field)
-        tol = int(round(float(time_tolerance) * 1e9))
-        gap_s = None if episode_gap is None else float(episode_gap)
+        tol = int(round(_seconds_key("time_tolerance", time_tolerance, "a non-negative",
+                                     "e.g. 1e-6, the default") * 1e9))
+        gap_s = None if episode_gap is None else _seconds_key(
+            "episode_gap", episode_gap, "a positive", "e.g. 1.0, or null for 5 x the clock's median period")
     except (TypeError, ValueError) as exc:
-        raise McapImportError(f"{path}: {exc}; fix: see the data.mcap keys in docs/datasets.md") from None
+        fix = "" if "; fix: " in str(exc) else "; fix: see the data.mcap keys in docs/datasets.md"
+        raise McapImportError(f"{path}: {exc}{fix}") from None
 
     reading = _Reading(path)
     channels = reading.channels()
@@ -1141,6 +1156,11 @@ def import_mcap(path: str | os.PathLike, *, observation=None, action=None, cost=
     for name, s in list(legacy.items()):  # a legacy field counts only where every message has it
         if s in series and not series[s].present.all():
             legacy.pop(name)
+    if term_src and series[term_src[0]].values.shape[1] != 1:
+        s = term_src[0]
+        raise McapImportError(f"{path}: data.mcap.terminated {s.label!r} holds "
+                              f"{series[s].values.shape[1]} values per message, not one flag; fix: "
+                              f"select one entry (e.g. '{s.topic}:{s.field}[0]') or map a boolean field")
 
     # ---- segments on the clock: episode topic, episode field, or pauses
     t_clock = series[clock].t
