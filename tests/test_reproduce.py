@@ -256,3 +256,19 @@ def test_noise_on_one_target_is_that_part_of_the_noise_on_both():
     assert not np.array_equal(both.cost, tr.cost)
     with pytest.raises(ValueError, match="noise on must be"):
         add_noise(tr, 0.1, np.random.default_rng(1), ["u"])
+
+
+def test_a_budget_keeps_what_the_experiment_itself_changes():
+    """The tiny budget's doors override model.max_iter=2 beat sens_doors_iter1's own
+    model.max_iter=1 (the command line wins), so both arms ran 2 iterations; now the budget
+    leaves alone the keys an experiment changes, and keeps the others."""
+    from pipeline import config
+
+    runs = {r.name: r for r in R.plan_runs(TINY, ())}
+    budget = [str(o) for o in TINY.overrides.doors]
+    assert "model.max_iter=2" in budget
+    for name, max_iter in (("sens_doors_iter1", 1), ("table1", 2)):
+        pairs = config.expand_tasks(config.compose(list(runs[name].overrides)))
+        assert {int(c.model.max_iter) for _, c in pairs} == {max_iter}, name
+        n_steps = next(int(o.split("=")[1]) for o in budget if o.startswith("data.n_steps="))
+        assert {int(c.data.n_steps) for _, c in pairs} == {n_steps}, name  # the budget's other overrides stay

@@ -1,4 +1,6 @@
 # A tiny budget of conf/reproduce/paper.yaml, for tests: same runs, small data, few iterations.
+# An override below is not applied to a run whose experiment file sets that key itself
+# (sens_doors_iter1 keeps model.max_iter=1).
 defaults: paper
 trials: 2
 overrides:

@@ -105,13 +105,32 @@ def grid(spec: DictConfig, experiment: str, key: str) -> list[float]:
     return [float(v) for v in text.split(",")]
 
 
+def experiment_keys(experiment: str) -> set[str]:
+    """The keys an experiment file changes: its own values and its tasks' overrides (not its
+    name, description, tasks list or hydra.* sweep)."""
+    exp = OmegaConf.to_container(OmegaConf.load(CONF_DIR / "experiment" / f"{experiment}.yaml"))
+    keys = {k for k in _flat({k: v for k, v in exp.items()
+                              if k not in ("experiment", "description", "tasks", "hydra", "defaults")})}
+    for entry in exp.get("tasks") or []:
+        keys |= {str(o).partition("=")[0].lstrip("+~") for o in (entry or {}).get("overrides") or []}
+    return keys
+
+
+def _budget(extra: tuple[str, ...], experiment: str) -> list[str]:
+    """The budget's overrides of a kind, but those of a key the experiment changes: the command
+    line would beat the experiment's own value (sens_doors_iter1's model.max_iter=1)."""
+    own = experiment_keys(experiment)
+    return [o for o in extra if o.partition("=")[0].lstrip("+~") not in own]
+
+
 def plan_runs(spec: DictConfig, common: tuple[str, ...]) -> list[Run]:
-    """Every run of the spec, in the order they are reported."""
+    """Every run of the spec, in the order they are reported; the budget's overrides of a kind
+    leave alone the keys a run's experiment changes (`_budget`)."""
     extra = {kind: tuple(str(o) for o in spec.overrides[kind]) for kind in ("pendulum", "doors")}
     head = (f"trials={int(spec.trials)}",) + common
     runs: list[Run] = []
     for r in spec.runs:
-        base = _merge([f"+experiment={r.experiment}"], head, extra[r.kind],
+        base = _merge([f"+experiment={r.experiment}"], head, _budget(extra[r.kind], str(r.experiment)),
                       [str(o) for o in r.get("overrides") or []])
         if r.get("sweep") is None:
             runs.append(Run(str(r.name), str(r.experiment), str(r.kind), base, str(r.name)))
@@ -122,7 +141,8 @@ def plan_runs(spec: DictConfig, common: tuple[str, ...]) -> list[Run]:
                             _merge(base, [f"{r.sweep}={value}"]), str(r.name), str(r.sweep), float(x)))
     for s in spec.sensitivity:
         runs.append(Run(str(s.experiment), str(s.experiment), str(s.kind),
-                        _merge([f"+experiment={s.experiment}"], head, extra[s.kind]), "sensitivity",
+                        _merge([f"+experiment={s.experiment}"], head, _budget(extra[s.kind], str(s.experiment))),
+                        "sensitivity",
                         base=str(s.base)))
     return runs
 
