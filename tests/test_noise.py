@@ -105,6 +105,17 @@ def test_works_on_a_polars_frame():
     np.testing.assert_array_equal(frame["observation"].to_numpy(), direct.observation)
 
 
+def test_noise_std_takes_the_frame_that_add_noise_takes():
+    """noise_std(frame) was an AttributeError ('DataFrame' object has no attribute 'observation')."""
+    clean = _random_walk(n_episodes=2, n_steps=20)
+    sigma_y, sigma_j = noise_std(transitions_to_frame(clean), 0.1)
+    expected_y, expected_j = noise_std(clean, 0.1)
+    np.testing.assert_array_equal(sigma_y, expected_y)
+    assert sigma_j == expected_j
+    with pytest.raises(TypeError, match="noise_std needs a sims.Transitions or a polars DataFrame"):
+        noise_std({"observation": clean.observation}, 0.1)
+
+
 @pytest.mark.parametrize("level", [-0.1, float("nan"), "high"])
 def test_bad_level_is_rejected(level):
     with pytest.raises(ValueError, match="noise level must be"):

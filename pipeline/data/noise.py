@@ -41,11 +41,21 @@ def check_level(level) -> float:
     return level
 
 
-def noise_std(transitions: Transitions, level: float) -> tuple[np.ndarray, float]:
+def noise_std(transitions, level: float) -> tuple[np.ndarray, float]:
     """Standard deviations of the noise at `level`: ((R,) for the observation, scalar for j).
+
+    transitions : sims.Transitions or a polars DataFrame with the dataset columns (as for
+        `add_noise`)
 
     sigma_y,i = sqrt(level * Var(y[:, i])),   sigma_j = sqrt(level * Var(j)).
     """
+    if isinstance(transitions, pl.DataFrame):
+        from pipeline.data.dataset import frame_to_transitions
+
+        return noise_std(frame_to_transitions(transitions), level)
+    if not isinstance(transitions, Transitions):
+        raise TypeError(f"noise_std needs a sims.Transitions or a polars DataFrame, got "
+                        f"{type(transitions).__name__}")
     level = check_level(level)
     y = np.asarray(transitions.observation, dtype=np.float64)
     j = np.asarray(transitions.cost, dtype=np.float64)
