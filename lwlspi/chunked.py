@@ -36,7 +36,7 @@ from .features import n_features, quadratic_features, u_columns
 from .lstd import td_bad_rows, td_errors, weighted_outer
 from .weights import BLOCK_ELEMENTS, in_blocks, normalised_weights, raw_activation
 
-__all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows"]
+__all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "chunk_threads"]
 
 _CHUNK_ELEMENTS = 1 << 19  # K x rows of one chunk's weight matrix: 4 MB
 # With threads, the weights are computed (weights.in_blocks) in larger blocks: a quarter of the
@@ -100,10 +100,23 @@ def in_memory_bytes(N, K, M) -> int:
     return 8 * (N * (5 * K + 4 * M + 8) + min(N, 32768) * M * M)
 
 
+def _row_bytes(K, M) -> int:
+    """Working memory of one row of a chunk being computed: its weights, features and products."""
+    return 8 * (6 * K + M * M + 4 * M + 16)
+
+
 def chunk_rows(budget, K, M) -> int:
-    """Rows per chunk: two chunks' working set within the budget, at most about 4 MB of weights."""
-    per_row = 8 * (6 * K + M * M + 4 * M + 16)
-    return int(max(1, min(budget // (2 * per_row), max(256, _CHUNK_ELEMENTS // max(K, 1)))))
+    """Rows per chunk: two chunks' working set within half the budget (the other half keeps
+    weights between passes, ``cache_bytes``), at most about 4 MB of weights."""
+    return int(max(1, min(budget // (4 * _row_bytes(K, M)), max(256, _CHUNK_ELEMENTS // max(K, 1)))))
+
+
+def chunk_threads(budget, rows, K, M, n_jobs) -> int:
+    """Threads that compute chunks at once: n_jobs, or fewer where their working sets would pass
+    half the budget (a small budget: two). Results do not depend on it (a fixed order)."""
+    if budget is None or n_jobs <= 1:
+        return n_jobs
+    return int(max(1, min(n_jobs, (budget // 2) // (rows * _row_bytes(K, M)))))
 
 
 _POPULATE = getattr(mmap, "MAP_POPULATE", 0)  # Linux: map every page at once, not on first touch

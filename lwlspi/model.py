@@ -25,7 +25,14 @@ from ._errors import (
     NotFittedError,
     caller_stacklevel,
 )
-from .chunked import ChunkedLSTD, ChunkKernel, chunk_rows, in_memory_bytes, parse_bytes
+from .chunked import (
+    ChunkedLSTD,
+    ChunkKernel,
+    chunk_rows,
+    chunk_threads,
+    in_memory_bytes,
+    parse_bytes,
+)
 from .estimator import Params
 from .features import local_derivatives, n_features, quadratic_features, u_columns
 from .files import atomic_write
@@ -628,6 +635,7 @@ class LWLSPI(Params):
     def _chunked(self, data, centres, rows, budget) -> ChunkedLSTD:
         """The chunked pass: `rows` per chunk, n_jobs threads, half the budget for kept weights."""
         n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else self.n_jobs
+        n_jobs = chunk_threads(budget, int(rows), centres.shape[0], data.M, n_jobs)
         return ChunkedLSTD(self, data, centres, int(rows), n_jobs,
                            cache_bytes=0 if budget is None else budget // 2, spill_dir=self.spill_dir)
 

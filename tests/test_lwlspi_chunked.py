@@ -101,6 +101,16 @@ def test_sizes_and_budgets():
     rows = chunk_rows(parse_bytes("2GB"), 200, M)
     assert 256 <= rows and rows * 200 <= 2**19 + 256 * 200   # about 4 MB of weights per chunk
     assert chunk_rows(100_000, 200, M) * 2 * 8 * 6 * 200 <= 100_000  # two chunks within the budget
+    # threads: their chunks' working sets within the other half of the budget (it was passed by
+    # half again with n_jobs=2 at small budgets); at the default, n_jobs as asked
+    from lwlspi.chunked import _row_bytes, chunk_threads
+
+    for budget in (10**5, 5 * 10**7, 3 * 10**8):
+        rows = chunk_rows(budget, 200, M)
+        threads = chunk_threads(budget, rows, 200, M, 8)
+        assert 1 <= threads <= 8 and threads * rows * _row_bytes(200, M) <= max(budget // 2, rows * _row_bytes(200, M))
+    assert chunk_threads(10**5, chunk_rows(10**5, 200, M), 200, M, 2) == 2
+    assert chunk_threads(parse_bytes("2GB"), rows, 200, M, 4) == 4 and chunk_threads(None, 10, 200, M, 3) == 3
 
 
 def as_chunks(data, sizes):
