@@ -536,6 +536,23 @@ def test_episode_ids_survive_an_export_and_import(tmp_path):
     _assert_same(read_dataset(src).transitions(), import_mcap(out))
 
 
+@pytest.mark.parametrize("ids", [[2**53 + 1, 2**53 + 3], [2**60, 2**60 + 1], [-(2**63), 0]])
+def test_episode_ids_beyond_2_53_are_refused_at_export(tmp_path, ids):
+    """Ids above 2**53 came back changed (2**53 + 1 -> 2**53; 2**60 -> 0, without a warning):
+    the import reads numbers as float64. The export refuses them; 2**53 itself goes through."""
+    from pipeline.data.mcap_io import McapExportError
+
+    t = rollout_to_transitions(_pendulum_like_rollout(n=2, T=3))
+    src = write_dataset(tmp_path / "d.parquet", t.replace(episode=np.repeat(np.array(ids, np.int64), 3)),
+                        {"sample_period": DT, "action_bounds": {"low": [-5], "high": [5]}})
+    with pytest.raises(McapExportError, match=rf"row 0: episode {ids[0]} is beyond \+-2\*\*53.*fix: renumber"):
+        export_dataset(src, tmp_path / "d.mcap")
+    assert not (tmp_path / "d.mcap").exists()
+    edge = t.replace(episode=np.repeat(np.array([2**53, -(2**53)], np.int64), 3))
+    np.testing.assert_array_equal(import_mcap(write_mcap(tmp_path / "e.mcap", edge, system_name="x", dt=DT)).episode,
+                                  edge.episode)
+
+
 def test_a_split_episode_keeps_its_id_for_the_first_part_only(tmp_path):
     """Ids 3 (readings 0-4) and 8 (5-7); transition 1 -> 2 is terminal, so the import splits
     episode 3: its first part keeps 3, the rest is numbered after the largest id, with a warning."""

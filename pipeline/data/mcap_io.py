@@ -270,6 +270,16 @@ def write_mcap(path: str | os.PathLike, transitions: Transitions, *, system_name
     The file holds no wall-clock time: the same input gives identical bytes.
     """
     path = Path(path)
+    for name in ("episode", "step"):  # the import reads numbers as float64: exact up to 2**53
+        ids = np.asarray(getattr(transitions, name), dtype=np.int64)
+        big = np.flatnonzero((ids > ID_LIMIT) | (ids < -ID_LIMIT))
+        if big.size:
+            r = int(big[0])
+            how = ("numpy.unique(episode, return_inverse=True)[1] numbers them 0, 1, ..." if name == "episode"
+                   else "count them from 0 within each episode")
+            raise McapExportError(
+                f"row {r}: {name} {int(ids[r])} is beyond +-2**53, which the MCAP import (numbers read "
+                f"as float64) would change; fix: renumber the {name}s within +-2**53 ({how}), then export")
     n_obs = transitions.observation.shape[1]
     n_act = transitions.action.shape[1]
     n_state = transitions.state.shape[1]
