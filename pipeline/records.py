@@ -72,14 +72,14 @@ def git_revision() -> dict:
         return {"revision": None, "dirty": None}
 
 
-def _same_numbers(value):
+def same_numbers(value):
     """`value` with every number that a float holds exactly as a float (``0`` as ``0.0``,
     ``1`` as ``1.0``; booleans stay booleans, ints beyond 2**53 stay ints), recursively: a
     value typed ``noise.level=0`` or ``0.0`` hashes the same, as the stages' keys do."""
     if isinstance(value, dict):
-        return {k: _same_numbers(v) for k, v in value.items()}
+        return {k: same_numbers(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_same_numbers(v) for v in value]
+        return [same_numbers(v) for v in value]
     if isinstance(value, int) and not isinstance(value, bool):
         try:
             as_float = float(value)
@@ -90,14 +90,19 @@ def _same_numbers(value):
 
 
 def config_hash(cfg: DictConfig, data_sha256: str | None = None) -> str:
-    """Hash of the resolved config without paths and labels, and of the data's content for a
-    task on a user's file (data_sha256: data.path names a file that can change): equal
-    hashes, equal results. Numbers are compared by value (``eval.duration=1`` and ``1.0``
-    hash alike)."""
+    """Hash of the resolved config without paths and labels, of the numerical kernels the
+    process runs (`pipeline.cache.kernels`, as the stage keys hold them: pinned and unpinned
+    runs differ in their results) and of the data's content for a task on a user's file
+    (data_sha256: data.path names a file that can change): equal hashes, equal results for
+    the same code (git_revision). Numbers are compared by value (``eval.duration=1`` and
+    ``1.0`` hash alike)."""
+    from pipeline.cache import kernels as kernel_path
+
     doc = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     for key in ("paths", "name", "hydra"):
         doc.pop(key, None)
-    doc = _same_numbers(doc)
+    doc = same_numbers(doc)
+    doc = {"config": doc, "kernels": kernel_path()}
     if data_sha256 is not None:
         doc["data_sha256"] = data_sha256
     return digest(doc)

@@ -64,7 +64,7 @@ SCHEMA: dict[str, pl.DataType] = {
     "task": pl.Utf8,
     "experiment": pl.Utf8,
     "overrides": pl.Utf8,       # the command line's overrides, space-separated
-    "config_hash": pl.Utf8,     # hash of the resolved config without paths: equal hash, equal results
+    "config_hash": pl.Utf8,     # hash of the resolved config without paths and of the kernels (records.config_hash)
     "git_revision": pl.Utf8,
     "git_dirty": pl.Boolean,
     "trials": pl.Int64,

@@ -118,10 +118,22 @@ def test_config_hash_compares_numbers_by_value():
     assert h("eval.duration=1") == h("eval.duration=1.0") and h("eval.duration=10") == h()  # default 10.0
     assert h("noise.level=0") == h("noise.level=0.0") == h()
     assert h("noise.level=0.1") != h() and h("eval.duration=1.5") != h("eval.duration=1")
-    assert records._same_numbers({"a": True, "b": [1, 2.5], "c": {"d": 0}}) == {"a": True, "b": [1.0, 2.5],
+    assert records.same_numbers({"a": True, "b": [1, 2.5], "c": {"d": 0}}) == {"a": True, "b": [1.0, 2.5],
                                                                                  "c": {"d": 0.0}}
     big = 2**60 + 1
-    assert records._same_numbers(big) == big and records._same_numbers(big) != records._same_numbers(big - 1)
+    assert records.same_numbers(big) == big and records.same_numbers(big) != records.same_numbers(big - 1)
+
+
+def test_config_hash_holds_the_kernels(monkeypatch):
+    """Pinned and unpinned kernels (LWLSPI_PIN_KERNELS=0) give other results for one config, so
+    they give other hashes, as the stage keys do (equal hashes hid different results)."""
+    from pipeline import cache
+
+    cfg = config.compose(["trials=2"])
+    here = records.config_hash(cfg)
+    assert records.config_hash(cfg) == here
+    monkeypatch.setattr(cache, "_KERNELS", [cache.kernels() + " (other kernels)"])
+    assert records.config_hash(cfg) != here
 
 
 def test_a_rebuild_from_the_run_folders_gives_the_same_table(out):
