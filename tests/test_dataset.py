@@ -537,6 +537,26 @@ def test_plain_parquet_is_read_with_one_warning(tmp_path, transitions):
     assert again.metadata["source"]["plain_parquet"] == "plain.parquet"
 
 
+def test_the_frame_of_a_plain_file_has_the_documented_types(tmp_path, transitions):
+    """load() of a plain file kept List(Float64) columns (to_numpy() an object array of rows)
+    and an Int32 episode or Int64 time as they were; docs/datasets.md: pl.Array, (N, R)."""
+    path = _plain(tmp_path, transitions)
+    frame = pl.read_parquet(path).with_columns(pl.col("episode").cast(pl.Int32),
+                                               pl.col("time").cast(pl.Int64))
+    frame.write_parquet(path)
+    with pytest.warns(DatasetWarning):
+        df = load(path)
+    R, Q = transitions.observation.shape[1], transitions.action.shape[1]
+    assert df.schema["observation"] == pl.Array(pl.Float64, R) == df.schema["next_observation"]
+    assert df.schema["action"] == pl.Array(pl.Float64, Q)
+    assert (df.schema["episode"], df.schema["step"], df.schema["time"]) == (pl.Int64, pl.Int64, pl.Float64)
+    np.testing.assert_array_equal(df["observation"].to_numpy(), transitions.observation)
+    np.testing.assert_array_equal(df["episode"].to_numpy(), transitions.episode)
+    np.testing.assert_array_equal(df["time"].to_numpy(), frame["time"].to_numpy().astype(np.float64))
+    good = read_dataset(write_dataset(tmp_path / "good.parquet", transitions, META))
+    assert good._table.schema == pq.read_schema(tmp_path / "good.parquet")  # ours: as written
+
+
 def test_plain_parquet_with_only_the_learner_columns(tmp_path, transitions):
     from pipeline.data.dataset import DatasetWarning
 

@@ -869,7 +869,36 @@ def read_dataset(path: str | os.PathLike) -> Dataset:
                     _REGENERATE)
     if plain:  # said only for a file that is read: a refused one gets its error alone
         _warn_plain(path, meta)
+    table = _documented_types(table, meta)
     return Dataset(path=path, frame=pl.from_arrow(table), metadata=meta, _table=table)
+
+
+def _documented_types(table: pa.Table, meta: dict[str, Any]) -> pa.Table:
+    """The dataset columns of a valid `table` in their documented types: int64 ids, float64
+    time and cost, fixed_size_list<float64>[width] vectors (pl.Array in polars), whatever the
+    file stored (a plain Parquet file's List(Float64), Int32 episode or Int64 time). A file of
+    write_dataset has them already and is returned as it is; other columns are kept."""
+    widths = {"n_obs": int(meta["n_obs"]), "n_act": int(meta["n_act"]),
+              "n_state": int(meta.get("n_state", 0))}
+    for name, kind, _, _ in _COLUMNS:
+        if name not in table.column_names:
+            continue
+        if kind in widths:
+            want = pa.list_(pa.float64(), widths[kind])
+        else:
+            want = {"int": pa.int64(), "float": pa.float64(), "bool": pa.bool_()}[kind]
+        old = table.schema.field(name)
+        if old.type == want:
+            continue
+        col = table.column(name).combine_chunks()
+        if kind in widths:  # values checked (sizes, no nulls) by _check_table
+            values = col.flatten().cast(pa.float64(), safe=False)
+            col = pa.FixedSizeListArray.from_arrays(values, widths[kind])
+        else:
+            col = col.cast(want, safe=kind != "float")
+        i = table.column_names.index(name)
+        table = table.set_column(i, pa.field(name, want, nullable=old.nullable, metadata=old.metadata), col)
+    return table
 
 
 def load(path: str | os.PathLike) -> pl.DataFrame:
