@@ -654,29 +654,53 @@ def _label_config(folder: Path, label: str) -> dict:
     """The flattened config that one task label of a run ran with: for a run of several tasks
     (e.g. +experiment=table1) the entry of that label, expanded from the run's unresolved config
     and command line (.hydra/) as the run expanded it (the run's config.yaml is resolved for its
-    default task); else the run's config.yaml. {} when the folder has neither."""
+    default task); else the run's config.yaml; for a run that failed before it wrote config.yaml,
+    Hydra's .hydra/config.yaml (resolved where it resolves). {} when the folder has none."""
     saved, hydra = folder / P.RUN_CONFIG, folder / ".hydra"
     doc = yaml.safe_load(saved.read_text()) if saved.is_file() else None
-    if not (isinstance(doc, dict) and doc.get("tasks") and (hydra / "config.yaml").is_file()):
-        return _flatten(doc) if isinstance(doc, dict) else {}
+    doc = doc if isinstance(doc, dict) else None
+    if not (hydra / "config.yaml").is_file() or (doc is not None and not doc.get("tasks")):
+        return _flatten(doc) if doc is not None else {}
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
     from pipeline.config import ConfigError, run_tasks
 
+    composed = None
     try:
+        composed = OmegaConf.load(hydra / "config.yaml")
         overrides = yaml.safe_load((hydra / "overrides.yaml").read_text()) if (hydra / "overrides.yaml").is_file() else []
-        for name, one in run_tasks(OmegaConf.load(hydra / "config.yaml"), overrides or []):
-            if name == label:
-                return _flatten(OmegaConf.to_container(one, resolve=True))
+        if composed.get("tasks"):
+            for name, one in run_tasks(composed, overrides or []):
+                if name == label:
+                    return _flatten(OmegaConf.to_container(one, resolve=True))
+        elif doc is None:
+            return _flatten(OmegaConf.to_container(composed, resolve=True))
     except (ConfigError, OmegaConfBaseException, OSError, yaml.YAMLError):
         pass
-    return _flatten(doc)  # (the run's files do not expand: its resolved config, as before)
+    if doc is not None:
+        return _flatten(doc)  # (the run's files do not expand: its resolved config, as before)
+    try:  # a failed run whose config does not resolve: Hydra's config as composed
+        return _flatten(OmegaConf.to_container(composed, resolve=False)) if composed is not None else {}
+    except OmegaConfBaseException:
+        return {}
+
+
+def _listed(value):
+    """A flattened config value as a value: the JSON text of a list read back."""
+    if isinstance(value, str) and value.startswith("["):
+        try:
+            return json.loads(value)
+        except ValueError:
+            return value
+    return value
 
 
 def compare(frame: pl.DataFrame, runs: list[str], out: Path | None = None) -> tuple[pl.DataFrame, pl.DataFrame]:
     """(metrics, config differences) of some runs, one column per run (and task label), in
     the order given. A run is a run_id or its folder (as ``show`` takes it)."""
+    from pipeline.records import same_numbers
+
     out = Path(out or default_out())
     ids = [_run_id_of(frame, r, out) for r in runs]
     missing = [r for r, i in zip(runs, ids, strict=True) if i is None]
@@ -695,8 +719,8 @@ def compare(frame: pl.DataFrame, runs: list[str], out: Path | None = None) -> tu
                          for c in metric_cols]
         configs[name] = _label_config(row_folder(r, out) or Path(r["run_dir"] or ""), r["label"])
     keys = sorted(set().union(*[set(c) for c in configs.values()])) if configs else []
-    differing = [k for k in keys if not k.startswith("paths.")
-                 and len({json.dumps(c.get(k), default=str) for c in configs.values()}) > 1]
+    differing = [k for k in keys if not k.startswith("paths.")  # by value: 2 and 2.0 are equal
+                 and len({json.dumps(same_numbers(_listed(c.get(k))), default=str) for c in configs.values()}) > 1]
     diff = {"key": differing}
     for name, c in configs.items():
         diff[name] = [None if c.get(k) is None else str(c.get(k)) for k in differing]

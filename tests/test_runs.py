@@ -734,6 +734,43 @@ def test_compare_shows_each_task_label_s_own_config(tmp_path):
     assert "model.sigma2" not in rows  # the doors' sigma2 in every column
 
 
+def _compare_folders(out: Path, configs: dict) -> pl.DataFrame:
+    """Run folders under `out` with the given files ({name: {file: doc}}) and their table rows."""
+    import yaml
+
+    for name, files in configs.items():
+        for rel, doc in files.items():
+            (out / name / rel).parent.mkdir(parents=True, exist_ok=True)
+            (out / name / rel).write_text(yaml.safe_dump(doc))
+    return pl.DataFrame({"run_id": list(configs), "label": ["pendulum"] * len(configs),
+                         "run_dir": [str(out / n) for n in configs], "status": ["ok"] * len(configs)})
+
+
+def test_compare_lists_only_values_that_differ_by_value(tmp_path):
+    """eval.duration 2 and 2.0, noise.level 0.0 and 0 (config_hash equal) were listed as differing;
+    numbers compare by value, as the hash does, and lists by their items."""
+    frame = _compare_folders(tmp_path, {
+        "a": {"config.yaml": {"eval": {"duration": 2}, "noise": {"level": 0.0}, "model": {"gamma": 0.9,
+                              "sigma2": [1, 2]}}},
+        "b": {"config.yaml": {"eval": {"duration": 2.0}, "noise": {"level": 0}, "model": {"gamma": 0.95,
+                              "sigma2": [1.0, 2.0]}}}})
+    _, diff = R.compare(frame, ["a", "b"], tmp_path)
+    assert diff.rows() == [("model.gamma", "0.9", "0.95")]
+
+
+def test_compare_shows_the_config_of_a_run_that_failed_before_writing_it(tmp_path):
+    """A sweep job that failed in its config check has no config.yaml, only Hydra's .hydra/: its
+    column showed null for every key; it is read from .hydra/config.yaml (interpolations resolved)."""
+    hydra = {"task": {"data": {"n_steps": None}}, "data": {"n_steps": "${task.data.n_steps}"},
+             "model": {"gamma": 0.9, "sigma2": [0.1, 0.1, 0.1]}}
+    frame = _compare_folders(tmp_path, {
+        "ok": {"config.yaml": {"task": {"data": {"n_steps": None}}, "data": {"n_steps": None},
+                               "model": {"gamma": 0.9, "sigma2": 0.5}}},
+        "failed": {".hydra/config.yaml": hydra, ".hydra/overrides.yaml": ["model.sigma2=[0.1,0.1,0.1]"]}})
+    _, diff = R.compare(frame, ["ok", "failed"], tmp_path)
+    assert diff.rows() == [("model.sigma2", "0.5", "[0.1, 0.1, 0.1]")]
+
+
 def test_an_empty_table_names_the_runs_it_was_asked_for(tmp_path, capsys):
     """compare, plot and --sweep name runs or a sweep: on an empty table they are unknown (exit 2,
     as on a table without them); a plain listing says there are none (exit 0)."""
