@@ -579,18 +579,21 @@ def select(frame: pl.DataFrame, task: str | None = None, where: str | None = Non
     return frame
 
 
-_SQL_PART = re.compile(r"""('(?:[^']|'')*'|"(?:[^"]|"")*")|([A-Za-z_]\w*(?:\.[A-Za-z_]\w*)+)""")
+_SQL_PART = re.compile(r"""('(?:[^']|'')*'|"(?:[^"]|"")*")|(?<![\w.])([A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*)""")
 
 
 def quote_dotted(frame: pl.DataFrame, where: str) -> str:
     """A --where condition with its dotted column names quoted, as SQL needs them: the
     condition ``model.gamma > 0.9`` reads ``"param.model.gamma" > 0.9`` (a name without its
-    ``param.`` prefix is found as ``--sort`` finds it). Quoted text and names that are no
-    column are refused by name."""
+    ``param.`` prefix is found as ``--sort`` finds it, dotted or not: ``seed = 3`` reads
+    ``"param.seed" = 3``). Quoted text is left alone; a dotted name that is no column is
+    refused by name (an undotted one may be a word of SQL: AND, NULL, ...)."""
     def quoted(m):
         if m.group(1) is not None:
             return m.group(1)
         name = m.group(2)
+        if "." not in name and (name in frame.columns or PARAM + name not in frame.columns):
+            return name  # a column as it is, or a word of SQL
         for c in (name, PARAM + name):
             if c in frame.columns:
                 if frame[c].dtype == pl.Utf8 and c.startswith(PARAM):

@@ -811,3 +811,14 @@ def test_where_on_a_text_parameter_says_it_compares_as_text():
     frame = pl.DataFrame({"run_id": ["a", "b"], "param.model.sigma2": ["0.05", "[0.1, 0.2]"]})
     with pytest.warns(R.RunTableWarning, match="param.model.sigma2 holds text in this table"):
         R.select(frame, where="model.sigma2 > '0.1'")
+
+
+def test_where_takes_undotted_parameter_names_as_sort_does():
+    """--sort seed found param.seed, --where "seed = 3" did not (the docs: param. optional);
+    a column of its own name wins, and SQL's words stay words."""
+    frame = pl.DataFrame({"run_id": ["a", "b", "c"], "param.seed": [3, 4, 3], "trials": [2, 2, 5],
+                          "param.trials": [9, 9, 9]})
+    assert R.sort(frame, "seed")["run_id"].to_list() == ["a", "c", "b"]
+    assert R.select(frame, where="seed = 3")["run_id"].to_list() == ["a", "c"]
+    assert R.select(frame, where="seed = 3 AND trials = 2")["run_id"].to_list() == ["a"]  # the column trials
+    assert R.select(frame, where="seed IN (4) OR seed IS NULL")["run_id"].to_list() == ["b"]
