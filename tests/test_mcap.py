@@ -230,8 +230,9 @@ def test_field_paths():
 def test_a_zero_slice_step_is_an_import_error_before_the_file_is_read(tmp_path):
     from pipeline.data.mcap_io import McapImportError
 
-    with pytest.raises(McapImportError, match="slice step 0 in field path.*fix: "):
+    with pytest.raises(McapImportError, match="slice step 0 in field path.*fix: give a slice") as info:
         import_mcap(tmp_path / "not-read.mcap", observation="/js:position[0:2:0]")
+    assert str(info.value).count("fix:") == 1
 
 
 def test_observation_from_several_fields_of_a_json_log(tmp_path):

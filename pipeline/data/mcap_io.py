@@ -654,8 +654,9 @@ def parse_field(text: str) -> list[tuple[str, Any]]:
                 return int(s) if s else None
             step = num(c) if colon2 else None
             if step == 0:
-                raise ValueError(f"slice step 0 in field path {text!r}; a slice [a:b:c] needs a "
-                                 "non-zero step c (e.g. [0:2], [0:4:2] or [::-1])")
+                raise ValueError(f"slice step 0 in field path {text!r} (a step of 0 takes no entries); fix: "
+                                 "give a slice [a:b:c] a non-zero step c, or none (e.g. [0:2], [0:4:2], "
+                                 "[::-1])")
             tokens.append(("slice", slice(num(a), num(b), step)))
         elif a:
             tokens.append(("index", int(a)))
