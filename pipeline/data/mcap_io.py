@@ -654,7 +654,7 @@ def parse_field(text: str) -> list[tuple[str, Any]]:
                 return int(s) if s else None
             step = num(c) if colon2 else None
             if step == 0:
-                raise ValueError(f"slice step 0 in field path {text!r} (a step of 0 takes no entries); fix: "
+                raise ValueError(f"slice step 0 in field path {text!r} (a slice's step cannot be 0); fix: "
                                  "give a slice [a:b:c] a non-zero step c, or none (e.g. [0:2], [0:4:2], "
                                  "[::-1])")
             tokens.append(("slice", slice(num(a), num(b), step)))
