@@ -792,6 +792,10 @@ def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,
     sweep_key, rows = _sweep_rows(frame, sweep, out)
     rows = rows.filter(pl.col("status") == "ok")
     xc, yc = column(rows, x), column(rows, y)
+    if not rows[yc].dtype.is_numeric():
+        numbers = [c for c in (*METRICS, "duration_s") if c in rows.columns]
+        raise UsageError(f"--y {y}: {yc} holds {rows[yc].dtype} values, not numbers, so there is no metric to "
+                         f"draw; give a numeric column, e.g. {', '.join(numbers)}")
     swept = [c.removeprefix(PARAM) for c in rows.columns if c.startswith(PARAM) and rows[c].n_unique() > 1]
     if len(rows) > 1 and rows[xc].n_unique() < 2:
         raise UsageError(f"--x {x}: it has one value in sweep {sweep_key}, so there is nothing to draw against "
@@ -801,6 +805,13 @@ def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,
     if rows[xc].dtype not in _NUMERIC:  # names (task=a,b): one category each, in sorted order
         rows = rows.with_columns(pl.col(xc).cast(pl.Utf8).fill_null("null"))
     others = [c for c in rows.columns if c.startswith(PARAM) and c != xc and rows[c].n_unique() > 1]
+    if target:
+        stem = Path(target).expanduser()
+        stem = stem.with_suffix("") if stem.suffix.lower() in (".png", ".pdf") else stem
+    else:
+        stem = out / sweep_key / f"{yc}_vs_{xc.removeprefix(PARAM)}".replace(".", "_")
+    files = [Path(f"{stem}{suffix}") for suffix in (".png", ".pdf")]
+    _writable(files, "-o" if target else "the sweep folder")
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     groups = rows.group_by(["label", *others], maintain_order=True)
     for key, group in sorted(groups, key=lambda kg: [str(v) for v in kg[0]]):
@@ -815,18 +826,34 @@ def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    if target:
-        stem = Path(target).expanduser()
-        stem = stem.with_suffix("") if stem.suffix.lower() in (".png", ".pdf") else stem
-    else:
-        stem = out / sweep_key / f"{yc}_vs_{xc.removeprefix(PARAM)}".replace(".", "_")
-    written = []
-    for suffix in (".png", ".pdf"):
+    images = []
+    for path in files:
         buf = _stdio.BytesIO()
-        fig.savefig(buf, format=suffix[1:], dpi=150, metadata={"CreationDate": None} if suffix == ".pdf" else None)
-        written.append(io.write_bytes(Path(f"{stem}{suffix}"), buf.getvalue()))
+        fig.savefig(buf, format=path.suffix[1:], dpi=150, metadata={"CreationDate": None} if path.suffix == ".pdf" else None)
+        images.append(buf.getvalue())
     plt.close(fig)
-    return written
+    try:
+        return [io.write_bytes(path, image) for path, image in zip(files, images, strict=True)]
+    except OSError as e:
+        raise UsageError(f"plot: cannot write {e.filename or files[0]}: {e.strerror or e}; give -o a file "
+                         "in a folder you can write") from None
+
+
+def _writable(files: list[Path], what: str) -> None:
+    """Refuse, before drawing, a plot file that is a folder or whose folder cannot be made or
+    written: one line naming the path and the fix."""
+    for path in files:
+        if path.is_dir():
+            raise UsageError(f"plot: {path} is a folder; give {what} a file name (FILE writes FILE.png and FILE.pdf)")
+    folder = files[0].parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"plot: cannot make the folder {folder}: {e.strerror or e}; give -o a file in a "
+                         "folder you can write") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"plot: cannot write into {folder} (permission denied); give -o a file in a folder you "
+                         "can write")
 
 
 # =============================================================================================

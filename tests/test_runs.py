@@ -533,6 +533,27 @@ def test_plot_of_a_sweep_over_names_and_two_keys(tmp_path):
     assert plt.get_fignums() == []  # the figure is closed
 
 
+@pytest.mark.parametrize(("target", "y", "needle"), [
+    ("afile/x", "cost_mean", "cannot make the folder"),       # its folder would be inside a file
+    ("folder", "cost_mean", "is a folder; give -o a file name"),  # folder.png is a folder
+    ("f", "status", "--y status: status holds String values, not numbers"),
+    ("f", "run_id", "--y run_id: run_id holds String values, not numbers")])
+def test_plot_refuses_a_file_it_cannot_write_and_a_text_metric(tmp_path, capsys, monkeypatch, target, y, needle):
+    """-o into a folder that cannot be made, onto a folder, and --y on a text column: one line
+    and exit 2 before anything is drawn or written (tracebacks, or a text column drawn as a metric)."""
+    rows = [{"run_id": f"m/s/{i}", "sweep_id": "m/s", "label": "x", "status": "ok", "param.noise.level": lv,
+             "cost_mean": i * 0.1, "cost_sd": 0.01} for i, lv in enumerate((0.0, 0.1))]
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "folder.png").mkdir()
+    monkeypatch.setattr(R, "read_runs", lambda out: R.to_frame(rows))
+    before = sorted(tmp_path.rglob("*"))
+    args = ["--out", str(tmp_path), "plot", "m/s", "--x", "noise.level", "--y", y, "-o", str(tmp_path / target)]
+    assert R.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and needle in err and "\n" not in err
+    assert sorted(tmp_path.rglob("*")) == before
+
+
 def test_show_prints_a_snippet_that_loads_the_policy(recorded):
     runs = R.read_runs(recorded)
     run_id = runs.filter(pl.col("sweep_id").is_null())["run_id"][0]
