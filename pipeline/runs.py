@@ -995,14 +995,30 @@ def mlflow_uri(out: str | Path) -> str:
     return f"sqlite:///{(Path(out).resolve() / MLFLOW_DIR / 'mlflow.db').as_posix()}"
 
 
+def row_digest(row: dict) -> str:
+    """A digest of a run-table row's outcome, what export-mlflow compares: every column that
+    holds a value but the param.* ones (the overrides column holds them, and other runs add
+    columns or widen their types) and run_dir (where the folder is, not what it holds)."""
+    import hashlib
+
+    from pipeline.records import same_numbers
+
+    doc = {k: v for k, v in io.json_safe(row).items() if v is not None and not k.startswith(PARAM) and k != "run_dir"}
+    text = json.dumps(same_numbers(doc), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def export_mlflow(frame: pl.DataFrame, out: str | Path, sweep: str | None = None, log=print) -> dict:
     """Log every row (a task of a run) as an MLflow run: params (the param.* columns, label,
     task, config_hash, ...), metrics (the numeric columns), the run's status, and as
     artifacts its summary.json, metrics.parquet and policy .npz files. One MLflow experiment
-    per sweep (named by sweep_id), "runs" for single runs. A row already exported (tag
-    ``lwlspi.row``) is skipped. The run folder is ``<out>/<run_id>`` (or the recorded run_dir):
-    a row whose folder is gone is left out with a warning, not exported. Returns
-    {"exported": n, "skipped": n, "missing": n, "uri": ...}."""
+    per sweep (named by sweep_id), "runs" for single runs. A row already exported as it is now
+    (tags ``lwlspi.row`` and ``lwlspi.content``, `row_digest`) is skipped; a row whose content
+    changed (its run folder was run again: interrupted, then finished in the same
+    hydra.run.dir) is exported again and its earlier MLflow run deleted ("replaced"). The run
+    folder is ``<out>/<run_id>`` (or the recorded run_dir): a row whose folder is gone is left
+    out with a warning, not exported. Returns {"exported": n, "skipped": n, "replaced": n,
+    "missing": n, "uri": ...} (a replaced row counts as exported too)."""
     try:
         from mlflow.entities import Metric, Param, RunTag
         from mlflow.tracking import MlflowClient
@@ -1019,7 +1035,7 @@ def export_mlflow(frame: pl.DataFrame, out: str | Path, sweep: str | None = None
     client = MlflowClient(tracking_uri=mlflow_uri(out), registry_uri=mlflow_uri(out))
     if sweep is not None:
         _, frame = _sweep_rows(frame, sweep, out)
-    counts = {"exported": 0, "skipped": 0, "missing": 0, "uri": mlflow_uri(out)}
+    counts = {"exported": 0, "skipped": 0, "replaced": 0, "missing": 0, "uri": mlflow_uri(out)}
     experiments: dict[str, str] = {}
     started = time.monotonic()
     for i, row in enumerate(frame.iter_rows(named=True)):
@@ -1038,14 +1054,19 @@ def export_mlflow(frame: pl.DataFrame, out: str | Path, sweep: str | None = None
                 name, artifact_location=(root / "artifacts" / name.replace("/", "_")).as_uri())
         key = f"{row['run_id']}#{row['label']}"
         escaped = key.replace("'", "\\'")
-        if client.search_runs([experiments[name]], filter_string=f"tags.`lwlspi.row` = '{escaped}'",
-                              max_results=1):
+        content = row_digest(row)
+        earlier = client.search_runs([experiments[name]], filter_string=f"tags.`lwlspi.row` = '{escaped}'")
+        if any(r.data.tags.get("lwlspi.content") == content for r in earlier):
             counts["skipped"] += 1
             continue
+        for stale in earlier:  # the row changed (the run folder's run again, finished): the new one replaces it
+            client.delete_run(stale.info.run_id)
+        counts["replaced"] += bool(earlier)
         start = _parse_time(row["time"])
         run = client.create_run(experiments[name], start_time=int(start * 1000) if start else None,
                                 run_name=f"{row['run_id']} [{row['label']}]",
-                                tags={"lwlspi.row": key, "run_id": row["run_id"], "status": row["status"],
+                                tags={"lwlspi.row": key, "lwlspi.content": content, "run_id": row["run_id"],
+                                      "status": row["status"],
                                       **({"error": row["error"][:5000]} if row["error"] else {})})
         rid = run.info.run_id
         params = {c.removeprefix(PARAM): row[c] for c in frame.columns if c.startswith(PARAM) and row[c] is not None}
@@ -1172,7 +1193,8 @@ def _command(parser, args, out: Path) -> int:
     if args.command == "export-mlflow":
         counts = export_mlflow(frame, out, args.sweep)
         missing = f", {counts['missing']} left out (run folder gone)" if counts["missing"] else ""
-        print(f"mlflow: {counts['exported']} run(s) exported, {counts['skipped']} already there{missing}; "
+        replaced = f" ({counts['replaced']} replacing a changed row)" if counts["replaced"] else ""
+        print(f"mlflow: {counts['exported']} run(s) exported{replaced}, {counts['skipped']} already there{missing}; "
               f"store {counts['uri']}")
         return 0
     recorded = len(frame)

@@ -617,6 +617,31 @@ def test_export_to_mlflow_reads_back_with_mlflows_client(out, monkeypatch, tmp_p
     assert R.export_mlflow(runs, out, sweep=_sweep(out), log=lambda line: None)["skipped"] == 2
 
 
+def test_export_to_mlflow_replaces_a_row_whose_content_changed(out):
+    """A run folder interrupted, exported, then finished in the same hydra.run.dir keeps its
+    row key (run_id#label): the export skipped it by the key and kept the stale KILLED run. A
+    changed row is exported again and the earlier MLflow run deleted; an unchanged one (a new
+    param column of another run included) is skipped."""
+    from mlflow.tracking import MlflowClient
+
+    runs = R.read_runs(out)
+    first = R.export_mlflow(runs, out, log=lambda line: None)
+    assert first["exported"] == len(runs) and first["replaced"] == 0
+    target = runs["run_id"][0]
+    changed = runs.with_columns(pl.when(pl.col("run_id") == target).then(pl.col("cost_mean") - 1.0)
+                                .otherwise(pl.col("cost_mean")).alias("cost_mean"),
+                                pl.lit(None, dtype=pl.Float64).alias("param.other.key"))
+    again = R.export_mlflow(changed, out, log=lambda line: None)
+    assert (again["exported"], again["replaced"], again["skipped"]) == (1, 1, len(runs) - 1)
+    client = MlflowClient(tracking_uri=R.mlflow_uri(out))
+    label = runs.filter(pl.col("run_id") == target)["label"][0]
+    found = client.search_runs([e.experiment_id for e in client.search_experiments()],
+                               filter_string=f"tags.`lwlspi.row` = '{target}#{label}'")
+    (run,) = found  # the stale one is deleted
+    assert run.data.metrics["cost_mean"] == changed.filter(pl.col("run_id") == target)["cost_mean"][0]
+    assert R.export_mlflow(changed, out, log=lambda line: None)["skipped"] == len(runs)
+
+
 def test_a_moved_paths_out_finds_its_files_and_exports_them(out, tmp_path, capsys):
     """`mv paths.out elsewhere`: show lists and loads RUN/policies/... from the run folder where
     it is now, before and after `rebuild`, also for records that hold absolute paths into the
