@@ -496,6 +496,11 @@ def cli() -> None:
 
 
 def _cli() -> None:
+    import json
+
+    from pipeline.records import ARGV_ENV
+
+    os.environ[ARGV_ENV] = json.dumps(sys.argv)  # what the user typed, for provenance.json (before the rewrite)
     try:
         args = parse_command_line(sys.argv[1:])
     except _Refused as e:

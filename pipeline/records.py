@@ -72,6 +72,26 @@ def git_revision() -> dict:
         return {"revision": None, "dirty": None}
 
 
+# The command line the user typed, as `python -m pipeline` read it before it rewrote sys.argv for
+# Hydra (flags first, the sweep callback added); in the environment, so a launcher's workers
+# (joblib, submitit) record it too.
+ARGV_ENV = "LWLSPI_ARGV"
+
+
+def command_line() -> list[str]:
+    """The run's command line as typed (provenance.json ``argv``): what `python -m pipeline`
+    recorded in ARGV_ENV, else this process's sys.argv (a run from Python)."""
+    import json
+
+    try:
+        argv = json.loads(os.environ.get(ARGV_ENV) or "null")
+    except ValueError:
+        argv = None
+    if isinstance(argv, list) and all(isinstance(a, str) for a in argv):
+        return argv
+    return list(sys.argv)
+
+
 def same_numbers(value):
     """`value` with every number that a float holds exactly as a float (``0`` as ``0.0``,
     ``1`` as ``1.0``; booleans stay booleans, ints beyond 2**53 stay ints), recursively: a
@@ -210,7 +230,7 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
     hashes = {label: config_hash(one, data.get(label)) for label, one in pairs}
     git = git_revision()
     provenance = {
-        "run_id": run_id, "time": started, "run_dir": str(run_dir), "argv": sys.argv,
+        "run_id": run_id, "time": started, "run_dir": str(run_dir), "argv": command_line(),
         "overrides": list(overrides), "experiment": experiment, "git": git,
         "versions": package_versions(), "config_hash": hashes,
         "kernels": kernels.info(),

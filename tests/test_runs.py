@@ -109,6 +109,23 @@ def test_the_same_config_gives_the_same_metrics_bytes_and_config_hash(recorded):
     assert single["config_hash"] == zero["config_hash"] != tenth["config_hash"]
 
 
+def test_provenance_records_the_command_line_as_typed(recorded, out):
+    """argv held `+hydra.callbacks.lwlspi_sweep._target_=...`, which `python -m pipeline` adds
+    (and the flags moved first), so replaying it failed; it is what the user typed, in the
+    sweep's jobs too, and replays."""
+    def argv(pattern):
+        (prov,) = [json.loads(p.read_text()) for p in recorded.glob(pattern)]
+        return prov["argv"][1:]
+
+    assert argv("outputs/*/*/provenance.json") == [f"paths.out={recorded}", *TINY]
+    sweep = [argv(f"{_sweep(recorded)}/{i}/provenance.json") for i in (0, 1)]
+    assert sweep[0] == sweep[1] == ["-m", f"paths.out={recorded}", *TINY, "noise.level=0,0.1"]
+    again = [a.replace(str(recorded), str(out)) for a in argv("outputs/*/*/provenance.json")]
+    proc = subprocess.run([sys.executable, "-m", "pipeline", *again], cwd=PROJECT_ROOT, capture_output=True,
+                          text=True, env=pipeline_env(), timeout=240)
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_config_hash_compares_numbers_by_value():
     """eval.duration=1 and 1.0, noise.level=0 and the default 0.0: one hash (the stages' cache
     keys are the same); another value, another hash. Booleans are not numbers, and ints a
