@@ -196,16 +196,21 @@ def test_the_verbal_claims_follow_the_data(tmp_path):
     assert committed == (PROJECT_ROOT / "reports" / "README.md").read_text()
     claims = ("so it makes costs more negative and more spread", "drives even the closer door open in",
               "which removes much of the data bias", "the capped gap gives the paper's cost scale",
-              "mainly because fewer of our trials open the door")
+              "mainly because fewer of our trials open the door", "success rates below the paper's",
+              "the policy oscillates from one iteration to the next")
     assert all(c in committed for c in claims)
     edited = readme({
         "sens_doors_chord": -pl.col("cost"),                 # the chord now raises the costs
         "babble": pl.when((pl.col("run") == "table1") & (pl.col("label") == "door_pull_closer"))
                     .then(0.1).otherwise(pl.col("max_abs_q")).alias("max_abs_q"),   # the closer stays shut
-        "table1": pl.when(pl.col("label") == "door_pull").then(0.0).otherwise(pl.col("success"))
-                    .alias("success")})                      # no pull trial opens the door
+        "table1": [pl.when(pl.col("label") == "door_pull").then(0.0)    # no pull trial opens the door,
+                   .when(pl.col("label") == "door_push").then(1.0)         # every push trial does
+                   .otherwise(pl.col("success")).alias("success"),
+                   pl.lit(True).alias("converged")]})                      # and every door fit converged
     assert not any(c in edited for c in claims)
     assert "which would make costs more negative and more spread; here the mean cost rises" in edited
     assert "and its s.d. grows (" in edited
     assert "drives the closer door open in 0 of 20 data sets, so our data keep the bias" in edited
     assert "None of our pull trials opens the door, so there is no cost of an opened door" in edited
+    assert "success rates beside the paper's (pull, push)" in edited
+    assert "converged in 120 of 120 trials. `sens_doors_iter1`" in edited

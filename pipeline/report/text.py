@@ -600,8 +600,9 @@ def differences(ctx: dict) -> list[str]:
             f"then wanders: the best mean is at iteration {best['iteration']} ({pm(best['cost_mean'], best['cost_sd'])}), "
             f"the worst at iteration {worst['iteration']} ({pm(worst['cost_mean'], worst['cost_sd'])}), iteration "
             f"{last['iteration']} {pm(last['cost_mean'], last['cost_sd'])}. Policy iteration converged in "
-            f"{fits['fig3']['converged']} of {fits['fig3']['fits']} fits (tolerance {_g(ps['model']['tol'])}): theta keeps "
-            "changing from one iteration to the next, as FINDINGS.md observed with an independent implementation. "
+            f"{fits['fig3']['converged']} of {fits['fig3']['fits']} fits (tolerance {_g(ps['model']['tol'])})"
+            + _unsettled(fits["fig3"], "theta keeps changing from one iteration to the next",
+                         ", as FINDINGS.md observed with an independent implementation") + ". "
             f"The run behind this is `fig3` itself (every iteration's policy evaluated on the {pph['n_starts']} test "
             "starts, data/fig3_per_iteration.parquet).")
     noise = fig4.filter((pl.col("axis") == "noise_level") & (pl.col("curve") == "y+j")).sort("x")
@@ -628,12 +629,13 @@ def differences(ctx: dict) -> list[str]:
                           f"{_door_diff(r)}" for r in iter1)
         i1_max = data.settings("sens_doors_iter1", iter1[0]["label"])["model"]["max_iter"]
         paras.append(
-            "**Doors: success rates below the paper's (pull, push).** Ours after at most "
+            f"**Doors: success rates {_below(pull, push)} the paper's (pull, push).** Ours after at most "
             f"{max_iter} iterations: pull {_pct(pull['success_pct'])} %, push {_pct(push['success_pct'])} % "
             f"(paper {_g(P['door_pull']['success'])} % and {_g(P['door_push']['success'])} %). The door fits "
-            f"converged in {fits['table1']['converged']} of {fits['table1']['fits']} trials; the policy "
-            "oscillates from one iteration to the next, and a trial's outcome depends on where the last "
-            f"iteration lands. `sens_doors_iter1` (`{iter1[0]['overrides']}`, the policy after "
+            f"converged in {fits['table1']['converged']} of {fits['table1']['fits']} trials"
+            + _unsettled(fits["table1"], "the policy oscillates from one iteration to the next, and a trial's "
+                         "outcome depends on where the last iteration lands", "", "; ")
+            + f". `sens_doors_iter1` (`{iter1[0]['overrides']}`, the policy after "
             f"{i1_max} sweep(s)): {parts}. We report the {max_iter}-iteration policy in Table I because that is "
             "the algorithm as specified (iterations \"continue, until convergence is met\", Sec. III; we cap "
             f"them at {max_iter}); the paper does not say after how many iterations it evaluated the doors.")
@@ -743,6 +745,16 @@ def differences(ctx: dict) -> list[str]:
         + (f" `sens_doors_stops` on the pull door (`{stops['overrides']}`, stops that absorb every "
            f"impact): {_effect(stops)}." if stops else ""))
     return [p for p in paras if p]
+
+
+def _unsettled(fits: dict, claim: str, also: str, sep: str = ": ") -> str:
+    """`sep` + `claim` (and `also`) unless every fit converged (then nothing: the claim is false)."""
+    return "" if fits["converged"] >= fits["fits"] else f"{sep}{claim}{also}"
+
+
+def _below(*rows: dict) -> str:
+    """'below' when every row's success rate is below the paper's, else 'beside'."""
+    return "below" if all(r["success_pct"] < r["paper_success_pct"] for r in rows) else "beside"
 
 
 def _closer_bias(ctx: dict, hold: int, ext: dict) -> str:
