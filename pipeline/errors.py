@@ -9,6 +9,8 @@ with 1, and the user is asked to report it.
 from __future__ import annotations
 
 import errno
+import os
+import re
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
@@ -66,12 +68,37 @@ def one_line_warnings() -> None:
     warnings.formatwarning = fmt
 
 
+_OS_ERROR = re.compile(r"\(os error (\d+)\)")  # how Rust (polars) and Arrow quote an errno
+_SHORT_WRITE = re.compile(r"^(\d+) requested and (\d+) written$")  # numpy's write to a full disk
+
+
+def environment_errno(error: BaseException) -> int | None:
+    """The errno of ENVIRONMENT_ERRNOS behind an error, also where a library reports it in its own
+    exception's text (polars' ComputeError "... (os error 28)", Arrow's "No space left on
+    device"), and ENOSPC for numpy's errno-less short write ("1620 requested and 1008 written")."""
+    if isinstance(error, OSError) and error.errno in ENVIRONMENT_ERRNOS:
+        return error.errno
+    text = str(error)
+    m = _OS_ERROR.search(text)
+    if m and int(m.group(1)) in ENVIRONMENT_ERRNOS:
+        return int(m.group(1))
+    for code in ENVIRONMENT_ERRNOS:
+        if os.strerror(code) in text:
+            return code
+    if isinstance(error, OSError) and error.errno is None and _SHORT_WRITE.match(text):
+        return errno.ENOSPC
+    return None
+
+
 def user_message(error: BaseException) -> str | None:
     """The one line for an error of the user's, or None for a bug."""
-    if isinstance(error, OSError) and error.errno in ENVIRONMENT_ERRNOS:
-        name = errno.errorcode.get(error.errno, str(error.errno))
-        where = f" ({error.filename})" if error.filename else ""
-        return f"{name}{where}: {ENVIRONMENT_ERRNOS[error.errno]}"
+    code = environment_errno(error)
+    if code is not None:
+        name = errno.errorcode.get(code, str(code))
+        filename = getattr(error, "filename", None)
+        where = f" ({filename})" if filename else ""
+        short = " (a write stopped short)" if _SHORT_WRITE.match(str(error)) else ""
+        return f"{name}{where}{short}: {ENVIRONMENT_ERRNOS[code]}"
     if isinstance(error, _user_types()):
         lines = [x.strip() for x in str(error).strip().splitlines() if x.strip()]
         return " ".join(lines) if len(lines) <= 3 else lines[0]

@@ -599,6 +599,22 @@ def test_a_full_or_read_only_disk_during_a_stage(monkeypatch, capsys, out, code,
     assert (out / ".cache" / "noise").is_dir() and not any((out / ".cache" / "fit" / ".tmp").iterdir())
 
 
+@pytest.mark.parametrize("error", [
+    "polars.exceptions.ComputeError('parquet: File out of specification: underlying IO error: No space left on device (os error 28)')",
+    "OSError('1620 requested and 1008 written')"])  # numpy's np.save to a full disk: no errno
+def test_a_full_disk_reported_in_a_library_s_own_words_is_enospc(monkeypatch, capsys, out, error):
+    """polars and numpy report a full disk without an OSError errno; it was "a bug in lwlspi"
+    with a traceback. It is the ENOSPC line, exit 2."""
+    import polars
+
+    def save(self, path):
+        raise eval(error, {"polars": polars})
+    monkeypatch.setattr(lwlspi.LWLSPI, "save", save)
+    rc, _, err = cli(monkeypatch, capsys, f"paths.out={out}", *TINY)
+    one_line(rc, err, "ENOSPC", "the disk is full: free space")
+    assert "bug" not in err[0]
+
+
 def test_a_disk_that_turns_read_only_while_recording_is_still_one_line(monkeypatch, capsys, out):
     """Every write of the run records fails (EROFS): the error line says the failure could not
     be recorded either, and is still one line."""
