@@ -834,6 +834,21 @@ def _parse_size(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m pipeline.cache du | prune | profile``; a reader that closes the pipe early
+    (``| head``) ends it quietly, with 0."""
+    import sys
+
+    from pipeline.errors import closed_pipe
+
+    try:
+        code = _main(argv)
+        sys.stdout.flush()  # here, so a closed pipe is caught below and not at exit
+        return code
+    except BrokenPipeError:
+        return closed_pipe()
+
+
+def _main(argv: list[str] | None) -> int:
     import argparse
 
     from pipeline.paths import default_out

@@ -11,6 +11,7 @@ from __future__ import annotations
 import errno
 import os
 import re
+import sys
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
@@ -88,6 +89,16 @@ def environment_errno(error: BaseException) -> int | None:
     if isinstance(error, OSError) and error.errno is None and _SHORT_WRITE.match(text):
         return errno.ENOSPC
     return None
+
+
+def closed_pipe() -> int:
+    """After a BrokenPipeError on stdout (``python -m pipeline.cache du | head``): the reader has
+    what it wanted. stdout is pointed at /dev/null so that nothing is flushed into the closed
+    pipe at exit; returns the exit status, 0."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return 0
 
 
 def user_message(error: BaseException) -> str | None:

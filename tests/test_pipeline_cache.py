@@ -543,3 +543,18 @@ def test_out_must_be_a_folder_like_cache(tmp_path, capsys):
     out.mkdir()
     code, stdout, _ = _main(capsys, "du", "--out", str(out))
     assert code == 0 and stdout.splitlines()[-1].split()[:2] == ["total", "0"]
+
+
+def test_a_reader_that_closes_the_pipe_early_ends_the_cli_quietly(tmp_path):
+    """`python -m pipeline.cache du | true` gave a BrokenPipeError traceback and exit 1; as
+    pipeline.runs, it now ends with 0 and nothing on stderr."""
+    from pipeline.cache import Cache
+
+    Cache(tmp_path / ".cache")  # an empty cache, marked as one
+    (tmp_path / ".cache").mkdir(exist_ok=True)
+    for verb in (["du"], ["profile"], ["prune", "--older-than", "0", "--dry-run"]):
+        proc = subprocess.Popen([sys.executable, "-m", "pipeline.cache", *verb, "--out", str(tmp_path)],
+                                cwd=PROJECT_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc.stdout.close()  # the reader is gone before the first line
+        err = proc.stderr.read().decode()
+        assert proc.wait() == 0 and "Traceback" not in err, (verb, err)
