@@ -83,6 +83,29 @@ def folders_without_hydra(folder: str | Path, jobs: list[Path] | None = None) ->
     return sorted(found, key=lambda j: _job_order(j.relative_to(folder).as_posix()))
 
 
+def planned_jobs(folder: str | Path) -> list[str] | None:
+    """The job folders a sweep was to make, from its multirun.yaml (the basic sweeper's product
+    of the command line's and the config's sweeps, the command line winning; jobs named by their
+    number, Hydra's default subdir), or None where that cannot be told (another sweeper or
+    subdir, a file that does not parse)."""
+    from omegaconf import OmegaConf
+
+    from pipeline.__main__ import jobs
+    from pipeline.config import override_keys
+
+    try:
+        cfg = OmegaConf.to_container(OmegaConf.load(Path(folder) / SWEEP_MARKER).hydra, resolve=False)
+        if "BasicSweeper" not in str(cfg["sweeper"]["_target_"]) or cfg["sweep"]["subdir"] != "${hydra.job.num}":
+            return None
+        given = [str(o) for o in cfg["overrides"]["task"]]
+        params = cfg["sweeper"].get("params") or {}
+        keys = override_keys(given)
+        own = [f"{k}={v}" for k, v in params.items() if str(k) not in keys]
+        return [str(i) for i in range(len(jobs(own + given)))]
+    except Exception:  # noqa: BLE001 - any failure here only means the check is not made
+        return None
+
+
 def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
     """(per-trial rows, per-job summary rows) of a sweep's finished jobs, also written there.
     A job's ``policy`` and ``evaluation`` columns stay relative to its own folder
@@ -121,6 +144,13 @@ def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
     if unfinished:
         log.warning(f"aggregate: {len(unfinished)} job(s) of {folder} failed or did not finish, left out: "
                     f"{', '.join(unfinished)}")
+    planned = planned_jobs(folder)
+    present = {job.relative_to(folder).as_posix() for job in jobs}
+    missing = [j for j in planned or [] if j not in present]
+    if missing:
+        log.warning(f"aggregate: {len(missing)} of the {len(planned)} job(s) of {folder} never started (no "
+                    f"job folder), left out: {', '.join(missing)}; fix: run the sweep's command again "
+                    f"(the finished jobs' stages are cached)")
     if damaged:
         log.warning(f"aggregate: {len(damaged)} job(s) of {folder} have an unreadable {P.RUN_SUMMARY} or "
                     f"{P.RUN_METRICS}, left out: {', '.join(damaged)}; fix: run those jobs again")

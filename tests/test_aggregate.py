@@ -66,6 +66,20 @@ def test_only_job_folders_are_read_and_failed_jobs_are_left_out(sweep, caplog):
     assert "1 job(s)" in caplog.text and "failed or did not finish" in caplog.text
 
 
+def test_jobs_that_never_started_are_named_from_the_sweep_s_plan(sweep, caplog):
+    """A killed launcher leaves no folder for the jobs it had not started: they were left out
+    without a word. multirun.yaml holds the sweep, so they are named."""
+    from pipeline.aggregate import planned_jobs
+
+    assert planned_jobs(sweep) == ["0", "1", "2"]
+    aggregate(sweep)
+    assert "never started" not in caplog.text
+    shutil.rmtree(sweep / "2")
+    _, per_job = aggregate(sweep)
+    assert per_job["job"].to_list() == ["0", "1"]
+    assert "1 of the 3 job(s)" in caplog.text and "never started (no job folder), left out: 2" in caplog.text
+
+
 @pytest.mark.parametrize("damage", ["summary", "metrics"])
 def test_a_job_with_a_damaged_file_is_left_out_with_a_warning(sweep, caplog, damage):
     if damage == "summary":
