@@ -34,7 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 from pipeline import kernels
 from pipeline import paths as P
 from pipeline.cache import digest
-from pipeline.io import hard_link, write_json, write_parquet, write_text
+from pipeline.io import fsync_dir, hard_link, write_json, write_parquet, write_text
 
 _PACKAGES = ("lwlspi", "numpy", "scipy", "polars", "pyarrow", "hydra-core", "omegaconf",
              "hydra-joblib-launcher", "hydra-submitit-launcher", "tqdm", "mcap")
@@ -246,14 +246,55 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
     if record:
         from pipeline.runs import table_rows
 
-        append_runs(paths, table_rows(summary, provenance, run_dir, paths.out))
+        previous = None
         if not _in_multirun():
             name = experiment or results.tasks[0].label if len(results.tasks) else "run"
-            report = paths.report_dir(str(name))
-            write_json(report / P.RUN_SUMMARY, summary, sort_keys=False)
-            write_parquet(report / P.RUN_METRICS, trials)
+            previous = _swap_in_latest(run_dir, paths.report_dir(str(name)), summary, trials)
+        append_runs(paths, table_rows(summary, provenance, run_dir, paths.out))
+        _LATEST.pop(run_dir, None)
+        if previous is not None:
+            shutil.rmtree(previous, ignore_errors=True)
     _WRITING.discard(run_dir)
     return run_dir / P.RUN_SUMMARY
+
+
+# run folder -> (its reports/latest/<name>/, the hidden folder holding the pair it replaced or
+# None) from the swap until the run's row is in the table: a failure there puts the old pair back
+_LATEST: dict[Path, tuple[Path, Path | None]] = {}
+
+
+def _swap_in_latest(run_dir: Path, report: Path, summary: dict, trials) -> Path | None:
+    """reports/latest/<name>/ replaced whole by this run's summary.json + metrics.parquet: written
+    in a hidden sibling folder, then swapped in by two renames, so it never holds one run's
+    summary beside another's metrics. Returns the hidden folder that holds the previous pair
+    (None if there was none), kept until the run is in the table (`_restore_latest`)."""
+    report.parent.mkdir(parents=True, exist_ok=True)
+    for stale in report.parent.glob(f".{report.name}.*"):  # of a writer killed mid-swap
+        shutil.rmtree(stale, ignore_errors=True)
+    stage = report.parent / f".{report.name}.new-{os.getpid()}"
+    stage.mkdir()
+    write_parquet(stage / P.RUN_METRICS, trials)
+    write_json(stage / P.RUN_SUMMARY, summary, sort_keys=False)
+    previous = None
+    if report.exists():
+        previous = report.parent / f".{report.name}.old-{os.getpid()}"
+        os.replace(report, previous)
+    _LATEST[run_dir] = (report, previous)
+    os.replace(stage, report)
+    fsync_dir(report.parent)
+    return previous
+
+
+def _restore_latest(run_dir: Path) -> None:
+    """A run that failed after its latest pair was swapped in: the pair it replaced goes back
+    (or, if there was none, the run's pair goes), so the latest report never names a failed run."""
+    report, previous = _LATEST.pop(run_dir, (None, None))
+    if report is None:
+        return
+    if report.exists():
+        shutil.rmtree(report, ignore_errors=True)
+    if previous is not None and previous.exists():
+        os.replace(previous, report)
 
 
 def keep_outputs(run_dir: Path, res) -> None:
@@ -357,6 +398,8 @@ def record_failure(run_dir: str | os.PathLike, paths: P.Paths, cfg_or_overrides=
     # config stay if it got as far as writing them, an earlier run's go
     ours = run_dir in _WRITING
     _WRITING.discard(run_dir)
+    if ours:
+        _restore_latest(run_dir)
     if run_dir.is_dir():
         clear_outputs(run_dir, keep=(P.RUN_PROVENANCE, P.RUN_CONFIG) if ours else ())
     target = write_json(run_dir / P.RUN_ERROR, doc, sort_keys=False)

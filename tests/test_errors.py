@@ -906,3 +906,24 @@ def test_a_submitit_job_without_a_result_is_one_line(monkeypatch, capsys, state,
     monkeypatch.setattr(entry, "_cli", launch)
     got, _, err = cli(monkeypatch, capsys)
     assert got == code and said in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_run_cut_off_while_it_is_recorded_leaves_the_latest_report_whole(monkeypatch, capsys, out):
+    """Ctrl-C after reports/latest/<task>/summary.json was replaced, before the run's row: the
+    latest report named the interrupted run (whose summary.json was removed) beside the earlier
+    run's metrics. Now the pair is swapped in whole and put back when the run fails."""
+    import pipeline.runs as runs
+
+    assert cli(monkeypatch, capsys, f"paths.out={out}", *TINY)[0] == 0
+    latest = out / "reports" / "latest" / "pendulum"
+    before = {f.name: f.read_bytes() for f in latest.iterdir()}
+    assert set(before) == {"summary.json", "metrics.parquet"}
+
+    def cut(paths, rows):
+        assert json.loads((latest / "summary.json").read_text())["run_id"] == rows[0]["run_id"]  # swapped in
+        raise KeyboardInterrupt
+    monkeypatch.setattr(runs, "append_runs", cut)
+    code, _, err = cli(monkeypatch, capsys, f"paths.out={out}", *TINY, "seed=5")
+    assert code == 130, err
+    assert {f.name: f.read_bytes() for f in latest.iterdir()} == before
+    assert not [p for p in latest.parent.iterdir() if p.name.startswith(".")]
