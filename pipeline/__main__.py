@@ -13,6 +13,7 @@ See docs/pipeline.md.
 
 import argparse
 import itertools
+import logging
 import os
 import re
 import signal
@@ -392,8 +393,6 @@ def _is_bug(error_json: Path) -> bool:
 def _to_log(message: str, exc: bool = False) -> None:
     """An error line (and with exc, the traceback) in the run folder's pipeline.log only; the
     console gets the one line of `_fail`."""
-    import logging
-
     record = logging.getLogger("pipeline").makeRecord(
         "pipeline", logging.ERROR, __file__, 0, message, None, sys.exc_info() if exc else None)
     for handler in logging.getLogger().handlers:
@@ -411,6 +410,9 @@ def main(cfg: DictConfig) -> None:
     from pipeline.summary import format_summary
 
     one_line_warnings()  # (also in a launcher's job process)
+    # pipeline.log that cannot be written (a full disk): the run's one error line says so, and
+    # logging's own "--- Logging error ---" traceback would come before it
+    logging.raiseExceptions = False
 
     try:
         _config.check(cfg)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -71,9 +72,17 @@ def _json_default(value):
 
 
 def write_parquet(path: str | os.PathLike, frame, **kwargs) -> Path:
-    """A polars DataFrame as Parquet (``frame.write_parquet(stream, **kwargs)``)."""
-    return atomic_write(path, lambda f: frame.write_parquet(f, **kwargs))
+    """A polars DataFrame as Parquet (``frame.write_parquet(buffer, **kwargs)``), made in memory
+    and then written: a failed write (a full disk) is then the OSError with its errno, which
+    polars' writer to a stream turns into "Invalid thrift: transport error". (The files written
+    here are the pipeline's records and reports: small.)"""
+    buffer = BytesIO()
+    frame.write_parquet(buffer, **kwargs)
+    return write_bytes(path, buffer.getvalue())
 
 
 def write_csv(path: str | os.PathLike, frame) -> Path:
-    return atomic_write(path, lambda f: frame.write_csv(f))
+    """A polars DataFrame as CSV, made in memory and then written (as `write_parquet`)."""
+    buffer = BytesIO()
+    frame.write_csv(buffer)
+    return write_bytes(path, buffer.getvalue())

@@ -442,17 +442,32 @@ def _move_aside(table: Path, kind: str) -> Path:
     return target
 
 
+def _keep_aside(table: Path, kind: str) -> Path:
+    """A copy of the table beside it (a hard link where the file system allows), made before the
+    table is replaced: a write that fails then leaves the table itself as it was."""
+    target = table.with_name(f"{table.name}.{kind}-{_stamp()}")
+    io.hard_link(table, target)
+    io.fsync_dir(table.parent)
+    return target
+
+
 def _write(paths: P.Paths, frame: pl.DataFrame) -> None:
     """Replace the table (the caller holds the lock). Temporary files of a writer that was
     killed mid-write are removed first: under the lock, no other writer has one open."""
     for stale in paths.runs.glob(f".{paths.run_table.name}.*.tmp"):
         stale.unlink(missing_ok=True)
+    from pipeline.errors import environment_errno
+
     try:
         io.write_parquet(paths.run_table, frame)
-    except OSError as e:
-        code = _errno.errorcode.get(e.errno, "") if e.errno else ""
-        raise RunTableError(e.errno, f"could not write the run table {paths.run_table}: "
-                            f"{e.strerror or e} ({code or type(e).__name__}); the old table is unchanged. "
+    except Exception as e:  # an OSError, or polars' own words for one ("... (os error 28)")
+        number = e.errno if isinstance(e, OSError) else environment_errno(e)
+        if not isinstance(e, OSError) and number is None:
+            raise
+        code = _errno.errorcode.get(number, "") if number else ""
+        why = (e.strerror if isinstance(e, OSError) else None) or (os.strerror(number) if number else e)
+        raise RunTableError(number, f"could not write the run table {paths.run_table}: "
+                            f"{why} ({code or type(e).__name__}); the old table is unchanged. "
                             "Free space or make the folder writable, then run `python -m pipeline.runs "
                             f"rebuild --out {paths.out}` to add the missing rows from the run folders") from e
 
@@ -496,12 +511,12 @@ def scan(out: str | Path) -> pl.DataFrame:
 
 def _rebuild_locked(paths: P.Paths, kind: str | None) -> tuple[pl.DataFrame, Path | None]:
     try:
-        moved = _move_aside(paths.run_table, kind) if kind and paths.run_table.exists() else None
+        kept = _keep_aside(paths.run_table, kind) if kind and paths.run_table.exists() else None
     except OSError as e:
-        raise _table_error(e, paths, "move aside") from e
+        raise _table_error(e, paths, "keep a copy of") from e
     frame = scan(paths.out)
     _write(paths, frame)
-    return frame, moved
+    return frame, kept
 
 
 def _open_locked(paths: P.Paths) -> pl.DataFrame:
@@ -1137,10 +1152,9 @@ def main(argv=None) -> int:
         sys.stdout.flush()  # here, so a closed pipe is caught below and not at exit
         return code
     except BrokenPipeError:  # `python -m pipeline.runs | head`: the reader has what it wanted
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())  # nothing left to flush at exit
-        os.close(devnull)
-        return 0
+        from pipeline.errors import closed_pipe
+
+        return closed_pipe()
     except RunTableError as e:
         print(f"error: {e.strerror}", file=sys.stderr)
         return 2

@@ -927,3 +927,16 @@ def test_a_run_cut_off_while_it_is_recorded_leaves_the_latest_report_whole(monke
     assert code == 130, err
     assert {f.name: f.read_bytes() for f in latest.iterdir()} == before
     assert not [p for p in latest.parent.iterdir() if p.name.startswith(".")]
+
+
+def test_a_run_log_that_cannot_be_written_prints_no_logging_traceback(monkeypatch, capsys, out):
+    """pipeline.log on a full disk: logging printed its own "--- Logging error ---" traceback
+    for every line it could not write; the run's outcome is what the console says."""
+    import logging
+
+    def full(self):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(logging.FileHandler, "flush", full)
+    monkeypatch.setattr(logging, "raiseExceptions", True)  # Python's default; the CLI turns it off
+    code, _, err = cli(monkeypatch, capsys, f"paths.out={out}", *TINY)
+    assert code == 0 and "Logging error" not in err, err

@@ -332,17 +332,38 @@ def test_a_full_or_read_only_disk_leaves_the_old_table(out, monkeypatch, code):
     assert sorted(p.name for p in table.parent.iterdir()) == [".runs.lock", "runs.parquet"]
 
 
+@pytest.mark.parametrize("failure", ["OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))",
+                                     "pl.exceptions.ComputeError('parquet: underlying IO error: No space left on device (os error 28)')"])
+def test_a_rebuild_on_a_full_disk_leaves_the_table_and_a_copy(out, monkeypatch, failure):
+    """rebuild moved the table aside before writing the new one: on a full disk it left no
+    runs.parquet, and polars' words for the error were a traceback. Now the old table stays,
+    a copy of it is kept beside it, and the error is the RunTableError naming ENOSPC."""
+    from pipeline import io as pio
+
+    paths = Paths.under(out)
+    good = paths.run_table.read_bytes()
+
+    def full(path, data):
+        raise eval(failure)
+    monkeypatch.setattr(pio, "write_bytes", full)
+    with pytest.raises(R.RunTableError, match="ENOSPC") as caught:
+        R.rebuild(out)
+    assert caught.value.errno == errno.ENOSPC and "the old table is unchanged" in str(caught.value)
+    assert paths.run_table.read_bytes() == good
+    (kept,) = paths.runs.glob("runs.parquet.bak-*")
+    assert kept.read_bytes() == good
+
+
 def test_a_writer_killed_mid_write_leaves_the_old_table_and_a_temp_file_the_next_write_removes(out):
     paths = Paths.under(out)
     good = paths.run_table.read_bytes()
     code = ("import os, sys, polars as pl; from pipeline import runs as R; from pipeline.paths import Paths\n"
-            "pl.DataFrame.write_parquet = lambda self, f, **kw: (f.write(b'PAR1 half a table'), f.flush(), "
-            "os.kill(os.getpid(), 9))\n"
+            "os.fsync = lambda fd: os.kill(os.getpid(), 9)\n"  # killed after the write, before the rename
             "R.append_runs(Paths.under(sys.argv[1]), [{'run_id': 'outputs/killed', 'label': 'x'}])")
     proc = subprocess.run([sys.executable, "-c", code, str(out)], cwd=PROJECT_ROOT, env=pipeline_env(), timeout=60)
     assert proc.returncode == -9
     (tmp,) = paths.runs.glob(".runs.parquet.*.tmp")
-    assert paths.run_table.read_bytes() == good and tmp.read_bytes() == b"PAR1 half a table"
+    assert paths.run_table.read_bytes() == good and tmp.read_bytes()[:4] == b"PAR1"
     assert len(R.read_runs(out)) == 3
     _new_run(out, "after-kill")
     assert list(paths.runs.glob(".runs.parquet.*.tmp")) == [] and len(R.read_runs(out)) == 4
