@@ -527,7 +527,7 @@ def _open_locked(paths: P.Paths) -> pl.DataFrame:
     frame = _load(table)
     if frame is None:
         frame, moved = _rebuild_locked(paths, "corrupt")
-        print(f"warning: the run table {table} was damaged: moved aside as {moved.name} and rebuilt "
+        print(f"warning: the run table {table} was damaged: kept aside as {moved.name} and rebuilt "
               f"from {frame['run_id'].n_unique()} run folder(s)", file=sys.stderr)
     return frame
 
