@@ -267,7 +267,7 @@ def test_reading_a_damaged_table_heals_it(out):
     proc = _cli(out, "--format", "csv", "--columns", "run_id,status")
     assert proc.returncode == 0
     assert len(pl.read_csv(proc.stdout.encode())) == 3
-    assert proc.stderr.count("\n") == 1 and "moved aside as runs.parquet.corrupt-" in proc.stderr
+    assert proc.stderr.count("\n") == 1 and "kept aside as runs.parquet.corrupt-" in proc.stderr
     assert len(pl.read_parquet(table)) == 3
 
 
