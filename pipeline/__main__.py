@@ -502,7 +502,18 @@ def _cli() -> None:
 
     from pipeline.records import ARGV_ENV
 
+    before = os.environ.get(ARGV_ENV)
     os.environ[ARGV_ENV] = json.dumps(sys.argv)  # what the user typed, for provenance.json (before the rewrite)
+    try:
+        _run_cli()
+    finally:  # a run from Python later in this process records its own sys.argv
+        if before is None:
+            os.environ.pop(ARGV_ENV, None)
+        else:
+            os.environ[ARGV_ENV] = before
+
+
+def _run_cli() -> None:
     try:
         args = parse_command_line(sys.argv[1:])
     except _Refused as e:

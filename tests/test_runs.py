@@ -906,3 +906,18 @@ def test_where_takes_undotted_parameter_names_as_sort_does():
     assert R.select(frame, where="seed = 3")["run_id"].to_list() == ["a", "c"]
     assert R.select(frame, where="seed = 3 AND trials = 2")["run_id"].to_list() == ["a"]  # the column trials
     assert R.select(frame, where="seed IN (4) OR seed IS NULL")["run_id"].to_list() == ["b"]
+
+
+def test_the_typed_command_line_does_not_outlive_its_cli_call(monkeypatch):
+    """The typed argv goes to the launcher's jobs in the environment; after the call it is gone,
+    so a later run from Python in the same process records its own sys.argv."""
+    from pipeline import __main__ as entry
+    from pipeline.records import ARGV_ENV, command_line
+
+    monkeypatch.delenv(ARGV_ENV, raising=False)
+    monkeypatch.setattr(sys, "argv", ["pipeline", "--help"])
+    with pytest.raises(SystemExit):
+        entry.cli()
+    assert ARGV_ENV not in os.environ
+    monkeypatch.setattr(sys, "argv", ["my_script.py"])
+    assert command_line() == ["my_script.py"]
