@@ -132,21 +132,28 @@ def test_export_rejects_a_broken_reading_sequence(tmp_path):
     assert not (tmp_path / "x.mcap").exists()
 
 
-def _robot_log(path, readings, commands, costs):
-    """A log as a robot would record it: own topics and field names, no episode field."""
+def _json_log(path, messages):
+    """An MCAP file of JSON messages, (topic, log time in ns, message) in the order given (each
+    topic's channel registered at its first message)."""
     with open(path, "wb") as stream:
         w = Writer(stream)
         w.start()
         sid = w.register_schema("robot", "jsonschema", b'{"type": "object"}')
-        chans = {t: w.register_channel(t, "json", sid) for t in ("/arm/joints", "/arm/effort", "/task/cost")}
-        rows = ([("/arm/joints", t, {"data": {"pos": list(v)}}) for t, v in readings]
-                + [("/arm/effort", t, {"effort": v}) for t, v in commands]
-                + [("/task/cost", t, {"c": v}) for t, v in costs])
-        for seq, (topic, t, msg) in enumerate(sorted(rows, key=lambda r: r[1])):
-            w.add_message(chans[topic], log_time=t, data=json.dumps(msg).encode(), publish_time=t,
-                          sequence=seq)
+        chans = {}
+        for seq, (topic, t, msg) in enumerate(messages):
+            if topic not in chans:
+                chans[topic] = w.register_channel(topic, "json", sid)
+            w.add_message(chans[topic], log_time=t, publish_time=t, sequence=seq, data=json.dumps(msg).encode())
         w.finish()
     return path
+
+
+def _robot_log(path, readings, commands, costs):
+    """A log as a robot would record it: own topics and field names, no episode field."""
+    rows = ([("/arm/joints", t, {"data": {"pos": list(v)}}) for t, v in readings]
+            + [("/arm/effort", t, {"effort": v}) for t, v in commands]
+            + [("/task/cost", t, {"c": v}) for t, v in costs])
+    return _json_log(path, sorted(rows, key=lambda r: r[1]))
 
 
 def test_import_a_robot_log(tmp_path):
@@ -238,21 +245,10 @@ def test_a_zero_slice_step_is_an_import_error_before_the_file_is_read(tmp_path):
 def test_observation_from_several_fields_of_a_json_log(tmp_path):
     ms = 1_000_000
     t_read = [k * 10 * ms for k in range(6)]
-    path = tmp_path / "robot.mcap"
-    with open(path, "wb") as stream:
-        w = Writer(stream)
-        w.start()
-        sid = w.register_schema("robot", "jsonschema", b'{"type": "object"}')
-        chans = {t: w.register_channel(t, "json", sid) for t in ("/arm/joints", "/arm/effort", "/task/cost")}
-        for seq, t in enumerate(t_read):
-            k = seq
-            w.add_message(chans["/arm/joints"], log_time=t, publish_time=t, sequence=seq, data=json.dumps(
-                {"joints": [{"position": k, "velocity": -k}, {"position": 10 + k, "velocity": 0.5}]}).encode())
-            w.add_message(chans["/arm/effort"], log_time=t, publish_time=t, sequence=seq,
-                          data=json.dumps({"effort": [k, 2 * k, 3 * k]}).encode())
-            w.add_message(chans["/task/cost"], log_time=t, publish_time=t, sequence=seq,
-                          data=json.dumps({"c": k, "penalty": 0.25}).encode())
-        w.finish()
+    path = _json_log(tmp_path / "robot.mcap", [m for k, t in enumerate(t_read) for m in (
+        ("/arm/joints", t, {"joints": [{"position": k, "velocity": -k}, {"position": 10 + k, "velocity": 0.5}]}),
+        ("/arm/effort", t, {"effort": [k, 2 * k, 3 * k]}),
+        ("/task/cost", t, {"c": k, "penalty": 0.25}))])
     tr = import_mcap(path, observation=["/arm/joints:joints.0.position", "/arm/joints:joints[1].position",
                                         "/arm/joints:joints.velocity"],
                      action="/arm/effort:effort[1:3]", cost=["/task/cost:c", "/task/cost:penalty"])
@@ -479,22 +475,15 @@ def _clock_log(path, fields, labels=None, terminal_at=()):
     after each reading."""
     ms = 1_000_000
     n = len(labels) if labels is not None else 50
-    with open(path, "wb") as stream:
-        w = Writer(stream)
-        w.start()
-        sid = w.register_schema("robot", "jsonschema", b'{"type": "object"}')
-        chans = {t: w.register_channel(t, "json", sid) for t in ("/s", "/u", "/c")}
-        for k in range(n):
-            t = 1000 * ms + k * 20 * ms
-            reading = {"q": float(k), **fields(k)}
-            if labels is not None:
-                reading["episode"] = labels[k]
-            for topic, msg, at in (("/s", reading, t), ("/u", {"u": float(k % 3)}, t + 1000),
-                                   ("/c", {"c": 0.5 * k, "terminated": k in terminal_at}, t + 1000)):
-                w.add_message(chans[topic], log_time=at, publish_time=at, sequence=k,
-                              data=json.dumps(msg).encode())
-        w.finish()
-    return path
+    messages = []
+    for k in range(n):
+        t = 1000 * ms + k * 20 * ms
+        reading = {"q": float(k), **fields(k)}
+        if labels is not None:
+            reading["episode"] = labels[k]
+        messages += [("/s", t, reading), ("/u", t + 1000, {"u": float(k % 3)}),
+                     ("/c", t + 1000, {"c": 0.5 * k, "terminated": k in terminal_at})]
+    return _json_log(path, messages)
 
 
 CLOCK = {"observation": "/s:q", "action": "/u:u", "cost": "/c:c"}
@@ -699,18 +688,10 @@ def test_a_log_of_one_transition_episodes_warns_that_its_period_is_assumed(tmp_p
     from pipeline.data.mcap_io import import_metadata
 
     ms = 1_000_000
-    path = tmp_path / "half.mcap"
-    with open(path, "wb") as stream:
-        w = Writer(stream)
-        w.start()
-        sid = w.register_schema("robot", "jsonschema", b'{"type": "object"}')
-        chans = {t: w.register_channel(t, "json", sid) for t in ("/s", "/u", "/c")}
-        for k in range(20):  # readings at 10 Hz, a cost at every other one
-            for topic, msg, at in (("/s", {"q": float(k)}, 0), ("/u", {"u": 1.0}, ms), ("/c", {"c": 1.0}, 2 * ms)):
-                if topic != "/c" or k % 2 == 0:
-                    w.add_message(chans[topic], log_time=k * 100 * ms + at, publish_time=k * 100 * ms + at,
-                                  sequence=k, data=json.dumps(msg).encode())
-        w.finish()
+    path = _json_log(tmp_path / "half.mcap", [  # readings at 10 Hz, a cost at every other one
+        (topic, k * 100 * ms + at, msg) for k in range(20)
+        for topic, msg, at in (("/s", {"q": float(k)}, 0), ("/u", {"u": 1.0}, ms), ("/c", {"c": 1.0}, 2 * ms))
+        if topic != "/c" or k % 2 == 0])
     one = import_mcap(path, **CLOCK)
     assert len(one) == 10 and np.unique(one.episode).size == 10
     with pytest.warns(DatasetWarning, match="assumed sample_period = 1 s.*data.mcap.sample_period"):
