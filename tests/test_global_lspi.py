@@ -151,3 +151,22 @@ def test_get_params_and_repr_round_trip_the_constructor(model):
     assert clone.get_params() == params and repr(clone) == repr(model)
     assert repr(model).startswith("GlobalLSPI(gamma=0.9, u_min=-2.0, u_max=2.0, n_centres=5,")
     assert GlobalLSPI(**params).check_params(2, 1).get_params() == params
+
+
+# ---- the global_lspi stage is tested as long as the LWLSPI rows it is paired with -------------
+
+
+@pytest.mark.parametrize(("duration", "expected"), [(0.5, 20), (10.0, 400)])
+def test_the_stage_tests_for_the_paired_rows_duration_not_the_babbling_length(tmp_path, monkeypatch,
+                                                                                duration, expected):
+    import sims
+    from pipeline.params import seed_doc, seed_for
+    from pipeline.report.baseline_stages import global_lspi
+
+    lengths, rollout = [], sims.rollout
+    monkeypatch.setattr(sims, "rollout", lambda env, policy, starts, n, **kw: (
+        lengths.append(n), rollout(env, policy, starts, n, **kw))[1])
+    global_lspi({"settings": {"sensor": "wrapped", "gamma": 0.85, "n_centres": 5, "width": 1.0, "max_iter": 2},
+                 "data": {"n_episodes": 2, "n_steps": 100}, "seed": seed_doc(seed_for(0, 0, "generate")),
+                 "duration": duration}, {}, tmp_path)
+    assert lengths == [expected]  # duration / dt (0.025 s), not data.n_steps = 100

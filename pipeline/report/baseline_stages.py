@@ -51,13 +51,14 @@ def dp_limit(params: dict, inputs: dict, out: Path) -> list[str]:
     return _write(out, _untimed(limit_metrics(params["task"], **params["arguments"])))
 
 
-@stage("global_lspi", version=1, sources=("baselines.global_lspi", "baselines._checks", "lwlspi", "sims"))
+# 2: tested for params["duration"] (the paired LWLSPI rows' eval.duration), not data.n_steps
+@stage("global_lspi", version=2, sources=("baselines.global_lspi", "baselines._checks", "lwlspi", "sims"))
 def global_lspi(params: dict, inputs: dict, out: Path) -> list[str]:
     """Global LSPI (RBF(y) x quadratic(u) features) on one trial's babbling data, evaluated from
-    the pendulum's test starts.
+    the pendulum's test starts for the test duration of the LWLSPI rows it is paired with.
 
     params : {"settings": sensor, gamma, n_centres, width, max_iter; "data": n_episodes,
-              n_steps; "seed": the trial's generate seed}
+              n_steps; "seed": the trial's generate seed; "duration": seconds per test run}
     """
     import sims
     from baselines.global_lspi import GlobalLSPI
@@ -68,7 +69,8 @@ def global_lspi(params: dict, inputs: dict, out: Path) -> list[str]:
     m = GlobalLSPI(gamma=s["gamma"], u_min=env.u_min, u_max=env.u_max, n_centres=s["n_centres"],
                    width=s["width"], max_iter=s["max_iter"])
     m.fit(tr.observation, tr.action, tr.next_observation, tr.cost, tr.terminated)
-    met = sims.metrics(env, sims.rollout(env, m.policy, env.test_starts(), d["n_steps"]))
+    n_test = int(round(params["duration"] / env.dt))  # as pipeline.stages.run_metrics
+    met = sims.metrics(env, sims.rollout(env, m.policy, env.test_starts(), n_test))
     return _write(out, {"cost": float(met["cost"].mean()), "t_up": float(met["t_up"].mean()),
                         "converged": bool(m.converged_), "n_iter": int(m.n_iter_),
                         "n_models": int(m.n_features_)})

@@ -64,9 +64,10 @@ def plan_nodes(spec, common: tuple[str, ...]) -> dict:
             nodes[kind][str(v.name)] = plan(cfg)
     g = OmegaConf.to_container(spec.global_lspi)
     data = {"n_episodes": int(spec.global_data.n_episodes), "n_steps": int(spec.global_data.n_steps)}
+    duration = float(nodes["pendulum"]["literal"][0].cfg.eval.duration)  # the rows it is paired with
     for i in range(trials):
         nodes["global"].append(graph.node("global_lspi", {
-            "settings": g, "data": data, "seed": seed_doc(seed_for(0, i, "generate"))}))
+            "settings": g, "data": data, "seed": seed_doc(seed_for(0, i, "generate")), "duration": duration}))
     gym = spec.gym
     for v in gym.variants:
         cfg = _config.check(_config.compose([str(o) for o in v.overrides]))[0][1]
