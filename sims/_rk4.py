@@ -8,6 +8,7 @@ sets the cost: one sub-step is about 45 array operations.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
@@ -58,3 +59,43 @@ def check_states(x: np.ndarray, n_state: int) -> np.ndarray:
     if x.ndim < 1 or x.shape[-1] != n_state:
         raise ValueError(f"x must have shape (..., {n_state}), got {x.shape}")
     return x
+
+
+def check_commands(u, x: np.ndarray, n_act: int) -> np.ndarray:
+    """Commands matching states x (..., n_state): (..., n_act), or (...) when n_act = 1 (as
+    `rollout` takes a policy's (n,)); anything else is refused (a cost of the wrong shape
+    was broadcast silently)."""
+    u = np.asarray(u, dtype=np.float64)
+    if n_act == 1 and u.shape == x.shape[:-1]:
+        u = u[..., None]
+    if u.shape != x.shape[:-1] + (n_act,):
+        raise ValueError(f"u must have shape {x.shape[:-1] + (n_act,)} to match x of shape {x.shape}, "
+                         f"got {u.shape}")
+    return u
+
+
+def check_number(params, name: str, low: float, low_open: bool = False, high: float = np.inf,
+                 optional: bool = False) -> None:
+    """A parameter of a frozen params dataclass: a finite real number (not a bool, not a string)
+    in [low, high] (or (low, high] with low_open); None where optional."""
+    value = getattr(params, name)
+    if optional and value is None:
+        return
+    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
+    if ok:
+        ok = bool(np.isfinite(value)) and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        bounds = f"{'(' if low_open else '['}{low:g}, {high:g}{']' if np.isfinite(high) else ')'}"
+        default = {f.name: f.default for f in dataclasses.fields(params)}.get(name)
+        raise ValueError(f"{name} must be a finite number in {bounds}{' or None' if optional else ''}, "
+                         f"got {value!r}: pass such a number (the default is {default!r})")
+
+
+def check_whole(params, name: str, low: int = 1) -> None:
+    """A whole-number parameter >= low, stored as an int (2.0 becomes 2: `range` needs one)."""
+    value = getattr(params, name)
+    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
+    if not (ok and np.isfinite(value) and int(value) == value and value >= low):
+        raise ValueError(f"{name} must be a whole number >= {low}, got {value!r}")
+    object.__setattr__(params, name, int(value))
+

@@ -39,7 +39,7 @@ def babble(system, rng: np.random.Generator, n_episodes: int, n_steps: int, hold
     n_blocks = -(-n_steps // hold)
     u_min, u_max = system.u_min, system.u_max
     commands = rng.uniform(u_min, u_max, size=(n_episodes, n_blocks, u_min.shape[0]))
-    actions = np.repeat(commands, hold, axis=1)[:, :n_steps]  # (E, T, Q)
+    actions = np.repeat(commands, min(hold, n_steps), axis=1)[:, :n_steps]  # (E, T, Q); a hold past the end is the end
 
     states = np.empty((n_episodes, n_steps + 1, system.n_state))
     states[:, 0] = x

@@ -43,7 +43,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sims._rk4 import check_batch, check_states, rk4_substep
+from sims._rk4 import (
+    check_batch,
+    check_commands,
+    check_number,
+    check_states,
+    check_whole,
+    rk4_substep,
+)
 
 DOOR_KINDS = ("pull", "push", "swing", "pull_closer", "push_obstacle")
 GAPS = ("capped", "chord", "sin")
@@ -96,27 +103,25 @@ class DoorParams:
 
     def __post_init__(self) -> None:
         for name in ("m", "width", "f_max", "dt", "hinge_limit"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+            check_number(self, name, 0.0, low_open=True)
         for name in ("friction", "k_c", "b_c", "w_v", "w_f"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if not 0.0 <= self.restitution <= 1.0:
-            raise ValueError(f"restitution must be in [0, 1], got {self.restitution}")
-        if self.jam_factor < 1.0:
-            raise ValueError(f"jam_factor must be >= 1, got {self.jam_factor}")
-        if not 0.0 < self.jam_angle < self.hinge_limit:
-            raise ValueError(f"jam_angle must be in (0, hinge_limit), got {self.jam_angle}")
-        if self.inertia is not None and not self.inertia > 0:
-            raise ValueError(f"inertia must be > 0 or None, got {self.inertia}")
-        if self.handle_radius is not None and not self.handle_radius > 0:
-            raise ValueError(f"handle_radius must be > 0 or None, got {self.handle_radius}")
-        if len(self.hinge_position) != 2:
-            raise ValueError(f"hinge_position must be (x, y), got {self.hinge_position}")
+            check_number(self, name, 0.0)
+        check_number(self, "restitution", 0.0, high=1.0)
+        check_number(self, "jam_factor", 1.0)
+        check_number(self, "jam_angle", 0.0, low_open=True)
+        if not self.jam_angle < self.hinge_limit:
+            raise ValueError(f"jam_angle (the obstacle's angle, {self.jam_angle:g}) must be below hinge_limit "
+                             f"({self.hinge_limit:g}): with a smaller hinge_limit, lower jam_angle too")
+        for name in ("inertia", "handle_radius"):
+            check_number(self, name, 0.0, low_open=True, optional=True)
+        position = self.hinge_position
+        if not (isinstance(position, tuple | list | np.ndarray) and len(position) == 2
+                and all(isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+                        and np.isfinite(v) for v in position)):
+            raise ValueError(f"hinge_position must be a pair (x, y) of finite numbers (m), got {position!r}")
         if self.gap not in GAPS:
             raise ValueError(f"gap must be one of {GAPS}, got {self.gap!r}")
-        if int(self.substeps) != self.substeps or self.substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {self.substeps}")
+        check_whole(self, "substeps")
 
     @property
     def hinge_inertia(self) -> float:
@@ -212,6 +217,16 @@ class Door:
         return np.stack((-a * np.sin(q), a * np.cos(q)), axis=-1)
 
     # ------------------------------------------------------------------ dynamics
+    def check_starts(self, x: np.ndarray) -> None:
+        """Start states (n, P) must have q within the stops [q_min, q_max] (the door never leaves
+        them; one outside was thrown to the stop in one sample and scored from there)."""
+        q = np.asarray(x, dtype=np.float64)[:, 0]
+        out = np.flatnonzero((q < self.bounds.q_min) | (q > self.bounds.q_max))
+        if out.size:
+            i = int(out[0])
+            raise ValueError(f"x0: run {i} starts at q = {q[i]:g}, outside the {self.kind} door's stops "
+                             f"[{self.bounds.q_min:g}, {self.bounds.q_max:g}]; fix: start inside them")
+
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Advance one sample period with the force held.
 
@@ -291,7 +306,7 @@ class Door:
     def cost(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(21) j = -g(q) + w_v r'.r' + w_f u.u: (..., P), (..., 2) -> (...)."""
         x = check_states(x, self.n_state)
-        u = np.asarray(u, dtype=np.float64)
+        u = check_commands(u, x, self.n_act)
         p = self.params
         rdot2 = (p.handle_arm * x[..., 1]) ** 2  # |J(q) q'|^2 = a^2 q'^2
         return -gap(x[..., 0], p.width, p.gap) + p.w_v * rdot2 + p.w_f * np.sum(u * u, axis=-1)

@@ -17,7 +17,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sims._rk4 import check_batch, check_states, rk4_substep
+from sims._rk4 import (
+    check_batch,
+    check_commands,
+    check_number,
+    check_states,
+    check_whole,
+    rk4_substep,
+)
 
 SENSORS = ("raw", "wrapped", "cos_sin")
 UPRIGHT_ANGLE = np.pi / 4  # |wrapped q| below this counts as "upright" for t_up (Sec. IV-A)
@@ -67,12 +74,10 @@ class PendulumParams:
         if self.t_up_angle not in T_UP_ANGLES:
             raise ValueError(f"t_up_angle must be one of {T_UP_ANGLES}, got {self.t_up_angle!r}")
         for name in ("m", "l", "g", "tau_max", "dt"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.mu < 0 or self.w_tau < 0:
-            raise ValueError(f"mu and w_tau must be >= 0, got mu={self.mu}, w_tau={self.w_tau}")
-        if int(self.substeps) != self.substeps or self.substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {self.substeps}")
+            check_number(self, name, 0.0, low_open=True)
+        for name in ("mu", "w_tau"):
+            check_number(self, name, 0.0)
+        check_whole(self, "substeps")
 
 
 def test_angles(kind: str = "paper") -> np.ndarray:
@@ -165,7 +170,7 @@ class Pendulum:
     def cost(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(20) j = -l cos q + w_tau tau^2: (..., 2), (..., 1) -> (...)."""
         x = check_states(x, self.n_state)
-        u = np.asarray(u, dtype=np.float64)
+        u = check_commands(u, x, self.n_act)
         p = self.params
         return -p.l * np.cos(x[..., 0]) + p.w_tau * u[..., 0] ** 2
 

@@ -15,7 +15,12 @@ class PolicyError(ValueError):
 
 
 def _query(policy: Callable, y: np.ndarray, n_act: int, u_min: np.ndarray, u_max: np.ndarray, t: int) -> np.ndarray:
-    u = np.asarray(policy(y), dtype=np.float64)
+    out = policy(y)
+    try:
+        u = np.asarray(out, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise PolicyError(f"policy must return numbers (an array of shape ({y.shape[0]}, {n_act})), got "
+                          f"{type(out).__name__} {str(out)[:60]!r} at sample {t} ({e})") from None
     n = y.shape[0]
     if u.shape == (n,) and n_act == 1:
         u = u[:, None]
@@ -60,6 +65,9 @@ def rollout(system, policy: Callable, x0: np.ndarray, n_steps: int, control_ever
         if int(value) != value or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value}")
     n_steps, control_every = int(n_steps), int(control_every)
+    check_starts = getattr(system, "check_starts", None)  # a system with a bounded state (the doors' stops)
+    if check_starts is not None:
+        check_starts(x)
     n, P, Q = x.shape[0], system.n_state, system.n_act
 
     states = np.empty((n, n_steps + 1, P))

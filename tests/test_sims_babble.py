@@ -109,6 +109,18 @@ def test_episodes_are_independent_of_the_batch():
         np.testing.assert_array_equal(x[0], tr.next_state[rows][-1])
 
 
+def test_a_hold_past_the_episode_is_the_episode():
+    """hold = 1e8 made an array of 1e8 samples per episode before cutting it (MemoryError);
+    any hold >= n_steps gives the bytes of hold = n_steps."""
+    import sims
+
+    door = sims.make_system("door_push")
+    ref = sims.babble(door, np.random.default_rng(0), 2, 50, hold=50)
+    for hold in (51, 10**8):
+        got = sims.babble(door, np.random.default_rng(0), 2, 50, hold=hold)
+        assert got.action.tobytes() == ref.action.tobytes() and got.state.tobytes() == ref.state.tobytes()
+
+
 def test_bad_arguments():
     with pytest.raises(ValueError, match="hold"):
         sims.babble(Pendulum(), np.random.default_rng(0), 2, 10, hold=0)

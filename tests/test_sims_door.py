@@ -176,3 +176,49 @@ def test_bad_door_input_is_rejected():
         DoorParams(restitution=1.5)
     with pytest.raises(ValueError, match=r"x must have shape \(n, 3\)"):
         Door("push_obstacle").step(np.zeros((2, 2)), np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    (dict(friction=np.nan), r"friction must be a finite number in \[0, inf\), got nan.*default is 0\.1"),
+    (dict(f_max=np.inf), r"f_max must be a finite number in \(0, inf\), got inf"),
+    (dict(jam_factor=np.nan), r"jam_factor must be a finite number in \[1, inf\)"),
+    (dict(k_c="1"), r"k_c must be a finite number"),
+    (dict(inertia=-1.0), r"inertia must be a finite number in \(0, inf\) or None"),
+    (dict(hinge_position=5), r"hinge_position must be a pair \(x, y\) of finite numbers"),
+    (dict(hinge_position=(np.nan, 0.0)), r"hinge_position must be a pair"),
+    (dict(hinge_limit=0.5), r"jam_angle \(the obstacle's angle, 1\.0472\) must be below hinge_limit \(0\.5\)"),
+    (dict(substeps=2.5), r"substeps must be a whole number >= 1, got 2\.5"),
+])
+def test_every_door_parameter_is_checked_by_name(kw, message):
+    """NaN and inf passed the range checks (all-NaN data, or an OverflowError in babbling),
+    and some messages named another parameter or none."""
+    with pytest.raises(ValueError, match=message):
+        DoorParams(**kw)
+
+
+def test_a_whole_float_substeps_is_an_int_and_the_cost_checks_its_commands():
+    """substeps=2.0 passed the check and then failed in step (range of a float); a cost given
+    commands of the wrong shape broadcast them silently (every row charged the sum)."""
+    p = DoorParams(substeps=2.0)
+    assert type(p.substeps) is int and p.substeps == 2
+    d = Door("push", p)
+    assert d.step(np.zeros((1, 2)), np.ones((1, 2))).tobytes() == Door("push").step(np.zeros((1, 2)), np.ones((1, 2))).tobytes()
+    x = np.zeros((3, 2))
+    with pytest.raises(ValueError, match=r"u must have shape \(3, 2\) to match x of shape \(3, 2\), got \(3,\)"):
+        d.cost(x, np.zeros(3))
+    with pytest.raises(ValueError, match=r"got \(3, 3\)"):
+        d.cost(x, np.ones((3, 3)))
+    u = np.array([[1.0, 0.0], [0.0, 0.0], [3.0, 0.0]])
+    np.testing.assert_allclose(d.cost(x, u) - d.cost(x, 0 * u), 1e-4 * np.array([1.0, 0.0, 9.0]))
+
+
+def test_a_start_outside_the_stops_is_refused():
+    """A push door started at q = 3 (beyond its stop at 2.09) was thrown to the stop in one
+    sample and scored as opened at once."""
+    import sims
+
+    for kind, q in (("push", 3.0), ("push", -0.5), ("pull", 0.5), ("swing", -2.5)):
+        with pytest.raises(ValueError, match=rf"x0: run 1 starts at q = {q:g}, outside the {kind} door's stops"):
+            sims.rollout(Door(kind), lambda y: np.zeros((len(y), 2)), np.array([[0.0, 0.0], [q, 0.0]]), 3)
+    ro = sims.rollout(Door("push"), lambda y: np.zeros((len(y), 2)), np.array([[2.0943, 0.0]]), 3)
+    assert ro.state.shape == (1, 4, 2)

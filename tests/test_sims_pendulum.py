@@ -132,6 +132,14 @@ def test_bad_input_is_rejected():
         PendulumParams(substeps=0)
     with pytest.raises(ValueError, match="tau_max"):
         PendulumParams(tau_max=-1.0)
+    for kw in (dict(mu=np.nan), dict(dt=np.inf), dict(dt="0.1"), dict(tau_max=True), dict(w_tau=-1.0)):
+        with pytest.raises(ValueError, match=rf"{next(iter(kw))} must be a finite number.*the default is"):
+            PendulumParams(**kw)
+    assert PendulumParams(substeps=2.0).substeps == 2 and type(PendulumParams(substeps=2.0).substeps) is int
+    x = np.zeros((3, 2))
+    np.testing.assert_array_equal(p.cost(x, np.array([1.0, 2.0, 3.0])), p.cost(x, np.array([[1.0], [2.0], [3.0]])))
+    with pytest.raises(ValueError, match=r"u must have shape \(3, 1\) to match x"):
+        p.cost(x, np.zeros((3, 2)))
 
 
 def test_make_system_pendulum():

@@ -63,6 +63,9 @@ def test_one_dimensional_command_is_accepted_for_one_actuator():
         (lambda y: np.zeros((len(y), 2)), r"shape \(10, 1\).*got \(10, 2\)"),
         (lambda y: np.zeros(3), r"shape \(10, 1\).*got \(3,\)"),
         (lambda y: np.full((len(y), 1), np.nan), "non-finite"),
+        (lambda y: "a", r"policy must return numbers .* got str 'a' at sample 0"),
+        (lambda y: [[1.0], [1.0, 2.0]], r"policy must return numbers .* got list .* at sample 0"),
+        (lambda y: {"u": 1}, r"policy must return numbers .* got dict"),
     ],
 )
 def test_bad_policy_output_is_rejected(policy, message):
