@@ -54,6 +54,24 @@ class NotSolvedError(RuntimeError):
     """The value function is used before ``solve()``."""
 
 
+def _whole(value) -> int | None:
+    """value as an int when it is a whole number (an int, or a float without a fraction; not a
+    bool, a string, NaN or inf), else None."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        return None
+    try:
+        k = int(value)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return k if k == value else None
+
+
+def _int_or_as_given(n):
+    """n as an int when whole, else unchanged (for Axis._check to refuse, not silently truncate)."""
+    k = _whole(n)
+    return n if k is None else k
+
+
 # ----------------------------------------------------------------------------
 # Grid axes
 # ----------------------------------------------------------------------------
@@ -78,15 +96,18 @@ class Axis:
 
     @classmethod
     def linear(cls, lo: float, hi: float, n: int) -> Axis:
-        return cls(float(lo), float(hi), int(n), False, None)
+        return cls(float(lo), float(hi), _int_or_as_given(n), False, None)
 
     @classmethod
     def angle(cls, n: int, lo: float = -np.pi, hi: float = np.pi) -> Axis:
-        return cls(float(lo), float(hi), int(n), True, None)
+        return cls(float(lo), float(hi), _int_or_as_given(n), True, None)
 
     @classmethod
     def discrete(cls, values) -> Axis:
         values = tuple(float(v) for v in values)
+        if not values:
+            raise ValueError("Axis.discrete needs at least one value, got none; fix: pass the values "
+                             "the state takes, e.g. Axis.discrete([0.0, 1.0]) for a flag")
         return cls(min(values), max(values), len(values), False, values)
 
     @property
@@ -103,11 +124,24 @@ class Axis:
 
     def _check(self, i: int) -> None:
         if self.values is not None:
+            if not self.values:
+                raise ValueError(f"axis {i}: a discrete axis needs at least one value, got none; fix: "
+                                 f"pass the values the state takes, e.g. Axis.discrete([0.0, 1.0])")
+            if not np.all(np.isfinite(self.values)):
+                raise ValueError(f"axis {i}: discrete values must be finite, got {self.values} (a NaN "
+                                 f"value makes every value NaN); fix: pass the finite values the state takes")
             if len(set(self.values)) != len(self.values):
                 raise ValueError(f"axis {i}: discrete values must be distinct, got {self.values}")
             return
         if not self.hi > self.lo:
             raise ValueError(f"axis {i}: need hi > lo, got lo={self.lo}, hi={self.hi}")
+        if not (np.isfinite(self.lo) and np.isfinite(self.hi)):
+            raise ValueError(f"axis {i}: lo and hi must be finite, got lo={self.lo}, hi={self.hi} (an "
+                             f"infinite end makes every node and value NaN); fix: bound the axis by the "
+                             f"range the runs reach (the ends clamp), e.g. Axis.linear(-8, 8, n)")
+        if _whole(self.n) is None:
+            raise ValueError(f"axis {i}: n must be a whole number of nodes, got {self.n!r}; fix: pass "
+                             f"an int, e.g. Axis.linear(lo, hi, 51)")
         if self.n < (3 if self.periodic else 2):
             raise ValueError(f"axis {i}: too few nodes, got n={self.n} (need >= 3 periodic, >= 2 linear)")
 
@@ -161,6 +195,21 @@ def _interpolation_matrix(axes: tuple[Axis, ...], X: np.ndarray) -> sp.csr_matri
     )
 
 
+def _terminal_values(terminal_cost, X: np.ndarray) -> np.ndarray:
+    """terminal_cost(X) as the finite V_T of the N grid nodes X, else ValueError."""
+    N = X.shape[0]
+    v = np.asarray(terminal_cost(X), dtype=float)
+    if v.size != N:
+        raise ValueError(f"terminal_cost must return one value per state, shape ({N},) for the {N} grid "
+                         f"nodes, got shape {v.shape}; fix: return an array of x.shape[0] values")
+    v = v.reshape(N)
+    if not np.all(np.isfinite(v)):
+        i = int(np.flatnonzero(~np.isfinite(v))[0])
+        raise ValueError(f"terminal_cost must be finite, got {v[i]} at grid node {i} (state {X[i]}; it "
+                         f"would make the values NaN); fix: return finite costs (a large weight, not inf)")
+    return v
+
+
 # (node, action) pairs per block of the grid simulation and of a backup: the block's
 # temporaries stay in cache (the results are the same for any block size)
 BLOCK_ROWS = 1 << 16
@@ -196,8 +245,18 @@ def box_actions(u_min, u_max, n: int) -> np.ndarray:
     """
     u_min = np.atleast_1d(np.asarray(u_min, dtype=float))
     u_max = np.atleast_1d(np.asarray(u_max, dtype=float))
-    if n < 2:
-        raise ValueError(f"need n >= 2 actions per dimension (to include the bounds), got {n}")
+    k = _whole(n)
+    if k is None or k < 2:
+        raise ValueError(f"need n >= 2 actions per dimension (to include the bounds), a whole number, "
+                         f"got {n!r}; fix: pass an int n >= 2, e.g. box_actions(u_min, u_max, 11)")
+    n = k
+    if u_min.shape != u_max.shape or u_min.ndim != 1:
+        raise ValueError(f"u_min and u_max must have one bound per action dimension each, got shapes "
+                         f"{u_min.shape} and {u_max.shape}; fix: pass bounds of the same length "
+                         f"(system.u_min, system.u_max)")
+    if not (np.all(np.isfinite(u_min)) and np.all(np.isfinite(u_max))):
+        raise ValueError(f"u_min and u_max must be finite, got {u_min} and {u_max}; fix: pass the "
+                         f"system's command box (system.u_min, system.u_max)")
     grids = [np.linspace(lo, hi, n) for lo, hi in zip(u_min, u_max, strict=True)]
     mesh = np.meshgrid(*grids, indexing="ij")
     return np.stack([m.reshape(-1) for m in mesh], axis=1)
@@ -245,13 +304,19 @@ class FiniteHorizonDP:
 
     # -- validation --------------------------------------------------------
     def _validate(self):
-        T, h = int(self.horizon), int(self.hold)
-        if T != self.horizon or T < 1:
-            raise ValueError(f"horizon must be a positive integer of sample periods, got {self.horizon}")
-        if h != self.hold or h < 1 or T % h:
-            raise ValueError(f"hold must be a positive integer dividing horizon={T}, got {self.hold}")
-        if not 0.0 < float(self.discount) <= 1.0:
-            raise ValueError(f"discount must be in (0, 1], got {self.discount}")
+        T, h = _whole(self.horizon), _whole(self.hold)
+        if T is None or T < 1:
+            raise ValueError(f"horizon must be a positive integer of sample periods, got {self.horizon!r}; "
+                             f"fix: pass a whole number of samples, e.g. round(duration / system.dt)")
+        if h is None or h < 1 or T % h:
+            raise ValueError(f"hold must be a positive integer dividing horizon={T}, got {self.hold!r}; "
+                             f"fix: pass a divisor of the horizon (1 = a decision every sample)")
+        discount = self.discount
+        if isinstance(discount, (bool, np.bool_, str, bytes)) or not isinstance(discount, (int, float, np.number)):
+            discount = float("nan")
+        if not 0.0 < float(discount) <= 1.0:
+            raise ValueError(f"discount must be in (0, 1], got {self.discount!r}; fix: pass gamma per "
+                             f"sample period as a number (1.0 = the undiscounted metric)")
         axes = tuple(self.axes)
         P = int(self.system.n_state)
         if len(axes) != P:
@@ -265,7 +330,7 @@ class FiniteHorizonDP:
         if U.ndim != 2 or U.shape[1] != Q or U.shape[0] < 1:
             raise ValueError(f"actions must have shape (A, {Q}), found {np.shape(self.actions)}")
         _check_actions_in_box(U, self.system)
-        return T, h, float(self.discount), axes, U
+        return T, h, float(discount), axes, U
 
     # -- model over h held samples ------------------------------------------
     def _held_step(self, X, Urep):
@@ -309,7 +374,7 @@ class FiniteHorizonDP:
         K = T // h
         V = np.zeros((K + 1, N))
         if self.terminal_cost is not None:
-            V[K] = np.asarray(self.terminal_cost(X), dtype=float).reshape(N)
+            V[K] = _terminal_values(self.terminal_cost, X)
         pol = np.empty((K, N), dtype=np.int32)
         g = gamma**h
         first = np.arange(nb) * A  # flat index of each node's first action in a block
@@ -334,18 +399,41 @@ class FiniteHorizonDP:
         if not hasattr(self, "V_"):
             raise NotSolvedError("call solve() before using the value function or the controller")
 
+    def _states(self, x) -> np.ndarray:
+        """x as finite states of shape (n, P) (one state (P,) is one row), else ValueError."""
+        P = int(self.system.n_state)
+        out = np.atleast_2d(np.asarray(x, dtype=float))
+        if out.ndim != 2 or out.shape[1] != P:
+            raise ValueError(f"x must be states of shape (n, {P}) (or ({P},) for one), got shape "
+                             f"{np.shape(x)}; fix: pass one column per state dimension")
+        if not np.all(np.isfinite(out)):
+            row = int(np.flatnonzero(~np.all(np.isfinite(out), axis=1))[0])
+            raise ValueError(f"x must be finite, got {out[row]} in row {row} (a NaN state is placed "
+                             f"on a grid node silently); fix: pass finite states")
+        return out
+
+    def _sample(self, t, end: int) -> int:
+        """t as an int decision sample: a whole multiple of hold in [0, end], else ValueError."""
+        k = _whole(t)
+        if k is None or k % self._h or not 0 <= k <= end:
+            raise ValueError(f"t must be a whole multiple of hold={self._h} in [0, {end}], got {t!r}; "
+                             f"fix: pass the sample index of a decision")
+        return k
+
     def value(self, x, t=0) -> np.ndarray:
-        """V_t interpolated at states x (n, P); t a multiple of hold, 0 <= t <= T."""
+        """V_t interpolated at finite states x (n, P); t a whole multiple of hold, 0 <= t <= T."""
         self._check_solved()
-        x = np.atleast_2d(np.asarray(x, dtype=float))
-        if t % self._h or not 0 <= t <= self.horizon:
-            raise ValueError(f"t must be a multiple of hold={self._h} in [0, {self.horizon}], got {t}")
+        t = self._sample(t, self.horizon)
+        x = self._states(x)
         return _interpolation_matrix(self._axes, x) @ self.V_[t // self._h]
 
     def act(self, x, t) -> np.ndarray:
-        """The look-ahead command at states x (n, P) and sample t: (n, Q)."""
+        """The look-ahead command at finite states x (n, P) and decision sample t (a whole
+        multiple of hold, 0 <= t < T): (n, Q)."""
         self._check_solved()
-        x = np.atleast_2d(np.asarray(x, dtype=float))
+        return self._act(self._states(x), self._sample(t, self.horizon - self._h))
+
+    def _act(self, x, t: int) -> np.ndarray:
         k = t // self._h
         n, A = x.shape[0], self._U.shape[0]
         Xn, c = self._held_step(*self._expand(x))
@@ -367,7 +455,10 @@ class FiniteHorizonDP:
         self._check_solved()
         from sims.transitions import Rollout
 
-        T = self.horizon if n_steps is None else int(n_steps)
+        T = self.horizon if n_steps is None else _whole(n_steps)
+        if T is None or T < 0:
+            raise ValueError(f"n_steps must be a whole number in [0, horizon={self.horizon}], got "
+                             f"{n_steps!r}; fix: pass an int (None = the horizon)")
         if T > self.horizon:
             raise ValueError(f"n_steps must be <= horizon={self.horizon}, got {T}")
         x = np.atleast_2d(np.asarray(x0, dtype=float))
@@ -386,7 +477,7 @@ class FiniteHorizonDP:
         u = None
         for t in range(T):
             if t % self._h == 0:
-                u = self.act(x, t)
+                u = self._act(x, t)
             actions[:, t] = u
             costs[:, t] = self.system.cost(x, u)
             x = self.system.step(x, u)
@@ -416,7 +507,7 @@ class DPController:
         if self.t >= self.dp.horizon:
             raise RuntimeError(f"the controller's horizon of {self.dp.horizon} samples is over; reset()")
         if self.t % self.dp._h == 0:
-            self._u = self.dp.act(x, self.t)
+            self._u = self.dp.act(x, self.t)  # checks x: shape (n, P), finite
         self.t += 1
         return self._u
 
@@ -554,8 +645,11 @@ def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, 
     if not 0 < tol < 1:
         raise ValueError(f"tol must be in (0, 1), got {tol}")
     task = TASKS[system_name]
-    if not 0 <= level < task.n_levels:
-        raise ValueError(f"level must be in [0, {task.n_levels - 1}] for {system_name}, got {level}")
+    lv0 = _whole(level)
+    if lv0 is None or not 0 <= lv0 < task.n_levels:
+        raise ValueError(f"level must be a whole number in [0, {task.n_levels - 1}] for {system_name}, "
+                         f"got {level!r}; fix: pass an int grid level (0 = the coarsest)")
+    level = lv0
     if require_success and not system_name.startswith("door"):
         raise ValueError(f"require_success applies to the doors only, got {system_name!r}")
     min_levels = task.min_levels if min_levels is None else int(min_levels)

@@ -230,3 +230,106 @@ def test_rollout_refuses_a_non_finite_or_misshapen_start(pend_dp):
         pend_dp.rollout(np.array([[0.0, 0.0], [np.nan, 0.0]]), n_steps=2)
     with pytest.raises(ValueError, match=r"x0 must have shape \(n, 2\)"):
         pend_dp.rollout(np.zeros((1, 3)), n_steps=2)
+
+
+# ----------------------------------------------------------------------------
+# Bad input is refused with a message naming the parameter and the fix
+# ----------------------------------------------------------------------------
+
+
+class Lin1:
+    """x' = x + u dt, j = x^2 + u^2: a one-state system for the input checks."""
+
+    n_state, dt = 1, 0.1
+    u_min, u_max = np.array([-1.0]), np.array([1.0])
+
+    def step(self, x, u):
+        return x + u * self.dt
+
+    def cost(self, x, u):
+        return x[:, 0] ** 2 + u[:, 0] ** 2
+
+
+AX1, U1 = [Axis.linear(-2, 2, 41)], box_actions(-1, 1, 21)
+
+
+@pytest.mark.parametrize(("axis", "message"), [
+    (Axis.linear(-8, np.inf, 5), r"axis 0: lo and hi must be finite, got lo=-8.0, hi=inf .* fix: bound"),
+    (Axis.linear(-np.inf, 2, 5), r"axis 0: lo and hi must be finite, got lo=-inf"),
+    (Axis.discrete([0.0, np.nan]), r"axis 0: discrete values must be finite, got \(0.0, nan\)"),
+    (Axis(-2.0, 2.0, 2.7), r"axis 0: n must be a whole number of nodes, got 2.7; fix"),
+    (Axis.linear(-2, 2, 2.7), r"axis 0: n must be a whole number of nodes, got 2.7"),
+    (Axis(values=()), r"axis 0: a discrete axis needs at least one value"),
+])
+def test_a_non_finite_or_fractional_axis_is_refused(axis, message):
+    # an infinite end or a NaN value made every V_ NaN: a silently wrong "limit"
+    with pytest.raises(ValueError, match=message):
+        FiniteHorizonDP(Lin1(), 4, [axis], U1).solve()
+
+
+def test_an_empty_discrete_axis_is_refused():
+    with pytest.raises(ValueError, match=r"Axis.discrete needs at least one value.*fix"):
+        Axis.discrete([])
+
+
+@pytest.mark.parametrize(("kw", "message"), [
+    ({"horizon": float("nan")}, r"horizon must be a positive integer of sample periods, got nan; fix"),
+    ({"horizon": None}, r"horizon must be a positive integer of sample periods, got None; fix"),
+    ({"discount": None}, r"discount must be in \(0, 1\], got None; fix"),
+    ({"discount": "x"}, r"discount must be in \(0, 1\], got 'x'; fix"),
+    ({"terminal_cost": lambda X: np.zeros(3)}, r"terminal_cost must return one value per state, shape "
+                                               r"\(41,\) .* got shape \(3,\); fix"),
+    ({"terminal_cost": lambda X: np.full(len(X), np.nan)}, r"terminal_cost must be finite, got nan at "
+                                                           r"grid node 0 .* fix"),
+])
+def test_bad_solve_arguments_name_the_parameter_and_the_fix(kw, message):
+    kw = {"horizon": 4, **kw}
+    with pytest.raises(ValueError, match=message):
+        FiniteHorizonDP(Lin1(), kw.pop("horizon"), AX1, U1, **kw).solve()
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    ((-1, 1, 2.5), r"need n >= 2 actions per dimension .* a whole number, got 2.5; fix"),
+    (([-1, -1], [1], 3), r"u_min and u_max must have one bound per action dimension each, got shapes "
+                         r"\(2,\) and \(1,\); fix"),
+    ((np.nan, 1, 3), r"u_min and u_max must be finite"),
+])
+def test_bad_box_actions_are_refused(args, message):
+    with pytest.raises(ValueError, match=message):
+        box_actions(*args)
+
+
+@pytest.fixture(scope="module")
+def lin_dp():
+    return FiniteHorizonDP(Lin1(), 4, AX1, U1).solve()
+
+
+@pytest.mark.parametrize(("call", "message"), [
+    (lambda dp: dp.value([[0.5, 0.2]]), r"x must be states of shape \(n, 1\) .* got shape \(1, 2\); fix"),
+    (lambda dp: dp.value([[np.nan]]), r"x must be finite, got \[nan\] in row 0 .* fix"),
+    (lambda dp: dp.act([[np.nan]], 0), r"x must be finite, got \[nan\] in row 0"),
+    (lambda dp: dp.act([[0.5, 0.2]], 0), r"x must be states of shape \(n, 1\)"),
+    (lambda dp: dp.act([[0.5]], -1), r"t must be a whole multiple of hold=1 in \[0, 3\], got -1; fix"),
+    (lambda dp: dp.act([[0.5]], 4), r"t must be a whole multiple of hold=1 in \[0, 3\], got 4"),
+    (lambda dp: dp.act([[0.5]], 1.5), r"t must be a whole multiple of hold=1 in \[0, 3\], got 1.5"),
+    (lambda dp: dp.controller()(np.array([[np.nan]])), r"x must be finite"),
+    (lambda dp: dp.rollout([[0.5]], -1), r"n_steps must be a whole number in \[0, horizon=4\], got -1; fix"),
+    (lambda dp: dp.rollout([[0.5]], 2.7), r"n_steps must be a whole number in \[0, horizon=4\], got 2.7"),
+])
+def test_bad_run_time_input_is_refused(lin_dp, call, message):
+    # a 2-column state for a 1-state system, a NaN state or t=-1 gave a silent answer; t=T an IndexError
+    with pytest.raises(ValueError, match=message):
+        call(lin_dp)
+
+
+def test_a_whole_float_t_is_the_int_t(lin_dp):
+    x = np.array([[0.5], [-1.3]])
+    np.testing.assert_array_equal(lin_dp.act(x, np.float64(3.0)), lin_dp.act(x, 3))
+    np.testing.assert_array_equal(lin_dp.value(x, 2.0), lin_dp.value(x, 2))
+
+
+def test_a_fractional_limit_level_is_refused():
+    from baselines.dp import limit_metrics
+
+    with pytest.raises(ValueError, match=r"level must be a whole number in \[0, 3\] for pendulum, got 1.5; fix"):
+        limit_metrics("pendulum", level=1.5, refine=False)
