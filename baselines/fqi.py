@@ -146,8 +146,10 @@ class FQI(Params):
             v = getattr(self, name)
             if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= lo):
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-        if self.tol is not None and not (isinstance(self.tol, numbers.Real) and self.tol > 0):
-            raise ValueError(f"tol must be a number > 0 or None, got {self.tol!r}")
+        if self.tol is not None and not (isinstance(self.tol, numbers.Real)
+                                         and not isinstance(self.tol, (bool, np.bool_)) and self.tol > 0):
+            raise ValueError(f"tol must be a number > 0 or None, got {self.tol!r} (not a bool); fix: pass a "
+                             f"float such as 1e-3, or None to run all n_iter iterations")
         mf = self.max_features
         is_real = isinstance(mf, numbers.Real) and not isinstance(mf, bool)
         is_int = is_real and isinstance(mf, numbers.Integral)

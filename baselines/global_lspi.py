@@ -26,8 +26,9 @@ constant). Nothing is fitted to the data beyond this layout (no k-means, no adap
 
 Bad input is refused before any work: a NaN or inf in y, u, y_next or j (DataValueError,
 naming the array and the row: one NaN would make the grid range NaN), terminal flags other
-than bool or 0/1, no transitions, and a NaN or inf observation for ``policy`` and
-``q_value`` (whose answer would not be inside the box).
+than bool or 0/1, no transitions, command bounds that are not both finite, data so large
+that the features overflow float64 (DataValueError: rescale them), and a NaN or inf
+observation for ``policy`` and ``q_value`` (whose answer would not be inside the box).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from baselines._checks import (
     check_observations,
     fit_arrays,
 )
-from lwlspi import NotFittedError
+from lwlspi import DataValueError, NotFittedError
 from lwlspi.estimator import Params
 from lwlspi.improvement import box_minimise, clip_minimise
 from lwlspi.weights import normalised_weights
@@ -140,8 +141,10 @@ class GlobalLSPI(Params):
         real("min_support", 0, np.inf, hi_open=True)
         real("tol", 0, np.inf, hi_open=True)
         real("ridge", 0, np.inf, hi_open=True)
-        if not (isinstance(self.max_iter, numbers.Integral) and self.max_iter >= 1):
-            raise ValueError(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
+        if not (isinstance(self.max_iter, numbers.Integral) and not isinstance(self.max_iter, (bool, np.bool_))
+                and self.max_iter >= 1):
+            raise ValueError(f"max_iter must be an integer >= 1 (not a bool), got {self.max_iter!r}; fix: "
+                             f"pass an int such as 20")
         if self.poly_degree not in (0, 1, 2):
             raise ValueError(f"poly_degree must be 0, 1 or 2, got {self.poly_degree!r}")
         if self.policy_improvement not in ("box", "clip"):
@@ -158,8 +161,9 @@ class GlobalLSPI(Params):
         if np.all(n_c == 0) and self.poly_degree == 0:
             raise ValueError("n_centres=0 needs poly_degree 1 or 2 (otherwise there is no feature of y)")
         u_min, u_max = broadcast_bounds(self.u_min, self.u_max, Q)
-        if np.any(u_min >= u_max) or np.any(np.isnan(u_min)) or np.any(np.isnan(u_max)):
-            raise ValueError(f"u_min must be < u_max (and not NaN), got {u_min} and {u_max}")
+        if np.any(u_min >= u_max) or not (np.all(np.isfinite(u_min)) and np.all(np.isfinite(u_max))):
+            raise ValueError(f"u_min must be < u_max and both finite, got {u_min} and {u_max} (the greedy "
+                             f"command is the minimiser over that box); fix: pass the finite command bounds")
         return n_c.astype(int), u_min, u_max
 
     _PARAMS = ("gamma", "u_min", "u_max", "n_centres", "width", "poly_degree", "min_support",
@@ -211,7 +215,9 @@ class GlobalLSPI(Params):
         # ---- fixed layout: grid over the data range, empty grid points dropped
         if n_c[0] > 0:
             centres, inv_sigma2 = self._layout(np.concatenate([y, y_next]), n_c)
-            support = normalised_weights(y, centres, inv_sigma2).sum(axis=0)
+            weights = normalised_weights(y, centres, inv_sigma2)
+            _check_features("the RBF weights of y", weights, y, u, j)
+            support = weights.sum(axis=0)
             if not np.any(support >= self.min_support):
                 raise ValueError(
                     f"min_support={self.min_support!r} drops every one of the {centres.shape[0]} grid points "
@@ -229,6 +235,7 @@ class GlobalLSPI(Params):
         F = Psi.shape[1]
         A_phi = Psi.T @ Psi
         b = Psi.T @ j  # (9) b = Psi^T j
+        _check_features("the LSTD statistics Psi^T Psi, Psi^T j", np.column_stack([A_phi, b]), y, u, j)
         scale = np.sqrt(np.diag(A_phi))
         scale = np.where(scale > 0, scale, 1.0)
 
@@ -288,6 +295,8 @@ class GlobalLSPI(Params):
 
     def policy_at(self, i: int):
         """The greedy policy of iteration i (1 .. n_iter_) as a callable y -> u."""
+        if not hasattr(self, "theta_"):
+            raise NotFittedError("This GlobalLSPI instance is not fitted yet: call fit(y, u, y_next, j)")
         if not 1 <= i <= self.n_iter_:
             raise ValueError(f"i must be in [1, {self.n_iter_}], got {i!r}")
         theta = self.history_[i - 1]["theta"]
@@ -298,6 +307,18 @@ class GlobalLSPI(Params):
         y = self._check(y)
         u = check_commands(u, y.shape[0], self.n_act_)
         return _kron_rows(self.features_y(y), u_quadratic(u)) @ self.theta_.ravel()
+
+
+def _check_features(what: str, arr, y, u, j) -> None:
+    """DataValueError when `arr` (computed from finite data) is not finite: the data are too large
+    for float64 arithmetic (the RBF distances or the products overflow), not too sparse."""
+    if np.all(np.isfinite(arr)):
+        return
+    r = int(np.argwhere(~np.isfinite(arr))[0][0])
+    raise DataValueError(
+        f"{what} are not finite (first at row {r}) for data as large as |y| {np.abs(y).max():.3g}, |u| "
+        f"{np.abs(u).max():.3g}, |j| {np.abs(j).max():.3g}: the features overflow float64; fix: rescale "
+        f"y and y_next (and u, j) to a moderate range, e.g. unit scale, before fit")
 
 
 def _solve_scaled(A, b, scale, ridge) -> np.ndarray:

@@ -238,6 +238,7 @@ def test_unfitted_and_shape_errors():
     ({"max_features": 4}, r"max_features .* integer in \[1, R \+ Q = 3 inputs\]"),
     ({"max_features": "all"}, "max_features must be"),
     ({"u_min": [-1.0, -1.0]}, r"u_min must be one number or 1 numbers .* shape \(2,\)"),
+    ({"tol": True}, r"tol must be a number > 0 or None, got True \(not a bool\); fix"),  # was tol = 1
 ])
 def test_bad_hyper_parameters_are_named_before_any_fit(kw, message):
     # these reached joblib, scikit-learn or numpy's SeedSequence, whose messages name none of them

@@ -106,7 +106,10 @@ def test_one_n_centres_per_dimension_and_one_for_all_agree(batch):
 
 @pytest.mark.parametrize(("kw", "message"), [
     ({"u_min": [-2.0, -1.0]}, r"u_min must be one number or 1 numbers .* of shape \(2,\)"),
-    ({"u_max": np.nan}, r"u_min must be < u_max \(and not NaN\)"),
+    ({"u_max": np.nan}, r"u_min must be < u_max and both finite, got \[-2.\] and \[nan\]"),
+    ({"u_max": np.inf}, r"u_min must be < u_max and both finite, got \[-2.\] and \[inf\] .* fix"),  # was LAPACK
+    ({"u_min": -np.inf, "u_max": np.inf}, r"u_min must be < u_max and both finite"),
+    ({"max_iter": True}, r"max_iter must be an integer >= 1 \(not a bool\), got True; fix"),  # was 1 iteration
     ({"u_min": "low"}, "u_min must be an array of numbers"),
 ])
 def test_bad_bounds_are_named(batch, kw, message):
@@ -170,3 +173,18 @@ def test_the_stage_tests_for_the_paired_rows_duration_not_the_babbling_length(tm
                  "data": {"n_episodes": 2, "n_steps": 100}, "seed": seed_doc(seed_for(0, 0, "generate")),
                  "duration": duration}, {}, tmp_path)
     assert lengths == [expected]  # duration / dt (0.025 s), not data.n_steps = 100
+
+
+@pytest.mark.parametrize("kw", [{"n_centres": 5}, {"n_centres": 0, "poly_degree": 2}])
+def test_data_too_large_for_float64_name_the_rescaling(batch, kw):
+    # y * 1e200: "lower min_support" (wrong advice) with the RBF grid, a LAPACK error without
+    y, u, y_next, j = batch
+    with pytest.raises(DataValueError, match=r"are not finite .* \|y\| 9.99e\+199.*fix: rescale y and y_next"):
+        GlobalLSPI(**{**KW, **kw}).fit(y * 1e200, u, y_next * 1e200, j)
+
+
+def test_policy_at_before_fit_is_not_fitted():
+    from lwlspi import NotFittedError
+
+    with pytest.raises(NotFittedError, match=r"not fitted yet: call fit"):
+        GlobalLSPI(**KW).policy_at(1)
