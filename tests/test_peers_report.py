@@ -121,3 +121,12 @@ def test_a_missing_simulator_is_one_line_naming_the_interpreter(tmp_path, monkey
     err = capsys.readouterr().err
     assert err.startswith("error: MuJoCo is not installed") and "the main .venv" in err
     assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(("n_steps", "label"), [(20, "d3rlpy IQL (20 steps)"), (3000, "d3rlpy IQL (3k steps)"),
+                                                (3500, "d3rlpy IQL (3.5k steps)")])
+def test_a_peer_label_gives_the_real_step_count(n_steps, label):
+    # n_steps // 1000 labelled a 20-step run "(0k steps)" and 3500 "(3k steps)"; 3000 keeps its bytes
+    from pipeline.report.peers import _method_label
+
+    assert _method_label({"fqi": {}, "peers": {"n_steps": n_steps}}, "iql") == label

@@ -275,7 +275,12 @@ def _method_label(spec: dict, method: str) -> str:
         return f"FQI (extra trees, γ {f['gamma']}, {f['n_iter']} it.)"
     if method == "FQI-h":
         return f"FQI-h (the same, γ of the LWLSPI fit per sample, {f['n_iter']} it.)"
-    return f"d3rlpy {method.upper().replace('TD3+BC', 'TD3+BC')} ({p['n_steps'] // 1000}k steps)"
+    return f"d3rlpy {method.upper().replace('TD3+BC', 'TD3+BC')} ({_steps(int(p['n_steps']))})"
+
+
+def _steps(n: int) -> str:
+    """A step count as written in the labels: 20 -> "20 steps", 3000 -> "3k steps", 3500 -> "3.5k steps"."""
+    return f"{n} steps" if n < 1000 else f"{n / 1000:g}k steps"
 
 
 def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
