@@ -212,30 +212,32 @@ class GlobalLSPI(Params):
         n_c, self.u_min_, self.u_max_ = self._validate(R, Q)
         self.n_obs_, self.n_act_ = R, Q
 
-        # ---- fixed layout: grid over the data range, empty grid points dropped
-        if n_c[0] > 0:
-            centres, inv_sigma2 = self._layout(np.concatenate([y, y_next]), n_c)
-            weights = normalised_weights(y, centres, inv_sigma2)
-            _check_features("the RBF weights of y", weights, y, u, j)
-            support = weights.sum(axis=0)
-            if not np.any(support >= self.min_support):
-                raise ValueError(
-                    f"min_support={self.min_support!r} drops every one of the {centres.shape[0]} grid points "
-                    f"(the largest total normalised weight of a grid point over the {N} samples is "
-                    f"{support.max():.4g}), which would leave no RBF feature and a constant policy: lower "
-                    f"min_support below that, or use fewer n_centres")
-            centres = centres[support >= self.min_support]
-        else:
-            centres, inv_sigma2 = np.zeros((0, R)), np.ones(R)
-        self.centres_, self.inv_sigma2_ = centres, inv_sigma2
+        # data too large for float64: named by _check_features (DataValueError), not warned of first
+        with np.errstate(over="ignore", invalid="ignore"):
+            # ---- fixed layout: grid over the data range, empty grid points dropped
+            if n_c[0] > 0:
+                centres, inv_sigma2 = self._layout(np.concatenate([y, y_next]), n_c)
+                weights = normalised_weights(y, centres, inv_sigma2)
+                _check_features("the RBF weights of y", weights, y, u, j)
+                support = weights.sum(axis=0)
+                if not np.any(support >= self.min_support):
+                    raise ValueError(
+                        f"min_support={self.min_support!r} drops every one of the {centres.shape[0]} grid points "
+                        f"(the largest total normalised weight of a grid point over the {N} samples is "
+                        f"{support.max():.4g}), which would leave no RBF feature and a constant policy: lower "
+                        f"min_support below that, or use fewer n_centres")
+                centres = centres[support >= self.min_support]
+            else:
+                centres, inv_sigma2 = np.zeros((0, R)), np.ones(R)
+            self.centres_, self.inv_sigma2_ = centres, inv_sigma2
 
-        # ---- policy-independent statistics
-        G, G_next = self.features_y(y), self.features_y(y_next)
-        Psi = _kron_rows(G, u_quadratic(u))  # (N, F)
-        F = Psi.shape[1]
-        A_phi = Psi.T @ Psi
-        b = Psi.T @ j  # (9) b = Psi^T j
-        _check_features("the LSTD statistics Psi^T Psi, Psi^T j", np.column_stack([A_phi, b]), y, u, j)
+            # ---- policy-independent statistics
+            G, G_next = self.features_y(y), self.features_y(y_next)
+            Psi = _kron_rows(G, u_quadratic(u))  # (N, F)
+            F = Psi.shape[1]
+            A_phi = Psi.T @ Psi
+            b = Psi.T @ j  # (9) b = Psi^T j
+            _check_features("the LSTD statistics Psi^T Psi, Psi^T j", np.column_stack([A_phi, b]), y, u, j)
         scale = np.sqrt(np.diag(A_phi))
         scale = np.where(scale > 0, scale, 1.0)
 

@@ -175,6 +175,7 @@ def test_the_stage_tests_for_the_paired_rows_duration_not_the_babbling_length(tm
     assert lengths == [expected]  # duration / dt (0.025 s), not data.n_steps = 100
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # the overflow is named, not warned of first
 @pytest.mark.parametrize("kw", [{"n_centres": 5}, {"n_centres": 0, "poly_degree": 2}])
 def test_data_too_large_for_float64_name_the_rescaling(batch, kw):
     # y * 1e200: "lower min_support" (wrong advice) with the RBF grid, a LAPACK error without
