@@ -390,11 +390,11 @@ def _is_bug(error_json: Path) -> bool:
         return False
 
 
-def _to_log(message: str, exc: bool = False) -> None:
+def _to_log(message: str, exc: bool = False, level: int = logging.ERROR) -> None:
     """An error line (and with exc, the traceback) in the run folder's pipeline.log only; the
-    console gets the one line of `_fail`."""
+    console gets the one line of `_fail` (or had the warning already)."""
     record = logging.getLogger("pipeline").makeRecord(
-        "pipeline", logging.ERROR, __file__, 0, message, None, sys.exc_info() if exc else None)
+        "pipeline", level, __file__, 0, message, None, sys.exc_info() if exc else None)
     for handler in logging.getLogger().handlers:
         if isinstance(handler, logging.FileHandler):
             handler.handle(record)
@@ -418,6 +418,8 @@ def main(cfg: DictConfig) -> None:
         _config.check(cfg)
     except _config.ConfigError as e:
         _fail(str(e))
+    for line in _config.data_warnings(cfg):  # what the data's reader assumed (sample period, bounds):
+        _to_log(line, level=logging.WARNING)  # on the console already, in the run's pipeline.log too
     hc = HydraConfig.get()
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     full = os.environ.get("HYDRA_FULL_ERROR") == "1"

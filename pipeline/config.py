@@ -8,6 +8,7 @@ point prints (no traceback) before exiting with status 2.
 from __future__ import annotations
 
 import math
+import warnings
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -291,6 +292,36 @@ def check_model(cfg: DictConfig, n_obs: int | None = None, n_act: int | None = N
         model.check_params(n_obs, n_act)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"model.{str(e).splitlines()[0]}") from None
+    _warn_wider_box(params, bounds, n_act)
+
+
+def _warn_wider_box(params: dict, bounds, n_act: int) -> None:
+    """A DatasetWarning where model.u_min/u_max open the box beyond the commands of the data
+    (the file's or the system's bounds): the policy may then command what the data never
+    tried, from the local models' extrapolation, and the system clips it."""
+    import warnings
+
+    from pipeline.data.dataset import DatasetWarning
+
+    for name, given, data, wider in (("u_min", params["u_min"], bounds[0], np.less),
+                                     ("u_max", params["u_max"], bounds[1], np.greater)):
+        if given is None:
+            continue
+        g, d = np.broadcast_arrays(np.atleast_1d(np.asarray(given, float)), np.atleast_1d(np.asarray(data, float)))
+        if g.shape != (n_act,):
+            continue
+        out = np.flatnonzero(wider(g, d))
+        if out.size:
+            i = int(out[0])
+            text = (f"model.{name}={given} is beyond the data's command bound {d[i]:g} in dimension {i}: the "
+                    f"policy may command what the data never tried (and the system clip it); leave "
+                    f"model.{name} null for the data's bounds, or set it within them")
+            if text not in _WARNED:  # once per process (the precheck and the job both check)
+                _WARNED.add(text)
+                warnings.warn(text, DatasetWarning, stacklevel=2)
+
+
+_WARNED: set[str] = set()
 
 
 # Sizes beyond these are refused before any work: a typo such as trials=1e9 would otherwise
@@ -385,6 +416,7 @@ def validate(cfg: DictConfig) -> None:
 
 
 _DIMS: dict[tuple, tuple[int | None, int | None, tuple | None, float | None]] = {}
+_READ_WARNINGS: dict[tuple, list[tuple[type, str]]] = {}  # the reader's warnings of each file read
 
 
 def data_dims(path: Path) -> tuple[int | None, int | None]:
@@ -442,7 +474,12 @@ def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None, float 
     if key not in _DIMS:
         try:
             if path.suffix.lower() == ".parquet":
-                ds = read_dataset(path)
+                with warnings.catch_warnings(record=True) as caught:  # kept for the run's log
+                    warnings.simplefilter("always")
+                    ds = read_dataset(path)
+                _READ_WARNINGS[key] = [f"{w.category.__name__}: {w.message}" for w in caught]
+                for w in caught:
+                    _reissue(w)
                 if len(ds) == 0:
                     raise ConfigError(f"data.path {str(path)!r} holds no transitions: point at the "
                                       "file that has them")
@@ -459,6 +496,32 @@ def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None, float 
         except DatasetError as e:
             raise ConfigError(" ".join(str(e).split())) from None
     return _DIMS[key]
+
+
+def _reissue(w: warnings.WarningMessage) -> None:
+    """A caught warning said as it would have been: at its own file and line, in the registry of
+    its module, so that Python's default filter still shows it once (a later read of the same
+    file, by the load stage, is not shown again)."""
+    import sys
+
+    module = next((m for m in list(sys.modules.values()) if getattr(m, "__file__", None) == w.filename), None)
+    registry = module.__dict__.setdefault("__warningregistry__", {}) if module is not None else None
+    warnings.warn_explicit(w.message, w.category, w.filename, w.lineno,
+                           module=module.__name__ if module is not None else None, registry=registry)
+
+
+def data_warnings(cfg: DictConfig) -> list[str]:
+    """The warnings the reader gave for a run's data file in this process ("Category: message":
+    what it assumed, e.g. a plain Parquet file's sample period and bounds), for the run's log."""
+    path = OmegaConf.select(cfg, "data.path") if OmegaConf.select(cfg, "task.name") == "from_dataset" else None
+    if path is None:
+        return []
+    file = Path(str(path)).expanduser().resolve()  # as validate reads it
+    try:
+        st = file.stat()
+    except OSError:
+        return []
+    return list(_READ_WARNINGS.get((str(file), st.st_size, st.st_mtime_ns), []))
 
 
 def _noise_on(cfg: DictConfig) -> None:

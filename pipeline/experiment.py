@@ -313,7 +313,8 @@ def _dataset_task(label: str, cfg: DictConfig, cache: Cache) -> TaskResult:
                "data_path": p.data_path,
                "data_sha256": p.loaded.params.get("file_sha256") or digest(p.loaded.params["shards_sha256"]),
                "n_models_mean": info["n_models"],  # the run table's column (one fit: its K)
-               "policy_path": str(entries["fit"].file(POLICY)), "warnings": info["warnings"]}
+               "policy_path": str(entries["fit"].file(POLICY)), "warnings": info["warnings"],
+               "cycle": info.get("cycle")}
     counted = [first.counter, second.counter]
     by: dict[str, dict[str, int]] = {}
     for c in counted:

@@ -61,6 +61,16 @@ def _pm(mean, sd, unit="") -> str:
     return "n/a" if mean is None else f"{mean:.2f} ± {sd:.2f}{unit}"
 
 
+def _cycle(cycle) -> str:
+    """The printed note of a policy-iteration cycle (fit.json's ``cycle``), with the switches
+    that deal with it; "" without one."""
+    if not cycle:
+        return ""
+    at = cycle.get("detected_at")
+    return (f" (a cycle of period {cycle.get('period')}{f' from iteration {at}' if at else ''}: "
+            "model.stop_on_cycle=true stops there, model.select_iterate=train keeps the best iterate)")
+
+
 def format_summary(s: dict) -> list[str]:
     """The printed lines of one summary entry."""
     if s["task"] == "from_dataset":
@@ -76,7 +86,7 @@ def format_summary(s: dict) -> list[str]:
             + (f"n/a ({'one episode only' if s['n_episodes'] < 2 else 'eval.holdout_fraction=0: none held out'})"
                if td is None else f"{td:.4g} (training episodes {s['td_rmse_train']:.4g})"),
             f"  policy on the action bounds at {100 * s['on_bounds_fraction']:.1f} % of the recorded y",
-            f"  converged: {'yes' if s['converged'] else 'no'} after {s['n_iter']} iterations",
+            f"  converged: {'yes' if s['converged'] else 'no'} after {s['n_iter']} iterations" + _cycle(s.get("cycle")),
             f"  policy: {s['policy_path']}",
         ]
     paper = s.get("paper", {})

@@ -940,3 +940,17 @@ def test_a_run_log_that_cannot_be_written_prints_no_logging_traceback(monkeypatc
     monkeypatch.setattr(logging, "raiseExceptions", True)  # Python's default; the CLI turns it off
     code, _, err = cli(monkeypatch, capsys, f"paths.out={out}", *TINY)
     assert code == 0 and "Logging error" not in err, err
+
+
+def test_what_the_reader_assumed_of_a_plain_file_is_in_the_run_s_log(out, files, tmp_path):
+    """A plain Parquet file's DatasetWarning (the sample period behind the discount, the bounds)
+    went to the console only; it is in the run's pipeline.log too, and still said once."""
+    table = pq.read_table(files["good"])
+    plain = tmp_path / "plain.parquet"
+    pq.write_table(table.replace_schema_metadata(None), plain)
+    proc = subprocess.run([sys.executable, "-m", "pipeline", f"paths.out={out}", *FIT, f"data.path={plain}"],
+                          cwd=PROJECT_ROOT, capture_output=True, text=True, env=pipeline_env(), timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("DatasetWarning: ") == 1 and "assumed sample_period" in proc.stderr, proc.stderr
+    (log,) = out.glob("outputs/*/*/pipeline.log")
+    assert log.read_text().count("DatasetWarning: ") == 1 and "assumed sample_period" in log.read_text()

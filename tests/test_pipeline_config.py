@@ -417,3 +417,27 @@ def test_gamma_period_is_checked_at_the_file_s_sample_period(tmp_path):
         config.check(config.compose(DATASET_SETTINGS + [f"data.path={log}", "model.gamma_period=1e12"]))
         with pytest.raises(config.ConfigError, match=re.escape("0.9 ** (0.05 s / 1e+16 s) rounds to 1.0")):
             config.check(config.compose(DATASET_SETTINGS + [f"data.path={log}", "model.gamma_period=1e16"]))
+
+
+def test_a_box_wider_than_the_data_s_commands_is_warned_of():
+    """model.u_max beyond the system's (or the file's) bounds was taken silently: the policy
+    then commands what the data never tried, and the system clips it."""
+    import warnings
+
+    from pipeline.data.dataset import DatasetWarning
+
+    config._WARNED.clear()
+    with pytest.warns(DatasetWarning, match=r"model.u_max=10.0 is beyond the data's command bound 5 in dimension 0"):
+        config.check(config.compose(["model.u_min=-5", "model.u_max=10"]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DatasetWarning)
+        config.check(config.compose(["model.u_min=-4", "model.u_max=4.5"]))
+        config.check(config.compose([]))
+
+
+def test_a_cycle_of_policy_iteration_is_printed_with_its_switches():
+    from pipeline.summary import _cycle
+
+    assert _cycle(None) == ""
+    line = _cycle({"repeats_iteration": 10, "period": 2, "detected_at": 12})
+    assert "period 2 from iteration 12" in line and "model.stop_on_cycle=true" in line and "select_iterate" in line
