@@ -34,8 +34,8 @@ from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
 from pipeline.paths import Paths
+from pipeline.report.budget import load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
-from pipeline.report.reproduce import load_spec
 from pipeline.summary import paper
 
 DATA = "beyond_data"
@@ -396,7 +396,7 @@ def beyond(out: Path | None = None, budget: str = "beyond", launcher: graph.Laun
            cache: Path | None = None) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
     out, common = common_overrides(out, cache)
-    spec = load_spec(budget)
+    spec = load_budget(budget, "beyond")
     paths = Paths.from_config(_config.compose(list(common)).paths)
     clock = Clock(paths.cache)
     nodes = plan_nodes(spec, common)
@@ -408,9 +408,15 @@ def beyond(out: Path | None = None, budget: str = "beyond", launcher: graph.Laun
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = report_parser("python -m pipeline.report.beyond", __doc__.split("\n")[0], "beyond", "beyond_data")
+    ap = report_parser("python -m pipeline.report.beyond", " ".join(__doc__.split("\n\n")[0].split()),
+                       "beyond", "beyond_data")
     a = ap.parse_args(argv)
-    return run_report(a, lambda launcher: beyond(a.out, a.budget, launcher, a.cache), render,
+
+    def redraw(reports: Path) -> None:  # --render reads no budget, but refuses one that is not there
+        load_budget(a.budget, "beyond")
+        render(reports)
+
+    return run_report(a, lambda launcher: beyond(a.out, a.budget, launcher, a.cache), redraw,
                       "wrote {reports}/beyond.md and beyond.png/.pdf in {seconds} s")
 
 

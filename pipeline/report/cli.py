@@ -66,14 +66,19 @@ def parse_launcher(args: list[str], parts: int | None) -> graph.Launcher | None:
     return None if name is None else graph.Launcher(name, tuple(rest), parts)
 
 
-def report_parser(prog: str, description: str, budget: str | None, data: str) -> argparse.ArgumentParser:
-    """The arguments of every report command; ``data``: the folder of reports/ it renders from."""
+def report_parser(prog: str, description: str, budget: str | None, data: str,
+                  shown: str | None = None) -> argparse.ArgumentParser:
+    """The arguments of every report command; ``data``: the folder of reports/ it renders from;
+    ``shown``: the default budget as --help says it (default `budget`)."""
     ap = argparse.ArgumentParser(prog=prog, description=description)
     ap.add_argument("--out", type=Path, default=None,
                     help="paths.out: the root of .cache/ and reports/ (default: the project root, or the current folder)")
     ap.add_argument("--cache", type=Path, default=None,
                     help="paths.cache (default <out>/.cache); an empty folder times a cold run")
-    ap.add_argument("--budget", default=budget, help=f"a file of conf/reproduce/ (default {budget})")
+    ap.add_argument("--budget", default=budget,
+                    help=f"a budget of this command: a name of conf/reproduce/ or the path of your own budget "
+                         f"file (.yaml; docs/reports.md, 'Your own budget'); with --render it is checked, not run "
+                         f"(default {shown or budget})")
     ap.add_argument("--parts", type=int, default=None,
                     help="with a launcher: how many jobs each wave is dealt into (default 32)")
     ap.add_argument("--render", action="store_true", help=f"only redraw the report from reports/{data}/")

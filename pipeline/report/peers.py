@@ -35,8 +35,8 @@ from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
 from pipeline.paths import Paths
 from pipeline.report.beyond import paired_ci, paired_success_ci
+from pipeline.report.budget import budget_file, load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
-from pipeline.report.reproduce import load_spec
 
 DATA = "peers_data"
 NOT_RUN = "not computed: the run was stopped for time (make reproduce-peers resumes it from the cache)"
@@ -288,7 +288,7 @@ def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
     f, p, g = spec["fqi"], spec["peers"], spec["gym_lwlspi"]
     L = ["# The field, side by side: LWLSPI, FQI and d3rlpy on the same batches", "",
          f"Written by `make reproduce-peers` (`python -m pipeline.report.peers --budget {spec['budget']}`, "
-         f"conf/reproduce/{spec['budget']}.yaml) from reports/peers_data/ alone. Every method of a row learns "
+         f"{budget_file(spec['budget'])}) from reports/peers_data/ alone. Every method of a row learns "
          "from the same batch: trial i of the paper's tasks is the pipeline's seeded babbling of trial i (the "
          "`noise` dataset its LWLSPI fit reads), trial i of a Gymnasium task is the gym_data batch of seed i. "
          "All methods are scored by the same code on the same test starts or test episodes. Mean ± s.d. over "
@@ -503,7 +503,13 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
           cache: Path | None = None, available: bool = False, plan: Path | None = None) -> Path:
     """Compute (or find) every row, write the data, time, render; returns the reports folder."""
     out, common = common_overrides(out, cache)
-    spec = load_spec(budget)
+    spec = load_budget(budget, "peers")
+    if plan is not None and not available:
+        raise _config.ConfigError("--plan is read only with --available (it finds the entries a stopped run "
+                                  "computed); add --available, or leave --plan out")
+    if plan is not None and str(plan) != "any" and not Path(plan).is_file():
+        raise _config.ConfigError(f"--plan {plan}: no such file; give the plan.json of a launcher run "
+                                  "(<cache>/.graph/<time>/plan.json) or 'any'")
     paths = Paths.from_config(_config.compose(list(common)).paths)
     clock = Clock(paths.cache)
     rows = plan_nodes(spec, common)
@@ -543,8 +549,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="with --available: find the entries by the keys of this plan.json (a run started "
                          "before the code changed), or 'any': by params and inputs, any code version")
     a = ap.parse_args(argv)
+
+    def redraw(reports: Path) -> None:  # --render reads no budget, but refuses one that is not there
+        load_budget(a.budget, "peers")
+        render(reports)
+
     return run_report(a, lambda launcher: peers(a.out, a.budget, launcher, a.cache, a.available, a.plan),
-                      render, "wrote {reports}/peers.md and peers.png/.pdf in {seconds} s")
+                      redraw, "wrote {reports}/peers.md and peers.png/.pdf in {seconds} s")
 
 
 if __name__ == "__main__":

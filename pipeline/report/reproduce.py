@@ -39,6 +39,7 @@ from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import write_csv, write_json, write_parquet, write_text
 from pipeline.paths import CONF_DIR, Paths
+from pipeline.report.budget import load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
 from pipeline.summary import mean_sd, paper
 
@@ -54,11 +55,14 @@ TABLE1_ROWS = {  # label -> the name in the paper's Table I
 
 
 def load_spec(budget: str = "paper") -> DictConfig:
-    """conf/reproduce/<budget>.yaml, its `defaults` file merged under it."""
-    path = CONF_DIR / "reproduce" / f"{budget}.yaml"
+    """conf/reproduce/<budget>.yaml (or the budget file at the path `budget`), its `defaults` file
+    (a name of conf/reproduce/) merged under it; unchecked (`pipeline.report.budget.load_budget` checks)."""
+    given = Path(budget).expanduser()
+    path = given if given.suffix in (".yaml", ".yml") and given.is_file() else CONF_DIR / "reproduce" / f"{budget}.yaml"
     if not path.is_file():
-        names = sorted(p.stem for p in path.parent.glob("*.yaml"))
-        raise _config.ConfigError(f"budget must be one of {', '.join(names)}, got {budget!r}")
+        names = sorted(p.stem for p in (CONF_DIR / "reproduce").glob("*.yaml"))
+        raise _config.ConfigError(f"no budget file {path}: give one of {', '.join(names)} or the path of a "
+                                  "budget file (docs/reports.md)")
     spec = OmegaConf.load(path)
     base = spec.pop("defaults", None)
     if base is not None:
@@ -564,23 +568,26 @@ def fig4_frame(data: Data) -> pl.DataFrame:
 ARRAYS = ("fig3_per_iteration", "fig3b_data", "fig3b_centres", "fig3b_run", "fig5", "babble")  # beside the runs'
 
 
-def render_inputs(reports: Path) -> list[Path]:
+def render_inputs(reports: Path, readings: bool = False) -> list[Path]:
     """Every file of reports/data/ that `render` reads: runs.json, each run's frame and the
-    arrays of the figures (readings.parquet and timing.json are optional)."""
+    arrays of the figures, and readings.parquet when the budget made `readings` (timing.json is
+    optional)."""
     runs_json = reports / "data" / "runs.json"
     if not runs_json.is_file():
         return [runs_json]
     names = [r["name"] for r in json.loads(runs_json.read_text())["runs"]] + list(ARRAYS)
+    names += ["readings"] if readings else []
     return [runs_json, *(reports / "data" / f"{n}.parquet" for n in dict.fromkeys(names))]
 
 
-def render(reports: Path) -> None:
+def render(reports: Path, readings: bool = False) -> None:
     """Every figure, table and the README of reports/, from reports/data/ and timing.json;
-    nothing is written unless every input is there (`render_inputs`)."""
+    nothing is written unless every input is there (`render_inputs`; `readings`: the budget has
+    a readings study, so readings.parquet is one of them)."""
     from pipeline.report import figures
     from pipeline.report import text as report_text
 
-    require_inputs(render_inputs(reports),
+    require_inputs(render_inputs(reports, readings),
                    f"compute {reports / 'data'} with `python -m pipeline.report.reproduce --out {reports.parent}` "
                    "(no --render), or restore it (the committed one: git checkout -- reports/data)")
     data = Data(reports / "data")
@@ -684,23 +691,28 @@ def reproduce(out: Path | None = None, budget: str = "paper", launcher: graph.La
               cache: Path | None = None) -> Path:
     """Compute (or find), write reports/data/, time, render; returns the reports folder."""
     out, common = common_overrides(out, cache)
-    spec = load_spec(budget)
+    spec = load_budget(budget, "reproduce")
     runs = plan_runs(spec, common)
     paths = Paths.from_config(_config.compose(runs[0].overrides).paths)
     clock = Clock(paths.cache)
     collected, outcome, readings = compute(runs, launcher, spec.get("readings"))
     write_data(collected, paths.reports / "data", readings)
     clock.record(paths.reports / "timing.json", "reproduce", outcome, launcher)
-    render(paths.reports)
+    render(paths.reports, spec.get("readings") is not None)
     return paths.reports
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = report_parser("python -m pipeline.report.reproduce", __doc__.split("\n")[0], None, "data")
+    parser = report_parser("python -m pipeline.report.reproduce", __doc__.split("\n")[0], None, "data",
+                           shown="paper; tiny with --tiny")
     parser.add_argument("--tiny", action="store_true", help="a tiny budget (conf/reproduce/tiny.yaml), for tests")
     args = parser.parse_args(argv)
     budget = args.budget or ("tiny" if args.tiny else "paper")
-    return run_report(args, lambda launcher: reproduce(args.out, budget, launcher, args.cache), render,
+
+    def redraw(reports: Path) -> None:  # --render: the budget says whether a readings study was made
+        render(reports, load_budget(budget, "reproduce").get("readings") is not None)
+
+    return run_report(args, lambda launcher: reproduce(args.out, budget, launcher, args.cache), redraw,
                       "reports written to {reports} in {seconds} s (see {reports}/README.md)")
 
 
