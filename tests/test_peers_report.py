@@ -130,3 +130,10 @@ def test_a_peer_label_gives_the_real_step_count(n_steps, label):
     from pipeline.report.peers import _method_label
 
     assert _method_label({"fqi": {}, "peers": {"n_steps": n_steps}}, "iql") == label
+
+
+def test_available_after_a_complete_run_claims_no_partial_run(tiny):
+    out, reports = tiny
+    peers.peers(out, "peers_tiny", available=True)  # the cache holds every entry: nothing is missing
+    text = (reports / "peers.md").read_text()
+    assert "A partial run" not in text and "not run" not in text

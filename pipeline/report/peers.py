@@ -521,11 +521,13 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
         outcome = graph.Outcome(found, graph.Counter())
     else:
         outcome = graph.run(Cache(paths.cache), _targets(rows), launcher)
-    how = "" if not available else (
-        "**A partial run.** This report was written by `--available` from what the cache held when the run was "
-        "stopped for time: rows marked *not run* were not computed (`make reproduce-peers` resumes them)."
-        + (" Entries were found by their stage, parameters and inputs (`--plan any`): the run computed them "
-           "before other code in the working tree changed, which changed their keys." if plan else ""))
+    partial = available and any(n.key not in outcome.entries for n in _targets(rows))  # the cache held all?
+    how = ("**A partial run.** This report was written by `--available` from what the cache held when the run "
+           "was stopped for time: rows marked *not run* were not computed (`make reproduce-peers` resumes them)."
+           if partial else "")
+    how += (" Entries were found by their stage, parameters and inputs (`--plan any`): the run computed them "
+            "before other code in the working tree changed, which changed their keys." if available and plan else "")
+    how = how.strip()
     seconds = write_data(spec, rows, outcome, paths.reports, how)
     timing = paths.reports / "timing.json"
     if not available:
