@@ -365,3 +365,10 @@ def test_tiny_beyond_renders_from_its_data_and_reruns_from_the_cache(tiny_beyond
     assert _digests(again) == before
     timing = json.loads((again / "timing.json").read_text())["reproduce_beyond"]
     assert timing["stages_computed"] == 0 and timing["stages_cached"] > 0
+
+
+def test_one_trial_has_no_sd_and_no_interval():
+    from pipeline.report.beyond import _ci, _ms
+
+    assert _ms([0.09]) == "0.09 ± –" and _ci([0.11], [0.09]) == "+0.02 [–, –]"
+    assert _ms([1.0, 3.0]) == "2.00 ± 1.41" and "nan" not in _ci([1.0, 2.0], [0.0, 0.5])

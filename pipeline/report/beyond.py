@@ -170,13 +170,15 @@ def paired_success_ci(a, b, level: float = 0.95) -> tuple[float, float, float]:
 
 
 def _ms(v) -> str:
+    """mean ± s.d.; one trial has no s.d. (–), not 0."""
     v = np.asarray(v, dtype=float)
-    return f"{v.mean():.2f} ± {v.std(ddof=1) if v.size > 1 else 0.0:.2f}"
+    return f"{v.mean():.2f} ± {v.std(ddof=1):.2f}" if v.size > 1 else f"{v.mean():.2f} ± –"
 
 
 def _ci(a, b) -> str:
+    """Δ [95 % t-interval]; one pair has no interval (–), not nan."""
     m, lo, hi = paired_ci(a, b)
-    return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+    return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]" if np.size(a) > 1 else f"{m:+.2f} [–, –]"
 
 
 # =============================================================================================
