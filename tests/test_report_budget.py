@@ -80,6 +80,7 @@ def test_variant_base_names_no_variant(tmp_path):
     ("beyond", "defaults: beyond_tiny\ngym: {test_episods: 1}\n", "'gym.test_episods'"),
     ("peers", "defaults: peers_tiny\nfqi: {n_estimator: 3}\n", "'fqi.n_estimator'"),
     ("reproduce", "defaults: tiny\ngrids: {fig4_dat: [1]}\n", "fig4_dat"),
+    ("reproduce", "defaults: tiny\ngrids: {fig4_data: []}\n", "grids.fig4_data is empty"),
 ])
 def test_unknown_key(tmp_path, command, text, key):
     _refused(tmp_path, command, text, key)

@@ -157,7 +157,10 @@ def _check_reproduce(spec: DictConfig, file: str) -> None:
             raise BudgetError(f"{file}: sensitivity {s.experiment}: base {s.base!r} names no run; give one of "
                               f"{', '.join(plain)}")
     swept = {str(r.experiment) for r in runs if r.get("sweep") is not None}
-    for exp in spec.get("grids") or {}:
+    for exp, points in (spec.get("grids") or {}).items():
+        if not points:
+            raise BudgetError(f"{file}: grids.{exp} is empty: a sweep needs at least one point (or leave "
+                              f"{exp} out of grids to sweep the experiment file's own grid)")
         if exp not in swept:
             raise BudgetError(f"{file}: grids.{exp}: no swept run has experiment {exp!r}; give one of "
                               f"{', '.join(sorted(swept))}")
