@@ -380,6 +380,37 @@ def _failed_jobs(started: float) -> list[str]:
     return sorted(str(f.parent) for f in folder.rglob("error.json") if f.stat().st_mtime >= started)
 
 
+def _n_jobs() -> int:
+    """The number of job folders of the sweep that just ran."""
+    from pipeline.aggregate import AggregateError, sweep_jobs
+    from pipeline.errors import SweepCallback
+
+    try:
+        return len(sweep_jobs(SweepCallback.folder)) if SweepCallback.folder is not None else 0
+    except AggregateError:
+        return 0
+
+
+def _job_logs() -> str:
+    """Where the jobs' output went when it is not this console: a Slurm sweep's .submitit/."""
+    from pipeline.errors import SweepCallback
+
+    folder = SweepCallback.folder
+    logs = folder / ".submitit" if folder is not None else None
+    return f"the jobs' logs: {logs}" if logs is not None and logs.is_dir() else ""
+
+
+def _is_timeout(error_json: Path) -> bool:
+    """Whether a job's error.json records a Slurm time limit."""
+    import json
+
+    try:
+        doc = json.loads(error_json.read_text())
+        return doc.get("type") == "UncompletedJobError" and "timed-out" in str(doc.get("message"))
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def _is_bug(error_json: Path) -> bool:
     """Whether a job's error.json records a bug (an unexpected exception, not a user error)."""
     import json
@@ -548,10 +579,17 @@ def _run_cli() -> None:
     failed = _failed_jobs(started)
     if failed:
         bugs = [f for f in failed if _is_bug(Path(f) / "error.json")]
-        message = (f"{len(failed)} job(s) of the sweep failed (lines above; error.json in "
-                   f"{', '.join(failed)}); the other jobs finished")
+        logs = _job_logs()
+        others = "the other jobs finished" if len(failed) < _n_jobs() else "no job finished"
+        message = (f"{len(failed)} job(s) of the sweep failed ({logs or 'lines above'}; error.json in "
+                   f"{', '.join(failed)}); {others}")
+        if any(_is_timeout(Path(f) / "error.json") for f in failed):
+            from pipeline.errors import TIMEOUT_FIX
+
+            message += f"; a time limit was reached: {TIMEOUT_FIX}"
         if bugs:  # a bug exits 1, as in a single run
-            print(f"error: {message}; {len(bugs)} of them hit a bug (tracebacks above)", file=sys.stderr)
+            print(f"error: {message}; {len(bugs)} of them hit a bug (tracebacks "
+                  f"{'in the logs' if logs else 'above'})", file=sys.stderr)
             sys.exit(1)
         _fail(message)
 

@@ -101,8 +101,14 @@ def closed_pipe() -> int:
     return 0
 
 
+TIMEOUT_FIX = ("raise hydra.launcher.timeout_min (submitit stops a job hydra.launcher.signal_delay_s "
+               "seconds before its limit); the finished stages are cached, so the same command goes on")
+
+
 def user_message(error: BaseException) -> str | None:
     """The one line for an error of the user's, or None for a bug."""
+    if type(error).__name__ == "UncompletedJobError" and "timed-out" in str(error):  # in a Slurm job
+        return f"the Slurm job reached its time limit: {TIMEOUT_FIX}"
     code = environment_errno(error)
     if code is not None:
         name = errno.errorcode.get(code, str(code))

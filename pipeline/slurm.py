@@ -86,6 +86,10 @@ def explain(exc: BaseException, submitit_folder: str | None = None) -> tuple[str
         last = next((ln for ln in reversed(lines) if re.match(r"[\w.]+(Error|Exception)\b", ln)),
                     lines[-1] if lines else "?")
         where = f"; the jobs' logs: {Path(folder).parent}" if folder else ""
+        if "UncompletedJobError" in last and "timed-out" in last:  # the job's own time limit
+            from pipeline.errors import TIMEOUT_FIX
+
+            return f"a Slurm job of the sweep reached its time limit{where}: {TIMEOUT_FIX}", 2
         return f"a Slurm job of the sweep failed: {last}{where}", 1
     if isinstance(exc, UncompletedJobError):  # cancelled, timed out, killed, node failure
         text = str(exc)

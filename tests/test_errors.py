@@ -954,3 +954,28 @@ def test_what_the_reader_assumed_of_a_plain_file_is_in_the_run_s_log(out, files,
     assert proc.stderr.count("DatasetWarning: ") == 1 and "assumed sample_period" in proc.stderr, proc.stderr
     (log,) = out.glob("outputs/*/*/pipeline.log")
     assert log.read_text().count("DatasetWarning: ") == 1 and "assumed sample_period" in log.read_text()
+
+
+def test_a_slurm_job_s_time_limit_is_one_line_with_the_fix(monkeypatch, capsys, out):
+    """Inside a Slurm job, submitit raises UncompletedJobError ("timed-out") at the time limit:
+    it was recorded and reported as "a bug in lwlspi"; it is the time limit, with the fix."""
+    from submitit.core.utils import FailedJobError
+
+    from pipeline import slurm
+
+    UncompletedJobError = type("UncompletedJobError", (RuntimeError,), {})
+
+    def save(self, path):
+        raise UncompletedJobError("Job not requeued because: timed-out too many times.")
+    monkeypatch.setattr(lwlspi.LWLSPI, "save", save)
+    rc, _, err = cli(monkeypatch, capsys, f"paths.out={out}", *TINY)
+    one_line(rc, err, "the Slurm job reached its time limit: raise hydra.launcher.timeout_min")
+    doc, _ = failed_run(out)
+    assert doc["bug"] is False
+    # the launching side: the job's exception comes back as a FailedJobError with its traceback
+    text = ("Job (task=0) failed during processing with trace:\n----------------------\nTraceback (most "
+            "recent call last):\n  File \"x.py\", line 1, in f\nsubmitit.core.utils.UncompletedJobError: Job not "
+            "requeued because: timed-out too many times.\n")
+    line, code = slurm.explain(FailedJobError(text), "/s/.submitit/%j")
+    assert code == 2 and "reached its time limit; the jobs' logs: /s/.submitit" in line
+    assert "raise hydra.launcher.timeout_min" in line
