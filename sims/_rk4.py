@@ -74,6 +74,23 @@ def check_commands(u, x: np.ndarray, n_act: int) -> np.ndarray:
     return u
 
 
+def is_finite_real(value) -> bool:
+    """A finite real number: an int or a float (numpy's too), not a bool, not a string."""
+    return (isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
+            and bool(np.isfinite(value)))
+
+
+def check_params(params, positive=(), non_negative=(), whole=()) -> None:
+    """The parameters of a frozen params dataclass named in each group: finite numbers > 0,
+    finite numbers >= 0, and whole numbers >= 1 (`check_number`, `check_whole`)."""
+    for name in positive:
+        check_number(params, name, 0.0, low_open=True)
+    for name in non_negative:
+        check_number(params, name, 0.0)
+    for name in whole:
+        check_whole(params, name)
+
+
 def check_number(params, name: str, low: float, low_open: bool = False, high: float = np.inf,
                  optional: bool = False) -> None:
     """A parameter of a frozen params dataclass: a finite real number (not a bool, not a string)
@@ -81,9 +98,7 @@ def check_number(params, name: str, low: float, low_open: bool = False, high: fl
     value = getattr(params, name)
     if optional and value is None:
         return
-    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
-    if ok:
-        ok = bool(np.isfinite(value)) and (value > low if low_open else value >= low) and value <= high
+    ok = is_finite_real(value) and (value > low if low_open else value >= low) and value <= high
     if not ok:
         bounds = f"{'(' if low_open else '['}{low:g}, {high:g}{']' if np.isfinite(high) else ')'}"
         default = {f.name: f.default for f in dataclasses.fields(params)}.get(name)
@@ -94,8 +109,7 @@ def check_number(params, name: str, low: float, low_open: bool = False, high: fl
 def check_whole(params, name: str, low: int = 1) -> None:
     """A whole-number parameter >= low, stored as an int (2.0 becomes 2: `range` needs one)."""
     value = getattr(params, name)
-    ok = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
-    if not (ok and np.isfinite(value) and int(value) == value and value >= low):
+    if not (is_finite_real(value) and int(value) == value and value >= low):
         raise ValueError(f"{name} must be a whole number >= {low}, got {value!r}")
     object.__setattr__(params, name, int(value))
 

@@ -47,8 +47,9 @@ from sims._rk4 import (
     check_batch,
     check_commands,
     check_number,
+    check_params,
     check_states,
-    check_whole,
+    is_finite_real,
     rk4_substep,
 )
 
@@ -102,10 +103,8 @@ class DoorParams:
     substeps: int = 2
 
     def __post_init__(self) -> None:
-        for name in ("m", "width", "f_max", "dt", "hinge_limit"):
-            check_number(self, name, 0.0, low_open=True)
-        for name in ("friction", "k_c", "b_c", "w_v", "w_f"):
-            check_number(self, name, 0.0)
+        check_params(self, positive=("m", "width", "f_max", "dt", "hinge_limit"),
+                     non_negative=("friction", "k_c", "b_c", "w_v", "w_f"), whole=("substeps",))
         check_number(self, "restitution", 0.0, high=1.0)
         check_number(self, "jam_factor", 1.0)
         check_number(self, "jam_angle", 0.0, low_open=True)
@@ -116,12 +115,10 @@ class DoorParams:
             check_number(self, name, 0.0, low_open=True, optional=True)
         position = self.hinge_position
         if not (isinstance(position, tuple | list | np.ndarray) and len(position) == 2
-                and all(isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
-                        and np.isfinite(v) for v in position)):
+                and all(is_finite_real(v) for v in position)):
             raise ValueError(f"hinge_position must be a pair (x, y) of finite numbers (m), got {position!r}")
         if self.gap not in GAPS:
             raise ValueError(f"gap must be one of {GAPS}, got {self.gap!r}")
-        check_whole(self, "substeps")
 
     @property
     def hinge_inertia(self) -> float:

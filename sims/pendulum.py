@@ -17,14 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sims._rk4 import (
-    check_batch,
-    check_commands,
-    check_number,
-    check_states,
-    check_whole,
-    rk4_substep,
-)
+from sims._rk4 import check_batch, check_commands, check_params, check_states, rk4_substep
 
 SENSORS = ("raw", "wrapped", "cos_sin")
 UPRIGHT_ANGLE = np.pi / 4  # |wrapped q| below this counts as "upright" for t_up (Sec. IV-A)
@@ -73,11 +66,8 @@ class PendulumParams:
             raise ValueError(f"test_starts must be one of {TEST_STARTS}, got {self.test_starts!r}")
         if self.t_up_angle not in T_UP_ANGLES:
             raise ValueError(f"t_up_angle must be one of {T_UP_ANGLES}, got {self.t_up_angle!r}")
-        for name in ("m", "l", "g", "tau_max", "dt"):
-            check_number(self, name, 0.0, low_open=True)
-        for name in ("mu", "w_tau"):
-            check_number(self, name, 0.0)
-        check_whole(self, "substeps")
+        check_params(self, positive=("m", "l", "g", "tau_max", "dt"), non_negative=("mu", "w_tau"),
+                     whole=("substeps",))
 
 
 def test_angles(kind: str = "paper") -> np.ndarray:
