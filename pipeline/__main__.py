@@ -400,25 +400,15 @@ def _job_logs() -> str:
     return f"the jobs' logs: {logs}" if logs is not None and logs.is_dir() else ""
 
 
-def _is_timeout(error_json: Path) -> bool:
-    """Whether a job's error.json records a Slurm time limit."""
+def _error_doc(error_json: Path) -> dict:
+    """A job's error.json ({} if it cannot be read): whether it was a bug, its type and message."""
     import json
 
     try:
         doc = json.loads(error_json.read_text())
-        return doc.get("type") == "UncompletedJobError" and "timed-out" in str(doc.get("message"))
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
-def _is_bug(error_json: Path) -> bool:
-    """Whether a job's error.json records a bug (an unexpected exception, not a user error)."""
-    import json
-
-    try:
-        return bool(json.loads(error_json.read_text()).get("bug"))
-    except (OSError, ValueError, AttributeError):
-        return False
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
 
 
 def _to_log(message: str, exc: bool = False, level: int = logging.ERROR) -> None:
@@ -578,14 +568,15 @@ def _run_cli() -> None:
     main()
     failed = _failed_jobs(started)
     if failed:
-        bugs = [f for f in failed if _is_bug(Path(f) / "error.json")]
+        from pipeline.errors import TIMEOUT_FIX, slurm_timeout
+
+        docs = [_error_doc(Path(f) / "error.json") for f in failed]
+        bugs = [d for d in docs if d.get("bug")]
         logs = _job_logs()
         others = "the other jobs finished" if len(failed) < _n_jobs() else "no job finished"
         message = (f"{len(failed)} job(s) of the sweep failed ({logs or 'lines above'}; error.json in "
                    f"{', '.join(failed)}); {others}")
-        if any(_is_timeout(Path(f) / "error.json") for f in failed):
-            from pipeline.errors import TIMEOUT_FIX
-
+        if any(slurm_timeout(str(d.get("type")), str(d.get("message"))) for d in docs):
             message += f"; a time limit was reached: {TIMEOUT_FIX}"
         if bugs:  # a bug exits 1, as in a single run
             print(f"error: {message}; {len(bugs)} of them hit a bug (tracebacks "

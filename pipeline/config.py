@@ -403,7 +403,7 @@ def validate(cfg: DictConfig) -> None:
     if _get(cfg, "model.initial_policy") is not None:
         raise ConfigError("model.initial_policy must be null (pi_0(y) = 0); "
                           "another initial policy needs the Python API (lwlspi.LWLSPI)")
-    info = _data_info(Path(str(_get(cfg, "data.path"))).expanduser().resolve()) if source == "dataset" \
+    info = _data_info(_data_file(cfg)) if source == "dataset" \
         else _system_dims(system)  # the data read only once the settings are complete
     if info[3] is None:  # an .mcap's sample period: the grid's, when given (else known after the import)
         period = OmegaConf.select(cfg, "data.mcap.sample_period")
@@ -416,7 +416,19 @@ def validate(cfg: DictConfig) -> None:
 
 
 _DIMS: dict[tuple, tuple[int | None, int | None, tuple | None, float | None]] = {}
-_READ_WARNINGS: dict[tuple, list[tuple[type, str]]] = {}  # the reader's warnings of each file read
+_READ_WARNINGS: dict[tuple, list[str]] = {}  # the reader's warnings of each file read ("Category: message")
+
+
+def _data_file(cfg: DictConfig) -> Path:
+    """A from_dataset run's data.path, as the checks read it."""
+    return Path(str(_get(cfg, "data.path"))).expanduser().resolve()
+
+
+def _file_key(path: Path) -> tuple:
+    """What a read of the file is cached under: its path, size and modification time."""
+    st = path.stat()
+    return str(path), st.st_size, st.st_mtime_ns
+
 
 
 def data_dims(path: Path) -> tuple[int | None, int | None]:
@@ -469,8 +481,7 @@ def _data_info(path: Path) -> tuple[int | None, int | None, tuple | None, float 
 
     if shards.is_sharded(str(path)):
         return _shards_info(str(path))
-    st = path.stat()
-    key = (str(path), st.st_size, st.st_mtime_ns)
+    key = _file_key(path)
     if key not in _DIMS:
         try:
             if path.suffix.lower() == ".parquet":
@@ -513,15 +524,12 @@ def _reissue(w: warnings.WarningMessage) -> None:
 def data_warnings(cfg: DictConfig) -> list[str]:
     """The warnings the reader gave for a run's data file in this process ("Category: message":
     what it assumed, e.g. a plain Parquet file's sample period and bounds), for the run's log."""
-    path = OmegaConf.select(cfg, "data.path") if OmegaConf.select(cfg, "task.name") == "from_dataset" else None
-    if path is None:
+    if OmegaConf.select(cfg, "task.name") != "from_dataset" or OmegaConf.select(cfg, "data.path") is None:
         return []
-    file = Path(str(path)).expanduser().resolve()  # as validate reads it
     try:
-        st = file.stat()
+        return list(_READ_WARNINGS.get(_file_key(_data_file(cfg)), []))
     except OSError:
         return []
-    return list(_READ_WARNINGS.get((str(file), st.st_size, st.st_mtime_ns), []))
 
 
 def _noise_on(cfg: DictConfig) -> None:

@@ -105,9 +105,15 @@ TIMEOUT_FIX = ("raise hydra.launcher.timeout_min (submitit stops a job hydra.lau
                "seconds before its limit); the finished stages are cached, so the same command goes on")
 
 
+def slurm_timeout(kind: str, message: str) -> bool:
+    """Whether an exception, by its type name and its text, is submitit ending a job at its
+    Slurm time limit ("UncompletedJobError ... timed-out"), in the job or reported back from it."""
+    return "UncompletedJobError" in kind and "timed-out" in message
+
+
 def user_message(error: BaseException) -> str | None:
     """The one line for an error of the user's, or None for a bug."""
-    if type(error).__name__ == "UncompletedJobError" and "timed-out" in str(error):  # in a Slurm job
+    if slurm_timeout(type(error).__name__, str(error)):  # in a Slurm job
         return f"the Slurm job reached its time limit: {TIMEOUT_FIX}"
     code = environment_errno(error)
     if code is not None:

@@ -86,9 +86,9 @@ def explain(exc: BaseException, submitit_folder: str | None = None) -> tuple[str
         last = next((ln for ln in reversed(lines) if re.match(r"[\w.]+(Error|Exception)\b", ln)),
                     lines[-1] if lines else "?")
         where = f"; the jobs' logs: {Path(folder).parent}" if folder else ""
-        if "UncompletedJobError" in last and "timed-out" in last:  # the job's own time limit
-            from pipeline.errors import TIMEOUT_FIX
+        from pipeline.errors import TIMEOUT_FIX, slurm_timeout
 
+        if slurm_timeout(last, last):  # the job's own time limit, its traceback's last line
             return f"a Slurm job of the sweep reached its time limit{where}: {TIMEOUT_FIX}", 2
         return f"a Slurm job of the sweep failed: {last}{where}", 1
     if isinstance(exc, UncompletedJobError):  # cancelled, timed out, killed, node failure
