@@ -164,25 +164,52 @@ def _defaults(task: str) -> dict:
     return {**_DEFAULTS[key], "task": OmegaConf.to_container(load_task(task), resolve=False)}
 
 
+def unknown_key(node, ref, free=frozenset(), open_empty: bool = False,
+                prefix: str = "") -> tuple[str, list[str]] | None:
+    """The first key of `node` that `ref`, the defaults it stands against, does not have:
+    (its dotted key, ref's keys at that level), or None. Mappings are followed into, and a
+    list's mappings are checked against the union of the keys of ref's list's mappings. The
+    values of the dotted keys in `free` take anything, and so do ref's empty mappings with
+    `open_empty`."""
+    if isinstance(node, dict) and isinstance(ref, dict):
+        if open_empty and prefix and not ref:
+            return None
+        for k, v in node.items():
+            key = f"{prefix}{k}"
+            if k not in ref:
+                return key, [str(r) for r in ref]
+            if key in free:
+                continue
+            found = unknown_key(v, ref[k], free, open_empty, f"{key}.")
+            if found:
+                return found
+    elif isinstance(node, list) and isinstance(ref, list):
+        union: dict = {}
+        for d in ref:
+            if isinstance(d, dict):
+                for k, v in d.items():
+                    union.setdefault(k, v)
+        for item in node if union else ():
+            found = unknown_key(item, union, free, open_empty, prefix) if isinstance(item, dict) else None
+            if found:
+                return found
+    return None
+
+
 def _unknown_keys(cfg: DictConfig, task: str) -> None:
     """A key the defaults do not have (a misspelt ``+data.n_episode=5``) would be read by nothing:
     refused by name. An empty mapping of the defaults (task.params, data.mcap) takes any key, and
     what reads it checks them (the system, the MCAP import); model's are check_model's."""
-    def walk(node: dict, ref: dict, prefix: str) -> None:
-        for k, v in node.items():
-            key = f"{prefix}{k}"
-            if key == "model":
-                continue
-            if k not in ref:
-                group = prefix.split(".")[0]
-                where = ("conf/config.yaml" if not prefix else f"conf/task/{task}.yaml" if group == "task"
-                         else f"conf/{group}/")
-                raise ConfigError(f"{key} is not a key of {prefix.rstrip('.') or 'the config'}; the keys are "
-                                  f"{', '.join(sorted(map(str, ref)))} ({where})")
-            if isinstance(v, dict) and isinstance(ref[k], dict) and ref[k]:
-                walk(v, ref[k], f"{key}.")
-
-    walk(OmegaConf.to_container(cfg, resolve=False), _defaults(task), "")
+    found = unknown_key(OmegaConf.to_container(cfg, resolve=False), _defaults(task), free={"model"},
+                        open_empty=True)
+    if found:
+        key, known = found
+        prefix = key.rpartition(".")[0]
+        group = prefix.split(".")[0]
+        where = ("conf/config.yaml" if not prefix else f"conf/task/{task}.yaml" if group == "task"
+                 else f"conf/{group}/")
+        raise ConfigError(f"{key} is not a key of {prefix or 'the config'}; the keys are "
+                          f"{', '.join(sorted(known))} ({where})")
 
 
 def _system(cfg: DictConfig):

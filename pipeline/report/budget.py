@@ -86,32 +86,6 @@ def budget_names(command: str) -> list[str]:
     return names
 
 
-def _check_keys(value, default, where: str, file: str) -> None:
-    """Every key of `value` is one of `default`'s (recursively; a list's items against the union of
-    the default list's items' keys)."""
-    if where in FREE:
-        return
-    if isinstance(default, dict) and isinstance(value, dict):
-        for k, v in value.items():
-            if k not in default:
-                known = ", ".join(str(x) for x in default)
-                key = f"{where}.{k}" if where else str(k)
-                raise BudgetError(f"{file}: unknown key {key!r} (the known keys{' of ' + where if where else ''}: "
-                                  f"{known}); fix the spelling or remove it")
-            _check_keys(v, default[k], f"{where}.{k}" if where else str(k), file)
-    elif isinstance(default, list) and isinstance(value, list):
-        items = [d for d in default if isinstance(d, dict)]
-        if not items:
-            return
-        union: dict = {}
-        for d in items:
-            for k, v in d.items():
-                union.setdefault(k, v)
-        for item in value:
-            if isinstance(item, dict):
-                _check_keys(item, union, where, file)
-
-
 def _int(spec, key: str, file: str, low: int = 1) -> None:
     v = OmegaConf.select(spec, key)
     if isinstance(v, bool) or not isinstance(v, int) or v < low:
@@ -222,7 +196,12 @@ def load_budget(budget: str | None, command: str) -> DictConfig:
                           f"{', '.join(budget_names(command))} or a path")
     container = OmegaConf.to_container(spec)
     container.pop("budget", None)
-    _check_keys(container, _default(DEFAULTS[command]), "", file)
+    found = _config.unknown_key(container, _default(DEFAULTS[command]), free=FREE)  # keys as the default's
+    if found:
+        key, known = found
+        where = key.rpartition(".")[0]
+        raise BudgetError(f"{file}: unknown key {key!r} (the known keys{' of ' + where if where else ''}: "
+                          f"{', '.join(known)}); fix the spelling or remove it")
     {"reproduce": _check_reproduce, "beyond": _check_beyond, "peers": _check_peers}[command](spec, file)
     return spec
 
