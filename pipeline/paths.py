@@ -8,6 +8,7 @@ current folder for an installed package)::
     <out>/datasets/<task>/<key16>.parquet generated data sets (hard links into the cache)
     <out>/reports/latest/<name>/          the latest summary.json + metrics.parquet per task or experiment
     <out>/runs/runs.parquet               the run table (pipeline.runs)
+    <out>/runs/.runs.lock, .latest.lock   its lock; the lock of reports/latest/ + the table
     <out>/outputs/<date>/<time>-<task>/   one folder per run (Hydra's run dir)
     <out>/multirun/<date>/<time>/<job>/   one folder per sweep job, aggregate.parquet at the top
 """
@@ -109,3 +110,8 @@ class Paths:
     @property
     def run_table_lock(self) -> Path:
         return self.runs / ".runs.lock"
+
+    @property
+    def latest_lock(self) -> Path:
+        """Held while a run swaps its pair into reports/latest/ and adds its row to the table."""
+        return self.runs / ".latest.lock"

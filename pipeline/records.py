@@ -246,55 +246,49 @@ def write_run(cfg: DictConfig, pairs, results, paths: P.Paths, overrides: list[s
     if record:
         from pipeline.runs import table_rows
 
-        previous = None
-        if not _in_multirun():
+        rows = table_rows(summary, provenance, run_dir, paths.out)
+        if _in_multirun():
+            append_runs(paths, rows)
+        else:
             name = experiment or results.tasks[0].label if len(results.tasks) else "run"
-            previous = _swap_in_latest(run_dir, paths.report_dir(str(name)), summary, trials)
-        append_runs(paths, table_rows(summary, provenance, run_dir, paths.out))
-        _LATEST.pop(run_dir, None)
-        if previous is not None:
-            shutil.rmtree(previous, ignore_errors=True)
+            _latest_and_row(paths, paths.report_dir(str(name)), summary, trials, rows)
     _WRITING.discard(run_dir)
     return run_dir / P.RUN_SUMMARY
 
 
-# run folder -> (its reports/latest/<name>/, the hidden folder holding the pair it replaced or
-# None) from the swap until the run's row is in the table: a failure there puts the old pair back
-_LATEST: dict[Path, tuple[Path, Path | None]] = {}
+def _latest_and_row(paths: P.Paths, report: Path, summary: dict, trials, rows: list[dict]) -> None:
+    """reports/latest/<name>/ replaced whole by this run's summary.json + metrics.parquet, then
+    the run's row added to the table. The pair is written in a hidden sibling folder and swapped
+    in by two renames, so the folder never holds one run's summary beside another's metrics; if
+    the row cannot be added the pair it replaced goes back, so it never names a failed run. All
+    under one lock (runs/.latest.lock): two runs finishing at once take turns, and the later
+    one's pair stays."""
+    from pipeline.cache import file_lock
+    from pipeline.runs import append_runs
 
-
-def _swap_in_latest(run_dir: Path, report: Path, summary: dict, trials) -> Path | None:
-    """reports/latest/<name>/ replaced whole by this run's summary.json + metrics.parquet: written
-    in a hidden sibling folder, then swapped in by two renames, so it never holds one run's
-    summary beside another's metrics. Returns the hidden folder that holds the previous pair
-    (None if there was none), kept until the run is in the table (`_restore_latest`)."""
-    report.parent.mkdir(parents=True, exist_ok=True)
-    for stale in report.parent.glob(f".{report.name}.*"):  # of a writer killed mid-swap
-        shutil.rmtree(stale, ignore_errors=True)
-    stage = report.parent / f".{report.name}.new-{os.getpid()}"
-    stage.mkdir()
-    write_parquet(stage / P.RUN_METRICS, trials)
-    write_json(stage / P.RUN_SUMMARY, summary, sort_keys=False)
-    previous = None
-    if report.exists():
-        previous = report.parent / f".{report.name}.old-{os.getpid()}"
-        os.replace(report, previous)
-    _LATEST[run_dir] = (report, previous)
-    os.replace(stage, report)
-    fsync_dir(report.parent)
-    return previous
-
-
-def _restore_latest(run_dir: Path) -> None:
-    """A run that failed after its latest pair was swapped in: the pair it replaced goes back
-    (or, if there was none, the run's pair goes), so the latest report never names a failed run."""
-    report, previous = _LATEST.pop(run_dir, (None, None))
-    if report is None:
-        return
-    if report.exists():
-        shutil.rmtree(report, ignore_errors=True)
-    if previous is not None and previous.exists():
-        os.replace(previous, report)
+    with file_lock(paths.latest_lock):
+        report.parent.mkdir(parents=True, exist_ok=True)
+        for stale in report.parent.glob(f".{report.name}.*"):  # of a writer killed mid-swap
+            shutil.rmtree(stale, ignore_errors=True)
+        stage = report.parent / f".{report.name}.new-{os.getpid()}"
+        stage.mkdir()
+        write_parquet(stage / P.RUN_METRICS, trials)
+        write_json(stage / P.RUN_SUMMARY, summary, sort_keys=False)
+        previous = None
+        if report.exists():
+            previous = report.parent / f".{report.name}.old-{os.getpid()}"
+            os.replace(report, previous)
+        os.replace(stage, report)
+        fsync_dir(report.parent)
+        try:
+            append_runs(paths, rows)
+        except BaseException:
+            shutil.rmtree(report, ignore_errors=True)
+            if previous is not None:
+                os.replace(previous, report)
+            raise
+        if previous is not None:
+            shutil.rmtree(previous, ignore_errors=True)
 
 
 def keep_outputs(run_dir: Path, res) -> None:
@@ -398,8 +392,6 @@ def record_failure(run_dir: str | os.PathLike, paths: P.Paths, cfg_or_overrides=
     # config stay if it got as far as writing them, an earlier run's go
     ours = run_dir in _WRITING
     _WRITING.discard(run_dir)
-    if ours:
-        _restore_latest(run_dir)
     if run_dir.is_dir():
         clear_outputs(run_dir, keep=(P.RUN_PROVENANCE, P.RUN_CONFIG) if ours else ())
     target = write_json(run_dir / P.RUN_ERROR, doc, sort_keys=False)

@@ -929,6 +929,43 @@ def test_a_run_cut_off_while_it_is_recorded_leaves_the_latest_report_whole(monke
     assert not [p for p in latest.parent.iterdir() if p.name.startswith(".")]
 
 
+def test_two_runs_recording_at_once_take_turns_at_the_latest_report(monkeypatch, tmp_path):
+    """Two runs finishing at once on one paths.out: one removed the other's half-written pair as
+    "a writer killed mid-swap", or renamed its pair over the other's, and failed (seen in CI as
+    exit 1 of one of two concurrent runs). Now the swap and the row are taken in turns under a
+    lock: both succeed, and the latest pair is whole, of the run that recorded last."""
+    import threading
+
+    import pipeline.runs as runs
+    from pipeline.paths import Paths
+
+    paths = Paths.under(tmp_path)
+    report = paths.report_dir("pendulum")
+    order, errors = [], []
+
+    def slow(paths, rows):
+        time.sleep(0.3)  # the other writer comes in here
+        order.append(rows[0]["run_id"])
+    monkeypatch.setattr(runs, "append_runs", slow)
+
+    def record(i):
+        try:
+            trials = pl.DataFrame({"trial": [0], "run": [i]})
+            records._latest_and_row(paths, report, {"run_id": f"r{i}"}, trials, [{"run_id": f"r{i}"}])
+        except Exception as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+    threads = [threading.Thread(target=record, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and len(order) == 2
+    last = int(order[-1][1:])
+    assert json.loads((report / "summary.json").read_text())["run_id"] == f"r{last}"
+    assert pl.read_parquet(report / "metrics.parquet")["run"].to_list() == [last]
+    assert not [p for p in report.parent.iterdir() if p.name.startswith(".")]
+
+
 def test_a_run_log_that_cannot_be_written_prints_no_logging_traceback(monkeypatch, capsys, out):
     """pipeline.log on a full disk: logging printed its own "--- Logging error ---" traceback
     for every line it could not write; the run's outcome is what the console says."""

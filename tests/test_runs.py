@@ -329,7 +329,7 @@ def test_a_full_or_read_only_disk_leaves_the_old_table(out, monkeypatch, code):
         R.append_runs(paths, R.table_rows(summary, None, out / "outputs" / "x", out))
     assert caught.value.errno == code and "rebuild" in str(caught.value)
     assert table.read_bytes() == good
-    assert sorted(p.name for p in table.parent.iterdir()) == [".runs.lock", "runs.parquet"]
+    assert sorted(p.name for p in table.parent.iterdir()) == [".latest.lock", ".runs.lock", "runs.parquet"]
 
 
 @pytest.mark.parametrize("failure", ["OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))",
