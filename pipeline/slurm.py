@@ -9,7 +9,12 @@ that
   ``sbatch`` prints ``error: ...`` with the ``hydra.launcher.*`` key to change, and exits 2;
 - a job cancelled (``scancel``), timed out or killed before it wrote its result prints which job,
   its state and its log, and that re-running the same command finishes the sweep (the cache
-  keeps every finished stage), and exits 1.
+  keeps every finished stage), and exits 1;
+- a job that can never start (pending for a reason Slurm keeps until the request changes, such as
+  ``PartitionConfig``: more CPUs, memory or time than the partition allows) is seen by a watcher
+  that asks ``squeue`` every ``LWLSPI_SLURM_POLL`` seconds (default 30); the sweep's jobs are
+  cancelled, and the line names the job, the reason and the keys to lower, exit 2 (before, the
+  command waited for ever without a word).
 
 `explain` is the message itself, for callers that launch Slurm jobs by other means.
 """
@@ -17,9 +22,11 @@ that
 from __future__ import annotations
 
 import functools
+import os
 import re
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +48,59 @@ _SBATCH_FIXES = [
     (r"Memory specification|node configuration is not available|More processors requested",
      "lower hydra.launcher.mem_gb or cpus_per_task to what the nodes have (sinfo -o '%P %c %m')"),
 ]
+
+
+# squeue's reasons for a pending job that stay until the request (or the cluster's limits) change:
+# the job would wait for ever
+_NEVER_STARTS = {
+    "PartitionConfig", "PartitionNodeLimit", "PartitionTimeLimit", "BadConstraints",
+    "InvalidAccount", "InvalidQOS", "DependencyNeverSatisfied",
+    "QOSMaxCpuPerJobLimit", "QOSMaxMemoryPerJob", "QOSMaxWallDurationPerJobLimit",
+    "QOSMaxNodePerJobLimit", "AssocMaxCpuPerJobLimit", "AssocMaxWallDurationPerJobLimit",
+    "AssocMaxNodesPerJobLimit",
+}
+_LIMIT_FIX = ("lower hydra.launcher.cpus_per_task, mem_gb, nodes or timeout_min to what the partition "
+              "allows (sinfo -o '%P %c %m %l'), or choose another hydra.launcher.partition/qos")
+
+
+class _Watcher(threading.Thread):
+    """Asks squeue, every `interval` seconds, for the state of the jobs submitit has submitted
+    (the folders ``<job id>`` / ``<job id>_<task>`` under the submitit folder). A job pending for
+    one of `_NEVER_STARTS` at two polls in a row is `stuck` = (job id, reason), and every job of the
+    sweep is cancelled, which ends submitit's wait."""
+
+    def __init__(self, submitit_folder: str, interval: float):
+        super().__init__(daemon=True, name="slurm-watcher")
+        self.jobs = Path(submitit_folder.replace("%j", "_")).parent
+        self.interval, self.done, self.stuck = interval, threading.Event(), None
+
+    def _ids(self) -> list[str]:
+        try:
+            return sorted(p.name for p in self.jobs.iterdir() if re.fullmatch(r"\d+(_\d+)?", p.name))
+        except OSError:
+            return []
+
+    def run(self) -> None:
+        seen: set[tuple[str, str]] = set()
+        while not self.done.wait(self.interval):
+            ids = self._ids()
+            if not ids:
+                continue
+            try:
+                out = subprocess.run(["squeue", "-h", "-r", "-j", ",".join(ids), "-o", "%i %T %r"],
+                                     capture_output=True, text=True, timeout=30).stdout
+            except (OSError, subprocess.SubprocessError):
+                continue
+            now = {(job, reason) for job, state, reason in
+                   (ln.split(None, 2) for ln in out.splitlines() if len(ln.split(None, 2)) == 3)
+                   if state == "PENDING" and reason.strip("()") in _NEVER_STARTS}
+            stuck = sorted(now & seen)
+            if stuck:
+                self.stuck = stuck[0]
+                subprocess.run(["scancel", *sorted({i.split("_")[0] for i in ids})],
+                               capture_output=True, timeout=30)
+                return
+            seen = now
 
 
 def _partitions() -> str:
@@ -132,18 +192,29 @@ def _wrap(launch):
     def launch_with_one_line_errors(self, *args: Any, **kwargs: Any):
         stderr = sys.stderr
         sys.stderr = _WithoutSbatchLines(stderr)
+        folder = getattr(self, "params", {}).get("submitit_folder")
+        watcher = None
+        if folder:
+            watcher = _Watcher(str(folder), float(os.environ.get("LWLSPI_SLURM_POLL", "30")))
+            watcher.start()
         try:
             return launch(self, *args, **kwargs)
         except Exception as exc:
             sys.stderr.flush()
             sys.stderr = stderr
-            explained = explain(exc, getattr(self, "params", {}).get("submitit_folder"))
+            explained = explain(exc, folder)
+            if watcher is not None and watcher.stuck is not None:
+                job, reason = watcher.stuck
+                explained = (f"Slurm job {job} can never start (pending, reason {reason.strip('()')}); "
+                             f"the sweep's jobs were cancelled: {_LIMIT_FIX}", 2)
             if explained is None:
                 raise
             message, status = explained
             print(f"error: {message}", file=sys.stderr, flush=True)
             raise SystemExit(status) from None
         finally:
+            if watcher is not None:
+                watcher.done.set()
             if sys.stderr is not stderr:
                 sys.stderr.flush()
                 sys.stderr = stderr

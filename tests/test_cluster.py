@@ -227,6 +227,24 @@ def test_an_sbatch_refusal_is_one_line_naming_the_fix(tmp_path, slurm_env):
     assert "Traceback" not in proc.stdout and not list(tmp_path.glob("multirun/*/*/0"))
 
 
+def test_a_job_that_can_never_start_is_one_line_and_cancelled(tmp_path, slurm_env):
+    """More CPUs per task than the node has: sbatch takes the job, which then waits in PD
+    (PartitionConfig) for ever, and the command waited without a word. Now the watcher sees the
+    reason, cancels the sweep's jobs and the line names the job, the reason and the keys."""
+    env = dict(slurm_env, LWLSPI_SLURM_POLL="1")
+    proc = _pipeline(tmp_path, *SLURM, "hydra.launcher.cpus_per_task=64", *SWEEP, env=env, timeout=120)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert "can never start" in lines[0] and "PartitionConfig" in lines[0], lines[0]
+    assert "hydra.launcher.cpus_per_task" in lines[0] and "cancelled" in lines[0]
+    (sweep,) = _sweeps(tmp_path)
+    ids = sorted(p.name.split("_")[0] for p in (sweep / ".submitit").iterdir() if p.name[0].isdigit())
+    assert ids
+    left = subprocess.run(["squeue", "-h", "-j", ",".join(sorted(set(ids))), "-o", "%i %T"],
+                          capture_output=True, text=True, env=slurm_env, timeout=30).stdout
+    assert "PENDING" not in left and "RUNNING" not in left, left
+
+
 def test_no_sbatch_is_one_line(tmp_path):
     env = pipeline_env(PATH=str(Path(sys.executable).parent))  # no Slurm commands on PATH
     proc = _pipeline(tmp_path, *SLURM, *SWEEP, env=env)
