@@ -589,8 +589,9 @@ def door_success_terminal_cost(system, weight: float = 1e3, margin_q: float = 0.
 
 
 def _summarise(values: np.ndarray) -> tuple[float, float]:
+    """Mean and sample s.d. (ddof 1, as every other "±" of the reports; 0 for one value)."""
     values = np.asarray(values, dtype=float)
-    return float(np.mean(values)), float(np.std(values))
+    return float(np.mean(values)), float(np.std(values, ddof=1)) if values.size > 1 else 0.0
 
 
 def _evaluate(system, dp: FiniteHorizonDP, x0: np.ndarray) -> dict:

@@ -333,3 +333,15 @@ def test_a_fractional_limit_level_is_refused():
 
     with pytest.raises(ValueError, match=r"level must be a whole number in \[0, 3\] for pendulum, got 1.5; fix"):
         limit_metrics("pendulum", level=1.5, refine=False)
+
+
+def test_the_limits_spread_is_the_sample_sd_of_its_runs(pendulum, pend_dp):
+    """The DP limit's "±" was the population s.d. (ddof 0) beside the reports' sample s.d."""
+    from baselines.dp import _evaluate
+
+    out = _evaluate(pendulum, pend_dp, pendulum.test_starts())
+    for name in ("cost", "t_up"):
+        runs = np.asarray(out["per_run"][name], dtype=float)
+        assert out[f"{name}_sd"] == pytest.approx(np.std(runs, ddof=1), rel=1e-12)
+        assert out[f"{name}_sd"] != pytest.approx(np.std(runs), rel=1e-6)
+    assert _evaluate(pendulum, pend_dp, pendulum.test_starts()[:1])["cost_sd"] == 0.0
