@@ -30,12 +30,27 @@ def paper() -> dict:
 
 
 def mean_sd(values) -> tuple[float | None, float | None]:
-    """Mean and sample s.d. (ddof=1; 0 for one value) over the finite values; None if none."""
+    """Mean and sample s.d. (ddof=1; 0 for one value) over the values that are not None; None
+    if there are none. A NaN or infinite value makes both NaN: a trial's number is never left
+    out of a mean that still counts it (callers pick the trials a mean is over, e.g. the open
+    time of the successful ones)."""
     v = np.asarray([x for x in values if x is not None], dtype=float)
-    v = v[np.isfinite(v)]
     if v.size == 0:
         return None, None
+    if not np.isfinite(v).all():
+        return float("nan"), float("nan")
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+
+
+def _success(trials: pl.DataFrame) -> np.ndarray:
+    """The trials' success as booleans (a rate of at least 0.5 is a success); a trial without a
+    value (null or NaN) is an error, not a failure."""
+    col = trials["success"].cast(pl.Float64)
+    missing = [i for i, v in enumerate(col.to_list()) if v is None or v != v]
+    if missing:
+        raise ValueError(f"trials {missing} have no success value (null or NaN): a trial's success "
+                         "must be known; fix the per-trial frame")
+    return col.to_numpy() >= 0.5
 
 
 def summarise(label: str, task: str, trials: pl.DataFrame) -> dict:
@@ -46,8 +61,8 @@ def summarise(label: str, task: str, trials: pl.DataFrame) -> dict:
     if "t_up" in trials.columns:
         out["t_up_mean"], out["t_up_sd"] = mean_sd(trials["t_up"].to_list())
     if "success" in trials.columns:
-        success = trials["success"].to_numpy() >= 0.5
-        out["success_rate"] = float(success.mean())
+        success = _success(trials)
+        out["success_rate"] = float(success.mean()) if success.size else None
         opened = trials.filter(pl.Series(success))["open_time"].to_list()  # of successful trials
         out["open_time_mean"], out["open_time_sd"] = mean_sd(opened)
     out["n_models_mean"], out["n_models_sd"] = mean_sd(trials["n_models"].to_list())
@@ -101,7 +116,8 @@ def format_summary(s: dict) -> list[str]:
             t += f"   (paper {_pm(*paper['t_up'], ' s')})"
         lines.append(t)
     if "success_rate" in s:
-        succ = f"  success {100 * s['success_rate']:5.0f} %"
+        rate = s["success_rate"]
+        succ = f"  success {'n/a' if rate is None else f'{100 * rate:3.0f}':>5} %"
         if "success" in paper:
             succ += f"          (paper {paper['success']} %)"
         lines.append(succ)

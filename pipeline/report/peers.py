@@ -37,6 +37,7 @@ from pipeline.paths import Paths
 from pipeline.report.beyond import paired_ci, paired_success_ci
 from pipeline.report.budget import budget_file, load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
+from pipeline.report.reproduce import t_interval
 
 DATA = "peers_data"
 NOT_RUN = "not computed: the run was stopped for time (make reproduce-peers resumes it from the cache)"
@@ -234,15 +235,6 @@ def _delta(a: np.ndarray, b: np.ndarray, success: bool) -> str:
     return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}] ({int(ok.sum())})"
 
 
-def _t_interval(v: np.ndarray) -> tuple[float, float, float]:
-    from scipy import stats
-
-    v = v[np.isfinite(v)]
-    m = float(v.mean())
-    half = float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
-    return m, m - half, m + half
-
-
 def verdict(trials: pl.DataFrame, label: str = "Pendulum-v1", n: int = 3) -> dict | None:
     """Issue 15's Pendulum-v1 target: LWLSPI's mean return over its first n data seeds inside or
     above FQI's 95 % t-interval (over FQI's data sets)."""
@@ -250,7 +242,7 @@ def verdict(trials: pl.DataFrame, label: str = "Pendulum-v1", n: int = 3) -> dic
     lw, fq = lw[:n][np.isfinite(lw[:n])], fq[np.isfinite(fq)]
     if lw.size == 0 or fq.size < 2:
         return None
-    m, lo, hi = _t_interval(fq)
+    m, lo, hi = t_interval(fq.tolist())
     mean = float(lw.mean())
     return {"lwlspi_mean": mean, "lwlspi_n": int(lw.size), "fqi_mean": m, "fqi_low": lo, "fqi_high": hi,
             "fqi_n": int(fq.size), "met": bool(mean >= lo), "short_by": float(max(0.0, lo - mean))}

@@ -368,13 +368,15 @@ CONFIDENCE = 0.95  # every interval of the reports
 
 
 def t_interval(values) -> tuple[float | None, float | None, float | None]:
-    """Mean and its two-sided CONFIDENCE t-interval over the finite values (None where undefined)."""
+    """Mean and its two-sided CONFIDENCE t-interval over the values that are not None (None
+    where undefined); a NaN or infinite value makes all three NaN (as `mean_sd`)."""
     from scipy import stats
 
     v = np.asarray([x for x in values if x is not None], dtype=float)
-    v = v[np.isfinite(v)]
     if v.size == 0:
         return None, None, None
+    if not np.isfinite(v).all():
+        return (float("nan"),) * 3
     m = float(v.mean())
     if v.size < 2:
         return m, None, None
