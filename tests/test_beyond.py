@@ -8,6 +8,7 @@ linear-quadratic problem; every switch is validated; the best_* experiments comp
 import warnings
 
 import numpy as np
+import polars as pl
 import pytest
 from helpers import make_model, pendulum_data
 from scipy.linalg import solve_discrete_are
@@ -372,3 +373,24 @@ def test_one_trial_has_no_sd_and_no_interval():
 
     assert _ms([0.09]) == "0.09 ± –" and _ci([0.11], [0.09]) == "+0.02 [–, –]"
     assert _ms([1.0, 3.0]) == "2.00 ± 1.41" and "nan" not in _ci([1.0, 2.0], [0.0, 0.5])
+
+
+def test_one_trial_renders_no_nan_in_the_targets_table(tiny_beyond, tmp_path):
+    """The targets table's s.d. of t_up was std(ddof=1) of one value: "nan" and numpy warnings."""
+    import shutil
+
+    from pipeline.report.beyond import render
+
+    copy = tmp_path / "reports"
+    shutil.copytree(tiny_beyond / "beyond_data", copy / "beyond_data")
+    shutil.copy(tiny_beyond / "limits.json", copy / "limits.json")
+    for f in (copy / "beyond_data").glob("*.parquet"):
+        frame = pl.read_parquet(f)
+        if "trial" in frame.columns:
+            frame.filter(pl.col("trial") == frame["trial"].min()).write_parquet(f)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        render(copy)
+    text = (copy / "beyond.md").read_text()
+    targets = text[text.index("Targets for best"):text.index("## Doors")]
+    assert "nan" not in targets and "| – |" in targets, targets

@@ -272,7 +272,8 @@ def report(rows: dict, pend: pl.DataFrame, doors: pl.DataFrame, glob: pl.DataFra
           "|---|---|---|---|---|---|---|---|"]
     for name in [v["name"] for v in pv if v["name"].startswith("best") and ("seed" in v["name"] or v["name"] == "best")]:
         bt = _by_trial(pend, name, "pendulum")
-        L.append(f"| {name} | {bt['t_up'].mean():.2f} | {bt['cost'].mean():.2f} | {bt['t_up'].std(ddof=1):.2f} "
+        spread = f"{bt['t_up'].std(ddof=1):.2f}" if bt["t_up"].size > 1 else "–"  # one trial: no s.d.
+        L.append(f"| {name} | {bt['t_up'].mean():.2f} | {bt['cost'].mean():.2f} | {spread} "
                  f"| {int(bt['converged'].sum())}/{len(bt['cost'])} | {np.median(bt['t_up']):.2f} "
                  f"| {np.median(bt['cost']):.2f} | {int((bt['t_up'] < 7).sum())} |")
     # doors: one row per (door, variant), each against its base on the same seeds
@@ -363,16 +364,17 @@ def plot(reports: Path, rows: dict, pend: pl.DataFrame, doors: pl.DataFrame, glo
     door_labels = [lab for lab in P if lab.startswith("door") and lab in set(doors["label"].to_list())]
     bars = [("paper", {lab: P.get(lab, {}).get("success", float("nan")) for lab in door_labels}, "0.6")]
     bars += [(v["name"], {lab: 100 * _by_trial(doors, v["name"], lab)["success"].mean() for lab in door_labels},
-              "C2" if v["name"].startswith("best") else "C0" if v["name"] == "table1" else "C1")
+              "C2" if v["name"].startswith("best") else "C0" if v["name"].startswith("table1") else "C1")
              for v in rows["variants"]["doors"]]
     success_limit = {lab: 100 * limits[f"{lab.replace('_extra', '')}+success"]["success_rate"]
                      for lab in door_labels if f"{lab.replace('_extra', '')}+success" in limits}
     if success_limit:
         bars.append(("limit (DP, success required)", success_limit, "k"))
     width = 0.8 / len(bars)
-    for r, (name, rates, color) in enumerate(bars):
+    for r, (name, rates, color) in enumerate(bars):  # a colour per family, hatched for another seed
         door_ax.bar(np.arange(len(door_labels)) + (r - (len(bars) - 1) / 2) * width,
-                    [rates.get(lab, float("nan")) for lab in door_labels], width, label=name, color=color)
+                    [rates.get(lab, float("nan")) for lab in door_labels], width, label=name, color=color,
+                    hatch="///" if "seed" in name else None, edgecolor="white" if "seed" in name else None)
     door_ax.set_xticks(range(len(door_labels)),
                        [lab.replace("door_", "").replace("_", " ") for lab in door_labels], rotation=20)
     door_ax.set_ylabel(f"success (%), {trials} trials per bar")
