@@ -680,12 +680,23 @@ def _plain(cfg: DictConfig) -> DictConfig:
 
 
 def load_task(name: str) -> DictConfig:
-    """The task node of conf/task/<name>.yaml (the first config folder that has it)."""
+    """The task node of conf/task/<name>.yaml (the first config folder that has it). A task file
+    with a defaults list (``defaults: [pendulum, _self_]``, a task of one's own built on the
+    project's) is composed by Hydra, as ``python -m pipeline task=NAME`` composes it."""
     names = task_names()
     if name not in names:
         raise ConfigError(f"tasks[].task must be one of {', '.join(names)}, got {name!r}")
-    return OmegaConf.load(next(f / "task" / f"{name}.yaml" for f in config_folders()
+    node = OmegaConf.load(next(f / "task" / f"{name}.yaml" for f in config_folders()
                                if (f / "task" / f"{name}.yaml").is_file()))
+    if "defaults" not in node:
+        return node
+    key = (tuple(config_folders()), name)
+    if key not in _TASKS:
+        _TASKS[key] = OmegaConf.to_container(compose([f"task={name}"]).task, resolve=False)
+    return OmegaConf.create(_TASKS[key])
+
+
+_TASKS: dict[tuple, dict] = {}  # the composed task nodes of task files with a defaults list
 
 
 # The keys set on the command line of each config composed by `compose` (by id, dropped with the
@@ -769,11 +780,11 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
         for text in overrides:
             if "=" not in str(text):
                 raise ConfigError(f"tasks[{i}].overrides: expected 'key=value', got {text!r}")
+        label = str(entry.get("label") or entry.task)
         own = [str(t) for t in overrides if override_keys([t]) - cli]  # the command line wins
-        one = OmegaConf.merge(one, OmegaConf.from_dotlist(own))
+        one = _entry_overrides(one, own, f"tasks[{i}] (label {label})")
         for key in task_keys:  # the command line's task.* values, set on the entry's own task
             _set_or_delete(one, key, OmegaConf.select(base, key, default=_ABSENT))
-        label = str(entry.get("label") or entry.task)
         try:
             from pipeline.paths import safe_name
 
@@ -786,6 +797,30 @@ def expand_tasks(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     if len(set(labels)) != len(labels):
         raise ConfigError(f"tasks: labels must be unique, got {labels}")
     return out
+
+
+def _entry_overrides(one: DictConfig, overrides: list[str], where: str) -> DictConfig:
+    """`one` with a tasks entry's overrides ('key=value', or '+key=value' as on the command line)
+    merged on top. A key the entry's config does not have (a misspelt ``model.gama``) or a value
+    its type refuses is one line naming the entry, the override and the keys or values allowed.
+    (Empty mappings, task.params and data.mcap, take new keys: their readers check them.)"""
+    for text in overrides:
+        key, _, value = text.partition("=")
+        dotted = f"{key.strip().lstrip('+')}={value}"
+        patch = OmegaConf.from_dotlist([dotted])
+        found = unknown_key(OmegaConf.to_container(patch, resolve=False),
+                            OmegaConf.to_container(one, resolve=False), open_empty=True)
+        if found:
+            bad, known = found
+            parent = bad.rpartition(".")[0]
+            raise ConfigError(f"{where}: overrides {text!r}: {bad} is not a key of {parent or 'the config'}; "
+                              f"the keys are {', '.join(sorted(known))}: fix the experiment's tasks entry")
+        try:
+            one = OmegaConf.merge(one, patch)
+        except OmegaConfBaseException as e:
+            raise ConfigError(f"{where}: overrides {text!r}: {str(e).splitlines()[0]}: fix the experiment's "
+                              "tasks entry") from None
+    return one
 
 
 def run_tasks(config: DictConfig, overrides: Sequence[str] = ()) -> list[tuple[str, DictConfig]]:

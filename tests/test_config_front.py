@@ -1,0 +1,113 @@
+"""The command line's front end (pipeline.__main__.precheck and pipeline.config): what it refuses
+before any stage, in one line with the fix, and what of Hydra's it accepts."""
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+import pipeline.__main__ as entry
+from pipeline import config
+
+TINY = ["trials=1", "data.n_samples=400", "eval.duration=1.0", "model.max_iter=2"]
+
+
+@pytest.fixture(autouse=True)
+def _source(monkeypatch):
+    """The command line sets config.SOURCE (-cd, -cn): restored after each test."""
+    monkeypatch.setattr(config, "SOURCE", config.SOURCE)
+
+
+def cli(monkeypatch, capsys, *args) -> tuple[int, str, str]:
+    """`python -m pipeline ARGS` in this process: (exit status, stdout, stderr)."""
+    monkeypatch.setattr(sys, "argv", ["pipeline", *map(str, args)])
+    monkeypatch.setenv("HYDRA_FULL_ERROR", os.environ.get("LWLSPI_TEST_FULL_ERROR", "0"))
+    code = 0
+    try:
+        entry.cli()
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def refused(monkeypatch, capsys, out: Path, *args, needles=()) -> str:
+    """Exit 2, one line on stderr holding every needle, no traceback, nothing written."""
+    code, _, err = cli(monkeypatch, capsys, f"paths.out={out}", *args)
+    lines = err.strip().splitlines()
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    assert not out.exists() or not any(out.iterdir()), sorted(out.rglob("*"))
+    return lines[0]
+
+
+def dry_run(monkeypatch, capsys, out: Path, *args) -> str:
+    code, stdout, err = cli(monkeypatch, capsys, "--dry-run", f"paths.out={out}", *args)
+    assert code == 0, err
+    return stdout
+
+
+def write(folder: Path, name: str, text: str) -> Path:
+    path = folder / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+
+
+# =============================================================================================
+# 1. A tasks entry's overrides: a bad key or value is one line naming the entry
+# =============================================================================================
+
+
+@pytest.mark.parametrize("override, needles", [
+    ("model.gama=0.5", ["tasks[0] (label p)", "model.gama is not a key of model", "gamma, gamma_period"]),
+    ("+model.gama=0.5", ["tasks[0] (label p)", "model.gama is not a key of model", "gamma, gamma_period"]),
+    ("model.policy_improvement=bogus", ["tasks[0] (label p)", "model.policy_improvement=bogus",
+                                        "expected one of [box, clip]"]),
+    ("data.n_episode=5", ["tasks[0] (label p)", "data.n_episode is not a key of data", "n_episodes"]),
+])
+def test_a_bad_key_or_value_in_a_tasks_entry_is_one_line_naming_the_entry(monkeypatch, capsys, tmp_path,
+                                                                        override, needles):
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "+experiment=table1",
+            f"tasks=[{{task: pendulum, label: p, overrides: ['{override}']}}]", needles=needles)
+
+
+def test_a_tasks_entry_takes_plus_keys_and_new_system_parameters():
+    """'+key=value' in an entry is the key (as on the command line); task.params, empty in the
+    task file, takes the system's parameters (the system checks them)."""
+    cfg = config.compose(["+experiment=table1", "tasks=[{task: pendulum, label: p, overrides: "
+                          "['+model.gamma=0.5', 'task.params.m=2']}]"])
+    ((label, one),) = config.expand_tasks(cfg)
+    assert (label, one.model.gamma, one.task.params.m) == ("p", 0.5, 2)
+
+
+# =============================================================================================
+# 2. A task file of one's own that inherits from a project task (Hydra's defaults list)
+# =============================================================================================
+
+
+@pytest.fixture
+def my_pend(tmp_path) -> Path:
+    mine = tmp_path / "mine"
+    write(mine, "task/my_pend.yaml", "defaults:\n  - pendulum\n  - _self_\nname: my_pend\n"
+                                     "params:\n  mu: 0.05\nmodel:\n  gamma: 0.8\n")
+    write(mine, "experiment/my_tasks.yaml", "# @package _global_\nexperiment: my_tasks\n"
+                                            "tasks:\n  - {task: my_pend}\n  - {task: pendulum}\n")
+    return mine
+
+
+def test_a_task_file_with_a_defaults_list_is_composed_as_hydra_does(monkeypatch, capsys, tmp_path, my_pend):
+    out = tmp_path / "out"
+    stdout = dry_run(monkeypatch, capsys, out, "-cd", my_pend, "task=my_pend", *TINY)
+    assert "nothing was run" in stdout
+    stdout = dry_run(monkeypatch, capsys, out, "-cd", my_pend, "+experiment=my_tasks", *TINY)
+    assert "nothing was run" in stdout
+    monkeypatch.setattr(config, "SOURCE", config.Source(extra=my_pend))
+    task = config.load_task("my_pend")
+    assert (task.name, task.source, task.system, task.params.mu, task.model.gamma, task.model.sigma2) == \
+        ("my_pend", "simulator", "pendulum", 0.05, 0.8, 0.125)
+    (_, one), (_, two) = config.expand_tasks(config.compose(["+experiment=my_tasks"]))
+    assert (one.task.name, one.model.gamma, two.task.name, two.model.gamma) == ("my_pend", 0.8, "pendulum", 0.85)
