@@ -287,18 +287,29 @@ def rows_from_run_folder(run_dir: str | Path, out: str | Path) -> list[dict]:
     return table_rows(summary, provenance, run_dir, out, error=error, finished=finished)
 
 
+_RECORDS = (P.RUN_SUMMARY, P.RUN_PROVENANCE, P.RUN_ERROR)
+
+
 def run_folders(out: str | Path) -> list[Path]:
-    """Every run folder under ``<out>/outputs`` and ``<out>/multirun``: a folder with a
-    summary.json, provenance.json, error.json or Hydra's .hydra/ (a job that started)."""
+    """Every run folder under `out`. Under ``outputs/`` and ``multirun/`` (Hydra's defaults): a
+    folder with a summary.json, provenance.json, error.json or Hydra's .hydra/ (a job that
+    started). Anywhere else under `out` (a hydra.run.dir or hydra.sweep.dir given on the command
+    line): a folder with Hydra's .hydra/ and one of those files. Not searched: hidden folders
+    (.cache/, .git/, .venv/, .submitit/, ...), the cache, datasets/, reports/, runs/ and mlruns/ of
+    `out`, and a run folder's policies/ and rollouts/."""
     out = Path(out)
-    found = set()
-    for top in ("outputs", "multirun"):
-        root = out / top
-        if not root.is_dir():
-            continue
-        for marker in (P.RUN_SUMMARY, P.RUN_PROVENANCE, P.RUN_ERROR, ".hydra"):
-            for hit in root.rglob(marker):
-                found.add(hit.parent)
+    layout = P.Paths.under(out)
+    skip = {layout.cache, layout.datasets, layout.reports, layout.runs, layout.out / MLFLOW_DIR}
+    found = []
+    for top, dirs, files in os.walk(layout.out):
+        here = Path(top)
+        rel = here.relative_to(layout.out).parts
+        hydra, records = ".hydra" in dirs, any(name in files for name in _RECORDS)
+        run = (hydra or records) if rel and rel[0] in ("outputs", "multirun") else (hydra and records)
+        if run:
+            found.append(out / Path(*rel) if rel else out)
+        dirs[:] = [d for d in dirs if not d.startswith(".") and here / d not in skip
+                   and not ((hydra or records) and d in (P.RUN_POLICY_DIR, P.RUN_ROLLOUT_DIR))]
     return sorted(found, key=lambda p: p.as_posix())
 
 

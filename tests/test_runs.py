@@ -921,3 +921,26 @@ def test_the_typed_command_line_does_not_outlive_its_cli_call(monkeypatch):
     assert ARGV_ENV not in os.environ
     monkeypatch.setattr(sys, "argv", ["my_script.py"])
     assert command_line() == ["my_script.py"]
+
+
+def test_a_rebuild_finds_run_folders_anywhere_under_paths_out(tmp_path):
+    """hydra.run.dir=<out>/myruns/a and hydra.sweep.dir=<out>/sweeps/s1 are accepted by the
+    precheck and recorded; the rebuild (and the heal of a damaged table) looked only under
+    outputs/ and multirun/ and lost them: "0 row(s) from 0 run folder(s)"."""
+    out = tmp_path / "out"
+    run_pipeline(out, *TINY, f"hydra.run.dir={out}/myruns/a")
+    run_pipeline(out, *TINY, "seed=0,1", f"hydra.sweep.dir={out}/sweeps/s1", multirun=True)
+    before = R.read_runs(out)
+    expected = {"myruns/a": None, "sweeps/s1/0": "sweeps/s1", "sweeps/s1/1": "sweeps/s1"}
+    assert dict(zip(before["run_id"], before["sweep_id"], strict=True)) == expected
+    # the pipeline's files elsewhere are no run folders: an MLflow artifact, a copy without .hydra/,
+    # a folder under reports/
+    for decoy in ("mlruns/artifacts/1/summary.json", "notes/copy/summary.json", "reports/x/summary.json"):
+        (out / decoy).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(out / "myruns" / "a" / "summary.json", out / decoy)
+    (out / "reports" / "x" / ".hydra").mkdir()
+    proc = _cli(out, "rebuild")
+    assert proc.returncode == 0 and "3 row(s) from 3 run folder(s) (3 ok)" in proc.stdout, proc.stdout
+    assert _without_time(R.read_runs(out)).equals(_without_time(before))
+    Paths.under(out).run_table.write_bytes(b"")  # the automatic heal finds them too
+    assert _without_time(R.read_runs(out)).equals(_without_time(before))
