@@ -227,6 +227,7 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
     cfgs = []
     for job in todo:
         try:
+            _config.check_boolean_overrides(job)
             cfg = _config.compose(job)
             _config.check(cfg)
             _check_run_dirs(overrides, cfg)

@@ -585,6 +585,40 @@ def _booleans(cfg: DictConfig) -> None:
             raise ConfigError(f"{key} must be true or false, got {value!r}")
 
 
+def model_booleans() -> tuple[str, ...]:
+    """The model.* switches typed bool (pipeline.params.LWLSPIConfig)."""
+    import dataclasses
+
+    from pipeline.params import LWLSPIConfig
+
+    return tuple(f"model.{f.name}" for f in dataclasses.fields(LWLSPIConfig) if f.type in (bool, "bool"))
+
+
+def boolean_value(key: str, value, where: str = "") -> None:
+    """A boolean model switch given as text or a number (yes/no/on/off/1/0, which the typed node
+    would read as a boolean, and the run table record as given): refused, as eval.* are.
+    An interpolation (${...}) is left to the typed node."""
+    if isinstance(value, bool) or (isinstance(value, str) and "${" in value):
+        return
+    raise ConfigError(f"{where}{key} must be true or false, got {value!r}: write {key}=true or {key}=false")
+
+
+def check_boolean_overrides(overrides: Sequence[str]) -> None:
+    """`boolean_value` of each command-line override of a boolean model switch."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    keys = model_booleans()
+    for text in overrides:
+        if str(text).startswith("~") or not override_keys([text]) & set(keys):
+            continue
+        try:
+            value = OverridesParser.create().parse_override(str(text)).value()
+        except OverrideParseException:
+            continue  # (the precheck names a malformed override)
+        boolean_value(next(iter(override_keys([text]))), value)
+
+
 # Keys that only one kind of task reads, with their defaults: a changed value on the other kind
 # would be silently ignored, so it is refused.
 _ONLY = {"dataset": {"eval.holdout_fraction": 0.2, "data.path": None, "data.mcap": {}},
@@ -808,6 +842,10 @@ def _entry_overrides(one: DictConfig, overrides: list[str], where: str) -> DictC
         key, _, value = text.partition("=")
         dotted = f"{key.strip().lstrip('+')}={value}"
         patch = OmegaConf.from_dotlist([dotted])
+        name = dotted.split("=", 1)[0]
+        if name in model_booleans():  # (read as YAML, as the experiment file: no/off are booleans there)
+            boolean_value(name, OmegaConf.to_container(patch, resolve=False)["model"][name.split(".")[1]],
+                          f"{where}: overrides {text!r}: ")
         found = unknown_key(OmegaConf.to_container(patch, resolve=False),
                             OmegaConf.to_container(one, resolve=False), open_empty=True)
         if found:

@@ -111,3 +111,30 @@ def test_a_task_file_with_a_defaults_list_is_composed_as_hydra_does(monkeypatch,
         ("my_pend", "simulator", "pendulum", 0.05, 0.8, 0.125)
     (_, one), (_, two) = config.expand_tasks(config.compose(["+experiment=my_tasks"]))
     assert (one.task.name, one.model.gamma, two.task.name, two.model.gamma) == ("my_pend", 0.8, "pendulum", 0.85)
+
+
+# =============================================================================================
+# 6. The boolean model switches take true or false, as eval.* do
+# =============================================================================================
+
+
+@pytest.mark.parametrize("override, got", [("model.normalise_weights=no", "'no'"),
+                                           ("model.normalise_weights=yes", "'yes'"),
+                                           ("model.stop_on_cycle=1", "got 1"), ("+model.stop_on_cycle=off", "'off'")])
+def test_a_boolean_model_switch_given_as_text_or_a_number_is_refused(monkeypatch, capsys, tmp_path, override, got):
+    key = override.lstrip("+").split("=")[0]
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, override, needles=[f"{key} must be true or false", got])
+
+
+def test_a_boolean_model_switch_in_a_sweep_or_a_tasks_entry_is_refused(monkeypatch, capsys, tmp_path):
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "model.stop_on_cycle=false,0",
+            needles=["model.stop_on_cycle must be true or false, got 0"])
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "+experiment=table1",
+            "tasks=[{task: pendulum, label: p, overrides: ['model.normalise_weights=1']}]",
+            needles=["tasks[0] (label p)", "model.normalise_weights must be true or false, got 1"])
+
+
+def test_a_boolean_model_switch_takes_true_false_and_an_interpolation(monkeypatch, capsys, tmp_path):
+    for override in ("model.normalise_weights=false", "model.stop_on_cycle=True",
+                     "model.stop_on_cycle=${model.normalise_weights}"):
+        assert "nothing was run" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, override)
