@@ -602,7 +602,7 @@ def differences(ctx: dict) -> list[str]:
             f"{last['iteration']} {pm(last['cost_mean'], last['cost_sd'])}. Policy iteration converged in "
             f"{fits['fig3']['converged']} of {fits['fig3']['fits']} fits (tolerance {_g(ps['model']['tol'])})"
             + _unsettled(fits["fig3"], "theta keeps changing from one iteration to the next",
-                         ", as FINDINGS.md observed with an independent implementation") + ". "
+                         ", as docs/findings.md observed with an independent implementation") + ". "
             f"The run behind this is `fig3` itself (every iteration's policy evaluated on the {pph['n_starts']} test "
             "starts, data/fig3_per_iteration.parquet).")
     noise = fig4.filter((pl.col("axis") == "noise_level") & (pl.col("curve") == "y+j")).sort("x")
