@@ -13,8 +13,8 @@ table: `pipeline.runs.param_frame`), and writes
     <folder>/aggregate_summary.parquet  one row per (job, task label): the summary entry
 
 Jobs that failed or did not finish are left out and counted; damaged jobs (an unreadable
-summary.json or metrics.parquet) and folders with run records but no ``.hydra/`` are left out
-with a warning naming them. The ``policy`` and ``evaluation`` columns are relative to each
+summary.json or metrics.parquet), folders with run records but no ``.hydra/`` and job folders
+of an earlier sweep into the same folder (`stale_jobs`) are left out with a warning naming them. The ``policy`` and ``evaluation`` columns are relative to each
 job's folder. It runs by itself at the end of every multirun (`AggregateCallback`,
 conf/config.yaml).
 """
@@ -83,11 +83,11 @@ def folders_without_hydra(folder: str | Path, jobs: list[Path] | None = None) ->
     return sorted(found, key=lambda j: _job_order(j.relative_to(folder).as_posix()))
 
 
-def planned_jobs(folder: str | Path) -> list[str] | None:
-    """The job folders a sweep was to make, from its multirun.yaml (the basic sweeper's product
-    of the command line's and the config's sweeps, the command line winning; jobs named by their
-    number, Hydra's default subdir), or None where that cannot be told (another sweeper or
-    subdir, a file that does not parse)."""
+def _plan(folder: str | Path) -> dict[str, list[str]] | None:
+    """{job folder: its overrides} of the jobs a sweep was to make, from its multirun.yaml (the
+    basic sweeper's product of the command line's and the config's sweeps, the command line
+    winning; jobs named by their number, Hydra's default subdir), or None where that cannot be
+    told (another sweeper or subdir, a file that does not parse)."""
     from omegaconf import OmegaConf
 
     from pipeline.__main__ import jobs
@@ -101,9 +101,50 @@ def planned_jobs(folder: str | Path) -> list[str] | None:
         params = cfg["sweeper"].get("params") or {}
         keys = override_keys(given)
         own = [f"{k}={v}" for k, v in params.items() if str(k) not in keys]
-        return [str(i) for i in range(len(jobs(own + given)))]
+        return {str(i): job for i, job in enumerate(jobs(own + given))}
     except Exception:  # noqa: BLE001 - any failure here only means the check is not made
         return None
+
+
+def planned_jobs(folder: str | Path) -> list[str] | None:
+    """The job folders a sweep was to make (`_plan`), or None where that cannot be told."""
+    plan = _plan(folder)
+    return None if plan is None else list(plan)
+
+
+def stale_jobs(folder: str | Path, jobs: list[Path] | None = None) -> list[Path]:
+    """The job folders of a sweep folder (`jobs`, default `sweep_jobs`) that are no jobs of its
+    plan (`_plan`): left by an earlier sweep into the same hydra.sweep.dir with a larger grid (a
+    folder the plan does not name), or with other values for a job this sweep did not start (its
+    .hydra/overrides.yaml are not the plan's for it). [] where the plan cannot be told."""
+    import yaml
+
+    folder = Path(folder)
+    jobs = sweep_jobs(folder) if jobs is None else jobs
+    plan = _plan(folder)
+    if plan is None:
+        return []
+    stale = []
+    for job in jobs:
+        name = job.relative_to(folder).as_posix()
+        if name not in plan:
+            stale.append(job)
+            continue
+        try:
+            theirs = yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text())
+        except (OSError, yaml.YAMLError):  # not told: the job stays
+            continue
+        if isinstance(theirs, list) and parse_overrides(theirs) != parse_overrides(plan[name]):
+            stale.append(job)
+    return stale
+
+
+def stale_warning(folder: Path, stale: list[Path], what: str) -> str:
+    """The one line that names a sweep folder's stale job folders (`stale_jobs`)."""
+    names = ", ".join(j.relative_to(folder).as_posix() for j in stale)
+    return (f"{what}: {len(stale)} job folder(s) of {folder} are no jobs of this sweep (its multirun.yaml "
+            f"plans {len(_plan(folder) or {})}): left by an earlier sweep into the same hydra.sweep.dir, left "
+            f"out: {names}; fix: give each sweep its own hydra.sweep.dir (or delete those folders)")
 
 
 def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
@@ -118,6 +159,10 @@ def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
         log.warning(f"aggregate: {len(orphans)} folder(s) of {folder} hold run records but no .hydra/ "
                     f"(Hydra's record of a job), left out: {names}; fix: run those jobs again (or put "
                     f"their .hydra/ back)")
+    stale = stale_jobs(folder, jobs)
+    if stale:
+        log.warning(stale_warning(folder, stale, "aggregate"))
+        jobs = [j for j in jobs if j not in stale]
     trials, summaries, params, unfinished, damaged = [], [], [], [], []
     for job in jobs:
         job_id = job.relative_to(folder).as_posix()

@@ -801,7 +801,19 @@ def _sweep_rows(frame: pl.DataFrame, sweep: str, out: Path) -> tuple[str, pl.Dat
         wanted = rel if rel in ids else wanted
     if wanted not in ids:
         raise UsageError(f"no sweep {sweep!r} in the run table; sweeps: {', '.join(sorted(ids)) or 'none'}")
-    return wanted, frame.filter(pl.col("sweep_id") == wanted)
+    rows = frame.filter(pl.col("sweep_id") == wanted)
+    from pipeline.aggregate import AggregateError, stale_jobs, stale_warning
+
+    folder = out / wanted
+    try:
+        stale = stale_jobs(folder)
+    except AggregateError:  # the folder is gone or no sweep now: its rows as recorded
+        stale = []
+    if stale:  # an earlier sweep's jobs in the same hydra.sweep.dir: not this sweep's
+        print(f"warning: {stale_warning(folder, stale, f'sweep {wanted}')}", file=sys.stderr)
+        ids = [_run_id(job, out) for job in stale]
+        rows = rows.filter(~pl.col("run_id").is_in(ids))
+    return wanted, rows
 
 
 def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,

@@ -148,3 +148,35 @@ def test_the_printed_sweep_table_shows_swept_values_as_typed(capsys):
     out = capsys.readouterr().out
     assert "1e-06" in out and "1e-05" in out and "0.000" not in out
     assert "cost_mean" not in out and "td_rmse_heldout" in out
+
+
+def _replan(sweep: Path, old: str, new: str) -> None:
+    """multirun.yaml as a later sweep into the same hydra.sweep.dir rewrote it."""
+    text = (sweep / "multirun.yaml").read_text()
+    assert f"- {old}\n" in text
+    (sweep / "multirun.yaml").write_text(text.replace(f"- {old}\n", f"- {new}\n"))
+
+
+def test_an_earlier_sweep_s_jobs_in_a_reused_sweep_folder_are_left_out(sweep, caplog):
+    """The same hydra.sweep.dir re-used with a smaller grid: job 2 of the earlier sweep was
+    aggregated (and printed) as this sweep's, without a word."""
+    from pipeline.aggregate import stale_jobs
+
+    assert stale_jobs(sweep) == []
+    _replan(sweep, "noise.level=0,0.05,0.1", "noise.level=0,0.05")
+    assert stale_jobs(sweep) == [sweep / "2"]
+    _, per_job = aggregate(sweep)
+    assert per_job["job"].to_list() == ["0", "1"] and per_job["noise.level"].to_list() == [0.0, 0.05]
+    (line,) = [r.getMessage() for r in caplog.records if "no jobs of this sweep" in r.getMessage()]
+    assert "1 job folder(s)" in line and "plans 2" in line and "left out: 2;" in line and "hydra.sweep.dir" in line
+    proc = _cli(sweep)
+    assert proc.returncode == 0 and "left out: 2;" in proc.stderr and proc.stdout.count("│ 2 ") == 0
+
+
+def test_a_job_folder_with_other_values_than_the_plan_s_is_left_out(sweep, caplog):
+    """A job folder of an earlier sweep whose number this sweep plans but did not start (its
+    overrides are not the plan's): left out as stale, and its job named as never started."""
+    _replan(sweep, "noise.level=0,0.05,0.1", "noise.level=0,0.07,0.1")
+    _, per_job = aggregate(sweep)
+    assert per_job["job"].to_list() == ["0", "2"]
+    assert "left out: 1;" in caplog.text and "never started (no job folder), left out: 1" in caplog.text

@@ -944,3 +944,15 @@ def test_a_rebuild_finds_run_folders_anywhere_under_paths_out(tmp_path):
     assert _without_time(R.read_runs(out)).equals(_without_time(before))
     Paths.under(out).run_table.write_bytes(b"")  # the automatic heal finds them too
     assert _without_time(R.read_runs(out)).equals(_without_time(before))
+
+
+def test_runs_of_a_sweep_leave_out_an_earlier_sweep_s_jobs_in_the_same_folder(out):
+    """`runs --sweep` listed job 1 of an earlier, larger sweep into the same hydra.sweep.dir
+    beside this sweep's job 0; now left out with a warning naming it."""
+    sweep = _sweep(out)
+    text = (out / sweep / "multirun.yaml").read_text()
+    (out / sweep / "multirun.yaml").write_text(text.replace("- noise.level=0,0.1\n", "- noise.level=0\n"))
+    proc = _cli(out, "--sweep", sweep, "--columns", "run_id", "--format", "csv")
+    assert proc.returncode == 0 and proc.stdout.split() == ["run_id", f"{sweep}/0"]
+    assert proc.stderr.count("\n") == 1 and "no jobs of this sweep" in proc.stderr and "left out: 1;" in proc.stderr
+    assert len(R.read_runs(out)) == 3  # the table keeps the earlier run's row
