@@ -34,7 +34,7 @@ from hydra.experimental.callback import Callback
 
 from pipeline import io
 from pipeline import paths as P
-from pipeline.runs import param_frame, parse_overrides
+from pipeline.runs import param_frame, parse_overrides, run_params
 
 log = logging.getLogger("pipeline")
 
@@ -177,7 +177,7 @@ def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
             # a damaged file (truncated, edited, half-copied): left out, with a warning
             damaged.append(f"{job_id} ({type(e).__name__})")
             continue
-        params.append({"job": job_id, **parse_overrides(summary.get("overrides", []))})
+        params.append({"job": job_id, **run_params(summary.get("overrides", []), job)})
         trials.append(metrics.with_columns(pl.lit(job_id).alias("job")))
         for entry in entries:
             row = {"job": job_id}

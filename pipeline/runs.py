@@ -136,9 +136,65 @@ def parse_overrides(overrides) -> dict[str, Any]:
     return out
 
 
-def param_columns(overrides) -> dict[str, Any]:
-    """The ``param.<key>`` values of a run's overrides (paths.* and hydra.* left out)."""
-    return {f"{PARAM}{k}": v for k, v in parse_overrides(overrides).items() if k.split(".")[0] not in _NOT_PARAMS}
+def _interpolation(value) -> bool:
+    return isinstance(value, str) and "${" in value
+
+
+def run_params(overrides, run_dir: str | Path | None = None) -> dict[str, Any]:
+    """`parse_overrides` of a run's overrides, each interpolation (``model.sigma2=${model.gamma}``,
+    ``name=s${seed}``) replaced by the value the run ran with: from its resolved config.yaml, else
+    from Hydra's .hydra/config.yaml where that resolves; kept as text where neither tells (no
+    `run_dir`, a run that failed before writing its config)."""
+    params = parse_overrides(overrides)
+    if run_dir is None or not any(_interpolation(v) for v in params.values()):
+        return params
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+
+    configs = []
+    for f in (Path(run_dir) / P.RUN_CONFIG, Path(run_dir) / ".hydra" / "config.yaml"):
+        try:
+            configs.append(OmegaConf.load(f)) if f.is_file() else None
+        except Exception:  # noqa: BLE001 - an unreadable config tells nothing
+            pass
+    for key, value in params.items():
+        for cfg in configs if _interpolation(value) else ():
+            try:
+                found = OmegaConf.select(cfg, key.split("@")[0])
+            except Exception:  # noqa: BLE001 - an interpolation only Hydra resolves (${hydra:...})
+                continue
+            if isinstance(found, ListConfig):
+                found = OmegaConf.to_container(found, resolve=True)
+            if found is not None and not isinstance(found, DictConfig) and not _interpolation(found):
+                params[key] = found
+                break
+    return params
+
+
+def param_columns(overrides, run_dir: str | Path | None = None) -> dict[str, Any]:
+    """The ``param.<key>`` values of a run's overrides (paths.* and hydra.* left out), an
+    interpolation as the run resolved it (`run_params`)."""
+    return {f"{PARAM}{k}": v for k, v in run_params(overrides, run_dir).items()
+            if k.split(".")[0] not in _NOT_PARAMS}
+
+
+def as_typed(override: str) -> str:
+    """An override as typed: Hydra's basic sweeper hands each job an interpolation escaped by
+    its grammar (``model.sigma2=$\\{model.gamma\\}`` for ``model.sigma2=${model.gamma}``); that
+    escaping is undone. Any other override is returned as it is."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    key, eq, text = override.partition("=")
+    if not eq or "\\" not in text:
+        return override
+    try:
+        o = OverridesParser.create().parse_override(override)
+        value = None if o.is_sweep_override() else o.value()
+        escaped = o.get_value_element_as_str() if _interpolation(value) else None
+    except Exception:  # noqa: BLE001 - not Hydra's grammar: as it is
+        return override
+    if escaped == text:  # exactly Hydra's escaping of the value
+        return f"{key}={value}"
+    return override
 
 
 def sweep_id(run_dir: str | Path, out: str | Path) -> str | None:
@@ -218,10 +274,10 @@ def table_rows(summary: dict | None, provenance: dict | None, run_dir: str | Pat
         "duration_s": duration,
         "sweep_id": sweep_id(run_dir, out),
         "experiment": doc.get("experiment", prov.get("experiment")),
-        "overrides": " ".join(overrides),
+        "overrides": " ".join(as_typed(o) for o in overrides),
         "git_revision": git.get("revision"), "git_dirty": git.get("dirty"),
         "run_dir": str(run_dir),
-        **param_columns(overrides),
+        **param_columns(overrides, run_dir),
     }
     hashes = prov.get("config_hash") or {}
     tasks = prov.get("tasks") or {}

@@ -956,3 +956,23 @@ def test_runs_of_a_sweep_leave_out_an_earlier_sweep_s_jobs_in_the_same_folder(ou
     assert proc.returncode == 0 and proc.stdout.split() == ["run_id", f"{sweep}/0"]
     assert proc.stderr.count("\n") == 1 and "no jobs of this sweep" in proc.stderr and "left out: 1;" in proc.stderr
     assert len(R.read_runs(out)) == 3  # the table keeps the earlier run's row
+
+
+def test_an_interpolation_override_is_stored_as_the_run_resolved_it(tmp_path):
+    """`-m model.gamma=0.8,0.9 'model.sigma2=${model.gamma}'`: the jobs ran with sigma2 0.8 and
+    0.9, but their param column and the aggregate held the text ${model.gamma} (a single run
+    0.8), and the overrides column Hydra's escaping $\\{model.gamma\\}."""
+    out = tmp_path / "out"
+    run_pipeline(out, *TINY, "model.gamma=0.8", "model.sigma2=${model.gamma}")
+    run_pipeline(out, *TINY, "model.gamma=0.8,0.9", "model.sigma2=${model.gamma}", "name=s${seed}", multirun=True)
+    runs = R.read_runs(out).sort("run_id")
+    jobs, single = runs.filter(pl.col("sweep_id").is_not_null()), runs.filter(pl.col("sweep_id").is_null())
+    assert runs.schema["param.model.sigma2"] == pl.Float64
+    assert jobs["param.model.sigma2"].to_list() == [0.8, 0.9] and single["param.model.sigma2"].to_list() == [0.8]
+    assert jobs["param.name"].to_list() == ["s0", "s0"] and jobs["label"].to_list() == ["s0", "s0"]
+    for text in jobs["overrides"]:
+        assert "model.sigma2=${model.gamma}" in text and "name=s${seed}" in text and "\\" not in text
+    assert _without_time(R.scan(out)).equals(_without_time(runs))  # a rebuild agrees
+    (folder,) = out.glob("multirun/*/*")
+    per_job = pl.read_parquet(folder / "aggregate_summary.parquet")
+    assert per_job["model.sigma2"].to_list() == [0.8, 0.9] and per_job["name"].to_list() == ["s0", "s0"]
