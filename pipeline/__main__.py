@@ -209,11 +209,16 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
         todo = jobs(overrides)
         for job in todo:
             _check_groups(job)
+        fixed = [o.input_line for o in parsed if not o.is_sweep_override()]
         if multirun:  # an experiment's own sweep, as Hydra runs it (its values checked as well)
-            todo = jobs(overrides + _sweeper_overrides([o.input_line for o in parsed if not o.is_sweep_override()],
-                                                       overrides))
+            own = _sweeper_overrides(fixed, overrides)
+            if any(o.is_sweep_override() and _config.group_options(o.key_or_group) for o in parsed):
+                _dropped_grids(todo, own, overrides)
+            todo = jobs(overrides + own)
             for job in todo:
                 _check_groups(job)
+        else:
+            _grid_without_m(fixed, overrides)
     except OverrideParseException as e:
         _fail(_parse_error(overrides, e))
     except _config.ConfigError as e:
@@ -263,6 +268,57 @@ def _sweeper_overrides(fixed: list[str], overrides: list[str]) -> list[str]:
     params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
     given = _config.override_keys(overrides)
     return [f"{k}={v}" for k, v in params.items() if str(k) not in given]
+
+
+def _grid_source(overrides: list[str]) -> str:
+    """The override that brought a config file's sweep (+experiment=NAME), or 'the config'."""
+    return next((o for o in overrides if o.lstrip("+~").partition("=")[0] == "experiment"), "the config")
+
+
+def _grid_without_m(fixed: list[str], overrides: list[str]) -> None:
+    """A config file's own sweep (hydra.sweeper.params, e.g. +experiment=fig4_noise) runs with -m
+    only: without it Hydra runs one job at the swept keys' defaults, so it is refused, as a
+    command-line sweep without -m is."""
+    try:
+        own = _sweeper_overrides(fixed, overrides)
+    except _config.ConfigError:
+        return  # (the checks of the job say why it does not compose)
+    if own:
+        keys = ", ".join(o.split("=", 1)[0] for o in own)
+        _fail(f"{_grid_source(overrides)} sweeps {keys} (its hydra.sweeper.params, {len(jobs(overrides + own))} "
+              f"jobs): add -m to run the sweep, or give {own[0].split('=', 1)[0]}=VALUE for one run")
+
+
+def _dropped_grids(todo: list[list[str]], swept: list[str], overrides: list[str]) -> None:
+    """A sweep over config files (-m '+experiment=fig4_noise,fig3') whose files have sweeps of
+    their own: Hydra's sweeper reads hydra.sweeper.params once, from the config without the
+    command line's sweeps, so a swept file's own grid would not run (its job takes the swept
+    keys' defaults). Refused, naming the file, the keys and the fix. `swept`: the sweep Hydra
+    does run (`_sweeper_overrides`)."""
+    from omegaconf import OmegaConf
+
+    given = _config.override_keys(overrides)
+    hydras = {o.split("=", 1)[0]: o.split("=", 1)[1] for o in swept}
+    for job in todo:
+        try:
+            params = OmegaConf.select(_config.compose(job, hydra=True), "hydra.sweeper.params") or {}
+        except _config.ConfigError:
+            continue  # (the checks of each job say why it does not compose)
+        dropped = [str(k) for k, v in params.items() if str(k) not in given and hydras.get(str(k)) != str(v)]
+        if dropped:
+            group = next((o for o in job if o in _swept_values(overrides, job)), _grid_source(job))
+            _fail(f"{group} has a sweep of its own ({', '.join(dropped)}, hydra.sweeper.params), which Hydra does "
+                  f"not run inside a sweep over config files (it reads the grid once, before the sweep): run "
+                  f"-m {group} on its own, or sweep {dropped[0]} on the command line")
+
+
+def _swept_values(overrides: list[str], job: list[str]) -> list[str]:
+    """The overrides of `job` that come from a sweep of the command line (key=value of a=1,2)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    swept = {o.get_key_element() for o in OverridesParser.create().parse_overrides(overrides)
+             if o.is_sweep_override()}
+    return [o for o in job if o.partition("=")[0] in swept]
 
 
 def _parse_error(overrides: list[str], error: Exception) -> str:

@@ -138,3 +138,27 @@ def test_a_boolean_model_switch_takes_true_false_and_an_interpolation(monkeypatc
     for override in ("model.normalise_weights=false", "model.stop_on_cycle=True",
                      "model.stop_on_cycle=${model.normalise_weights}"):
         assert "nothing was run" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, override)
+
+
+# =============================================================================================
+# 7. An experiment's own sweep (hydra.sweeper.params) runs with -m, and not inside a sweep of experiments
+# =============================================================================================
+
+
+def test_an_experiment_with_a_sweep_of_its_own_needs_minus_m(monkeypatch, capsys, tmp_path):
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "+experiment=fig4_noise",
+            needles=["+experiment=fig4_noise sweeps noise.level", "6 jobs", "add -m"])
+    assert "(1 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "+experiment=fig4_noise",
+                                  "noise.level=0.1")
+    assert "(6 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "+experiment=fig4_noise")
+
+
+def test_a_sweep_over_experiments_that_would_drop_an_experiments_own_sweep_is_refused(monkeypatch, capsys, tmp_path):
+    """Hydra's sweeper reads hydra.sweeper.params once, without the command line's sweeps: the
+    fig4_noise job of -m +experiment=fig4_noise,fig3 would run noise.level at its default."""
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "+experiment=fig4_noise,fig3",
+            needles=["+experiment=fig4_noise has a sweep of its own (noise.level", "-m +experiment=fig4_noise"])
+    # the grid's key swept on the command line: nothing is dropped (2 experiments x 2 levels)
+    assert "(4 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "+experiment=fig4_noise,fig3",
+                                  "noise.level=0,0.1")
+    assert "(2 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "task=pendulum,door_push")
