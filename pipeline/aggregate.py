@@ -151,6 +151,18 @@ def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
     """(per-trial rows, per-job summary rows) of a sweep's finished jobs, also written there.
     A job's ``policy`` and ``evaluation`` columns stay relative to its own folder
     (``<folder>/<job>/policies/...``)."""
+    per_trial, per_job, _ = _aggregate(folder)
+    return per_trial, per_job
+
+
+def _swept(params: list[dict]) -> list[str]:
+    """The keys of the jobs' overrides whose values differ between the jobs, in order."""
+    keys = dict.fromkeys(k for p in params for k in p if k != "job")
+    return [k for k in keys if len({json.dumps(p.get(k), sort_keys=True, default=str) for p in params}) > 1]
+
+
+def _aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame, list[str]]:
+    """`aggregate`, and the swept keys (`_swept`)."""
     folder = Path(folder)
     jobs = sweep_jobs(folder)
     orphans = folders_without_hydra(folder, jobs)
@@ -210,7 +222,7 @@ def aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame]:
     per_job = per_job.select("job", *[c for c in per_job.columns if c != "job"])
     io.write_parquet(folder / P.AGGREGATE, per_trial)
     io.write_parquet(folder / P.AGGREGATE_SUMMARY, per_job)
-    return per_trial, per_job
+    return per_trial, per_job, _swept(params)
 
 
 class AggregateCallback(Callback):
@@ -219,20 +231,21 @@ class AggregateCallback(Callback):
     def on_multirun_end(self, config, **kwargs) -> None:
         folder = Path(config.hydra.sweep.dir)
         try:
-            _, per_job = aggregate(folder)
+            _, per_job, swept = _aggregate(folder)
         except AggregateError as e:
             log.warning(f"aggregate: {e}")
             return
-        _print(per_job)
+        _print(per_job, swept)
         print(f"sweep aggregate: {folder / P.AGGREGATE}")
 
 
-def _print(per_job: pl.DataFrame) -> None:
-    """The headline columns of a sweep: job, label, the swept keys, the metrics."""
+def _print(per_job: pl.DataFrame, swept=()) -> None:
+    """The headline columns of a sweep: job, label, the swept keys (the dotted columns that
+    vary, and the keys of `swept`: seed, experiment, task, ...), the metrics."""
     show = [c for c in ("job", "label", "trials", "cost_mean", "cost_sd", "t_up_mean", "t_up_sd",
                         "success_rate", "td_rmse_heldout") if c in per_job.columns
             and per_job[c].null_count() < len(per_job)]  # (a task on a user's file has no cost)
-    varying = [c for c in per_job.columns if "." in c and not c.startswith("paths.")
+    varying = [c for c in per_job.columns if ("." in c or c in swept) and not c.startswith("paths.")
                and per_job[c].n_unique() > 1]  # the swept keys, as typed (1e-06, not 0.000)
     table = per_job.with_columns(pl.col(c).map_elements(lambda v: f"{v:g}", return_dtype=pl.Utf8)
                                  for c in varying if per_job[c].dtype.is_float())
@@ -246,11 +259,11 @@ def main(argv=None) -> int:
     parser.add_argument("folder", help="a multirun folder (hydra.sweep.dir)")
     args = parser.parse_args(argv)
     try:
-        per_trial, per_job = aggregate(args.folder)
+        per_trial, per_job, swept = _aggregate(args.folder)
     except AggregateError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    _print(per_job)
+    _print(per_job, swept)
     print(Path(args.folder) / P.AGGREGATE)
     return 0
 

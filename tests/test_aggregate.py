@@ -180,3 +180,19 @@ def test_a_job_folder_with_other_values_than_the_plan_s_is_left_out(sweep, caplo
     _, per_job = aggregate(sweep)
     assert per_job["job"].to_list() == ["0", "2"]
     assert "left out: 1;" in caplog.text and "never started (no job folder), left out: 1" in caplog.text
+
+
+def test_the_printed_sweep_table_shows_undotted_swept_keys(sweep):
+    """seed=0,1 or +experiment=A,B: the closing table (and the command line) left out every
+    swept key without a dot, so its rows looked like repeats."""
+    from pipeline.aggregate import _aggregate
+
+    for job, seed in (("0", 0), ("1", 1), ("2", 1)):
+        doc = json.loads((sweep / job / "summary.json").read_text())
+        doc["overrides"] += [f"seed={seed}", f"+experiment=e{job}", "+tag=same"]
+        (sweep / job / "summary.json").write_text(json.dumps(doc))
+    _, _, swept = _aggregate(sweep)
+    assert swept == ["noise.level", "seed", "experiment"]  # not the keys that are the same in every job
+    header = next(line for line in _cli(sweep).stdout.splitlines() if "job" in line)
+    assert [c.strip() for c in header.strip("│ ").split("┆")][:5] == ["job", "label", "noise.level", "seed", "experiment"]
+    assert "tag" not in header
