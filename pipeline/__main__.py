@@ -242,7 +242,47 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
             _fail(f"the command line does not compose: {str(e).splitlines()[0] if str(e) else type(e).__name__}: "
                   "check the overrides (key=value; see python -m pipeline --hydra-help)")
         cfgs.append(cfg)
+    if multirun:
+        try:
+            _check_sweep_subdir(overrides, cfgs)
+        except _config.ConfigError as e:
+            _fail(str(e))
     return cfgs
+
+
+# An interpolation of Hydra's that differs from job to job of a sweep
+_PER_JOB = re.compile(r"\$\{\s*hydra[.:]\s*job\.(num|id|override_dirname)\s*\}")
+
+
+def _check_sweep_subdir(overrides: list[str], cfgs: list) -> None:
+    """hydra.sweep.subdir, when given, must be a folder inside hydra.sweep.dir and one of its own
+    per job (Hydra writes each job to sweep.dir/subdir: a constant put every job in one folder,
+    each replacing the one before, and ../ or an absolute path wrote outside paths.out)."""
+    from omegaconf import OmegaConf
+
+    given = [o for o in overrides if o.lstrip("+~").partition("=")[0] == "hydra.sweep.subdir"]
+    if not given:
+        return
+    arg = given[-1]
+    parsed = _value(arg)
+    value = arg.partition("=")[2] if parsed is None else str(parsed)
+    fix = "leave it out (default: ${hydra.job.num}) or give e.g. hydra.sweep.subdir=job_${hydra.job.num}"
+    shape = Path(re.sub(r"\$\{[^}]*\}", "x", value))
+    if not value.strip() or shape.is_absolute() or ".." in shape.parts:
+        raise _config.ConfigError(f"hydra.sweep.subdir must be a relative folder inside hydra.sweep.dir, got "
+                                  f"{value!r}: {fix}")
+    if _PER_JOB.search(value) or len(cfgs) < 2:
+        return
+    names = []
+    for cfg in cfgs:  # an interpolation of the job's own config (${seed} in a seed sweep) may do
+        try:
+            probe = OmegaConf.create({**OmegaConf.to_container(cfg, resolve=False), "_subdir": value})
+            names.append(str(probe._subdir))
+        except Exception:  # noqa: BLE001 - Hydra's own interpolations (${hydra.job.name}, ...): not per job
+            names.append(None)
+    if None in names or len(set(names)) < len(names):
+        raise _config.ConfigError(f"hydra.sweep.subdir must differ from job to job of the sweep, got {value!r} (the "
+                                  f"jobs would write one folder, each replacing the one before): {fix}")
 
 
 def _config_mode(fixed: list[str]) -> str | None:

@@ -162,3 +162,27 @@ def test_a_sweep_over_experiments_that_would_drop_an_experiments_own_sweep_is_re
     assert "(4 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "+experiment=fig4_noise,fig3",
                                   "noise.level=0,0.1")
     assert "(2 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "task=pendulum,door_push")
+
+
+# =============================================================================================
+# 8. hydra.sweep.subdir: a folder of its own per job, inside the sweep's folder
+# =============================================================================================
+
+
+@pytest.mark.parametrize("subdir, needle", [
+    ("same", "must differ from job to job"),
+    ("j_${trials}", "must differ from job to job"),
+    ("../../../escaped/${hydra.job.num}", "must be a relative folder inside hydra.sweep.dir"),
+    ("/tmp/elsewhere/${hydra.job.num}", "must be a relative folder inside hydra.sweep.dir"),
+])
+def test_a_sweep_subdir_shared_by_the_jobs_or_outside_the_sweep_is_refused(monkeypatch, capsys, tmp_path,
+                                                                          subdir, needle):
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "seed=0,1", f"hydra.sweep.subdir={subdir}",
+            needles=[needle, "hydra.sweep.subdir=job_${hydra.job.num}"])
+
+
+@pytest.mark.parametrize("subdir", ["job_${hydra.job.num}", "${hydra.job.override_dirname}", "s${seed}",
+                                    "${hydra:job.num}"])
+def test_a_sweep_subdir_of_its_own_per_job_passes(monkeypatch, capsys, tmp_path, subdir):
+    assert "(2 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "seed=0,1",
+                                  f"hydra.sweep.subdir={subdir}")
