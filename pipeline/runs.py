@@ -687,13 +687,32 @@ def quote_dotted(frame: pl.DataFrame, where: str) -> str:
     return _SQL_PART.sub(quoted, where)
 
 
+def _valued(frame: pl.DataFrame, name: str) -> pl.DataFrame:
+    """The finished runs' rows of `frame` that hold a value (not null, not NaN) of column `name`."""
+    ok = (pl.col("status") == "ok") & pl.col(name).is_not_null()
+    return frame.filter(ok & ~pl.col(name).is_nan() if frame[name].dtype == pl.Float64 else ok)
+
+
+def no_value(frame: pl.DataFrame, name: str, what: str) -> UsageError:
+    """The one-line error for a metric that no finished run of `frame` holds: the runs read and
+    the metrics they do hold."""
+    ok = frame.filter(pl.col("status") == "ok")
+    ids = list(dict.fromkeys(ok["run_id"].to_list()))
+    read = ", ".join(ids[:5]) + (f", ... ({len(ids)} in all)" if len(ids) > 5 else "")
+    held = [c for c in METRICS if c in frame.columns and not _valued(frame, c).is_empty()]
+    return UsageError(f"{what}: no run has a value of {name} ({len(ids)} finished run(s) read"
+                      + (f": {read}" if ids else f" of {frame['run_id'].n_unique()}") + "); give a metric they hold"
+                      + (f", e.g. {', '.join(held)}" if held else ""))
+
+
 def best(frame: pl.DataFrame, metric: str, maximise: bool = False) -> pl.DataFrame:
     """Per sweep and task label, the finished run with the lowest `metric` (highest if
-    `maximise`). Single runs (sweep_id null) count as one group per label."""
+    `maximise`). Single runs (sweep_id null) count as one group per label. A UsageError if
+    rows are given and no finished one holds a value of `metric`."""
     metric = column(frame, metric)
-    ok = frame.filter((pl.col("status") == "ok") & pl.col(metric).is_not_null() & ~pl.col(metric).is_nan()
-                      if frame[metric].dtype == pl.Float64 else
-                      (pl.col("status") == "ok") & pl.col(metric).is_not_null())
+    ok = _valued(frame, metric)
+    if ok.is_empty() and not frame.is_empty():
+        raise no_value(frame, metric, f"--best {metric.removeprefix(PARAM)}")
     ranked = ok.with_row_index("_order").sort(metric, descending=maximise, maintain_order=True)
     return (ranked.group_by("sweep_id", "label", maintain_order=True).first()
             .sort("_order").drop("_order").select(frame.columns))
@@ -883,13 +902,15 @@ def plot_sweep(frame: pl.DataFrame, sweep: str, x: str, y: str, out: str | Path,
     import matplotlib.pyplot as plt
 
     out = Path(out).resolve()
-    sweep_key, rows = _sweep_rows(frame, sweep, out)
-    rows = rows.filter(pl.col("status") == "ok")
+    sweep_key, everything = _sweep_rows(frame, sweep, out)
+    rows = everything.filter(pl.col("status") == "ok")
     xc, yc = column(rows, x), column(rows, y)
     if not rows[yc].dtype.is_numeric():
         numbers = [c for c in (*METRICS, "duration_s") if c in rows.columns]
         raise UsageError(f"--y {y}: {yc} holds {rows[yc].dtype} values, not numbers, so there is no metric to "
                          f"draw; give a numeric column, e.g. {', '.join(numbers)}")
+    if _valued(rows, yc).is_empty():  # an empty figure otherwise
+        raise no_value(everything, yc, f"plot: sweep {sweep_key}")
     swept = [c.removeprefix(PARAM) for c in rows.columns if c.startswith(PARAM) and rows[c].n_unique() > 1]
     if len(rows) > 1 and rows[xc].n_unique() < 2:
         raise UsageError(f"--x {x}: it has one value in sweep {sweep_key}, so there is nothing to draw against "

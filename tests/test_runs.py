@@ -976,3 +976,23 @@ def test_an_interpolation_override_is_stored_as_the_run_resolved_it(tmp_path):
     (folder,) = out.glob("multirun/*/*")
     per_job = pl.read_parquet(folder / "aggregate_summary.parquet")
     assert per_job["model.sigma2"].to_list() == [0.8, 0.9] and per_job["name"].to_list() == ["s0", "s0"]
+
+
+@pytest.mark.parametrize("command", ["plot", "best"])
+def test_a_metric_no_run_holds_is_one_line_not_an_empty_figure(tmp_path, capsys, monkeypatch, command):
+    """plot --y open_time_mean (null in every run: a pendulum metric) wrote an empty figure and
+    --best printed an empty table, both exit 0."""
+    rows = [{"run_id": f"m/s/{i}", "sweep_id": "m/s", "label": "x", "status": "ok", "param.noise.level": lv,
+             "cost_mean": i * 0.1, "open_time_mean": float("nan") if i else None} for i, lv in enumerate((0.0, 0.1))]
+    rows.append({"run_id": "m/s/2", "sweep_id": "m/s", "label": "x", "status": "failed", "open_time_mean": 1.0})
+    monkeypatch.setattr(R, "read_runs", lambda out: R.to_frame(rows))
+    args = {"plot": ["plot", "m/s", "--x", "noise.level", "--y", "open_time_mean", "-o", str(tmp_path / "f")],
+            "best": ["--best", "open_time_mean"]}[command]
+    assert R.main(["--out", str(tmp_path), *args]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert err.startswith("error: ") and "\n" not in err and captured.out == ""
+    assert "no run has a value of open_time_mean (2 finished run(s) read: m/s/0, m/s/1)" in err
+    assert "e.g. cost_mean" in err
+    assert list(tmp_path.iterdir()) == []  # no figure
+    assert len(R.best(R.to_frame(rows)[:0], "open_time_mean")) == 0  # no rows: nothing to say
