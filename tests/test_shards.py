@@ -277,3 +277,116 @@ def test_a_shard_that_is_no_parquet_file_says_so(tmp_path):
     (folder / "part-002.parquet").write_text("episode,step\n0,0\n")  # a CSV renamed
     with pytest.raises(DatasetError, match=r"part-002.parquet: not a Parquet file \(it starts with b'epis'"):
         shards.inspect(shards.shard_paths(folder))
+
+
+# =============================================================================================
+# Shards compared as the reader reads them; errors that name what differs
+# =============================================================================================
+
+
+def rewrite(path, edit):
+    """The shard at `path` rewritten by pyarrow with edit(table) (its lwlspi metadata kept)."""
+    t = pq.read_table(path)
+    pq.write_table(edit(t).replace_schema_metadata(t.schema.metadata), path)
+
+
+def test_shards_the_reader_casts_to_one_schema_give_the_same_fit(tmp_path):
+    """Columns in another order, an int32 episode, a float32 cost or time in one shard: each such
+    shard passes read_dataset alone (cast to the documented types), so the folder is accepted (it
+    was refused as "its schema differs" with two full column lists). Columns are compared by
+    name, after the reader's casts: an int32 episode holds the same ids, so the fit is the same
+    bytes as the plain folder's."""
+    tr = transitions()
+    plain = write_shards(tmp_path / "plain", tr, [100, 380])
+    mixed = write_shards(tmp_path / "mixed", tr, [100, 380])
+    rewrite(mixed / "part-001.parquet", lambda t: t.select(t.column_names[::-1]))  # order only
+    rewrite(mixed / "part-002.parquet", lambda t: t.set_column(0, "episode", t.column("episode").cast(pa.int32())))
+    policies = {}
+    for name, folder in (("plain", plain), ("mixed", mixed)):
+        cfg = config.compose([f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={folder}", "noise.level=0"])
+        config.check(cfg)
+        shards.validate(shards.shard_paths(folder))
+        (res,) = run_experiment(cfg).tasks
+        policies[name] = res.entries[0]["fit"].file("policy.npz").read_bytes()
+    assert policies["mixed"] == policies["plain"]
+    f32 = write_shards(tmp_path / "f32", tr, [100, 380])
+    i = pq.read_schema(f32 / "part-001.parquet").names.index("cost")
+    rewrite(f32 / "part-001.parquet", lambda t: t.set_column(i, "cost", t.column("cost").cast(pa.float32())))
+    assert shards.validate(shards.shard_paths(f32)) == {"n_rows": len(tr), "n_episodes": 4}
+    assert shards.inspect(shards.shard_paths(f32))["n_rows"] == len(tr)
+
+
+def test_shards_whose_columns_really_differ_are_named_by_column(tmp_path, monkeypatch, capsys):
+    """A column only some shards have, or the same extra column in types the reader does not
+    cast to one, or a type the reader refuses: one line naming the column (and both types)."""
+    tr = transitions()
+    folder = write_shards(tmp_path / "logs", tr, [300])
+    second = folder / "part-001.parquet"
+    rewrite(second, lambda t: t.append_column("note", pa.array(["x"] * t.num_rows)))
+    with pytest.raises(DatasetError, match=r"part-001.parquet: its schema differs from the first shard "
+                       r".*part-000.parquet: column 'note' is not in the first shard; fix: write every "
+                       r"shard with the same columns$"):
+        shards.inspect(shards.shard_paths(folder))
+    rewrite(folder / "part-000.parquet", lambda t: t.append_column("note", pa.array(np.arange(t.num_rows))))
+    code, err = cli(monkeypatch, capsys, f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={folder}")
+    assert code == 2 and len(err) == 1, err
+    assert "column 'note' is string (first shard: int64)" in err[0] and "fix: write the column 'note' " \
+        "with one type in every shard" in err[0], err
+    assert "[(" not in err[0], err  # no column lists
+    rewrite(second, lambda t: t.drop_columns(["note"]))
+    with pytest.raises(DatasetError, match=r"part-001.parquet: .*: no column 'note' \(the first shard has it\)"):
+        shards.inspect(shards.shard_paths(folder))
+    rewrite(second, lambda t: t.append_column("note", pa.array(np.arange(t.num_rows))).set_column(
+        t.column_names.index("cost"), "cost", pa.array(["1"] * t.num_rows)))
+    with pytest.raises(DatasetError, match=r"part-001.parquet, column 'cost': expected float64, found string"):
+        shards.inspect(shards.shard_paths(folder))  # the reader's own error, before any stage
+
+
+def test_a_folder_with_shards_only_in_subfolders_suggests_the_glob_that_reads_them(tmp_path):
+    """A Hive layout (folder/episode_group=0/part.parquet) was "the folder holds no .parquet
+    shard". The line counts them and gives the ** glob, which reads them."""
+    tr = transitions()
+    hive = tmp_path / "hive"
+    edges = [0, 300, 600]
+    for g, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        (hive / f"episode_group={g}").mkdir(parents=True)
+        write_dataset(hive / f"episode_group={g}" / "part.parquet", rows(tr, a, b), META)
+    with pytest.raises(DatasetError) as info:
+        shards.shard_paths(hive)
+    msg = str(info.value)
+    assert "subfolders hold 2 .parquet file(s) (e.g. episode_group=0/part.parquet)" in msg, msg
+    suggested = msg.split("data.path='")[1].split("'")[0]
+    assert suggested == f"{hive}/**/*.parquet"
+    paths = shards.shard_paths(suggested)
+    assert [p.parent.name for p in paths] == ["episode_group=0", "episode_group=1"]
+    assert shards.validate(paths)["n_rows"] == len(tr)
+    with pytest.raises(ConfigError, match=r"subfolders hold 2 .parquet file\(s\)"):
+        config.check(config.compose([f"paths.out={tmp_path / 'out'}", *FIT, f"data.path={hive}"]))
+
+
+def test_an_episode_coming_back_names_the_shards_between_and_the_name_order(tmp_path):
+    """Names not zero-padded (part-0 ... part-10, cut inside episodes): part-10 sorts between
+    part-1 and part-2. The line names the earlier shard and the one in between, says the order
+    is the names' as strings and suggests zero-padding, which then reads."""
+    tr = transitions(n_episodes=4, n_steps=50)
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    cuts = np.linspace(0, len(tr), 12).astype(int)  # 11 shards, cut inside episodes
+    for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
+        write_dataset(folder / f"part-{i}.parquet", rows(tr, a, b), META)
+    with pytest.raises(DatasetError) as info:
+        shards.validate(shards.shard_paths(folder))
+    msg = str(info.value)
+    assert "part-2.parquet, column 'episode': episode 0 also appears in the earlier shard part-1.parquet, " \
+        "with 1 shard(s) in between (part-10.parquet)" in msg, msg
+    assert "sorted as strings" in msg and "fix: zero-pad the numbers (part-2.parquet -> part-00002.parquet)" in msg, msg
+    for p in folder.iterdir():
+        p.rename(folder / f"part-{int(p.stem.split('-')[1]):05d}.parquet")
+    assert shards.validate(shards.shard_paths(folder)) == {"n_rows": len(tr), "n_episodes": 4}
+    write_dataset(folder / "part-00011.parquet", rows(tr, 0, 10), META)  # padded: no name hint
+    with pytest.raises(DatasetError) as info:
+        shards.validate(shards.shard_paths(folder))
+    msg = str(info.value)
+    assert "episode 0 also appears in the earlier shard part-00002.parquet, with 8 shard(s) in between " \
+        "(part-00003.parquet, part-00004.parquet, part-00005.parquet and 5 more); fix: keep each " \
+        "episode's rows contiguous, in shard order" in msg, msg

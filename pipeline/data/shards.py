@@ -3,11 +3,12 @@
 A big log is often written as many files: ``logs/part-00000.parquet``, ``part-00001``, ...
 Each shard is a dataset file of its own (`pipeline.data.dataset` format, with its
 ``lwlspi.dataset`` metadata), and the dataset is their rows in the order of the file names
-(sorted as strings: zero-pad the numbers). Every shard has the same columns and the same
-n_obs, n_act, n_state, action_bounds and sample_period; an episode may run on from the end of
-one shard into the start of the next, but may not come back later.
+(sorted as strings: zero-pad the numbers). Every shard has the same columns (by name, in the
+types read_dataset casts them to: an int32 episode or a float32 cost is read as int64 / float64)
+and the same n_obs, n_act, n_state, action_bounds and sample_period; an episode may run on
+from the end of one shard into the start of the next, but may not come back later.
 
-    paths = shard_paths("logs/")                # or "logs/part-*.parquet"
+    paths = shard_paths("logs/")                # or "logs/part-*.parquet", "logs/**/*.parquet"
     meta = inspect(paths)                       # footers only: shapes, bounds, equal schemas
     validate(paths)                             # each shard read and checked, one at a time
     for y, u, y_next, j, terminal, w in learner_chunks(paths)(): ...
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import glob
 import os
+import re
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -43,6 +45,12 @@ from pipeline.data.dataset import (
     read_metadata,
     write_dataset,
 )
+
+# The reader's own type checks and casts, applied to a shard's footer (an empty table of its
+# schema), so that shards are compared as read_dataset reads them. Private to dataset.py, which is
+# a stage source of every task: make them public there at the next change that re-keys it.
+from pipeline.data.dataset import _check_table as _check_types
+from pipeline.data.dataset import _documented_types as _read_types
 
 SHARD_NAME = "shard-{:05d}.parquet"  # a shard's name inside a cache entry
 BATCH_ROWS = 1 << 16                 # rows per chunk read for the fit and the diagnostics
@@ -74,6 +82,15 @@ def shard_paths(spec: str | os.PathLike) -> list[Path]:
     pattern = os.path.join(glob.escape(text), "*.parquet") if folder else text
     paths = [Path(p) for p in sorted(glob.glob(pattern, recursive=True))]
     if not paths and folder:
+        deeper = os.path.join(glob.escape(text), "**", "*.parquet")
+        nested = sorted(glob.glob(deeper, recursive=True))
+        if nested:  # e.g. a Hive layout, folder/episode_group=3/part.parquet
+            where = os.path.relpath(nested[0], text)
+            suggest = os.path.join(glob.escape(str(spec).rstrip("/" + os.sep)), "**", "*.parquet")
+            raise DatasetError(f"{spec}: the folder holds no .parquet shard at its top level, but its "
+                               f"subfolders hold {len(nested)} .parquet file(s) (e.g. {where}); fix: give "
+                               f"them as one glob, data.path='{suggest}' (quoted), or point data.path "
+                               "at one subfolder")
         raise DatasetError(f"{spec}: the folder holds no .parquet shard; fix: point data.path "
                            "at a folder of dataset shards (*.parquet) or at one file")
     if not paths:
@@ -92,17 +109,45 @@ def _shape(meta: dict[str, Any]) -> dict[str, Any]:
     return {k: meta.get(k) for k in _SAME}
 
 
-def _columns(schema: pa.Schema) -> list[tuple[str, str]]:
-    return [(f.name, str(f.type)) for f in schema]
+def _columns(path: Path, schema: pa.Schema, meta: dict[str, Any]) -> dict[str, pa.DataType]:
+    """Each column's type as `read_dataset` reads it (by name: the order does not matter): a
+    dataset column the reader casts (an int32 episode, a float32 cost, a plain list) in its
+    documented type, any other column as stored. A type the reader refuses raises its DatasetError."""
+    empty = schema.empty_table()
+    _check_types(path, empty, meta)
+    return {f.name: f.type for f in _read_types(empty, meta).schema}
+
+
+def _column_difference(schema: pa.Schema, cols: dict, first_schema: pa.Schema,
+                       first_cols: dict) -> tuple[str, str] | None:
+    """The first difference between a shard's columns as read and the first shard's, as
+    (what differs, the fix); None if they are the same (in any order)."""
+    missing = [c for c in first_cols if c not in cols]
+    extra = [c for c in cols if c not in first_cols]
+    if missing or extra:
+        what = "; ".join(
+            ([f"no column {', '.join(map(repr, missing))} (the first shard has "
+              f"{'it' if len(missing) == 1 else 'them'})"] if missing else [])
+            + ([f"column {', '.join(map(repr, extra))} {'is' if len(extra) == 1 else 'are'} not in "
+                "the first shard"] if extra else []))
+        return what, "write every shard with the same columns"
+    name = next((c for c in first_cols if cols[c] != first_cols[c]), None)
+    if name is None:
+        return None
+    return (f"column {name!r} is {schema.field(name).type} (first shard: {first_schema.field(name).type}), "
+            "types the reader does not cast to one",
+            f"write the column {name!r} with one type in every shard")
 
 
 def inspect(paths: Sequence[Path]) -> dict[str, Any]:
     """The metadata of the first shard, after checking from the footers alone (no data read)
-    that every shard is a dataset file with the same columns, shapes and bounds.
+    that every shard is a dataset file with the same columns (by name, in the types the reader
+    casts them to: an int32 episode in one shard and int64 in another are the same), shapes and
+    bounds.
 
     Returns that metadata with ``n_rows`` the total and ``shards`` the number of shards."""
     first_meta: dict[str, Any] | None = None
-    first_cols: list | None = None
+    first_cols: dict = {}
     total = 0
     for path in paths:
         try:
@@ -115,15 +160,19 @@ def inspect(paths: Sequence[Path]) -> dict[str, Any]:
                                "write every shard with pipeline.data.dataset.write_dataset (a plain "
                                "Parquet file is read only as a single data.path)")
         meta = read_metadata(path, schema)
-        cols = _columns(schema)
         if first_meta is None:
-            first_meta, first_cols, first = meta, cols, path
-        elif _shape(meta) != _shape(first_meta) or cols != first_cols:
-            what = next((f"{k} {meta.get(k)!r} (first shard: {first_meta.get(k)!r})" for k in _SAME
-                         if meta.get(k) != first_meta.get(k)),
-                        f"columns {cols} (first shard: {first_cols})")
-            raise DatasetError(f"{path}: its schema differs from the first shard {first}: {what}; "
-                               "fix: write every shard with the same columns and metadata")
+            first, first_meta, first_schema = path, meta, schema
+            first_cols = _columns(path, schema, meta)
+        else:
+            key = next((k for k in _SAME if meta.get(k) != first_meta.get(k)), None)
+            if key is not None:
+                raise DatasetError(f"{path}: its schema differs from the first shard {first}: {key} "
+                                   f"{meta.get(key)!r} (first shard: {first_meta.get(key)!r}); fix: "
+                                   "write every shard with the same columns and metadata")
+            differs = _column_difference(schema, _columns(path, schema, meta), first_schema, first_cols)
+            if differs is not None:
+                raise DatasetError(f"{path}: its schema differs from the first shard {first}: "
+                                   f"{differs[0]}; fix: {differs[1]}")
         total += pfile.metadata.num_rows
     assert first_meta is not None, "inspect needs at least one shard"
     return dict(first_meta, n_rows=total, shards=len(paths))
@@ -133,24 +182,51 @@ def validate(paths: Sequence[Path]) -> dict[str, int]:
     """Read and check every shard as `read_dataset` does (one at a time), and that no episode
     comes back after another began. Raises DatasetError naming the shard; returns counts."""
     inspect(paths)
-    ended: set[int] = set()
+    seen: dict[int, int] = {}  # episode -> the last shard (index) that holds it
     last = None
     rows = 0
-    for path in paths:
+    for i, path in enumerate(paths):
         ds = read_dataset(path)
         episode = ds.frame["episode"].to_numpy()
         rows += episode.size
         if not episode.size:
             continue
         firsts = episode[np.r_[True, episode[1:] != episode[:-1]]]
-        back = [int(e) for e in firsts if int(e) in ended and not (e == firsts[0] and e == last)]
+        back = [int(e) for e in firsts if int(e) in seen and not (e == firsts[0] and e == last)]
         if back:
-            raise DatasetError(f"{path}, column 'episode': episode {back[0]} also appears in an "
-                               "earlier shard, not right before; fix: keep each episode's rows "
-                               "contiguous, in shard order")
-        ended.update(int(e) for e in firsts)
+            raise DatasetError(_episode_back(paths, i, back[0], seen[back[0]], last))
+        seen.update((int(e), i) for e in firsts)
         last = int(episode[-1])
-    return {"n_rows": rows, "n_episodes": len(ended)}
+    return {"n_rows": rows, "n_episodes": len(seen)}
+
+
+def _natural(name: str) -> list:
+    """A sort key that reads the digit runs of a name as numbers: part-2 before part-10."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+
+
+def _episode_back(paths: Sequence[Path], i: int, episode: int, earlier: int, last: int) -> str:
+    """The error of shard `i` holding `episode` again after shard `earlier` held it (`last`: the
+    episode the shard before `i` ends with), naming the shards in between, and, when the names
+    carry numbers that are not zero-padded (part-10 sorts before part-2 as strings), the name
+    order and zero-padding."""
+    root = os.path.commonpath([str(p.parent) for p in paths])
+    names = [os.path.relpath(p, root) for p in paths]
+    between = names[earlier + 1:i]
+    shown = ", ".join(between[:3]) + (f" and {len(between) - 3} more" if len(between) > 3 else "")
+    head = f"{paths[i]}, column 'episode': episode {episode} also appears in the earlier shard {names[earlier]}"
+    head += (f", with {len(between)} shard(s) in between ({shown})" if between
+             else f", which ends with episode {last}")
+    order = sorted(range(len(names)), key=lambda k: _natural(names[k]))
+    if order == list(range(len(names))):
+        return f"{head}; fix: keep each episode's rows contiguous, in shard order"
+    k = next(k for k in range(len(names) - 1) if _natural(names[k]) > _natural(names[k + 1]))
+    width = max(5, *(len(t) for t in re.findall(r"\d+", names[k + 1])))
+    padded = re.sub(r"\d+", lambda m: m.group().zfill(width), names[k + 1])
+    return (f"{head}; the shards are read in name order, sorted as strings, and the numbers in "
+            f"their names are not zero-padded ({names[k]} sorts before {names[k + 1]}); fix: "
+            f"zero-pad the numbers ({names[k + 1]} -> {padded}), or keep each episode's rows "
+            "contiguous, in shard order")
 
 
 def place(paths: Sequence[Path], out: Path) -> list[str]:
