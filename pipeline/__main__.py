@@ -12,6 +12,7 @@ See docs/pipeline.md.
 # (python -m pipeline.* imports the package pipeline first: one BLAS thread, before numpy)
 
 import argparse
+import contextlib
 import itertools
 import logging
 import os
@@ -230,24 +231,49 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
         _fail("the sweep has no jobs: a sweep override gives no values (e.g. range(0,0)); give it at "
               "least one value")
     cfgs = []
-    for job in todo:
+    for num, job in enumerate(todo):
         try:
             _config.check_boolean_overrides(job)
             cfg = _config.compose(job)
-            _config.check(cfg)
-            _check_run_dirs(overrides, cfg)
+            with _hydra_config(job, cfg, num if multirun else None):
+                _config.check(cfg)
+                _check_run_dirs(overrides, cfg)
         except _config.ConfigError as e:
             _fail(str(e))
         except (ValueError, AssertionError, AttributeError, TypeError) as e:  # Hydra's own, on odd overrides
             _fail(f"the command line does not compose: {str(e).splitlines()[0] if str(e) else type(e).__name__}: "
                   "check the overrides (key=value; see python -m pipeline --hydra-help)")
         cfgs.append(cfg)
+        _JOBS[id(cfg)] = (job, num if multirun else None)  # (for dry_run)
     if multirun:
         try:
             _check_sweep_subdir(overrides, cfgs)
         except _config.ConfigError as e:
             _fail(str(e))
     return cfgs
+
+
+@contextlib.contextmanager
+def _hydra_config(job: list[str], cfg, num: int | None):
+    """Hydra's config of the job, for the checks to resolve ${hydra:...} (name=run${hydra:job.num})
+    as the job will: composed with Hydra's keys, hydra.job.num the job's number in a sweep
+    (in a single run it is unset, as in Hydra). Only when the config has such an interpolation."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    if "${hydra:" not in str(OmegaConf.to_container(cfg, resolve=False)):
+        yield
+        return
+    full = _config.compose(job, hydra=True)
+    if num is not None:
+        OmegaConf.update(full, "hydra.job.num", num)
+        OmegaConf.update(full, "hydra.job.id", f"{num}")
+    before = HydraConfig.instance().cfg
+    HydraConfig.instance().set_config(full)
+    try:
+        yield
+    finally:
+        HydraConfig.instance().cfg = before
 
 
 # An interpolation of Hydra's that differs from job to job of a sweep
@@ -283,6 +309,9 @@ def _check_sweep_subdir(overrides: list[str], cfgs: list) -> None:
     if None in names or len(set(names)) < len(names):
         raise _config.ConfigError(f"hydra.sweep.subdir must differ from job to job of the sweep, got {value!r} (the "
                                   f"jobs would write one folder, each replacing the one before): {fix}")
+
+
+_JOBS: dict[int, tuple[list[str], int | None]] = {}  # id of a precheck's config: (its job, its number)
 
 
 def _config_mode(fixed: list[str]) -> str | None:
@@ -407,36 +436,44 @@ def _check_run_dirs(job: list[str], cfg) -> None:
                                       f"leave it out, or give e.g. {key}={out}/outputs/mine")
 
 
-def dry_run(cfgs: list) -> int:
-    """Print, per stage, how many nodes of these jobs are cached and how many would run; a node
-    that several jobs (or tasks) share, e.g. the generated data of a noise.level sweep, counts once.
-
-    A task on a user's data is planned in two steps: until its data are loaded (and noised),
-    its fit and diagnose keys are unknown, and those stages are listed as "after load"."""
+def _dry_run_job(cfg, total: dict, later: dict, seen: set) -> None:
+    """`dry_run`'s counts of one job, added to total, later and seen."""
     from pipeline import config as _config
     from pipeline import graph
     from pipeline.cache import Cache
     from pipeline.experiment import dataset_status, plan_simulated
     from pipeline.paths import Paths
 
+    folder = Paths.from_config(cfg.paths).cache
+    cache = Cache(folder)
+    for label, one in _config.check(cfg):
+        if one.task.source == "dataset":
+            st, unknown = dataset_status(one, cache)
+            for stage in unknown:
+                later[stage] = later.get(stage, 0) + 1
+        else:
+            st = graph.status(cache, plan_simulated(label, one).targets)
+        for kind, nodes in (("cached", st.cached), ("pending", st.pending)):
+            for n in nodes:
+                if (str(folder), n.key) not in seen:
+                    seen.add((str(folder), n.key))
+                    total.setdefault(n.stage, {"cached": 0, "pending": 0})[kind] += 1
+
+
+def dry_run(cfgs: list) -> int:
+    """Print, per stage, how many nodes of these jobs are cached and how many would run; a node
+    that several jobs (or tasks) share, e.g. the generated data of a noise.level sweep, counts once.
+
+    A task on a user's data is planned in two steps: until its data are loaded (and noised),
+    its fit and diagnose keys are unknown, and those stages are listed as "after load"."""
+
     total: dict[str, dict[str, int]] = {}
     later: dict[str, int] = {}
     seen: set[tuple[str, str]] = set()  # (cache folder, key)
     for cfg in cfgs:
-        folder = Paths.from_config(cfg.paths).cache
-        cache = Cache(folder)
-        for label, one in _config.check(cfg):
-            if one.task.source == "dataset":
-                st, unknown = dataset_status(one, cache)
-                for stage in unknown:
-                    later[stage] = later.get(stage, 0) + 1
-            else:
-                st = graph.status(cache, plan_simulated(label, one).targets)
-            for kind, nodes in (("cached", st.cached), ("pending", st.pending)):
-                for n in nodes:
-                    if (str(folder), n.key) not in seen:
-                        seen.add((str(folder), n.key))
-                        total.setdefault(n.stage, {"cached": 0, "pending": 0})[kind] += 1
+        job, num = _JOBS.get(id(cfg), ([], None))
+        with _hydra_config(job, cfg, num):
+            _dry_run_job(cfg, total, later, seen)
     print(f"{'stage':<16}{'cached':>8}{'to run':>8}   ({len(cfgs)} job(s); nothing was run)")
     for stage, row in sorted(total.items()):
         print(f"{stage:<16}{row['cached']:>8}{row['pending']:>8}")

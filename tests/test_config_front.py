@@ -186,3 +186,23 @@ def test_a_sweep_subdir_shared_by_the_jobs_or_outside_the_sweep_is_refused(monke
 def test_a_sweep_subdir_of_its_own_per_job_passes(monkeypatch, capsys, tmp_path, subdir):
     assert "(2 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "seed=0,1",
                                   f"hydra.sweep.subdir={subdir}")
+
+
+# =============================================================================================
+# 11. ${hydra:...} in an override is Hydra's: resolved as the job will, not refused
+# =============================================================================================
+
+
+def test_a_hydra_interpolation_in_an_override_passes_the_precheck_as_the_job_resolves_it(monkeypatch, capsys,
+                                                                                        tmp_path):
+    from hydra.core.hydra_config import HydraConfig
+
+    before = HydraConfig.instance().cfg
+    out = tmp_path / "out"
+    assert "(2 job(s)" in dry_run(monkeypatch, capsys, out, *TINY, "-m", "seed=0,1", "name=run${hydra:job.num}")
+    assert "(2 job(s)" in dry_run(monkeypatch, capsys, out, *TINY, "-m", "trials=1,2", "seed=${hydra:job.num}")
+    assert "(1 job(s)" in dry_run(monkeypatch, capsys, out, *TINY, "name=run_${hydra:job.name}")
+    assert HydraConfig.instance().cfg is before  # (set for the checks only)
+    # what it resolves to is checked as any value: job 0's name
+    refused(monkeypatch, capsys, out, *TINY, "-m", "seed=0,1", "name=..${hydra:job.num}",
+            needles=["name '..0' cannot be a file name"])
