@@ -206,3 +206,27 @@ def test_a_hydra_interpolation_in_an_override_passes_the_precheck_as_the_job_res
     # what it resolves to is checked as any value: job 0's name
     refused(monkeypatch, capsys, out, *TINY, "-m", "seed=0,1", "name=..${hydra:job.num}",
             needles=["name '..0' cannot be a file name"])
+
+
+# =============================================================================================
+# 12. The submitit launcher's whole-number settings, checked as hydra.launcher.n_jobs is
+# =============================================================================================
+
+
+@pytest.mark.parametrize("setting, needle", [
+    ("timeout_min=-1", "hydra.launcher.timeout_min must be a whole number >= 1 (minutes), got -1"),
+    ("cpus_per_task=0", "hydra.launcher.cpus_per_task must be null or a whole number >= 1"),
+    ("nodes=0", "hydra.launcher.nodes must be a whole number >= 1"),
+    ("tasks_per_node=-2", "hydra.launcher.tasks_per_node must be a whole number >= 1"),
+    ("mem_gb=-1", "hydra.launcher.mem_gb must be null or a whole number >= 0"),
+])
+def test_a_submitit_setting_out_of_range_is_one_line_before_any_folder(monkeypatch, capsys, tmp_path, setting, needle):
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "seed=0,1", "launcher=submitit_local",
+            f"hydra.launcher.{setting}", needles=[needle])
+
+
+def test_submitit_settings_in_range_pass(monkeypatch, capsys, tmp_path):
+    assert "(2 job(s)" in dry_run(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "seed=0,1", "launcher=submitit_local",
+                                  "hydra.launcher.timeout_min=5", "hydra.launcher.mem_gb=null")
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "seed=0,1", "launcher=submitit_slurm",
+            "hydra.launcher.array_parallelism=0", needles=["hydra.launcher.array_parallelism must be a whole number >= 1"])
