@@ -220,7 +220,24 @@ def _system(cfg: DictConfig):
     try:
         return make_system(system_params(cfg))
     except (TypeError, ValueError, KeyError) as e:
+        import re
+
+        bad = re.search(r"unexpected keyword argument '([^']+)'", str(e))
+        if bad:
+            raise ConfigError(f"task.params.{bad.group(1)} is not a parameter of the {cfg.task.system} system; "
+                              f"the parameters are {', '.join(_system_parameters(str(cfg.task.system)))}") from None
         raise ConfigError(f"task.params could not build the {cfg.task.system} system: {e}") from None
+
+
+def _system_parameters(system: str) -> list[str]:
+    """The task.params a system takes (the fields of its sims parameter dataclass)."""
+    import dataclasses
+
+    import sims
+
+    if system == "pendulum":
+        return sorted([f.name for f in dataclasses.fields(sims.PendulumParams)] + ["sensor"])
+    return sorted(f.name for f in dataclasses.fields(sims.DoorParams))
 
 
 def _system_dims(env) -> tuple[int, int, tuple, float]:
@@ -915,7 +932,7 @@ def compose(overrides: Sequence[str] = (), hydra: bool = False) -> DictConfig:
         _set_command_line(cfg, overrides)
         return cfg
     except (HydraException, OmegaConfBaseException) as e:
-        raise ConfigError(composition_error(e)) from None
+        raise ConfigError(_override_hint(e, overrides) or composition_error(e)) from None
     except yaml.YAMLError as e:  # a config file (an experiment of one's own) that is not YAML
         mark = getattr(e, "problem_mark", None)
         where = f"{mark.name}, line {mark.line + 1}" if mark is not None else "a config file"
@@ -935,6 +952,41 @@ def _with_search_path(overrides: list[str], folder: Path) -> list[str]:
         else:
             rest.append(text)
     return [*rest, f"hydra.searchpath=[{','.join(map(quote, paths))}]"]
+
+
+def _override_hint(e: BaseException, overrides: Sequence[str]) -> str | None:
+    """One line with the fix for an override of a key or group the config does not have, which
+    Hydra's message leaves out: the keys there are (model.gama=0.5), or the '+' to add to an open
+    mapping (task.params.m=2) or to the defaults list (experiment=fig3). None for other errors."""
+    import re
+
+    text = str(e)
+    add = re.search(r"To append to your (config|default list) use (\S+)", text)
+    missing = re.match(r"Could not override '([^']+)'", text)
+    if add is None or missing is None:
+        return None
+    key, plus = missing.group(1), add.group(2)
+    if add.group(1) == "default list":
+        return (f"{key} is not in the defaults list ({key} is an optional group, added with +): write {plus} "
+                f"(the options: {', '.join(group_options(key)) or 'none'})")
+    parent = key.rpartition(".")[0]
+    rest = [o for o in overrides if override_keys([o]) != {key}  # (and what adds to the same mapping)
+            and not (str(o).startswith("+") and next(iter(override_keys([o]))).startswith(f"{parent}."))]
+    try:
+        base = compose(rest)
+    except ConfigError:
+        return None
+    node = OmegaConf.select(base, parent) if parent else base
+    if not isinstance(node, DictConfig):
+        return None
+    if len(node) == 0:  # task.params, data.mcap: they take new keys, with +
+        return f"{key} is not in the config: {parent} takes new keys with +: write {plus}"
+    group = parent.split(".")[0]
+    task = OmegaConf.select(base, "task.name")
+    where = ("conf/config.yaml" if not parent else f"conf/task/{task}.yaml" if group == "task"
+             else f"conf/{group}/")
+    return (f"{key} is not a key of {parent or 'the config'}; the keys are {', '.join(sorted(map(str, node)))} "
+            f"({where})")
 
 
 def composition_error(e: BaseException) -> str:

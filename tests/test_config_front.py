@@ -230,3 +230,20 @@ def test_submitit_settings_in_range_pass(monkeypatch, capsys, tmp_path):
                                   "hydra.launcher.timeout_min=5", "hydra.launcher.mem_gb=null")
     refused(monkeypatch, capsys, tmp_path / "out", *TINY, "-m", "seed=0,1", "launcher=submitit_slurm",
             "hydra.launcher.array_parallelism=0", needles=["hydra.launcher.array_parallelism must be a whole number >= 1"])
+
+
+# =============================================================================================
+# 10. An override of a key or group the config does not have: the line gives the fix
+# =============================================================================================
+
+
+@pytest.mark.parametrize("override, needles", [
+    ("model.gama=0.5", ["model.gama is not a key of model; the keys are", "gamma, gamma_period"]),
+    ("data.n_episode=3", ["data.n_episode is not a key of data; the keys are", "n_episodes"]),
+    ("task.params.m=2", ["task.params takes new keys with +: write +task.params.m=2"]),
+    ("+task.params.mass=2", ["task.params.mass is not a parameter of the pendulum system", "l, m, mu"]),
+    ("experiment=fig3", ["write +experiment=fig3", "fig4_noise"]),
+])
+def test_an_override_the_config_does_not_have_says_the_keys_or_the_plus(monkeypatch, capsys, tmp_path,
+                                                                       override, needles):
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, override, needles=needles)
