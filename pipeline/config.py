@@ -889,8 +889,14 @@ def run_tasks(config: DictConfig, overrides: Sequence[str] = ()) -> list[tuple[s
 def check(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     """Expand and validate every task of a run; the pairs of `expand_tasks`."""
     pairs = expand_tasks(cfg)
-    for _, one in pairs:
-        validate(one)
+    listed = cfg.get("tasks") is not None  # (a tasks list: the line names the entry)
+    for label, one in pairs:
+        try:
+            validate(one)
+        except ConfigError as e:
+            if not listed:
+                raise
+            raise ConfigError(f"tasks entry {label}: {e}") from None
     return pairs
 
 

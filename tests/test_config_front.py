@@ -247,3 +247,9 @@ def test_submitit_settings_in_range_pass(monkeypatch, capsys, tmp_path):
 def test_an_override_the_config_does_not_have_says_the_keys_or_the_plus(monkeypatch, capsys, tmp_path,
                                                                        override, needles):
     refused(monkeypatch, capsys, tmp_path / "out", *TINY, override, needles=needles)
+
+
+def test_a_bad_value_of_one_tasks_entry_names_the_entry(monkeypatch, capsys, tmp_path):
+    refused(monkeypatch, capsys, tmp_path / "out", *TINY, "+experiment=table1",
+            "tasks=[{task: pendulum, label: p}, {task: pendulum, label: q, overrides: ['model.gamma=1.5']}]",
+            needles=["tasks entry q: model.gamma must be in [0, 1), got 1.5"])
