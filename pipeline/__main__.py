@@ -549,12 +549,16 @@ def _failed_jobs(started: float) -> list[str]:
 
 
 def _n_jobs() -> int:
-    """The number of job folders of the sweep that just ran."""
-    from pipeline.aggregate import AggregateError, sweep_jobs
+    """The number of job folders of the sweep that just ran (not those an earlier sweep into the
+    same folder left: `aggregate.stale_jobs`)."""
+    from pipeline.aggregate import AggregateError, stale_jobs, sweep_jobs
     from pipeline.errors import SweepCallback
 
+    if SweepCallback.folder is None:
+        return 0
     try:
-        return len(sweep_jobs(SweepCallback.folder)) if SweepCallback.folder is not None else 0
+        jobs = sweep_jobs(SweepCallback.folder)
+        return len(jobs) - len(stale_jobs(SweepCallback.folder, jobs))
     except AggregateError:
         return 0
 

@@ -401,8 +401,8 @@ def validate(cfg: DictConfig) -> None:
         total = n_samples if n_samples is not None else n_episodes * factor * n_steps
         if total > MAX_SAMPLES:
             key = "data.n_samples" if n_samples is not None else "data.n_episodes x data.n_steps"
-            raise ConfigError(f"{key} asks for {total:g} samples per trial, above the limit of "
-                              f"{MAX_SAMPLES:g} (memory): use fewer samples")
+            raise ConfigError(f"{key} asks for {int(total):,} samples per trial, above the limit of "
+                              f"{int(MAX_SAMPLES):,} (memory): use fewer samples")
         duration = _number(cfg, "eval.duration", low=0, low_open=True, high=MAX_DURATION,
                            allowed=f"in (0, {MAX_DURATION:g}] (seconds)")
         _number(cfg, "eval.control_every", low=1, integer=True, allowed="an integer >= 1")
@@ -415,8 +415,8 @@ def validate(cfg: DictConfig) -> None:
         starts = len(system.test_starts())
         if starts * (steps + 1) > MAX_ROLLOUT_SAMPLES:  # the arrays of sims.rollout: (starts, steps + 1, ...)
             raise ConfigError(f"eval.duration / the {cfg.task.system}'s sample period ({duration:g} s / {dt:g} s) "
-                              f"asks for {starts} x {steps + 1:g} rollout samples, above the limit of "
-                              f"{MAX_ROLLOUT_SAMPLES:g} (memory): use a shorter eval.duration or a longer "
+                              f"asks for {starts} x {steps + 1:,} rollout samples, above the limit of "
+                              f"{int(MAX_ROLLOUT_SAMPLES):,} (memory): use a shorter eval.duration or a longer "
                               "sample period (task.params.dt)")
     else:
         path = _get(cfg, "data.path")

@@ -387,7 +387,8 @@ def test_a_data_error_during_the_stages_keeps_a_failed_run_folder(monkeypatch, c
     (["eval.save_rollouts=abc"], ["eval.save_rollouts must be true or false, got 'abc'"]),
     (["eval.holdout_fraction=2"], ["eval.holdout_fraction has no effect on task=pendulum", "remove it"]),
     (["trials=1e9"], ["trials must be an integer >= 1 (at most 10000), got 1000000000.0"]),
-    (["data.n_samples=1000000000"], ["data.n_samples asks for 1e+09 samples per trial"]),
+    (["data.n_samples=1000000000"], ["data.n_samples asks for 1,000,000,000 samples per trial"]),
+    (["data.n_samples=100000001"], ["data.n_samples asks for 100,000,001 samples per trial, above the limit of 100,000,000"]),
     (["data.n_samples=null", "data.n_episodes=100000", "data.n_steps=100000"], ["data.n_episodes x data.n_steps"]),
     (["eval.duration=1e9"], ["eval.duration must be in (0, 3600]"]),
     (["seed=-1"], ["seed must be an integer >= 0", "got -1"]),
@@ -397,7 +398,7 @@ def test_a_data_error_during_the_stages_keeps_a_failed_run_folder(monkeypatch, c
     (["+eval.per_iteraton=true"], ["eval.per_iteraton is not a key of eval"]),                      # on the
     (["+task.model.gama=0.5"], ["task.model.gama is not a key of task.model"]),                     # defaults
     (["+data.mcap.observation_topic=/y"], ["data.mcap has no effect on task=pendulum"]),
-    (["+task.params.dt=1e-9"], ["asks for 10 x 1e+09 rollout samples, above the limit of 1e+07 (memory)"]),
+    (["+task.params.dt=1e-9"], ["asks for 10 x 1,000,000,001 rollout samples, above the limit of 10,000,000 (memory)"]),
     (["noise.level=nan"], ["noise.level must be >= 0", "got nan"]),
     (["noise.level=inf"], ["noise.level must be >= 0", "got inf"]),
     (["noise.level=1e300"], ["noise.level must be >= 0", "at most 10000", "got 1e+300"]),  # was: an
@@ -659,6 +660,21 @@ def test_a_failed_sweep_job_lets_the_others_run_and_the_sweep_exits_2(monkeypatc
     runs = R.read_runs(out).sort("run_id")
     assert runs["status"].to_list() == ["failed", "ok"] and runs["param.noise.level"].to_list() == [0.0, 0.1]
     assert len(list((out / "multirun").rglob("aggregate.parquet"))) == 1  # of the finished job
+
+
+def test_a_sweep_whose_only_job_fails_beside_an_earlier_sweeps_job_says_no_job_finished(monkeypatch, capsys, out):
+    """Job folders an earlier, larger sweep left in the same hydra.sweep.dir were counted as this
+    sweep's: its one failed job was "1 job(s) failed ...; the other jobs finished"."""
+    sweep = out / "sweep"
+    base = ["-m", f"paths.out={out}", f"hydra.sweep.dir={sweep}", *TINY]
+    assert cli(monkeypatch, capsys, *base, "noise.level=0,0.1")[0] == 0
+
+    def save(self, path, *args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    monkeypatch.setattr(lwlspi.LWLSPI, "save", save)
+    code, _, err = cli(monkeypatch, capsys, *base, "noise.level=0.05")
+    assert code == 2, err
+    assert err.strip().splitlines()[-1].endswith("no job finished"), err
 
 
 def test_a_bug_in_one_sweep_job_lets_the_others_run_and_the_sweep_exits_1(monkeypatch, capsys, out):

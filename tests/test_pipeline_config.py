@@ -342,7 +342,7 @@ REFUSED = [
     (["model.gamma_period=1e16"], "model.gamma_period must be short enough"),
     (["task=door_pull", "model.gamma_period=1e13"], "0.9 ** (0.005 s / 1e+13 s) rounds to 1.0"),
     (["+task.params.dt=1e-9"], "eval.duration / the pendulum's sample period (10 s / 1e-09 s) asks for 10 x "
-                               "1e+10 rollout samples, above the limit of 1e+07 (memory)"),
+                               "10,000,000,001 rollout samples, above the limit of 10,000,000 (memory)"),
     (["seed=9223372036854775808"], "seed must be an integer >= 0 (below 2^63), got 9223372036854775808"),
     (["+experiment=best_pendulum", "model.mirror=[1]"], "model.mirror must be null or [S_y, S_u]"),
     (["+experiment=best_pendulum", "model.mirror=abc"], "model.mirror must be null or [S_y, S_u]"),
