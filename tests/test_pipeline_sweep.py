@@ -98,7 +98,7 @@ def test_dry_run_counts_a_stage_shared_by_jobs_once(pipeline_out):
 @pytest.mark.parametrize(("overrides", "n_jobs"), [
     (["task=glob(door_pu*)"], 4),                     # door_pull, door_pull_closer, door_push, door_push_obstacle
     (["task=choice(pendulum,door_push)"], 2),
-    (["+experiment=glob(fig4*)"], 2),                 # as Hydra: a swept experiment's own sweep is not read
+    (["+experiment=glob(sens_pendulum_s*)"], 2),      # sens_pendulum_solve, sens_pendulum_starts
     (["seed=range(0,3)", "noise.level=0,0.1"], 6),
 ])
 def test_choice_range_and_glob_sweeps_are_checked_as_hydra_expands_them(pipeline_out, overrides, n_jobs):
