@@ -58,7 +58,6 @@ MARKER = ".stage-cache"  # <cache>/.stage-cache: "this folder is a stage cache" 
 _MARKER_TEXT = ("A stage cache of the LWLSPI pipeline (pipeline/cache.py): <stage>/<key>/ entries.\n"
                 "Bound it with `python -m pipeline.cache prune`, or delete the folder to start afresh.\n")
 READERS = ".readers"  # <cache>/.readers/<host>.<pid>.<rand>: the entries a live process uses
-_HASH_CHUNK = 1 << 20
 
 # For tests of a killed stage: when this variable names a stage, its writer pauses after the
 # files are written (before the manifest and the rename) so a test can kill it there.
@@ -108,11 +107,10 @@ def digest(document: Any) -> str:
 
 
 def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
+    """sha256 (hex) of a file's bytes (hashlib.file_digest: read into one buffer, the GIL released
+    while hashing, so lookups on two threads hash two files at once)."""
     with open(path, "rb") as f:
-        while chunk := f.read(_HASH_CHUNK):
-            h.update(chunk)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 @functools.cache

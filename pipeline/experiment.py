@@ -173,17 +173,18 @@ def _counts(outcome: graph.Outcome, nodes: list[graph.Node]) -> tuple[int, int, 
     return (sum(c["computed"] for c in by.values()), sum(c["cached"] for c in by.values()), by)
 
 
-def read_simulated(p: TaskPlan, outcome: graph.Outcome) -> TaskResult:
-    """A simulated task's TaskResult from the entries of its nodes."""
+def read_simulated(p: TaskPlan, outcome: graph.Outcome, entries: bool = True) -> TaskResult:
+    """A simulated task's TaskResult from the entries of its nodes (``entries=False``: from its
+    trials table alone, ``TaskResult.entries`` empty: for readers of the table only)."""
     table = outcome[p.table]
     frame = pl.read_parquet(table.file(TRIALS))
     per_it = pl.read_parquet(table.file(PER_ITERATION)) if table.has(PER_ITERATION) else None
     summary = summarise(p.label, p.task, frame)
     summary["n_samples"] = int(frame["n_samples"][0]) if len(frame) else 0
     summary["gamma_sample"] = p.gamma_sample
-    entries = [{s: outcome[n] for s, n in t.items()} for t in p.trials]
+    trial_entries = [{s: outcome[n] for s, n in t.items()} for t in p.trials] if entries else []
     computed, cached, by = _counts(outcome, [p.table])
-    return TaskResult(p.label, p.task, summary, frame, per_it, entries, table,
+    return TaskResult(p.label, p.task, summary, frame, per_it, trial_entries, table,
                       computed=computed, cached=cached, by_stage=by)
 
 

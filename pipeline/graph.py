@@ -146,10 +146,11 @@ def node(stage_name: str, params: Mapping[str, Any], inputs: Mapping[str, Node] 
     return Node(stage_name, params, inputs, key, _plain_json(dict(context or {})))
 
 
-def closure(targets: Iterable[Node]) -> list[Node]:
-    """Every node the targets need, inputs before the nodes that read them (each once)."""
+def closure(targets: Iterable[Node], known: Iterable[str] = ()) -> list[Node]:
+    """Every node the targets need, inputs before the nodes that read them (each once); the
+    nodes whose keys are `known`, and what only they need, are left out."""
     order: list[Node] = []
-    seen: set[str] = set()
+    seen: set[str] = set(known)
 
     def visit(n: Node) -> None:
         stack = [(n, iter(sorted(n.inputs.items())))]
@@ -204,9 +205,7 @@ def ensure(cache: Cache, n: Node, done: dict[str, Entry], counter: Counter | Non
     done : entries already known in this process (key -> Entry), filled as nodes complete.
     Only one cache lock is held at a time, so two processes can never wait on each other.
     """
-    for m in closure([n]):
-        if m.key in done:
-            continue
+    for m in closure([n], known=done):  # (what only a known node reads is not needed)
         st = STAGES[m.stage]
         inputs = {name: done[child.key] for name, child in m.inputs.items()}
 
@@ -428,41 +427,81 @@ def status(cache: Cache, targets: Iterable[Node]) -> Status:
 
 @dataclass
 class Outcome:
-    """What `run` returns: every node's entry (key -> Entry) and the counts."""
+    """What `run` returns: every node's entry (key -> Entry) and the counts. With `cache` (a run
+    with ``needed_only``), an entry not looked up yet is looked up (and verified) when read."""
 
     entries: dict[str, Entry]
     counter: Counter
     seconds: float = 0.0
+    cache: Cache | None = None
 
     def __getitem__(self, n: Node) -> Entry:
-        return self.entries[n.key]
+        entry = self.entries.get(n.key)
+        if entry is None and self.cache is not None:
+            entry = self.cache.lookup(n.stage, n.key)
+            if entry is None:
+                raise LaunchError(f"stage {n.stage} ({n.key[:12]}) is not in the cache (removed while "
+                                  "this command ran?): run the command again")
+            self.entries[n.key] = entry
+            self.counter.add(n, False)
+        if entry is None:
+            raise KeyError(n.key)
+        return entry
 
     @property
     def computed_keys(self) -> set[str]:
         return self.counter.computed_keys
 
 
+def _needed(cache: Cache, targets: list[Node], counter: Counter) -> tuple[dict[str, Entry], list[Node]]:
+    """(the entries found, the nodes to compute in closure order) when a node's inputs are looked
+    up only if the node itself is missing: a node's key holds its inputs' keys, so a cached node
+    needs nothing of them."""
+    done: dict[str, Entry] = {}
+    missing: list[Node] = []
+    seen: set[str] = set()
+    stack = targets[::-1]
+    while stack:
+        n = stack.pop()
+        if n.key in seen:
+            continue
+        seen.add(n.key)
+        hit = cache.lookup(n.stage, n.key)
+        if hit is None:
+            missing.append(n)
+            stack.extend(child for _, child in sorted(n.inputs.items(), reverse=True))
+        else:
+            done[n.key] = hit
+            counter.add(n, False)
+    return done, closure(missing, known=done)
+
+
 def run(cache: Cache, targets: Iterable[Node], launcher: Launcher | None = None,
-        workdir: Path | None = None) -> Outcome:
+        workdir: Path | None = None, needed_only: bool = False) -> Outcome:
     """Compute every node the targets need that is not cached; the entries of all of them.
 
     launcher : where the waves run (default: in this process).
     workdir : where a launcher's plans and logs go (default <cache>/.graph/<time>).
+    needed_only : look up (and verify) only the targets and, for a missing node, its inputs; the
+        entries of the others are looked up when the Outcome is read for them. For callers that
+        read few of the entries (the reports: the trials tables); the counts then cover the
+        nodes looked up.
     """
     t0 = time.perf_counter()
     launcher = launcher or Launcher()
     targets = list(targets)
-    order = closure(targets)
     counter = Counter()
-    done: dict[str, Entry] = {}
-    pending = []
-    for n in order:
-        hit = cache.lookup(n.stage, n.key)
-        if hit is None:
-            pending.append(n)
-        else:
-            done[n.key] = hit
-            counter.add(n, False)
+    if needed_only:
+        done, pending = _needed(cache, targets, counter)
+    else:
+        done, pending = {}, []
+        for n in closure(targets):
+            hit = cache.lookup(n.stage, n.key)
+            if hit is None:
+                pending.append(n)
+            else:
+                done[n.key] = hit
+                counter.add(n, False)
     if launcher.name is None:  # in this process: one pass in closure order, no plan file
         with Progress(len(pending)) as progress:
             for n in pending:
@@ -489,4 +528,4 @@ def run(cache: Cache, targets: Iterable[Node], launcher: Launcher | None = None,
                 counter.add(n, True)
         for n in local:  # in closure order: their inputs are done, or computed here
             ensure(cache, n, done, counter)
-    return Outcome(done, counter, time.perf_counter() - t0)
+    return Outcome(done, counter, time.perf_counter() - t0, cache if needed_only else None)

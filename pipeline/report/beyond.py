@@ -104,7 +104,7 @@ def write_data(spec, nodes: dict, outcome: graph.Outcome, reports: Path) -> None
     for kind in ("pendulum", "doors"):
         frames = []
         for name, plans in nodes[kind].items():
-            results = [read_simulated(p, outcome) for p in plans]
+            results = [read_simulated(p, outcome, entries=False) for p in plans]  # (the tables only)
             summaries[(kind, name)] = [r.summary for r in results]
             frames += [r.trials.with_columns(pl.lit(name).alias("variant")) for r in results]
         write_parquet(tmp / f"{kind}.parquet", pl.concat(frames, how="diagonal_relaxed"))
@@ -404,7 +404,7 @@ def beyond(out: Path | None = None, budget: str = "beyond", launcher: graph.Laun
     paths = Paths.from_config(_config.compose(list(common)).paths)
     clock = Clock(paths.cache)
     nodes = plan_nodes(spec, common)
-    outcome = graph.run(Cache(paths.cache), _targets(nodes), launcher)
+    outcome = graph.run(Cache(paths.cache), _targets(nodes), launcher, needed_only=True)
     write_data(spec, nodes, outcome, paths.reports)
     clock.record(paths.reports / "timing.json", "reproduce_beyond", outcome, launcher)
     render(paths.reports)
