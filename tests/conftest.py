@@ -17,6 +17,21 @@ PROJECT_ROOT = Path(__file__).resolve().parent.parent
 PIPELINE_TINY = ["trials=2", "data.n_episodes=2", "data.n_steps=200", "eval.duration=2.0"]
 
 
+def cli(monkeypatch, capsys, *args) -> tuple[int, str, str]:
+    """`python -m pipeline ARGS` in this process: (exit status, stdout, stderr)."""
+    import pipeline.__main__ as entry
+
+    monkeypatch.setattr(sys, "argv", ["pipeline", *map(str, args)])
+    monkeypatch.setenv("HYDRA_FULL_ERROR", os.environ.get("LWLSPI_TEST_FULL_ERROR", "0"))
+    code = 0
+    try:
+        entry.cli()
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
 def pipeline_env(**extra) -> dict:
     env = dict(os.environ)
     env.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",

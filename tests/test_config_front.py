@@ -1,13 +1,11 @@
 """The command line's front end (pipeline.__main__.precheck and pipeline.config): what it refuses
 before any stage, in one line with the fix, and what of Hydra's it accepts."""
 
-import os
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import cli
 
-import pipeline.__main__ as entry
 from pipeline import config
 
 TINY = ["trials=1", "data.n_samples=400", "eval.duration=1.0", "model.max_iter=2"]
@@ -17,19 +15,6 @@ TINY = ["trials=1", "data.n_samples=400", "eval.duration=1.0", "model.max_iter=2
 def _source(monkeypatch):
     """The command line sets config.SOURCE (-cd, -cn): restored after each test."""
     monkeypatch.setattr(config, "SOURCE", config.SOURCE)
-
-
-def cli(monkeypatch, capsys, *args) -> tuple[int, str, str]:
-    """`python -m pipeline ARGS` in this process: (exit status, stdout, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["pipeline", *map(str, args)])
-    monkeypatch.setenv("HYDRA_FULL_ERROR", os.environ.get("LWLSPI_TEST_FULL_ERROR", "0"))
-    code = 0
-    try:
-        entry.cli()
-    except SystemExit as e:
-        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def refused(monkeypatch, capsys, out: Path, *args, needles=()) -> str:

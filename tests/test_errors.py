@@ -23,7 +23,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from conftest import PROJECT_ROOT, pipeline_env
+from conftest import PROJECT_ROOT, cli, pipeline_env
 
 import lwlspi
 import pipeline.__main__ as entry
@@ -43,19 +43,6 @@ SAMPLE_MCAP = PROJECT_ROOT / "datasets" / "samples" / "pendulum_rollout.mcap"
 # =============================================================================================
 # Helpers
 # =============================================================================================
-
-
-def cli(monkeypatch, capsys, *args) -> tuple[int, str, str]:
-    """Run `python -m pipeline ARGS` in this process: (exit status, stdout, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["pipeline", *map(str, args)])
-    monkeypatch.setenv("HYDRA_FULL_ERROR", os.environ.get("LWLSPI_TEST_FULL_ERROR", "0"))
-    code = 0
-    try:
-        entry.cli()
-    except SystemExit as e:
-        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def one_line(code: int, err: str, *needles: str) -> str:

@@ -2,16 +2,15 @@
 fit as one file, bad shards and bad globs refused in one line, streaming noise."""
 
 import os
-import sys
 import warnings
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import cli as run_cli
 from helpers import pendulum_data
 
-from pipeline import __main__ as entry
 from pipeline import config, run_experiment
 from pipeline.config import ConfigError
 from pipeline.data import shards
@@ -50,14 +49,9 @@ def write_shards(folder, tr: Transitions, cuts, meta=META):
 
 
 def cli(monkeypatch, capsys, *args):
-    monkeypatch.setattr(sys, "argv", ["pipeline", *map(str, args)])
-    monkeypatch.setenv("HYDRA_FULL_ERROR", "0")
-    code = 0
-    try:
-        entry.cli()
-    except SystemExit as e:
-        code = e.code if isinstance(e.code, int) else 1
-    return code, capsys.readouterr().err.strip().splitlines()
+    """(exit status, stderr lines) of `python -m pipeline ARGS` in this process."""
+    code, _, err = run_cli(monkeypatch, capsys, *args)
+    return code, err.strip().splitlines()
 
 
 # =============================================================================================
