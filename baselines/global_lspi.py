@@ -151,7 +151,7 @@ class GlobalLSPI(Params):
             raise ValueError(f"policy_improvement must be 'box' or 'clip', got {self.policy_improvement!r}")
         n_given = np.asarray(self.n_centres)
         if n_given.dtype.kind not in "iuf" or n_given.ndim > 1 \
-                or (n_given.ndim == 1 and n_given.shape[0] not in (1, R)):
+                or (n_given.ndim == 1 and n_given.shape[0] != R):
             count = f" ({n_given.shape[0]} values for R = {R})" if n_given.ndim == 1 else ""
             raise ValueError(f"n_centres must be one integer >= 0 or {R} integers >= 1 (one per "
                              f"observation dimension of y), got {self.n_centres!r}{count}")

@@ -88,6 +88,7 @@ def test_a_min_support_that_drops_every_grid_point_is_refused(batch):
     ([3, 4, 5], r"n_centres must be one integer >= 0 or 2 integers >= 1 .* got \[3, 4, 5\] "
                 r"\(3 values for R = 2\)"),
     ([[3, 4]], "n_centres must be one integer"),
+    ([3], r"got \[3\] \(1 values for R = 2\)"),  # one value is an int, as FQI's n_actions (was taken)
     ("5", "n_centres must be one integer"),
     (2.5, "n_centres must be one integer"),
 ])
@@ -100,8 +101,7 @@ def test_a_bad_n_centres_names_the_expected_length(batch, n_centres, message):
 
 def test_one_n_centres_per_dimension_and_one_for_all_agree(batch):
     same = GlobalLSPI(**{**KW, "n_centres": [5, 5]}).fit(*batch)
-    single = GlobalLSPI(**{**KW, "n_centres": [5]}).fit(*batch)
-    assert same.theta_.tobytes() == GlobalLSPI(**KW).fit(*batch).theta_.tobytes() == single.theta_.tobytes()
+    assert same.theta_.tobytes() == GlobalLSPI(**KW).fit(*batch).theta_.tobytes()
 
 
 @pytest.mark.parametrize(("kw", "message"), [

@@ -137,3 +137,27 @@ def test_available_after_a_complete_run_claims_no_partial_run(tiny):
     peers.peers(out, "peers_tiny", available=True)  # the cache holds every entry: nothing is missing
     text = (reports / "peers.md").read_text()
     assert "A partial run" not in text and "not run" not in text
+
+
+def test_peers_asked_for_without_their_venv_are_refused_before_any_stage(tmp_path, monkeypatch):
+    """only_if_venv: false and no .venv-peers: every other stage ran (39 min on the full budget),
+    then the peer stage's traceback, exit 1. Now one line before anything is planned."""
+    from pipeline.config import ConfigError
+
+    monkeypatch.setattr(peer_stages, "PEERS_PYTHON", tmp_path / "nope" / "python")
+    budget = tmp_path / "mine.yaml"
+    budget.write_text("defaults: peers_tiny\npeers: {only_if_venv: false}\n")
+    with pytest.raises(ConfigError, match=r"asks for the d3rlpy peers \(td3\+bc\).*make peers-venv.*only_if_venv"):
+        peers.peers(tmp_path, str(budget))
+    assert not (tmp_path / ".cache").exists() or not any((tmp_path / ".cache").glob("*/*"))
+
+
+def test_peers_left_out_for_want_of_their_venv_are_said(tmp_path, monkeypatch, capsys):
+    """peers_tiny (only_if_venv: true) without .venv-peers dropped td3+bc without a word, and the
+    report still named d3rlpy in its title and its tuning effort."""
+    monkeypatch.setattr(peer_stages, "PEERS_PYTHON", tmp_path / "nope" / "python")
+    reports = peers.peers(tmp_path, "peers_tiny", available=True)
+    text = (reports / "peers.md").read_text()
+    assert "The d3rlpy peers (td3+bc) are left out" in text and "left out" in capsys.readouterr().err
+    assert "and d3rlpy" not in text.splitlines()[0] and "- **d3rlpy**" not in text
+    assert "Nothing run yet" in text and "stopped for time" not in text

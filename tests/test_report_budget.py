@@ -160,3 +160,14 @@ def test_help_says_the_real_defaults(capsys):
 def test_render_refuses_an_unknown_budget(tmp_path, capsys):
     assert B.main(["--render", "--budget", "nosuch", "--out", str(tmp_path)]) == 2
     assert "no budget file conf/reproduce/nosuch.yaml" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("env", "words"), [
+    ("CartPole-v1", ("gym[0].env", "Discrete(2) action space", "Box action space")),
+    ("NoSuch-v0", ("gym[0].env", "'NoSuch-v0'", "registered environment")),
+])
+def test_a_gym_task_that_cannot_be_run_is_refused_when_loaded(tmp_path, env, words):
+    """A Discrete-action or unknown Gymnasium id in a peers budget was a traceback from inside the
+    gym_data stage, after planning."""
+    _refused(tmp_path, "peers", f"defaults: peers_tiny\ngym:\n- {{env: {env}, n_transitions: 200, "
+             "test_episodes: 2, trials: 1, peer_trials: 0}\n", *words)

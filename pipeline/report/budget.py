@@ -175,6 +175,31 @@ def _check_beyond(spec: DictConfig, file: str) -> None:
 def _check_peers(spec: DictConfig, file: str) -> None:
     _unique([str(v.name) for v in spec.paper or []], "paper task", file)
     _unique([str(v.env) for v in spec.gym or []], "gym env", file)
+    for i, v in enumerate(spec.gym or []):
+        _check_gym_env(str(v.env), f"{file}: gym[{i}].env")
+
+
+def _check_gym_env(env_id: str, where: str) -> None:
+    """A Gymnasium task of a budget: an id gymnasium knows, with a Box action space (the adapter's
+    and the learners' need), told before anything is planned. An environment whose simulator is
+    not installed here (MuJoCo) is left to its stage, which says so."""
+    import gymnasium
+    from gymnasium.error import DependencyNotInstalled, Error
+
+    try:
+        env = gymnasium.make(env_id)
+    except DependencyNotInstalled:
+        return
+    except Error as e:
+        raise BudgetError(f"{where} = {env_id!r}: {e}; fix: give the id of a registered environment "
+                          "(gymnasium.pprint_registry() lists them)") from None
+    try:
+        space = env.action_space
+    finally:
+        env.close()
+    if not isinstance(space, gymnasium.spaces.Box):
+        raise BudgetError(f"{where} = {env_id!r} has a {space} action space; the adapter and the learners need "
+                          "continuous commands (a Box action space): give a task with one")
 
 
 def load_budget(budget: str | None, command: str) -> DictConfig:

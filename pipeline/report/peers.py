@@ -278,7 +278,9 @@ def _steps(n: int) -> str:
 def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
     spec = rows["spec"]
     f, p, g = spec["fqi"], spec["peers"], spec["gym_lwlspi"]
-    L = ["# The field, side by side: LWLSPI, FQI and d3rlpy on the same batches", "",
+    ran = set(trials["method"].to_list()) if "method" in trials.columns else set()
+    peers_ran = any(m in ran for m in p["methods"])
+    L = [f"# The field, side by side: LWLSPI, FQI{' and d3rlpy' if peers_ran else ''} on the same batches", "",
          f"Written by `make reproduce-peers` (`python -m pipeline.report.peers --budget {spec['budget']}`, "
          f"{budget_file(spec['budget'])}) from reports/peers_data/ alone. Every method of a row learns "
          "from the same batch: trial i of the paper's tasks is the pipeline's seeded babbling of trial i (the "
@@ -309,10 +311,11 @@ def report(rows: dict, trials: pl.DataFrame, curves: pl.DataFrame) -> str:
             "as LWLSPI does (its γ is set per second of time on the doors). One choice, made before it "
             "was run, not tuned."
             if f.get("horizon_matched") else ""),
-         f"- **d3rlpy** ({', '.join(p['methods'])}): d3rlpy 2.8.1's reproduction-script hyper-parameters "
-         "(baselines/peers.py), γ 0.99, untouched; "
-         f"{p['n_steps']} gradient steps (the papers: 0.5-1M) because of the compute cap, scored every "
-         f"{p['eval_every']} steps (the curves of the plot show whether they flattened).", ""]
+         *([f"- **d3rlpy** ({', '.join(p['methods'])}): d3rlpy 2.8.1's reproduction-script hyper-parameters "
+            "(baselines/peers.py), γ 0.99, untouched; "
+            f"{p['n_steps']} gradient steps (the papers: 0.5-1M) because of the compute cap, scored every "
+            f"{p['eval_every']} steps (the curves of the plot show whether they flattened)."] if peers_ran else []),
+         ""]
     L += ["## Results", ""]
     L += summary(rows, trials)
     for label in rows["order"]:
@@ -502,6 +505,15 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
     if plan is not None and str(plan) != "any" and not Path(plan).is_file():
         raise _config.ConfigError(f"--plan {plan}: no such file; give the plan.json of a launcher run "
                                   "(<cache>/.graph/<time>/plan.json) or 'any'")
+    from pipeline.report.peer_stages import PEERS_PYTHON, peers_available
+
+    methods = [str(m) for m in spec.peers.methods]
+    no_venv = bool(methods) and not peers_available()
+    if no_venv and not spec.peers.get("only_if_venv", False) and not available:
+        raise _config.ConfigError(
+            f"the budget {budget_file(budget)} asks for the d3rlpy peers ({', '.join(methods)}) and "
+            f"{PEERS_PYTHON} is missing: build it with `make peers-venv` (several GB), or set "
+            "peers.only_if_venv: true in the budget to leave the peers out")
     paths = Paths.from_config(_config.compose(list(common)).paths)
     clock = Clock(paths.cache)
     rows = plan_nodes(spec, common)
@@ -514,11 +526,19 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
     else:
         outcome = graph.run(Cache(paths.cache), _targets(rows), launcher)
     partial = available and any(n.key not in outcome.entries for n in _targets(rows))  # the cache held all?
-    how = ("**A partial run.** This report was written by `--available` from what the cache held when the run "
+    none = available and not any(n.key in outcome.entries for n in _targets(rows))
+    how = ("**Nothing run yet.** This report was written by `--available` from a cache that holds none of its "
+           "rows: every row is *not run* (`make reproduce-peers` computes them)." if none else
+           "**A partial run.** This report was written by `--available` from what the cache held when the run "
            "was stopped for time: rows marked *not run* were not computed (`make reproduce-peers` resumes them)."
            if partial else "")
     how += (" Entries were found by their stage, parameters and inputs (`--plan any`): the run computed them "
             "before other code in the working tree changed, which changed their keys." if available and plan else "")
+    if no_venv and spec.peers.get("only_if_venv", False):
+        left = (f"The d3rlpy peers ({', '.join(methods)}) are left out: {PEERS_PYTHON} is missing "
+                "(`make peers-venv` builds it; the budget sets peers.only_if_venv: true).")
+        print(f"note: {left}", file=sys.stderr)
+        how += " " + left
     how = how.strip()
     seconds = write_data(spec, rows, outcome, paths.reports, how)
     timing = paths.reports / "timing.json"
