@@ -117,11 +117,14 @@ def stale_jobs(folder: str | Path, jobs: list[Path] | None = None) -> list[Path]
     plan (`_plan`): left by an earlier sweep into the same hydra.sweep.dir with a larger grid (a
     folder the plan does not name), or with other values for a job this sweep did not start (its
     .hydra/overrides.yaml are not the plan's for it). [] where the plan cannot be told."""
+    folder = Path(folder)
+    return _stale(folder, sweep_jobs(folder) if jobs is None else jobs, _plan(folder))
+
+
+def _stale(folder: Path, jobs: list[Path], plan: dict[str, list[str]] | None) -> list[Path]:
+    """`stale_jobs` against a plan already read (`_plan`)."""
     import yaml
 
-    folder = Path(folder)
-    jobs = sweep_jobs(folder) if jobs is None else jobs
-    plan = _plan(folder)
     if plan is None:
         return []
     stale = []
@@ -139,11 +142,12 @@ def stale_jobs(folder: str | Path, jobs: list[Path] | None = None) -> list[Path]
     return stale
 
 
-def stale_warning(folder: Path, stale: list[Path], what: str) -> str:
-    """The one line that names a sweep folder's stale job folders (`stale_jobs`)."""
+def stale_warning(folder: Path, stale: list[Path], what: str, plan: dict[str, list[str]] | None = None) -> str:
+    """The one line that names a sweep folder's stale job folders (`stale_jobs`); `plan`: its
+    plan if already read (`_plan`)."""
     names = ", ".join(j.relative_to(folder).as_posix() for j in stale)
     return (f"{what}: {len(stale)} job folder(s) of {folder} are no jobs of this sweep (its multirun.yaml "
-            f"plans {len(_plan(folder) or {})}): left by an earlier sweep into the same hydra.sweep.dir, left "
+            f"plans {len((_plan(folder) if plan is None else plan) or {})}): left by an earlier sweep into the same hydra.sweep.dir, left "
             f"out: {names}; fix: give each sweep its own hydra.sweep.dir (or delete those folders)")
 
 
@@ -171,9 +175,10 @@ def _aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame, list[str
         log.warning(f"aggregate: {len(orphans)} folder(s) of {folder} hold run records but no .hydra/ "
                     f"(Hydra's record of a job), left out: {names}; fix: run those jobs again (or put "
                     f"their .hydra/ back)")
-    stale = stale_jobs(folder, jobs)
+    plan = _plan(folder)  # (read once: the stale jobs and the jobs that never started)
+    stale = _stale(folder, jobs, plan)
     if stale:
-        log.warning(stale_warning(folder, stale, "aggregate"))
+        log.warning(stale_warning(folder, stale, "aggregate", plan))
         jobs = [j for j in jobs if j not in stale]
     trials, summaries, params, unfinished, damaged = [], [], [], [], []
     for job in jobs:
@@ -201,7 +206,7 @@ def _aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame, list[str
     if unfinished:
         log.warning(f"aggregate: {len(unfinished)} job(s) of {folder} failed or did not finish, left out: "
                     f"{', '.join(unfinished)}")
-    planned = planned_jobs(folder)
+    planned = None if plan is None else list(plan)
     present = {job.relative_to(folder).as_posix() for job in jobs}
     missing = [j for j in planned or [] if j not in present]
     if missing:
