@@ -203,13 +203,17 @@ def _unknown_keys(cfg: DictConfig, task: str) -> None:
     found = unknown_key(OmegaConf.to_container(cfg, resolve=False), _defaults(task), free={"model"},
                         open_empty=True)
     if found:
-        key, known = found
-        prefix = key.rpartition(".")[0]
-        group = prefix.split(".")[0]
-        where = ("conf/config.yaml" if not prefix else f"conf/task/{task}.yaml" if group == "task"
-                 else f"conf/{group}/")
-        raise ConfigError(f"{key} is not a key of {prefix or 'the config'}; the keys are "
-                          f"{', '.join(sorted(known))} ({where})")
+        raise ConfigError(_not_a_key(*found, task))
+
+
+def _not_a_key(key: str, known, task) -> str:
+    """The line for a dotted key the config does not have: the keys at its level, and the config
+    file (or group folder) that holds them."""
+    prefix = key.rpartition(".")[0]
+    group = prefix.split(".")[0]
+    where = ("conf/config.yaml" if not prefix else f"conf/task/{task}.yaml" if group == "task"
+             else f"conf/{group}/")
+    return f"{key} is not a key of {prefix or 'the config'}; the keys are {', '.join(sorted(map(str, known)))} ({where})"
 
 
 def _system(cfg: DictConfig):
@@ -343,8 +347,6 @@ def _warn_wider_box(params: dict, bounds, n_act: int) -> None:
     """A DatasetWarning where model.u_min/u_max open the box beyond the commands of the data
     (the file's or the system's bounds): the policy may then command what the data never
     tried, from the local models' extrapolation, and the system clips it."""
-    import warnings
-
     from pipeline.data.dataset import DatasetWarning
 
     for name, given, data, wider in (("u_min", params["u_min"], bounds[0], np.less),
@@ -987,12 +989,7 @@ def _override_hint(e: BaseException, overrides: Sequence[str]) -> str | None:
         return None
     if len(node) == 0:  # task.params, data.mcap: they take new keys, with +
         return f"{key} is not in the config: {parent} takes new keys with +: write {plus}"
-    group = parent.split(".")[0]
-    task = OmegaConf.select(base, "task.name")
-    where = ("conf/config.yaml" if not parent else f"conf/task/{task}.yaml" if group == "task"
-             else f"conf/{group}/")
-    return (f"{key} is not a key of {parent or 'the config'}; the keys are {', '.join(sorted(map(str, node)))} "
-            f"({where})")
+    return _not_a_key(key, node, OmegaConf.select(base, "task.name"))
 
 
 def composition_error(e: BaseException) -> str:
