@@ -76,13 +76,16 @@ def write_parquet(path: str | os.PathLike, frame, **kwargs) -> Path:
     and then written: a failed write (a full disk) is then the OSError with its errno, which
     polars' writer to a stream turns into "Invalid thrift: transport error". (The files written
     here are the pipeline's records and reports: small.)"""
-    buffer = BytesIO()
-    frame.write_parquet(buffer, **kwargs)
-    return write_bytes(path, buffer.getvalue())
+    return _via_memory(path, lambda buffer: frame.write_parquet(buffer, **kwargs))
 
 
 def write_csv(path: str | os.PathLike, frame) -> Path:
     """A polars DataFrame as CSV, made in memory and then written (as `write_parquet`)."""
+    return _via_memory(path, frame.write_csv)
+
+
+def _via_memory(path: str | os.PathLike, write) -> Path:
+    """`write(buffer)` into memory, then the bytes written atomically (`write_bytes`)."""
     buffer = BytesIO()
-    frame.write_csv(buffer)
+    write(buffer)
     return write_bytes(path, buffer.getvalue())
