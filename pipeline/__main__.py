@@ -172,13 +172,14 @@ def _check_groups(job: list[str]) -> None:
                     _fail(f"{key} must be one of {', '.join(names)}, got {v!r}")
 
 
-def precheck(overrides: list[str], multirun: bool = False) -> list:
+def precheck(overrides: list[str], multirun: bool = False) -> list[tuple[list[str], int | None, DictConfig]]:
     """Validate every job of the command line before Hydra creates any folder or starts a job.
 
     Malformed overrides, unknown task/experiment names, a sweep without -m, values that do not
     compose (a misspelt switch, a wrong type, an unknown hydra.* key or launcher), and invalid
-    values (`pipeline.config.check`) stop here with one line and exit status 2. Returns the
-    composed configs, one per job. (Hydra's own commands, --cfg, --help, ..., run no precheck.)
+    values (`pipeline.config.check`) stop here with one line and exit status 2. Returns, per job,
+    (its overrides, its number in a sweep or None, its composed config). (Hydra's own commands,
+    --cfg, --help, ..., run no precheck.)
     """
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import OverrideParseException
@@ -230,7 +231,7 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
     if not todo:
         _fail("the sweep has no jobs: a sweep override gives no values (e.g. range(0,0)); give it at "
               "least one value")
-    cfgs = []
+    checked = []
     for num, job in enumerate(todo):
         try:
             _config.check_boolean_overrides(job)
@@ -243,14 +244,13 @@ def precheck(overrides: list[str], multirun: bool = False) -> list:
         except (ValueError, AssertionError, AttributeError, TypeError) as e:  # Hydra's own, on odd overrides
             _fail(f"the command line does not compose: {str(e).splitlines()[0] if str(e) else type(e).__name__}: "
                   "check the overrides (key=value; see python -m pipeline --hydra-help)")
-        cfgs.append(cfg)
-        _JOBS[id(cfg)] = (job, num if multirun else None)  # (for dry_run)
+        checked.append((job, num if multirun else None, cfg))
     if multirun:
         try:
-            _check_sweep_subdir(overrides, cfgs)
+            _check_sweep_subdir(overrides, [cfg for *_, cfg in checked])
         except _config.ConfigError as e:
             _fail(str(e))
-    return cfgs
+    return checked
 
 
 @contextlib.contextmanager
@@ -309,9 +309,6 @@ def _check_sweep_subdir(overrides: list[str], cfgs: list) -> None:
     if None in names or len(set(names)) < len(names):
         raise _config.ConfigError(f"hydra.sweep.subdir must differ from job to job of the sweep, got {value!r} (the "
                                   f"jobs would write one folder, each replacing the one before): {fix}")
-
-
-_JOBS: dict[int, tuple[list[str], int | None]] = {}  # id of a precheck's config: (its job, its number)
 
 
 def _config_mode(fixed: list[str]) -> str | None:
@@ -494,7 +491,7 @@ def _dry_run_job(cfg, total: dict, later: dict, seen: set) -> None:
                     total.setdefault(n.stage, {"cached": 0, "pending": 0})[kind] += 1
 
 
-def dry_run(cfgs: list) -> int:
+def dry_run(checked: list[tuple[list[str], int | None, DictConfig]]) -> int:
     """Print, per stage, how many nodes of these jobs are cached and how many would run; a node
     that several jobs (or tasks) share, e.g. the generated data of a noise.level sweep, counts once.
 
@@ -504,11 +501,10 @@ def dry_run(cfgs: list) -> int:
     total: dict[str, dict[str, int]] = {}
     later: dict[str, int] = {}
     seen: set[tuple[str, str]] = set()  # (cache folder, key)
-    for cfg in cfgs:
-        job, num = _JOBS.get(id(cfg), ([], None))
+    for job, num, cfg in checked:  # (the jobs of `precheck`)
         with _hydra_config(job, cfg, num):
             _dry_run_job(cfg, total, later, seen)
-    print(f"{'stage':<16}{'cached':>8}{'to run':>8}   ({len(cfgs)} job(s); nothing was run)")
+    print(f"{'stage':<16}{'cached':>8}{'to run':>8}   ({len(checked)} job(s); nothing was run)")
     for stage, row in sorted(total.items()):
         print(f"{stage:<16}{row['cached']:>8}{row['pending']:>8}")
     for stage, n in sorted(later.items()):
@@ -729,9 +725,9 @@ def _run_cli() -> None:
                   "give one of them")
         main()
         return
-    cfgs = precheck(args.overrides, multirun=args.multirun)
+    checked = precheck(args.overrides, multirun=args.multirun)
     if args.dry_run:
-        sys.exit(dry_run(cfgs))
+        sys.exit(dry_run(checked))
     started = time.time() - 1
     from pipeline.errors import SweepCallback
 
