@@ -58,11 +58,17 @@ def _fqi_params(spec) -> dict:
     return f
 
 
-def _peer_nodes(spec, task_doc: dict, data: list[graph.Node], n: int) -> dict[str, list[graph.Node]]:
+def _left_out(spec) -> bool:
+    """Whether the budget's d3rlpy peers are left out: it asks for some, with only_if_venv, and
+    .venv-peers is missing."""
     from pipeline.report.peer_stages import peers_available
 
+    return bool(spec.peers.methods) and spec.peers.get("only_if_venv", False) and not peers_available()
+
+
+def _peer_nodes(spec, task_doc: dict, data: list[graph.Node], n: int) -> dict[str, list[graph.Node]]:
     p = spec.peers
-    if n == 0 or (p.get("only_if_venv", False) and not peers_available()):
+    if n == 0 or _left_out(spec):
         return {}
     return {str(m): [graph.node("peer_trial", {"task": task_doc, "method": str(m), "n_steps": int(p.n_steps),
                                                "eval_every": int(p.eval_every), "seed": i,
@@ -508,8 +514,7 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
     from pipeline.report.peer_stages import PEERS_PYTHON, peers_available
 
     methods = [str(m) for m in spec.peers.methods]
-    no_venv = bool(methods) and not peers_available()
-    if no_venv and not spec.peers.get("only_if_venv", False) and not available:
+    if methods and not spec.peers.get("only_if_venv", False) and not peers_available() and not available:
         raise _config.ConfigError(
             f"the budget {budget_file(budget)} asks for the d3rlpy peers ({', '.join(methods)}) and "
             f"{PEERS_PYTHON} is missing: build it with `make peers-venv` (several GB), or set "
@@ -534,7 +539,7 @@ def peers(out: Path | None = None, budget: str = "peers", launcher: graph.Launch
            if partial else "")
     how += (" Entries were found by their stage, parameters and inputs (`--plan any`): the run computed them "
             "before other code in the working tree changed, which changed their keys." if available and plan else "")
-    if no_venv and spec.peers.get("only_if_venv", False):
+    if _left_out(spec):
         left = (f"The d3rlpy peers ({', '.join(methods)}) are left out: {PEERS_PYTHON} is missing "
                 "(`make peers-venv` builds it; the budget sets peers.only_if_venv: true).")
         print(f"note: {left}", file=sys.stderr)
