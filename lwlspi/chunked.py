@@ -18,8 +18,10 @@ weight evaluations per chunk: at y and at ybar). The first iteration has a pass 
 
 from __future__ import annotations
 
+import ctypes
 import mmap
 import os
+import platform
 import re
 import sys
 import tempfile
@@ -61,6 +63,31 @@ def _switch_interval(seconds):
         yield
     finally:
         sys.setswitchinterval(old)
+
+
+# glibc's mallopt(M_ARENA_MAX, n). By default each thread gets an allocation arena of its own, and
+# the chunks' arrays freed in a thread's arena are given back to the kernel and faulted in again at
+# the next chunk; with one arena the threads reuse the pages either freed (docs/lwlspi.md, "Memory
+# and cores": 2 threads 1.66-1.87x as fast as 1, against 1.53-1.67x, and a lower peak RSS).
+_M_ARENA_MAX = -8
+_arena_set = False
+
+
+def _one_malloc_arena() -> None:
+    """Before the first threaded pass: glibc's arenas limited to one, for the rest of the process
+    (glibc fixes the limit when it first needs a second arena). Left alone where the user chose
+    (MALLOC_ARENA_MAX, or glibc.malloc.arena_max in GLIBC_TUNABLES) and on other C libraries."""
+    global _arena_set
+    if _arena_set:
+        return
+    _arena_set = True
+    if ("MALLOC_ARENA_MAX" in os.environ or "arena_max" in os.environ.get("GLIBC_TUNABLES", "")
+            or platform.libc_ver()[0] != "glibc"):
+        return
+    try:
+        ctypes.CDLL(None).mallopt(_M_ARENA_MAX, 1)
+    except (OSError, AttributeError):  # no mallopt in this process's C library: nothing to tune
+        pass
 
 
 def _times_s(w, s) -> np.ndarray:
@@ -347,6 +374,7 @@ class ChunkedLSTD:
             return
         from threadpoolctl import threadpool_limits
 
+        _one_malloc_arena()
         with threadpool_limits(limits=1), _switch_interval(_THREAD_SWITCH_S), \
                 ThreadPoolExecutor(self.n_jobs) as pool:
             pending = deque()

@@ -1,6 +1,10 @@
 """Memory bounded in N: the chunked accumulation equals the in-memory pass, for every chunk size
 and every number of threads."""
 
+import os
+import platform
+import subprocess
+import sys
 import warnings
 
 import numpy as np
@@ -377,3 +381,38 @@ def test_unit_sample_weights_use_the_weights_as_they_are():
         assert got.shape == (7, 300)
         assert got.tobytes(order="A") == (w * s[:, None]).T.tobytes(order="A")
         assert np.shares_memory(got, w) == bool(np.all(s == 1.0))
+
+
+_ARENAS = """
+import ctypes, sys, tempfile, warnings
+import numpy as np
+from lwlspi import LWLSPI
+
+rng = np.random.default_rng(0)
+y = rng.uniform(-3, 3, (20000, 2)); u = rng.uniform(-1, 1, (20000, 1))
+yn = y + 0.05 * rng.standard_normal(y.shape); j = (y ** 2).sum(axis=1)
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    LWLSPI(sigma2=1.0, w_min=0.3, max_iter=3, max_memory="300kB", n_jobs=2).fit(y, u, yn, j)
+libc = ctypes.CDLL(None)
+libc.fopen.restype = ctypes.c_void_p
+with tempfile.NamedTemporaryFile(suffix=".xml") as f:
+    fp = libc.fopen(f.name.encode(), b"w")
+    libc.malloc_info(0, ctypes.c_void_p(fp))
+    libc.fclose(ctypes.c_void_p(fp))
+    print(open(f.name).read().count("<heap nr="))
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc arenas")
+def test_threads_share_one_malloc_arena_unless_the_user_chose(tmp_path):
+    """The chunks' threads allocate from glibc's main arena (their own arenas gave back and faulted
+    in their pages at every chunk); a limit the user set in the environment is kept."""
+    def heaps(**env):
+        run_env = {k: v for k, v in os.environ.items() if k not in ("MALLOC_ARENA_MAX", "GLIBC_TUNABLES")}
+        out = subprocess.run([sys.executable, "-c", _ARENAS], env=dict(run_env, **env), check=True,
+                             capture_output=True, text=True, cwd=tmp_path)
+        return int(out.stdout.split()[-1])
+
+    assert heaps() == 1
+    assert heaps(MALLOC_ARENA_MAX="8") > 1  # the user's setting: each thread its own arena
