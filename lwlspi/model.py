@@ -245,6 +245,8 @@ class LWLSPI(Params):
     n_jobs : int >= 1 or -1, default 1
         Threads over chunks (chunked path only; BLAS at one thread each). -1: all cores.
         The partial sums are added in chunk order, so every n_jobs gives the same bytes.
+        With threads, glibc's malloc arenas are limited to one for the process (unless
+        MALLOC_ARENA_MAX is set): docs/lwlspi.md, "One malloc arena".
     spill_dir : None or an existing folder, default None
         Chunked path only: the weights of the chunks that the memory cache does not hold are
         written once to an unnamed temporary file in this folder (16 N K bytes; removed when
