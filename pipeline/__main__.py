@@ -547,14 +547,14 @@ def _failed_jobs(started: float) -> list[str]:
 def _n_jobs() -> int:
     """The number of job folders of the sweep that just ran (not those an earlier sweep into the
     same folder left: `aggregate.stale_jobs`)."""
-    from pipeline.aggregate import AggregateError, stale_jobs, sweep_jobs
+    from pipeline.aggregate import AggregateError, stale_jobs, sweep_jobs, sweep_plan
     from pipeline.errors import SweepCallback
 
     if SweepCallback.folder is None:
         return 0
     try:
         jobs = sweep_jobs(SweepCallback.folder)
-        return len(jobs) - len(stale_jobs(SweepCallback.folder, jobs))
+        return len(jobs) - len(stale_jobs(SweepCallback.folder, sweep_plan(SweepCallback.folder), jobs))
     except AggregateError:
         return 0
 

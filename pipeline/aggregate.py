@@ -83,7 +83,7 @@ def folders_without_hydra(folder: str | Path, jobs: list[Path] | None = None) ->
     return sorted(found, key=lambda j: _job_order(j.relative_to(folder).as_posix()))
 
 
-def _plan(folder: str | Path) -> dict[str, list[str]] | None:
+def sweep_plan(folder: str | Path) -> dict[str, list[str]] | None:
     """{job folder: its overrides} of the jobs a sweep was to make, from its multirun.yaml (the
     basic sweeper's product of the command line's and the config's sweeps, the command line
     winning; jobs named by their number, Hydra's default subdir), or None where that cannot be
@@ -107,28 +107,25 @@ def _plan(folder: str | Path) -> dict[str, list[str]] | None:
 
 
 def planned_jobs(folder: str | Path) -> list[str] | None:
-    """The job folders a sweep was to make (`_plan`), or None where that cannot be told."""
-    plan = _plan(folder)
+    """The job folders a sweep was to make (`sweep_plan`), or None where that cannot be told."""
+    plan = sweep_plan(folder)
     return None if plan is None else list(plan)
 
 
-def stale_jobs(folder: str | Path, jobs: list[Path] | None = None) -> list[Path]:
+def stale_jobs(folder: str | Path, plan: dict[str, list[str]] | None,
+               jobs: list[Path] | None = None) -> list[Path]:
     """The job folders of a sweep folder (`jobs`, default `sweep_jobs`) that are no jobs of its
-    plan (`_plan`): left by an earlier sweep into the same hydra.sweep.dir with a larger grid (a
-    folder the plan does not name), or with other values for a job this sweep did not start (its
-    .hydra/overrides.yaml are not the plan's for it). [] where the plan cannot be told."""
-    folder = Path(folder)
-    return _stale(folder, sweep_jobs(folder) if jobs is None else jobs, _plan(folder))
-
-
-def _stale(folder: Path, jobs: list[Path], plan: dict[str, list[str]] | None) -> list[Path]:
-    """`stale_jobs` against a plan already read (`_plan`)."""
+    plan (`sweep_plan` of the folder): left by an earlier sweep into the same hydra.sweep.dir with
+    a larger grid (a folder the plan does not name), or with other values for a job this sweep did
+    not start (its .hydra/overrides.yaml are not the plan's for it). [] where the plan cannot be
+    told (None)."""
     import yaml
 
     if plan is None:
         return []
+    folder = Path(folder)
     stale = []
-    for job in jobs:
+    for job in sweep_jobs(folder) if jobs is None else jobs:
         name = job.relative_to(folder).as_posix()
         if name not in plan:
             stale.append(job)
@@ -142,12 +139,11 @@ def _stale(folder: Path, jobs: list[Path], plan: dict[str, list[str]] | None) ->
     return stale
 
 
-def stale_warning(folder: Path, stale: list[Path], what: str, plan: dict[str, list[str]] | None = None) -> str:
-    """The one line that names a sweep folder's stale job folders (`stale_jobs`); `plan`: its
-    plan if already read (`_plan`)."""
+def stale_warning(folder: Path, stale: list[Path], what: str, plan: dict[str, list[str]]) -> str:
+    """The one line that names a sweep folder's stale job folders (`stale_jobs` against `plan`)."""
     names = ", ".join(j.relative_to(folder).as_posix() for j in stale)
     return (f"{what}: {len(stale)} job folder(s) of {folder} are no jobs of this sweep (its multirun.yaml "
-            f"plans {len((_plan(folder) if plan is None else plan) or {})}): left by an earlier sweep into the same hydra.sweep.dir, left "
+            f"plans {len(plan)}): left by an earlier sweep into the same hydra.sweep.dir, left "
             f"out: {names}; fix: give each sweep its own hydra.sweep.dir (or delete those folders)")
 
 
@@ -175,8 +171,8 @@ def _aggregate(folder: str | Path) -> tuple[pl.DataFrame, pl.DataFrame, list[str
         log.warning(f"aggregate: {len(orphans)} folder(s) of {folder} hold run records but no .hydra/ "
                     f"(Hydra's record of a job), left out: {names}; fix: run those jobs again (or put "
                     f"their .hydra/ back)")
-    plan = _plan(folder)  # (read once: the stale jobs and the jobs that never started)
-    stale = _stale(folder, jobs, plan)
+    plan = sweep_plan(folder)  # (read once: the stale jobs and the jobs that never started)
+    stale = stale_jobs(folder, plan, jobs)
     if stale:
         log.warning(stale_warning(folder, stale, "aggregate", plan))
         jobs = [j for j in jobs if j not in stale]

@@ -877,15 +877,16 @@ def _sweep_rows(frame: pl.DataFrame, sweep: str, out: Path) -> tuple[str, pl.Dat
     if wanted not in ids:
         raise UsageError(f"no sweep {sweep!r} in the run table; sweeps: {', '.join(sorted(ids)) or 'none'}")
     rows = frame.filter(pl.col("sweep_id") == wanted)
-    from pipeline.aggregate import AggregateError, stale_jobs, stale_warning
+    from pipeline.aggregate import AggregateError, stale_jobs, stale_warning, sweep_plan
 
     folder = out / wanted
+    plan = sweep_plan(folder)
     try:
-        stale = stale_jobs(folder)
+        stale = stale_jobs(folder, plan)
     except AggregateError:  # the folder is gone or no sweep now: its rows as recorded
         stale = []
     if stale:  # an earlier sweep's jobs in the same hydra.sweep.dir: not this sweep's
-        print(f"warning: {stale_warning(folder, stale, f'sweep {wanted}')}", file=sys.stderr)
+        print(f"warning: {stale_warning(folder, stale, f'sweep {wanted}', plan)}", file=sys.stderr)
         ids = [_run_id(job, out) for job in stale]
         rows = rows.filter(~pl.col("run_id").is_in(ids))
     return wanted, rows

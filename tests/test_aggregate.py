@@ -160,11 +160,11 @@ def _replan(sweep: Path, old: str, new: str) -> None:
 def test_an_earlier_sweep_s_jobs_in_a_reused_sweep_folder_are_left_out(sweep, caplog):
     """The same hydra.sweep.dir re-used with a smaller grid: job 2 of the earlier sweep was
     aggregated (and printed) as this sweep's, without a word."""
-    from pipeline.aggregate import stale_jobs
+    from pipeline.aggregate import stale_jobs, sweep_plan
 
-    assert stale_jobs(sweep) == []
+    assert stale_jobs(sweep, sweep_plan(sweep)) == []
     _replan(sweep, "noise.level=0,0.05,0.1", "noise.level=0,0.05")
-    assert stale_jobs(sweep) == [sweep / "2"]
+    assert stale_jobs(sweep, sweep_plan(sweep)) == [sweep / "2"]
     _, per_job = aggregate(sweep)
     assert per_job["job"].to_list() == ["0", "1"] and per_job["noise.level"].to_list() == [0.0, 0.05]
     (line,) = [r.getMessage() for r in caplog.records if "no jobs of this sweep" in r.getMessage()]
