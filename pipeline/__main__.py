@@ -337,13 +337,14 @@ def _sweeper_overrides(fixed: list[str], overrides: list[str]) -> list[str]:
     return [f"{k}={v}" for k, v in params.items() if str(k) not in given]
 
 
-# The submitit launcher's whole-number settings: (the least value, null allowed, what it counts)
-_LAUNCHER_NUMBERS = {"timeout_min": (1, False, "minutes"), "cpus_per_task": (1, True, "CPUs"),
-                     "gpus_per_node": (0, True, "GPUs"), "tasks_per_node": (1, False, "tasks"),
-                     "mem_gb": (0, True, "GB; 0: all of the node's memory"), "nodes": (1, False, "nodes"),
-                     "array_parallelism": (1, False, "jobs at a time"), "cpus_per_gpu": (1, True, "CPUs"),
-                     "gpus_per_task": (1, True, "GPUs"), "signal_delay_s": (0, False, "seconds"),
-                     "max_num_timeout": (0, False, "resubmissions")}
+# The submitit launcher's whole-number settings: (the least value, null allowed, what it counts,
+# the value the error suggests)
+_LAUNCHER_NUMBERS = {"timeout_min": (1, False, "minutes", 60), "cpus_per_task": (1, True, "CPUs", 1),
+                     "gpus_per_node": (0, True, "GPUs", 1), "tasks_per_node": (1, False, "tasks", 1),
+                     "mem_gb": (0, True, "GB; 0: all of the node's memory", 8), "nodes": (1, False, "nodes", 1),
+                     "array_parallelism": (1, False, "jobs at a time", 256), "cpus_per_gpu": (1, True, "CPUs", 1),
+                     "gpus_per_task": (1, True, "GPUs", 1), "signal_delay_s": (0, False, "seconds", 120),
+                     "max_num_timeout": (0, False, "resubmissions", 0)}
 
 
 def _check_launcher(cfg) -> None:
@@ -354,7 +355,7 @@ def _check_launcher(cfg) -> None:
     launcher = OmegaConf.select(cfg, "hydra.launcher")
     if launcher is None or "submitit" not in str(launcher.get("_target_", "")):
         return
-    for name, (low, none, unit) in _LAUNCHER_NUMBERS.items():
+    for name, (low, none, unit, example) in _LAUNCHER_NUMBERS.items():
         if name not in launcher:
             continue
         try:
@@ -364,10 +365,8 @@ def _check_launcher(cfg) -> None:
         if value is None and none:
             continue
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            default = {"timeout_min": 60, "mem_gb": 8, "gpus_per_node": 1, "signal_delay_s": 120,
-                       "max_num_timeout": 0, "array_parallelism": 256}.get(name, 1)
             raise _config.ConfigError(f"hydra.launcher.{name} must be {'null or ' if none else ''}a whole number "
-                                      f">= {low} ({unit}), got {value!r}: e.g. hydra.launcher.{name}={default}")
+                                      f">= {low} ({unit}), got {value!r}: e.g. hydra.launcher.{name}={example}")
 
 
 def _grid_source(overrides: list[str]) -> str:

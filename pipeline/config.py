@@ -8,6 +8,7 @@ point prints (no traceback) before exiting with status 2.
 from __future__ import annotations
 
 import math
+import re
 import warnings
 import weakref
 from collections.abc import Sequence
@@ -224,8 +225,6 @@ def _system(cfg: DictConfig):
     try:
         return make_system(system_params(cfg))
     except (TypeError, ValueError, KeyError) as e:
-        import re
-
         bad = re.search(r"unexpected keyword argument '([^']+)'", str(e))
         if bad:
             raise ConfigError(f"task.params.{bad.group(1)} is not a parameter of the {cfg.task.system} system; "
@@ -966,8 +965,6 @@ def _override_hint(e: BaseException, overrides: Sequence[str]) -> str | None:
     """One line with the fix for an override of a key or group the config does not have, which
     Hydra's message leaves out: the keys there are (model.gama=0.5), or the '+' to add to an open
     mapping (task.params.m=2) or to the defaults list (experiment=fig3). None for other errors."""
-    import re
-
     text = str(e)
     add = re.search(r"To append to your (config|default list) use (\S+)", text)
     missing = re.match(r"Could not override '([^']+)'", text)
