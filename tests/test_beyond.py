@@ -224,37 +224,6 @@ def test_best_experiments_compose_into_the_model_they_name(name):
         assert all(cfg.data.hold == 20 and cfg.model.max_iter == 1 for _, cfg in pairs)
 
 
-def test_paired_ci_is_the_t_interval():
-    from scipy import stats
-
-    from pipeline.report.beyond import paired_ci
-
-    a, b = np.array([1.0, 2.0, 4.0, 3.0]), np.array([0.5, 1.0, 2.0, 3.5])
-    m, lo, hi = paired_ci(a, b)
-    d = a - b
-    half = stats.t.ppf(0.975, 3) * d.std(ddof=1) / 2.0
-    assert m == pytest.approx(d.mean()) and lo == pytest.approx(m - half) and hi == pytest.approx(m + half)
-
-
-def test_paired_success_interval_is_exact_on_the_discordant_pairs():
-    from scipy import stats
-
-    from pipeline.report.beyond import paired_success_ci
-
-    same = np.array([True, False, True, True])
-    assert paired_success_ci(same, same) == (0.0, 0.0, 0.0)  # no discordant pair: no evidence of a change
-    a = np.array([True] * 8 + [False] * 12)
-    b = np.array([False] * 6 + [True] * 2 + [False] * 12)  # 6 pairs a-only, 0 b-only, 14 concordant
-    m, lo, hi = paired_success_ci(a, b)
-    ci = stats.binomtest(6, 6).proportion_ci(method="exact")
-    assert m == pytest.approx(30.0)  # (6 - 0) / 20 points
-    assert (lo, hi) == pytest.approx((100 * (2 * ci.low - 1) * 6 / 20, 100 * (2 * ci.high - 1) * 6 / 20))
-    assert lo > 0  # 6 wins, no loss: exact two-sided p = 2 / 2**6 < 0.05
-    five = paired_success_ci(a[1:], b[1:])  # 5 wins, no loss: p = 2 / 2**5 > 0.05, the interval holds 0
-    assert five[1] < 0 < five[2]
-    assert paired_success_ci(b, a) == pytest.approx((-m, -hi, -lo))
-
-
 @pytest.mark.parametrize(("name", "tiny"), [
     ("best_pendulum", ["data.n_episodes=3", "model.max_iter=5", "eval.duration=1.0"]),
     ("best_doors", ["data.n_steps=200", "data.n_episodes=2", "model.max_iter=3", "eval.duration=0.5"]),

@@ -218,22 +218,6 @@ def test_sensitivity_paired_differences_are_those_of_the_trials(reports):
             assert _close(r["d_success_pct"], 100.0 * (v.mean() - b.mean()))
 
 
-def test_paired_success_interval_and_clopper_pearson():
-    # 20 pairs, 6 gained and 1 lost: c ~ Bin(7, p), CP(6, 7) = [0.4212, 0.9964]
-    base = np.array([1] * 1 + [0] * 6 + [1] * 5 + [0] * 8, dtype=bool)
-    var = np.array([0] * 1 + [1] * 6 + [1] * 5 + [0] * 8, dtype=bool)
-    r = R.paired_success(base, var)
-    assert (r["discordant_base_only"], r["discordant_variant_only"]) == (1, 6)
-    assert r["d_success_pct"] == pytest.approx(25.0)
-    lo, hi = R.clopper_pearson(6, 7)
-    assert (lo, hi) == pytest.approx((0.42128, 0.99639), abs=1e-4)
-    assert r["d_success_lo"] == pytest.approx(100 * 7 * (2 * lo - 1) / 20)
-    assert r["d_success_hi"] == pytest.approx(100 * 7 * (2 * hi - 1) / 20)
-    assert R.clopper_pearson(0, 20)[0] == 0.0 and R.clopper_pearson(20, 20)[1] == 1.0
-    m, lo, hi = R.t_interval([1.0, 2.0, 3.0])
-    assert m == 2.0 and hi - m == pytest.approx(2.4842, abs=1e-3)  # t(0.975, 2) = 4.303, s = 1
-
-
 def test_fig4b_has_a_curve_per_noise_target(reports):
     runs = json.loads((reports / "data" / "runs.json").read_text())["runs"]
     swept = [r for r in runs if r["sweep_key"] == "noise.level"]

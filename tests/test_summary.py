@@ -6,7 +6,7 @@ import math
 import polars as pl
 import pytest
 
-from pipeline.report.reproduce import t_interval
+from pipeline.report.stats import t_interval
 from pipeline.summary import format_summary, mean_sd, summarise
 
 BASE = {"label": ["door_pull"] * 3, "trial": [0, 1, 2], "n_models": [2, 2, 3], "n_iter": [20] * 3,

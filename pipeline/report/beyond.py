@@ -36,6 +36,7 @@ from pipeline.io import atomic_write, write_json, write_parquet, write_text
 from pipeline.paths import Paths
 from pipeline.report.budget import load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
+from pipeline.report.stats import paired_ci, paired_success_ci
 from pipeline.summary import paper
 
 DATA = "beyond_data"
@@ -131,42 +132,8 @@ def write_data(spec, nodes: dict, outcome: graph.Outcome, reports: Path) -> None
 
 
 # =============================================================================================
-# Statistics
+# Formatting (the intervals: pipeline.report.stats)
 # =============================================================================================
-
-
-def paired_ci(a, b, level: float = 0.95) -> tuple[float, float, float]:
-    """Mean of the paired differences a - b and its t-interval: (mean, low, high)."""
-    from scipy import stats
-
-    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    n = d.size
-    m = float(d.mean())
-    if n < 2:
-        return m, float("nan"), float("nan")
-    half = float(stats.t.ppf(0.5 + level / 2, n - 1) * d.std(ddof=1) / np.sqrt(n))
-    return m, m - half, m + half
-
-
-def paired_success_ci(a, b, level: float = 0.95) -> tuple[float, float, float]:
-    """Difference of two paired success rates (percentage points) with an exact interval.
-
-    Only the discordant pairs carry information (McNemar): with n10 trials where a succeeds and
-    b fails and n01 the reverse, the difference is (n10 - n01) / n; the interval maps the
-    Clopper-Pearson interval of n10 / (n10 + n01) to (2 p - 1) (n10 + n01) / n.
-    """
-    from scipy import stats
-
-    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
-    n = a.size
-    n10, n01 = int((a & ~b).sum()), int((~a & b).sum())
-    m = n10 + n01
-    diff = 100.0 * (n10 - n01) / n if n else float("nan")
-    if m == 0:
-        return diff, 0.0, 0.0
-    ci = stats.binomtest(n10, m).proportion_ci(confidence_level=level, method="exact")
-    lo, hi = ((2 * ci.low - 1) * m / n, (2 * ci.high - 1) * m / n)
-    return diff, 100.0 * lo, 100.0 * hi
 
 
 def _ms(v) -> str:

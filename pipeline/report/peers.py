@@ -34,10 +34,9 @@ from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
 from pipeline.paths import Paths
-from pipeline.report.beyond import paired_ci, paired_success_ci
 from pipeline.report.budget import budget_file, load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
-from pipeline.report.reproduce import t_interval
+from pipeline.report.stats import paired_ci, paired_success_ci, t_interval
 
 DATA = "peers_data"
 NOT_RUN = "not computed: the run was stopped for time (make reproduce-peers resumes it from the cache)"

@@ -41,6 +41,7 @@ from pipeline.io import write_csv, write_json, write_parquet, write_text
 from pipeline.paths import CONF_DIR, Paths
 from pipeline.report.budget import load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
+from pipeline.report.stats import clopper_pearson, paired_success, t_interval
 from pipeline.summary import mean_sd, paper
 
 # =============================================================================================
@@ -362,53 +363,6 @@ def _flat(d: dict, prefix: str = "") -> dict:
 # =============================================================================================
 # Render: tables and aggregates from reports/data/ alone
 # =============================================================================================
-
-
-CONFIDENCE = 0.95  # every interval of the reports
-
-
-def t_interval(values) -> tuple[float | None, float | None, float | None]:
-    """Mean and its two-sided CONFIDENCE t-interval over the values that are not None (None
-    where undefined); a NaN or infinite value makes all three NaN (as `mean_sd`)."""
-    from scipy import stats
-
-    v = np.asarray([x for x in values if x is not None], dtype=float)
-    if v.size == 0:
-        return None, None, None
-    if not np.isfinite(v).all():
-        return (float("nan"),) * 3
-    m = float(v.mean())
-    if v.size < 2:
-        return m, None, None
-    half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
-    return m, m - half, m + half
-
-
-def clopper_pearson(k: int, n: int) -> tuple[float, float]:
-    """The exact (Clopper-Pearson) CONFIDENCE interval of a binomial proportion k / n."""
-    from scipy import stats
-
-    a = 1.0 - CONFIDENCE
-    lo = 0.0 if k == 0 else float(stats.beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(stats.beta.ppf(1 - a / 2, k + 1, n - k))
-    return lo, hi
-
-
-def paired_success(base: np.ndarray, variant: np.ndarray) -> dict:
-    """Paired 0/1 outcomes (the same trials): the difference of the success rates and its exact
-    McNemar-type interval, conditional on the b + c discordant pairs (c = variant only succeeds,
-    b = base only): c ~ Binomial(b + c, p), the Clopper-Pearson interval of p mapped to
-    (b + c)(2p - 1) / n. In percentage points."""
-    base, variant = np.asarray(base, dtype=bool), np.asarray(variant, dtype=bool)
-    n = base.size
-    b, c = int(np.sum(base & ~variant)), int(np.sum(~base & variant))
-    if b + c == 0:
-        lo = hi = 0.0
-    else:
-        p_lo, p_hi = clopper_pearson(c, b + c)
-        lo, hi = (b + c) * (2 * p_lo - 1) / n, (b + c) * (2 * p_hi - 1) / n
-    return {"d_success_pct": 100.0 * (c - b) / n, "d_success_lo": 100.0 * lo,
-            "d_success_hi": 100.0 * hi, "discordant_base_only": b, "discordant_variant_only": c}
 
 
 def _paired(base: pl.DataFrame, variant: pl.DataFrame, column: str) -> dict:

@@ -17,7 +17,7 @@ from fractions import Fraction
 import numpy as np
 import polars as pl
 
-CONFIDENCE_PCT = 95  # the level of every interval (pipeline.report.reproduce.CONFIDENCE)
+CONFIDENCE_PCT = 95  # the level of every interval (pipeline.report.stats.CONFIDENCE)
 
 
 def _nan(value) -> bool:
