@@ -33,6 +33,7 @@ from pipeline import config as _config
 from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import atomic_write, write_json, write_parquet, write_text
+from pipeline.parallel import process_map
 from pipeline.paths import Paths
 from pipeline.report.budget import load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
@@ -46,32 +47,38 @@ DATA = "beyond_data"
 # =============================================================================================
 
 
-def _variant_cfg(overrides, common: tuple[str, ...], trials: int, kind_overrides):
-    return _config.compose([*overrides, f"trials={trials}", *common, *kind_overrides])
+def _composed(job: tuple[str, list[str]]):
+    """A variant's plan ("plan": [TaskPlan]) or a gym variant's checked config ("gym")."""
+    from pipeline.experiment import plan
+
+    kind, overrides = job
+    cfg = _config.compose(overrides)
+    return plan(cfg) if kind == "plan" else _config.check(cfg)[0][1]
 
 
 def plan_nodes(spec, common: tuple[str, ...]) -> dict:
     """Every node of the report: {"pendulum"|"doors": {variant: [TaskPlan]}, "global": [nodes],
-    "gym": {variant: [nodes]}, "limits": {name: node}}."""
-    from pipeline.experiment import plan
+    "gym": {variant: [nodes]}, "limits": {name: node}}. The variants' configs are composed and
+    checked over the machine's cores (`pipeline.parallel.process_map`): most of a cached run."""
     from pipeline.params import model_params, seed_doc, seed_for
 
     trials = int(spec.trials)
     extra = {k: [str(o) for o in (spec.get("overrides") or {}).get(k, [])] for k in ("pendulum", "doors")}
+    variants = [(kind, str(v.name), [*map(str, v.overrides), f"trials={trials}", *common, *extra[kind]])
+                for kind in ("pendulum", "doors") for v in spec[kind]]
+    gym = spec.gym
+    jobs = [("plan", o) for _, _, o in variants] + [("gym", [str(o) for o in v.overrides]) for v in gym.variants]
+    done = process_map(_composed, jobs)
     nodes: dict = {"pendulum": {}, "doors": {}, "global": [], "gym": {}, "limits": {}}
-    for kind in ("pendulum", "doors"):
-        for v in spec[kind]:
-            cfg = _variant_cfg([str(o) for o in v.overrides], common, trials, extra[kind])
-            nodes[kind][str(v.name)] = plan(cfg)
+    for (kind, name, _), plans in zip(variants, done, strict=False):
+        nodes[kind][name] = plans
     g = OmegaConf.to_container(spec.global_lspi)
     data = {"n_episodes": int(spec.global_data.n_episodes), "n_steps": int(spec.global_data.n_steps)}
     duration = float(nodes["pendulum"]["literal"][0].cfg.eval.duration)  # the rows it is paired with
     for i in range(trials):
         nodes["global"].append(graph.node("global_lspi", {
             "settings": g, "data": data, "seed": seed_doc(seed_for(0, i, "generate")), "duration": duration}))
-    gym = spec.gym
-    for v in gym.variants:
-        cfg = _config.check(_config.compose([str(o) for o in v.overrides]))[0][1]
+    for v, cfg in zip(gym.variants, done[len(variants):], strict=True):
         model = model_params(cfg, float(gym.dt))
         nodes["gym"][str(v.name)] = [graph.node("gym_check", {
             "env": str(gym.env), "n_episodes": int(gym.n_episodes), "test_episodes": int(gym.test_episodes),

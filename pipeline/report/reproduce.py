@@ -38,6 +38,7 @@ from pipeline import config as _config
 from pipeline import graph
 from pipeline.cache import Cache
 from pipeline.io import write_csv, write_json, write_parquet, write_text
+from pipeline.parallel import process_map
 from pipeline.paths import CONF_DIR, Paths
 from pipeline.report.budget import load_budget
 from pipeline.report.cli import Clock, common_overrides, report_parser, require_inputs, run_report
@@ -164,6 +165,7 @@ class Collected:
     run: Run
     cfg: DictConfig
     tasks: list  # pipeline.experiment.TaskResult
+    checked: list  # (label, the task's checked config) per task: pipeline.config.check of cfg
 
     @property
     def trials(self) -> pl.DataFrame:
@@ -189,20 +191,30 @@ def readings_node(readings: DictConfig, p) -> graph.Node:
     return graph.node("pendulum_readings", params, {f"fit/{i}": t["fit"] for i, t in enumerate(p.trials)})
 
 
+def _composed_plan(overrides: list[str]):
+    """A run's config and its plan (one item of `process_map`: most of a cached run's time)."""
+    from pipeline.experiment import plan
+
+    cfg = _config.compose(overrides)
+    return cfg, plan(cfg)
+
+
 def compute(runs: list[Run], launcher: graph.Launcher | None = None, readings: DictConfig | None = None
             ) -> tuple[dict[str, Collected], graph.Outcome, pl.DataFrame | None]:
     """Plan every run, run the whole graph once, and read every run back from its entries
     (and the readings study's table, when the spec has one)."""
     import pipeline.report.stages as report_stages
-    from pipeline.experiment import plan, read_simulated
+    from pipeline.experiment import read_simulated
 
-    cfgs = {r.name: _config.compose(r.overrides) for r in runs}
-    plans = {name: plan(cfg) for name, cfg in cfgs.items()}
+    composed = dict(zip([r.name for r in runs], process_map(_composed_plan, [r.overrides for r in runs]), strict=True))
+    cfgs = {name: cfg for name, (cfg, _) in composed.items()}
+    plans = {name: p for name, (_, p) in composed.items()}
     cache = Cache(Paths.from_config(next(iter(cfgs.values())).paths).cache)
     targets = [n for ps in plans.values() for p in ps for n in p.targets]
     study = readings_node(readings, plans[str(readings.run)][0]) if readings is not None else None
     outcome = graph.run(cache, targets + ([study] if study is not None else []), launcher)
-    collected = {r.name: Collected(r, cfgs[r.name], [read_simulated(p, outcome) for p in plans[r.name]])
+    collected = {r.name: Collected(r, cfgs[r.name], [read_simulated(p, outcome) for p in plans[r.name]],
+                                   [(p.label, p.cfg) for p in plans[r.name]])
                  for r in runs}
     table = pl.read_parquet(outcome[study].file(report_stages.READINGS)) if study is not None else None
     return collected, outcome, table
@@ -219,7 +231,7 @@ def _settings(c: Collected) -> dict:
     from pipeline.stages import make_system
 
     out = {}
-    for label, one in _config.check(c.cfg):
+    for label, one in c.checked:
         env = make_system(system_params(one))
         out[label] = {"task": str(one.task.name), "system": plain(one.task.system),
                       "dt": float(env.dt), "seed": int(one.seed), "trials": int(one.trials),
