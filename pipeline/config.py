@@ -738,8 +738,8 @@ def load_task(name: str) -> DictConfig:
     names = task_names()
     if name not in names:
         raise ConfigError(f"tasks[].task must be one of {', '.join(names)}, got {name!r}")
-    node = OmegaConf.load(next(f / "task" / f"{name}.yaml" for f in config_folders()
-                               if (f / "task" / f"{name}.yaml").is_file()))
+    node = _task_file(next(f / "task" / f"{name}.yaml" for f in config_folders()
+                           if (f / "task" / f"{name}.yaml").is_file()))
     if "defaults" not in node:
         return node
     key = (tuple(config_folders()), name)
@@ -749,6 +749,16 @@ def load_task(name: str) -> DictConfig:
 
 
 _TASKS: dict[tuple, dict] = {}  # the composed task nodes of task files with a defaults list
+_TASK_FILES: dict[tuple, dict] = {}  # (path, its bytes) -> the file's YAML, parsed once
+
+
+def _task_file(path: Path) -> DictConfig:
+    """A task file's node, a fresh copy each call; the YAML is parsed again only when the file's
+    bytes changed (a report checks every run's tasks, and parsing was a fifth of the check)."""
+    key = (str(path), path.read_bytes())
+    if key not in _TASK_FILES:
+        _TASK_FILES[key] = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
+    return OmegaConf.create(_TASK_FILES[key])
 
 
 # The keys set on the command line of each config composed by `compose` (by id, dropped with the
