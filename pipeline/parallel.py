@@ -1,5 +1,6 @@
 """`process_map`: ``[fn(x) for x in items]`` spread over this machine's cores, for the pure-Python
-work a report does around the graph (composing and checking the configs of its variants).
+work a report does around the graph (composing and checking the configs of its runs, drawing its
+figures).
 
 In a cached ``make reproduce-beyond`` that work is most of the time, and one core sat idle. The
 stages never come here: they run through `pipeline.graph.run` and its launchers.
@@ -197,6 +198,7 @@ def _serve(answer_fd: int) -> None:
     from pipeline import config
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (Ctrl-C reaches the caller, which ends this)
+    os.environ[WORKERS] = "1"  # (an item that maps again does so here: no helpers of helpers)
     ask, answer = sys.stdin.buffer, os.fdopen(answer_fd, "wb")
     fn_ref, path, config.SOURCE = pickle.load(ask)
     sys.path[:] = [p for p in path if p not in sys.path] + sys.path

@@ -561,6 +561,11 @@ def render(reports: Path, readings: bool = False) -> None:
     data = Data(reports / "data")
     numbers = paper()
     fig3 = data.frame("fig3")
+    draws: list = []  # the figures, drawn at the end over the machine's cores (each a second or more)
+
+    def draw(fn, *args, **kwargs) -> None:
+        draws.append((fn, args, kwargs))
+
     trials = int(data.settings("fig3")["trials"])
 
     # --- Fig. 3(b): trial 0's data, centres and test run
@@ -572,7 +577,7 @@ def render(reports: Path, readings: bool = False) -> None:
     centres = cent.drop(sig_cols).to_numpy()
     run_y = data.frame("fig3b_run").to_numpy()
     sensor = str(data.settings("fig3")["task_params"].get("sensor", "raw"))
-    figures.fig3b(reports / "fig3b", y, centres, sigma2_v, run_y, note=f"trial 0, {sensor} angle")
+    draw(figures.fig3b, reports / "fig3b", y, centres, sigma2_v, run_y, note=f"trial 0, {sensor} angle")
     trial0 = fig3.sort("trial").row(0, named=True)  # the trial the arrays come from
     fig3b = {"n_models": int(trial0["n_models"]), "sigma2": sigma2_v,
              "y_sd": [float(v) for v in y.std(axis=0)],
@@ -581,7 +586,7 @@ def render(reports: Path, readings: bool = False) -> None:
 
     # --- Fig. 3(c)
     f3c = fig3c_stats(data.frame("fig3_per_iteration"))
-    figures.fig3c(reports / "fig3c", f3c["iteration"].to_numpy(), f3c["cost_mean"].to_numpy(),
+    draw(figures.fig3c, reports / "fig3c", f3c["iteration"].to_numpy(), f3c["cost_mean"].to_numpy(),
                   f3c["cost_sd"].fill_null(0.0).to_numpy(), int(f3c["trials"].max()),
                   tuple(numbers["pendulum"]["cost"]))
 
@@ -590,7 +595,7 @@ def render(reports: Path, readings: bool = False) -> None:
     p = {k: tuple(numbers["pendulum"][k]) for k in ("cost", "t_up")}
     sub = fig4.filter(pl.col("axis") == "n_samples").sort("x")
     stats = {k: (sub[f"{k}_mean"].to_numpy(), sub[f"{k}_sd"].to_numpy()) for k in ("cost", "t_up")}
-    figures.fig4(reports / "fig4a", sub["x"].to_numpy(), stats, "number of data N (samples)",
+    draw(figures.fig4, reports / "fig4a", sub["x"].to_numpy(), stats, "number of data N (samples)",
                  "Fig. 4(a): pendulum vs number of data", trials, float(pendulum_row(fig3)["n_samples"]), p,
                  log_x=True)
     noise = fig4.filter(pl.col("axis") == "noise_level")
@@ -601,7 +606,7 @@ def render(reports: Path, readings: bool = False) -> None:
                          {k: (sub[f"{k}_mean"].to_numpy(), sub[f"{k}_sd"].to_numpy()) for k in ("cost", "t_up")})
     clean = pendulum_row(fig3)
     zero = f3c.filter(pl.col("iteration") == 0)
-    figures.fig4b(reports / "fig4b", curves, {k: (clean[f"{k}_mean"], clean[f"{k}_sd"]) for k in ("cost", "t_up")},
+    draw(figures.fig4b, reports / "fig4b", curves, {k: (clean[f"{k}_mean"], clean[f"{k}_sd"]) for k in ("cost", "t_up")},
                   float(zero["cost_mean"][0]) if zero.height else None, trials, p,
                   "Fig. 4(b): pendulum vs noise")
 
@@ -623,7 +628,7 @@ def render(reports: Path, readings: bool = False) -> None:
                        "xlim": (bounds.q_min, bounds.q_max), "outcome": "success" if ok else "failure"})
         fig5.append({"label": label, "success": ok, "q_final": float(state[-1, 0]),
                      "max_abs_q_data": float(np.abs(train[:, 0]).max())})
-    figures.fig5(reports / "fig5", panels)
+    draw(figures.fig5, reports / "fig5", panels)
     t1 = table1(data.frame("table1"))
     write_csv(reports / "table1.csv", t1)
     write_text(reports / "table1.md", report_text.table1_markdown(t1, trials, data.settings("table1", "door_pull")))
@@ -633,6 +638,7 @@ def render(reports: Path, readings: bool = False) -> None:
     if readings is not None:
         write_csv(reports / "readings.csv", readings)
 
+    process_map(_draw, draws)
     timing = json.loads((reports / "timing.json").read_text()) if (reports / "timing.json").is_file() else None
     context = {
         "trials": trials, "data": data, "paper": numbers, "pendulum": pendulum_row(fig3),
@@ -641,6 +647,11 @@ def render(reports: Path, readings: bool = False) -> None:
         "fits": {r["name"]: _fit_stats(data.frame(r["name"]), r) for r in data.runs},
     }
     write_text(reports / "README.md", report_text.readme(context))
+
+
+def _draw(job) -> None:
+    fn, args, kwargs = job
+    fn(*args, **kwargs)
 
 
 def _fit_stats(frame: pl.DataFrame, run: dict) -> dict:
