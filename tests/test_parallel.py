@@ -30,6 +30,11 @@ def dies_in_a_helper(job):
     return x + 1
 
 
+def workers_here(_):
+    time.sleep(0.2)
+    return parallel.workers(), os.getpid()
+
+
 def the_source(_):
     time.sleep(0.3)
     return config.SOURCE, os.getpid()
@@ -80,3 +85,11 @@ def test_helpers_compose_from_this_process_config_source(monkeypatch, tmp_path: 
 def test_a_function_a_fresh_process_cannot_find_runs_here():
     local = lambda x: (x, os.getpid())  # noqa: E731  (not importable by name)
     assert {p for _, p in parallel.process_map(local, range(6))} == {os.getpid()}
+
+
+def test_a_helper_maps_again_in_its_own_process():
+    """An item that calls process_map in a helper gets the serial loop there (one worker), not
+    helpers of its own; here it keeps this process's two."""
+    out = parallel.process_map(workers_here, range(16))
+    assert {n for n, pid in out if pid != os.getpid()} == {1}
+    assert {n for n, pid in out if pid == os.getpid()} == {2}
