@@ -105,6 +105,7 @@ class _Helper:
         from pipeline import config
 
         self.items, self.claim, self.results = items, claim, results
+        self.lock, self.holding = threading.Lock(), None  # the index it computes now, if any
         read, write = os.pipe()
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([_ROOT, *filter(None, [os.environ.get("PYTHONPATH")])])}
         self.proc = subprocess.Popen([sys.executable, "-m", "pipeline.parallel", str(write)],
@@ -120,10 +121,11 @@ class _Helper:
         try:
             while True:
                 message = pickle.load(self.answers)  # "ready", then (i, ok, value) per item
-                if message != "ready":
-                    i, ok, value = message
-                    self.results[i] = (ok, value)
-                i = self.claim(True)
+                with self.lock:
+                    if message != "ready":
+                        i, ok, value = message
+                        self.results[i] = (ok, value)
+                    self.holding = i = self.claim(True)
                 self.proc.stdin.write(pickle.dumps(None if i is None else (i, self.items[i])))
                 self.proc.stdin.flush()
                 if i is None:
@@ -132,6 +134,9 @@ class _Helper:
             return
 
     def close(self) -> None:
+        with self.lock:  # holding nothing (still starting, or done): nothing to wait for
+            if self.holding is None and self.proc.poll() is None:
+                self.proc.kill()
         self.thread.join()
         if self.proc.poll() is None:
             try:
