@@ -17,10 +17,11 @@ the module's name), and the items and results picklable.
 
 Results come back in the order of `items`. Every item is computed, and if any raised, the first
 failing item's exception is raised, as the serial loop would. An item a helper took and did not
-return (it died) is computed here. It is the serial loop where one process would be all (one
-CPU, ``LWLSPI_PLAN_WORKERS=1``, fewer than three items), where `fn` cannot be found by name,
-off POSIX, and under a running Hydra app or ``initialize`` context (whose configs a fresh process would not
-see).
+return (it died) is computed here, and a helper that holds no item when this process is done is
+ended, not waited for. It is the serial loop where one process would be all (one CPU,
+``LWLSPI_PLAN_WORKERS=1``, fewer than three items), where `fn` cannot be found by name, off
+POSIX, under a running Hydra app or ``initialize`` context (whose configs a fresh process would
+not see), and in a helper (an item that maps again).
 
     LWLSPI_PLAN_WORKERS=1 make reproduce-beyond    # one process (e.g. to profile it)
 """
