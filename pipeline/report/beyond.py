@@ -70,7 +70,7 @@ def plan_nodes(spec, common: tuple[str, ...]) -> dict:
     jobs = [("plan", o) for _, _, o in variants] + [("gym", [str(o) for o in v.overrides]) for v in gym.variants]
     done = process_map(_composed, jobs)
     nodes: dict = {"pendulum": {}, "doors": {}, "global": [], "gym": {}, "limits": {}}
-    for (kind, name, _), plans in zip(variants, done, strict=False):
+    for (kind, name, _), plans in zip(variants, done[:len(variants)], strict=True):
         nodes[kind][name] = plans
     g = OmegaConf.to_container(spec.global_lspi)
     data = {"n_episodes": int(spec.global_data.n_episodes), "n_steps": int(spec.global_data.n_steps)}

@@ -165,7 +165,7 @@ class Collected:
     run: Run
     cfg: DictConfig
     tasks: list  # pipeline.experiment.TaskResult
-    checked: list  # (label, the task's checked config) per task: pipeline.config.check of cfg
+    plans: list  # pipeline.experiment.TaskPlan per task: its label and checked config
 
     @property
     def trials(self) -> pl.DataFrame:
@@ -206,15 +206,15 @@ def compute(runs: list[Run], launcher: graph.Launcher | None = None, readings: D
     import pipeline.report.stages as report_stages
     from pipeline.experiment import read_simulated
 
-    composed = dict(zip([r.name for r in runs], process_map(_composed_plan, [r.overrides for r in runs]), strict=True))
-    cfgs = {name: cfg for name, (cfg, _) in composed.items()}
-    plans = {name: p for name, (_, p) in composed.items()}
+    composed = process_map(_composed_plan, [r.overrides for r in runs])
+    cfgs = {r.name: cfg for r, (cfg, _) in zip(runs, composed, strict=True)}
+    plans = {r.name: p for r, (_, p) in zip(runs, composed, strict=True)}
     cache = Cache(Paths.from_config(next(iter(cfgs.values())).paths).cache)
     targets = [n for ps in plans.values() for p in ps for n in p.targets]
     study = readings_node(readings, plans[str(readings.run)][0]) if readings is not None else None
     outcome = graph.run(cache, targets + ([study] if study is not None else []), launcher)
     collected = {r.name: Collected(r, cfgs[r.name], [read_simulated(p, outcome) for p in plans[r.name]],
-                                   [(p.label, p.cfg) for p in plans[r.name]])
+                                   plans[r.name])
                  for r in runs}
     table = pl.read_parquet(outcome[study].file(report_stages.READINGS)) if study is not None else None
     return collected, outcome, table
@@ -231,16 +231,17 @@ def _settings(c: Collected) -> dict:
     from pipeline.stages import make_system
 
     out = {}
-    for label, one in c.checked:
+    for p in c.plans:
+        one = p.cfg
         env = make_system(system_params(one))
-        out[label] = {"task": str(one.task.name), "system": plain(one.task.system),
-                      "dt": float(env.dt), "seed": int(one.seed), "trials": int(one.trials),
-                      "task_params": plain(one.task.params), "data": plain(one.data),
-                      "noise": plain(one.noise), "physics": _physics(env),
-                      "model": {k: plain(one.model[k]) for k in ("sigma2", "w_min", "gamma",
-                                                                  "gamma_period", "max_iter", "tol", "ridge",
-                                                                  "rcond", "singular", "policy_improvement")},
-                      "eval": {k: plain(one.eval[k]) for k in ("duration", "control_every")}}
+        out[p.label] = {"task": str(one.task.name), "system": plain(one.task.system),
+                        "dt": float(env.dt), "seed": int(one.seed), "trials": int(one.trials),
+                        "task_params": plain(one.task.params), "data": plain(one.data),
+                        "noise": plain(one.noise), "physics": _physics(env),
+                        "model": {k: plain(one.model[k]) for k in ("sigma2", "w_min", "gamma",
+                                                                    "gamma_period", "max_iter", "tol", "ridge",
+                                                                    "rcond", "singular", "policy_improvement")},
+                        "eval": {k: plain(one.eval[k]) for k in ("duration", "control_every")}}
     return out
 
 
