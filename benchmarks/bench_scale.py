@@ -16,9 +16,10 @@ the weight cache and the spill file. The median of the steady iterations after i
 reported: 7 of them up to 10^6, 3 at 10^7. Cases below 10^7 run three times, interleaved, in
 fresh processes, and the run of median time is kept (all three in "runs_median_seconds").
 Each repeat also runs the 1-worker case at 10^6 twice at once, in two processes ("side_by_side"
-rows): the speed-up the machine gives two independent jobs, the ceiling for 2 workers. max_memory "2GB+spill" is the default budget with
-spill_dir (a temporary folder beside the system's temp files): at 10^7 the weights that the
-memory cache does not hold are read back from a file instead of being recomputed.
+rows): the speed-up the machine gives two independent jobs, the ceiling for 2 workers. max_memory "2GB" is
+the defaults (spill_dir="auto": at 10^7 the weights that the memory cache does not hold are read
+back from an unnamed file in the temp folder, where it is on a disk with room); "2GB+recompute" is
+the same budget with spill_dir=None (they are recomputed at every pass: the default before stop 27).
 
 Writes reports/bench/scale.json, scale.md, scale.png and scale.pdf.
 """
@@ -73,30 +74,33 @@ def centres():
 # ---- one case, in this process -----------------------------------------------------------
 def run_case(n, path, n_jobs, n_iter):
     from lwlspi import LWLSPI
-    from lwlspi.chunked import in_memory_bytes, parse_bytes
+    from lwlspi.chunked import auto_spill_folder, in_memory_bytes, parse_bytes
     from lwlspi.features import n_features
 
     c = centres()
     data = transitions(n)
-    budget, spill = path.removesuffix("+spill"), path.endswith("+spill")
-    with tempfile.TemporaryDirectory(prefix="bench_scale_spill_") as folder:
-        model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=-U_MAX, u_max=U_MAX,
-                       max_iter=n_iter + 2, tol=0.0, centres=c, n_jobs=n_jobs,
-                       max_memory=None if budget == "None" else budget,
-                       spill_dir=folder if spill else None)
-        load0 = os.getloadavg()[0]
-        t0, cpu0 = time.perf_counter(), time.process_time()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            model.fit(*data)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    budget, recompute = path.removesuffix("+recompute"), path.endswith("+recompute")
+    model = LWLSPI(sigma2=SIGMA2, w_min=W_MIN, gamma=GAMMA, u_min=-U_MAX, u_max=U_MAX,
+                   max_iter=n_iter + 2, tol=0.0, centres=c, n_jobs=n_jobs,
+                   max_memory=None if budget == "None" else budget,
+                   spill_dir=None if recompute else "auto")
+    load0 = os.getloadavg()[0]
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(*data)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     seconds = [h["seconds"] for h in model.history_[1:-1]]  # the steady iterations
     K, M = c.shape[0], n_features(2, 1)
     chunked = budget != "None" and in_memory_bytes(n, K, M) > parse_bytes(budget)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kB
     med = float(np.median(seconds))
+    # where "auto" puts the file when the memory cache (half the budget) cannot hold the weights
+    spill = (None if not chunked or recompute or 16 * n * K <= parse_bytes(budget) // 2
+             else auto_spill_folder(16 * n * K))
     return {"N": n, "K": K, "M": M, "max_memory": path, "n_jobs": n_jobs,
-            "pass": "chunked" if chunked else "in-memory", "iteration_seconds": seconds,
+            "pass": "chunked" if chunked else "in-memory", "spill_folder": spill,
+            "iteration_seconds": seconds,
             "first_iteration_seconds": model.history_[0]["seconds"], "median_seconds": med,
             "ns_per_sample_model_iteration": 1e9 * med / (n * K),
             "setup_seconds": wall - sum(h["seconds"] for h in model.history_),
@@ -118,7 +122,7 @@ def cases():
             yield n, "2GB", n_jobs, n_iter
         if 16 * n * K > 2 * 10**9 // 2:  # the memory cache (half the budget) cannot hold the weights
             for n_jobs in (1, 2):
-                yield n, "2GB+spill", n_jobs, n_iter
+                yield n, "2GB+recompute", n_jobs, n_iter
         if n <= 10**5:  # a small budget: the chunked pass where the default keeps the data in memory
             yield n, "100MB", 1, n_iter
         if in_memory_bytes(n, K, 10) <= IN_MEMORY_LIMIT:
@@ -210,13 +214,15 @@ def summary(rows):
     out["ns_ratio_chunked_pass_1e5_up"] = max(chunked) / min(chunked)
     out["speedup_2_workers"] = {str(n): by[(n, "2GB", 1)]["median_seconds"] / by[(n, "2GB", 2)]["median_seconds"]
                                 for n in SIZES}
-    # with spill_dir where the memory cache cannot hold the weights (the default budget elsewhere)
-    spilled = {n: "2GB+spill" if (n, "2GB+spill", 1) in by else "2GB" for n in SIZES}
-    ns = [by[(n, spilled[n], 1)]["ns_per_sample_model_iteration"] for n in SIZES if n >= 10**5]
-    out["ns_ratio_max_over_min_1e5_up_spill"] = max(ns) / min(ns)
-    out["speedup_2_workers_spill"] = {
-        str(n): by[(n, spilled[n], 1)]["median_seconds"] / by[(n, spilled[n], 2)]["median_seconds"]
-        for n in SIZES if spilled[n] != "2GB"}
+    # with spill_dir=None where the memory cache cannot hold the weights (recomputed every pass)
+    recomputed = {n: "2GB+recompute" if (n, "2GB+recompute", 1) in by else "2GB" for n in SIZES}
+    ns = [by[(n, recomputed[n], 1)]["ns_per_sample_model_iteration"] for n in SIZES if n >= 10**5]
+    out["ns_ratio_max_over_min_1e5_up_recompute"] = max(ns) / min(ns)
+    out["speedup_2_workers_recompute"] = {
+        str(n): by[(n, recomputed[n], 1)]["median_seconds"] / by[(n, recomputed[n], 2)]["median_seconds"]
+        for n in SIZES if recomputed[n] != "2GB"}
+    out["spilled_by_default"] = {str(r["N"]): r.get("spill_folder") for r in rows
+                                 if r["max_memory"] == "2GB" and r["n_jobs"] == 1}
     if pair:  # the machine's speed-up for two independent processes, and the threads' share of it
         n = pair[0]["N"]
         alone = by[(n, "2GB", 1)]["median_seconds"]
@@ -266,10 +272,14 @@ def report(rows, summ):
               f"- peak RSS at the largest N, 1 worker: {summ['largest_N_peak_rss_GiB']:.2f} GiB (target <= 4 GiB)",
               f"- ns per (sample x model x iteration), default budget, 1 worker, max/min over N >= 1e5: "
               f"{summ['ns_ratio_max_over_min_1e5_up']:.2f}x (target <= 1.3x); the chunked pass alone "
-              f"(1 worker, N >= 1e5): {summ['ns_ratio_chunked_pass_1e5_up']:.2f}x; with spill_dir where "
-              f"the memory cache cannot hold the weights: {summ['ns_ratio_max_over_min_1e5_up_spill']:.2f}x",
-              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6); with spill_dir: "
-              + (", ".join(f"N={float(k):.0e}: {v:.2f}x" for k, v in summ["speedup_2_workers_spill"].items())
+              f"(1 worker, N >= 1e5): {summ['ns_ratio_chunked_pass_1e5_up']:.2f}x; with spill_dir=None (the "
+              f"weights the memory cache cannot hold recomputed at every pass): "
+              f"{summ['ns_ratio_max_over_min_1e5_up_recompute']:.2f}x",
+              "- the default spill_dir=\"auto\" put the weights the memory cache could not hold in: "
+              + (", ".join(f"N={float(k):.0e}: {v}" for k, v in summ["spilled_by_default"].items() if v)
+                 or "no case (every N's weights fit the memory cache)"),
+              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6); with spill_dir=None: "
+              + (", ".join(f"N={float(k):.0e}: {v:.2f}x" for k, v in summ["speedup_2_workers_recompute"].items())
                  or "no case"),
               *([] if "two_processes" not in summ else [
                   f"- the machine itself, at N={summ['two_processes']['N']:.0e}: two 1-worker fits run side by "
@@ -290,7 +300,7 @@ def report(rows, summ):
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for (path, n_jobs), style in {("2GB", 1): "o-", ("2GB", 2): "s--", ("None", 1): "^:",
-                                  ("100MB", 1): "x-.", ("2GB+spill", 1): "D-", ("2GB+spill", 2): "d--"}.items():
+                                  ("100MB", 1): "x-.", ("2GB+recompute", 1): "D-", ("2GB+recompute", 2): "d--"}.items():
         sel = [r for r in measured if r["max_memory"] == path and r["n_jobs"] == n_jobs]
         if not sel:
             continue

@@ -10,8 +10,9 @@ iterations is O(K M^2) plus the commands at the successors, (N, Q).
 
 The weights hat w at y and at ybar of the first chunks are kept between passes, as many as
 ``cache_bytes`` (half the budget) holds; the others' are recomputed at every pass (the
-in-memory path keeps three (N, K) arrays instead), or, with ``spill_dir``, written once to an
-unnamed temporary file there and read back at every pass (the same bytes). One pass per iteration: it gives the TD error of the new theta, the improved
+in-memory path keeps three (N, K) arrays instead), or, with ``spill_dir`` (by default "auto": the
+system's temp folder, where it is on a disk with room), written once to an unnamed temporary
+file there and read back at every pass (the same bytes). One pass per iteration: it gives the TD error of the new theta, the improved
 policy at the successors, and, with those commands, the next iteration's A_k, b_k (two
 weight evaluations per chunk: at y and at ybar). The first iteration has a pass of its own.
 """
@@ -23,6 +24,7 @@ import mmap
 import os
 import platform
 import re
+import shutil
 import sys
 import tempfile
 import warnings
@@ -38,7 +40,8 @@ from .features import n_features, quadratic_features, u_columns
 from .lstd import td_bad_rows, td_errors, weighted_outer
 from .weights import BLOCK_ELEMENTS, in_blocks, normalised_weights, raw_activation
 
-__all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "chunk_threads"]
+__all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "chunk_threads", "file_system_type",
+           "auto_spill_folder"]
 
 _CHUNK_ELEMENTS = 1 << 19  # K x rows of one chunk's weight matrix: 4 MB
 # With threads, the weights are computed (weights.in_blocks) in larger blocks: a quarter of the
@@ -144,6 +147,48 @@ def chunk_threads(budget, rows, K, M, n_jobs) -> int:
     if budget is None or n_jobs <= 1:
         return n_jobs
     return int(max(1, min(n_jobs, (budget // 2) // (rows * _row_bytes(K, M)))))
+
+
+# File systems whose files live in memory: a spill there would hold the weights in RAM (or swap)
+# after all, against the budget the chunks are for
+_MEMORY_FILE_SYSTEMS = frozenset({"tmpfs", "ramfs", "devtmpfs", "hugetlbfs"})
+
+
+def file_system_type(folder) -> str | None:
+    """The type of the file system that holds ``folder`` ("ext4", "tmpfs", ...): the mount whose
+    device number is the folder's, in /proc/self/mountinfo. None where that cannot be read
+    (not Linux, or a device no mount lists, such as a btrfs subvolume mounted with its parent)."""
+    try:
+        dev = os.stat(folder).st_dev
+        with open("/proc/self/mountinfo", encoding="utf-8", errors="replace") as f:
+            lines = f.readlines()
+    except OSError:
+        return None
+    device = f"{os.major(dev)}:{os.minor(dev)}"
+    for line in lines:  # "id parent major:minor root mount options [optional...] - type source ..."
+        fields, sep, rest = line.partition(" - ")
+        fields = fields.split()
+        if sep and len(fields) > 2 and fields[2] == device and rest.split():
+            return rest.split()[0]
+    return None
+
+
+def auto_spill_folder(nbytes) -> str | None:
+    """spill_dir="auto": the system's temp folder (``tempfile.gettempdir()``, so TMPDIR) if a file
+    of ``nbytes`` there would be on a disk, not in memory (tmpfs, ramfs: ``file_system_type``),
+    would take at most half its free space, and can be written by position (os.pwritev: Linux,
+    BSD); else None, and the weights are recomputed at every pass (the same bytes)."""
+    if not hasattr(os, "pwritev"):
+        return None
+    folder = tempfile.gettempdir()
+    kind = file_system_type(folder)
+    if kind is None or kind in _MEMORY_FILE_SYSTEMS:
+        return None
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return None
+    return folder if 2 * nbytes <= free else None
 
 
 _POPULATE = getattr(mmap, "MAP_POPULATE", 0)  # Linux: map every page at once, not on first touch
@@ -348,7 +393,11 @@ class ChunkedLSTD:
         self.caches = [{} for _ in range(n_cached)]
         self.spill, self._spilled = None, []  # the other chunks' weights in a file, if spill_dir
         if spill_dir is not None and model.normalise_weights and n_cached * rows < data.N:
-            self.spill = _Spill(spill_dir, data.N, K)
+            # the file's pages beyond the memory cache's rows are the ones written
+            folder = (auto_spill_folder(16 * K * (data.N - n_cached * rows))
+                      if isinstance(spill_dir, str) and spill_dir == "auto" else spill_dir)
+            if folder is not None:
+                self.spill = _Spill(folder, data.N, K)
         # ---- Alg. 1 line 1: the statistics that do not depend on the policy, chunk by chunk
         A_phi, b, A_next_y, total, self.s_sum = self._reduce(lambda k, c, u: k.setup(c), None)
         self.A_phi, self.b, self.total_weight = A_phi, b, total

@@ -247,12 +247,14 @@ class LWLSPI(Params):
         The partial sums are added in chunk order, so every n_jobs gives the same bytes.
         With threads, glibc's malloc arenas are limited to one for the process (unless
         MALLOC_ARENA_MAX is set): docs/lwlspi.md, "One malloc arena".
-    spill_dir : None or an existing folder, default None
+    spill_dir : "auto", None or an existing folder, default "auto"
         Chunked path only: the weights of the chunks that the memory cache does not hold are
         written once to an unnamed temporary file in this folder (16 N K bytes; removed when
         the fit ends) and read back at every pass, instead of being recomputed. The same
         bytes as without; faster while the operating system's page cache holds the file
-        (Linux and BSD: os.pwritev). Not saved, like n_jobs.
+        (Linux and BSD: os.pwritev). "auto": the system's temp folder (TMPDIR), where it is
+        on a disk (not tmpfs) and the file takes at most half its free space; otherwise, and
+        with None, the weights are recomputed at every pass. Not saved, like n_jobs.
     """
 
     def __init__(
@@ -284,7 +286,7 @@ class LWLSPI(Params):
         max_memory="2GB",
         n_jobs=1,
         mirror=None,
-        spill_dir=None,
+        spill_dir="auto",
     ):
         self.sigma2 = sigma2
         self.w_min = w_min
@@ -389,10 +391,11 @@ class LWLSPI(Params):
         if not (isinstance(self.n_jobs, numbers.Integral) and not isinstance(self.n_jobs, bool)
                 and (self.n_jobs >= 1 or self.n_jobs == -1)):
             raise ValueError(f"n_jobs must be an integer >= 1 or -1 (all cores), got {self.n_jobs!r}")
-        if self.spill_dir is not None:
+        if self.spill_dir is not None and not (isinstance(self.spill_dir, str) and self.spill_dir == "auto"):
             if not (isinstance(self.spill_dir, str | os.PathLike) and os.path.isdir(self.spill_dir)):
-                raise ValueError(f"spill_dir must be None or an existing folder, got {self.spill_dir!r}: "
-                                 f"create it first, or pass None to recompute the weights at every pass")
+                raise ValueError(f"spill_dir must be 'auto', None or an existing folder, got "
+                                 f"{self.spill_dir!r}: create it first, or pass 'auto' (the temp "
+                                 f"folder) or None to recompute the weights at every pass")
             if not hasattr(os, "pwritev"):
                 raise ValueError("spill_dir needs os.pwritev (Linux, BSD), which this system lacks: pass "
                                  "spill_dir=None")

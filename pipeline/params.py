@@ -89,7 +89,7 @@ class LWLSPIConfig:
     on_divergence: str = "fallback"  # fallback | raise ("raise" cannot be an Enum name; lwlspi checks it)
     max_memory: Any = "2GB"         # null (one pass in memory), bytes, or a size such as "2GB"
     n_jobs: int = 1                 # threads over chunks; the same bytes for every n_jobs
-    spill_dir: str | None = None    # chunked path: keep the weights the memory cache cannot hold in a file here
+    spill_dir: str | None = "auto"  # chunked path: keep the weights the memory cache cannot hold in a file here ("auto": the temp folder, if on a disk with room; null: recompute them)
     mirror: Any = None  # [S_y, S_u] signs (+1/-1, ints or floats): a known reflection symmetry; fit on the data + mirror images (2x fit time)
 
 

@@ -288,7 +288,7 @@ def test_a_spill_that_cannot_be_written_warns_once_and_recomputes(data, tmp_path
 
     import lwlspi.chunked as ch
 
-    ref = make_model(max_memory=2_000, max_iter=3)
+    ref = make_model(max_memory=2_000, max_iter=3, spill_dir=None)
     ref._chunk_rows = 40
     m = make_model(max_memory=2_000, max_iter=3, spill_dir=str(tmp_path))
     m._chunk_rows = 40
@@ -313,7 +313,7 @@ def test_a_spill_that_cannot_be_written_warns_once_and_recomputes(data, tmp_path
 
 
 def test_spill_dir_must_be_an_existing_folder_and_is_not_saved(data, tmp_path):
-    with pytest.raises(ValueError, match="spill_dir must be None or an existing folder, got .*create it first"):
+    with pytest.raises(ValueError, match="spill_dir must be 'auto', None or an existing folder, got .*create it first"):
         make_model(spill_dir=str(tmp_path / "missing")).fit(*data[:4])
     with pytest.raises(ValueError, match=r"spill_dir '/proc': cannot create a file there \(.*\): pass a writable folder"):
         make_model(spill_dir="/proc").fit(*data[:4])  # a folder nothing can be written to, root or not
@@ -322,7 +322,72 @@ def test_spill_dir_must_be_an_existing_folder_and_is_not_saved(data, tmp_path):
         warnings.simplefilter("ignore")
         m.fit(*data[:4])
     m.save(tmp_path / "m.npz")
-    assert LWLSPI.load(tmp_path / "m.npz").spill_dir is None
+    assert LWLSPI.load(tmp_path / "m.npz").spill_dir == "auto"  # the default, not what this fit used
+
+
+def _spills(monkeypatch):
+    """Record the folder of every spill file a fit opens."""
+    import lwlspi.chunked as ch
+
+    folders, real = [], ch._Spill.__init__
+
+    def init(self, folder, N, K):
+        folders.append(folder)
+        real(self, folder, N, K)
+
+    monkeypatch.setattr(ch._Spill, "__init__", init)
+    return folders
+
+
+def test_spill_dir_auto_is_the_temp_folder_on_a_disk_with_room(data, tmp_path, monkeypatch):
+    """The default, "auto": the weights the memory cache cannot hold go to the temp folder (the
+    same bytes as recomputing them); not where that folder is in memory (tmpfs) or short of room,
+    and not where the memory cache holds every chunk."""
+    import shutil
+    import tempfile
+
+    import lwlspi.chunked as ch
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    folders = _spills(monkeypatch)
+
+    def fit(**kw):
+        m = make_model(max_iter=3, **kw)
+        m._chunk_rows = 40
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return m.fit(*data[:4], terminal=data[4], sample_weight=data[5])
+
+    ref = fit(max_memory=2_000, spill_dir=None)
+    assert folders == []
+    auto = fit(max_memory=2_000)  # no chunk's weights in memory: all of them on the file
+    assert folders == [str(tmp_path)] and list(tmp_path.iterdir()) == []
+    assert auto.theta_.tobytes() == ref.theta_.tobytes()
+    fit(max_memory="1GB")  # every chunk's weights in memory: no file
+    assert folders == [str(tmp_path)]
+
+    K, N = ref.centres_.shape[0], data[0].shape[0]
+    assert ch.auto_spill_folder(16 * K * N) == str(tmp_path)
+    monkeypatch.setattr(ch, "file_system_type", lambda folder: "tmpfs")
+    assert ch.auto_spill_folder(16 * K * N) is None
+    fit(max_memory=2_000)
+    assert folders == [str(tmp_path)]
+    monkeypatch.setattr(ch, "file_system_type", lambda folder: "ext4")
+    free = shutil.disk_usage(tmp_path).free
+    assert ch.auto_spill_folder(free // 2) == str(tmp_path)
+    assert ch.auto_spill_folder(free // 2 + 2**20) is None  # more than half the free space
+
+
+def test_file_system_type_reads_the_folders_mount():
+    """/proc/self/mountinfo, matched by the device number: /proc is "proc" on every Linux."""
+    import os
+
+    from lwlspi.chunked import file_system_type
+
+    if not os.path.exists("/proc/self/mountinfo"):
+        pytest.skip("no /proc/self/mountinfo: not Linux")
+    assert file_system_type("/proc") == "proc"
+    assert file_system_type("/no/such/folder") is None
 
 
 @pytest.mark.parametrize("weights", ["normalised_weights", "raw_activation"])

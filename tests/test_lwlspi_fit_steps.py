@@ -139,7 +139,7 @@ BAD = {  # every keyword the estimator takes, with a value fit must refuse, and 
     "evaluation": ("x", "evaluation must be"), "on_divergence": ("x", "on_divergence must be"),
     "max_memory": ("lots", "max_memory must be None, a number"), "n_jobs": (0, "n_jobs must be"),
     "mirror": ("x", "mirror must be None or a pair"),
-    "spill_dir": ("/no/such/folder", "spill_dir must be None or an existing folder"),
+    "spill_dir": ("/no/such/folder", "spill_dir must be 'auto', None or an existing folder"),
 }
 
 

@@ -415,7 +415,7 @@ def test_execution_settings_reach_the_fit_but_not_its_key(tmp_path):
     fits = [t["fit"] for t in fast.trials]
     assert [n.key for n in fits] == [t["fit"].key for t in base.trials]
     assert all(n.context["execution"] == {"n_jobs": 2, "spill_dir": str(tmp_path)} for n in fits)
-    assert base.trials[0]["fit"].context["execution"] == {"n_jobs": 1, "spill_dir": None}
+    assert base.trials[0]["fit"].context["execution"] == {"n_jobs": 1, "spill_dir": "auto"}
 
 
 def _main(capsys, *args) -> tuple[int, str, str]:

@@ -32,5 +32,5 @@ evaluation: local              # local | blended: each model's own LSTD, or the 
 on_divergence: fallback        # fallback | raise: a non-finite iterate keeps the last finite one (converged false), or fails
 max_memory: 2GB                # null = one pass in memory; else the fit accumulates over chunks within this budget
 n_jobs: 1                      # threads over chunks (-1: all cores); the same bytes for every n_jobs (not in the cache key)
-spill_dir: null                # chunked path: a folder for the weights the memory cache cannot hold, read back instead of recomputed (same bytes; not in the cache key)
+spill_dir: auto                # chunked path: a folder for the weights the memory cache cannot hold, read back instead of recomputed (auto: the temp folder, if on a disk with room; null: recompute them; same bytes; not in the cache key)
 mirror: null                   # null | [S_y, S_u]: a known reflection symmetry (signs); fit on the data and their mirror images (2x the fit time)
