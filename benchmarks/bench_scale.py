@@ -14,7 +14,9 @@ iteration is reported on its own ("first_iteration_seconds"), not in the median:
 passes over the data (the first statistics have no improvement pass to ride on), and it fills
 the weight cache and the spill file. The median of the steady iterations after it is
 reported: 7 of them up to 10^6, 3 at 10^7. Cases below 10^7 run three times, interleaved, in
-fresh processes, and the run of median time is kept (all three in "runs_median_seconds").
+fresh processes, and the run of median time is kept (all three in "runs_median_seconds"). The
+default 1-worker case at 10^7 is run between two runs of the default 1-worker cases from 10^5
+up ("neighbours_ns"), which the ns ratio is also quoted against.
 Each repeat also runs the 1-worker case at 10^6 twice at once, in two processes ("side_by_side"
 rows): the speed-up the machine gives two independent jobs, the ceiling for 2 workers. max_memory "2GB" is
 the defaults (spill_dir="auto": at 10^7 the weights that the memory cache does not hold are read
@@ -182,14 +184,24 @@ def sweep():
             runs[case].append(run_subprocess(*case))
         if pair is not None:
             pairs.append(run_pair(*pair))
+    neighbours = {}
     for case in plan:
         if case[0] >= 10**7:
+            # the default 1-worker case is also compared with the smaller N's default case run
+            # just before and just after it: the machine's speed drifts by tens of % in minutes
+            near = [c for c in small if c[1:3] == ("2GB", 1) and c[0] >= 10**5] if case[1:3] == ("2GB", 1) else []
+            before = [run_subprocess(*c) for c in near]
             runs[case].append(run_subprocess(*case))
+            after = [run_subprocess(*c) for c in near]
+            neighbours[case] = {str(c[0]): [b["ns_per_sample_model_iteration"], a["ns_per_sample_model_iteration"]]
+                                for c, b, a in zip(near, before, after, strict=True)}
     rows = []
     for case in plan:
         by_time = sorted(runs[case], key=lambda r: r["median_seconds"])
         row = dict(by_time[(len(by_time) - 1) // 2])
         row["runs_median_seconds"] = [r["median_seconds"] for r in runs[case]]
+        if case in neighbours:
+            row["neighbours_ns"] = neighbours[case]
         rows.append(row)
     if pairs:  # the repeat whose pair took its median time (the mean of its two processes)
         by_time = sorted(pairs, key=lambda p: sum(r["median_seconds"] for r in p))
@@ -210,10 +222,19 @@ def summary(rows):
     ns = [by[(n, "2GB", 1)]["ns_per_sample_model_iteration"] for n in SIZES if n >= 10**5]
     out["ns_ratio_max_over_min_1e5_up"] = max(ns) / min(ns)
     chunked = [r["ns_per_sample_model_iteration"] for r in rows
-               if r["pass"] == "chunked" and r["n_jobs"] == 1 and r["N"] >= 10**5]
+               if r["pass"] == "chunked" and r["max_memory"] == "2GB" and r["n_jobs"] == 1 and r["N"] >= 10**5]
     out["ns_ratio_chunked_pass_1e5_up"] = max(chunked) / min(chunked)
     out["speedup_2_workers"] = {str(n): by[(n, "2GB", 1)]["median_seconds"] / by[(n, "2GB", 2)]["median_seconds"]
                                 for n in SIZES}
+    # per repeat: the 1- and 2-worker runs of one repeat ran minutes apart at most
+    out["speedup_2_workers_per_repeat"] = {
+        str(n): [a / b for a, b in zip(by[(n, "2GB", 1)]["runs_median_seconds"],
+                                       by[(n, "2GB", 2)]["runs_median_seconds"], strict=True)]
+        for n in SIZES if len(by[(n, "2GB", 1)]["runs_median_seconds"]) > 1}
+    near = by[(big, "2GB", 1)].get("neighbours_ns")
+    if near:  # the largest N against the smaller N's runs just before and after it
+        ns = [by[(big, "2GB", 1)]["ns_per_sample_model_iteration"]] + [sum(v) / 2 for v in near.values()]
+        out["ns_ratio_adjacent_runs"] = max(ns) / min(ns)
     # with spill_dir=None where the memory cache cannot hold the weights (recomputed every pass)
     recomputed = {n: "2GB+recompute" if (n, "2GB+recompute", 1) in by else "2GB" for n in SIZES}
     ns = [by[(n, recomputed[n], 1)]["ns_per_sample_model_iteration"] for n in SIZES if n >= 10**5]
@@ -271,14 +292,21 @@ def report(rows, summ):
     lines += ["", "Targets (issue 11), measured:",
               f"- peak RSS at the largest N, 1 worker: {summ['largest_N_peak_rss_GiB']:.2f} GiB (target <= 4 GiB)",
               f"- ns per (sample x model x iteration), default budget, 1 worker, max/min over N >= 1e5: "
-              f"{summ['ns_ratio_max_over_min_1e5_up']:.2f}x (target <= 1.3x); the chunked pass alone "
+              f"{summ['ns_ratio_max_over_min_1e5_up']:.2f}x (target <= 1.3x); its chunked pass alone "
               f"(1 worker, N >= 1e5): {summ['ns_ratio_chunked_pass_1e5_up']:.2f}x; with spill_dir=None (the "
               f"weights the memory cache cannot hold recomputed at every pass): "
               f"{summ['ns_ratio_max_over_min_1e5_up_recompute']:.2f}x",
               "- the default spill_dir=\"auto\" put the weights the memory cache could not hold in: "
               + (", ".join(f"N={float(k):.0e}: {v}" for k, v in summ["spilled_by_default"].items() if v)
                  or "no case (every N's weights fit the memory cache)"),
-              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6); with spill_dir=None: "
+              *([] if "ns_ratio_adjacent_runs" not in summ else [
+                  f"- the same, against the smaller N's default runs just before and after the largest "
+                  f"(the mean of the two): {summ['ns_ratio_adjacent_runs']:.2f}x"]),
+              f"- 2 workers vs 1 (per iteration): {sp} (target >= 1.7x at N >= 1e6); per repeat (the "
+              f"1- and 2-worker runs of one repeat): "
+              + "; ".join(f"N={float(k):.0e}: " + ", ".join(f"{x:.2f}x" for x in v)
+                          for k, v in summ["speedup_2_workers_per_repeat"].items())
+              + "; with spill_dir=None: "
               + (", ".join(f"N={float(k):.0e}: {v:.2f}x" for k, v in summ["speedup_2_workers_recompute"].items())
                  or "no case"),
               *([] if "two_processes" not in summ else [

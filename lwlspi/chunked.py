@@ -180,13 +180,13 @@ def auto_spill_folder(nbytes) -> str | None:
     BSD); else None, and the weights are recomputed at every pass (the same bytes)."""
     if not hasattr(os, "pwritev"):
         return None
-    folder = tempfile.gettempdir()
-    kind = file_system_type(folder)
-    if kind is None or kind in _MEMORY_FILE_SYSTEMS:
-        return None
     try:
+        folder = tempfile.gettempdir()  # FileNotFoundError where no temp folder is writable
+        kind = file_system_type(folder)
         free = shutil.disk_usage(folder).free
     except OSError:
+        return None
+    if kind is None or kind in _MEMORY_FILE_SYSTEMS:
         return None
     return folder if 2 * nbytes <= free else None
 
@@ -211,6 +211,19 @@ class _Spill:
 
     def close(self) -> None:
         self.file.close()
+
+
+def _open_spill(spill_dir, N, K, nbytes) -> _Spill | None:
+    """The spill file for ``spill_dir``: in a folder given, as given (LWLSPI checked it); with
+    "auto", in the folder ``auto_spill_folder`` picks, or None (the weights recomputed) where it
+    picks none or the file cannot be created there."""
+    if not (isinstance(spill_dir, str) and spill_dir == "auto"):
+        return _Spill(spill_dir, N, K)
+    folder = auto_spill_folder(nbytes)
+    try:
+        return None if folder is None else _Spill(folder, N, K)
+    except OSError:
+        return None
 
 
 class _SpilledChunk:
@@ -394,10 +407,7 @@ class ChunkedLSTD:
         self.spill, self._spilled = None, []  # the other chunks' weights in a file, if spill_dir
         if spill_dir is not None and model.normalise_weights and n_cached * rows < data.N:
             # the file's pages beyond the memory cache's rows are the ones written
-            folder = (auto_spill_folder(16 * K * (data.N - n_cached * rows))
-                      if isinstance(spill_dir, str) and spill_dir == "auto" else spill_dir)
-            if folder is not None:
-                self.spill = _Spill(folder, data.N, K)
+            self.spill = _open_spill(spill_dir, data.N, K, 16 * K * (data.N - n_cached * rows))
         # ---- Alg. 1 line 1: the statistics that do not depend on the policy, chunk by chunk
         A_phi, b, A_next_y, total, self.s_sum = self._reduce(lambda k, c, u: k.setup(c), None)
         self.A_phi, self.b, self.total_weight = A_phi, b, total

@@ -373,6 +373,14 @@ def test_spill_dir_auto_is_the_temp_folder_on_a_disk_with_room(data, tmp_path, m
     fit(max_memory=2_000)
     assert folders == [str(tmp_path)]
     monkeypatch.setattr(ch, "file_system_type", lambda folder: "ext4")
+
+    def refused(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    with monkeypatch.context() as m:  # the file cannot be created there: recomputed, no error
+        m.setattr(ch.tempfile, "TemporaryFile", refused)
+        assert fit(max_memory=2_000).theta_.tobytes() == ref.theta_.tobytes()
+    assert folders == [str(tmp_path)] * 2
     free = shutil.disk_usage(tmp_path).free
     assert ch.auto_spill_folder(free // 2) == str(tmp_path)
     assert ch.auto_spill_folder(free // 2 + 2**20) is None  # more than half the free space
