@@ -57,3 +57,13 @@ def pipeline_out(tmp_path) -> Path:
     out = tmp_path / "out"
     out.mkdir()
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_reproduction(tmp_path_factory) -> Path:
+    """`make reproduce` on the tiny budget (conf/reproduce/tiny.yaml) into a tmp folder, once for
+    the session: its reports/ folder. Tests read it; test_reproduce's second run rewrites it with
+    the same bytes (timing.json aside)."""
+    from pipeline.report import reproduce
+
+    return reproduce.reproduce(tmp_path_factory.mktemp("reproduce"), "tiny")

@@ -135,8 +135,8 @@ def unchanged_numbers(before: str, after: str) -> list[tuple[str, str]]:
 
 
 @pytest.fixture(scope="module")
-def reports(tmp_path_factory):
-    return R.reproduce(tmp_path_factory.mktemp("text"), "tiny")
+def reports(tiny_reproduction):
+    return tiny_reproduction
 
 
 @pytest.fixture(scope="module")

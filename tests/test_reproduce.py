@@ -26,10 +26,9 @@ PAPER = paper()
 FIGURES = ("fig3b", "fig3c", "fig4a", "fig4b", "fig5")
 
 
-@pytest.fixture(scope="module")
-def reports(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reproduce")
-    return R.reproduce(out, "tiny")
+@pytest.fixture
+def reports(tiny_reproduction):
+    return tiny_reproduction
 
 
 def _digests(folder):
