@@ -17,7 +17,8 @@ the module's name), and the items and results picklable.
 
 Results come back in the order of `items`. Every item is computed, and if any raised, the first
 failing item's exception is raised, as the serial loop would. An item a helper took and did not
-return (it died) is computed here, and a helper that holds no item when this process is done is
+return (it died) is computed here, a helper that cannot start (no memory, the process limit)
+leaves its share to this process, and a helper that holds no item when this process is done is
 ended, not waited for. It is the serial loop where one process would be all (one CPU,
 ``LWLSPI_PLAN_WORKERS=1``, fewer than three items), where `fn` cannot be found by name, off
 POSIX, under a running Hydra app or ``initialize`` context (whose configs a fresh process would
@@ -28,6 +29,7 @@ not see), and in a helper (an item that maps again).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import pickle
@@ -109,12 +111,25 @@ class _Helper:
         self.lock, self.holding = threading.Lock(), None  # the index it computes now, if any
         read, write = os.pipe()
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([_ROOT, *filter(None, [os.environ.get("PYTHONPATH")])])}
-        self.proc = subprocess.Popen([sys.executable, "-m", "pipeline.parallel", str(write)],
-                                     stdin=subprocess.PIPE, pass_fds=(write,), env=env)
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-m", "pipeline.parallel", str(write)],
+                                         stdin=subprocess.PIPE, pass_fds=(write,), env=env)
+        except OSError:  # (no process could start: no memory, the process limit)
+            os.close(read)
+            os.close(write)
+            raise
         os.close(write)
         self.answers = os.fdopen(read, "rb")
-        self.proc.stdin.write(pickle.dumps((fn_ref, list(sys.path), config.SOURCE)))
-        self.proc.stdin.flush()
+        try:
+            self.proc.stdin.write(pickle.dumps((fn_ref, list(sys.path), config.SOURCE)))
+            self.proc.stdin.flush()
+        except OSError:  # (it died at once)
+            self.proc.kill()
+            self.proc.wait()
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+            self.answers.close()
+            raise
         self.thread = threading.Thread(target=self._feed, daemon=True)
         self.thread.start()
 
@@ -172,13 +187,16 @@ def process_map(fn: Callable[[Any], T], items: Iterable[Any]) -> list[T]:
     helpers: list[_Helper] = []
     try:
         for _ in range(n - 1):
-            helpers.append(_Helper(fn_ref, items, claim, results))
+            try:
+                helpers.append(_Helper(fn_ref, items, claim, results))
+            except OSError:  # a helper that cannot start: this process takes its share
+                break
         while (i := claim(False)) is not None:
             try:
                 results[i] = (True, fn(items[i]))
             except Exception as e:  # (raised below, in the order of the items)
                 results[i] = (False, e)
-    except BaseException:  # (Ctrl-C, or a helper that could not start): no helper outlives it
+    except BaseException:  # (Ctrl-C, or an error of this process's own): no helper outlives it
         for h in helpers:
             h.proc.kill()
         raise

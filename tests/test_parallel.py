@@ -93,3 +93,16 @@ def test_a_helper_maps_again_in_its_own_process():
     out = parallel.process_map(workers_here, range(16))
     assert {n for n, pid in out if pid != os.getpid()} == {1}
     assert {n for n, pid in out if pid == os.getpid()} == {2}
+
+
+def test_a_helper_that_cannot_start_leaves_its_share_here(monkeypatch):
+    """The process limit or no memory (Popen's OSError): every item computed here, no error."""
+    def no_process(*args, **kwargs):
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    before = len(os.listdir("/proc/self/fd")) if os.path.isdir("/proc/self/fd") else None
+    monkeypatch.setattr(parallel.subprocess, "Popen", no_process)
+    out = parallel.process_map(slow_pid, range(5))
+    assert out == [(x * x, os.getpid()) for x in range(5)]
+    if before is not None:  # the pipe made for it is closed again
+        assert len(os.listdir("/proc/self/fd")) == before
