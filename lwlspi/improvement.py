@@ -22,6 +22,7 @@ the box [u_min, u_max]:
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numpy as np
@@ -103,30 +104,70 @@ def _bounds(value, Q: int, name: str) -> np.ndarray:
     return b
 
 
+_FACE_CANDIDATES = 1 << 15  # rows x faces stacked at once by _box_minimise_faces
+
+
+@functools.cache
+def _faces(Q: int):
+    """The faces of a Q-box in enumeration order (itertools.product of 0 free, 1 at u_min, 2 at
+    u_max; the all-free pattern first), as (patterns (P, Q), groups): per number f >= 1 of free
+    coordinates, (the faces' positions (G,), their free coordinates (G, f), fixed ones (G, Q - f))."""
+    patterns = np.array(list(itertools.product((0, 1, 2), repeat=Q)), dtype=np.int64).reshape(-1, Q)
+    groups = []
+    for f in range(Q, 0, -1):
+        at = np.flatnonzero(np.sum(patterns == 0, axis=1) == f)
+        free = np.array([np.flatnonzero(patterns[p] == 0) for p in at]).reshape(len(at), f)
+        fixed = np.array([np.flatnonzero(patterns[p] != 0) for p in at]).reshape(len(at), Q - f)
+        groups.append((at, free, fixed))
+    for a in (patterns, *(x for g in groups for x in g)):
+        a.flags.writeable = False
+    return patterns, tuple(groups)
+
+
 def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:
-    """The face enumeration of ``box_minimise`` for 1 <= Q <= 3 (H symmetric)."""
+    """The face enumeration of ``box_minimise`` for 1 <= Q <= 3 (H symmetric).
+
+    Every face's candidate is computed at once: the faces with the same number f of free
+    coordinates are stacked row-wise, (faces x n, f, f), and their restricted systems solved in
+    one call; then q at every candidate in one call, and the first face of the smallest finite q
+    wins (ties to the earlier face, NaN never). Per row, the same arithmetic as one face at a
+    time (tests/test_lwlspi_determinism.py: the same bytes as that loop), in a few dozen numpy
+    calls instead of about 30 per face (27 faces at Q = 3): the rollouts call it once per step on
+    a few rows. Taken in blocks of rows, so that the stacked arrays hold about 2^15 candidates
+    (an in-memory fit minimises at every successor at once)."""
     n, Q = g.shape
-    best_u = np.clip(np.zeros((n, Q)), lo, hi)
-    best_f = np.full(n, np.inf)
-    # pattern entry: 0 free, 1 at u_min, 2 at u_max; the all-free pattern comes first
-    for pattern in itertools.product((0, 1, 2), repeat=Q):
-        pattern = np.asarray(pattern)
-        free = np.flatnonzero(pattern == 0)
-        fixed = np.flatnonzero(pattern != 0)
-        u = np.empty((n, Q))
-        u[:, fixed] = np.where(pattern[fixed] == 1, lo[fixed], hi[fixed])
-        ok = np.ones(n, dtype=bool)
-        if free.size:
-            # restricted stationary point: H_FF u_F = -(g_F + H_FB u_B)
-            rhs = -(g[:, free] + np.einsum("nij,nj->ni", H[:, free][:, :, fixed], u[:, fixed]))
-            x, ok = _solve_small(H[:, free][:, :, free], rhs)
-            ok &= np.all((x >= lo[free] - slack[free]) & (x <= hi[free] + slack[free]), axis=1)
-            u[:, free] = np.clip(x, lo[free], hi[free])
-        f = np.where(ok, blended_quadratic_value(H, g, u), np.inf)
-        better = f < best_f
-        best_f = np.where(better, f, best_f)
-        best_u[better] = u[better]
-    return best_u
+    patterns, groups = _faces(Q)
+    P = patterns.shape[0]
+    block = max(1, _FACE_CANDIDATES // P)
+    if n > block:
+        return np.concatenate([_box_minimise_faces(H[a : a + block], g[a : a + block], lo, hi, slack)
+                               for a in range(0, n, block)])
+    U = np.empty((P, n, Q))
+    U[...] = np.where(patterns == 1, lo, hi)[:, None, :]  # the fixed coordinates (free ones below)
+    ok = np.ones((P, n), dtype=bool)
+    lo_ok, hi_ok = lo - slack, hi + slack
+    for at, free, fixed in groups:
+        G, f = free.shape
+        # restricted stationary point of each face: H_FF u_F = -(g_F + H_FB u_B)
+        H_ff = H[:, free[:, :, None], free[:, None, :]].swapaxes(0, 1).reshape(G * n, f, f)
+        H_fb = H[:, free[:, :, None], fixed[:, None, :]].swapaxes(0, 1).reshape(G * n, f, Q - f)
+        u_b = np.ascontiguousarray(U[at[:, None], :, fixed].swapaxes(1, 2)).reshape(G * n, Q - f)
+        g_f = g[:, free].swapaxes(0, 1).reshape(G * n, f)
+        x, good = _solve_small(H_ff, -(g_f + np.einsum("nij,nj->ni", H_fb, u_b)))
+        x = x.reshape(G, n, f)
+        inside = (x >= lo_ok[free][:, None, :]) & (x <= hi_ok[free][:, None, :])
+        ok[at] = good.reshape(G, n) & np.all(inside, axis=2)
+        U[at[:, None], :, free] = np.clip(x, lo[free][:, None, :], hi[free][:, None, :]).swapaxes(1, 2)
+    Hs = np.broadcast_to(H, (P, n, Q, Q)).reshape(P * n, Q, Q)
+    gs = np.broadcast_to(g, (P, n, Q)).reshape(P * n, Q)
+    F = np.where(ok, blended_quadratic_value(Hs, gs, U.reshape(P * n, Q)).reshape(P, n), np.inf)
+    F[np.isnan(F)] = np.inf  # a NaN q is never better than any candidate
+    best = np.argmin(F, axis=0)  # the first face of the smallest q
+    rows = np.arange(n)
+    chosen = F[best, rows] < np.inf
+    u = np.clip(np.zeros((n, Q)), lo, hi)  # where no face has a finite q
+    u[chosen] = U[best[chosen], rows[chosen]]
+    return u
 
 
 def _box_minimise_1d(h, c, lo, hi, slack) -> np.ndarray:

@@ -1,6 +1,9 @@
-"""Bit-level determinism: the closed-form Q = 1 box minimiser, and reproducible model files."""
+"""Bit-level determinism: the closed-form Q = 1 box minimiser and the stacked face enumeration
+against the one-face-at-a-time loop, and reproducible model files."""
 
 import numpy as np
+import pytest
+from helpers import box_minimise_faces_loop
 
 from lwlspi.improvement import _box_minimise_faces, box_minimise
 
@@ -15,9 +18,45 @@ def test_one_dimensional_fast_path_equals_face_enumeration():
     H, g = h[:, None, None], c[:, None]
     lo, hi = np.array([-5.0]), np.array([5.0])
     fast = box_minimise(H, g, lo, hi)
-    slow = _box_minimise_faces(H, g, lo, hi, 1e-12 * (hi - lo))
-    np.testing.assert_array_equal(fast, slow)
+    slow = box_minimise_faces_loop(H, g, lo, hi, 1e-12 * (hi - lo))
+    assert fast.tobytes() == slow.tobytes()
     assert np.all((fast >= lo) & (fast <= hi))
+
+
+def _hard_quadratics(rng, n, Q):
+    """Symmetric H (n, Q, Q) and g (n, Q) mixing definite, indefinite, singular and zero
+    curvature, small integers (exact ties between faces), tiny and huge scales, and values whose
+    q overflows (inf, NaN)."""
+    A = rng.normal(size=(n, Q, Q))
+    H = A + np.swapaxes(A, 1, 2)
+    kind = rng.integers(0, 6, n)
+    H[kind == 1] = np.einsum("nij,nkj->nik", A[kind == 1], A[kind == 1])  # positive semi-definite
+    H[kind == 2] = 0.0
+    H[kind == 3] = np.round(H[kind == 3])  # integers: ties
+    v = rng.normal(size=(n, Q))
+    H[kind == 4] = np.einsum("ni,nj->nij", v[kind == 4], v[kind == 4])  # rank one
+    H *= rng.choice([1e-12, 1e-3, 1.0, 30.0, 1e300, 1e308], size=n)[:, None, None]
+    g = rng.normal(size=(n, Q)) * rng.choice([0.0, 1.0, 7.0, 1e300], size=n)[:, None]
+    g[kind == 3] = np.round(g[kind == 3])
+    return 0.5 * (H + np.swapaxes(H, 1, 2)), g
+
+
+@pytest.mark.parametrize("Q", [1, 2, 3])
+@pytest.mark.parametrize("n", [0, 1, 2, 5, 64, 3001])
+def test_stacked_faces_equal_the_face_by_face_loop(Q, n):
+    """The stacked enumeration gives the bytes of one face at a time (signs of zero included),
+    on every kind of quadratic and box: a change of the reproduction's numbers would show here."""
+    rng = np.random.default_rng(100 * Q + n)
+    lo = -rng.uniform(0.5, 5.0, Q)
+    hi = rng.uniform(0.5, 5.0, Q)
+    lo[0] = 0.0  # a bound at zero: -0.0 and 0.0 candidates, and 0 * inf = NaN values of q
+    with np.errstate(over="ignore", invalid="ignore"):
+        H, g = _hard_quadratics(rng, n, Q)
+        stacked = _box_minimise_faces(H, g, lo, hi, 1e-12 * (hi - lo))
+        loop = box_minimise_faces_loop(H, g, lo, hi, 1e-12 * (hi - lo))
+    assert stacked.shape == (n, Q)
+    assert stacked.tobytes() == loop.tobytes()
+    assert np.all((stacked >= lo) & (stacked <= hi))
 
 
 def test_save_writes_the_same_bytes_for_the_same_fit(tmp_path):
