@@ -38,7 +38,10 @@ def _hard_quadratics(rng, n, Q):
     H *= rng.choice([1e-12, 1e-3, 1.0, 30.0, 1e300, 1e308], size=n)[:, None, None]
     g = rng.normal(size=(n, Q)) * rng.choice([0.0, 1.0, 7.0, 1e300], size=n)[:, None]
     g[kind == 3] = np.round(g[kind == 3])
-    return 0.5 * (H + np.swapaxes(H, 1, 2)), g
+    H = 0.5 * (H + np.swapaxes(H, 1, 2))
+    H[kind == 5, 0, 0] = rng.choice([np.nan, np.inf, -np.inf])  # a diverged model's rows
+    g[rng.random(n) < 0.02, -1] = np.nan
+    return H, g
 
 
 @pytest.mark.parametrize("Q", [1, 2, 3])
