@@ -104,7 +104,10 @@ def _bounds(value, Q: int, name: str) -> np.ndarray:
     return b
 
 
-_FACE_CANDIDATES = 1 << 15  # rows x faces stacked at once by _box_minimise_faces
+# Rows x faces up to which _box_minimise_faces stacks the faces. Measured (2 cores, AVX2): stacked
+# 2.6x as fast at Q = 2 on 20 rows, 1.6x on 1000, slower from about 2500 (the copies of the
+# stacked arrays); at Q = 3, 4.6x on 20 rows, 1.4x on 400, slower from about 1000
+_STACKED_CANDIDATES = 1 << 14
 
 
 @functools.cache
@@ -124,24 +127,16 @@ def _faces(Q: int):
     return patterns, tuple(groups)
 
 
-def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:
-    """The face enumeration of ``box_minimise`` for 1 <= Q <= 3 (H symmetric).
-
-    Every face's candidate is computed at once: the faces with the same number f of free
-    coordinates are stacked row-wise, (faces x n, f, f), and their restricted systems solved in
+def _faces_stacked(H, g, lo, hi, slack) -> np.ndarray:
+    """The face enumeration with every face's candidate computed at once: the faces with the
+    same number f of free coordinates are stacked row-wise, (faces x n, f, f), and their restricted systems solved in
     one call; then q at every candidate in one call, and the first face of the smallest finite q
     wins (ties to the earlier face, NaN never). Per row, the same arithmetic as one face at a
-    time (tests/test_lwlspi_determinism.py: the same bytes as that loop), in a few dozen numpy
-    calls instead of about 30 per face (27 faces at Q = 3): the rollouts call it once per step on
-    a few rows. Taken in blocks of rows, so that the stacked arrays hold about 2^15 candidates
-    (an in-memory fit minimises at every successor at once)."""
+    time (``_faces_one_by_one``), in a few dozen numpy calls instead of about 30 per face (27
+    faces at Q = 3)."""
     n, Q = g.shape
     patterns, groups = _faces(Q)
     P = patterns.shape[0]
-    block = max(1, _FACE_CANDIDATES // P)
-    if n > block:
-        return np.concatenate([_box_minimise_faces(H[a : a + block], g[a : a + block], lo, hi, slack)
-                               for a in range(0, n, block)])
     U = np.empty((P, n, Q))
     U[...] = np.where(patterns == 1, lo, hi)[:, None, :]  # the fixed coordinates (free ones below)
     ok = np.ones((P, n), dtype=bool)
@@ -168,6 +163,43 @@ def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:
     u = np.clip(np.zeros((n, Q)), lo, hi)  # where no face has a finite q
     u[chosen] = U[best[chosen], rows[chosen]]
     return u
+
+
+def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:
+    """The face enumeration of ``box_minimise`` for 1 <= Q <= 3 (H symmetric): all faces at once
+    on a few rows (``_faces_stacked``: a rollout's step), one face at a time on many (where the
+    arithmetic, not the number of numpy calls, is the cost: a fit's successors). The same bytes
+    either way (tests/test_lwlspi_determinism.py)."""
+    if g.shape[0] * 3 ** g.shape[1] <= _STACKED_CANDIDATES:
+        return _faces_stacked(H, g, lo, hi, slack)
+    return _faces_one_by_one(H, g, lo, hi, slack)
+
+
+def _faces_one_by_one(H, g, lo, hi, slack) -> np.ndarray:
+    """The face enumeration one face at a time, in itertools.product order: the best candidate so
+    far is replaced only by a strictly smaller q."""
+    n, Q = g.shape
+    best_u = np.clip(np.zeros((n, Q)), lo, hi)
+    best_f = np.full(n, np.inf)
+    # pattern entry: 0 free, 1 at u_min, 2 at u_max; the all-free pattern comes first
+    for pattern in itertools.product((0, 1, 2), repeat=Q):
+        pattern = np.asarray(pattern)
+        free = np.flatnonzero(pattern == 0)
+        fixed = np.flatnonzero(pattern != 0)
+        u = np.empty((n, Q))
+        u[:, fixed] = np.where(pattern[fixed] == 1, lo[fixed], hi[fixed])
+        ok = np.ones(n, dtype=bool)
+        if free.size:
+            # restricted stationary point: H_FF u_F = -(g_F + H_FB u_B)
+            rhs = -(g[:, free] + np.einsum("nij,nj->ni", H[:, free][:, :, fixed], u[:, fixed]))
+            x, ok = _solve_small(H[:, free][:, :, free], rhs)
+            ok &= np.all((x >= lo[free] - slack[free]) & (x <= hi[free] + slack[free]), axis=1)
+            u[:, free] = np.clip(x, lo[free], hi[free])
+        f = np.where(ok, blended_quadratic_value(H, g, u), np.inf)
+        better = f < best_f
+        best_f = np.where(better, f, best_f)
+        best_u[better] = u[better]
+    return best_u
 
 
 def _box_minimise_1d(h, c, lo, hi, slack) -> np.ndarray:

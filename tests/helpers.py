@@ -95,32 +95,3 @@ def cache_digests(out: Path) -> dict[str, str]:
     return {k: hashlib.sha256(v).hexdigest() for k, v in cache_entries(out).items()}
 
 
-
-def box_minimise_faces_loop(H, g, lo, hi, slack) -> np.ndarray:
-    """The face enumeration of lwlspi.improvement.box_minimise written one face at a time, in
-    itertools.product order (the code before the faces were stacked): the reference the stacked
-    ``_box_minimise_faces`` and the closed-form Q = 1 path must equal bit for bit."""
-    import itertools
-
-    from lwlspi.improvement import _solve_small, blended_quadratic_value
-
-    n, Q = g.shape
-    best_u = np.clip(np.zeros((n, Q)), lo, hi)
-    best_f = np.full(n, np.inf)
-    for pattern in itertools.product((0, 1, 2), repeat=Q):  # 0 free, 1 at lo, 2 at hi
-        pattern = np.asarray(pattern)
-        free = np.flatnonzero(pattern == 0)
-        fixed = np.flatnonzero(pattern != 0)
-        u = np.empty((n, Q))
-        u[:, fixed] = np.where(pattern[fixed] == 1, lo[fixed], hi[fixed])
-        ok = np.ones(n, dtype=bool)
-        if free.size:
-            rhs = -(g[:, free] + np.einsum("nij,nj->ni", H[:, free][:, :, fixed], u[:, fixed]))
-            x, ok = _solve_small(H[:, free][:, :, free], rhs)
-            ok &= np.all((x >= lo[free] - slack[free]) & (x <= hi[free] + slack[free]), axis=1)
-            u[:, free] = np.clip(x, lo[free], hi[free])
-        f = np.where(ok, blended_quadratic_value(H, g, u), np.inf)
-        better = f < best_f
-        best_f = np.where(better, f, best_f)
-        best_u[better] = u[better]
-    return best_u

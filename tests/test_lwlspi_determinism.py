@@ -1,11 +1,9 @@
 """Bit-level determinism: the closed-form Q = 1 box minimiser and the stacked face enumeration
-against the one-face-at-a-time loop, and reproducible model files."""
+against the enumeration one face at a time, and reproducible model files."""
 
 import numpy as np
 import pytest
-from helpers import box_minimise_faces_loop
-
-from lwlspi.improvement import _box_minimise_faces, box_minimise
+from lwlspi.improvement import _faces_one_by_one, _faces_stacked, box_minimise
 
 
 def test_one_dimensional_fast_path_equals_face_enumeration():
@@ -18,7 +16,7 @@ def test_one_dimensional_fast_path_equals_face_enumeration():
     H, g = h[:, None, None], c[:, None]
     lo, hi = np.array([-5.0]), np.array([5.0])
     fast = box_minimise(H, g, lo, hi)
-    slow = box_minimise_faces_loop(H, g, lo, hi, 1e-12 * (hi - lo))
+    slow = _faces_one_by_one(H, g, lo, hi, 1e-12 * (hi - lo))
     assert fast.tobytes() == slow.tobytes()
     assert np.all((fast >= lo) & (fast <= hi))
 
@@ -46,19 +44,26 @@ def _hard_quadratics(rng, n, Q):
 
 @pytest.mark.parametrize("Q", [1, 2, 3])
 @pytest.mark.parametrize("n", [0, 1, 2, 5, 64, 3001])
-def test_stacked_faces_equal_the_face_by_face_loop(Q, n):
-    """The stacked enumeration gives the bytes of one face at a time (signs of zero included),
-    on every kind of quadratic and box: a change of the reproduction's numbers would show here."""
+def test_stacked_faces_equal_the_faces_one_by_one(Q, n):
+    """The stacked enumeration (a rollout's few rows) gives the bytes of one face at a time (a
+    fit's many rows), signs of zero included, on every kind of quadratic and box, and box_minimise
+    (which picks one by the number of rows) gives them too: a change of the reproduction's
+    numbers would show here."""
     rng = np.random.default_rng(100 * Q + n)
     lo = -rng.uniform(0.5, 5.0, Q)
     hi = rng.uniform(0.5, 5.0, Q)
     lo[0] = 0.0  # a bound at zero: -0.0 and 0.0 candidates, and 0 * inf = NaN values of q
     with np.errstate(over="ignore", invalid="ignore"):
         H, g = _hard_quadratics(rng, n, Q)
-        stacked = _box_minimise_faces(H, g, lo, hi, 1e-12 * (hi - lo))
-        loop = box_minimise_faces_loop(H, g, lo, hi, 1e-12 * (hi - lo))
+        stacked = _faces_stacked(H, g, lo, hi, 1e-12 * (hi - lo))
+        loop = _faces_one_by_one(H, g, lo, hi, 1e-12 * (hi - lo))
+        public = box_minimise(H, g, lo, hi)  # symmetrises H first: 1e308 entries overflow there
+        loop_of_symmetrised = _faces_one_by_one(0.5 * (H + np.swapaxes(H, 1, 2)), g, lo, hi,
+                                                1e-12 * (hi - lo))
     assert stacked.shape == (n, Q)
     assert stacked.tobytes() == loop.tobytes()
+    if Q > 1:  # Q = 1 takes the closed form (the test above; it differs on non-finite rows)
+        assert public.tobytes() == loop_of_symmetrised.tobytes()
     assert np.all((stacked >= lo) & (stacked <= hi))
 
 
