@@ -3,6 +3,7 @@ against the enumeration one face at a time, and reproducible model files."""
 
 import numpy as np
 import pytest
+
 from lwlspi.improvement import _faces_one_by_one, _faces_stacked, box_minimise
 
 
