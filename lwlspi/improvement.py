@@ -129,11 +129,11 @@ def _faces(Q: int):
 
 def _faces_stacked(H, g, lo, hi, slack) -> np.ndarray:
     """The face enumeration with every face's candidate computed at once: the faces with the
-    same number f of free coordinates are stacked row-wise, (faces x n, f, f), and their restricted systems solved in
-    one call; then q at every candidate in one call, and the first face of the smallest finite q
-    wins (ties to the earlier face, NaN never). Per row, the same arithmetic as one face at a
-    time (``_faces_one_by_one``), in a few dozen numpy calls instead of about 30 per face (27
-    faces at Q = 3)."""
+    same number f of free coordinates are stacked row-wise, (faces x n, f, f), and their
+    restricted systems solved in one call; then q at every candidate in one call, and the first
+    face of the smallest finite q wins (ties to the earlier face, NaN never). Per row, the same
+    arithmetic as one face at a time (``_faces_one_by_one``), in a few dozen numpy calls instead
+    of about 30 per face (27 faces at Q = 3)."""
     n, Q = g.shape
     patterns, groups = _faces(Q)
     P = patterns.shape[0]
@@ -176,14 +176,12 @@ def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:
 
 
 def _faces_one_by_one(H, g, lo, hi, slack) -> np.ndarray:
-    """The face enumeration one face at a time, in itertools.product order: the best candidate so
+    """The face enumeration one face at a time, in the order of ``_faces``: the best candidate so
     far is replaced only by a strictly smaller q."""
     n, Q = g.shape
     best_u = np.clip(np.zeros((n, Q)), lo, hi)
     best_f = np.full(n, np.inf)
-    # pattern entry: 0 free, 1 at u_min, 2 at u_max; the all-free pattern comes first
-    for pattern in itertools.product((0, 1, 2), repeat=Q):
-        pattern = np.asarray(pattern)
+    for pattern in _faces(Q)[0]:  # 0 free, 1 at u_min, 2 at u_max; the all-free pattern first
         free = np.flatnonzero(pattern == 0)
         fixed = np.flatnonzero(pattern != 0)
         u = np.empty((n, Q))

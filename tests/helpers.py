@@ -93,5 +93,3 @@ def cache_entries(out: Path) -> dict[str, bytes]:
 def cache_digests(out: Path) -> dict[str, str]:
     """sha256 of every file of `cache_entries`."""
     return {k: hashlib.sha256(v).hexdigest() for k, v in cache_entries(out).items()}
-
-

@@ -58,14 +58,17 @@ def test_stacked_faces_equal_the_faces_one_by_one(Q, n):
         H, g = _hard_quadratics(rng, n, Q)
         stacked = _faces_stacked(H, g, lo, hi, 1e-12 * (hi - lo))
         loop = _faces_one_by_one(H, g, lo, hi, 1e-12 * (hi - lo))
-        public = box_minimise(H, g, lo, hi)  # symmetrises H first: 1e308 entries overflow there
-        loop_of_symmetrised = _faces_one_by_one(0.5 * (H + np.swapaxes(H, 1, 2)), g, lo, hi,
-                                                1e-12 * (hi - lo))
     assert stacked.shape == (n, Q)
     assert stacked.tobytes() == loop.tobytes()
-    if Q > 1:  # Q = 1 takes the closed form (the test above; it differs on non-finite rows)
-        assert public.tobytes() == loop_of_symmetrised.tobytes()
     assert np.all((stacked >= lo) & (stacked <= hi))
+    if Q > 1:  # Q = 1 takes the closed form (the test above), which keeps the faces of curvature
+        # above about 1e154 that _solve_small's row norms overflow on, and may differ there, on
+        # non-finite rows and in the sign of a zero command
+        with np.errstate(over="ignore", invalid="ignore"):
+            public = box_minimise(H, g, lo, hi)  # symmetrises H first: 1e308 entries overflow
+            loop_of_symmetrised = _faces_one_by_one(0.5 * (H + np.swapaxes(H, 1, 2)), g, lo, hi,
+                                                    1e-12 * (hi - lo))
+        assert public.tobytes() == loop_of_symmetrised.tobytes()
 
 
 def test_save_writes_the_same_bytes_for_the_same_fit(tmp_path):
