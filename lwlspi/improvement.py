@@ -83,6 +83,13 @@ def box_minimise(H, g, u_min, u_max) -> np.ndarray:
     """
     H = np.asarray(H, dtype=float)
     g = np.asarray(g, dtype=float)
+    if g.ndim != 2 or H.shape != (*g.shape, g.shape[1]):
+        from ._errors import DimensionError
+
+        raise DimensionError(
+            f"box_minimise expects H of shape (n, Q, Q) and g of shape (n, Q) with the same n and "
+            f"Q, got H {H.shape} and g {g.shape}: one curvature matrix and one gradient per row"
+        )
     H = 0.5 * (H + np.swapaxes(H, 1, 2))
     n, Q = g.shape
     lo, hi = _bounds(u_min, Q, "u_min"), _bounds(u_max, Q, "u_max")

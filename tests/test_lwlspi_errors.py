@@ -307,7 +307,7 @@ def test_save_is_whole_or_not_at_all(tmp_path, monkeypatch):
 def test_the_exported_helpers_take_scalars_and_name_a_wrong_shape():
     """allocate_centres took only an (R,) inv_sigma2 (TypeError on a float), box_minimise only
     (Q,) bounds (IndexError; clip_minimise takes scalars), local_derivatives any M (a bare
-    broadcast error). Scalars now mean every dimension, with the same bytes as the arrays."""
+    broadcast error), and box_minimise H and g of different rows or commands (a reshape error). Scalars now mean every dimension, with the same bytes as the arrays."""
     from lwlspi import allocate_centres, box_minimise, local_derivatives
     from lwlspi.weights import allocate_centres_sequential
 
@@ -323,6 +323,9 @@ def test_the_exported_helpers_take_scalars_and_name_a_wrong_shape():
     assert box_minimise(H, g, -1, 1).tobytes() == box_minimise(H, g, [-1.0, -1.0], [1.0, 1.0]).tobytes()
     with pytest.raises(ValueError, match=r"u_max must be a scalar or have shape \(2,\)"):
         box_minimise(H, g, -1, [1.0, 1.0, 1.0])
+    for bad_H, bad_g in ((H[:49], g), (H, g[:, :1]), (H[:, 0], g), (H, g[:, 0])):
+        with pytest.raises(ValueError, match=r"box_minimise expects H of shape \(n, Q, Q\) and g of shape \(n, Q\)"):
+            box_minimise(bad_H, bad_g, -1, 1)
     with pytest.raises(ValueError, match=r"theta must have shape \(K, 10\) for n_obs=2 and n_act=1"):
         local_derivatives(np.zeros((3, 9)), 2, 1)
 
