@@ -38,7 +38,7 @@ import numpy as np
 from ._errors import caller_stacklevel
 from .features import n_features, quadratic_features, u_columns
 from .lstd import td_bad_rows, td_errors, weighted_outer
-from .weights import BLOCK_ELEMENTS, in_blocks, normalised_weights, raw_activation
+from .weights import BLOCK_ELEMENTS, in_blocks, normalised_weights, raw_activation, successor_weights
 
 __all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "chunk_threads", "file_system_type",
            "auto_spill_folder"]
@@ -285,14 +285,20 @@ class ChunkKernel:
         self.u_cols = u_columns(n_obs, n_act)
         self.y_cols = np.setdiff1d(np.arange(self.M), self.u_cols)
 
-    def hat_w(self, c, at):
+    def hat_w(self, c, at, W_y=None):
         """hat w (n, K) at the chunk's y (at="y") or y_next (at="y_next"); from the chunk's cache
-        when it has one (filled on first use: the same arrays as a recomputation)."""
+        when it has one (filled on first use: the same arrays as a recomputation). W_y : hat w
+        at y, when the caller has it: the successors that are the next row's y copy its row."""
         cache = c.cache
         if cache is not None and at in cache:
             return cache[at]
-        w = in_blocks(normalised_weights, c.y if at == "y" else c.y_next, self.centres, self.inv_sigma2,
-                     self.block)
+        if at == "y":
+            w = in_blocks(normalised_weights, c.y, self.centres, self.inv_sigma2, self.block)
+        elif W_y is not None:
+            w = successor_weights(normalised_weights, c.y, c.y_next, W_y, self.centres, self.inv_sigma2,
+                                  self.block)
+        else:
+            w = in_blocks(normalised_weights, c.y_next, self.centres, self.inv_sigma2, self.block)
         if cache is not None:
             cache[at] = w
         return w
@@ -341,8 +347,8 @@ class ChunkKernel:
         """s delta^2 of the TD error (6) of theta under the commands u, and what it was computed
         from: (s delta^2 (n,), blended table at the successors (n, M + .), hat w at the data
         (n, K), hat w at the successors (n, K), Phi (n, M))."""
-        W_next = self.hat_w(c, "y_next")
         W_pred = self.hat_w(c, "y")
+        W_next = self.hat_w(c, "y_next", W_pred)
         blended = W_next @ np.concatenate([theta, table], axis=1)
         Phi = quadratic_features(c.y, c.u)
         Phi_next = quadratic_features(c.y_next, u)
@@ -370,7 +376,7 @@ class ChunkKernel:
         r = c.heldout if c.heldout is not None else c.s > 0
         y, y_next = c.y[r], c.y_next[r]
         Wt = normalised_weights(y, self.centres, self.inv_sigma2)
-        Wn = normalised_weights(y_next, self.centres, self.inv_sigma2)
+        Wn = successor_weights(normalised_weights, y, y_next, Wt, self.centres, self.inv_sigma2)
         Phi = quadratic_features(y, c.u[r])
         out = np.empty(len(thetas))
         for i, (theta, table) in enumerate(zip(thetas, tables, strict=True)):

@@ -39,7 +39,7 @@ from .files import atomic_write
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, ScaledSystems, accumulate_einsum, td_bad_rows, td_errors
 from .symmetry import check_mirror, mirror_image, mirror_transitions
-from .weights import allocate_centres, in_blocks, normalised_weights, raw_activation
+from .weights import allocate_centres, in_blocks, normalised_weights, raw_activation, successor_weights
 
 __all__ = ["LWLSPI", "DataWeightWarning"]
 
@@ -1278,7 +1278,7 @@ class _InMemoryLSTD:
             W = in_blocks(raw_activation, y, centres, inv_sigma2).T
         self.W = W = np.ascontiguousarray(W * s[None, :])
         self.total_weight = W.sum(axis=1)  # sum_n w_kn s_n, for the DataWeightWarning
-        self.W_next = in_blocks(normalised_weights, y_next, centres, inv_sigma2)
+        self.W_next = successor_weights(normalised_weights, y, y_next, self.W_pred, centres, inv_sigma2)
         # ---- Alg. 1 line 1: phi_n; statistics that do not depend on the policy
         self.Phi = Phi = quadratic_features(y, u)
         self.u_cols = u_cols = u_columns(R, Q)

@@ -14,6 +14,7 @@ __all__ = [
     "raw_activation",
     "normalised_weights",
     "in_blocks",
+    "successor_weights",
     "per_dimension",
     "allocate_centres",
     "allocate_centres_sequential",
@@ -76,6 +77,29 @@ def in_blocks(weights, y, centres, inv_sigma2, elements=BLOCK_ELEMENTS) -> np.nd
     out = np.empty((n, K))
     for a in range(0, n, step):
         out[a : a + step] = weights(y[a : a + step], centres, inv_sigma2)
+    return out
+
+
+def successor_weights(weights, y, y_next, W_y, centres, inv_sigma2, elements=BLOCK_ELEMENTS) -> np.ndarray:
+    """weights(y_next, ...) (n, K), given W_y = weights(y, ...): the row of y_next[i] is copied
+    from W_y[i + 1] wherever y_next[i] and y[i + 1] are the same bytes, and computed elsewhere.
+
+    In data logged along trajectories, the successor of a transition is the next one's
+    observation except at the ends of episodes, so this computes about one row in an episode's
+    length instead of all of them. The weights of a row depend only on that row, so the result
+    is bit-identical to ``in_blocks(weights, y_next, ...)``."""
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    y_next = np.ascontiguousarray(y_next, dtype=np.float64)
+    n = y.shape[0]
+    shared = np.zeros(n, dtype=bool)
+    if n > 1:  # compared as bytes: -0.0 and 0.0, or two NaNs, are not taken for each other
+        shared[:-1] = np.all(y_next[:-1].view(np.uint64) == y[1:].view(np.uint64), axis=1)
+    if not shared.any():
+        return in_blocks(weights, y_next, centres, inv_sigma2, elements)
+    out = np.empty_like(W_y)
+    out[:-1] = W_y[1:]  # one contiguous copy; the rows that are not shared are overwritten
+    rest = ~shared  # the last row at least
+    out[rest] = in_blocks(weights, y_next[rest], centres, inv_sigma2, elements)
     return out
 
 

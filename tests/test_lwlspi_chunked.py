@@ -260,10 +260,26 @@ def test_weights_spilled_to_a_file_change_nothing_and_the_file_goes(data, tmp_pa
     every pass; the bytes equal those of recomputing them, the weights are computed once per
     chunk, and the file is gone after the fit (an unnamed temporary file)."""
     import lwlspi.chunked as ch
+    import lwlspi.weights as w
 
-    calls = []
-    real = ch.in_blocks
-    monkeypatch.setattr(ch, "in_blocks", lambda f, y, *a: calls.append(y.shape[0]) or real(f, y, *a))
+    calls, scoring = [], []
+    real, real_scores = w.in_blocks, ch.ChunkKernel.bellman_squares
+
+    def counted(f, y, *a):  # the rows whose weights a pass computes (not the selection's own)
+        if not scoring:
+            calls.append(y.shape[0])
+        return real(f, y, *a)
+
+    def scores(*a):
+        scoring.append(1)
+        try:
+            return real_scores(*a)
+        finally:
+            scoring.pop()
+
+    monkeypatch.setattr(ch, "in_blocks", counted)
+    monkeypatch.setattr(w, "in_blocks", counted)  # the successors that are not the next row's y
+    monkeypatch.setattr(ch.ChunkKernel, "bellman_squares", scores)
     fits = {}
     for spill in (None, tmp_path):
         calls.clear()
@@ -278,8 +294,11 @@ def test_weights_spilled_to_a_file_change_nothing_and_the_file_goes(data, tmp_pa
     for a, b in zip(spilled.history_, recomputed.history_, strict=True):
         assert a["theta"].tobytes() == b["theta"].tobytes() and a["td_rms"] == b["td_rms"]
     assert spilled.selected_iteration_ == recomputed.selected_iteration_
-    N = data[0].shape[0]
-    assert computed_spilled == 2 * N < computed  # hat w at y and at ybar, once per row
+    y, y_next = data[0], data[2]
+    N = y.shape[0]
+    shared = [a % 40 != 39 and a + 1 < N and np.array_equal(y_next[a], y[a + 1]) for a in range(N)]
+    assert 0 < sum(shared) < N  # episodes: most successors are the next row's y, in its chunk
+    assert computed_spilled == 2 * N - sum(shared) < computed  # hat w at y and at ybar, once per row
     assert list(tmp_path.iterdir()) == []
 
 

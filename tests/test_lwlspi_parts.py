@@ -8,7 +8,14 @@ from helpers import pendulum_data
 
 from lwlspi import LWLSPI, DataWeightWarning, box_minimise
 from lwlspi.improvement import blended_quadratic_value, clip_minimise
-from lwlspi.weights import allocate_centres, allocate_centres_sequential
+from lwlspi.weights import (
+    allocate_centres,
+    allocate_centres_sequential,
+    in_blocks,
+    normalised_weights,
+    raw_activation,
+    successor_weights,
+)
 
 
 def random_quadratics(rng, n, Q, kind):
@@ -75,6 +82,27 @@ def test_blockwise_allocation_equals_the_sequential_pass(sigma2):
     assert seq.shape[0] > 10
     for block in (1, 7, 64, 512, 5000):
         np.testing.assert_array_equal(allocate_centres(y, inv, 0.03, block=block), seq)
+
+
+@pytest.mark.parametrize("weights", [normalised_weights, raw_activation])
+def test_successor_weights_copied_from_the_next_row_are_the_bytes_computed(weights):
+    """Successors that are the next row's y (episodes) take its row of W_y; the others are
+    computed. Either way the bytes of computing every row: also for rows that compare equal
+    but are other bytes (-0.0 and 0.0), NaN rows, no shared row, one row and none."""
+    rng = np.random.default_rng(11)
+    y, _, y_next = pendulum_data(rng, n_episodes=3, n_steps=200)[:3]
+    assert np.mean(np.all(y_next[:-1] == y[1:], axis=1)) > 0.99  # the case this is for
+    y, y_next = y.copy(), y_next.copy()
+    y[50], y_next[49] = [0.0, 1.0], [-0.0, 1.0]  # equal as numbers, not as bytes
+    y[80], y_next[79] = [np.nan, 1.0], [np.nan, 1.0]
+    centres, inv = y[::37].copy(), np.array([8.0, 0.5])
+    cases = [(y, y_next), (y, y_next[::-1].copy()), (y[:1], y_next[:1]), (y[:0], y_next[:0])]
+    for a, b in cases:
+        with np.errstate(invalid="ignore"):
+            W_y = in_blocks(weights, a, centres, inv)
+            expected = in_blocks(weights, b, centres, inv)
+            got = successor_weights(weights, a, b, W_y, centres, inv, elements=1 << 10)
+        assert got.shape == expected.shape and got.tobytes() == expected.tobytes()
 
 
 def test_allocation_covers_every_datum_and_centres_do_not_cover_each_other():
