@@ -38,7 +38,13 @@ import numpy as np
 from ._errors import caller_stacklevel
 from .features import n_features, quadratic_features, u_columns
 from .lstd import td_bad_rows, td_errors, weighted_outer
-from .weights import BLOCK_ELEMENTS, in_blocks, normalised_weights, raw_activation, successor_weights
+from .weights import (
+    BLOCK_ELEMENTS,
+    in_blocks,
+    normalised_weights,
+    raw_activation,
+    successor_weights,
+)
 
 __all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "chunk_threads", "file_system_type",
            "auto_spill_folder"]
