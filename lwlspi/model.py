@@ -39,7 +39,13 @@ from .files import atomic_write
 from .improvement import box_minimise, clip_minimise
 from .lstd import LSTDAccumulator, ScaledSystems, accumulate_einsum, td_bad_rows, td_errors
 from .symmetry import check_mirror, mirror_image, mirror_transitions
-from .weights import allocate_centres, in_blocks, normalised_weights, raw_activation, successor_weights
+from .weights import (
+    allocate_centres,
+    in_blocks,
+    normalised_weights,
+    raw_activation,
+    successor_weights,
+)
 
 __all__ = ["LWLSPI", "DataWeightWarning"]
 
@@ -833,15 +839,26 @@ class LWLSPI(Params):
         error of the minimiser) for finite y; the other rows are minimised as ``_greedy`` does."""
         if table is None:
             table = self._derivative_table(theta)
+        u, bad = self._commands_from_blend(Wt @ table, y)
+        return self._fallback(u, bad)
+
+    def _commands_from_blend(self, blended, y):
+        """The commands of (18) from the blended table at y, and the rows whose quadratic or
+        command is not finite (for ``_fallback``). Row by row: the rows of several policies of
+        this model, stacked, give each policy's commands (``policies_at``)."""
         with np.errstate(over="ignore", invalid="ignore"):
-            H, g = self._blended_quadratic(Wt @ table, y)
+            H, g = self._blended_quadratic(blended, y)
             bad = ~(np.all(np.isfinite(H), axis=(1, 2)) & np.all(np.isfinite(g), axis=1))
             if not bad.any():
                 u = self._minimise(H, g)
             else:  # the minimisers work row by row: the others' commands are those of _greedy
                 u = np.empty_like(g)
                 u[~bad] = self._minimise(H[~bad], g[~bad])
-        bad |= ~np.all(np.isfinite(u), axis=1)
+        return u, bad | ~np.all(np.isfinite(u), axis=1)
+
+    def _fallback(self, u, bad):
+        """u with the rows `bad` (a blended model that overflows) set to pi_0 = 0 clipped into
+        the box, with a DivergenceWarning."""
         if bad.any():
             u[bad] = np.clip(0.0, self.u_min_, self.u_max_)
             warnings.warn(
@@ -913,6 +930,41 @@ class LWLSPI(Params):
             with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
                 W = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
             return self._command(theta, W, y, table)
+
+        return pi
+
+    def policies_at(self, iterations) -> Callable[[np.ndarray], np.ndarray]:
+        """The policies after several iterations at once (Fig. 3c evaluates every one): a callable
+        y of shape (m, n, R) -> u of shape (m, n, Q) with u[k] = policy_at(iterations[k])(y[k]),
+        bit for bit. The weights of all m n rows are computed in one call and the commands in one
+        minimisation (every policy of a model shares its centres and box), so a rollout of all m
+        policies side by side makes the numpy calls of one."""
+        _check_fitted(self)
+        its = [int(i) for i in iterations]
+        for i in its:
+            self.policy_at(i)  # the range check, and pi_0's explanation where it was lost
+        tables = {i: self._derivative_table(self.history_[i - 1]["theta"]) for i in set(its) if i > 0}
+        learnt = [k for k, i in enumerate(its) if i > 0]
+
+        def pi(y):
+            y = np.asarray(y, dtype=float)
+            if y.ndim != 3 or y.shape[0] != len(its):
+                raise DimensionError(f"policies_at({its}) expects y of shape ({len(its)}, n, R), one block "
+                                     f"of observations per iteration, got shape {y.shape}")
+            m, n = y.shape[:2]
+            ys = self._scaled(self._check_obs("y", y.reshape(m * n, -1))).reshape(m, n, -1)
+            u = np.empty((m, n, self.n_act_))
+            for k, i in enumerate(its):
+                if i == 0:
+                    u[k] = self._initial_actions(self._check_obs("y", y[k]))
+            if learnt:
+                rows = ys[learnt].reshape(len(learnt) * n, -1)
+                with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
+                    W = normalised_weights(rows, self.centres_, 1.0 / self.sigma2_).reshape(len(learnt), n, -1)
+                blended = np.concatenate([W[b] @ tables[its[k]] for b, k in enumerate(learnt)])
+                commands, bad = self._commands_from_blend(blended, rows)
+                u[learnt] = self._fallback(commands, bad).reshape(len(learnt), n, -1)
+            return u
 
         return pi
 

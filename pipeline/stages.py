@@ -261,13 +261,28 @@ def evaluate(params: dict, inputs: dict, out: Path) -> list[str]:
             np.save(out / name, getattr(ro, name.removesuffix(".npy")), allow_pickle=False)
         names += list(ROLLOUT_FILES)
     if ev["per_iteration"]:
-        rows = []
-        for i in range(model.n_iter_ + 1):
-            _, mi = run_metrics(env, model.policy_at(i), ev)
-            rows.append({"iteration": i, **trial_values(mi)})
+        rows = [{"iteration": i, **trial_values(mi)} for i, mi in enumerate(per_iteration_metrics(env, model, ev))]
         pl.DataFrame(rows).write_parquet(out / ITERATIONS)
         names.append(ITERATIONS)
     return names
+
+
+def per_iteration_metrics(env, model, params: dict) -> list[dict[str, np.ndarray]]:
+    """The per-start metrics of model.policy_at(i) for i = 0 .. n_iter, from one rollout of all
+    the policies side by side (model.policies_at: the same bytes as one rollout each, in the
+    numpy calls of one)."""
+    import sims
+    from sims.transitions import Rollout
+
+    its = list(range(model.n_iter_ + 1))
+    starts = env.test_starts()
+    m, n = len(its), starts.shape[0]
+    pols = model.policies_at(its)
+    ro = sims.rollout(env, lambda y: pols(y.reshape(m, n, -1)).reshape(m * n, -1), np.tile(starts, (m, 1)),
+                      int(round(params["duration"] / env.dt)), control_every=params["control_every"])
+    return [sims.metrics(env, Rollout(*(getattr(ro, f)[k * n:(k + 1) * n] for f in ("state", "observation",
+                                                                                      "action", "cost")), ro.dt))
+            for k in range(m)]
 
 
 @stage("trials", version=1, sources=("pipeline.stages",), local=True)

@@ -146,6 +146,36 @@ def test_policy_at_rebuilds_each_iterate(fitted, data):
     assert all({"relative_change", "td_rms", "theta", "cycle"} <= set(h) for h in fitted.history_)
 
 
+@pytest.mark.parametrize("kw", [{}, dict(obs_scale="std"), dict(policy_improvement="clip"),
+                                dict(initial_policy=lambda y: -y[:, :1])])
+def test_policies_at_gives_the_bytes_of_each_policy_at(data, kw):
+    """policies_at(its)(y)[k] is policy_at(its[k])(y[k]) bit for bit: pi_0, repeated and
+    unordered iterations, and rows far outside the data (the fallback of a blended model that
+    overflows, with its warning), which must not change the other rows."""
+    from lwlspi import DivergenceWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        model = make_model(max_iter=4, **kw).fit(*data)
+    rng = np.random.default_rng(8)
+    its = [0, model.n_iter_, 1, 2, 1]
+    y = rng.uniform(-4, 4, size=(len(its), 6, 2))
+    y[2, 3] = [1e300, -1e300]  # this row falls back to 0; the other policies' rows do not
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        u = model.policies_at(its)(y)
+    assert any(issubclass(w.category, DivergenceWarning) for w in caught)
+    assert u.shape == (len(its), 6, 1)
+    for k, i in enumerate(its):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DivergenceWarning)
+            assert u[k].tobytes() == model.policy_at(i)(y[k]).tobytes()
+    with pytest.raises(ValueError, match=r"policies_at\(\[0, 1\]\) expects y of shape \(2, n, R\)"):
+        model.policies_at([0, 1])(y[0])
+    with pytest.raises(ValueError, match=r"i must be an integer in \[0, 4\]"):
+        model.policies_at([0, 9])
+
+
 def test_terminal_transition_drops_successor_term(data):
     y, u, yn, j = data
     term = np.zeros(y.shape[0], dtype=bool)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
+import pytest
 from conftest import PIPELINE_TINY, PROJECT_ROOT, run_pipeline
 from helpers import cache_digests
 
@@ -215,3 +216,27 @@ def test_the_data_support_is_summed_in_blocks_with_the_same_bytes():
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 8 * y.shape[0] * K / 4
+
+
+@pytest.mark.parametrize("system", ["pendulum", "door_pull"])
+def test_the_policies_of_every_iteration_rolled_out_side_by_side_give_the_bytes_of_one_each(system):
+    """evaluate with per_iteration: one rollout of every policy_at(i) side by side (the same
+    starts, stacked) gives each policy's metrics bit for bit as its own rollout does."""
+    import warnings
+
+    import sims
+    from lwlspi import LWLSPI
+    from pipeline.stages import make_system, per_iteration_metrics, run_metrics
+
+    env = make_system({"system": system, "params": {}})
+    d = sims.babble(env, np.random.default_rng(2), n_episodes=3, n_steps=150)
+    model = LWLSPI(sigma2=0.5, w_min=0.3, gamma=0.8, max_iter=3, u_min=env.u_min, u_max=env.u_max)
+    ev = {"duration": 40 * env.dt, "control_every": 1}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(d.observation, d.action, d.next_observation, d.cost, terminal=d.terminated)
+        side_by_side = per_iteration_metrics(env, model, ev)
+        alone = [run_metrics(env, model.policy_at(i), ev)[1] for i in range(model.n_iter_ + 1)]
+    assert len(side_by_side) == model.n_iter_ + 1 >= 2
+    for a, b in zip(side_by_side, alone, strict=True):
+        assert sorted(a) == sorted(b) and all(np.asarray(a[k]).tobytes() == np.asarray(b[k]).tobytes() for k in a)
