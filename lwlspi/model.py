@@ -1077,6 +1077,44 @@ class LWLSPI(Params):
 # ---------------------------------------------------------------------------------------
 
 
+def policies_side_by_side(models) -> Callable[[np.ndarray], np.ndarray]:
+    """The policies of several fitted models at once: a callable y of shape (m, n, R) -> u of
+    shape (m, n, Q) with u[k] = models[k].policy(y[k]), bit for bit (a rollout of many trials'
+    policies in one loop). Each model's weights and blended quadratic are its own; the commands
+    of the models that share the minimiser and the box are computed in one minimisation."""
+    models = list(models)
+    for m in models:
+        _check_fitted(m)
+    tables = [m._derivative_table(m.theta_) for m in models]
+    groups: dict[tuple, list[int]] = {}  # models whose rows one minimisation can take
+    for k, m in enumerate(models):
+        key = (m.n_obs_, m.n_act_, m.policy_improvement, np.asarray(m.u_min_, float).tobytes(),
+               np.asarray(m.u_max_, float).tobytes())
+        groups.setdefault(key, []).append(k)
+
+    def pi(y):
+        y = np.asarray(y, dtype=float)
+        if y.ndim != 3 or y.shape[0] != len(models):
+            raise DimensionError(f"policies_side_by_side of {len(models)} models expects y of shape "
+                                 f"({len(models)}, n, R), one block of observations per model, got shape {y.shape}")
+        u = np.empty(y.shape[:2] + (models[0].n_act_ if models else 0,))
+        for ks in groups.values():
+            ys, blended = [], []
+            for k in ks:
+                m = models[k]
+                yk = m._scaled(m._check_obs("y", y[k]))
+                with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
+                    blended.append(normalised_weights(yk, m.centres_, 1.0 / m.sigma2_) @ tables[k])
+                ys.append(yk)
+            commands, bad = models[ks[0]]._commands_from_blend(np.concatenate(blended), np.concatenate(ys))
+            n = y.shape[1]
+            for b, k in enumerate(ks):
+                u[k] = models[k]._fallback(commands[b * n:(b + 1) * n], bad[b * n:(b + 1) * n])
+        return u
+
+    return pi
+
+
 @dataclass
 class Transitions:
     """The transitions as fit uses them: y, y_next in the model's units (obs_scale applied).

@@ -420,13 +420,16 @@ class Cache:
         return None
 
     def get_or_compute(self, stage: str, key: str, compute: Callable[[Path], Iterable[str] | None],
-                       meta: Mapping[str, Any] | None = None) -> Entry:
+                       meta: Mapping[str, Any] | None = None,
+                       spent_before: Mapping[str, float] | None = None) -> Entry:
         """The trusted entry of (stage, key), computing it with ``compute(tmp_dir)`` if needed.
 
         compute : writes the stage's files into the empty folder it is given and returns
             their names (or None: every file in the folder). It must depend only on its
             declared inputs, so that whoever computes a key writes the same bytes.
         meta : small JSON document kept in the manifest (e.g. the key's inputs), for people.
+        spent_before : {"cpu_s", "wall_s"} of work done for this entry before ``compute`` (its
+            share of a batch computed with others: ``pipeline.graph``), added to its profile.
         """
         hit = self.lookup(stage, key)
         if hit is not None:
@@ -455,8 +458,9 @@ class Cache:
             try:
                 cpu0, wall0 = time.process_time(), time.perf_counter()
                 names = compute(tmp)
-                spent = {"cpu_s": round(time.process_time() - cpu0, 4),
-                         "wall_s": round(time.perf_counter() - wall0, 4)}
+                before = spent_before or {}
+                spent = {"cpu_s": round(time.process_time() - cpu0 + before.get("cpu_s", 0.0), 4),
+                         "wall_s": round(time.perf_counter() - wall0 + before.get("wall_s", 0.0), 4)}
                 names = sorted(p.name for p in tmp.iterdir()) if names is None else sorted(names)
                 files = {}
                 for name in names:

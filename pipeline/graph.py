@@ -36,7 +36,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +60,11 @@ class Stage:
     version: int
     sources: tuple[str, ...]
     local: bool = False  # cheap (it gathers others' outputs): runs where the graph is run
+    # several nodes at once (``batched``): batch_key(params) -> a key (nodes of one key are
+    # computed together) or None (this node alone); batch(params_list, inputs_list) -> one
+    # compute(out) per node, writing the bytes ``fn`` writes
+    batch_key: Callable[[dict], str | None] | None = None
+    batch: Callable[[list[dict], list[dict[str, Entry]]], list[Callable[[Path], Iterable[str]]]] | None = None
 
     def code(self) -> dict:
         return code_version(self.version, self.sources)
@@ -81,6 +86,17 @@ def stage(name: str, *, version: int, sources: Sequence[str], local: bool = Fals
         if name in STAGES and STAGES[name].fn.__qualname__ != fn.__qualname__:
             raise ValueError(f"stage {name!r} is registered twice")
         STAGES[name] = Stage(name, fn, int(version), tuple(sources), bool(local))
+        return fn
+    return register
+
+
+def batched(name: str, key: Callable[[dict], str | None]):
+    """Register ``batch(params_list, inputs_list) -> [compute(out), ...]`` for the stage `name`:
+    its missing nodes of one ``key(params)`` are computed together (``ensure_all``), each still
+    an entry of its own, with the bytes the stage's function writes (the key and the cache do
+    not change; the batch is only faster)."""
+    def register(fn):
+        STAGES[name] = replace(STAGES[name], batch_key=key, batch=fn)
         return fn
     return register
 
@@ -221,6 +237,88 @@ def ensure(cache: Cache, n: Node, done: dict[str, Entry], counter: Counter | Non
     return done[n.key]
 
 
+# At most this many nodes of one batch key are computed together (bounds a batch's memory).
+BATCH_SIZE = 64
+
+
+def _batch_key(n: Node) -> str | None:
+    st = STAGES[n.stage]
+    return None if st.batch is None else st.batch_key(n.params)
+
+
+def ensure_all(cache: Cache, targets: Iterable[Node], done: dict[str, Entry], counter: Counter | None = None,
+               step: Callable[[str], None] | None = None) -> None:
+    """``ensure`` of every target, in closure order, except that the missing nodes of a batched
+    stage (``batched``) whose inputs are ready are held back and computed together, by batch key
+    in groups of at most BATCH_SIZE; the nodes that read them are computed after. step(stage)
+    after each node."""
+    held: list[Node] = []
+    after: list[Node] = []
+    waiting: set[str] = set()
+    for m in closure(list(targets), known=done):
+        if any(c.key in waiting for c in m.inputs.values()):
+            after.append(m)
+            waiting.add(m.key)
+        elif _batch_key(m) is not None and cache.lookup(m.stage, m.key) is None:
+            held.append(m)
+            waiting.add(m.key)
+        else:
+            ensure(cache, m, done, counter)
+            if step:
+                step(m.stage)
+    for block in _blocks(held):
+        _compute_batch(cache, block, done, counter)
+        for m in block:
+            if step:
+                step(m.stage)
+    for m in after:
+        ensure(cache, m, done, counter)
+        if step:
+            step(m.stage)
+
+
+def _compute_batch(cache: Cache, block: list[Node], done: dict[str, Entry], counter: Counter | None) -> None:
+    """The nodes of one batch key, computed by the stage's batch function, each written as its own
+    entry; each entry's profile is charged an equal share of the batch's time."""
+    st = STAGES[block[0].stage]
+    todo = [m for m in block if cache.lookup(m.stage, m.key) is None]  # another job may have done some
+    computes = []
+    if todo:
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        computes = st.batch([dict(m.params, **m.context) for m in todo],
+                            [{name: done[c.key] for name, c in m.inputs.items()} for m in todo])
+        share = {"cpu_s": (time.process_time() - cpu0) / len(todo),
+                 "wall_s": (time.perf_counter() - wall0) / len(todo)}
+    by_key = dict(zip((m.key for m in todo), computes, strict=True))
+    for m in block:
+        if m.key in by_key:
+            entry = cache.get_or_compute(m.stage, m.key, by_key[m.key], spent_before=share,
+                                         meta={"params": m.params,
+                                               "inputs": {k: v.key for k, v in m.inputs.items()}})
+        else:
+            entry = ensure(cache, m, done)
+        done[m.key] = entry
+        if counter is not None:
+            counter.add(m, entry.computed)
+
+
+def _blocks(nodes: Sequence[Node]) -> list[list[Node]]:
+    """The nodes in units of work: those of one batch key together (at most BATCH_SIZE, in order
+    of first appearance), every other node alone."""
+    out: list[list[Node]] = []
+    open_blocks: dict[str, list[Node]] = {}
+    for n in nodes:
+        k = _batch_key(n)
+        if k is None:
+            out.append([n])
+            continue
+        if k not in open_blocks or len(open_blocks[k]) >= BATCH_SIZE:
+            open_blocks[k] = []
+            out.append(open_blocks[k])
+        open_blocks[k].append(n)
+    return out
+
+
 # =============================================================================================
 # Waves and parts
 # =============================================================================================
@@ -234,7 +332,7 @@ def waves(pending: Sequence[Node]) -> list[list[Node]]:
         deps = [c for c in n.inputs.values() if c.key in index]
         if not deps:
             rank[n.key] = 0
-        elif len(deps) == 1:
+        elif len(deps) == 1 and _batch_key(n) is None:
             rank[n.key] = rank[deps[0].key]
         else:
             rank[n.key] = max(rank[c.key] for c in deps) + 1
@@ -252,9 +350,11 @@ def chain_ends(wave: Sequence[Node]) -> list[Node]:
 
 
 def deal(ends: Sequence[Node], n_parts: int) -> list[list[Node]]:
-    """Deal the chain ends into at most n_parts parts, round robin (in order)."""
-    n_parts = max(1, min(int(n_parts), len(ends)))
-    return [list(ends[i::n_parts]) for i in range(n_parts)]
+    """Deal the chain ends into at most n_parts parts, round robin (in order); the nodes of one
+    batch (``_blocks``) go to one part together."""
+    blocks = _blocks(ends)
+    n_parts = max(1, min(int(n_parts), len(blocks)))
+    return [[n for b in blocks[i::n_parts] for n in b] for i in range(n_parts)]
 
 
 # =============================================================================================
@@ -294,9 +394,7 @@ def run_part(doc: dict, part: int) -> Counter:
     cache = Cache(doc["cache"])
     nodes = nodes_from_plan(doc)
     counter = Counter()
-    done: dict[str, Entry] = {}
-    for key in doc["parts"][part]:
-        ensure(cache, nodes[key], done, counter)
+    ensure_all(cache, [nodes[key] for key in doc["parts"][part]], {}, counter)
     return counter
 
 
@@ -504,9 +602,7 @@ def run(cache: Cache, targets: Iterable[Node], launcher: Launcher | None = None,
                 counter.add(n, False)
     if launcher.name is None:  # in this process: one pass in closure order, no plan file
         with Progress(len(pending)) as progress:
-            for n in pending:
-                ensure(cache, n, done, counter)
-                progress.step(n.stage)
+            ensure_all(cache, pending, done, counter, progress.step)
     else:
         workdir = workdir or cache.root / ".graph" / time.strftime("%Y%m%d-%H%M%S")
         local = [n for n in pending if STAGES[n.stage].local]

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from pipeline.graph import stage
+from pipeline.graph import batched, stage
 from pipeline.params import make_model, seed_doc, seed_from_doc
 
 # File names of the stages' outputs.
@@ -253,6 +253,11 @@ def evaluate(params: dict, inputs: dict, out: Path) -> list[str]:
     env = make_system(params["system"])
     model = LWLSPI.load(inputs["policy"].file(POLICY))
     ro, m = run_metrics(env, model.policy, ev)
+    return _write_evaluation(out, env, model, ev, ro, m)
+
+
+def _write_evaluation(out: Path, env, model, ev: dict, ro, m: dict[str, np.ndarray]) -> list[str]:
+    """What evaluate writes, from its rollout `ro` of model.policy and their metrics `m`."""
     pl.DataFrame({"start": np.arange(len(next(iter(m.values()))), dtype=np.int64),
                   **{k: np.asarray(v) for k, v in m.items()}}).write_parquet(out / STARTS)
     names = [STARTS]
@@ -265,6 +270,41 @@ def evaluate(params: dict, inputs: dict, out: Path) -> list[str]:
         pl.DataFrame(rows).write_parquet(out / ITERATIONS)
         names.append(ITERATIONS)
     return names
+
+
+def _evaluation_batch_key(params: dict) -> str | None:
+    """Evaluations of one system and one eval config roll out side by side (per_iteration ones
+    alone: they roll out every iterate of their model side by side already)."""
+    if params["eval"]["per_iteration"]:
+        return None
+    return json.dumps({"system": params["system"], "eval": params["eval"]}, sort_keys=True, default=str)
+
+
+@batched("evaluate", key=_evaluation_batch_key)
+def evaluate_batch(params_list: list[dict], inputs_list: list[dict]) -> list:
+    """Several evaluations of one system and eval config: one rollout of all their policies side
+    by side (lwlspi.model.policies_side_by_side), sliced into what ``evaluate`` writes for each,
+    the same bytes (the rollout and the policies work row by row)."""
+    import sims
+    from lwlspi import LWLSPI
+    from lwlspi.model import policies_side_by_side
+    from sims.transitions import Rollout
+
+    ev = params_list[0]["eval"]
+    env = make_system(params_list[0]["system"])
+    models = [LWLSPI.load(inputs["policy"].file(POLICY)) for inputs in inputs_list]
+    starts = env.test_starts()
+    G, n = len(models), starts.shape[0]
+    pols = policies_side_by_side(models)
+    ro = sims.rollout(env, lambda y: pols(y.reshape(G, n, -1)).reshape(G * n, -1), np.tile(starts, (G, 1)),
+                      int(round(ev["duration"] / env.dt)), control_every=ev["control_every"])
+
+    def writer(k):
+        part = Rollout(*(getattr(ro, f)[k * n:(k + 1) * n] for f in ("state", "observation", "action", "cost")),
+                       ro.dt)
+        return lambda out: _write_evaluation(out, env, models[k], ev, part, sims.metrics(env, part))
+
+    return [writer(k) for k in range(G)]
 
 
 def per_iteration_metrics(env, model, params: dict) -> list[dict[str, np.ndarray]]:

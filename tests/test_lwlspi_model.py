@@ -176,6 +176,33 @@ def test_policies_at_gives_the_bytes_of_each_policy_at(data, kw):
         model.policies_at([0, 9])
 
 
+def test_policies_side_by_side_give_the_bytes_of_each_policy(data):
+    """policies_side_by_side(models)(y)[k] is models[k].policy(y[k]) bit for bit: models with
+    their own centres and units, another box and another minimiser (minimised apart), and a row
+    far outside the data (its fallback and warning change no other row)."""
+    from lwlspi import DivergenceWarning
+    from lwlspi.model import policies_side_by_side
+
+    settings = [{}, dict(sigma2=0.3), dict(obs_scale="std"), dict(u_min=[-2.0], u_max=[3.0]),
+                dict(policy_improvement="clip"), {}]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        models = [make_model(max_iter=3, **kw).fit(*(a[i::2] for a in data)) for i, kw in
+                  zip([0, 1, 0, 1, 0, 0], settings, strict=True)]
+    y = np.random.default_rng(9).uniform(-4, 4, size=(len(models), 7, 2))
+    y[1, 2] = [1e300, -1e300]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        u = policies_side_by_side(models)(y)
+    assert any(issubclass(w.category, DivergenceWarning) for w in caught) and u.shape == (6, 7, 1)
+    for k, m in enumerate(models):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DivergenceWarning)
+            assert u[k].tobytes() == m.policy(y[k]).tobytes()
+    with pytest.raises(ValueError, match=r"of 6 models expects y of shape \(6, n, R\)"):
+        policies_side_by_side(models)(y[:2])
+
+
 def test_terminal_transition_drops_successor_term(data):
     y, u, yn, j = data
     term = np.zeros(y.shape[0], dtype=bool)
