@@ -1085,6 +1085,9 @@ def policies_side_by_side(models) -> Callable[[np.ndarray], np.ndarray]:
     models = list(models)
     for m in models:
         _check_fitted(m)
+    if len({m.n_act_ for m in models}) > 1:
+        raise DimensionError(f"policies_side_by_side needs models of one command width, got Q = "
+                             f"{[m.n_act_ for m in models]}: pass the models of one system")
     tables = [m._derivative_table(m.theta_) for m in models]
     groups: dict[tuple, list[int]] = {}  # models whose rows one minimisation can take
     for k, m in enumerate(models):

@@ -201,6 +201,13 @@ def test_policies_side_by_side_give_the_bytes_of_each_policy(data):
             assert u[k].tobytes() == m.policy(y[k]).tobytes()
     with pytest.raises(ValueError, match=r"of 6 models expects y of shape \(6, n, R\)"):
         policies_side_by_side(models)(y[:2])
+    y2, u2, yn2, j2 = (np.asarray(a) for a in data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWeightWarning)
+        two = make_model(max_iter=2, u_min=[-5.0, -5.0], u_max=[5.0, 5.0]).fit(
+            y2, np.column_stack([u2, -u2]), yn2, j2)
+    with pytest.raises(ValueError, match=r"one command width, got Q = \[1, 2\]"):
+        policies_side_by_side([models[0], two])
 
 
 def test_terminal_transition_drops_successor_term(data):
