@@ -887,12 +887,20 @@ class LWLSPI(Params):
         """The learnt policy: y of shape (n, R) -> u of shape (n, Q), inside [u_min, u_max]."""
         _check_fitted(self)
         y = self._scaled(self._check_obs("y", y))
+        return self._command(self.theta_, self._policy_weights(y), y, self._policy_table_now())
+
+    def _policy_table_now(self):
+        """The derivative table of theta_, made once per theta_ (what ``policy`` blends)."""
         cached = getattr(self, "_policy_table", None)
         if cached is None or cached[0] is not self.theta_:
             cached = self._policy_table = (self.theta_, self._derivative_table(self.theta_))
-        with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
-            W = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
-        return self._command(self.theta_, W, y, cached[1])
+        return cached[1]
+
+    def _policy_weights(self, y):
+        """hat w at y (in the model's units) for a policy: far outside the data the exponents
+        may overflow, and ``_command`` answers there (pi_0 clipped, with a warning)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
 
     def q_value(self, y, u) -> np.ndarray:
         """(12) tilde Q(y, u) = sum_k hat w_k(y) theta_k . phi(y, u): (n, R), (n, Q) -> (n,)."""
@@ -911,12 +919,8 @@ class LWLSPI(Params):
 
     def policy_at(self, i: int) -> Callable[[np.ndarray], np.ndarray]:
         """The policy after iteration i (0 = the initial policy): a callable y (n, R) -> u (n, Q)."""
-        _check_fitted(self)
-        if not (isinstance(i, numbers.Integral) and 0 <= i <= self.n_iter_):
-            raise ValueError(f"i must be an integer in [0, {self.n_iter_}] (n_iter_), got {i!r}")
+        self._check_iteration(i)
         if i == 0:
-            if self._initial_policy_lost:
-                self._initial_actions(np.zeros((0, self.n_obs_)))  # raises the explanation
 
             def pi0(y):
                 return self._initial_actions(self._check_obs("y", y))
@@ -927,11 +931,17 @@ class LWLSPI(Params):
 
         def pi(y):
             y = self._scaled(self._check_obs("y", y))
-            with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
-                W = normalised_weights(y, self.centres_, 1.0 / self.sigma2_)
-            return self._command(theta, W, y, table)
+            return self._command(theta, self._policy_weights(y), y, table)
 
         return pi
+
+    def _check_iteration(self, i) -> None:
+        """i names a policy of this fit (0 .. n_iter_), and pi_0 is still known if i = 0."""
+        _check_fitted(self)
+        if not (isinstance(i, numbers.Integral) and 0 <= i <= self.n_iter_):
+            raise ValueError(f"i must be an integer in [0, {self.n_iter_}] (n_iter_), got {i!r}")
+        if i == 0 and self._initial_policy_lost:
+            self._initial_actions(np.zeros((0, self.n_obs_)))  # raises the explanation
 
     def policies_at(self, iterations) -> Callable[[np.ndarray], np.ndarray]:
         """The policies after several iterations at once (Fig. 3c evaluates every one): a callable
@@ -939,10 +949,9 @@ class LWLSPI(Params):
         bit for bit. The weights of all m n rows are computed in one call and the commands in one
         minimisation (every policy of a model shares its centres and box), so a rollout of all m
         policies side by side makes the numpy calls of one."""
-        _check_fitted(self)
         its = [int(i) for i in iterations]
         for i in its:
-            self.policy_at(i)  # the range check, and pi_0's explanation where it was lost
+            self._check_iteration(i)
         tables = {i: self._derivative_table(self.history_[i - 1]["theta"]) for i in set(its) if i > 0}
         learnt = [k for k, i in enumerate(its) if i > 0]
 
@@ -952,15 +961,15 @@ class LWLSPI(Params):
                 raise DimensionError(f"policies_at({its}) expects y of shape ({len(its)}, n, R), one block "
                                      f"of observations per iteration, got shape {y.shape}")
             m, n = y.shape[:2]
-            ys = self._scaled(self._check_obs("y", y.reshape(m * n, -1))).reshape(m, n, -1)
+            checked = self._check_obs("y", y.reshape(m * n, -1))
+            ys = self._scaled(checked).reshape(m, n, -1)
             u = np.empty((m, n, self.n_act_))
             for k, i in enumerate(its):
                 if i == 0:
-                    u[k] = self._initial_actions(self._check_obs("y", y[k]))
+                    u[k] = self._initial_actions(checked[k * n:(k + 1) * n])
             if learnt:
                 rows = ys[learnt].reshape(len(learnt) * n, -1)
-                with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
-                    W = normalised_weights(rows, self.centres_, 1.0 / self.sigma2_).reshape(len(learnt), n, -1)
+                W = self._policy_weights(rows).reshape(len(learnt), n, -1)
                 blended = np.concatenate([W[b] @ tables[its[k]] for b, k in enumerate(learnt)])
                 commands, bad = self._commands_from_blend(blended, rows)
                 u[learnt] = self._fallback(commands, bad).reshape(len(learnt), n, -1)
@@ -1088,7 +1097,7 @@ def policies_side_by_side(models) -> Callable[[np.ndarray], np.ndarray]:
     if len({m.n_act_ for m in models}) > 1:
         raise DimensionError(f"policies_side_by_side needs models of one command width, got Q = "
                              f"{[m.n_act_ for m in models]}: pass the models of one system")
-    tables = [m._derivative_table(m.theta_) for m in models]
+    tables = [m._policy_table_now() for m in models]
     groups: dict[tuple, list[int]] = {}  # models whose rows one minimisation can take
     for k, m in enumerate(models):
         key = (m.n_obs_, m.n_act_, m.policy_improvement, np.asarray(m.u_min_, float).tobytes(),
@@ -1106,8 +1115,7 @@ def policies_side_by_side(models) -> Callable[[np.ndarray], np.ndarray]:
             for k in ks:
                 m = models[k]
                 yk = m._scaled(m._check_obs("y", y[k]))
-                with np.errstate(over="ignore", invalid="ignore"):  # far outside: see _command
-                    blended.append(normalised_weights(yk, m.centres_, 1.0 / m.sigma2_) @ tables[k])
+                blended.append(m._policy_weights(yk) @ tables[k])
                 ys.append(yk)
             commands, bad = models[ks[0]]._commands_from_blend(np.concatenate(blended), np.concatenate(ys))
             n = y.shape[1]

@@ -222,9 +222,28 @@ def run_metrics(env, policy, params: dict) -> tuple[Any, dict[str, np.ndarray]]:
     """Roll `policy` out from the system's test starts: (rollout, per-start metrics)."""
     import sims
 
-    n_steps = int(round(params["duration"] / env.dt))
-    ro = sims.rollout(env, policy, env.test_starts(), n_steps, control_every=params["control_every"])
+    ro = sims.rollout(env, policy, env.test_starts(), _n_steps(env, params), control_every=params["control_every"])
     return ro, sims.metrics(env, ro)
+
+
+def _n_steps(env, params: dict) -> int:
+    return int(round(params["duration"] / env.dt))
+
+
+def rollouts_side_by_side(env, policies, m: int, params: dict) -> list:
+    """The rollouts of m policies from the system's test starts, in one loop: policies maps y of
+    shape (m, n, R) to u of shape (m, n, Q) (block k: policy k at its own copy of the starts), and
+    block k of the rows is policy k's rollout, the bytes of ``run_metrics``'s (a rollout works
+    row by row)."""
+    import sims
+    from sims.transitions import Rollout
+
+    starts = env.test_starts()
+    n = starts.shape[0]
+    ro = sims.rollout(env, lambda y: policies(y.reshape(m, n, -1)).reshape(m * n, -1), np.tile(starts, (m, 1)),
+                      _n_steps(env, params), control_every=params["control_every"])
+    return [Rollout(*(getattr(ro, f)[k * n:(k + 1) * n] for f in ("state", "observation", "action", "cost")), ro.dt)
+            for k in range(m)]
 
 
 def trial_values(m: dict[str, np.ndarray]) -> dict[str, float]:
@@ -288,23 +307,16 @@ def evaluate_batch(params_list: list[dict], inputs_list: list[dict]) -> list:
     import sims
     from lwlspi import LWLSPI
     from lwlspi.model import policies_side_by_side
-    from sims.transitions import Rollout
 
     ev = params_list[0]["eval"]
     env = make_system(params_list[0]["system"])
     models = [LWLSPI.load(inputs["policy"].file(POLICY)) for inputs in inputs_list]
-    starts = env.test_starts()
-    G, n = len(models), starts.shape[0]
-    pols = policies_side_by_side(models)
-    ro = sims.rollout(env, lambda y: pols(y.reshape(G, n, -1)).reshape(G * n, -1), np.tile(starts, (G, 1)),
-                      int(round(ev["duration"] / env.dt)), control_every=ev["control_every"])
+    parts = rollouts_side_by_side(env, policies_side_by_side(models), len(models), ev)
 
-    def writer(k):
-        part = Rollout(*(getattr(ro, f)[k * n:(k + 1) * n] for f in ("state", "observation", "action", "cost")),
-                       ro.dt)
-        return lambda out: _write_evaluation(out, env, models[k], ev, part, sims.metrics(env, part))
+    def writer(model, ro):
+        return lambda out: _write_evaluation(out, env, model, ev, ro, sims.metrics(env, ro))
 
-    return [writer(k) for k in range(G)]
+    return [writer(model, ro) for model, ro in zip(models, parts, strict=True)]
 
 
 def per_iteration_metrics(env, model, params: dict) -> list[dict[str, np.ndarray]]:
@@ -312,17 +324,9 @@ def per_iteration_metrics(env, model, params: dict) -> list[dict[str, np.ndarray
     the policies side by side (model.policies_at: the same bytes as one rollout each, in the
     numpy calls of one)."""
     import sims
-    from sims.transitions import Rollout
 
     its = list(range(model.n_iter_ + 1))
-    starts = env.test_starts()
-    m, n = len(its), starts.shape[0]
-    pols = model.policies_at(its)
-    ro = sims.rollout(env, lambda y: pols(y.reshape(m, n, -1)).reshape(m * n, -1), np.tile(starts, (m, 1)),
-                      int(round(params["duration"] / env.dt)), control_every=params["control_every"])
-    return [sims.metrics(env, Rollout(*(getattr(ro, f)[k * n:(k + 1) * n] for f in ("state", "observation",
-                                                                                      "action", "cost")), ro.dt))
-            for k in range(m)]
+    return [sims.metrics(env, ro) for ro in rollouts_side_by_side(env, model.policies_at(its), len(its), params)]
 
 
 @stage("trials", version=1, sources=("pipeline.stages",), local=True)
