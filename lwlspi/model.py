@@ -949,9 +949,10 @@ class LWLSPI(Params):
         bit for bit. The weights of all m n rows are computed in one call and the commands in one
         minimisation (every policy of a model shares its centres and box), so a rollout of all m
         policies side by side makes the numpy calls of one."""
-        its = [int(i) for i in iterations]
+        its = list(iterations)
         for i in its:
-            self._check_iteration(i)
+            self._check_iteration(i)  # as policy_at: 2.7 or "2" is refused, not rounded
+        its = [int(i) for i in its]
         tables = {i: self._derivative_table(self.history_[i - 1]["theta"]) for i in set(its) if i > 0}
         learnt = [k for k, i in enumerate(its) if i > 0]
 

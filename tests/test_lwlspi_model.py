@@ -172,8 +172,9 @@ def test_policies_at_gives_the_bytes_of_each_policy_at(data, kw):
             assert u[k].tobytes() == model.policy_at(i)(y[k]).tobytes()
     with pytest.raises(ValueError, match=r"policies_at\(\[0, 1\]\) expects y of shape \(2, n, R\)"):
         model.policies_at([0, 1])(y[0])
-    with pytest.raises(ValueError, match=r"i must be an integer in \[0, 4\]"):
-        model.policies_at([0, 9])
+    for wrong in ([0, 9], [2.7], ["2"]):
+        with pytest.raises(ValueError, match=r"i must be an integer in \[0, 4\]"):
+            model.policies_at(wrong)
 
 
 def test_policies_side_by_side_give_the_bytes_of_each_policy(data):
