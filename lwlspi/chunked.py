@@ -41,8 +41,11 @@ from .lstd import td_bad_rows, td_errors, weighted_outer
 from .weights import (
     BLOCK_ELEMENTS,
     in_blocks,
+    leading_columns,
     normalised_weights,
     raw_activation,
+    successor_product,
+    successor_rows,
     successor_weights,
 )
 
@@ -331,11 +334,11 @@ class ChunkKernel:
                 weighted_outer(W, Phi, fixed * c.live[:, None]),      # y-only columns of phibar
                 W.sum(axis=1), np.sum(c.s))
 
-    def statistics(self, c, u, theta_old, W=None, Phi=None, W_next=None):
+    def statistics(self, c, u, theta_old, W=None, Phi=None, W_next=None, blend_next=None):
         """Alg. 1 lines 4-6 on the chunk: the u-columns of sum w phi phibar^T (or b_k, blended).
 
         W, Phi, W_next : the chunk's data weights, features and successor weights, when the
-        caller has them already (``improve``)."""
+        caller has them already (``improve``); blend_next : W_next @ theta_old, likewise."""
         model = self.model
         W = self.data_weights(c) if W is None else W
         Phi = quadratic_features(c.y, c.u) if Phi is None else Phi
@@ -343,9 +346,11 @@ class ChunkKernel:
         if model.evaluation == "blended":
             q_next = 0.0
             if theta_old is not None:
-                if W_next is None:
-                    W_next = self.hat_w(c, "y_next")
-                q_next = np.einsum("nm,nm->n", Phi_next, W_next @ theta_old)
+                if blend_next is None:
+                    if W_next is None:
+                        W_next = self.hat_w(c, "y_next")
+                    blend_next = W_next @ theta_old
+                q_next = np.einsum("nm,nm->n", Phi_next, blend_next)
             return (W @ (Phi * (c.j + model.gamma * c.live * q_next)[:, None]),)
         return (weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
 
@@ -355,18 +360,22 @@ class ChunkKernel:
         (n, K), hat w at the successors (n, K), Phi (n, M))."""
         W_pred = self.hat_w(c, "y")
         W_next = self.hat_w(c, "y_next", W_pred)
-        blended = W_next @ np.concatenate([theta, table], axis=1)
+        B = np.concatenate([theta, table], axis=1)
+        at_y = W_pred @ B  # one product at the data; its rows i + 1 give the successors' (model.py)
+        blended = successor_product(at_y, W_next, B, successor_rows(c.y, c.y_next))
         Phi = quadratic_features(c.y, c.u)
         Phi_next = quadratic_features(c.y_next, u)
         delta = td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], c.j, c.live,
-                           self.model.gamma)
+                           self.model.gamma, leading_columns(at_y, W_pred, theta))
         return c.s * delta * delta, blended, W_pred, W_next, Phi
 
     def improve(self, c, u, theta, table, theta_pol, improve):
         """One pass over the chunk for the end of an iteration and the start of the next: the sum
         of s delta^2 (TD error of theta), and, if improve, line 9 ((18) of theta_pol at the
         successors) and lines 4-6 of the next iteration for those commands (``statistics``
-        with the weights computed here). Returns (sum, u_new or None, statistics or None)."""
+        with the weights computed here). theta_pol None: theta itself (no damping), whose
+        blended successor value is then computed once. Returns (sum, u_new or None, statistics
+        or None)."""
         sq, blended, W_pred, W_next, Phi = self.td_squares(c, u, theta, table)
         if not improve:
             return np.sum(sq), None, None
@@ -374,7 +383,12 @@ class ChunkKernel:
         W = None
         if self.model.normalise_weights:  # the data weights are hat w times s: no second exp
             W = _times_s(W_pred, c.s)
-        return np.sum(sq), u_new, self.statistics(c, u_new, theta_pol, W, Phi, W_next)
+        if theta_pol is not None:
+            return np.sum(sq), u_new, self.statistics(c, u_new, theta_pol, W, Phi, W_next)
+        blend_next = None
+        if self.model.evaluation == "blended":  # W_next @ theta, with the bytes of its own product
+            blend_next = leading_columns(blended, W_next, theta)
+        return np.sum(sq), u_new, self.statistics(c, u_new, theta, W, Phi, W_next, blend_next)
 
     def bellman_squares(self, c, thetas, tables):
         """Sum over the chunk's selection rows of the squared Bellman residual of every theta."""
@@ -509,8 +523,9 @@ class ChunkedLSTD:
         self._pending = (theta, table)
         new = np.empty_like(self.u_next) if improve else None
         ssq, stats = 0.0, None
+        pol = None if theta_pol is theta else theta_pol  # None: the kernel reuses theta's products
         for a, e, (part, u_new, st) in self._map(
-                lambda k, c, u: k.improve(c, u, theta, table, theta_pol, improve), self.u_next):
+                lambda k, c, u: k.improve(c, u, theta, table, pol, improve), self.u_next):
             ssq = ssq + part
             if improve:
                 new[a:e] = u_new

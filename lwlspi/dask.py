@@ -157,8 +157,9 @@ class DaskLSTD(ChunkedLSTD):
     def improve(self, theta, theta_pol, improve: bool) -> float:
         table = self.model._derivative_table(theta_pol)
         self._pending = (theta, table)
+        pol = None if theta_pol is theta else theta_pol  # None: the kernel reuses theta's products
         parts = [self.client.submit(ChunkKernel.improve, self._kernel(), c, self.u_next[i], theta,
-                                    table, theta_pol, improve, pure=False)
+                                    table, pol, improve, pure=False)
                  for i, c in enumerate(self.shards)]
         ssq, stats = 0.0, None
         for p in parts:  # in shard order

@@ -172,12 +172,13 @@ def _svd_solve(svd, b, rcond):
     return x, int(np.sum(~keep.all(axis=1)))
 
 
-def td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma) -> np.ndarray:
+def td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma, theta_at=None) -> np.ndarray:
     """The TD error (6) of the global model (12) under the evaluated policy, per sample (N,).
 
     theta_next : (N, M), sum_k hat w_k(ybar_n) theta_k, the blended parameters at the successors.
+    theta_at : (N, M), Wt @ theta (the same at the data), when the caller has it.
     """
-    q = np.einsum("nm,nm->n", Phi, Wt @ theta)
+    q = np.einsum("nm,nm->n", Phi, Wt @ theta if theta_at is None else theta_at)
     q_next = np.einsum("nm,nm->n", Phi_next, theta_next)
     return q - (j + gamma * live * q_next)
 

@@ -42,8 +42,11 @@ from .symmetry import check_mirror, mirror_image, mirror_transitions
 from .weights import (
     allocate_centres,
     in_blocks,
+    leading_columns,
     normalised_weights,
     raw_activation,
+    successor_product,
+    successor_rows,
     successor_weights,
 )
 
@@ -1381,6 +1384,7 @@ class _InMemoryLSTD:
         self.W = W = np.ascontiguousarray(W * s[None, :])
         self.total_weight = W.sum(axis=1)  # sum_n w_kn s_n, for the DataWeightWarning
         self.W_next = successor_weights(normalised_weights, y, y_next, self.W_pred, centres, inv_sigma2)
+        self.shared = successor_rows(y, y_next)  # the rows of W_next that are W_pred's next row
         # ---- Alg. 1 line 1: phi_n; statistics that do not depend on the policy
         self.Phi = Phi = quadratic_features(y, u)
         self.u_cols = u_cols = u_columns(R, Q)
@@ -1403,7 +1407,9 @@ class _InMemoryLSTD:
         model, d = self.model, self.data
         self.Phi_next = Phi_next = quadratic_features(d.y_next, self.u_next)  # line 4
         if model.evaluation == "blended":  # fitted-Q sweep on the blended successor value
-            q_next = 0.0 if theta_old is None else np.einsum("nm,nm->n", Phi_next, self.W_next @ theta_old)
+            q_next = 0.0
+            if theta_old is not None:
+                q_next = np.einsum("nm,nm->n", Phi_next, self._blended_at_next(theta_old))
             A = self.acc.A_phi if self.acc is not None else np.einsum("kn,ni,nj->kij", self.W, self.Phi, self.Phi)
             b = self.W @ (self.Phi * (d.j + model.gamma * d.live * q_next)[:, None])
         elif self.acc is not None:  # line 6
@@ -1412,17 +1418,34 @@ class _InMemoryLSTD:
             A, b = accumulate_einsum(self.W, self.Phi, Phi_next, d.live, d.j, model.gamma)
         return A, b
 
+    def _blended_at_next(self, theta_old):
+        """sum_k hat w_k(ybar_n) theta_old_k (N, M): from the last ``improve`` when it had this theta."""
+        kept = getattr(self, "_next_blend", None)
+        if kept is not None and kept[0] is theta_old:
+            return kept[1]
+        return self.W_next @ theta_old
+
     def improve(self, theta, theta_pol, improve: bool) -> float:
         """The TD error (6) of theta under the evaluated policy; if improve, line 9: (18) of theta_pol.
 
-        One pass over the successor weights serves both. Returns the RMS TD error.
+        One product at the data, sum_k hat w_k(y_n) [theta_k | table_k], serves both: its first M
+        columns are the TD error's Q at the data, and its rows i + 1 the blended model at the
+        successors ybar_n that are the next datum (``successor_product``). Returns the RMS TD error.
         """
         model, d = self.model, self.data
         M = theta.shape[1]
-        blended_next = self.W_next @ np.concatenate([theta, model._derivative_table(theta_pol)], axis=1)
+        B = np.concatenate([theta, model._derivative_table(theta_pol)], axis=1)
+        at_y = self.W_pred @ B  # sum_k hat w_k(y_n) [theta_k | table_k]
+        # the same at the successors: the rows of at_y where the successor is the next datum
+        blended_next = successor_product(at_y, self.W_next, B, self.shared)
         self._td_args = (theta, blended_next[:, :M])
+        # sum_k hat w_k(ybar) theta_k: the next blended sweep's successor value when the policy's
+        # theta is this theta (no damping), kept instead of computed again
+        self._next_blend = None
+        if model.evaluation == "blended" and improve and theta_pol is theta:
+            self._next_blend = (theta, leading_columns(blended_next, self.W_next, theta))
         td = _td_rms(theta, self.Phi, self.Phi_next, self.W_pred, blended_next[:, :M], d.j, d.live,
-                     model.gamma, d.s)
+                     model.gamma, d.s, leading_columns(at_y, self.W_pred, theta))
         if improve:
             self.u_next = model._greedy_from_blend(blended_next[:, M:], d.y_next)  # line 9, at ybar_n
         return td
@@ -1584,7 +1607,7 @@ def _relative_change(theta, theta_old) -> float:
     return float(_relative_changes(theta, theta_old[None])[0])
 
 
-def _td_rms(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma, s) -> float:
+def _td_rms(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma, s, theta_at=None) -> float:
     """RMS (sample-weighted) of the TD error (6), see ``lstd.td_errors``."""
-    delta = td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma)
+    delta = td_errors(theta, Phi, Phi_next, Wt, theta_next, j, live, gamma, theta_at)
     return float(np.sqrt(np.sum(s * delta * delta) / np.sum(s)))

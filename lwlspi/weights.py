@@ -14,7 +14,11 @@ __all__ = [
     "raw_activation",
     "normalised_weights",
     "in_blocks",
+    "successor_rows",
     "successor_weights",
+    "product_rows",
+    "successor_product",
+    "leading_columns",
     "per_dimension",
     "allocate_centres",
     "allocate_centres_sequential",
@@ -80,6 +84,17 @@ def in_blocks(weights, y, centres, inv_sigma2, elements=BLOCK_ELEMENTS) -> np.nd
     return out
 
 
+def successor_rows(y, y_next) -> np.ndarray:
+    """(n,) bool: y_next[i] is y[i + 1], as bytes (so -0.0 and 0.0, or two NaNs, are not taken
+    for each other); the last row never is."""
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    y_next = np.ascontiguousarray(y_next, dtype=np.float64)
+    shared = np.zeros(y.shape[0], dtype=bool)
+    if y.shape[0] > 1:
+        shared[:-1] = np.all(y_next[:-1].view(np.uint64) == y[1:].view(np.uint64), axis=1)
+    return shared
+
+
 def successor_weights(weights, y, y_next, W_y, centres, inv_sigma2, elements=BLOCK_ELEMENTS) -> np.ndarray:
     """weights(y_next, ...) (n, K), given W_y = weights(y, ...): the row of y_next[i] is copied
     from W_y[i + 1] wherever y_next[i] and y[i + 1] are the same bytes, and computed elsewhere.
@@ -88,18 +103,73 @@ def successor_weights(weights, y, y_next, W_y, centres, inv_sigma2, elements=BLO
     observation except at the ends of episodes, so this computes about one row in an episode's
     length instead of all of them. The weights of a row depend only on that row, so the result
     is bit-identical to ``in_blocks(weights, y_next, ...)``."""
-    y = np.ascontiguousarray(y, dtype=np.float64)
-    y_next = np.ascontiguousarray(y_next, dtype=np.float64)
-    n = y.shape[0]
-    shared = np.zeros(n, dtype=bool)
-    if n > 1:  # compared as bytes: -0.0 and 0.0, or two NaNs, are not taken for each other
-        shared[:-1] = np.all(y_next[:-1].view(np.uint64) == y[1:].view(np.uint64), axis=1)
+    shared = successor_rows(y, y_next)
     if not shared.any():
         return in_blocks(weights, y_next, centres, inv_sigma2, elements)
     out = np.empty_like(W_y)
     out[:-1] = W_y[1:]  # one contiguous copy; the rows that are not shared are overwritten
     rest = ~shared  # the last row at least
     out[rest] = in_blocks(weights, y_next[rest], centres, inv_sigma2, elements)
+    return out
+
+
+# A matrix product's rows are computed in tiles of a few rows (4 for OpenBLAS's Haswell and
+# SkylakeX double kernels, 8 or 16 for others). A row computed in a full tile has the same bytes
+# wherever the tile is, but the rows of the last, partial tile go through other kernels, and a
+# one-row product through gemv: ``product_rows`` and ``successor_product`` therefore compute
+# rows in products of a multiple of ROW_TILE rows, or in the last rows' own tiling.
+ROW_TILE = 16
+
+
+def product_rows(W, B, rows) -> np.ndarray:
+    """(W @ B)[rows] (len(rows), m), with the bytes of those rows in the product of all of W's
+    rows: rows before the last ROW_TILE-aligned block in one product of a multiple of ROW_TILE
+    rows (padded with a repeated row), the others from the product of the last rows, which
+    starts on a multiple of ROW_TILE and so is tiled as the whole product's end is."""
+    n = W.shape[0]
+    rows = np.asarray(rows, dtype=np.intp)
+    out = np.empty((rows.size, B.shape[1]))
+    tail = max(0, n - n % ROW_TILE - ROW_TILE)  # the last rows' product starts here
+    if tail == 0:
+        return (W @ B)[rows]
+    head = rows < tail
+    if head.any():
+        idx = rows[head]
+        idx = np.concatenate([idx, np.full(-idx.size % ROW_TILE, idx[0])])
+        out[head] = (W[idx] @ B)[: np.count_nonzero(head)]
+    if not head.all():
+        out[~head] = (W[tail:] @ B)[rows[~head] - tail]
+    return out
+
+
+def successor_product(P, W_next, B, shared) -> np.ndarray:
+    """W_next @ B (n, m), given P = W_y @ B and W_next = ``successor_weights``(..., W_y, ...):
+    where row i + 1 of W_y is row i of W_next (shared, ``successor_rows``), row i of the
+    product is row i + 1 of P, and the other rows are computed (``product_rows``). One
+    product of about one row in an episode's length instead of all n rows, and, where rows
+    are tiled as OpenBLAS tiles them (``ROW_TILE``), the bytes of ``W_next @ B``."""
+    n = P.shape[0]
+    take = shared.copy()
+    cut = max(0, n - n % ROW_TILE - ROW_TILE)
+    take[max(0, cut - 1) :] = False  # rows i and i + 1 both before the last rows' product
+    out = np.empty_like(P)
+    out[:-1] = P[1:]
+    rest = np.flatnonzero(~take)
+    if rest.size:
+        out[rest] = product_rows(W_next, B, rest)
+    return out
+
+
+def leading_columns(P, W, B_left) -> np.ndarray:
+    """W @ B_left (n, m) as its own product, contiguous, given P = W @ [B_left | B_right]: P's
+    first m columns, which OpenBLAS computes with the same bytes in full tiles of rows, and
+    the last rows (as ``product_rows`` tiles them) computed again."""
+    n, m = P.shape[0], B_left.shape[1]
+    tail = max(0, n - n % ROW_TILE - ROW_TILE)
+    if tail == 0:
+        return W @ B_left
+    out = np.ascontiguousarray(P[:, :m])
+    out[tail:] = W[tail:] @ B_left
     return out
 
 

@@ -34,6 +34,7 @@ def fit(data, rows=None, **kw):
 CONVERGING = {  # each converges (tol 1e-9) on these data, so rounding is not amplified
     "default": dict(sigma2=2.0, w_min=0.2, gamma=0.3),
     "blended, obs_scale": dict(sigma2=0.5, w_min=0.2, gamma=0.5, evaluation="blended", obs_scale="std"),
+    "blended, damping": dict(sigma2=0.5, w_min=0.2, gamma=0.5, evaluation="blended", damping=0.3),
     "raw weights, damping": dict(sigma2=2.0, w_min=0.2, gamma=0.3, normalise_weights=False, damping=0.3),
     "select_iterate=heldout": dict(sigma2=2.0, w_min=0.2, gamma=0.3, select_iterate="heldout"),
 }
@@ -58,7 +59,8 @@ def test_chunked_equals_in_memory_to_1e_10(data, name, rows):
     np.testing.assert_allclose(got.policy(y), ref.policy(y), rtol=1e-9, atol=1e-9)
 
 
-@pytest.mark.parametrize("kw", [{}, dict(evaluation="blended", max_iter=6), dict(select_iterate="train")])
+@pytest.mark.parametrize("kw", [{}, dict(evaluation="blended", max_iter=6),
+                                dict(evaluation="blended", damping=0.5, max_iter=6), dict(select_iterate="train")])
 def test_every_n_jobs_gives_the_same_bytes(data, kw):
     a = fit(data, rows=50, n_jobs=1, **kw)
     b = fit(data, rows=50, n_jobs=2, **kw)

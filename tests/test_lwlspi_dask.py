@@ -37,6 +37,7 @@ def client():
 
 
 @pytest.mark.parametrize("kw", [dict(max_iter=4), dict(evaluation="blended", obs_scale="std", max_iter=5),
+                                dict(evaluation="blended", damping=0.5, max_iter=5),
                                 dict(select_iterate="heldout", max_iter=3)])
 def test_the_cluster_fit_equals_the_single_process_fit(client, kw):
     shards = shards_of()

@@ -80,6 +80,33 @@ def test_each_iterate_is_the_weighted_lstd_of_the_previous_greedy_policy(termina
         np.testing.assert_allclose(Phi @ got.T, Phi @ theta.T, rtol=1e-6, atol=1e-6 * np.abs(Phi @ theta.T).max())
 
 
+@pytest.mark.parametrize("damping", [0.0, 0.5])
+def test_each_blended_sweep_regresses_on_the_blended_value_of_the_previous_policy(damping):
+    """evaluation="blended": theta_i = (Phi^T W_k Phi)^-1 Phi^T W_k (j + gamma live q), where q_n is
+    the blended model of the policy's previous theta (bar theta_{i-1}) at ybar_n and pi_{i-1}(ybar_n),
+    written out with numpy. The fit keeps that successor value from the pass before when the
+    policy's theta is the evaluated one (no damping), and computes it anew otherwise."""
+    y, u, yn, j = pendulum_data(np.random.default_rng(5))
+    live = np.ones(y.shape[0])
+    live[::5] = 0.0
+    model = make_model(evaluation="blended", damping=damping, max_iter=5, tol=0.0, ridge=0.0,
+                       sigma2=1.0, w_min=0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(y, u, yn, j, terminal=live == 0.0)
+    Phi = quadratic_features(y, u)
+    W, W_next = model.weights(y), model.weights(yn)
+    for i in range(2, model.n_iter_ + 1):
+        pol = model.history_[i - 2]["theta"]  # bar theta_{i-1}, whose greedy policy is pi_{i-1}
+        Phi_next = quadratic_features(yn, model.policy_at(i - 1)(yn))
+        q = np.einsum("nk,km,nm->n", W_next, pol, Phi_next)
+        target = j + model.gamma * live * q
+        theta = np.stack([np.linalg.solve(Phi.T @ (W[:, k, None] * Phi), Phi.T @ (W[:, k] * target))
+                          for k in range(W.shape[1])])
+        got = (model.history_[i - 1]["theta"] - damping * pol) / (1.0 - damping)  # the undamped theta_i
+        np.testing.assert_allclose(Phi @ got.T, Phi @ theta.T, rtol=1e-6, atol=1e-6 * np.abs(Phi @ theta.T).max())
+
+
 def test_per_dimension_sigma2_sets_each_dimension_s_width():
     """hat w_k(y) = exp(-sum_r (y_r - c_kr)^2 / (2 sigma2_r)) / sum_l (...): each width acts on its own axis."""
     rng = np.random.default_rng(2)

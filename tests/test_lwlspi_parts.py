@@ -12,8 +12,12 @@ from lwlspi.weights import (
     allocate_centres,
     allocate_centres_sequential,
     in_blocks,
+    leading_columns,
     normalised_weights,
+    product_rows,
     raw_activation,
+    successor_product,
+    successor_rows,
     successor_weights,
 )
 
@@ -103,6 +107,34 @@ def test_successor_weights_copied_from_the_next_row_are_the_bytes_computed(weigh
             expected = in_blocks(weights, b, centres, inv)
             got = successor_weights(weights, a, b, W_y, centres, inv, elements=1 << 10)
         assert got.shape == expected.shape and got.tobytes() == expected.tobytes()
+
+
+@pytest.mark.parametrize("N", [1, 2, 17, 31, 32, 33, 600, 1003, 8000, 8001, 16017])
+def test_products_from_the_next_row_are_the_bytes_of_the_whole_product(N):
+    """The fit's products at the successors are read off the product at the data (rows i + 1),
+    and the TD error's (N, K) @ (K, M) off the first M columns of the wider product; the rows
+    in between and at the end are computed in products tiled as the whole one is. On OpenBLAS
+    (the pinned kernels) each gives the bytes of the straightforward product, which the
+    committed numbers were computed with: a failure here means they would move by rounding."""
+    rng = np.random.default_rng(N)
+    y, _, y_next = pendulum_data(rng, n_episodes=max(1, N // 150 + 1), n_steps=150)[:3]
+    y, y_next = y[:N], y_next[:N].copy()
+    if N > 40:
+        y_next[rng.choice(N - 1, N // 100 + 1, replace=False)] += 0.01  # successors that are not the next row
+    for K, M, T in ((5, 6, 3), (84, 15, 3), (131, 15, 6), (252, 21, 4)):
+        centres = rng.uniform(-3, 3, (K, 2))
+        W_y = in_blocks(normalised_weights, y, centres, np.array([1.0, 0.2]))
+        W_next = successor_weights(normalised_weights, y, y_next, W_y, centres, np.array([1.0, 0.2]))
+        theta, table = rng.standard_normal((K, M)), rng.standard_normal((K, T))
+        B = np.concatenate([theta, table], axis=1)
+        at_y = W_y @ B
+        shared = successor_rows(y, y_next)
+        assert successor_product(at_y, W_next, B, shared).tobytes() == (W_next @ B).tobytes()
+        assert leading_columns(at_y, W_y, theta).tobytes() == (W_y @ theta).tobytes()
+        rows = np.sort(rng.choice(N, min(N, 23), replace=False))
+        assert product_rows(W_next, B, rows).tobytes() == (W_next @ B)[rows].tobytes()
+    if N > 40:
+        assert 0 < shared.sum() < N - 1
 
 
 def test_allocation_covers_every_datum_and_centres_do_not_cover_each_other():
