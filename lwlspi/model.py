@@ -1568,6 +1568,9 @@ def _relative_changes(theta, thetas, den=None) -> np.ndarray:
     return r.max(axis=1, initial=0.0)
 
 
+_CYCLE_MODELS = 16  # models per block of the cycle bound
+
+
 def _cycle(theta, here, past, past_norms, tol, it) -> dict | None:
     """A cycle: theta equals (relative change < tol) an earlier iterate past[i] (iteration i + 1).
 
@@ -1575,15 +1578,20 @@ def _cycle(theta, here, past, past_norms, tol, it) -> dict | None:
     model k is at least | ||theta_k|| - ||past_k|| | / ||past_k||. An iterate whose bound is
     above tol by far more than the rounding of the norms cannot match; only the others are
     compared in full. The same matches as comparing against every past iterate, in O(T K)
-    instead of O(T K M) for the iterates the bound rules out.
+    instead of O(T K M) for the iterates the bound rules out. The bound is taken
+    _CYCLE_MODELS models at a time, each block only for the iterates no block before ruled
+    out: in a long run most iterates are ruled out by the first block.
     """
+    maybe = np.arange(past_norms.shape[0])
     with np.errstate(over="ignore", invalid="ignore"):
-        inv = np.where(past_norms > 0, 1.0 / np.where(past_norms > 0, past_norms, 1.0), 0.0)
-        bound = np.where(past_norms > 0, np.abs(here[None] - past_norms) * inv,
-                         np.where(here[None] > 0, np.inf, 0.0))
-        slack = 1e-12 * theta.shape[1] * (1.0 + here[None] * inv)  # far above the norms' rounding
-        far = np.any(bound - slack > tol * (1.0 + 1e-6), axis=1)
-    maybe = np.flatnonzero(~far)
+        for k in range(0, past_norms.shape[1], _CYCLE_MODELS):
+            pn, h = past_norms[maybe, k : k + _CYCLE_MODELS], here[None, k : k + _CYCLE_MODELS]
+            inv = np.where(pn > 0, 1.0 / np.where(pn > 0, pn, 1.0), 0.0)
+            bound = np.where(pn > 0, np.abs(h - pn) * inv, np.where(h > 0, np.inf, 0.0))
+            slack = 1e-12 * theta.shape[1] * (1.0 + h * inv)  # far above the norms' rounding
+            maybe = maybe[~np.any(bound - slack > tol * (1.0 + 1e-6), axis=1)]
+            if not maybe.size:
+                return None
     match = maybe[_relative_changes(theta, past[maybe], past_norms[maybe]) < tol]
     if not match.size:
         return None

@@ -259,15 +259,17 @@ def test_history_records_a_cycle_exactly_when_theta_repeats(data, tol):
             assert h["cycle"] is None
 
 
+@pytest.mark.parametrize("K", [6, 40])
 @pytest.mark.parametrize("tol", [1e-6, 1e-3, 0.5])
-def test_the_cycle_check_finds_the_matches_a_full_comparison_finds(tol):
-    """_cycle prunes past iterates by a bound from their norms; the matches are
-    those of comparing against every past iterate, also at relative changes just below and above
-    tol, with zero rows, huge values and changes that keep every norm (a rotation)."""
+def test_the_cycle_check_finds_the_matches_a_full_comparison_finds(tol, K):
+    """_cycle prunes past iterates by a bound from their norms, a block of models at a time
+    (40 models: three blocks); the matches are those of comparing against every past iterate,
+    also at relative changes just below and above tol, with zero rows, huge values and changes
+    that keep every norm (a rotation)."""
     from lwlspi.model import _cycle, _norms, _relative_changes
 
     rng = np.random.default_rng(3)
-    K, M, T = 6, 5, 300
+    M, T = 5, 300
     past = rng.normal(size=(T, K, M)) * rng.choice([1e-3, 1.0, 1e150], size=(T, 1, 1))
     past[::7, 2] = 0.0
     found = 0
