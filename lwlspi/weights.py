@@ -113,12 +113,18 @@ def successor_weights(weights, y, y_next, W_y, centres, inv_sigma2, elements=BLO
     return out
 
 
-# A matrix product's rows are computed in tiles of a few rows (4 for OpenBLAS's Haswell and
-# SkylakeX double kernels, 8 or 16 for others). A row computed in a full tile has the same bytes
-# wherever the tile is, but the rows of the last, partial tile go through other kernels, and a
-# one-row product through gemv: ``product_rows`` and ``successor_product`` therefore compute
-# rows in products of a multiple of ROW_TILE rows, or in the last rows' own tiling.
+# OpenBLAS computes a matrix product's rows in tiles of a few rows. A row computed in a full
+# tile has the same bytes wherever the tile is, but the rows of the last, partial tile go through
+# other kernels, and numpy hands a one-row product to gemv. ``product_rows``,
+# ``successor_product`` and ``leading_columns`` therefore compute rows in products of a multiple
+# of ROW_TILE rows, or in a product of the last rows that starts on a multiple of ROW_TILE (so
+# it ends in the partial tile of the whole product, and has at least ROW_TILE rows).
 ROW_TILE = 16
+
+
+def _last_rows(n: int) -> int:
+    """Where the product of the last rows of an n-row product starts (0: the whole product)."""
+    return max(0, n - n % ROW_TILE - ROW_TILE)
 
 
 def product_rows(W, B, rows) -> np.ndarray:
@@ -129,7 +135,7 @@ def product_rows(W, B, rows) -> np.ndarray:
     n = W.shape[0]
     rows = np.asarray(rows, dtype=np.intp)
     out = np.empty((rows.size, B.shape[1]))
-    tail = max(0, n - n % ROW_TILE - ROW_TILE)  # the last rows' product starts here
+    tail = _last_rows(n)
     if tail == 0:
         return (W @ B)[rows]
     head = rows < tail
@@ -150,8 +156,7 @@ def successor_product(P, W_next, B, shared) -> np.ndarray:
     are tiled as OpenBLAS tiles them (``ROW_TILE``), the bytes of ``W_next @ B``."""
     n = P.shape[0]
     take = shared.copy()
-    cut = max(0, n - n % ROW_TILE - ROW_TILE)
-    take[max(0, cut - 1) :] = False  # rows i and i + 1 both before the last rows' product
+    take[max(0, _last_rows(n) - 1) :] = False  # rows i and i + 1 both before the last rows' product
     out = np.empty_like(P)
     out[:-1] = P[1:]
     rest = np.flatnonzero(~take)
@@ -165,7 +170,7 @@ def leading_columns(P, W, B_left) -> np.ndarray:
     first m columns, which OpenBLAS computes with the same bytes in full tiles of rows, and
     the last rows (as ``product_rows`` tiles them) computed again."""
     n, m = P.shape[0], B_left.shape[1]
-    tail = max(0, n - n % ROW_TILE - ROW_TILE)
+    tail = _last_rows(n)
     if tail == 0:
         return W @ B_left
     out = np.ascontiguousarray(P[:, :m])
