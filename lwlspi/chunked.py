@@ -40,11 +40,11 @@ from .features import n_features, quadratic_features, u_columns
 from .lstd import td_bad_rows, td_errors, weighted_outer
 from .weights import (
     BLOCK_ELEMENTS,
+    blended_products,
     in_blocks,
     leading_columns,
     normalised_weights,
     raw_activation,
-    successor_product,
     successor_rows,
     successor_weights,
 )
@@ -360,13 +360,11 @@ class ChunkKernel:
         (n, K), hat w at the successors (n, K), Phi (n, M))."""
         W_pred = self.hat_w(c, "y")
         W_next = self.hat_w(c, "y_next", W_pred)
-        B = np.concatenate([theta, table], axis=1)
-        at_y = W_pred @ B  # one product at the data; its rows i + 1 give the successors' (model.py)
-        blended = successor_product(at_y, W_next, B, successor_rows(c.y, c.y_next))
+        blended, theta_at = blended_products(W_pred, W_next, theta, table, successor_rows(c.y, c.y_next))
         Phi = quadratic_features(c.y, c.u)
         Phi_next = quadratic_features(c.y_next, u)
         delta = td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], c.j, c.live,
-                           self.model.gamma, leading_columns(at_y, W_pred, theta))
+                           self.model.gamma, theta_at)
         return c.s * delta * delta, blended, W_pred, W_next, Phi
 
     def improve(self, c, u, theta, table, theta_pol, improve):

@@ -41,11 +41,11 @@ from .lstd import LSTDAccumulator, ScaledSystems, accumulate_einsum, td_bad_rows
 from .symmetry import check_mirror, mirror_image, mirror_transitions
 from .weights import (
     allocate_centres,
+    blended_products,
     in_blocks,
     leading_columns,
     normalised_weights,
     raw_activation,
-    successor_product,
     successor_rows,
     successor_weights,
 )
@@ -1428,16 +1428,15 @@ class _InMemoryLSTD:
     def improve(self, theta, theta_pol, improve: bool) -> float:
         """The TD error (6) of theta under the evaluated policy; if improve, line 9: (18) of theta_pol.
 
-        One product at the data, sum_k hat w_k(y_n) [theta_k | table_k], serves both: its first M
-        columns are the TD error's Q at the data, and its rows i + 1 the blended model at the
-        successors ybar_n that are the next datum (``successor_product``). Returns the RMS TD error.
+        In episode data one product at the data, sum_k hat w_k(y_n) [theta_k | table_k], serves
+        both: its first M columns are the TD error's Q at the data, and its rows i + 1 the blended
+        model at the successors ybar_n that are the next datum (``blended_products``). Returns
+        the RMS TD error.
         """
         model, d = self.model, self.data
         M = theta.shape[1]
-        B = np.concatenate([theta, model._derivative_table(theta_pol)], axis=1)
-        at_y = self.W_pred @ B  # sum_k hat w_k(y_n) [theta_k | table_k]
-        # the same at the successors: the rows of at_y where the successor is the next datum
-        blended_next = successor_product(at_y, self.W_next, B, self.shared)
+        blended_next, theta_at = blended_products(self.W_pred, self.W_next, theta,
+                                                  model._derivative_table(theta_pol), self.shared)
         self._td_args = (theta, blended_next[:, :M])
         # sum_k hat w_k(ybar) theta_k: the next blended sweep's successor value when the policy's
         # theta is this theta (no damping), kept instead of computed again
@@ -1445,7 +1444,7 @@ class _InMemoryLSTD:
         if model.evaluation == "blended" and improve and theta_pol is theta:
             self._next_blend = (theta, leading_columns(blended_next, self.W_next, theta))
         td = _td_rms(theta, self.Phi, self.Phi_next, self.W_pred, blended_next[:, :M], d.j, d.live,
-                     model.gamma, d.s, leading_columns(at_y, self.W_pred, theta))
+                     model.gamma, d.s, theta_at)
         if improve:
             self.u_next = model._greedy_from_blend(blended_next[:, M:], d.y_next)  # line 9, at ybar_n
         return td

@@ -19,6 +19,7 @@ __all__ = [
     "product_rows",
     "successor_product",
     "leading_columns",
+    "blended_products",
     "per_dimension",
     "allocate_centres",
     "allocate_centres_sequential",
@@ -176,6 +177,18 @@ def leading_columns(P, W, B_left) -> np.ndarray:
     out = np.ascontiguousarray(P[:, :m])
     out[tail:] = W[tail:] @ B_left
     return out
+
+
+def blended_products(W_y, W_next, theta, table, shared) -> tuple[np.ndarray, np.ndarray]:
+    """W_next @ [theta | table] (n, M + T) and W_y @ theta (n, M), with the bytes of those two
+    products: where most successors are the next row's y (episode data), from the one product
+    W_y @ [theta | table] (``successor_product``, ``leading_columns``); else the two products
+    themselves (transitions in no order: reading rows off the data's product would save nothing)."""
+    B = np.concatenate([theta, table], axis=1)
+    if 2 * np.count_nonzero(shared) < shared.size:
+        return W_next @ B, W_y @ theta
+    at_y = W_y @ B
+    return successor_product(at_y, W_next, B, shared), leading_columns(at_y, W_y, theta)
 
 
 def per_dimension(inv_sigma2, R: int) -> np.ndarray:

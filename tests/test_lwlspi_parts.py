@@ -11,6 +11,7 @@ from lwlspi.improvement import blended_quadratic_value, clip_minimise
 from lwlspi.weights import (
     allocate_centres,
     allocate_centres_sequential,
+    blended_products,
     in_blocks,
     leading_columns,
     normalised_weights,
@@ -133,8 +134,14 @@ def test_products_from_the_next_row_are_the_bytes_of_the_whole_product(N):
         assert leading_columns(at_y, W_y, theta).tobytes() == (W_y @ theta).tobytes()
         rows = np.sort(rng.choice(N, min(N, 23), replace=False))
         assert product_rows(W_next, B, rows).tobytes() == (W_next @ B)[rows].tobytes()
+        # both ways of blended_products: episode data, and the same transitions in no order
+        order = rng.permutation(N)
+        for a, b in ((W_y, W_next), (W_y[order], W_next[order])):
+            s = shared if b is W_next else successor_rows(y[order], y_next[order])
+            got_next, got_at = blended_products(a, b, theta, table, s)
+            assert got_next.tobytes() == (b @ B).tobytes() and got_at.tobytes() == (a @ theta).tobytes()
     if N > 40:
-        assert 0 < shared.sum() < N - 1
+        assert 0 < shared.sum() < N - 1 and successor_rows(y[order], y_next[order]).sum() < N / 2
 
 
 def test_allocation_covers_every_datum_and_centres_do_not_cover_each_other():
