@@ -294,10 +294,11 @@ class ChunkKernel:
         self.u_cols = u_columns(n_obs, n_act)
         self.y_cols = np.setdiff1d(np.arange(self.M), self.u_cols)
 
-    def hat_w(self, c, at, W_y=None):
+    def hat_w(self, c, at, W_y=None, shared=None):
         """hat w (n, K) at the chunk's y (at="y") or y_next (at="y_next"); from the chunk's cache
         when it has one (filled on first use: the same arrays as a recomputation). W_y : hat w
-        at y, when the caller has it: the successors that are the next row's y copy its row."""
+        at y, when the caller has it: the successors that are the next row's y copy its row
+        (shared : which, ``successor_rows``, when the caller has it too)."""
         cache = c.cache
         if cache is not None and at in cache:
             return cache[at]
@@ -305,7 +306,7 @@ class ChunkKernel:
             w = in_blocks(normalised_weights, c.y, self.centres, self.inv_sigma2, self.block)
         elif W_y is not None:
             w = successor_weights(normalised_weights, c.y, c.y_next, W_y, self.centres, self.inv_sigma2,
-                                  self.block)
+                                  self.block, shared)
         else:
             w = in_blocks(normalised_weights, c.y_next, self.centres, self.inv_sigma2, self.block)
         if cache is not None:
@@ -358,9 +359,10 @@ class ChunkKernel:
         """s delta^2 of the TD error (6) of theta under the commands u, and what it was computed
         from: (s delta^2 (n,), blended table at the successors (n, M + .), hat w at the data
         (n, K), hat w at the successors (n, K), Phi (n, M))."""
+        shared = successor_rows(c.y, c.y_next)
         W_pred = self.hat_w(c, "y")
-        W_next = self.hat_w(c, "y_next", W_pred)
-        blended, theta_at = blended_products(W_pred, W_next, theta, table, successor_rows(c.y, c.y_next))
+        W_next = self.hat_w(c, "y_next", W_pred, shared)
+        blended, theta_at = blended_products(W_pred, W_next, theta, table, shared)
         Phi = quadratic_features(c.y, c.u)
         Phi_next = quadratic_features(c.y_next, u)
         delta = td_errors(theta, Phi, Phi_next, W_pred, blended[:, : self.M], c.j, c.live,
@@ -381,12 +383,11 @@ class ChunkKernel:
         W = None
         if self.model.normalise_weights:  # the data weights are hat w times s: no second exp
             W = _times_s(W_pred, c.s)
-        if theta_pol is not None:
-            return np.sum(sq), u_new, self.statistics(c, u_new, theta_pol, W, Phi, W_next)
         blend_next = None
-        if self.model.evaluation == "blended":  # W_next @ theta, with the bytes of its own product
+        if theta_pol is None and self.model.evaluation == "blended":  # W_next @ theta, its own bytes
             blend_next = leading_columns(blended, W_next, theta)
-        return np.sum(sq), u_new, self.statistics(c, u_new, theta, W, Phi, W_next, blend_next)
+        pol = theta if theta_pol is None else theta_pol
+        return np.sum(sq), u_new, self.statistics(c, u_new, pol, W, Phi, W_next, blend_next)
 
     def bellman_squares(self, c, thetas, tables):
         """Sum over the chunk's selection rows of the squared Bellman residual of every theta."""

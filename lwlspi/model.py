@@ -1383,8 +1383,10 @@ class _InMemoryLSTD:
             W = in_blocks(raw_activation, y, centres, inv_sigma2).T
         self.W = W = np.ascontiguousarray(W * s[None, :])
         self.total_weight = W.sum(axis=1)  # sum_n w_kn s_n, for the DataWeightWarning
-        self.W_next = successor_weights(normalised_weights, y, y_next, self.W_pred, centres, inv_sigma2)
         self.shared = successor_rows(y, y_next)  # the rows of W_next that are W_pred's next row
+        self.W_next = successor_weights(normalised_weights, y, y_next, self.W_pred, centres, inv_sigma2,
+                                        shared=self.shared)
+        self._next_blend = None  # (theta, W_next @ theta) of the last improve, for a blended sweep
         # ---- Alg. 1 line 1: phi_n; statistics that do not depend on the policy
         self.Phi = Phi = quadratic_features(y, u)
         self.u_cols = u_cols = u_columns(R, Q)
@@ -1420,7 +1422,7 @@ class _InMemoryLSTD:
 
     def _blended_at_next(self, theta_old):
         """sum_k hat w_k(ybar_n) theta_old_k (N, M): from the last ``improve`` when it had this theta."""
-        kept = getattr(self, "_next_blend", None)
+        kept = self._next_blend
         if kept is not None and kept[0] is theta_old:
             return kept[1]
         return self.W_next @ theta_old

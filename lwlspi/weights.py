@@ -96,15 +96,17 @@ def successor_rows(y, y_next) -> np.ndarray:
     return shared
 
 
-def successor_weights(weights, y, y_next, W_y, centres, inv_sigma2, elements=BLOCK_ELEMENTS) -> np.ndarray:
+def successor_weights(weights, y, y_next, W_y, centres, inv_sigma2, elements=BLOCK_ELEMENTS,
+                      shared=None) -> np.ndarray:
     """weights(y_next, ...) (n, K), given W_y = weights(y, ...): the row of y_next[i] is copied
     from W_y[i + 1] wherever y_next[i] and y[i + 1] are the same bytes, and computed elsewhere.
 
     In data logged along trajectories, the successor of a transition is the next one's
     observation except at the ends of episodes, so this computes about one row in an episode's
     length instead of all of them. The weights of a row depend only on that row, so the result
-    is bit-identical to ``in_blocks(weights, y_next, ...)``."""
-    shared = successor_rows(y, y_next)
+    is bit-identical to ``in_blocks(weights, y_next, ...)``. shared : ``successor_rows(y,
+    y_next)``, when the caller has it."""
+    shared = successor_rows(y, y_next) if shared is None else shared
     if not shared.any():
         return in_blocks(weights, y_next, centres, inv_sigma2, elements)
     out = np.empty_like(W_y)
@@ -133,12 +135,11 @@ def product_rows(W, B, rows) -> np.ndarray:
     rows: rows before the last ROW_TILE-aligned block in one product of a multiple of ROW_TILE
     rows (padded with a repeated row), the others from the product of the last rows, which
     starts on a multiple of ROW_TILE and so is tiled as the whole product's end is."""
-    n = W.shape[0]
     rows = np.asarray(rows, dtype=np.intp)
-    out = np.empty((rows.size, B.shape[1]))
-    tail = _last_rows(n)
+    tail = _last_rows(W.shape[0])
     if tail == 0:
         return (W @ B)[rows]
+    out = np.empty((rows.size, B.shape[1]))
     head = rows < tail
     if head.any():
         idx = rows[head]
