@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +43,8 @@ __all__ = [
     "NotSolvedError",
     "box_actions",
     "limit_metrics",
+    "limits_together",
+    "solve_together",
     "DPController",
     "LimitTask",
     "TASKS",
@@ -363,36 +365,7 @@ class FiniteHorizonDP:
         return blocks, c
 
     def solve(self) -> FiniteHorizonDP:
-        t0 = time.perf_counter()
-        T, h, gamma, axes, U = self._validate()
-        self._h, self._gamma, self._U, self._axes = h, gamma, U, axes
-        mesh = np.meshgrid(*[a.nodes for a in axes], indexing="ij")
-        X = np.stack([m.reshape(-1) for m in mesh], axis=1)
-        N, A = X.shape[0], U.shape[0]
-        nb = min(N, max(1, BLOCK_ROWS // A))  # nodes per block
-        blocks, c = self._grid_model(X, nb)
-        K = T // h
-        V = np.zeros((K + 1, N))
-        if self.terminal_cost is not None:
-            V[K] = _terminal_values(self.terminal_cost, X)
-        pol = np.empty((K, N), dtype=np.int32)
-        g = gamma**h
-        first = np.arange(nb) * A  # flat index of each node's first action in a block
-        for k in range(K - 1, -1, -1):
-            for n0, Pb in zip(range(0, N, nb), blocks, strict=True):
-                # V_t(x) = min_u [ c(x, u) + gamma^h V_{t+h}(f^h(x, u)) ] at the block's nodes
-                n1, m0 = min(N, n0 + nb), n0 * A
-                q = Pb @ V[k + 1]
-                if g != 1.0:  # 1.0 * q is q
-                    np.multiply(g, q, out=q)
-                np.add(c[m0:m0 + q.shape[0]], q, out=q)
-                p = q.reshape(n1 - n0, A).argmin(axis=1)
-                pol[k, n0:n1] = p
-                np.take(q, first[:n1 - n0] + p, out=V[k, n0:n1])
-        self.nodes_, self.V_, self.policy_index_ = X, V, pol
-        self.n_nodes_, self.n_actions_ = N, A
-        self.solve_time_ = time.perf_counter() - t0
-        return self
+        return solve_together([self])[0]
 
     # -- run time -------------------------------------------------------------
     def _check_solved(self):
@@ -510,6 +483,62 @@ class DPController:
             self._u = self.dp.act(x, self.t)  # checks x: shape (n, P), finite
         self.t += 1
         return self._u
+
+
+def solve_together(dps: Sequence[FiniteHorizonDP]) -> list[FiniteHorizonDP]:
+    """``solve()`` of several problems that differ only in their terminal cost, at once.
+
+    They must share the system object, the horizon, the axes, the actions, the discount and
+    the hold (ValueError otherwise). The grid model (the simulation of every (node, action)
+    pair and its interpolation matrix) is built once; the problems are backed up one after
+    another block by block, so that the second reads the block from cache, each with the
+    operations of its own ``solve()`` and so its bytes. Returns `dps`, each solved.
+    """
+    dps = list(dps)
+    if not dps:
+        return dps
+    t0 = time.perf_counter()
+    T, h, gamma, axes, U = dps[0]._validate()
+    for other in dps[1:]:
+        oT, oh, ogamma, oaxes, oU = other._validate()
+        if (other.system is not dps[0].system or (oT, oh, ogamma, oaxes) != (T, h, gamma, axes)
+                or not np.array_equal(oU, U)):
+            raise ValueError("solve_together: the problems must differ only in terminal_cost (the same "
+                             "system object, horizon, axes, actions, discount and hold); fix: solve "
+                             "the others on their own")
+    for dp in dps:
+        dp._h, dp._gamma, dp._U, dp._axes = h, gamma, U, axes
+    mesh = np.meshgrid(*[a.nodes for a in axes], indexing="ij")
+    X = np.stack([m.reshape(-1) for m in mesh], axis=1)
+    N, A, S = X.shape[0], U.shape[0], len(dps)
+    nb = min(N, max(1, BLOCK_ROWS // A))  # nodes per block
+    blocks, c = dps[0]._grid_model(X, nb)
+    K = T // h
+    V = np.zeros((S, K + 1, N))
+    for s, dp in enumerate(dps):
+        if dp.terminal_cost is not None:
+            V[s, K] = _terminal_values(dp.terminal_cost, X)
+    pol = np.empty((S, K, N), dtype=np.int32)
+    g = gamma**h
+    first = np.arange(nb) * A  # flat index of each node's first action in a block
+    for k in range(K - 1, -1, -1):
+        for n0, Pb in zip(range(0, N, nb), blocks, strict=True):
+            # V_t(x) = min_u [ c(x, u) + gamma^h V_{t+h}(f^h(x, u)) ] at the block's nodes
+            n1, m0 = min(N, n0 + nb), n0 * A
+            for s in range(S):  # the problems one after another, the block still in cache
+                q = Pb @ V[s, k + 1]
+                if g != 1.0:  # 1.0 * q is q
+                    np.multiply(g, q, out=q)
+                np.add(c[m0:m0 + q.shape[0]], q, out=q)
+                p = q.reshape(n1 - n0, A).argmin(axis=1)
+                pol[s, k, n0:n1] = p
+                np.take(q, first[:n1 - n0] + p, out=V[s, k, n0:n1])
+    elapsed = time.perf_counter() - t0
+    for s, dp in enumerate(dps):
+        dp.nodes_, dp.V_, dp.policy_index_ = X, V[s], pol[s]
+        dp.n_nodes_, dp.n_actions_ = N, A
+        dp.solve_time_ = elapsed
+    return dps
 
 
 # ----------------------------------------------------------------------------
@@ -639,6 +668,20 @@ def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, 
     ``success_rate``, ``open_time_mean``/``open_time_sd``), the ``grid`` used, the
     refinement ``history`` (one entry per level), ``converged`` and ``wall_time_s``.
     """
+    return limits_together(system_name, [require_success], refine=refine, discount=discount, tol=tol,
+                           level=level, min_levels=min_levels, verbose=verbose)[0]
+
+
+def limits_together(system_name: str, require_success: Sequence[bool], refine: bool = True,
+                    discount: float = 1.0, tol: float = 0.01, level: int = 0,
+                    min_levels: int | None = None, verbose: bool = False) -> list[dict]:
+    """``limit_metrics`` of one task for each of several ``require_success``, computed together.
+
+    At every level, the limits still refining share one grid model (``solve_together``); each
+    refines and stops on its own test, so each result is the
+    one ``limit_metrics(system_name, require_success=r, ...)`` returns (its ``wall_time_s`` is
+    the time of the whole computation).
+    """
     import sims
 
     if system_name not in TASKS:
@@ -651,46 +694,59 @@ def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, 
         raise ValueError(f"level must be a whole number in [0, {task.n_levels - 1}] for {system_name}, "
                          f"got {level!r}; fix: pass an int grid level (0 = the coarsest)")
     level = lv0
-    if require_success and not system_name.startswith("door"):
+    require_success = [bool(r) for r in require_success]
+    if any(require_success) and not system_name.startswith("door"):
         raise ValueError(f"require_success applies to the doors only, got {system_name!r}")
     min_levels = task.min_levels if min_levels is None else int(min_levels)
     t_start = time.perf_counter()
     system = sims.make_system(system_name)
     x0 = system.test_starts()
-    terminal = door_success_terminal_cost(system) if require_success else None
-    history = []
-    converged = False
+    terminals = [door_success_terminal_cost(system) if r else None for r in require_success]
+    histories: list[list[dict]] = [[] for _ in require_success]
+    converged = [False] * len(require_success)
+    active = list(range(len(require_success)))
     last = level + 1 if not refine else task.n_levels
     for lv in range(level, last):
-        axes, actions, hold = task.levels(system, lv)
-        dp = FiniteHorizonDP(system, task.horizon, axes, actions, discount=discount, hold=hold,
-                             terminal_cost=terminal).solve()
-        entry = {
-            "level": lv,
-            "grid": [a.size for a in axes],
-            "axes": [_describe(a) for a in axes],
-            "n_nodes": dp.n_nodes_,
-            "n_actions": dp.n_actions_,
-            "hold": hold,
-            "solve_time_s": dp.solve_time_,
-        }
-        entry.update(_evaluate(system, dp, x0))
-        if history:
-            prev = history[-1]["cost_mean"]
-            entry["rel_change"] = abs(entry["cost_mean"] - prev) / max(abs(prev), 1e-12)
-        history.append(entry)
-        if verbose:
-            extra = (f"t_up {entry['t_up_mean']:.3f} s" if "t_up_mean" in entry
-                     else f"success {entry['success_rate']:.0%}")
-            print(f"{system_name} (gamma={discount}, success={require_success}) level {lv}: "
-                  f"grid {entry['grid']} x {entry['n_actions']} actions, hold {hold}: "
-                  f"cost {entry['cost_mean']:.4f}, {extra}, "
-                  f"change {entry.get('rel_change', float('nan')):.3%}, "
-                  f"solve {entry['solve_time_s']:.1f} s", flush=True)
-        del dp
-        if refine and len(history) >= max(min_levels, 2) and entry["rel_change"] < tol:
-            converged = True
+        if not active:
             break
+        axes, actions, hold = task.levels(system, lv)
+        dps = solve_together([FiniteHorizonDP(system, task.horizon, axes, actions, discount=discount,
+                                              hold=hold, terminal_cost=terminals[i]) for i in active])
+        for i, dp in zip(list(active), dps, strict=True):
+            history = histories[i]
+            entry = {
+                "level": lv,
+                "grid": [a.size for a in axes],
+                "axes": [_describe(a) for a in axes],
+                "n_nodes": dp.n_nodes_,
+                "n_actions": dp.n_actions_,
+                "hold": hold,
+                "solve_time_s": dp.solve_time_,
+            }
+            entry.update(_evaluate(system, dp, x0))
+            if history:
+                prev = history[-1]["cost_mean"]
+                entry["rel_change"] = abs(entry["cost_mean"] - prev) / max(abs(prev), 1e-12)
+            history.append(entry)
+            if verbose:
+                extra = (f"t_up {entry['t_up_mean']:.3f} s" if "t_up_mean" in entry
+                         else f"success {entry['success_rate']:.0%}")
+                print(f"{system_name} (gamma={discount}, success={require_success[i]}) level {lv}: "
+                      f"grid {entry['grid']} x {entry['n_actions']} actions, hold {hold}: "
+                      f"cost {entry['cost_mean']:.4f}, {extra}, "
+                      f"change {entry.get('rel_change', float('nan')):.3%}, "
+                      f"solve {entry['solve_time_s']:.1f} s", flush=True)
+            if refine and len(history) >= max(min_levels, 2) and entry["rel_change"] < tol:
+                converged[i] = True
+                active.remove(i)
+        del dps, dp
+    wall = time.perf_counter() - t_start
+    return [_limit_result(system_name, system, task, x0, discount, r, refine, tol, ok, history, wall)
+            for r, ok, history in zip(require_success, converged, histories, strict=True)]
+
+
+def _limit_result(system_name, system, task, x0, discount, require_success, refine, tol, converged,
+                  history, wall) -> dict:
     final = dict(history[-1])
     result = {
         "task": system_name,
@@ -710,7 +766,7 @@ def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, 
             result[key] = final[key]
     result["history"] = [{k: v for k, v in h.items() if k not in ("per_run", "axes", "final_state")}
                          for h in history]
-    result["wall_time_s"] = time.perf_counter() - t_start
+    result["wall_time_s"] = wall
     return result
 
 

@@ -61,3 +61,51 @@ def test_every_door_level_builds_a_grid_over_its_hinge_range():
         # the box corners are in the action set
         for corner in [(-25, -25), (-25, 25), (25, -25), (25, 25)]:
             assert np.any(np.all(actions == corner, axis=1))
+
+
+def test_problems_solved_together_get_the_bytes_of_their_own_solve():
+    from baselines.dp import solve_together
+
+    door = sims.make_system("door_push_obstacle")
+    alone = [coarse_dp(door), coarse_dp(door, door_success_terminal_cost(door))]
+    b = door.bounds
+    axes = [Axis.linear(b.q_min, b.q_max, 31), Axis.linear(-5.0, 5.0, 31), Axis.discrete([0.0, 1.0])]
+    together = solve_together([FiniteHorizonDP(door, 600, axes, box_actions(door.u_min, door.u_max, 5), hold=4,
+                                               terminal_cost=t) for t in (None, door_success_terminal_cost(door))])
+    for one, other in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(one.V_, other.V_)
+        np.testing.assert_array_equal(one.policy_index_, other.policy_index_)
+    assert not np.array_equal(together[0].V_, together[1].V_)  # two problems, not one twice
+    with pytest.raises(ValueError, match="differ only in terminal_cost"):
+        solve_together([FiniteHorizonDP(door, 600, axes, box_actions(door.u_min, door.u_max, 5), hold=h)
+                        for h in (4, 2)])
+
+
+def test_limits_together_are_the_limits_one_by_one():
+    from baselines.dp import limits_together
+
+    times = ("wall_time_s", "solve_time_s", "rollout_time_s")
+
+    def untimed(doc):
+        if isinstance(doc, dict):
+            return {k: untimed(v) for k, v in doc.items() if k not in times}
+        return [untimed(v) for v in doc] if isinstance(doc, list) else doc
+
+    both = limits_together("door_pull", [True, False], refine=False)
+    for r, got in zip((True, False), both, strict=True):
+        assert untimed(got) == untimed(limit_metrics("door_pull", refine=False, require_success=r))
+    assert both[0]["require_success"] and not both[1]["require_success"]
+
+
+def test_the_limit_stage_batch_writes_the_bytes_of_the_stage(tmp_path):
+    from pipeline.report import baseline_stages as B
+
+    params = [{"task": "door_push", "arguments": {"refine": False, "require_success": r}} for r in (False, True)]
+    assert B._limit_batch_key(params[0]) == B._limit_batch_key(params[1])
+    assert B._limit_batch_key(params[0]) != B._limit_batch_key({"task": "door_push", "arguments": {"refine": True}})
+    for i, (p, write) in enumerate(zip(params, B.dp_limit_batch(params, [{}, {}]), strict=True)):
+        (tmp_path / f"b{i}").mkdir()
+        (tmp_path / f"s{i}").mkdir()
+        write(tmp_path / f"b{i}")
+        B.dp_limit(p, {}, tmp_path / f"s{i}")
+        assert (tmp_path / f"b{i}" / B.RESULT).read_bytes() == (tmp_path / f"s{i}" / B.RESULT).read_bytes()

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.graph import stage
+from pipeline.graph import batched, stage
 from pipeline.params import seed_from_doc
 
 RESULT = "result.json"
@@ -49,6 +49,30 @@ def dp_limit(params: dict, inputs: dict, out: Path) -> list[str]:
     from baselines.dp import limit_metrics
 
     return _write(out, _untimed(limit_metrics(params["task"], **params["arguments"])))
+
+
+def _shared_arguments(params: dict) -> dict:
+    return {k: v for k, v in params["arguments"].items() if k != "require_success"}
+
+
+def _limit_batch_key(params: dict) -> str:
+    """The limits of one task that differ only in require_success (their terminal cost) share
+    their grid models: computed together."""
+    return json.dumps({"task": params["task"], "arguments": _shared_arguments(params)}, sort_keys=True,
+                      default=str)
+
+
+@batched("dp_limit", key=_limit_batch_key)
+def dp_limit_batch(params_list: list[dict], inputs_list: list[dict]) -> list:
+    """Several limits of one task and settings, one per require_success: one grid model and one
+    sparse product per backup for all (baselines.dp.limits_together), the bytes ``dp_limit``
+    writes for each."""
+    from baselines.dp import limits_together
+
+    first = params_list[0]
+    results = limits_together(first["task"], [p["arguments"].get("require_success", False) for p in params_list],
+                              **_shared_arguments(first))
+    return [lambda out, r=r: _write(out, _untimed(r)) for r in results]
 
 
 # 2: tested for params["duration"] (the paired LWLSPI rows' eval.duration), not data.n_steps
