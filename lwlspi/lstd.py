@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LSTDAccumulator", "ScaledSystems", "accumulate_einsum", "solve_models", "weighted_outer",
+__all__ = ["LSTDAccumulator", "ScaledSystems", "accumulate_einsum", "rank_deficient", "solve_models", "weighted_outer",
            "td_errors", "td_bad_rows"]
 
 _CHUNK = 32768  # rows per outer-product block (bounds the memory of the (N, M*M) product)
@@ -128,8 +128,7 @@ class ScaledSystems:
         if singular != "solve":
             # rank-revealing: the singular values decide; LU where the rank is full (same
             # solution, cheaper), the minimum-norm SVD solve where it is not
-            s = np.linalg.svd(As, compute_uv=False)
-            self.bad = ~np.all(s > rcond * s[:, :1], axis=1)
+            self.bad = rank_deficient(As, rcond)
             self.As_good = As[~self.bad]
             self.svd_bad = np.linalg.svd(As[self.bad]) if self.bad.any() else None
 
@@ -155,6 +154,38 @@ class ScaledSystems:
         if bad.any():
             x[bad], n_deficient = _svd_solve(svd, bs[bad], rcond)
         return x * self.inv, n_deficient
+
+
+# A model whose bound on cond_2 is below 1 / (_COND_MARGIN * rcond) has full rank, whatever the
+# rounding of the bound and of the singular values (see rank_deficient)
+_COND_MARGIN = 4.0
+
+
+def rank_deficient(As, rcond) -> np.ndarray:
+    """Which of the systems (K, M, M) are rank deficient: not all singular values s > rcond * s_max.
+
+    The decision of the singular values, with the SVD computed only for the systems a cheaper
+    bound leaves open: cond_2(A) <= ||A||_F ||A^-1||_F (one batched inverse, about a third of
+    the SVD's time), so a system whose bound is below 1 / (4 rcond) has full rank. The margin
+    of 4 covers the rounding of the inverse (relative error about M eps cond, below 1e-5 there)
+    and of the computed singular values (about M eps s_max), so the systems it settles are
+    those the SVD calls full rank; the others (or all, if the inverse fails) get the SVD.
+    """
+    K = As.shape[0]
+    undecided = np.ones(K, dtype=bool)
+    with np.errstate(all="ignore"):
+        try:
+            inv = np.linalg.inv(As)
+        except np.linalg.LinAlgError:  # an exactly singular LU: the SVD decides all
+            inv = None
+        if inv is not None:
+            bound = np.sqrt(np.einsum("kij,kij->k", As, As) * np.einsum("kij,kij->k", inv, inv))
+            undecided = ~(bound < 1.0 / (_COND_MARGIN * rcond))  # NaN bounds stay undecided
+    bad = np.zeros(K, dtype=bool)
+    if undecided.any():
+        s = np.linalg.svd(As[undecided], compute_uv=False)
+        bad[undecided] = ~np.all(s > rcond * s[:, :1], axis=1)
+    return bad
 
 
 def solve_models(A, b, diag_phi, ridge, rcond, singular="lstsq"):

@@ -226,6 +226,51 @@ def test_weighted_outer_gives_the_bytes_of_the_sample_major_products(N, M, C, K,
                                atol=1e-9 * np.abs(got).max())
 
 
+def test_the_rank_test_is_the_singular_values_decision_with_the_svd_only_where_the_bound_is_open():
+    # rank_deficient settles a system as full rank from cond_2 <= ||A||_F ||A^-1||_F and leaves
+    # the rest to the SVD: its decision must be the SVD's for every system, including those
+    # whose smallest singular value is within rounding of rcond * s_max, exactly singular,
+    # zero or not finite; and it must settle the well-conditioned ones without the SVD
+    from lwlspi import lstd
+
+    rng = np.random.default_rng(11)
+    M, rcond = 15, 1e-10
+    small = [1.0, 1e-3, 1e-6, 1e-8, 2.5e-9, 1e-9, 4e-10, 2e-10, 1.2e-10, 1.0001e-10, 1e-10,
+             0.9999e-10, 8e-11, 1e-11, 1e-13, 1e-16]
+    stacks = []
+    for s_min in small:
+        Q1, _ = np.linalg.qr(rng.normal(size=(6, M, M)))
+        Q2, _ = np.linalg.qr(rng.normal(size=(6, M, M)))
+        s = np.geomspace(1.0, s_min, M)
+        stacks.append(np.einsum("kij,j,klj->kil", Q1, s, Q2) * rng.uniform(0.1, 10.0, size=(6, 1, 1)))
+    As = np.concatenate(stacks)
+    As[4, :, 1] = As[4, :, 0]  # dependent columns (rank deficient; an LU of rounding-sized pivots)
+    As[7, 2, 2] = np.nan
+    want = ~np.all((sv := np.linalg.svd(np.nan_to_num(As), compute_uv=False)) > rcond * sv[:, :1], axis=1)
+    want[7] = True  # the NaN system goes to the SVD (which fails on it): checked apart below
+    finite = np.isfinite(As).all(axis=(1, 2))
+    svd_rows = []
+    real_svd = np.linalg.svd
+
+    def counting_svd(a, *args, **kw):
+        svd_rows.append(a.shape[0])
+        return real_svd(a, *args, **kw)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(np.linalg, "svd", counting_svd)
+        got = lstd.rank_deficient(As[finite], rcond)
+    np.testing.assert_array_equal(got, want[finite])
+    assert 0 < got.sum() < got.size  # both kinds are there
+    full_rank_by_far = np.r_[[np.repeat(s_min >= 1e-8, 6) for s_min in small]].reshape(-1)[finite]
+    assert svd_rows and svd_rows[0] <= got.size - full_rank_by_far.sum()  # those never reach the SVD
+    with pytest.raises(np.linalg.LinAlgError):
+        lstd.rank_deficient(As[7:8], rcond)  # as the SVD alone: a NaN system is an error, not a rank
+    # an exactly singular LU (a model without data and no ridge: numpy's inverse fails for the
+    # whole stack): the SVD decides all
+    sing = np.concatenate([np.zeros((1, M, M)), As[:2], As[-2:]])
+    np.testing.assert_array_equal(lstd.rank_deficient(sing, rcond), [True, False, False, True, True])
+
+
 @pytest.mark.parametrize("singular", ["lstsq", "solve"])
 def test_systems_built_once_solve_every_b_as_a_fresh_solve_does(singular):
     # evaluation="blended" solves one set of A_k for a new b at every iteration: the scaled
