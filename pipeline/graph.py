@@ -403,6 +403,12 @@ def run_part(doc: dict, part: int) -> Counter:
 # =============================================================================================
 
 
+# Parts of a wave per joblib worker: enough for the workers to end together (a part is taken
+# when one is done), few enough that Hydra's composition of every job's config (about 0.2
+# CPU-seconds twice per job) stays small: 32 parts cost about 7 CPU-seconds a wave, 8 about 2.
+PARTS_PER_WORKER = 4
+
+
 @dataclass(frozen=True)
 class Launcher:
     """Where the parts of a wave run.
@@ -411,7 +417,8 @@ class Launcher:
         (basic, joblib, submitit_local, submitit_slurm), through one Hydra multirun of
         `python -m pipeline.worker` per wave.
     overrides : further Hydra overrides for that multirun (e.g. hydra.launcher.partition=cpu).
-    parts : how many parts a wave is dealt into (default: 32, or 1 in this process).
+    parts : how many parts a wave is dealt into (default: 1 in this process; with joblib
+        PARTS_PER_WORKER per worker process; otherwise 32, a cluster's jobs).
     """
 
     name: str | None = None
@@ -420,7 +427,26 @@ class Launcher:
 
     @property
     def n_parts(self) -> int:
-        return self.parts or (1 if self.name is None else 32)
+        if self.parts:
+            return self.parts
+        if self.name is None:
+            return 1
+        if self.name == "joblib":
+            return PARTS_PER_WORKER * self._joblib_workers()
+        return 32
+
+    def _joblib_workers(self) -> int:
+        """hydra.launcher.n_jobs of this run: an override, else conf/launcher/joblib.yaml's (-1: every CPU)."""
+        from omegaconf import OmegaConf
+
+        from pipeline.paths import CONF_DIR
+
+        n = OmegaConf.load(Path(CONF_DIR) / "launcher" / "joblib.yaml").hydra.launcher.n_jobs
+        for o in self.overrides:
+            key, _, value = o.lstrip("+~").partition("=")
+            if key == "hydra.launcher.n_jobs" and value.lstrip("-").isdigit():
+                n = int(value)
+        return max(1, os.cpu_count() or 1) if int(n) < 0 else max(1, int(n))
 
     def run(self, doc: dict, workdir: Path) -> None:
         if self.name is None:

@@ -2,6 +2,8 @@
 still an entry of its own with the bytes the stage's own function writes; the nodes that read
 them come after; a batch's nodes start a wave of their own and go to one part."""
 
+import os
+
 from pipeline import graph
 from pipeline.cache import Cache
 
@@ -91,3 +93,20 @@ def test_batched_nodes_form_their_own_wave_and_one_part():
     assert len(parts) == 2 and [{n.params["group"] for n in p} for p in parts] == [{"g"}, {"h"}]
     alone = graph.deal([n for n in pending if n.stage == "test_batch_src"], 4)
     assert [len(p) for p in alone] == [2, 2, 1, 1]  # six unbatched nodes (shared by both groups): round robin
+
+
+def test_a_wave_is_dealt_into_parts_per_joblib_worker_and_32_for_a_cluster():
+    # each part is one Hydra job, whose config Hydra composes twice: joblib gets a few parts per
+    # worker (hydra.launcher.n_jobs, from an override or conf/launcher/joblib.yaml), a cluster 32
+    from omegaconf import OmegaConf
+
+    from pipeline.paths import CONF_DIR
+
+    conf_jobs = OmegaConf.load(CONF_DIR / "launcher" / "joblib.yaml").hydra.launcher.n_jobs
+    assert graph.Launcher("joblib").n_parts == graph.PARTS_PER_WORKER * conf_jobs
+    assert graph.Launcher("joblib", ("hydra.launcher.n_jobs=5",)).n_parts == 5 * graph.PARTS_PER_WORKER
+    assert graph.Launcher("joblib", ("hydra.launcher.n_jobs=-1",)).n_parts == \
+        graph.PARTS_PER_WORKER * (os.cpu_count() or 1)
+    assert graph.Launcher("submitit_slurm").n_parts == 32
+    assert graph.Launcher("joblib", parts=3).n_parts == 3  # --parts wins
+    assert graph.Launcher().n_parts == 1  # in this process

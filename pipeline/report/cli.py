@@ -80,7 +80,8 @@ def report_parser(prog: str, description: str, budget: str | None, data: str,
                          f"file (.yaml; docs/reports.md, 'Your own budget'); with --render it is checked, not run "
                          f"(default {shown or budget})")
     ap.add_argument("--parts", type=int, default=None,
-                    help="with a launcher: how many jobs each wave is dealt into (default 32)")
+                    help="with a launcher: how many jobs each wave is dealt into (default: 4 per worker with "
+                         "joblib, 32 otherwise)")
     ap.add_argument("--render", action="store_true", help=f"only redraw the report from reports/{data}/")
     ap.add_argument("overrides", nargs="*", help="launcher=NAME and hydra.launcher.* overrides")
     return ap
