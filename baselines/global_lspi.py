@@ -80,6 +80,36 @@ def _kron_rows(G, U) -> np.ndarray:
     return (G[:, :, None] * U[:, None, :]).reshape(G.shape[0], -1)
 
 
+# Columns of a product are taken from a narrower product only in whole tiles of this many
+# columns, or in a product of the last columns that starts on a multiple of it: OpenBLAS gives
+# a column of a full tile the same bytes wherever the tile is, and the columns of the last,
+# partial tile other bytes (as the rows of lwlspi.weights.ROW_TILE)
+COL_TILE = 16
+
+
+def _policy_columns(F: int, B: int) -> np.ndarray:
+    """The columns of Psibar that depend on the policy: a*B + b for b >= 1 (q(u) without its 1)."""
+    return np.flatnonzero(np.arange(F) % B != 0)
+
+
+def _update_columns(C, Psi_t, Psi_next, cols) -> None:
+    """Columns `cols` of C = Psi_t @ Psi_next written in place, with the bytes of the whole product.
+
+    Those in whole tiles of COL_TILE columns are computed together in a product of a multiple
+    of COL_TILE columns (padded with a repeated column); the last columns (from the last multiple
+    of COL_TILE, and one tile before it) in a product of their own, which ends in the same
+    partial tile as the whole product."""
+    F = C.shape[1]
+    edge = COL_TILE * (F // COL_TILE)
+    inner = cols[cols < edge]
+    if inner.size:
+        sel = np.concatenate([inner, np.repeat(inner[:1], (-inner.size) % COL_TILE)])
+        C[:, inner] = (Psi_t @ Psi_next[:, sel])[:, : inner.size]
+    if edge < F and np.any(cols >= edge):
+        start = max(0, edge - COL_TILE)
+        C[:, edge:] = (Psi_t @ Psi_next[:, start:])[:, edge - start:]
+
+
 # ---------------------------------------------------------------------------------------
 # the estimator
 # ---------------------------------------------------------------------------------------
@@ -243,10 +273,16 @@ class GlobalLSPI(Params):
 
         u_next = np.clip(np.zeros((N, Q)), self.u_min_, self.u_max_)  # pi_0 = 0
         history, theta_old, converged = [], None, False
+        cross = None  # Psi^T Psibar; the columns of q(u)'s constant term never change
+        moving = _policy_columns(F, Psi.shape[1] // G.shape[1])
         for it in range(1, self.max_iter + 1):
             t0 = time.perf_counter()
             Psi_next = _kron_rows(G_next, u_quadratic(u_next)) * live[:, None]
-            A = A_phi - self.gamma * (Psi.T @ Psi_next)  # (9) A = Psi^T (Psi - gamma Psibar)
+            if cross is None:
+                cross = Psi.T @ Psi_next
+            else:
+                _update_columns(cross, Psi.T, Psi_next, moving)
+            A = A_phi - self.gamma * cross  # (9) A = Psi^T (Psi - gamma Psibar)
             theta = _solve_scaled(A, b, scale, self.ridge)
             rel = np.inf if theta_old is None else float(
                 np.linalg.norm(theta - theta_old) / max(np.linalg.norm(theta_old), 1e-300))

@@ -189,3 +189,33 @@ def test_policy_at_before_fit_is_not_fitted():
 
     with pytest.raises(NotFittedError, match=r"not fitted yet: call fit"):
         GlobalLSPI(**KW).policy_at(1)
+
+
+# ---- the policy's columns of Psi^T Psibar, recomputed alone: the bytes of the whole product --
+
+
+@pytest.mark.parametrize("F", [5, 16, 17, 31, 33, 45, 64, 65, 300, 627])
+@pytest.mark.parametrize("N", [400, 4001])
+def test_the_policys_columns_recomputed_alone_are_the_bytes_of_the_whole_product(F, N):
+    from baselines.global_lspi import _policy_columns, _update_columns
+
+    rng = np.random.default_rng(F * N)
+    Psi, old, new = (rng.normal(size=(N, F)) for _ in range(3))
+    B = 3  # q(u) = (1, u, u^2): every third column stays
+    cols = _policy_columns(F, B)
+    new[:, ::B] = old[:, ::B]
+    C = Psi.T @ old
+    _update_columns(C, Psi.T, new, cols)
+    np.testing.assert_array_equal(C, Psi.T @ new)
+
+
+def test_the_fit_with_the_policys_columns_alone_is_the_fit_with_the_whole_product(batch, monkeypatch):
+    import baselines.global_lspi as G
+
+    fast = GlobalLSPI(**dict(KW, max_iter=6)).fit(*batch)
+    monkeypatch.setattr(G, "_update_columns", lambda C, Psi_t, Psi_next, cols: C.__setitem__(
+        slice(None), Psi_t @ Psi_next))  # the whole product at every iteration, as before
+    whole = GlobalLSPI(**dict(KW, max_iter=6)).fit(*batch)
+    assert fast.n_iter_ == whole.n_iter_ >= 3
+    for a, b in zip(fast.history_, whole.history_, strict=True):
+        np.testing.assert_array_equal(a["theta"], b["theta"])
