@@ -64,9 +64,8 @@ def _limit_batch_key(params: dict) -> str:
 
 @batched("dp_limit", key=_limit_batch_key)
 def dp_limit_batch(params_list: list[dict], inputs_list: list[dict]) -> list:
-    """Several limits of one task and settings, one per require_success: one grid model and one
-    sparse product per backup for all (baselines.dp.limits_together), the bytes ``dp_limit``
-    writes for each."""
+    """Several limits of one task and settings, one per require_success: one grid model per level
+    for all (baselines.dp.limits_together), the bytes ``dp_limit`` writes for each."""
     from baselines.dp import limits_together
 
     first = params_list[0]
