@@ -47,7 +47,7 @@ from baselines._checks import (
 from lwlspi import DataValueError, NotFittedError
 from lwlspi.estimator import Params
 from lwlspi.improvement import box_minimise, clip_minimise
-from lwlspi.weights import normalised_weights
+from lwlspi.weights import ROW_TILE, normalised_weights, tail_start
 
 __all__ = ["GlobalLSPI", "u_quadratic", "y_monomials"]
 
@@ -80,11 +80,9 @@ def _kron_rows(G, U) -> np.ndarray:
     return (G[:, :, None] * U[:, None, :]).reshape(G.shape[0], -1)
 
 
-# Columns of a product are taken from a narrower product only in whole tiles of this many
-# columns, or in a product of the last columns that starts on a multiple of it: OpenBLAS gives
-# a column of a full tile the same bytes wherever the tile is, and the columns of the last,
-# partial tile other bytes (as the rows of lwlspi.weights.ROW_TILE)
-COL_TILE = 16
+# The columns of a product are tiled as its rows (lwlspi.weights.ROW_TILE): a column of a full
+# tile has the same bytes wherever the tile is, those of the last, partial tile other bytes
+COL_TILE = ROW_TILE
 
 
 def _policy_columns(F: int, B: int) -> np.ndarray:
@@ -93,21 +91,18 @@ def _policy_columns(F: int, B: int) -> np.ndarray:
 
 
 def _update_columns(C, Psi_t, Psi_next, cols) -> None:
-    """Columns `cols` of C = Psi_t @ Psi_next written in place, with the bytes of the whole product.
-
-    Those in whole tiles of COL_TILE columns are computed together in a product of a multiple
-    of COL_TILE columns (padded with a repeated column); the last columns (from the last multiple
-    of COL_TILE, and one tile before it) in a product of their own, which ends in the same
-    partial tile as the whole product."""
-    F = C.shape[1]
-    edge = COL_TILE * (F // COL_TILE)
-    inner = cols[cols < edge]
+    """Columns `cols` of C = Psi_t @ Psi_next written in place, with the bytes of the whole product:
+    the rule of ``lwlspi.weights.product_rows``, for columns. Those before the last columns'
+    product (``tail_start``) in one product of a multiple of COL_TILE columns (padded with a
+    repeated column); the last columns in a product of their own, which ends in the same partial
+    tile as the whole product."""
+    tail = tail_start(C.shape[1], COL_TILE)
+    inner = cols[cols < tail]
     if inner.size:
         sel = np.concatenate([inner, np.repeat(inner[:1], (-inner.size) % COL_TILE)])
         C[:, inner] = (Psi_t @ Psi_next[:, sel])[:, : inner.size]
-    if edge < F and np.any(cols >= edge):
-        start = max(0, edge - COL_TILE)
-        C[:, edge:] = (Psi_t @ Psi_next[:, start:])[:, edge - start:]
+    if np.any(cols >= tail):
+        C[:, tail:] = Psi_t @ Psi_next[:, tail:]
 
 
 # ---------------------------------------------------------------------------------------

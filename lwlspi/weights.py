@@ -20,6 +20,7 @@ __all__ = [
     "successor_product",
     "leading_columns",
     "blended_products",
+    "tail_start",
     "per_dimension",
     "allocate_centres",
     "allocate_centres_sequential",
@@ -125,9 +126,11 @@ def successor_weights(weights, y, y_next, W_y, centres, inv_sigma2, elements=BLO
 ROW_TILE = 16
 
 
-def _last_rows(n: int) -> int:
-    """Where the product of the last rows of an n-row product starts (0: the whole product)."""
-    return max(0, n - n % ROW_TILE - ROW_TILE)
+def tail_start(n: int, tile: int = ROW_TILE) -> int:
+    """Where the product of the last rows of an n-row product starts (0: the whole product): on
+    a multiple of `tile`, at least one tile before the end, so that it ends in the same partial
+    tile as the whole product."""
+    return max(0, n - n % tile - tile)
 
 
 def product_rows(W, B, rows) -> np.ndarray:
@@ -136,7 +139,7 @@ def product_rows(W, B, rows) -> np.ndarray:
     rows (padded with a repeated row), the others from the product of the last rows, which
     starts on a multiple of ROW_TILE and so is tiled as the whole product's end is."""
     rows = np.asarray(rows, dtype=np.intp)
-    tail = _last_rows(W.shape[0])
+    tail = tail_start(W.shape[0])
     if tail == 0:
         return (W @ B)[rows]
     out = np.empty((rows.size, B.shape[1]))
@@ -158,7 +161,7 @@ def successor_product(P, W_next, B, shared) -> np.ndarray:
     are tiled as OpenBLAS tiles them (``ROW_TILE``), the bytes of ``W_next @ B``."""
     n = P.shape[0]
     take = shared.copy()
-    take[max(0, _last_rows(n) - 1) :] = False  # rows i and i + 1 both before the last rows' product
+    take[max(0, tail_start(n) - 1) :] = False  # rows i and i + 1 both before the last rows' product
     out = np.empty_like(P)
     out[:-1] = P[1:]
     rest = np.flatnonzero(~take)
@@ -172,7 +175,7 @@ def leading_columns(P, W, B_left) -> np.ndarray:
     first m columns, which OpenBLAS computes with the same bytes in full tiles of rows, and
     the last rows (as ``product_rows`` tiles them) computed again."""
     n, m = P.shape[0], B_left.shape[1]
-    tail = _last_rows(n)
+    tail = tail_start(n)
     if tail == 0:
         return W @ B_left
     out = np.ascontiguousarray(P[:, :m])
