@@ -42,6 +42,7 @@ __all__ = [
     "FiniteHorizonDP",
     "NotSolvedError",
     "box_actions",
+    "check_limit",
     "limit_metrics",
     "limits_together",
     "solve_together",
@@ -269,6 +270,17 @@ def box_actions(u_min, u_max, n: int) -> np.ndarray:
 # ----------------------------------------------------------------------------
 
 
+def _discount(value) -> float:
+    """gamma per sample period as a float in (0, 1], else ValueError naming the value and the fix."""
+    number = value
+    if isinstance(number, (bool, np.bool_, str, bytes)) or not isinstance(number, (int, float, np.number)):
+        number = float("nan")
+    if not 0.0 < float(number) <= 1.0:
+        raise ValueError(f"discount must be in (0, 1], got {value!r}; fix: pass gamma per "
+                         f"sample period as a number (1.0 = the undiscounted metric)")
+    return float(number)
+
+
 class FiniteHorizonDP:
     """Finite-horizon backward value iteration on a state grid, with a known model.
 
@@ -313,12 +325,7 @@ class FiniteHorizonDP:
         if h is None or h < 1 or T % h:
             raise ValueError(f"hold must be a positive integer dividing horizon={T}, got {self.hold!r}; "
                              f"fix: pass a divisor of the horizon (1 = a decision every sample)")
-        discount = self.discount
-        if isinstance(discount, (bool, np.bool_, str, bytes)) or not isinstance(discount, (int, float, np.number)):
-            discount = float("nan")
-        if not 0.0 < float(discount) <= 1.0:
-            raise ValueError(f"discount must be in (0, 1], got {self.discount!r}; fix: pass gamma per "
-                             f"sample period as a number (1.0 = the undiscounted metric)")
+        discount = _discount(self.discount)
         axes = tuple(self.axes)
         P = int(self.system.n_state)
         if len(axes) != P:
@@ -672,6 +679,29 @@ def limit_metrics(system_name: str, refine: bool = True, discount: float = 1.0, 
                            level=level, min_levels=min_levels, verbose=verbose)[0]
 
 
+def check_limit(system_name: str, refine: bool = True, discount: float = 1.0, tol: float = 0.01,
+                level: int = 0, min_levels: int | None = None, require_success: bool = False) -> None:
+    """Refuse the arguments of ``limit_metrics`` that cannot run, before any work: ValueError
+    naming the value and the fix (what a budget's ``limits:`` are checked with, too)."""
+    if system_name not in TASKS:
+        raise ValueError(f"unknown task {system_name!r}; expected one of {sorted(TASKS)}")
+    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.number)) or not 0 < tol < 1:
+        raise ValueError(f"tol must be in (0, 1), got {tol!r}; fix: pass the relative change between "
+                         f"levels that ends the refinement, e.g. 0.01")
+    task = TASKS[system_name]
+    lv0 = _whole(level)
+    if lv0 is None or not 0 <= lv0 < task.n_levels:
+        raise ValueError(f"level must be a whole number in [0, {task.n_levels - 1}] for {system_name}, "
+                         f"got {level!r}; fix: pass an int grid level (0 = the coarsest)")
+    if min_levels is not None and _whole(min_levels) is None:
+        raise ValueError(f"min_levels must be a whole number of levels, got {min_levels!r}; fix: pass an "
+                         f"int (or null: the task's {task.min_levels})")
+    if require_success and not system_name.startswith("door"):
+        raise ValueError(f"require_success applies to the doors only, got {system_name!r}; fix: drop it, "
+                         f"or give a door task ({', '.join(t for t in sorted(TASKS) if t.startswith('door'))})")
+    _discount(discount)
+
+
 def limits_together(system_name: str, require_success: Sequence[bool], refine: bool = True,
                     discount: float = 1.0, tol: float = 0.01, level: int = 0,
                     min_levels: int | None = None, verbose: bool = False) -> list[dict]:
@@ -684,19 +714,10 @@ def limits_together(system_name: str, require_success: Sequence[bool], refine: b
     """
     import sims
 
-    if system_name not in TASKS:
-        raise ValueError(f"unknown task {system_name!r}; expected one of {sorted(TASKS)}")
-    if not 0 < tol < 1:
-        raise ValueError(f"tol must be in (0, 1), got {tol}")
-    task = TASKS[system_name]
-    lv0 = _whole(level)
-    if lv0 is None or not 0 <= lv0 < task.n_levels:
-        raise ValueError(f"level must be a whole number in [0, {task.n_levels - 1}] for {system_name}, "
-                         f"got {level!r}; fix: pass an int grid level (0 = the coarsest)")
-    level = lv0
+    for r in require_success:
+        check_limit(system_name, refine, discount, tol, level, min_levels, r)
+    task, level = TASKS[system_name], _whole(level)
     require_success = [bool(r) for r in require_success]
-    if any(require_success) and not system_name.startswith("door"):
-        raise ValueError(f"require_success applies to the doors only, got {system_name!r}")
     min_levels = task.min_levels if min_levels is None else int(min_levels)
     t_start = time.perf_counter()
     system = sims.make_system(system_name)

@@ -108,6 +108,19 @@ def test_bad_value(tmp_path, text, words):
     _refused(tmp_path, "reproduce", text, words)
 
 
+@pytest.mark.parametrize("limit,words", [
+    ("{name: p, task: pendulum, require_success: true}", ("limit p", "doors only", "fix: drop it")),
+    ("{name: d, task: door_pul}", ("limit d", "unknown task 'door_pul'", "door_pull")),
+    ("{name: d, task: door_pull, discount: 1.5}", ("limit d", "discount must be in (0, 1], got 1.5")),
+    ("{name: d, task: door_pull, levle: 1}", ("limit d", "unknown setting 'levle'", "level")),
+    ("{name: d, task: door_pull, tol: 0}", ("limit d", "tol must be in (0, 1), got 0")),
+    ("{name: d, task: door_pull, level: 7}", ("limit d", "level must be a whole number in [0, 2]")),
+])
+def test_a_limit_that_cannot_run_is_refused_when_loaded(tmp_path, limit, words):
+    # baselines.dp.check_limit, the check limit_metrics makes, told before any stage runs
+    _refused(tmp_path, "beyond", f"defaults: beyond_tiny\nlimits:\n  - {limit}\n", *words)
+
+
 def test_refused_before_anything_runs(tmp_path, capsys):
     budget = _file(tmp_path, RUNS + "  - {name: fig3, experiment: fig3, kind: pendulum}\n")
     assert R.main(["--budget", budget, "--out", str(tmp_path / "o")]) == 2

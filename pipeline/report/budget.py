@@ -170,6 +170,28 @@ def _check_beyond(spec: DictConfig, file: str) -> None:
     if not spec.gym.variants:
         raise BudgetError(f"{file}: gym.variants is empty; give at least one")
     _unique([str(v.name) for v in spec.limits or []], "limit", file)
+    for v in spec.limits or []:
+        _check_limit(v, file)
+
+
+def _check_limit(limit: DictConfig, file: str) -> None:
+    """A limit of a budget, as baselines.dp.check_limit refuses its arguments (told before any stage
+    runs, not by its stage after the others)."""
+    import inspect
+
+    from baselines.dp import check_limit
+
+    args = OmegaConf.to_container(limit)
+    name, task = args.pop("name", None), args.pop("task", None)
+    known = [p for p in inspect.signature(check_limit).parameters if p != "system_name"]
+    unknown = sorted(set(args) - set(known))
+    if unknown:
+        raise BudgetError(f"{file}: limit {name}: unknown setting {unknown[0]!r}; give some of "
+                          f"{', '.join(known)}, beside name and task")
+    try:
+        check_limit(str(task), **args)
+    except ValueError as e:
+        raise BudgetError(f"{file}: limit {name}: {e}") from None
 
 
 def _check_peers(spec: DictConfig, file: str) -> None:
