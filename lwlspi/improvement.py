@@ -175,11 +175,72 @@ def _faces_stacked(H, g, lo, hi, slack) -> np.ndarray:
 def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:
     """The face enumeration of ``box_minimise`` for 1 <= Q <= 3 (H symmetric): all faces at once
     on a few rows (``_faces_stacked``: a rollout's step), one face at a time on many (where the
-    arithmetic, not the number of numpy calls, is the cost: a fit's successors). The same bytes
-    either way (tests/test_lwlspi_determinism.py)."""
+    arithmetic, not the number of numpy calls, is the cost: a fit's successors), on columns at
+    Q = 2 (``_faces_2d``). The same bytes every way (tests/test_lwlspi_determinism.py)."""
     if g.shape[0] * 3 ** g.shape[1] <= _STACKED_CANDIDATES:
         return _faces_stacked(H, g, lo, hi, slack)
+    if g.shape[1] == 2:
+        return _faces_2d(H, g, lo, hi, slack)
     return _faces_one_by_one(H, g, lo, hi, slack)
+
+
+def _faces_2d(H, g, lo, hi, slack) -> np.ndarray:
+    """``_faces_one_by_one`` at Q = 2 written out on the (n,) columns of H and g: the same
+    candidates, values and ties, with no (n, f, f) stacks to gather and no einsum.
+
+    Every quantity is the one-face-at-a-time expression: a sum einsum forms over j starts from
+    the output's +0.0, so a two-term sum is (p + p') + 0.0 here (nonzero values as p + p', a
+    zero always +0.0); the free coordinate's rhs is -(g_F + H_FB u_B) with H_FB u_B such a sum,
+    and the interior's -(g + 0.0) (einsum over no fixed coordinate); the singularity test and
+    the Cramer solution are ``_solve_small``'s. q is only compared, so its zeros' signs do not
+    matter and it is taken as written."""
+    n = g.shape[0]
+    h00, h01, h10, h11 = (np.ascontiguousarray(H[:, i, j]) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    g0, g1 = np.ascontiguousarray(g[:, 0]), np.ascontiguousarray(g[:, 1])
+    lo0, lo1, hi0, hi1 = lo[0], lo[1], hi[0], hi[1]
+    in0, in1 = (lo[0] - slack[0], hi[0] + slack[0]), (lo[1] - slack[1], hi[1] + slack[1])
+
+    def q(u0, u1):  # blended_quadratic_value
+        return u0 * (0.5 * (h00 * u0 + h01 * u1) + g0) + u1 * (0.5 * (h10 * u0 + h11 * u1) + g1)
+
+    def edge(a, g_f, h_fb, u_b, bounds, box):  # one free coordinate: _solve_small with f = 1
+        r = -(g_f + (h_fb * u_b + 0.0))
+        ok = np.abs(a) > _DET_RTOL * np.sqrt(a * a)
+        x = (r + 0.0) / np.where(ok, a, 1.0)
+        ok &= (x >= bounds[0]) & (x <= bounds[1])
+        return np.clip(x[:, None], *box)[:, 0], ok
+
+    start = np.clip(np.zeros((n, 2)), lo, hi)
+    best_u0, best_u1 = start[:, 0], start[:, 1]
+    best_f = np.full(n, np.inf)
+
+    def consider(u0, u1, ok):
+        nonlocal best_u0, best_u1, best_f
+        f = q(u0, u1) if ok is None else np.where(ok, q(u0, u1), np.inf)
+        better = f < best_f
+        best_f = np.where(better, f, best_f)
+        best_u0, best_u1 = np.where(better, u0, best_u0), np.where(better, u1, best_u1)
+
+    # the interior: H u = -(g + 0), by Cramer's rule
+    r0, r1 = -(g0 + 0.0), -(g1 + 0.0)
+    det = h00 * h11 - h01 * h10
+    ok = np.abs(det) > _DET_RTOL * (np.sqrt(h00 * h00 + h01 * h01) * np.sqrt(h10 * h10 + h11 * h11))
+    safe = np.where(ok, det, 1.0)
+    x0 = ((h11 * r0 + (-h01) * r1) + 0.0) / safe
+    x1 = (((-h10) * r0 + h00 * r1) + 0.0) / safe
+    ok &= (x0 >= in0[0]) & (x0 <= in0[1]) & (x1 >= in1[0]) & (x1 <= in1[1])
+    inner = np.clip(np.stack([x0, x1], axis=1), lo, hi)
+    consider(inner[:, 0], inner[:, 1], ok)
+    # then the faces in the order of _faces(2): (0, 1) (0, 2) (1, 0) (1, 1) (1, 2) (2, 0) (2, 1) (2, 2)
+    for u1 in (lo1, hi1):
+        u0, ok = edge(h00, g0, h01, u1, in0, (lo[:1], hi[:1]))
+        consider(u0, u1, ok)
+    for u0 in (lo0, hi0):
+        u1, ok = edge(h11, g1, h10, u0, in1, (lo[1:], hi[1:]))
+        consider(u0, u1, ok)
+        consider(u0, lo1, None)
+        consider(u0, hi1, None)
+    return np.stack([best_u0, best_u1], axis=1)
 
 
 def _faces_one_by_one(H, g, lo, hi, slack) -> np.ndarray:

@@ -4,7 +4,7 @@ against the enumeration one face at a time, and reproducible model files."""
 import numpy as np
 import pytest
 
-from lwlspi.improvement import _faces_one_by_one, _faces_stacked, box_minimise
+from lwlspi.improvement import _faces_2d, _faces_one_by_one, _faces_stacked, box_minimise
 
 
 def test_one_dimensional_fast_path_equals_face_enumeration():
@@ -69,6 +69,32 @@ def test_stacked_faces_equal_the_faces_one_by_one(Q, n):
             loop_of_symmetrised = _faces_one_by_one(0.5 * (H + np.swapaxes(H, 1, 2)), g, lo, hi,
                                                     1e-12 * (hi - lo))
         assert public.tobytes() == loop_of_symmetrised.tobytes()
+
+
+@pytest.mark.parametrize("n", [1, 5, 64, 3001])
+@pytest.mark.parametrize("box", ["plain", "zero_lower", "zero_upper", "negative_zero"])
+def test_the_two_command_enumeration_on_columns_equals_the_faces_one_by_one(n, box):
+    """Q = 2 (the doors' forces) on the columns of H and g gives the bytes of one face at a time:
+    the same candidates, their zeros' signs included (a Cramer sum starts from einsum's +0.0, a
+    clip of the interior takes the (n, 2) path), and the same ties, with bounds at 0 and -0 and
+    zero, -0 and non-finite entries in H and g."""
+    rng = np.random.default_rng(n + 7 * len(box))
+    lo, hi = -rng.uniform(0.5, 5.0, 2), rng.uniform(0.5, 5.0, 2)
+    if box == "zero_lower":
+        lo[0] = 0.0
+    elif box == "zero_upper":
+        hi[1] = 0.0
+    elif box == "negative_zero":
+        lo[:] = -0.0
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        H, g = _hard_quadratics(rng, n, 2)
+        H[rng.random(n) < 0.2] = -0.0
+        g[rng.random(n) < 0.2] = -0.0
+        g[rng.random(n) < 0.1] = 0.0
+        columns = _faces_2d(H, g, lo, hi, 1e-12 * (hi - lo))
+        loop = _faces_one_by_one(H, g, lo, hi, 1e-12 * (hi - lo))
+    assert columns.shape == (n, 2) and columns.flags.c_contiguous
+    assert columns.tobytes() == loop.tobytes()
 
 
 def test_save_writes_the_same_bytes_for_the_same_fit(tmp_path):
