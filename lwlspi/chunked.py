@@ -389,13 +389,19 @@ class ChunkKernel:
         pol = theta if theta_pol is None else theta_pol
         return np.sum(sq), u_new, self.statistics(c, u_new, pol, W, Phi, W_next, blend_next)
 
-    def bellman_squares(self, c, thetas, tables):
-        """Sum over the chunk's selection rows of the squared Bellman residual of every theta."""
+    def bellman_squares(self, c, thetas, tables, weights=None):
+        """Sum over the chunk's selection rows of the squared Bellman residual of every theta.
+
+        weights : (hat w at y, hat w at y_next) of the chunk's rows, when the caller has them (the
+        in-memory pass: the same bytes, a row's weights depending on that row alone)."""
         model = self.model
         r = c.heldout if c.heldout is not None else c.s > 0
         y, y_next = c.y[r], c.y_next[r]
-        Wt = normalised_weights(y, self.centres, self.inv_sigma2)
-        Wn = successor_weights(normalised_weights, y, y_next, Wt, self.centres, self.inv_sigma2)
+        if weights is not None:
+            Wt, Wn = (w if r.all() else w[r] for w in weights)
+        else:
+            Wt = normalised_weights(y, self.centres, self.inv_sigma2)
+            Wn = successor_weights(normalised_weights, y, y_next, Wt, self.centres, self.inv_sigma2)
         Phi = quadratic_features(y, c.u[r])
         out = np.empty(len(thetas))
         for i, (theta, table) in enumerate(zip(thetas, tables, strict=True)):

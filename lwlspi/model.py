@@ -1466,11 +1466,12 @@ class _InMemoryLSTD:
 
     def bellman_residuals(self, thetas) -> list[float]:
         """The selection score of every theta on the held-out rows (or on all rows with weight):
-        the chunked pass's ``ChunkKernel.bellman_squares``, with all the data as one chunk."""
+        the chunked pass's ``ChunkKernel.bellman_squares``, with all the data as one chunk and
+        this pass's hat w at y and at the successors (not computed again)."""
         model, d = self.model, self.data
         kernel = ChunkKernel(model, model.centres_, d.n_obs, d.n_act)
         tables = [model._derivative_table(t) for t in thetas]
-        ssq, count = kernel.bellman_squares(d, thetas, tables)
+        ssq, count = kernel.bellman_squares(d, thetas, tables, (self.W_pred, self.W_next))
         return [float(v) for v in np.sqrt(ssq / count)]
 
 

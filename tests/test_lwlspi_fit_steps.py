@@ -202,3 +202,25 @@ def test_a_model_file_from_before_the_new_switches_loads(tmp_path, data):
     old = LWLSPI.load(tmp_path / "old.npz")
     assert (old.on_divergence, old.max_memory, old.n_jobs) == ("fallback", "2GB", 1)
     np.testing.assert_array_equal(old.policy(data[0]), m.policy(data[0]))
+
+
+@pytest.mark.parametrize("name", ["select_iterate=heldout", "select_iterate=train"])
+def test_the_selection_scores_reuse_the_fits_weights_with_the_bytes_of_computing_them(data, name, monkeypatch):
+    """The in-memory pass scores the iterates with its own hat w at y and at the successors;
+    scoring with weights computed again from the rows (as a chunk of the chunked pass does)
+    gives the same bytes: every number of the fit, the selected iterate and the scores."""
+    import lwlspi.chunked as ch
+
+    reused = fit(data, **CONFIGS[name])
+    real = ch.ChunkKernel.bellman_squares
+    calls = []
+
+    def recompute(self, c, thetas, tables, weights=None):
+        calls.append(weights is not None)
+        return real(self, c, thetas, tables)
+
+    monkeypatch.setattr(ch.ChunkKernel, "bellman_squares", recompute)
+    recomputed = fit(data, **CONFIGS[name])
+    assert calls == [True]
+    assert fingerprint(reused) == fingerprint(recomputed)
+    assert len({h["bellman_residual"] for h in reused.history_}) > 1
