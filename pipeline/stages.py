@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from lwlspi.weights import BLOCK_ELEMENTS
 from pipeline.graph import batched, stage
 from pipeline.params import make_model, seed_doc, seed_from_doc
 
@@ -182,11 +183,13 @@ def fit(params: dict, inputs: dict, out: Path) -> list[str]:
     return [POLICY, FIT_INFO]
 
 
-def data_support(model, y, elements: int = 1 << 20) -> np.ndarray:
+def data_support(model, y, elements: int = BLOCK_ELEMENTS) -> np.ndarray:
     """sum_n hat w_k(y_n) for every model (K,), in blocks of about `elements` weights: memory
     bounded in N (the whole (N, K) array was 3 GB at 3e5 rows and 1319 models, past any
-    max_memory). The rows are added in order, as ``model.weights(y).sum(axis=0)`` adds them
-    (numpy sums the rows of a C-ordered array one after another), so the bytes are the same."""
+    max_memory), and by default blocks that stay in cache, as the fit's own weights are made
+    (``lwlspi.weights.in_blocks``; blocks of 2^20 took 1.6 times as long). The rows are added
+    in order, as ``model.weights(y).sum(axis=0)`` adds them (numpy sums the rows of a C-ordered
+    array one after another), so the bytes are the same."""
     step = max(1, elements // model.centres_.shape[0])
     support = model.weights(y[:step]).sum(axis=0)
     for a in range(step, y.shape[0], step):
