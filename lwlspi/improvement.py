@@ -115,6 +115,9 @@ def _bounds(value, Q: int, name: str) -> np.ndarray:
 # 2.6x as fast at Q = 2 on 20 rows, 1.6x on 1000, slower from about 2500 (the copies of the
 # stacked arrays); at Q = 3, 4.6x on 20 rows, 1.4x on 400, slower from about 1000
 _STACKED_CANDIDATES = 1 << 14
+# Rows from which Q = 2 takes the columns (_faces_2d): as fast as stacking at about 160 rows,
+# 0.8x its time at 320 and 0.3x at 1800; about 1.15x on 10-40 rows (a single rollout's starts)
+_COLUMN_ROWS = 160
 
 
 @functools.cache
@@ -177,10 +180,11 @@ def _box_minimise_faces(H, g, lo, hi, slack) -> np.ndarray:
     on a few rows (``_faces_stacked``: a rollout's step), one face at a time on many (where the
     arithmetic, not the number of numpy calls, is the cost: a fit's successors), on columns at
     Q = 2 (``_faces_2d``). The same bytes every way (tests/test_lwlspi_determinism.py)."""
-    if g.shape[0] * 3 ** g.shape[1] <= _STACKED_CANDIDATES:
-        return _faces_stacked(H, g, lo, hi, slack)
-    if g.shape[1] == 2:
+    n, Q = g.shape
+    if Q == 2 and n >= _COLUMN_ROWS:
         return _faces_2d(H, g, lo, hi, slack)
+    if n * 3**Q <= _STACKED_CANDIDATES:
+        return _faces_stacked(H, g, lo, hi, slack)
     return _faces_one_by_one(H, g, lo, hi, slack)
 
 

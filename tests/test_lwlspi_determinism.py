@@ -44,7 +44,7 @@ def _hard_quadratics(rng, n, Q):
 
 
 @pytest.mark.parametrize("Q", [1, 2, 3])
-@pytest.mark.parametrize("n", [0, 1, 2, 5, 64, 3001])
+@pytest.mark.parametrize("n", [0, 1, 2, 5, 64, 200, 3001])
 def test_stacked_faces_equal_the_faces_one_by_one(Q, n):
     """The stacked enumeration (a rollout's few rows) gives the bytes of one face at a time (a
     fit's many rows), signs of zero included, on every kind of quadratic and box, and box_minimise
