@@ -8,8 +8,9 @@ chunks can run on threads (``n_jobs``); the partial sums are always added in chu
 whatever finished first, so the result does not depend on ``n_jobs``. What is kept between
 iterations is O(K M^2) plus the commands at the successors, (N, Q).
 
-The weights hat w at y and at ybar of the first chunks are kept between passes, as many as
-``cache_bytes`` (half the budget) holds; the others' are recomputed at every pass (the
+The weights hat w at y and at ybar of the first chunks are kept between passes (with which
+rows' successors are the next rows, one bool a row), as many as ``cache_bytes`` (half the
+budget) holds; the others' are recomputed at every pass (the
 in-memory path keeps three (N, K) arrays instead), or, with ``spill_dir`` (by default "auto": the
 system's temp folder, where it is on a disk with room), written once to an unnamed temporary
 file there and read back at every pass (the same bytes). One pass per iteration: it gives the TD error of the new theta, the improved
@@ -52,7 +53,12 @@ from .weights import (
 __all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "chunk_threads", "file_system_type",
            "auto_spill_folder"]
 
-_CHUNK_ELEMENTS = 1 << 19  # K x rows of one chunk's weight matrix: 4 MB
+# K x rows of one chunk's weight matrix: 8 MB. Each numpy call of a chunk's pass gives up the
+# GIL and takes it back (about 80 times a chunk), which costs a thread waiting for the other; with
+# chunks of 2^20 weights rather than 2^19, half as many per row: measured (2 cores, 10^6 samples,
+# 45 models, passes of each size interleaved in one fit) 4-8 % faster with 2 threads, and 1-2 %
+# with 1 (docs/lwlspi.md, "Memory and cores")
+_CHUNK_ELEMENTS = 1 << 20
 # With threads, the weights are computed (weights.in_blocks) in larger blocks: a quarter of the
 # numpy calls, so less time holding the GIL (the threads' limit; measured faster on 2 workers,
 # slower on 1)
@@ -146,7 +152,7 @@ def _row_bytes(K, M) -> int:
 
 def chunk_rows(budget, K, M) -> int:
     """Rows per chunk: two chunks' working set within half the budget (the other half keeps
-    weights between passes, ``cache_bytes``), at most about 4 MB of weights."""
+    weights between passes, ``cache_bytes``), at most about 8 MB of weights."""
     return int(max(1, min(budget // (4 * _row_bytes(K, M)), max(256, _CHUNK_ELEMENTS // max(K, 1)))))
 
 
@@ -236,18 +242,23 @@ def _open_spill(spill_dir, N, K, nbytes) -> _Spill | None:
 
 
 class _SpilledChunk:
-    """The chunk cache of rows a:e (``Transitions.cache``) on a ``_Spill``: ``at in``, get, set."""
+    """The chunk cache of rows a:e (``Transitions.cache``) on a ``_Spill``: ``at in``, get, set.
+    The weights ("y", "y_next") go to the file; the successor rows ("shared", n bools) stay in
+    memory."""
 
     def __init__(self, spill, a, e):
         self.spill, self.a, self.e, self.written = spill, a, e, set()
+        self.memory = {}
 
     def _offset(self, at) -> int:
         return 8 * self.spill.K * (self.a + (self.spill.N if at == "y_next" else 0))
 
     def __contains__(self, at) -> bool:
-        return at in self.written
+        return at in self.written or at in self.memory
 
     def __getitem__(self, at) -> np.ndarray:
+        if at in self.memory:
+            return self.memory[at]
         # mapped, not copied: the pages come straight from the page cache, and they are unmapped
         # (out of the resident set) when the array is dropped
         offset, shape = self._offset(at), (self.e - self.a, self.spill.K)
@@ -259,6 +270,9 @@ class _SpilledChunk:
                              offset=offset - start).reshape(shape)
 
     def __setitem__(self, at, w) -> None:
+        if at not in ("y", "y_next"):
+            self.memory[at] = w
+            return
         spill = self.spill
         if spill.failed:
             return
@@ -313,6 +327,17 @@ class ChunkKernel:
             cache[at] = w
         return w
 
+    def successors(self, c) -> np.ndarray:
+        """``successor_rows(c.y, c.y_next)``, from the chunk's cache when it has one (filled on
+        first use): it does not depend on the policy, and it was a twentieth of a pass."""
+        cache = c.cache
+        if cache is not None and "shared" in cache:
+            return cache["shared"]
+        shared = successor_rows(c.y, c.y_next)
+        if cache is not None:
+            cache["shared"] = shared
+        return shared
+
     def data_weights(self, c):
         """W (K, n): the weights of (13) (hat w, or w with normalise_weights=False) times s."""
         if self.model.normalise_weights:
@@ -359,7 +384,7 @@ class ChunkKernel:
         """s delta^2 of the TD error (6) of theta under the commands u, and what it was computed
         from: (s delta^2 (n,), blended table at the successors (n, M + .), hat w at the data
         (n, K), hat w at the successors (n, K), Phi (n, M))."""
-        shared = successor_rows(c.y, c.y_next)
+        shared = self.successors(c)
         W_pred = self.hat_w(c, "y")
         W_next = self.hat_w(c, "y_next", W_pred, shared)
         blended, theta_at = blended_products(W_pred, W_next, theta, table, shared)
@@ -433,7 +458,7 @@ class ChunkedLSTD:
         # the first chunks keep their hat w at y and at ybar between passes, within cache_bytes
         n_cached = 0
         if cache_bytes and model.normalise_weights:
-            n_cached = min(int(cache_bytes // (16 * rows * K)), -(-data.N // rows))
+            n_cached = min(int(cache_bytes // ((16 * K + 1) * rows)), -(-data.N // rows))
         self.caches = [{} for _ in range(n_cached)]
         self.spill, self._spilled = None, []  # the other chunks' weights in a file, if spill_dir
         if spill_dir is not None and model.normalise_weights and n_cached * rows < data.N:

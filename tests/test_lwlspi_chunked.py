@@ -105,7 +105,7 @@ def test_sizes_and_budgets():
             parse_bytes(bad)
     M = n_features(2, 1)
     rows = chunk_rows(parse_bytes("2GB"), 200, M)
-    assert 256 <= rows and rows * 200 <= 2**19 + 256 * 200   # about 4 MB of weights per chunk
+    assert 256 <= rows and rows * 200 <= 2**20 + 256 * 200   # about 8 MB of weights per chunk
     assert chunk_rows(100_000, 200, M) * 2 * 8 * 6 * 200 <= 100_000  # two chunks within the budget
     # threads: their chunks' working sets within the other half of the budget (it was passed by
     # half again with n_jobs=2 at small budgets); at the default, n_jobs as asked
@@ -253,6 +253,24 @@ def test_weights_kept_between_passes_change_nothing(data, n_jobs):
             m.fit(*data[:4], terminal=data[4], sample_weight=data[5])
     assert kept.theta_.tobytes() == some.theta_.tobytes() == none.theta_.tobytes()
     assert [h["td_rms"] for h in kept.history_] == [h["td_rms"] for h in none.history_]
+
+
+@pytest.mark.parametrize("spill", [False, True])
+def test_the_successor_rows_are_found_once_per_chunk_where_its_weights_are_kept(data, tmp_path, spill, monkeypatch):
+    """Which rows' successors are the next rows does not depend on the policy: a chunk whose weights
+    are kept (in memory, or on the spill file) keeps it too, and every later pass reads it."""
+    import lwlspi.chunked as ch
+
+    found, real = [], ch.successor_rows
+    monkeypatch.setattr(ch, "successor_rows", lambda y, y_next: found.append(y.shape[0]) or real(y, y_next))
+    budget = 40_000 if spill else "1GB"  # a few chunks in memory and the rest spilled, or all in memory
+    m = make_model(max_memory=budget, max_iter=5, spill_dir=tmp_path if spill else None)
+    m._chunk_rows = 40
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m.fit(*data[:4], terminal=data[4], sample_weight=data[5])
+    N = data[0].shape[0]
+    assert m.n_iter_ == 5 and found == [min(40, N - a) for a in range(0, N, 40)]  # once per chunk
 
 
 @pytest.mark.parametrize("n_jobs", [1, 2])
