@@ -50,8 +50,8 @@ from .weights import (
     successor_weights,
 )
 
-__all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "chunk_threads", "file_system_type",
-           "auto_spill_folder"]
+__all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "even_chunks", "chunk_threads",
+           "file_system_type", "auto_spill_folder"]
 
 # K x rows of one chunk's weight matrix: 8 MB. Each numpy call of a chunk's pass gives up the
 # GIL and takes it back (about 80 times a chunk), which costs a thread waiting for the other; with
@@ -154,6 +154,21 @@ def chunk_rows(budget, K, M) -> int:
     """Rows per chunk: two chunks' working set within half the budget (the other half keeps
     weights between passes, ``cache_bytes``), at most about 8 MB of weights."""
     return int(max(1, min(budget // (4 * _row_bytes(K, M)), max(256, _CHUNK_ELEMENTS // max(K, 1)))))
+
+
+def even_chunks(N, rows) -> int:
+    """Rows per chunk for N rows in chunks of at most `rows`: ceil(N / n) for n, the number of
+    such chunks, rounded up to even when it is more than one. The chunks are then of nearly
+    equal size, and an even number of them wherever a chunk has at least as many rows as there
+    are chunks (at the default budget and K = 45, any N up to 5 10^8), so that two threads end a
+    pass together: at N = 10^6 and K = 45, 43
+    chunks of 23301 rows left one thread the 43rd alone, 44 of 22728 do not. N alone decides,
+    so every n_jobs gives the same chunks and the same bytes."""
+    rows = max(int(rows), 1)
+    n = -(-N // rows)
+    if n <= 1:
+        return rows
+    return -(-N // (n + n % 2))
 
 
 def chunk_threads(budget, rows, K, M, n_jobs) -> int:

@@ -30,6 +30,7 @@ from .chunked import (
     ChunkKernel,
     chunk_rows,
     chunk_threads,
+    even_chunks,
     in_memory_bytes,
     parse_bytes,
 )
@@ -644,7 +645,7 @@ class LWLSPI(Params):
         if rows is None and (budget is None or self.accumulation == "einsum"
                              or in_memory_bytes(N, K, M) <= budget):
             return _InMemoryLSTD(self, data, centres)
-        return self._chunked(data, centres, rows or chunk_rows(budget, K, M), budget)
+        return self._chunked(data, centres, rows or even_chunks(N, chunk_rows(budget, K, M)), budget)
 
     def _chunked(self, data, centres, rows, budget) -> ChunkedLSTD:
         """The chunked pass: `rows` per chunk, n_jobs threads, half the budget for kept weights."""

@@ -119,6 +119,23 @@ def test_sizes_and_budgets():
     assert chunk_threads(parse_bytes("2GB"), rows, 200, M, 4) == 4 and chunk_threads(None, 10, 200, M, 3) == 3
 
 
+def test_the_chunks_are_even_in_number_and_nearly_equal_in_size():
+    """Two threads end a pass together: an even number of chunks, the last one nearly full, at
+    most `rows` each; one chunk where the rows fit in one (the in-memory bytes stay put)."""
+    from lwlspi.chunked import even_chunks
+
+    assert even_chunks(10**6, 23301) == 22728 and even_chunks(10**7, 23301) == 23256
+    for rows in (1, 3, 50, 256, 23301):
+        for N in list(range(1, 3000)) + [10**5 + 1, 10**6, 10**7 + 3]:
+            r = even_chunks(N, rows)
+            n, wanted = -(-N // r), -(-N // rows)
+            assert 1 <= r <= rows
+            if wanted == 1:
+                assert r == rows
+            elif wanted + wanted % 2 <= r:
+                assert n == wanted + wanted % 2 and N - (n - 1) * r >= r - n
+
+
 def as_chunks(data, sizes):
     """The data cut into consecutive chunks of the given sizes (the last takes the rest)."""
     y, u, yn, j, terminal, weight = data
