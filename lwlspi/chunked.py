@@ -63,6 +63,12 @@ _CHUNK_ELEMENTS = 1 << 20
 # numpy calls, so less time holding the GIL (the threads' limit; measured faster on 2 workers,
 # slower on 1)
 _BLOCK_ELEMENTS_THREADS = 1 << 18
+# Outer products of a chunk's weighted sums (lstd.weighted_outer) are formed and multiplied in
+# blocks of about this many values (2 MB), not the in-memory pass's 32768 rows: a block then stays
+# in cache for its matrix product rather than being written to memory and read back (at 10^6
+# samples and 45 models, a pass 7 % faster with 1 thread and 8 % with 2). A different order of
+# summation from the in-memory pass, which only a fit of more than one chunk takes.
+_OUTER_ELEMENTS = 1 << 18
 
 
 # The interpreter's switch interval while chunks run on threads (Python's default is 5 ms): a
@@ -342,6 +348,12 @@ class ChunkKernel:
             cache[at] = w
         return w
 
+    @staticmethod
+    def outer(W, P, Pcols) -> np.ndarray:
+        """``weighted_outer`` in blocks of about _OUTER_ELEMENTS products (a fixed order of
+        summation: the same bytes whatever the chunk's neighbours or n_jobs)."""
+        return weighted_outer(W, P, Pcols, block=max(256, _OUTER_ELEMENTS // (P.shape[1] * Pcols.shape[1])))
+
     def successors(self, c) -> np.ndarray:
         """``successor_rows(c.y, c.y_next)``, from the chunk's cache when it has one (filled on
         first use): it does not depend on the policy, and it was a twentieth of a pass."""
@@ -370,9 +382,9 @@ class ChunkKernel:
         W = self.data_weights(c)
         Phi = quadratic_features(c.y, c.u)
         fixed = quadratic_features(c.y_next, np.zeros((c.y.shape[0], self.Q)))[:, self.y_cols]
-        return (weighted_outer(W, Phi, Phi),                         # A^phi_k = Phi^T W_k Phi
+        return (self.outer(W, Phi, Phi),                              # A^phi_k = Phi^T W_k Phi
                 W @ (Phi * c.j[:, None]),                              # b_k = Phi^T W_k j
-                weighted_outer(W, Phi, fixed * c.live[:, None]),      # y-only columns of phibar
+                self.outer(W, Phi, fixed * c.live[:, None]),          # y-only columns of phibar
                 W.sum(axis=1), np.sum(c.s))
 
     def statistics(self, c, u, theta_old, W=None, Phi=None, W_next=None, blend_next=None):
@@ -393,7 +405,7 @@ class ChunkKernel:
                     blend_next = W_next @ theta_old
                 q_next = np.einsum("nm,nm->n", Phi_next, blend_next)
             return (W @ (Phi * (c.j + model.gamma * c.live * q_next)[:, None]),)
-        return (weighted_outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
+        return (self.outer(W, Phi, Phi_next[:, self.u_cols] * c.live[:, None]),)
 
     def td_squares(self, c, u, theta, table):
         """s delta^2 of the TD error (6) of theta under the commands u, and what it was computed

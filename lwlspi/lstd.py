@@ -20,19 +20,21 @@ __all__ = ["LSTDAccumulator", "ScaledSystems", "accumulate_einsum", "rank_defici
 _CHUNK = 32768  # rows per outer-product block (bounds the memory of the (N, M*M) product)
 
 
-def weighted_outer(W, P, Pcols, P_t=None) -> np.ndarray:
+def weighted_outer(W, P, Pcols, P_t=None, block=_CHUNK) -> np.ndarray:
     """sum_n W[k, n] P[n, :, None] Pcols[n, None, :] for all k: (K,N), (N,M), (N,C) -> (K, M, C).
 
     P_t : P.T as a C-contiguous (M, N) array, when the caller keeps one (else made here, a copy
-    unless P is column-major)."""
+    unless P is column-major). block : rows per block of outer products, each one matrix
+    product added to the sum (so the block sets the order of summation: the default is the
+    in-memory pass's, whose bytes the committed results are)."""
     K, N = W.shape
     M, C = P.shape[1], Pcols.shape[1]
     out = np.zeros((K, M * C))
     if K == 1:
         # one model: BLAS takes the (1, rows) weights as a matrix-vector product, whose order of
         # summation depends on the layout of the products: keep them sample-major, (rows, M C)
-        for s in range(0, N, _CHUNK):
-            e = min(s + _CHUNK, N)
+        for s in range(0, N, block):
+            e = min(s + block, N)
             out += W[:, s:e] @ (P[s:e, :, None] * Pcols[s:e, None, :]).reshape(e - s, M * C)
         return out.reshape(K, M, C)
     # K > 1: the products are formed feature-major, (M, C, rows): rows of contiguous multiplies,
@@ -42,10 +44,10 @@ def weighted_outer(W, P, Pcols, P_t=None) -> np.ndarray:
     # fifth faster.
     P_t = np.ascontiguousarray(P.T) if P_t is None else P_t
     Pcols_t = np.ascontiguousarray(Pcols.T)
-    block = np.empty((M, C, min(N, _CHUNK)))
-    for s in range(0, N, _CHUNK):
-        e = min(s + _CHUNK, N)
-        outer = block[:, :, : e - s]
+    products = np.empty((M, C, min(N, block)))
+    for s in range(0, N, block):
+        e = min(s + block, N)
+        outer = products[:, :, : e - s]
         np.multiply(P_t[:, None, s:e], Pcols_t[None, :, s:e], out=outer)
         out += W[:, s:e] @ outer.reshape(M * C, e - s).T
     return out.reshape(K, M, C)

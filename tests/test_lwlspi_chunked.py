@@ -59,6 +59,21 @@ def test_chunked_equals_in_memory_to_1e_10(data, name, rows):
     np.testing.assert_allclose(got.policy(y), ref.policy(y), rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("name", ["default", "blended, damping"])
+def test_chunks_of_several_outer_product_blocks_agree_to_1e_10(name):
+    """A chunk's weighted outer products are summed in blocks of about 2^18 values
+    (ChunkKernel.outer: 2621 rows for A^phi at M = 10, 6553 for the u-columns), the in-memory
+    pass's in blocks of 32768 rows: chunks of 8000 rows, several blocks each, agree to 1e-10."""
+    big = weighted_transitions(9, n_episodes=80, n_steps=200)  # 16000 rows
+    kw = dict(CONVERGING[name], tol=1e-9, max_iter=60)
+    ref = fit(big, **kw, max_memory=None)
+    got = fit(big, rows=8000, **kw)
+    assert ref.converged_ and got.converged_ and got.n_iter_ == ref.n_iter_
+    scale = np.abs(ref.theta_).max()
+    np.testing.assert_allclose(got.theta_, ref.theta_, rtol=1e-10, atol=1e-10 * scale)
+    assert not np.array_equal(got.theta_, ref.theta_)  # another order of summation, not the same path
+
+
 @pytest.mark.parametrize("kw", [{}, dict(evaluation="blended", max_iter=6),
                                 dict(evaluation="blended", damping=0.5, max_iter=6), dict(select_iterate="train")])
 def test_every_n_jobs_gives_the_same_bytes(data, kw):

@@ -200,12 +200,14 @@ def test_dependent_features_give_the_same_policy_from_two_formations_of_A(case, 
 @pytest.mark.parametrize("K", [1, 13])
 @pytest.mark.parametrize("layout", ["rows", "transposed view"])
 @pytest.mark.parametrize("orders", ["CC", "FF", "CF", "FC"])
-def test_weighted_outer_gives_the_bytes_of_the_sample_major_products(N, M, C, K, layout, orders):
+@pytest.mark.parametrize("block", [None, 1000])
+def test_weighted_outer_gives_the_bytes_of_the_sample_major_products(N, M, C, K, layout, orders, block):
     # weighted_outer forms its products feature-major (M, C, rows), for speed; the committed
     # results were computed from the sample-major products P[n, :, None] * Pcols[n, None, :]
     # in the same blocks of rows, and must not move by a bit, for one model (a matrix-vector
     # product in BLAS) or many, and features in either memory order (quadratic_features gives
-    # column-major ones; a column selection of them is row-major)
+    # column-major ones; a column selection of them is row-major), in blocks of the in-memory
+    # pass's rows (block None) or of the chunked pass's (ChunkKernel.outer)
     from lwlspi import lstd
 
     rng = np.random.default_rng(N + 100 * M + C + 7 * K)
@@ -213,15 +215,17 @@ def test_weighted_outer_gives_the_bytes_of_the_sample_major_products(N, M, C, K,
     W[:, ::7] *= 1e-30  # weights far from a centre
     P = np.asarray(rng.normal(size=(N, M)), order=orders[0])
     Pcols = np.asarray(rng.normal(size=(N, C)) * 1e3, order=orders[1])
+    rows = lstd._CHUNK if block is None else block
+    kw = {} if block is None else {"block": block}
     want = np.zeros((K, M * C))
-    for s in range(0, N, lstd._CHUNK):
-        e = min(s + lstd._CHUNK, N)
+    for s in range(0, N, rows):
+        e = min(s + rows, N)
         want += W[:, s:e] @ (P[s:e, :, None] * Pcols[s:e, None, :]).reshape(e - s, M * C)
-    got = lstd.weighted_outer(W, P, Pcols)
+    got = lstd.weighted_outer(W, P, Pcols, **kw)
     assert got.shape == (K, M, C)
     np.testing.assert_array_equal(got, want.reshape(K, M, C))
     # the caller's feature-major copy of P (LSTDAccumulator keeps one) changes nothing
-    np.testing.assert_array_equal(lstd.weighted_outer(W, P, Pcols, np.ascontiguousarray(P.T)), got)
+    np.testing.assert_array_equal(lstd.weighted_outer(W, P, Pcols, np.ascontiguousarray(P.T), **kw), got)
     np.testing.assert_allclose(got, np.einsum("kn,ni,nj->kij", W, P, Pcols), rtol=1e-9,
                                atol=1e-9 * np.abs(got).max())
 
