@@ -512,6 +512,46 @@ def test_threads_shorten_the_switch_interval_only_while_they_run(data, monkeypat
     assert sys.getswitchinterval() == before
 
 
+@pytest.mark.parametrize("fails", [None, "setup", "improve"])
+def test_the_passes_of_a_fit_share_one_pool_of_threads_stopped_with_blas_restored_after(data, monkeypatch, fails):
+    """n_jobs = 2: every pass of a fit runs on the same two threads, with BLAS at one thread; after
+    the fit, or a fit that raised in its first pass or a later one, the threads are gone and BLAS
+    has its threads back."""
+    import threading
+
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import lwlspi.chunked as ch
+
+    names, blas = set(), []
+
+    def spied(name):
+        real = getattr(ch.ChunkKernel, name)
+
+        def spy(self, *a, **k):
+            names.add(threading.current_thread().name)
+            blas.append({lib["num_threads"] for lib in threadpool_info()})
+            if name == fails:
+                raise ZeroDivisionError
+            return real(self, *a, **k)
+        return spy
+
+    for name in ("setup", "improve"):
+        monkeypatch.setattr(ch.ChunkKernel, name, spied(name))
+    threads = set(threading.enumerate())
+    with threadpool_limits(limits=2):
+        want = [lib["num_threads"] for lib in threadpool_info()]
+        if fails:
+            with pytest.raises(ZeroDivisionError):
+                fit(data, rows=64, max_memory="1GB", n_jobs=2, max_iter=4)
+        else:
+            fit(data, rows=64, max_memory="1GB", n_jobs=2, max_iter=4)
+        assert [lib["num_threads"] for lib in threadpool_info()] == want
+    assert len(names) == 2 and threading.current_thread().name not in names
+    assert blas and all(seen == {1} for seen in blas)
+    assert set(threading.enumerate()) <= threads  # joined at the end of the fit
+
+
 def test_unit_sample_weights_use_the_weights_as_they_are():
     # without sample weights (s = 1 everywhere) the data weights are hat w itself, not a product
     # written for every chunk at every pass: the same bytes, as x * 1.0 is x
