@@ -613,16 +613,19 @@ class ChunkedLSTD:
         return float(np.sqrt(ssq / self.s_sum))
 
     def td_models(self) -> np.ndarray:
-        """After a non-finite TD error: the models nearest (largest hat w) to the bad samples."""
+        """After a non-finite TD error: the models nearest (largest hat w) to the bad samples (one
+        pass that keeps two numbers a row, so it stays within the budget)."""
         theta, table = self._pending
-        sq, Wp = [], []
+
+        def nearest(k, c, u):  # s delta^2 and each row's largest hat w: O(n) kept, not (n, K)
+            with np.errstate(over="ignore", invalid="ignore"):  # in the thread that computes
+                sq, _, w, _, _ = k.td_squares(c, u, theta, table)
+            return sq, np.argmax(w, axis=1)
+
+        sq, near = zip(*(part for _, _, part in self._map(nearest, self.u_next)), strict=True)
         with np.errstate(over="ignore", invalid="ignore"):
-            for _, _, (s, _, w, _, _) in self._map(lambda k, c, u: k.td_squares(c, u, theta, table),
-                                                   self.u_next):
-                sq.append(s)
-                Wp.append(w)
             bad = td_bad_rows(np.concatenate(sq))
-        return np.unique(np.argmax(np.concatenate(Wp)[bad], axis=1))
+        return np.unique(np.concatenate(near)[bad])
 
     def bellman_residuals(self, thetas) -> list[float]:
         """The selection score of every theta: the RMS Bellman residual over the selection rows,

@@ -199,3 +199,22 @@ def test_the_issue_s_balancing_task_diverges_safely():
     assert np.isfinite([h["td_rms"] for h in m.history_]).all()
     assert np.median([h["relative_change"] for h in m.history_[50:]]) > 1.0  # geometric growth
     assert np.all(np.isfinite(m.policy(y))) and np.all(np.isfinite(m.policy(yn)))
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_the_chunked_pass_names_the_models_of_a_diverging_td_error_as_the_in_memory_one(n_jobs):
+    """The chunked pass finds the models nearest the samples whose TD error overflowed from each
+    chunk's s delta^2 and largest hat w (two numbers a row, not the (N, K) weights): the same
+    iteration and models as in memory, and no overflow warning from the threads."""
+    data = expanding(n=600)
+    kw = dict(sigma2=0.02, w_min=0.5, max_iter=2000)
+    with pytest.warns(DivergenceWarning):
+        ref = blended(**kw, max_memory=None).fit(*data)
+    m = blended(**kw, n_jobs=n_jobs)
+    m._chunk_rows = 64
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        m.fit(*data)
+    assert ref.centres_.shape[0] > 3 and len(ref.history_[-1]["diverged"]["models"]) > 1
+    assert m.history_[-1]["diverged"] == ref.history_[-1]["diverged"]
+    assert [type(w.message) for w in seen] == [DivergenceWarning], [str(w.message) for w in seen]
