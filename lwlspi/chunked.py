@@ -66,8 +66,9 @@ _BLOCK_ELEMENTS_THREADS = 1 << 18
 # Outer products of a chunk's weighted sums (lstd.weighted_outer) are formed and multiplied in
 # blocks of about this many values (2 MB), not the in-memory pass's 32768 rows: a block then stays
 # in cache for its matrix product rather than being written to memory and read back (at 10^6
-# samples and 45 models, a pass 7 % faster with 1 thread and 8 % with 2). A different order of
-# summation from the in-memory pass, which only a fit of more than one chunk takes.
+# samples and 45 models, fits in fresh processes 4-7 % faster per iteration with 1 worker and
+# 5-7 % with 2). A different order of summation from the in-memory pass, which only a fit of
+# more than one chunk takes.
 _OUTER_ELEMENTS = 1 << 18
 
 
@@ -508,7 +509,7 @@ class ChunkedLSTD:
     def _threads(self) -> ThreadPoolExecutor:
         """The pool of n_jobs threads, started at the first threaded pass and kept, with BLAS at
         one thread, until ``close``: a pool and a BLAS limit made at every pass cost 1-6 ms
-        before both threads ran (at 10^6 samples, 2-3 % of a pass)."""
+        before both threads ran (at 10^6 samples, up to 2.5 % of a pass)."""
         if self._pool is None:
             from threadpoolctl import threadpool_limits
 
