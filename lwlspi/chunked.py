@@ -53,12 +53,16 @@ from .weights import (
 __all__ = ["parse_bytes", "in_memory_bytes", "chunk_rows", "even_chunks", "chunk_threads",
            "file_system_type", "auto_spill_folder"]
 
-# K x rows of one chunk's weight matrix: 8 MB. Each numpy call of a chunk's pass gives up the
-# GIL and takes it back (about 80 times a chunk), which costs a thread waiting for the other; with
-# chunks of 2^20 weights rather than 2^19, half as many per row: measured (2 cores, 10^6 samples,
-# 45 models, passes of each size interleaved in one fit) 4-8 % faster with 2 threads, and 1-2 %
-# with 1 (docs/lwlspi.md, "Memory and cores")
-_CHUNK_ELEMENTS = 1 << 20
+# K x rows of one chunk's weight matrix: 16 MB. Each numpy call of a chunk's pass gives up the
+# GIL and takes it back (about 80 times a chunk), which costs a thread waiting for the other, and
+# a second thread slows the first one's compute: fewer, larger chunks, fewer handovers. 2^20
+# weights rather than 2^19 (stop 33: 2 cores, 10^6 samples, 45 models, passes of each size
+# interleaved in one fit) were 4-8 % faster with 2 threads and 1-2 % with 1; 2^21 rather than
+# 2^20 (stop 35, fits of 10^7 samples and 45 models, 1 and 2 threads alternated, two runs of each
+# size) made 2 threads 1.92-1.94x as fast as 1 against 1.69-1.82x (a chunk's compute 2-6 %
+# slower on 2 threads than on 1, against 11-20 %), and at 10^6 1.81-1.87x against 1.76-1.77x;
+# 1 thread as fast; 2^22 no faster at 10^7 and slower at 10^6 (docs/lwlspi.md, "Memory and cores")
+_CHUNK_ELEMENTS = 1 << 21
 # With threads, the weights are computed (weights.in_blocks) in larger blocks: a quarter of the
 # numpy calls, so less time holding the GIL (the threads' limit; measured faster on 2 workers,
 # slower on 1)
@@ -159,7 +163,7 @@ def _row_bytes(K, M) -> int:
 
 def chunk_rows(budget, K, M) -> int:
     """Rows per chunk: two chunks' working set within half the budget (the other half keeps
-    weights between passes, ``cache_bytes``), at most about 8 MB of weights."""
+    weights between passes, ``cache_bytes``), at most about 16 MB of weights."""
     return int(max(1, min(budget // (4 * _row_bytes(K, M)), max(256, _CHUNK_ELEMENTS // max(K, 1)))))
 
 

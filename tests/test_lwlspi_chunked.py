@@ -120,7 +120,7 @@ def test_sizes_and_budgets():
             parse_bytes(bad)
     M = n_features(2, 1)
     rows = chunk_rows(parse_bytes("2GB"), 200, M)
-    assert 256 <= rows and rows * 200 <= 2**20 + 256 * 200   # about 8 MB of weights per chunk
+    assert 256 <= rows and rows * 200 <= 2**21 + 256 * 200   # about 16 MB of weights per chunk
     assert chunk_rows(100_000, 200, M) * 2 * 8 * 6 * 200 <= 100_000  # two chunks within the budget
     # threads: their chunks' working sets within the other half of the budget (it was passed by
     # half again with n_jobs=2 at small budgets); at the default, n_jobs as asked
