@@ -171,10 +171,10 @@ def even_chunks(N, rows) -> int:
     """Rows per chunk for N rows in chunks of at most `rows`: ceil(N / n) for n, the number of
     such chunks, rounded up to even when it is more than one. The chunks are then of nearly
     equal size, and an even number of them wherever a chunk has at least as many rows as there
-    are chunks (at the default budget and K = 45, any N up to 5 10^8), so that two threads end a
-    pass together: at N = 10^6 and K = 45, 43 chunks of 23301 rows left one thread the 43rd
-    alone, 44 of 22728 do not. N alone decides, so every n_jobs gives the same chunks and the
-    same bytes."""
+    are chunks (at the default budget and K = 45, any N up to 2 10^9), so that two threads end a
+    pass together: at N = 10^7 and K = 45, 215 chunks of 46603 rows would leave one thread the
+    215th alone, 216 of 46297 do not. N alone decides, so every n_jobs gives the same chunks and
+    the same bytes."""
     rows = max(int(rows), 1)
     n = -(-N // rows)
     if n <= 1:
