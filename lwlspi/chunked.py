@@ -318,6 +318,18 @@ class _SpilledChunk:
         self.written.add(at)
 
 
+def _cached(c, key, compute):
+    """c.cache[key] (a chunk's memory or spill cache), filled with compute() on first use; compute()
+    at every call where the chunk has no cache."""
+    cache = c.cache
+    if cache is not None and key in cache:
+        return cache[key]
+    value = compute()
+    if cache is not None:
+        cache[key] = value
+    return value
+
+
 class ChunkKernel:
     """The per-chunk work of one pass: pure functions of a chunk, its commands and theta.
 
@@ -339,19 +351,15 @@ class ChunkKernel:
         when it has one (filled on first use: the same arrays as a recomputation). W_y : hat w
         at y, when the caller has it: the successors that are the next row's y copy its row
         (shared : which, ``successor_rows``, when the caller has it too)."""
-        cache = c.cache
-        if cache is not None and at in cache:
-            return cache[at]
-        if at == "y":
-            w = in_blocks(normalised_weights, c.y, self.centres, self.inv_sigma2, self.block)
-        elif W_y is not None:
-            w = successor_weights(normalised_weights, c.y, c.y_next, W_y, self.centres, self.inv_sigma2,
-                                  self.block, shared)
-        else:
-            w = in_blocks(normalised_weights, c.y_next, self.centres, self.inv_sigma2, self.block)
-        if cache is not None:
-            cache[at] = w
-        return w
+        def compute():
+            if at == "y":
+                return in_blocks(normalised_weights, c.y, self.centres, self.inv_sigma2, self.block)
+            if W_y is not None:
+                return successor_weights(normalised_weights, c.y, c.y_next, W_y, self.centres,
+                                         self.inv_sigma2, self.block, shared)
+            return in_blocks(normalised_weights, c.y_next, self.centres, self.inv_sigma2, self.block)
+
+        return _cached(c, at, compute)
 
     @staticmethod
     def outer(W, P, Pcols) -> np.ndarray:
@@ -362,13 +370,7 @@ class ChunkKernel:
     def successors(self, c) -> np.ndarray:
         """``successor_rows(c.y, c.y_next)``, from the chunk's cache when it has one (filled on
         first use): it does not depend on the policy, and it was a twentieth of a pass."""
-        cache = c.cache
-        if cache is not None and "shared" in cache:
-            return cache["shared"]
-        shared = successor_rows(c.y, c.y_next)
-        if cache is not None:
-            cache["shared"] = shared
-        return shared
+        return _cached(c, "shared", lambda: successor_rows(c.y, c.y_next))
 
     def data_weights(self, c):
         """W (K, n): the weights of (13) (hat w, or w with normalise_weights=False) times s."""
